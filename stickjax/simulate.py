@@ -1,0 +1,173 @@
+"""``simulate``: the single entry point to integrating a stickjax system with diffrax."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import diffrax as dfx
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike
+
+from .trajectory import Trajectory
+
+# Defaults chosen by benchmarks/solvers.py (see benchmarks/README.md): explicit Tsit5 with a
+# PID controller at rtol = atol = 1e-6 was the fastest at matched accuracy on the FE system.
+DEFAULT_RTOL = 1e-6
+DEFAULT_ATOL = 1e-6
+DEFAULT_DT0_MS = 0.01
+DEFAULT_MAX_STEPS = 2_000_000
+
+
+def default_solver() -> dfx.AbstractSolver:
+    """The benchmarked default solver (Tsit5)."""
+    return dfx.Tsit5()
+
+
+def _check_times(t0_ms: float, t1_ms: float, save_ts_ms: np.ndarray) -> None:
+    if not (np.isfinite(t0_ms) and np.isfinite(t1_ms)) or t1_ms <= t0_ms:
+        raise ValueError(f"simulate needs finite t0_ms < t1_ms, got t0_ms={t0_ms}, t1_ms={t1_ms}")
+    if save_ts_ms.ndim != 1 or save_ts_ms.size == 0:
+        raise ValueError("save_ts_ms must be a non-empty 1-D array of times in ms")
+    if save_ts_ms[0] < t0_ms or save_ts_ms[-1] > t1_ms or np.any(np.diff(save_ts_ms) < 0):
+        raise ValueError(
+            f"save_ts_ms must be non-decreasing and lie in [t0_ms, t1_ms] = [{t0_ms}, {t1_ms}], "
+            f"got [{save_ts_ms[0]}, {save_ts_ms[-1]}]"
+        )
+
+
+@eqx.filter_jit
+def _solve(
+    model: Any,
+    commands: Any,
+    y0: Any,
+    t0_ms: Array,
+    t1_ms: Array,
+    save_ts_ms: Array,
+    dt0_ms: Array,
+    solver: dfx.AbstractSolver,
+    controller: dfx.AbstractStepSizeController,
+    max_steps: int,
+    progress_meter: dfx.AbstractProgressMeter,
+    adjoint: dfx.AbstractAdjoint,
+) -> dfx.Solution:
+    return dfx.diffeqsolve(
+        dfx.ODETerm(model),
+        solver,
+        t0=t0_ms,
+        t1=t1_ms,
+        dt0=dt0_ms,
+        y0=y0,
+        args=commands,
+        saveat=dfx.SaveAt(ts=save_ts_ms),
+        stepsize_controller=controller,
+        max_steps=max_steps,
+        progress_meter=progress_meter,
+        adjoint=adjoint,
+        throw=False,
+    )
+
+
+def simulate(
+    model: Any,
+    commands: Any,
+    *,
+    t1_ms: float,
+    t0_ms: float = 0.0,
+    y0: Any = None,
+    save_dt_ms: float = 1.0,
+    save_ts_ms: ArrayLike | None = None,
+    solver: dfx.AbstractSolver | None = None,
+    rtol: float = DEFAULT_RTOL,
+    atol: float = DEFAULT_ATOL,
+    stepsize_controller: dfx.AbstractStepSizeController | None = None,
+    dt0_ms: float = DEFAULT_DT0_MS,
+    max_steps: int = DEFAULT_MAX_STEPS,
+    progress: bool = False,
+    adjoint: dfx.AbstractAdjoint | None = None,
+) -> Trajectory:
+    """Integrate ``model`` (a pure vector field ``(t, y, commands) -> dy``) from t0 to t1.
+
+    Args:
+        model: e.g. :class:`stickjax.FESystem`; its parameters are array leaves, so a new value
+            reuses the compiled solve.
+        commands: command schedules (e.g. :class:`stickjax.FECommands`); their switch times are
+            announced to the step-size controller (``ClipStepSizeController(jump_ts=...)``).
+        t1_ms, t0_ms: end and start time (ms).
+        y0: initial state; defaults to ``model.initial_state()``.
+        save_dt_ms: spacing of saved times (ms) when ``save_ts_ms`` is not given.
+        save_ts_ms: explicit saved times (ms), non-decreasing, inside ``[t0_ms, t1_ms]``.
+        solver: a diffrax solver object; default :func:`default_solver` (Tsit5, by benchmark).
+        rtol, atol: tolerances of the default PID controller (ignored when
+            ``stepsize_controller`` is given).
+        stepsize_controller: any diffrax controller, e.g. ``ConstantStepSize()`` for fixed steps.
+        dt0_ms: initial (or, with ``ConstantStepSize``, fixed) step (ms).
+        max_steps: step budget; running out is reported in ``Trajectory.result``, not raised.
+        progress: show a tqdm progress bar (works under ``jax.grad`` too).
+        adjoint: diffrax adjoint; default ``RecursiveCheckpointAdjoint`` (see docs: avoid
+            ``BacksolveAdjoint`` for this stiff spiking system).
+
+    Returns:
+        A :class:`Trajectory`; check ``trajectory.ok`` (solver success and finite states).
+
+    Raises:
+        ValueError: bad times, tolerances or step budget (before anything is traced).
+    """
+    if solver is None:
+        solver = default_solver()
+    if not isinstance(solver, dfx.AbstractSolver):
+        raise TypeError(f"solver must be a diffrax solver object such as diffrax.Tsit5(), got {solver!r}")
+    if y0 is None:
+        y0 = model.initial_state()
+    if save_ts_ms is None:
+        if not save_dt_ms > 0:
+            raise ValueError(f"save_dt_ms must be > 0, got {save_dt_ms}")
+        save_ts = np.arange(t0_ms, t1_ms + 0.5 * save_dt_ms, save_dt_ms)
+        save_ts = save_ts[save_ts <= t1_ms]
+    else:
+        save_ts = np.asarray(save_ts_ms, dtype=float)
+    _check_times(float(t0_ms), float(t1_ms), save_ts)
+    if max_steps < 1:
+        raise ValueError(f"max_steps must be a positive integer, got {max_steps}")
+    if stepsize_controller is None:
+        if not (rtol > 0 and atol > 0):
+            raise ValueError(f"rtol and atol must be > 0, got rtol={rtol}, atol={atol}")
+        stepsize_controller = dfx.PIDController(rtol=jnp.asarray(rtol), atol=jnp.asarray(atol))
+    jumps = np.asarray(commands.jump_times_ms()) if hasattr(commands, "jump_times_ms") else np.zeros(0)
+    jumps = np.unique(jumps[(jumps > t0_ms) & (jumps < t1_ms)])
+    if jumps.size and isinstance(stepsize_controller, dfx.AbstractAdaptiveStepSizeController):
+        stepsize_controller = dfx.ClipStepSizeController(stepsize_controller, jump_ts=jnp.asarray(jumps))
+    meter = dfx.TqdmProgressMeter(refresh_steps=200) if progress else dfx.NoProgressMeter()
+    if adjoint is None:
+        adjoint = dfx.RecursiveCheckpointAdjoint()
+    float_ = jnp.result_type(float)
+    sol = _solve(
+        model,
+        commands,
+        y0,
+        jnp.asarray(t0_ms, float_),
+        jnp.asarray(t1_ms, float_),
+        jnp.asarray(save_ts, float_),
+        jnp.asarray(dt0_ms, float_),
+        solver,
+        stepsize_controller,
+        int(max_steps),
+        meter,
+        adjoint,
+    )
+    return Trajectory(
+        ts_ms=sol.ts,
+        ys=sol.ys,
+        num_steps=sol.stats["num_steps"],
+        num_rejected_steps=sol.stats["num_rejected_steps"],
+        result_code=jnp.asarray(sol.result._value),
+    )
+
+
+def solver_name(solver: dfx.AbstractSolver) -> str:
+    """Lower-case class name of a diffrax solver, as written in summaries."""
+    return type(solver).__name__.lower()
+
+
+__all__ = ["simulate", "default_solver", "solver_name"]
