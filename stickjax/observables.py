@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike
 
-from ._numerics import smooth_abs, softmax_smooth, softmin_smooth
+from ._numerics import smooth_abs
 
 
 def _crossings_up(t: np.ndarray, x: np.ndarray, level: float) -> np.ndarray:
@@ -108,11 +108,16 @@ def smooth_flexion_fraction(velocity_deg_s: Array, mask: Array, speed_scale_deg_
 
 
 def smooth_range_deg(angle_deg: Array, mask: Array, temperature_deg: ArrayLike = 0.5) -> tuple[Array, Array]:
-    """Smooth (min, max) of the masked samples (log-sum-exp with temperature in deg)."""
+    """Smooth (min, max) of the masked samples.
+
+    Soft-arg-max weighted means ``Σ x·softmax(±x/T)``: unlike ``T·logsumexp`` (whose bias grows
+    with ``T·log(samples near the extreme)``, several degrees on a 1 ms grid) the error stays
+    below about ``T`` and the result always lies inside the data range.
+    """
     big = 1e3
-    lo = softmin_smooth(jnp.where(mask > 0, angle_deg, angle_deg + big), temperature_deg)
-    hi = softmax_smooth(jnp.where(mask > 0, angle_deg, angle_deg - big), temperature_deg)
-    return lo, hi
+    w_lo = jax.nn.softmax(-jnp.where(mask > 0, angle_deg, angle_deg + big) / temperature_deg)
+    w_hi = jax.nn.softmax(jnp.where(mask > 0, angle_deg, angle_deg - big) / temperature_deg)
+    return jnp.sum(w_lo * angle_deg), jnp.sum(w_hi * angle_deg)
 
 
 def smooth_period_ms(

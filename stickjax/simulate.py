@@ -6,6 +6,7 @@ from typing import Any
 
 import diffrax as dfx
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike
@@ -37,6 +38,42 @@ def _check_times(t0_ms: float, t1_ms: float, save_ts_ms: np.ndarray) -> None:
         )
 
 
+def _strong(tree: Any, dtype: Any) -> Any:
+    """Cast floating array leaves to a strong ``dtype``: a weakly typed leaf (``jnp.asarray(2.0)``)
+    would otherwise trigger a recompile when it replaces a strongly typed one."""
+    return jax.tree.map(lambda x: x.astype(dtype) if eqx.is_inexact_array(x) else x, tree)
+
+
+def _jump_times(commands: Any, t0_ms: float, t1_ms: float) -> Array:
+    """Sorted switch times of all command schedules, to announce to the controller.
+
+    Concrete times are filtered to (t0, t1) and de-duplicated; switch times that are traced
+    (``simulate`` called under ``jit``/``vmap`` with the schedule as an argument) are passed on
+    sorted, since times outside the interval are never reached anyway.
+    """
+    if not hasattr(commands, "jump_times_ms"):
+        return jnp.zeros(0)
+    jumps = commands.jump_times_ms()
+    if jumps.shape[0] == 0:
+        return jnp.zeros(0)
+    try:
+        concrete = np.asarray(jumps)
+    except jax.errors.TracerArrayConversionError:
+        return jnp.sort(jumps)
+    return jnp.asarray(np.unique(concrete[(concrete > t0_ms) & (concrete < t1_ms)]))
+
+
+_TRACES = [0]
+
+
+def trace_count() -> int:
+    """How many times the integration has been traced (compiled) in this process.
+
+    Tests use it to check that new parameter values reuse the compiled solve.
+    """
+    return _TRACES[0]
+
+
 @eqx.filter_jit
 def _solve(
     model: Any,
@@ -52,6 +89,7 @@ def _solve(
     progress_meter: dfx.AbstractProgressMeter,
     adjoint: dfx.AbstractAdjoint,
 ) -> dfx.Solution:
+    _TRACES[0] += 1  # Python side effect: runs once per trace, never per call
     return dfx.diffeqsolve(
         dfx.ODETerm(model),
         solver,
@@ -134,18 +172,17 @@ def simulate(
         if not (rtol > 0 and atol > 0):
             raise ValueError(f"rtol and atol must be > 0, got rtol={rtol}, atol={atol}")
         stepsize_controller = dfx.PIDController(rtol=jnp.asarray(rtol), atol=jnp.asarray(atol))
-    jumps = np.asarray(commands.jump_times_ms()) if hasattr(commands, "jump_times_ms") else np.zeros(0)
-    jumps = np.unique(jumps[(jumps > t0_ms) & (jumps < t1_ms)])
-    if jumps.size and isinstance(stepsize_controller, dfx.AbstractAdaptiveStepSizeController):
-        stepsize_controller = dfx.ClipStepSizeController(stepsize_controller, jump_ts=jnp.asarray(jumps))
+    jumps = _jump_times(commands, float(t0_ms), float(t1_ms))
+    if jumps.shape[0] and isinstance(stepsize_controller, dfx.AbstractAdaptiveStepSizeController):
+        stepsize_controller = dfx.ClipStepSizeController(stepsize_controller, jump_ts=jumps)
     meter = dfx.TqdmProgressMeter(refresh_steps=200) if progress else dfx.NoProgressMeter()
     if adjoint is None:
         adjoint = dfx.RecursiveCheckpointAdjoint()
     float_ = jnp.result_type(float)
     sol = _solve(
-        model,
-        commands,
-        y0,
+        _strong(model, float_),
+        _strong(commands, float_),
+        _strong(y0, float_),
         jnp.asarray(t0_ms, float_),
         jnp.asarray(t1_ms, float_),
         jnp.asarray(save_ts, float_),

@@ -1,0 +1,27 @@
+"""Test set-up: float64 everywhere (set here, never by importing the library)."""
+
+import os
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import pytest  # noqa: E402
+
+import stickjax as sj  # noqa: E402
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CALIBRATED = os.path.join(ROOT, "configs", "params", "fe.toml")
+FORWARD = (0.2095, 0.1000)  # published drives (nS), Knops et al. 2013 section 3.1
+SIDEWARD = (0.1895, 0.1200)
+
+
+@pytest.fixture(scope="session")
+def fe_model():
+    """The calibrated FE system."""
+    model, _ = sj.load_params(CALIBRATED)
+    return model
+
+
+def commands(g5: float, g6: float) -> sj.FECommands:
+    return sj.FECommands(sj.Schedule.constant(g5), sj.Schedule.constant(g6))

@@ -1,0 +1,127 @@
+"""Strict config loading and the CLI: every bad input names the problem, nothing is half-written."""
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import ROOT
+
+import stickjax as sj
+from stickjax.cli import main
+
+FORWARD_CFG = Path(ROOT) / "configs" / "fti_forward.toml"
+PARAMS = Path(ROOT) / "configs" / "params" / "fe.toml"
+
+
+def test_every_parameter_has_a_valid_provenance():
+    _, prov = sj.load_params(PARAMS)
+    assert len(prov) > 60
+    kinds = {p.split(":")[0] for p in prov.values()}
+    assert kinds <= {"published", "analogue", "calibrated"}
+    # the published FTi mechanics are marked as such, reconstructed neurons are not
+    assert prov["springs.k_extensor_extension"] == "published"
+    assert prov["cpg.g_nap_ns"] != "published"
+
+
+def test_params_round_trip_through_toml(tmp_path):
+    from stickjax.config import params_to_toml
+
+    model, prov = sj.load_params(PARAMS)
+    out = tmp_path / "p.toml"
+    out.write_text(params_to_toml(model, prov))
+    again, prov2 = sj.load_params(out)
+    assert prov2 == prov
+    for a, b in zip(__import__("jax").tree.leaves(model), __import__("jax").tree.leaves(again)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def _edited_params(tmp_path, old, new):
+    text = PARAMS.read_text()
+    assert old in text
+    p = tmp_path / "params.toml"
+    p.write_text(text.replace(old, new, 1))
+    return p
+
+
+@pytest.mark.parametrize(
+    "old, new, message",
+    [
+        ("[cpg]\n", "[cpg]\nbogus_ns = { value = 1.0, provenance = \"published\" }\n", "unknown key 'cpg.bogus_ns'"),
+        ("g_mn_ns = {", "g_mn_nope = {", "unknown key 'synapses.g_mn_nope'"),
+        ("[joint]\nlever_d_mm = { value = 0.28", "[joint]\nlever_d_mm = { value = -0.28", "'lever_d_mm' must be > 0"),
+        ('provenance = "published" }\ninertia', 'provenance = "guess" }\ninertia', "provenance must be"),
+    ],
+)
+def test_bad_parameter_files_name_the_key_and_file(tmp_path, old, new, message):
+    path = _edited_params(tmp_path, old, new)
+    with pytest.raises(sj.ConfigError, match=message) as err:
+        sj.load_params(path)
+    assert str(path) in str(err.value)
+
+
+def test_missing_parameter_names_key(tmp_path):
+    text = "\n".join(line for line in PARAMS.read_text().splitlines() if not line.startswith("tau_ms"))
+    p = tmp_path / "params.toml"
+    p.write_text(text)
+    with pytest.raises(sj.ConfigError, match="missing key 'muscles.tau_ms'"):
+        sj.load_params(p)
+
+
+def _scenario(tmp_path, old="", new=""):
+    text = FORWARD_CFG.read_text().replace('params = "params/fe.toml"', f'params = "{PARAMS}"')
+    assert old in text
+    p = tmp_path / "scenario.toml"
+    p.write_text(text.replace(old, new, 1))
+    return p
+
+
+@pytest.mark.parametrize(
+    "old, new, sets, message",
+    [
+        ("", "", ["commands.g_app5_ns=-0.1"], "'commands.g_app5_ns' is a conductance and must be >= 0"),
+        ("", "", ["commands.g_app6_ns=nan"], "'commands.g_app6_ns' must be finite"),
+        ("", "", ["solver.name=\"rk4000\""], "unknown solver"),
+        ("", "", ["simulation.nope=1"], "unknown key 'simulation.nope'"),
+        ("", "", ["params.cpg.g_leak_ns=[-0.1, 0.2]"], "'g_leak_ns' is a conductance"),
+        ("", "", ["params.cpg.nonsense=1"], "unknown key 'params.cpg.nonsense'"),
+        ("[solver]", "[solvr]", [], "unknown key 'solvr'"),
+        ("atol = 1e-6", "", [], "missing key 'solver.atol'"),
+    ],
+)
+def test_bad_scenarios_fail_cleanly_in_the_cli(tmp_path, capsys, old, new, sets, message):
+    cfg = _scenario(tmp_path, old, new)
+    out = tmp_path / "out"
+    argv = ["simulate", str(cfg), "--out", str(out)]
+    for s in sets:
+        argv += ["--set", s]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err
+    assert not out.exists()  # nothing half-written
+    assert not list(tmp_path.glob(".out.tmp-*"))
+
+
+def test_missing_config_file(tmp_path, capsys):
+    assert main(["simulate", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "o")]) == 2
+    assert "file not found" in capsys.readouterr().err
+
+
+def test_cli_simulate_writes_summary_trajectory_and_figure(tmp_path, capsys):
+    out = tmp_path / "run"
+    code = main(["simulate", str(FORWARD_CFG), "--out", str(out), "--no-progress",
+                 "--set", "simulation.t_end_ms=2500", "--set", "simulation.transient_ms=1000"])
+    assert code == 0, capsys.readouterr().err
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary) >= {"scenario", "config", "stickjax_version", "metrics", "solver", "wall_time_s"}
+    assert summary["scenario"] == "fti_forward"
+    assert summary["config"]["simulation"]["t_end_ms"] == 2500.0  # the resolved config, overrides applied
+    for key in ("step_period_ms", "fti_flexion_fraction", "fti_min_deg", "fti_max_deg"):
+        assert summary["metrics"][key] is not None
+    assert summary["solver"]["name"] == "tsit5" and summary["solver"]["num_steps"] > 100
+    data = np.load(out / "trajectory.npz")
+    assert data["fti_deg"].shape == data["t_ms"].shape == (2501,)
+    assert (out / "figure.png").stat().st_size > 10_000
+    assert (out / "params.resolved.toml").exists()
+    shutil.rmtree(out)
