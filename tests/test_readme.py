@@ -1,0 +1,24 @@
+"""The README's Python quickstart runs as written; importing stickjax stays light."""
+
+import os
+import re
+import subprocess
+import sys
+
+from conftest import ROOT
+
+
+def test_readme_quickstart_runs():
+    text = open(os.path.join(ROOT, "README.md")).read()
+    block = re.search(r"## Python quickstart\n\n```python\n(.*?)```", text, re.S).group(1)
+    result = subprocess.run([sys.executable, "-c", block], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr
+    period, flex, lo, hi = map(float, result.stdout.split("\n")[0].split())
+    assert 450 < period < 550 and 0.4 < flex < 0.6 and lo < 50 and hi > 105
+    assert result.stdout.split("\n")[1].startswith("published | analogue:")
+
+
+def test_import_does_not_pull_in_matplotlib_or_mujoco():
+    code = "import sys, stickjax; print('matplotlib' in sys.modules, 'mujoco' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.stdout.strip() == "False False", out.stderr
