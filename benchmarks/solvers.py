@@ -52,6 +52,7 @@ def timed_run(model, cmd, solver, tol, repeats):
         jax.block_until_ready(tr.ys)
         return tr
 
+    jax.clear_caches()  # so the first call compiles even if an earlier run used the same structure
     t0 = time.perf_counter()
     tr = go()
     first = time.perf_counter() - t0
