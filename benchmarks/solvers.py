@@ -24,7 +24,6 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import diffrax as dfx  # noqa: E402
 import numpy as np  # noqa: E402
 
 import stickjax as sj  # noqa: E402
@@ -112,9 +111,13 @@ def main(argv=None) -> int:
                 f"period err {row['period_rel_error']:.1e}",
                 flush=True,
             )
-    out = {"benchmark": "fe_solvers_9s", "t_end_ms": T_END_MS, "machine": machine_info(),
-           "reference": {"solver": "tsit5", "tol": 1e-10, "num_steps": int(ref.num_steps), "period_ms": ref_period},
-           "rows": rows}
+    out = {
+        "benchmark": "fe_solvers_9s",
+        "t_end_ms": T_END_MS,
+        "machine": machine_info(),
+        "reference": {"solver": "tsit5", "tol": 1e-10, "num_steps": int(ref.num_steps), "period_ms": ref_period},
+        "rows": rows,
+    }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
     print(f"wrote {args.out}")

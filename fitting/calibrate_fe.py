@@ -102,34 +102,28 @@ def loss_fn(free, model):
     return sum(terms.values()), (terms, m)
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=60, help="optimiser steps (default 60)")
-    parser.add_argument("--lr", type=float, default=0.03, help="Adam learning rate on the unconstrained coordinates")
-    parser.add_argument("--dry-run", action="store_true", help="do not write the parameter file")
-    args = parser.parse_args(argv)
-
+def calibrate(steps: int = 100, lr: float = 0.03, log=print):
+    """Run the calibration; returns ``(fitted_model, provenance, record)`` without writing files."""
     model, provenance = sj.load_params(START)
     free = to_free(model)
-    opt = optax.adam(args.lr)
+    opt = optax.adam(lr)
     state = opt.init(free)
     step = eqx.filter_jit(eqx.filter_value_and_grad(loss_fn, has_aux=True))
 
     history = []
     best = (np.inf, free)
     t_start = time.perf_counter()
-    for i in range(args.steps):
+    for i in range(steps):
         (loss, (terms, m)), grads = step(free, model)
         loss = float(loss)
         history.append({"step": i, "loss": loss, **{k: float(v) for k, v in terms.items()}})
         if loss < best[0]:
             best = (loss, free)
-        print(
-            f"[{i + 1:3d}/{args.steps}] loss {loss:9.4f}  period {float(m.period_ms[0]):6.1f} ms  "
+        log(
+            f"[{i + 1:3d}/{steps}] loss {loss:9.4f}  period {float(m.period_ms[0]):6.1f} ms  "
             f"flex fwd {float(m.flexion_fraction[0]):.3f} side {float(m.flexion_fraction[1]):.3f}  "
             f"γ {float(m.fti_min_deg[0]):5.1f}–{float(m.fti_max_deg[0]):5.1f}°  "
-            f"({time.perf_counter() - t_start:.0f} s)",
-            flush=True,
+            f"({time.perf_counter() - t_start:.0f} s)"
         )
         updates, state = opt.update(grads, state, free)
         free = optax.apply_updates(free, updates)
@@ -139,7 +133,9 @@ def main(argv: list[str] | None = None) -> int:
     for key in TRAINED:
         provenance[key] = f"calibrated: fitting/calibrate_fe.py {today} (gradient fit to T3/T4, start {START.name})"
     exact = {
-        name: fe_metrics(sj.simulate(fitted, sj.FECommands(sj.Schedule.constant(g5), sj.Schedule.constant(g6)), t1_ms=9000.0), 2500.0)
+        name: fe_metrics(
+            sj.simulate(fitted, sj.FECommands(sj.Schedule.constant(g5), sj.Schedule.constant(g6)), t1_ms=9000.0), 2500.0
+        )
         for name, (g5, g6) in {"forward": FORWARD, "sideward": SIDEWARD}.items()
     }
     record = {
@@ -152,11 +148,12 @@ def main(argv: list[str] | None = None) -> int:
             "t_end_ms": T_END_MS,
             "transient_ms": TRANSIENT_MS,
             "dt_ms": DT_MS,
-            "steps": args.steps,
-            "lr": args.lr,
+            "steps": steps,
+            "lr": lr,
             "optimiser": "optax.adam on unconstrained coordinates (log, or (E_app + 10)/10 for E_app)",
             "trained": list(TRAINED),
             "solver": "tsit5, rtol = atol = 1e-6",
+            "kept": "the parameters of the step with the lowest loss",
         },
         "best_loss": best[0],
         "start_values": {k: np.asarray(get(model)).tolist() for k, (get, _) in TRAINED.items()},
@@ -165,6 +162,16 @@ def main(argv: list[str] | None = None) -> int:
         "loss_history": history,
         "wall_time_s": time.perf_counter() - t_start,
     }
+    return fitted, provenance, record
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=100, help="optimiser steps (default 100)")
+    parser.add_argument("--lr", type=float, default=0.03, help="Adam learning rate on the unconstrained coordinates")
+    parser.add_argument("--dry-run", action="store_true", help="do not write the parameter file")
+    args = parser.parse_args(argv)
+    fitted, provenance, record = calibrate(args.steps, args.lr, log=lambda s: print(s, flush=True))
     print(json.dumps({k: record[k] for k in ("best_loss", "final_values", "exact_metrics_9s")}, indent=2))
     if not args.dry_run:
         header = (

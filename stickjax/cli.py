@@ -49,7 +49,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         return _fail(str(err))
     commands = scenario.build_commands()
     long_run = scenario.t_end_ms >= 2000.0 and not args.no_progress
-    print(f"stickjax: simulating {scenario.name}: {scenario.t_end_ms:.0f} ms with {scenario.solver.name}", file=sys.stderr)
+    print(
+        f"stickjax: simulating {scenario.name}: {scenario.t_end_ms:.0f} ms with {scenario.solver.name}", file=sys.stderr
+    )
     t0 = time.perf_counter()
     traj = sj.simulate(
         model,
@@ -116,8 +118,13 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     sim = sub.add_parser("simulate", help="run one scenario and write summary.json, trajectory.npz, figure.png")
     sim.add_argument("config", help="scenario TOML file, e.g. configs/fti_forward.toml")
-    sim.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                     help="override a scenario key (commands.g_app5_ns=0.2) or a parameter (params.cpg.g_leak_ns=[0.3,0.2])")
+    sim.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario key (commands.g_app5_ns=0.2) or a parameter (params.cpg.g_leak_ns=[0.3,0.2])",
+    )
     sim.add_argument("--out", required=True, help="output folder")
     sim.add_argument("--no-progress", action="store_true", help="no progress bar")
     sim.add_argument("--no-figure", action="store_true", help="skip the PNG figure")

@@ -63,7 +63,9 @@ def _check_value(name: str, value: np.ndarray, where: str) -> None:
         raise ConfigError(f"{where}: '{name}' must be finite, got {value.tolist()}")
     positive_only = ("_pf", "_ms", "_g_mm2", "_mm", "_g_per_s", "width_deg")
     if (name.endswith("_ns") or name.startswith("k_")) and np.any(value < 0):
-        raise ConfigError(f"{where}: '{name}' is a conductance or spring constant and must be >= 0, got {value.tolist()}")
+        raise ConfigError(
+            f"{where}: '{name}' is a conductance or spring constant and must be >= 0, got {value.tolist()}"
+        )
     if name.endswith(positive_only) and np.any(value <= 0):
         raise ConfigError(f"{where}: '{name}' must be > 0, got {value.tolist()}")
 
@@ -301,7 +303,9 @@ def load_scenario(path: str | Path, sets: list[str] | None = None) -> Scenario:
         raise ConfigError(f"{where}: need t_end_ms > 0, save_dt_ms > 0 and 0 <= transient_ms < t_end_ms")
     solver = data["solver"]
     if solver["name"] not in SOLVERS:
-        raise ConfigError(f"{where}: unknown solver 'solver.name = {solver['name']!r}' (expected one of {sorted(SOLVERS)})")
+        raise ConfigError(
+            f"{where}: unknown solver 'solver.name = {solver['name']!r}' (expected one of {sorted(SOLVERS)})"
+        )
     rtol = _number(solver["rtol"], "solver.rtol", where)
     atol = _number(solver["atol"], "solver.atol", where)
     if rtol <= 0 or atol <= 0:

@@ -76,9 +76,7 @@ class FTiJoint(eqx.Module):
         l_f = _fibre_length_mm(self.flexor_l0_mm, self.flexor_h_mm, -2.0 * d * jnp.cos(gamma_rad))
         return l_e, l_f
 
-    def parallel_forces(
-        self, gamma_rad: ArrayLike, k_extensor: ArrayLike, k_flexor: ArrayLike
-    ) -> tuple[Array, Array]:
+    def parallel_forces(self, gamma_rad: ArrayLike, k_extensor: ArrayLike, k_flexor: ArrayLike) -> tuple[Array, Array]:
         """Tendon-parallel muscle forces ``(F_pE, F_pF)`` in g·mm/s² (eqs. 7–10)."""
         l_e, l_f = self.fibre_lengths_mm(gamma_rad)
         f_e = k_extensor * (l_e - self.extensor_l_min_mm) ** 2 * _cos_pennation(self.extensor_h_mm, l_e)

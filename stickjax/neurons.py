@@ -43,9 +43,7 @@ class NaPNeuron(eqx.Module):
     tau_h_v_half_mv: Array
     tau_h_k_mv: Array
 
-    def derivatives(
-        self, v_mv: Array, h: Array, g_app_ns: ArrayLike, i_syn_pa: ArrayLike
-    ) -> tuple[Array, Array]:
+    def derivatives(self, v_mv: Array, h: Array, g_app_ns: ArrayLike, i_syn_pa: ArrayLike) -> tuple[Array, Array]:
         """``(dV/dt [mV/ms], dh/dt [1/ms])`` for drive ``g_app_ns`` and synaptic current ``i_syn_pa``."""
         m_inf = boltzmann(v_mv, self.m_v_half_mv, self.m_slope_mv)
         i_nap = self.g_nap_ns * m_inf * h * (v_mv - self.e_na_mv)
@@ -92,9 +90,7 @@ class Motoneuron(eqx.Module):
     tau_h_max_ms: Array
     tau_n_max_ms: Array
 
-    def derivatives(
-        self, v_mv: Array, h: Array, n: Array, i_syn_pa: ArrayLike
-    ) -> tuple[Array, Array, Array]:
+    def derivatives(self, v_mv: Array, h: Array, n: Array, i_syn_pa: ArrayLike) -> tuple[Array, Array, Array]:
         """``(dV/dt, dh/dt, dn/dt)`` per ms."""
         m_inf = boltzmann(v_mv, self.m_v_half_mv, self.m_slope_mv)
         i_na = self.g_na_ns * m_inf**3 * h * (v_mv - self.e_na_mv)
@@ -106,4 +102,3 @@ class Motoneuron(eqx.Module):
         tau_h = tau_cosh(v_mv, self.tau_h_max_ms, self.h_v_half_mv, 2.0 * jnp.abs(self.h_slope_mv))
         tau_n = tau_cosh(v_mv, self.tau_n_max_ms, self.n_v_half_mv, 2.0 * jnp.abs(self.n_slope_mv))
         return dv, (h_inf - h) / tau_h, (n_inf - n) / tau_n
-

@@ -18,7 +18,9 @@ def _pyplot():
     return plt
 
 
-def fe_figure(arrays: dict[str, np.ndarray], path: str | Path, title: str, window_ms: tuple[float, float] | None = None):
+def fe_figure(
+    arrays: dict[str, np.ndarray], path: str | Path, title: str, window_ms: tuple[float, float] | None = None
+):
     """Fig. 4-style figure of the FE system: γ, γ̇, flexor MN, extensor MN and CPG voltages.
 
     Args:

@@ -40,7 +40,7 @@ class Schedule(eqx.Module):
         self.values = vals
 
     @classmethod
-    def constant(cls, value: ArrayLike) -> "Schedule":
+    def constant(cls, value: ArrayLike) -> Schedule:
         """A command that never changes."""
         return cls(jnp.reshape(jnp.asarray(value, dtype=float), (1,)))
 

@@ -34,9 +34,7 @@ class GradedSynapse(eqx.Module):
         return gate(v_pre_mv, self.v_half_mv, self.slope_mv)
 
 
-def synaptic_current_pa(
-    g_ns: ArrayLike, activation: ArrayLike, v_post_mv: ArrayLike, e_syn_mv: ArrayLike
-) -> Array:
+def synaptic_current_pa(g_ns: ArrayLike, activation: ArrayLike, v_post_mv: ArrayLike, e_syn_mv: ArrayLike) -> Array:
     """``I = g · s · (V_post − E_syn)`` in pA (positive = outward, hyperpolarising)."""
     return g_ns * activation * (v_post_mv - e_syn_mv)
 

@@ -48,7 +48,7 @@ def _edited_params(tmp_path, old, new):
 @pytest.mark.parametrize(
     "old, new, message",
     [
-        ("[cpg]\n", "[cpg]\nbogus_ns = { value = 1.0, provenance = \"published\" }\n", "unknown key 'cpg.bogus_ns'"),
+        ("[cpg]\n", '[cpg]\nbogus_ns = { value = 1.0, provenance = "published" }\n', "unknown key 'cpg.bogus_ns'"),
         ("g_mn_ns = {", "g_mn_nope = {", "unknown key 'synapses.g_mn_nope'"),
         ("[joint]\nlever_d_mm = { value = 0.28", "[joint]\nlever_d_mm = { value = -0.28", "'lever_d_mm' must be > 0"),
         ('provenance = "published" }\ninertia', 'provenance = "guess" }\ninertia', "provenance must be"),
@@ -82,7 +82,7 @@ def _scenario(tmp_path, old="", new=""):
     [
         ("", "", ["commands.g_app5_ns=-0.1"], "'commands.g_app5_ns' is a conductance and must be >= 0"),
         ("", "", ["commands.g_app6_ns=nan"], "'commands.g_app6_ns' must be finite"),
-        ("", "", ["solver.name=\"rk4000\""], "unknown solver"),
+        ("", "", ['solver.name="rk4000"'], "unknown solver"),
         ("", "", ["simulation.nope=1"], "unknown key 'simulation.nope'"),
         ("", "", ["params.cpg.g_leak_ns=[-0.1, 0.2]"], "'g_leak_ns' is a conductance"),
         ("", "", ["params.cpg.nonsense=1"], "unknown key 'params.cpg.nonsense'"),
@@ -110,8 +110,19 @@ def test_missing_config_file(tmp_path, capsys):
 
 def test_cli_simulate_writes_summary_trajectory_and_figure(tmp_path, capsys):
     out = tmp_path / "run"
-    code = main(["simulate", str(FORWARD_CFG), "--out", str(out), "--no-progress",
-                 "--set", "simulation.t_end_ms=2500", "--set", "simulation.transient_ms=1000"])
+    code = main(
+        [
+            "simulate",
+            str(FORWARD_CFG),
+            "--out",
+            str(out),
+            "--no-progress",
+            "--set",
+            "simulation.t_end_ms=2500",
+            "--set",
+            "simulation.transient_ms=1000",
+        ]
+    )
     assert code == 0, capsys.readouterr().err
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary) >= {"scenario", "config", "stickjax_version", "metrics", "solver", "wall_time_s"}

@@ -13,8 +13,10 @@ import stickjax as sj
 def joint_and_springs():
     model, prov = sj.load_params(CALIBRATED)
     # every FTi mechanics value is the paper's own
-    assert all(prov[f"joint.{k}"] == "published" for k in
-               ("lever_d_mm", "inertia_tibia_g_mm2", "viscosity_b_v_g_per_s", "extensor_l0_mm", "flexor_l0_mm"))
+    assert all(
+        prov[f"joint.{k}"] == "published"
+        for k in ("lever_d_mm", "inertia_tibia_g_mm2", "viscosity_b_v_g_per_s", "extensor_l0_mm", "flexor_l0_mm")
+    )
     return model.joint, model.springs
 
 
@@ -47,7 +49,12 @@ def test_T2_square_wave_settles_at_45_and_110(joint_and_springs):
     ts = jnp.arange(0.0, 2000.0 + 1e-9, 1.0)
     jumps = jnp.arange(250.0, 2000.0, 250.0)
     sol = dfx.diffeqsolve(
-        dfx.ODETerm(field), dfx.Tsit5(), 0.0, 2000.0, 0.01, jnp.asarray([jnp.deg2rad(45.0), 0.0]),
+        dfx.ODETerm(field),
+        dfx.Tsit5(),
+        0.0,
+        2000.0,
+        0.01,
+        jnp.asarray([jnp.deg2rad(45.0), 0.0]),
         saveat=dfx.SaveAt(ts=ts),
         stepsize_controller=dfx.ClipStepSizeController(dfx.PIDController(rtol=1e-9, atol=1e-9), jump_ts=jumps),
     )

@@ -16,20 +16,45 @@ from conftest import FORWARD
 
 import stickjax as sj
 
-NAMES = ["k_extensor_extension", "k_flexor_extension", "k_extensor_flexion", "k_flexor_flexion",
-         "b_v", "g_app5", "g_app6"]
+NAMES = [
+    "k_extensor_extension",
+    "k_flexor_extension",
+    "k_extensor_flexion",
+    "k_flexor_flexion",
+    "b_v",
+    "g_app5",
+    "g_app6",
+]
 
 
 def _loss(theta, model):
     model = eqx.tree_at(
-        lambda m: (m.springs.k_extensor_extension, m.springs.k_flexor_extension, m.springs.k_extensor_flexion,
-                   m.springs.k_flexor_flexion, m.joint.viscosity_b_v_g_per_s),
-        model, tuple(theta[:5]))
+        lambda m: (
+            m.springs.k_extensor_extension,
+            m.springs.k_flexor_extension,
+            m.springs.k_extensor_flexion,
+            m.springs.k_flexor_flexion,
+            m.joint.viscosity_b_v_g_per_s,
+        ),
+        model,
+        tuple(theta[:5]),
+    )
     cmd = sj.FECommands(sj.Schedule.constant(theta[5]), sj.Schedule.constant(theta[6]))
-    y0 = eqx.tree_at(lambda y: (y.cpg_v_mv, y.cpg_h), model.initial_state(70.0),
-                     (jnp.asarray([-45.0, -50.0]), jnp.asarray([0.2, 0.6])))  # near a CPG switch
-    traj = sj.simulate(model, cmd, y0=y0, t1_ms=300.0, save_dt_ms=2.0, dt0_ms=0.02,
-                       stepsize_controller=dfx.ConstantStepSize(), max_steps=20_000)
+    y0 = eqx.tree_at(
+        lambda y: (y.cpg_v_mv, y.cpg_h),
+        model.initial_state(70.0),
+        (jnp.asarray([-45.0, -50.0]), jnp.asarray([0.2, 0.6])),
+    )  # near a CPG switch
+    traj = sj.simulate(
+        model,
+        cmd,
+        y0=y0,
+        t1_ms=300.0,
+        save_dt_ms=2.0,
+        dt0_ms=0.02,
+        stepsize_controller=dfx.ConstantStepSize(),
+        max_steps=20_000,
+    )
     # a loss on the angle and on the CPG, so every parameter's path (drives → CPG → MN →
     # muscles → joint) is exercised
     return jnp.mean((traj.fti_deg - 80.0) ** 2) / 100.0 + jnp.mean(traj.c6_v_mv) / 10.0
@@ -37,8 +62,17 @@ def _loss(theta, model):
 
 def test_T9_gradients_match_central_differences(fe_model):
     springs, joint = fe_model.springs, fe_model.joint
-    theta = jnp.asarray([springs.k_extensor_extension, springs.k_flexor_extension, springs.k_extensor_flexion,
-                         springs.k_flexor_flexion, joint.viscosity_b_v_g_per_s, FORWARD[0], FORWARD[1]])
+    theta = jnp.asarray(
+        [
+            springs.k_extensor_extension,
+            springs.k_flexor_extension,
+            springs.k_extensor_flexion,
+            springs.k_flexor_flexion,
+            joint.viscosity_b_v_g_per_s,
+            FORWARD[0],
+            FORWARD[1],
+        ]
+    )
     loss = jax.jit(_loss)
     grad = np.asarray(jax.jit(jax.grad(_loss))(theta, fe_model))
     fd = []
@@ -57,8 +91,7 @@ def test_T9_gradients_match_central_differences(fe_model):
 def test_rate_functions_nan_safe_at_extreme_voltages(fe_model, v):
     """No NaN or inf in the vector field or its gradient, even far outside physiology."""
     y = fe_model.initial_state()
-    y = eqx.tree_at(lambda s: (s.cpg_v_mv, s.in_v_mv, s.mn_v_mv),
-                    y, (jnp.full(2, v), jnp.full(4, v), jnp.full(2, v)))
+    y = eqx.tree_at(lambda s: (s.cpg_v_mv, s.in_v_mv, s.mn_v_mv), y, (jnp.full(2, v), jnp.full(4, v), jnp.full(2, v)))
     cmd = sj.FECommands(sj.Schedule.constant(0.2), sj.Schedule.constant(0.1))
 
     def f(y):

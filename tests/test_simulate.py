@@ -17,8 +17,11 @@ T1 = 400.0  # short runs: these tests are about the machinery, not the gait
 def test_new_parameter_values_do_not_recompile(fe_model):
     sj.simulate(fe_model, commands(*FORWARD), t1_ms=T1)
     before = trace_count()
-    changed = eqx.tree_at(lambda m: (m.cpg.g_leak_ns, m.springs.k_extensor_extension),
-                          fe_model, (fe_model.cpg.g_leak_ns * 1.1, jnp.asarray(2500.0)))
+    changed = eqx.tree_at(
+        lambda m: (m.cpg.g_leak_ns, m.springs.k_extensor_extension),
+        fe_model,
+        (fe_model.cpg.g_leak_ns * 1.1, jnp.asarray(2500.0)),
+    )
     traj = sj.simulate(changed, commands(0.21, 0.11), t1_ms=T1)
     sj.simulate(fe_model, commands(0.19, 0.12), t1_ms=T1, rtol=1e-7, atol=1e-7)  # tolerances are arrays too
     assert trace_count() == before
@@ -29,8 +32,14 @@ def test_vmap_over_parameters_equals_python_loop(fe_model):
     g5s = jnp.asarray([0.19, 0.2095, 0.23])
 
     def run(g5):
-        return sj.simulate(fe_model, commands(g5, FORWARD[1]), t1_ms=T1, stepsize_controller=dfx.ConstantStepSize(),
-                           dt0_ms=0.025, max_steps=20_000).fti_deg
+        return sj.simulate(
+            fe_model,
+            commands(g5, FORWARD[1]),
+            t1_ms=T1,
+            stepsize_controller=dfx.ConstantStepSize(),
+            dt0_ms=0.025,
+            max_steps=20_000,
+        ).fti_deg
 
     batched = jax.jit(jax.vmap(run))(g5s)
     looped = np.stack([np.asarray(run(g)) for g in g5s])

@@ -1,0 +1,22 @@
+"""The FE calibration job reproduces its stored result when rerun (slow: about 5 minutes)."""
+
+import importlib.util
+import json
+import os
+
+import numpy as np
+import pytest
+from conftest import ROOT
+
+
+@pytest.mark.slow
+def test_rerunning_calibrate_fe_reproduces_the_stored_parameters():
+    spec = importlib.util.spec_from_file_location("calibrate_fe", os.path.join(ROOT, "fitting", "calibrate_fe.py"))
+    job = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(job)
+    stored = json.loads(open(os.path.join(ROOT, "fitting", "results", "calibrate_fe.json")).read())
+    cfg = stored["resolved_config"]
+    _, _, record = job.calibrate(cfg["steps"], cfg["lr"], log=lambda s: None)
+    for key, value in stored["final_values"].items():
+        # same start, same fixed iteration count, deterministic CPU float64: equal to round-off
+        np.testing.assert_allclose(record["final_values"][key], value, rtol=1e-6, err_msg=key)
