@@ -64,6 +64,18 @@ def timed_run(model, cmd, solver, tol, repeats):
     return tr, {"compile_s": max(first - run, 0.0), "run_s_median": run, "run_s_all": runs}
 
 
+def write(path, ref, ref_period, rows) -> None:
+    out = {
+        "benchmark": "fe_solvers_9s",
+        "t_end_ms": T_END_MS,
+        "machine": machine_info(),
+        "reference": {"solver": "tsit5", "tol": 1e-10, "num_steps": int(ref.num_steps), "period_ms": ref_period},
+        "rows": rows,
+    }
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(json.dumps(out, indent=2) + "\n")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=str(ROOT / "benchmarks/results/solvers_cpu.json"))
@@ -79,20 +91,22 @@ def main(argv=None) -> int:
     ref_gamma = np.asarray(ref.fti_deg)
     ref_period = ob.step_period_ms(t[keep], ref_gamma[keep])
 
+    # Implicit solvers take minutes per 9 s run on this CPU, so they get one tolerance and one
+    # timed repeat; explicit ones get three tolerances and --repeats repeats.
     grid = {
         "tsit5": [1e-5, 1e-6, 1e-7],
         "dopri8": [1e-6, 1e-7],
-        "kvaerno5": [1e-5, 1e-6],
-        "kvaerno3": [1e-5, 1e-6],
-        "kencarp4": [1e-5, 1e-6],
+        "kvaerno3": [1e-6],
+        "kvaerno5": [1e-6],
     }
+    implicit = {"kvaerno3", "kvaerno5"}
     if args.quick:
         grid = {k: v[:1] for k, v in grid.items()}
     rows = []
     for name, tols in grid.items():
         for tol in tols:
             solver = sj.config.SOLVERS[name]()
-            tr, timing = timed_run(model, cmd, solver, tol, args.repeats)
+            tr, timing = timed_run(model, cmd, solver, tol, 1 if name in implicit else args.repeats)
             gamma = np.asarray(tr.fti_deg)
             row = {
                 "solver": name,
@@ -111,15 +125,7 @@ def main(argv=None) -> int:
                 f"period err {row['period_rel_error']:.1e}",
                 flush=True,
             )
-    out = {
-        "benchmark": "fe_solvers_9s",
-        "t_end_ms": T_END_MS,
-        "machine": machine_info(),
-        "reference": {"solver": "tsit5", "tol": 1e-10, "num_steps": int(ref.num_steps), "period_ms": ref_period},
-        "rows": rows,
-    }
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
+            write(args.out, ref, ref_period, rows)  # after every row, so partial results survive
     print(f"wrote {args.out}")
     return 0
 

@@ -35,7 +35,6 @@ SOLVERS: dict[str, type[dfx.AbstractSolver]] = {
     "dopri8": dfx.Dopri8,
     "kvaerno3": dfx.Kvaerno3,
     "kvaerno5": dfx.Kvaerno5,
-    "kencarp4": dfx.KenCarp4,
 }
 
 SYSTEMS: dict[str, type[eqx.Module]] = {"fe": FESystem}
