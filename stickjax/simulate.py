@@ -175,7 +175,7 @@ def simulate(
     jumps = _jump_times(commands, float(t0_ms), float(t1_ms))
     if jumps.shape[0] and isinstance(stepsize_controller, dfx.AbstractAdaptiveStepSizeController):
         stepsize_controller = dfx.ClipStepSizeController(stepsize_controller, jump_ts=jumps)
-    meter = dfx.TqdmProgressMeter(refresh_steps=200) if progress else dfx.NoProgressMeter()
+    meter = dfx.TqdmProgressMeter(refresh_steps=2000) if progress else dfx.NoProgressMeter()
     if adjoint is None:
         adjoint = dfx.RecursiveCheckpointAdjoint()
     float_ = jnp.result_type(float)
