@@ -37,12 +37,15 @@ def test_params_round_trip_through_toml(tmp_path):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
-def _edited_params(tmp_path, old, new):
-    text = PARAMS.read_text()
+def _edited_copy(text, path, old, new):
+    """Write ``text`` with its first ``old`` replaced by ``new`` to ``path``."""
     assert old in text
-    p = tmp_path / "params.toml"
-    p.write_text(text.replace(old, new, 1))
-    return p
+    path.write_text(text.replace(old, new, 1))
+    return path
+
+
+def _edited_params(tmp_path, old, new):
+    return _edited_copy(PARAMS.read_text(), tmp_path / "params.toml", old, new)
 
 
 @pytest.mark.parametrize(
@@ -71,10 +74,7 @@ def test_missing_parameter_names_key(tmp_path):
 
 def _scenario(tmp_path, old="", new=""):
     text = FORWARD_CFG.read_text().replace('params = "params/fe.toml"', f'params = "{PARAMS}"')
-    assert old in text
-    p = tmp_path / "scenario.toml"
-    p.write_text(text.replace(old, new, 1))
-    return p
+    return _edited_copy(text, tmp_path / "scenario.toml", old, new)
 
 
 @pytest.mark.parametrize(
