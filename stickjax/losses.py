@@ -45,3 +45,84 @@ def squared_error(value: Array, target: float, scale: float) -> Array:
 def hinge_below(value: Array, bound: float, scale: float) -> Array:
     """Penalty ``(max(0, bound − value)/scale)²`` for a lower bound."""
     return jnp.square(jnp.maximum(bound - value, 0.0) / scale)
+
+
+# ---------------------------------------------------------------------------------------------
+# Losses against recorded gait (used by :func:`stickjax.fit`).
+
+
+def model_cycle_deg(
+    trajectory: Trajectory, transient_ms: float, period_ms: Array, n_bins: int, n_cycles: int
+) -> Array:
+    """Mean γ cycle (deg) on ``n_bins`` phases, folded with ``period_ms`` from ``transient_ms``.
+
+    Differentiable in the trajectory and in ``period_ms`` (linear interpolation between saved
+    samples). Phase 0 is ``transient_ms``; :func:`waveform_loss` aligns phases, so the origin
+    does not matter.
+    """
+    phase = jnp.arange(n_bins) / n_bins
+    times = transient_ms + (phase[None, :] + jnp.arange(n_cycles)[:, None]) * period_ms
+    cycles = jnp.interp(times.reshape(-1), trajectory.ts_ms, trajectory.fti_deg).reshape(n_cycles, n_bins)
+    return jnp.mean(cycles, axis=0)
+
+
+def aligned_waveform_error(cycle_deg: Array, target_deg: Array) -> Array:
+    """Mean squared difference (deg²) of two cycles on the same phase grid, at the best
+    circular shift of the target (phase alignment). Piecewise smooth: the gradient is that of
+    the best shift."""
+    n = target_deg.shape[0]
+    shifted = jnp.stack([jnp.roll(target_deg, s) for s in range(n)])
+    return jnp.min(jnp.mean(jnp.square(cycle_deg[None, :] - shifted), axis=1))
+
+
+class GaitTargets(eqx.Module):
+    """What a fit matches: medians over the steps of recorded trials (see
+    :func:`stickjax.data.summarize_steps`) and their phase-averaged γ cycle."""
+
+    period_ms: Array
+    flexion_fraction: Array
+    fti_min_deg: Array
+    fti_max_deg: Array
+    cycle_deg: Array  # mean γ cycle, phase 0 = flexion onset, shape (n_bins,)
+
+
+class LossWeights(eqx.Module):
+    """Weights of the loss terms and the error that counts as one unit of each.
+
+    The angle-range term is ``((min − min*)/s)² + ((max − max*)/s)²``; the gait-phase terms are
+    period and flexion fraction; the waveform term is the phase-aligned mean squared γ error
+    over ``waveform_scale_deg²``.
+    """
+
+    angle_range: float = 1.0
+    period: float = 1.0
+    flexion_fraction: float = 1.0
+    waveform: float = 0.5
+    angle_scale_deg: float = 2.0
+    period_scale_ms: float = 20.0
+    flexion_scale: float = 0.02
+    waveform_scale_deg: float = 4.0
+
+
+def gait_loss_terms(
+    trajectory: Trajectory,
+    target: GaitTargets,
+    weights: LossWeights,
+    transient_ms: float,
+    dt_ms: float,
+    n_cycles: int,
+) -> dict[str, Array]:
+    """Weighted loss terms of one run against one target: ``angle_range``, ``period``,
+    ``flexion_fraction``, ``waveform``."""
+    m = smooth_fe_metrics(trajectory, transient_ms, dt_ms)
+    w = weights
+    cycle = model_cycle_deg(trajectory, transient_ms, m.period_ms, target.cycle_deg.shape[0], n_cycles)
+    return {
+        "angle_range": w.angle_range
+        * (squared_error(m.fti_min_deg, target.fti_min_deg, w.angle_scale_deg)
+           + squared_error(m.fti_max_deg, target.fti_max_deg, w.angle_scale_deg)),
+        "period": w.period * squared_error(m.period_ms, target.period_ms, w.period_scale_ms),
+        "flexion_fraction": w.flexion_fraction
+        * squared_error(m.flexion_fraction, target.flexion_fraction, w.flexion_scale),
+        "waveform": w.waveform * aligned_waveform_error(cycle, target.cycle_deg) / w.waveform_scale_deg**2,
+    }

@@ -1,0 +1,548 @@
+"""``fit``: gradient-based fitting of FE-system parameters and commands to recorded gait.
+
+A fit trains a chosen set of leaves of ``(model, commands)``, addressed by dotted paths such as
+``springs.k_extensor_extension`` or ``commands.g_app5_ns``, each through a reversible
+constraint (:class:`Positive`, :class:`Bounded`). Several starts run as one ``vmap``-ed batch;
+a start whose loss, gradient or solve is not finite is masked (its parameters stay at its best
+step) and reported. Each start stops when its best loss has not improved by ``min_delta``
+(relative) for ``patience`` steps. The fit state can be checkpointed and resumed.
+
+Loss (see :mod:`stickjax.losses`): per target trial, the angle-range, gait-phase (period,
+flexion fraction) and phase-aligned waveform terms of one simulated run; averaged over trials.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import hashlib
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from . import losses
+from .data import RecordedTrial, phase_average, summarize_steps, trial_steps
+from .fe_system import FECommands, FESystem
+from .schedules import Schedule
+from .simulate import simulate
+
+# --------------------------------------------------------------------------------------------
+# Reversible constraints.
+
+
+@dataclasses.dataclass(frozen=True)
+class Positive:
+    """``x > 0`` trained as ``z = log x``: one optimiser step moves ``x`` by a relative amount."""
+
+    def to_free(self, x):
+        return jnp.log(x)
+
+    def from_free(self, z):
+        return jnp.exp(z)
+
+    def check(self, path: str, x: np.ndarray) -> None:
+        if np.any(~(x > 0)):
+            raise ValueError(f"'{path}' must be > 0 to train with Positive(), got {x.tolist()}")
+
+
+@dataclasses.dataclass(frozen=True)
+class Bounded:
+    """``lower < x < upper`` trained as ``z = logit((x − lower)/(upper − lower))``."""
+
+    lower: float
+    upper: float
+
+    def __post_init__(self):
+        if not self.lower < self.upper:
+            raise ValueError(f"Bounded needs lower < upper, got {self.lower}, {self.upper}")
+
+    def to_free(self, x):
+        u = (x - self.lower) / (self.upper - self.lower)
+        return jnp.log(u) - jnp.log1p(-u)
+
+    def from_free(self, z):
+        return self.lower + (self.upper - self.lower) * jax.nn.sigmoid(z)
+
+    def check(self, path: str, x: np.ndarray) -> None:
+        if np.any(~((x > self.lower) & (x < self.upper))):
+            raise ValueError(f"'{path}' must lie in ({self.lower}, {self.upper}), got {x.tolist()}")
+
+
+Constraint = Positive | Bounded
+
+#: The parameters a recorded-FTi fit trains by default: both spring-constant sets, the
+#: viscosity and the two CPG drives.
+DEFAULT_TRAINED: dict[str, Constraint] = {
+    "springs.k_extensor_extension": Positive(),
+    "springs.k_flexor_extension": Positive(),
+    "springs.k_extensor_flexion": Positive(),
+    "springs.k_flexor_flexion": Positive(),
+    "joint.viscosity_b_v_g_per_s": Positive(),
+    "commands.g_app5_ns": Positive(),
+    "commands.g_app6_ns": Positive(),
+}
+
+
+class FitSubject(eqx.Module):
+    """What a fit changes: the model and its (constant) commands."""
+
+    model: FESystem
+    commands: FECommands
+
+
+def _locate(subject: FitSubject, path: str):
+    """The array leaf at a dotted ``path``: ``commands.<name>`` is a command schedule's
+    ``values``; any other path is a key of the parameter file (``springs.k_extensor_extension``)."""
+    obj: Any = subject.model
+    parts = path.split(".")
+    if parts[0] == "commands":
+        obj, parts = subject.commands, parts[1:]
+    for part in parts:
+        if not hasattr(obj, part) or part.startswith("_"):
+            raise ValueError(f"unknown parameter path '{path}' (no '{part}')")
+        obj = getattr(obj, part)
+    if isinstance(obj, Schedule):
+        if hasattr(obj.values, "shape") and obj.values.shape[0] != 1:
+            raise ValueError(f"'{path}' is a schedule with switches; only constant commands can be fitted")
+        obj = obj.values
+    return obj
+
+
+def _resolve(subject: FitSubject, path: str):
+    """:func:`_locate`, checking that the leaf is a floating array."""
+    obj = _locate(subject, path)
+    if not eqx.is_inexact_array(obj):
+        raise ValueError(f"'{path}' is not an array parameter")
+    return obj
+
+
+def get_values(subject: FitSubject, paths: Sequence[str]) -> dict[str, np.ndarray]:
+    """Current values of the parameters at ``paths``."""
+    return {p: np.asarray(_resolve(subject, p)) for p in paths}
+
+
+def set_values(subject: FitSubject, values: Mapping[str, Any]) -> FitSubject:
+    """A copy of ``subject`` with the leaves at the given paths replaced (shapes kept)."""
+    paths = list(values)
+    leaves = [jnp.broadcast_to(jnp.asarray(values[p], float), _resolve(subject, p).shape) for p in paths]
+    return eqx.tree_at(lambda s: [_locate(s, p) for p in paths], subject, leaves)
+
+
+# --------------------------------------------------------------------------------------------
+# Targets from recorded trials.
+
+
+def targets_from_trial(trial: RecordedTrial, n_bins: int = 50, threshold_deg: float = 15.0) -> losses.GaitTargets:
+    """Median period, flexion fraction and γ range, and the mean cycle, of a trial's steps."""
+    steps = trial_steps(trial, threshold_deg=threshold_deg)
+    if len(steps) < 2:
+        raise ValueError(f"{trial.label}: found {len(steps)} complete steps, need at least 2 to fit")
+    s = summarize_steps(steps)
+    _, mean, _ = phase_average(trial.t_ms, trial.gamma_deg, steps, n_bins)
+    f = lambda x: jnp.asarray(x, dtype=float)  # noqa: E731
+    return losses.GaitTargets(f(s.period_ms), f(s.flexion_fraction), f(s.fti_min_deg), f(s.fti_max_deg), f(mean))
+
+
+# --------------------------------------------------------------------------------------------
+# Options, state and result.
+
+
+@dataclasses.dataclass(frozen=True)
+class FitOptions:
+    """Settings of :func:`fit` (times in ms).
+
+    ``t_end_ms − transient_ms`` must hold at least two periods of the slowest target; the
+    mean model cycle is folded over as many whole target periods as fit in it (with 30 %
+    headroom).
+    """
+
+    steps: int = 100
+    learning_rate: float = 0.03
+    n_starts: int = 4
+    start_spread: float = 0.1  # std of the start jitter in free coordinates (≈ relative for Positive)
+    seed: int = 0
+    patience: int = 15
+    min_delta: float = 1e-3  # relative improvement of the best loss that resets patience
+    t_end_ms: float = 5000.0
+    transient_ms: float = 2000.0
+    save_dt_ms: float = 1.0
+    rtol: float = 1e-6
+    atol: float = 1e-6
+    max_steps: int = 200_000
+    checkpoint_every: int = 10
+    weights: losses.LossWeights = dataclasses.field(default_factory=losses.LossWeights)
+
+    def __post_init__(self):
+        if self.steps < 1 or self.n_starts < 1 or self.patience < 1 or self.checkpoint_every < 1:
+            raise ValueError("steps, n_starts, patience and checkpoint_every must be >= 1")
+        if not (self.learning_rate > 0 and self.start_spread >= 0 and self.min_delta >= 0):
+            raise ValueError("learning_rate must be > 0, start_spread and min_delta >= 0")
+        if not 0 <= self.transient_ms < self.t_end_ms:
+            raise ValueError(f"need 0 <= transient_ms < t_end_ms, got {self.transient_ms}, {self.t_end_ms}")
+
+
+@dataclasses.dataclass
+class FitResult:
+    """The outcome of :func:`fit`.
+
+    Attributes:
+        subject: model and commands with the best start's values.
+        trained: the trained paths.
+        best_start: index of the start with the lowest loss.
+        values: per-path best values, shape ``(n_starts, *leaf_shape)``.
+        best_loss: per-start best loss (NaN for a start that never produced a finite loss).
+        loss_history: per step, the loss of every start (None where masked or not finite).
+        failed: start index → reason, for starts that were masked.
+        converged: per start, whether early stopping ended it.
+        steps_run: optimiser steps taken.
+        trials: labels of the target trials.
+        provenance: path → ``fitted: <trials> ...`` for every trained value.
+        wall_time_s: time of this call (a resumed fit counts only the resumed part).
+    """
+
+    subject: FitSubject
+    trained: list[str]
+    best_start: int
+    values: dict[str, np.ndarray]
+    best_loss: np.ndarray
+    loss_history: list[list[float | None]]
+    failed: dict[int, str]
+    converged: np.ndarray
+    steps_run: int
+    trials: list[str]
+    provenance: dict[str, str]
+    wall_time_s: float
+
+    @property
+    def params(self) -> dict[str, Any]:
+        """Best-start value of every trained path (scalars as floats)."""
+        return {p: _jsonable(_squeeze_command(p, v[self.best_start])) for p, v in self.values.items()}
+
+    def spread(self) -> dict[str, dict[str, Any]]:
+        """Across the starts that did not fail: min, max and relative std of each value."""
+        ok = [i for i in range(self.best_loss.size) if i not in self.failed]
+        out = {}
+        for p, v in self.values.items():
+            sel = v[ok] if ok else v[:0]
+            out[p] = {
+                "min": _jsonable(sel.min(axis=0)) if ok else None,
+                "max": _jsonable(sel.max(axis=0)) if ok else None,
+                "rel_std": _jsonable(sel.std(axis=0) / np.abs(sel.mean(axis=0))) if ok else None,
+            }
+        return out
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "params": self.params,
+            "provenance": self.provenance,
+            "trials": self.trials,
+            "best_start": self.best_start,
+            "best_loss": [_finite_or_none(x) for x in self.best_loss],
+            "spread_across_starts": self.spread(),
+            "values_per_start": {p: _jsonable(v.reshape(v.shape[0], -1).squeeze(-1) if p.startswith("commands.") else v) for p, v in self.values.items()},
+            "failed_starts": {str(k): v for k, v in self.failed.items()},
+            "converged": self.converged.tolist(),
+            "steps_run": self.steps_run,
+            "loss_history": self.loss_history,
+            "wall_time_s": self.wall_time_s,
+        }
+
+
+def _squeeze_command(path: str, x: np.ndarray) -> np.ndarray:
+    """A constant command's value has shape (1,); report it as a scalar."""
+    return np.asarray(x).reshape(()) if path.startswith("commands.") and np.size(x) == 1 else x
+
+
+def _jsonable(x: np.ndarray) -> Any:
+    x = np.asarray(x)
+    return float(x) if x.ndim == 0 else x.tolist()
+
+
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if math.isfinite(float(x)) else None
+
+
+# --------------------------------------------------------------------------------------------
+# The fit.
+
+
+def _fingerprint(trained, options: FitOptions, targets, subject) -> str:
+    payload = {
+        "trained": {k: repr(v) for k, v in trained.items()},
+        "options": repr(options),
+        "targets": [np.asarray(leaf).round(9).tolist() for t in targets for leaf in jax.tree.leaves(t)],
+        "start": [np.asarray(leaf).round(12).tolist() for leaf in jax.tree.leaves(eqx.filter(subject, eqx.is_array))],
+    }
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _save_checkpoint(path: Path, state: dict[str, Any], meta: dict[str, Any]) -> None:
+    leaves = jax.tree.leaves(state)
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("wb") as fh:
+        np.savez(fh, meta=np.asarray(json.dumps(meta)), **{f"leaf_{i}": np.asarray(x) for i, x in enumerate(leaves)})
+    os.replace(tmp, path)
+
+
+def _load_checkpoint(path: Path, template: dict[str, Any], fingerprint: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    with np.load(path, allow_pickle=False) as z:
+        meta = json.loads(str(z["meta"]))
+        if meta.get("fingerprint") != fingerprint:
+            raise ValueError(
+                f"{path}: checkpoint belongs to a different fit (trained set, options, targets or start "
+                "values differ); remove it or choose another checkpoint path"
+            )
+        leaves, treedef = jax.tree.flatten(template)
+        loaded = [jnp.asarray(z[f"leaf_{i}"]) for i in range(len(leaves))]
+    for a, b in zip(leaves, loaded):
+        if np.shape(a) != np.shape(b):
+            raise ValueError(f"{path}: checkpoint shapes do not match this fit")
+    return jax.tree.unflatten(treedef, loaded), meta
+
+
+def fit(
+    model: FESystem,
+    commands: FECommands,
+    targets: losses.GaitTargets | Sequence[losses.GaitTargets],
+    *,
+    trained: Mapping[str, Constraint] | Sequence[str] | None = None,
+    options: FitOptions | None = None,
+    trial_labels: Sequence[str] = (),
+    starts: Sequence[Mapping[str, Any]] | None = None,
+    checkpoint: str | os.PathLike | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    log: Callable[[str], None] | None = None,
+) -> FitResult:
+    """Fit the ``trained`` parameters of ``(model, commands)`` to recorded gait ``targets``.
+
+    Args:
+        model, commands: the start; commands must be constant schedules where trained.
+        targets: one :class:`~stickjax.losses.GaitTargets` per trial (see
+            :func:`targets_from_trial`); the loss is their mean.
+        trained: path → constraint, or a list of paths (all :class:`Positive`); default
+            :data:`DEFAULT_TRAINED`.
+        options: :class:`FitOptions`.
+        trial_labels: names of the target trials, recorded in the result and the provenance.
+        starts: explicit start values (one mapping path → value per start, missing paths take
+            the model's value); default: start 0 is the model, the others jitter it in free
+            coordinates by ``options.start_spread`` (seeded).
+        checkpoint: file to write the fit state to every ``options.checkpoint_every`` steps and
+            at the end; with ``resume=True`` an existing checkpoint of the same fit is continued.
+        progress: show a tqdm progress bar.
+        log: called with a line of text per step (e.g. ``print``); default silent.
+
+    Returns:
+        :class:`FitResult`.
+
+    Raises:
+        ValueError: unknown paths, values outside a constraint, a checkpoint of another fit.
+    """
+    options = options or FitOptions()
+    if trained is None:
+        trained = dict(DEFAULT_TRAINED)
+    elif not isinstance(trained, Mapping):
+        trained = {p: Positive() for p in trained}
+    trained = dict(trained)
+    if not trained:
+        raise ValueError("nothing to train: pass at least one parameter path")
+    target_list = [targets] if isinstance(targets, losses.GaitTargets) else list(targets)
+    if not target_list:
+        raise ValueError("fit needs at least one target")
+    subject = FitSubject(model, commands)
+    start_values = get_values(subject, list(trained))
+    for p, c in trained.items():
+        c.check(p, start_values[p])
+
+    # Starts in free coordinates, stacked on a leading axis.
+    n = options.n_starts if starts is None else len(starts)
+    if n < 1:
+        raise ValueError("fit needs at least one start")
+    rng = np.random.default_rng(options.seed)
+    free_starts = []
+    for i in range(n):
+        vals = dict(start_values) if starts is None else {**start_values, **{k: np.asarray(v, float) for k, v in starts[i].items()}}
+        unknown = set(vals) - set(trained)
+        if unknown:
+            raise ValueError(f"start {i} sets untrained parameters: {sorted(unknown)}")
+        z = {}
+        for p, c in trained.items():
+            c.check(p, np.asarray(vals[p]))
+            zi = np.asarray(c.to_free(jnp.asarray(vals[p], float)))
+            if starts is None and i > 0:
+                zi = zi + options.start_spread * rng.standard_normal(zi.shape)
+            z[p] = jnp.asarray(zi)
+        free_starts.append(z)
+    free0 = jax.tree.map(lambda *xs: jnp.stack(xs), *free_starts)
+
+    longest = max(float(t.period_ms) for t in target_list)
+    window = options.t_end_ms - options.transient_ms
+    n_cycles = int(window // (1.3 * longest))
+    if n_cycles < 1:
+        raise ValueError(
+            f"the fit window t_end_ms − transient_ms = {window:g} ms cannot hold a target period of {longest:g} ms "
+            "with headroom; raise t_end_ms"
+        )
+    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *target_list)
+    constraints = dict(trained)
+    paths = list(trained)
+
+    def build(free: dict[str, jax.Array]) -> FitSubject:
+        return set_values(subject, {p: constraints[p].from_free(free[p]) for p in paths})
+
+    def loss_one(free):
+        s = build(free)
+        traj = simulate(
+            s.model,
+            s.commands,
+            t1_ms=options.t_end_ms,
+            save_dt_ms=options.save_dt_ms,
+            rtol=options.rtol,
+            atol=options.atol,
+            max_steps=options.max_steps,
+        )
+        per_target = jax.vmap(
+            lambda tg: losses.gait_loss_terms(traj, tg, options.weights, options.transient_ms, options.save_dt_ms, n_cycles)
+        )(stacked)
+        terms = {k: jnp.mean(v) for k, v in per_target.items()}
+        total = sum(terms.values())
+        total = jnp.where(traj.ok, total, jnp.nan)
+        return total, terms
+
+    value_and_grad = jax.vmap(jax.value_and_grad(loss_one, has_aux=True))
+    opt = optax.adam(options.learning_rate)
+
+    @eqx.filter_jit
+    def step_fn(state):
+        (loss, terms), grads = value_and_grad(state["free"])
+        finite_grad = jnp.all(jnp.stack([jnp.all(jnp.isfinite(g), axis=tuple(range(1, g.ndim))) for g in jax.tree.leaves(grads)]), axis=0)
+        good = jnp.isfinite(loss) & finite_grad
+        active = good & ~state["failed"] & ~state["converged"]
+        updates, new_opt = jax.vmap(opt.update)(grads, state["opt"], state["free"])
+        new_free = optax.apply_updates(state["free"], updates)
+
+        def pick(new, old):
+            mask = active.reshape((-1,) + (1,) * (new.ndim - 1))
+            return jnp.where(mask, new, old)
+
+        improved = good & (loss < state["best_loss"] - options.min_delta * jnp.abs(jnp.where(jnp.isfinite(state["best_loss"]), state["best_loss"], 0.0)))
+        better = good & (loss < state["best_loss"])
+        out = {
+            "free": jax.tree.map(pick, new_free, state["free"]),
+            "opt": jax.tree.map(pick, new_opt, state["opt"]),
+            "best_free": jax.tree.map(
+                lambda b, f: jnp.where(better.reshape((-1,) + (1,) * (f.ndim - 1)), f, b), state["best_free"], state["free"]
+            ),
+            "best_loss": jnp.where(better, loss, state["best_loss"]),
+            "since_improved": jnp.where(improved, 0, state["since_improved"] + 1),
+            "failed": state["failed"] | (~good & ~state["converged"]),
+            "converged": state["converged"],
+            "step": state["step"] + 1,
+        }
+        out["converged"] = out["converged"] | ((out["since_improved"] >= options.patience) & ~out["failed"])
+        return out, loss, terms, good
+
+    state = {
+        "free": free0,
+        "opt": jax.vmap(opt.init)(free0),
+        "best_free": free0,
+        "best_loss": jnp.full((n,), jnp.inf),
+        "since_improved": jnp.zeros((n,), jnp.int32),
+        "failed": jnp.zeros((n,), bool),
+        "converged": jnp.zeros((n,), bool),
+        "step": jnp.asarray(0, jnp.int32),
+    }
+    fingerprint = _fingerprint(trained, options, target_list, subject)
+    history: list[list[float | None]] = []
+    reasons: dict[int, str] = {}
+    ckpt = Path(checkpoint) if checkpoint is not None else None
+    if ckpt is not None and resume and ckpt.exists():
+        state, meta = _load_checkpoint(ckpt, state, fingerprint)
+        history = meta["history"]
+        reasons = {int(k): v for k, v in meta["failed"].items()}
+        if log:
+            log(f"resumed {ckpt} at step {int(state['step'])}")
+
+    def save():
+        if ckpt is not None:
+            ckpt.parent.mkdir(parents=True, exist_ok=True)
+            _save_checkpoint(ckpt, state, {"fingerprint": fingerprint, "history": history, "failed": reasons})
+
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=options.steps, initial=int(state["step"]), desc="fit", unit="step")
+    t_start = time.perf_counter()
+    while int(state["step"]) < options.steps and not bool(jnp.all(state["failed"] | state["converged"])):
+        was_failed = np.asarray(state["failed"])
+        was_done = np.asarray(state["converged"]) | was_failed
+        state, loss, terms, good = step_fn(state)
+        loss_np, good_np = np.asarray(loss), np.asarray(good)
+        history.append([None if was_done[i] or not good_np[i] else float(loss_np[i]) for i in range(n)])
+        for i in np.nonzero(np.asarray(state["failed"]) & ~was_failed)[0]:
+            reasons[int(i)] = (
+                f"step {int(state['step'])}: non-finite loss or gradient (solver failure, e.g. step budget "
+                f"max_steps={options.max_steps} exhausted, or a diverging run)"
+            )
+        step_i = int(state["step"])
+        best = np.asarray(state["best_loss"])
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(best=f"{np.nanmin(np.where(np.isfinite(best), best, np.nan)) if np.any(np.isfinite(best)) else float('nan'):.4g}")
+        if log:
+            parts = " ".join("--" if v is None else f"{v:.4g}" for v in history[-1])
+            log(f"[{step_i}/{options.steps}] loss per start: {parts}")
+        if step_i % options.checkpoint_every == 0:
+            save()
+    if bar is not None:
+        bar.close()
+    save()
+
+    best_loss = np.where(np.isfinite(np.asarray(state["best_loss"])), np.asarray(state["best_loss"]), np.nan)
+    if np.all(np.isnan(best_loss)):
+        raise RuntimeError(f"every start failed: {reasons}")
+    best_start = int(np.nanargmin(best_loss))
+    values = {p: np.asarray(constraints[p].from_free(state["best_free"][p])) for p in paths}
+    fitted = set_values(subject, {p: v[best_start] for p, v in values.items()})
+    labels = list(trial_labels) or [f"target {i}" for i in range(len(target_list))]
+    today = datetime.date.today().isoformat()
+    provenance = {p: f"fitted: {', '.join(labels)} (stickjax.fit {today})" for p in paths}
+    return FitResult(
+        subject=fitted,
+        trained=paths,
+        best_start=best_start,
+        values=values,
+        best_loss=best_loss,
+        loss_history=history,
+        failed=reasons,
+        converged=np.asarray(state["converged"]),
+        steps_run=int(state["step"]),
+        trials=labels,
+        provenance=provenance,
+        wall_time_s=time.perf_counter() - t_start,
+    )
+
+
+__all__ = [
+    "DEFAULT_TRAINED",
+    "Bounded",
+    "FitOptions",
+    "FitResult",
+    "FitSubject",
+    "Positive",
+    "fit",
+    "get_values",
+    "set_values",
+    "targets_from_trial",
+]
