@@ -33,7 +33,7 @@ import optax
 from . import losses
 from .data import RecordedTrial, phase_average, summarize_steps, trial_steps
 from .fe_system import FECommands, FESystem
-from .schedules import Schedule
+from .paths import Subject, get_values, set_values
 from .simulate import simulate
 
 # --------------------------------------------------------------------------------------------
@@ -91,51 +91,6 @@ DEFAULT_TRAINED: dict[str, Constraint] = {
     "commands.g_app5_ns": Positive(),
     "commands.g_app6_ns": Positive(),
 }
-
-
-class FitSubject(eqx.Module):
-    """What a fit changes: the model and its (constant) commands."""
-
-    model: FESystem
-    commands: FECommands
-
-
-def _locate(subject: FitSubject, path: str):
-    """The array leaf at a dotted ``path``: ``commands.<name>`` is a command schedule's
-    ``values``; any other path is a key of the parameter file (``springs.k_extensor_extension``)."""
-    obj: Any = subject.model
-    parts = path.split(".")
-    if parts[0] == "commands":
-        obj, parts = subject.commands, parts[1:]
-    for part in parts:
-        if not hasattr(obj, part) or part.startswith("_"):
-            raise ValueError(f"unknown parameter path '{path}' (no '{part}')")
-        obj = getattr(obj, part)
-    if isinstance(obj, Schedule):
-        if hasattr(obj.values, "shape") and obj.values.shape[0] != 1:
-            raise ValueError(f"'{path}' is a schedule with switches; only constant commands can be fitted")
-        obj = obj.values
-    return obj
-
-
-def _resolve(subject: FitSubject, path: str):
-    """:func:`_locate`, checking that the leaf is a floating array."""
-    obj = _locate(subject, path)
-    if not eqx.is_inexact_array(obj):
-        raise ValueError(f"'{path}' is not an array parameter")
-    return obj
-
-
-def get_values(subject: FitSubject, paths: Sequence[str]) -> dict[str, np.ndarray]:
-    """Current values of the parameters at ``paths``."""
-    return {p: np.asarray(_resolve(subject, p)) for p in paths}
-
-
-def set_values(subject: FitSubject, values: Mapping[str, Any]) -> FitSubject:
-    """A copy of ``subject`` with the leaves at the given paths replaced (shapes kept)."""
-    paths = list(values)
-    leaves = [jnp.broadcast_to(jnp.asarray(values[p], float), _resolve(subject, p).shape) for p in paths]
-    return eqx.tree_at(lambda s: [_locate(s, p) for p in paths], subject, leaves)
 
 
 # --------------------------------------------------------------------------------------------
@@ -210,7 +165,7 @@ class FitResult:
         wall_time_s: time of this call (a resumed fit counts only the resumed part).
     """
 
-    subject: FitSubject
+    subject: Subject
     trained: list[str]
     best_start: int
     values: dict[str, np.ndarray]
@@ -359,7 +314,7 @@ def fit(
     target_list = [targets] if isinstance(targets, losses.GaitTargets) else list(targets)
     if not target_list:
         raise ValueError("fit needs at least one target")
-    subject = FitSubject(model, commands)
+    subject = Subject(model, commands)
     start_values = get_values(subject, list(trained))
     for p, c in trained.items():
         c.check(p, start_values[p])
@@ -397,7 +352,7 @@ def fit(
     constraints = dict(trained)
     paths = list(trained)
 
-    def build(free: dict[str, jax.Array]) -> FitSubject:
+    def build(free: dict[str, jax.Array]) -> Subject:
         return set_values(subject, {p: constraints[p].from_free(free[p]) for p in paths})
 
     def loss_one(free):
@@ -539,10 +494,7 @@ __all__ = [
     "Bounded",
     "FitOptions",
     "FitResult",
-    "FitSubject",
     "Positive",
     "fit",
-    "get_values",
-    "set_values",
     "targets_from_trial",
 ]
