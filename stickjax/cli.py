@@ -1,4 +1,9 @@
-"""Command line: ``stickjax simulate CONFIG [--set key=value ...] --out DIR``.
+"""Command line: one sub-command per job.
+
+* ``stickjax simulate CONFIG [--set key=value ...] --out DIR``
+* ``stickjax fit CONFIG [--data PATH] [--set ...] --out DIR [--resume] [--synthetic-if-missing]``
+* ``stickjax evaluate PARAMS --data TRIAL_CSV --leg LM --out DIR``
+* ``stickjax sweep CONFIG [--set ...] --out DIR``
 
 Bad input (missing file, unknown key, negative conductance, NaN, unknown solver) exits with
 status 2 and a message naming the problem; a failed run exits with status 1. Results are
@@ -9,6 +14,7 @@ half-written.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import shutil
@@ -29,6 +35,39 @@ def _publish(tmp: Path, out: Path) -> None:
     for item in tmp.iterdir():
         os.replace(item, out / item.name)
     tmp.rmdir()
+
+
+@contextlib.contextmanager
+def _staging(out: Path):
+    """A temporary folder next to ``out`` whose files are moved into ``out`` on success and
+    deleted on failure, so a result folder is never half-written."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    try:
+        yield tmp
+        _publish(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def _x64():
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    return jax
+
+
+def _versions() -> dict[str, str]:
+    from importlib.metadata import version
+
+    out = {}
+    for pkg in ("stickjax", "jax", "jaxlib", "diffrax", "equinox", "optax"):
+        try:
+            out[pkg] = version(pkg)
+        except Exception:  # noqa: BLE001 - a missing distribution is reported, not fatal
+            out[pkg] = "unknown"
+    return out
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -87,9 +126,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         "wall_time_includes_compile": True,
     }
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    try:
+    with _staging(out) as tmp:
         arrays = traj.to_numpy()
         np.savez_compressed(tmp / "trajectory.npz", **arrays)
         (tmp / "params.resolved.toml").write_text(
@@ -100,16 +137,161 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
             fe_figure(arrays, tmp / "figure.png", f"{scenario.name}: isolated FE system")
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-        _publish(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     m = summary["metrics"]
     print(
         f"stickjax: {scenario.name}: period {m['step_period_ms']} ms, flexion fraction "
         f"{m['fti_flexion_fraction']}, γ {m['fti_min_deg']}–{m['fti_max_deg']}° → {out}/summary.json",
         file=sys.stderr,
     )
+    return 0
+
+
+def cmd_fit(args: argparse.Namespace) -> int:
+    _x64()
+    from stickjax.config import ConfigError, params_to_toml
+    from stickjax.data import DataError
+    from stickjax.job_configs import load_fit_job
+    from stickjax.jobs import run_fit_job, t10_summary
+
+    try:
+        job = load_fit_job(args.config, args.set)
+    except ConfigError as err:
+        return _fail(str(err))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    checkpoint = out / "checkpoint.npz"
+    if checkpoint.exists() and not args.resume:
+        return _fail(f"{checkpoint} exists from an earlier run: pass --resume to continue it, or remove it")
+    log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
+    try:
+        record, result, evaluations, provenance = run_fit_job(
+            job,
+            data=args.data,
+            synthetic_if_missing=args.synthetic_if_missing,
+            checkpoint=checkpoint,
+            resume=args.resume,
+            progress=not args.no_progress,
+            log=log,
+        )
+    except (DataError, ValueError) as err:
+        return _fail(str(err))
+    except RuntimeError as err:
+        return _fail(str(err), code=1)
+    record["versions"] = _versions()
+    with _staging(out) as tmp:
+        header = (
+            f"FE parameters fitted by `stickjax fit {args.config}` to {', '.join(record['fit_trials'])}"
+            + (" (SYNTHETIC reference)" if record["synthetic"] else "")
+            + f".\nCommands (not part of this file): {record['commands']}"
+        )
+        (tmp / "params.fitted.toml").write_text(params_to_toml(result.subject.model, provenance, header))
+        if not args.no_figure:
+            from stickjax.plotting import fit_figures
+
+            record["figures"] = fit_figures(tmp, evaluations, result.loss_history, result.best_start)
+        (tmp / "fit.json").write_text(json.dumps(record, indent=2) + "\n")
+    checkpoint.unlink(missing_ok=True)
+    worst = t10_summary(record)
+    tag = " [SYNTHETIC]" if record["synthetic"] else ""
+    log(f"stickjax: fit done{tag}: best loss {result.best_loss[result.best_start]:.4g} after {result.steps_run} steps → {out}/fit.json")
+    if worst:
+        log(
+            f"stickjax: held-out{tag}: γ range error {worst['fti_range_error_deg']:.2f}°, period error "
+            f"{100 * worst['period_error_frac']:.1f} %, flexing fraction error {worst['flexing_fraction_error']:.3f}"
+        )
+    return 0
+
+
+def _model_from_params(path: Path, g_app5: float | None, g_app6: float | None):
+    """(model, commands, description) from a fit.json or a parameter TOML file."""
+    import stickjax as sj
+    from stickjax.job_configs import build_commands
+
+    if path.suffix == ".json":
+        try:
+            record = json.loads(path.read_text())
+            params_file = path.parent / record["params_file"]
+            commands = dict(record["commands"])
+        except (OSError, ValueError, KeyError) as err:
+            raise sj.ConfigError(f"{path}: not a stickjax fit.json ({err})") from err
+    else:
+        params_file = path
+        commands = {"g_app5_ns": 0.2095, "g_app6_ns": 0.1000}  # published forward drives
+    if g_app5 is not None:
+        commands["g_app5_ns"] = g_app5
+    if g_app6 is not None:
+        commands["g_app6_ns"] = g_app6
+    model, _ = sj.load_params(params_file)
+    return model, build_commands(commands), {"params_file": str(params_file), "commands": commands}
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    _x64()
+    from stickjax.config import ConfigError
+    from stickjax.data import DataError, load_trial
+    from stickjax.evaluation import evaluate_trial
+
+    try:
+        model, commands, desc = _model_from_params(Path(args.params), args.g_app5, args.g_app6)
+        trial = load_trial(args.data, args.leg, root=args.data_root)
+        metrics, _ = evaluate_trial(model, commands, trial, transient_ms=args.transient_ms)
+    except (ConfigError, DataError, ValueError) as err:
+        return _fail(str(err))
+    except RuntimeError as err:
+        return _fail(str(err), code=1)
+    record = {"params": args.params, **desc, **metrics, "versions": _versions()}
+    with _staging(Path(args.out)) as tmp:
+        (tmp / "metrics.json").write_text(json.dumps(record, indent=2) + "\n")
+    print(
+        f"stickjax: {trial.label}: γ range error {metrics['fti_range_error_deg']}°, period error "
+        f"{metrics['period_error_frac']}, flexing fraction error {metrics['flexing_fraction_error']} → {args.out}/metrics.json",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    jax = _x64()
+    from stickjax.config import ConfigError
+    from stickjax.job_configs import load_sweep_job
+    from stickjax.sweep import grid, sweep
+
+    try:
+        job = load_sweep_job(args.config, args.set)
+    except ConfigError as err:
+        return _fail(str(err))
+    model, _ = job.load_model()
+    samples = grid(job.axes)
+    n = len(next(iter(samples.values())))
+    print(f"stickjax: sweep {job.name}: {n} simulations on {jax.local_device_count()} device(s)", file=sys.stderr)
+    result = sweep(model, job.build_commands(), samples, options=job.options, progress=not args.no_progress)
+    failed = [i for i, ok in enumerate(result.metrics["ok"]) if not ok]
+    summary = {
+        "job": job.name,
+        "config": {"path": args.config, **job.resolved},
+        "n_samples": result.n,
+        "n_failed": result.n_failed,
+        "failed_samples": [{k: float(v[i]) for k, v in result.samples.items()} for i in failed],
+        "n_oscillating": int(result.metrics["oscillating"].sum()),
+        "n_devices": result.n_devices,
+        "devices": [str(d) for d in jax.local_devices()],
+        "chunk_size": result.chunk_size,
+        "wall_time_s": result.wall_time_s,
+        "compile_time_s": result.compile_time_s,
+        "versions": _versions(),
+    }
+    with _staging(Path(args.out)) as tmp:
+        result.write_csv(tmp / "sweep.csv")
+        result.write_npz(tmp / "sweep.npz")
+        axes = list(job.axes)
+        if len(axes) == 2 and not args.no_figure:
+            from stickjax.plotting import sweep_heatmap
+
+            sweep_heatmap(tmp / "heatmap.png", result.samples[axes[0]], result.samples[axes[1]], result.metrics, axes[0], axes[1])
+        (tmp / "sweep.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if result.n_failed:
+        print(f"stickjax: {result.n_failed} of {result.n} samples failed (ok = 0 in sweep.csv; listed in sweep.json)", file=sys.stderr)
+    print(f"stickjax: sweep done in {result.wall_time_s:.1f} s → {args.out}/sweep.csv", file=sys.stderr)
     return 0
 
 
@@ -129,6 +311,40 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--no-progress", action="store_true", help="no progress bar")
     sim.add_argument("--no-figure", action="store_true", help="skip the PNG figure")
     sim.set_defaults(func=cmd_simulate)
+
+    def common(p):
+        p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a job key (fit.steps=20)")
+        p.add_argument("--out", required=True, help="output folder")
+        p.add_argument("--no-progress", action="store_true", help="no progress bar")
+        p.add_argument("--no-figure", action="store_true", help="skip the PNG figures")
+
+    fit = sub.add_parser("fit", help="fit parameters to recorded FTi data; writes fit.json, params.fitted.toml, figures")
+    fit.add_argument("config", help="fit job TOML, e.g. configs/fit_fti.toml")
+    fit.add_argument("--data", default=None, help="data root (default: config data.root, $STICKJAX_DATA, ../shared/data)")
+    fit.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz")
+    fit.add_argument(
+        "--synthetic-if-missing",
+        action="store_true",
+        help="without the recorded data, fit a model-generated reference (labelled synthetic)",
+    )
+    common(fit)
+    fit.set_defaults(func=cmd_fit)
+
+    ev = sub.add_parser("evaluate", help="compare a parameter set with a recorded trial; writes metrics.json")
+    ev.add_argument("params", help="fit.json of a fit, or a parameter TOML file")
+    ev.add_argument("--data", required=True, help="trial CSV path (or a trial name, looked up under --data-root)")
+    ev.add_argument("--data-root", default=None, help="data root for trial names (default $STICKJAX_DATA or ../shared/data)")
+    ev.add_argument("--leg", default="LM", help="leg prefix: LF LM LH RF RM RH (default LM)")
+    ev.add_argument("--g-app5", type=float, default=None, help="override g_app5 (nS); default from fit.json or 0.2095")
+    ev.add_argument("--g-app6", type=float, default=None, help="override g_app6 (nS); default from fit.json or 0.1")
+    ev.add_argument("--transient-ms", type=float, default=2000.0, help="model transient to skip (ms)")
+    ev.add_argument("--out", required=True, help="output folder")
+    ev.set_defaults(func=cmd_evaluate)
+
+    sw = sub.add_parser("sweep", help="run a parameter grid, sharded over local devices; writes sweep.csv/.npz, heatmap")
+    sw.add_argument("config", help="sweep job TOML, e.g. configs/sweep_gapp.toml")
+    common(sw)
+    sw.set_defaults(func=cmd_sweep)
     return parser
 
 

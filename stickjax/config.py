@@ -218,6 +218,19 @@ def _parse_value(text: str) -> Any:
         return text
 
 
+def _key_parts(key: str, where: str) -> list[str]:
+    """Split a TOML dotted key (quoted parts allowed: ``grid."commands.g_app5_ns"``)."""
+    try:
+        node: Any = tomllib.loads(f"{key} = 0")
+    except tomllib.TOMLDecodeError:
+        raise ConfigError(f"{where}: --set key {key!r} is not a valid TOML key") from None
+    parts = []
+    while isinstance(node, dict):
+        (k, node), = node.items()
+        parts.append(k)
+    return parts
+
+
 def apply_overrides(data: dict[str, Any], sets: list[str], where: str) -> dict[str, Any]:
     """Apply ``--set key=value`` overrides (dotted keys; values parsed as TOML)."""
     params: dict[str, Any] = {}
@@ -230,7 +243,7 @@ def apply_overrides(data: dict[str, Any], sets: list[str], where: str) -> dict[s
         if key.startswith("params."):
             params[key[len("params.") :]] = value
             continue
-        parts = key.split(".")
+        parts = _key_parts(key, where)
         node = data
         for part in parts[:-1]:
             if not isinstance(node.get(part), dict):

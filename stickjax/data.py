@@ -106,7 +106,9 @@ def _read_columns(path: Path) -> tuple[list[str], list[list[str]]]:
     if not rows or not any(cell.strip() for cell in rows[0]):
         raise DataError(f"{path}: empty file (no header row)")
     header = [h.strip() for h in rows[0]]
-    body = [r for r in rows[1:] if any(cell.strip() for cell in r)]
+    body = rows[1:]
+    while body and not any(cell.strip() for cell in body[-1]):  # trailing blank lines only:
+        body.pop()  # an empty cell inside the file is a missing value (NaN), not a blank line
     if not body:
         raise DataError(f"{path}: no data rows after the header")
     return header, body
@@ -231,7 +233,8 @@ def turning_points(x: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndar
 
     Returns ``(indices, kinds)`` with kind −1 for a minimum and +1 for a maximum. Wiggles smaller
     than ``threshold`` never create a turning point, which makes step detection robust to the
-    noise and small corrections of real recordings.
+    noise and small corrections of real recordings. Extrema at the ends of the trace are not
+    reported (the signal beyond them is unknown).
     """
     x = np.asarray(x, float)
     idx: list[int] = []
@@ -259,7 +262,9 @@ def turning_points(x: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndar
                 idx.append(cand)
                 kinds.append(-1)
                 direction, cand = 1, i
-    return np.asarray(idx, int), np.asarray(kinds, int)
+    # The first extremum is only the running min/max since the trace began (the trace may start
+    # mid-movement), so it is not a turning point of the signal: drop it.
+    return np.asarray(idx[1:], int), np.asarray(kinds[1:], int)
 
 
 @dataclasses.dataclass(frozen=True)

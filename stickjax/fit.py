@@ -24,6 +24,7 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import diffrax as dfx
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -134,6 +135,7 @@ class FitOptions:
     rtol: float = 1e-6
     atol: float = 1e-6
     max_steps: int = 200_000
+    solver: dfx.AbstractSolver | None = None  # None = the benchmarked default (Tsit5)
     checkpoint_every: int = 10
     weights: losses.LossWeights = dataclasses.field(default_factory=losses.LossWeights)
 
@@ -365,6 +367,7 @@ def fit(
             rtol=options.rtol,
             atol=options.atol,
             max_steps=options.max_steps,
+            solver=options.solver,
         )
         per_target = jax.vmap(
             lambda tg: losses.gait_loss_terms(traj, tg, options.weights, options.transient_ms, options.save_dt_ms, n_cycles)

@@ -53,3 +53,99 @@ def fe_figure(
     axes[0].set_title(title)
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def fit_figures(
+    out_dir: str | Path,
+    evaluations: list[tuple[str, dict, dict[str, np.ndarray], object]],
+    loss_history: list[list[float | None]],
+    best_start: int,
+) -> list[str]:
+    """The figures of a fit, one PNG each; returns the file names.
+
+    * ``gamma_time.png``: model and recorded γ over time, one row per trial;
+    * ``cycle.png``: phase-averaged cycle (mean ± SD over steps), model and recorded;
+    * ``loss.png``: loss per start over the optimiser steps (log scale).
+
+    Args:
+        evaluations: ``(role, metrics, arrays, trial)`` per trial, from
+            :func:`stickjax.evaluation.evaluate_trial` (``role`` is "fit" or "held out").
+    """
+    plt = _pyplot()
+    out = Path(out_dir)
+    names = []
+
+    n = len(evaluations)
+    fig, axes = plt.subplots(n, 1, figsize=(9, 2.6 * n), squeeze=False, constrained_layout=True)
+    for ax, (role, metrics, arrays, trial) in zip(axes[:, 0], evaluations):
+        t_rec = trial.t_ms / 1000.0
+        ax.plot(t_rec, trial.gamma_deg, color="k", lw=0.9, label=f"recorded {trial.label}")
+        if trial.stance is not None:
+            ax.fill_between(t_rec, 0, 1, where=trial.stance, color="0.85", transform=ax.get_xaxis_transform(), lw=0, label="stance")
+        tm = arrays["model_t_ms"]
+        tm = (tm - tm[0]) / 1000.0
+        show = tm <= t_rec[-1]
+        ax.plot(tm[show], arrays["model_gamma_deg"][show], color="tab:red", lw=0.9, label="model (steady state, own phase)")
+        ax.set_ylabel("γ (deg)")
+        err = metrics.get("fti_range_error_deg")
+        per = metrics.get("period_error_frac")
+        ax.set_title(
+            f"{role}: {trial.label} — range error {err if err is None else round(err, 1)}°, "
+            f"period error {per if per is None else round(100 * per, 1)} %",
+            fontsize=9,
+        )
+        ax.legend(loc="upper right", fontsize=7, ncol=3)
+    axes[-1, 0].set_xlabel("time (s)")
+    fig.savefig(out / "gamma_time.png", dpi=110)
+    plt.close(fig)
+    names.append("gamma_time.png")
+
+    fig, axes = plt.subplots(1, n, figsize=(4.2 * n, 3.4), squeeze=False, constrained_layout=True)
+    for ax, (role, _, arrays, trial) in zip(axes[0], evaluations):
+        rec, sd = arrays["recorded_cycle_deg"], arrays["recorded_cycle_std_deg"]
+        ph = np.arange(rec.size) / rec.size
+        ax.fill_between(ph, rec - sd, rec + sd, color="0.8", lw=0)
+        ax.plot(ph, rec, color="k", label="recorded (mean ± SD)")
+        if "model_cycle_deg" in arrays:
+            m, msd = arrays["model_cycle_deg"], arrays["model_cycle_std_deg"]
+            ax.fill_between(ph, m - msd, m + msd, color="tab:red", alpha=0.2, lw=0)
+            ax.plot(ph, m, color="tab:red", label="model")
+        ax.set_xlabel("phase (0 = flexion onset)")
+        ax.set_ylabel("γ (deg)")
+        ax.set_title(f"{role}: {trial.label}", fontsize=9)
+        ax.legend(fontsize=7)
+    fig.savefig(out / "cycle.png", dpi=110)
+    plt.close(fig)
+    names.append("cycle.png")
+
+    fig, ax = plt.subplots(figsize=(6, 3.6), constrained_layout=True)
+    hist = np.asarray([[np.nan if v is None else v for v in row] for row in loss_history], float)
+    for i in range(hist.shape[1] if hist.ndim == 2 else 0):
+        ax.plot(np.arange(1, hist.shape[0] + 1), hist[:, i], lw=1.6 if i == best_start else 0.8, label=f"start {i}" + (" (best)" if i == best_start else ""))
+    ax.set_yscale("log")
+    ax.set_xlabel("optimiser step")
+    ax.set_ylabel("loss")
+    ax.legend(fontsize=7)
+    fig.savefig(out / "loss.png", dpi=110)
+    plt.close(fig)
+    names.append("loss.png")
+    return names
+
+
+def sweep_heatmap(path: str | Path, x: np.ndarray, y: np.ndarray, columns: dict[str, np.ndarray], x_label: str, y_label: str):
+    """Heatmaps of step period and flexion fraction over a 2-D grid (``x`` slowest); samples
+    that do not oscillate or failed are blank."""
+    plt = _pyplot()
+    xs, ys = np.unique(x), np.unique(y)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
+    for ax, (key, label) in zip(axes, [("period_ms", "step period (ms)"), ("flexion_fraction", "flexion fraction")]):
+        z = np.full((ys.size, xs.size), np.nan)
+        for xi, yi, v in zip(x, y, columns[key]):
+            z[np.searchsorted(ys, yi), np.searchsorted(xs, xi)] = v
+        im = ax.pcolormesh(xs, ys, z, shading="nearest", cmap="viridis")
+        fig.colorbar(im, ax=ax, label=label)
+        ax.set_xlabel(x_label)
+        ax.set_ylabel(y_label)
+        ax.set_title(label + " (blank: no oscillation or failed)", fontsize=9)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

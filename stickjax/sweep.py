@@ -27,6 +27,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import diffrax as dfx
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -50,6 +51,7 @@ class SweepOptions:
     rtol: float = DEFAULT_RTOL
     atol: float = DEFAULT_ATOL
     max_steps: int = 500_000
+    solver: dfx.AbstractSolver | None = None  # None = the benchmarked default (Tsit5)
     chunk_size: int = 64
     min_amplitude_deg: float = 5.0
 
@@ -208,6 +210,7 @@ def sweep(
             rtol=options.rtol,
             atol=options.atol,
             max_steps=options.max_steps,
+            solver=options.solver,
         )
         period, flex, lo, hi, osc = _gait_scalars(
             traj.ts_ms, traj.fti_deg, traj.fti_velocity_deg_s, options.transient_ms, options.min_amplitude_deg
