@@ -271,7 +271,9 @@ def turning_points(x: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndar
 class Steps:
     """FTi cycles of a trace, each from a flexion onset (γ minimum) to the next.
 
-    Arrays have one entry per step. ``stance_fraction`` and ``touchdown_phase`` (phase of the
+    Arrays have one entry per step. ``flexion_fraction`` is the share of the step's time in
+    which γ increases (the definition of :func:`stickjax.observables.flexion_fraction`, so model
+    and recording are measured alike, and plateaus count by the sign of their drift). ``stance_fraction`` and ``touchdown_phase`` (phase of the
     first touchdown after the flexion onset, in [0, 1)) are NaN without stance flags.
     """
 
@@ -280,6 +282,7 @@ class Steps:
     peak_ms: np.ndarray  # end of flexion (γ maximum)
     min_deg: np.ndarray
     max_deg: np.ndarray
+    flexion_fraction: np.ndarray  # share of the step's samples with dγ/dt > 0
     stance_fraction: np.ndarray
     touchdown_phase: np.ndarray
 
@@ -288,8 +291,8 @@ class Steps:
         return self.end_ms - self.start_ms
 
     @property
-    def flexion_fraction(self) -> np.ndarray:
-        """Share of each cycle from flexion onset to γ maximum."""
+    def peak_phase(self) -> np.ndarray:
+        """Phase of the γ maximum (end of the main flexion) in each step."""
         return (self.peak_ms - self.start_ms) / self.period_ms
 
     def __len__(self) -> int:
@@ -315,7 +318,8 @@ def segment_steps(
     t, x = np.asarray(t_ms, float), np.asarray(gamma_deg, float)
     idx, kinds = turning_points(x, threshold_deg)
     mins = idx[kinds == -1]
-    fields: dict[str, list[float]] = {k: [] for k in ("start", "end", "peak", "lo", "hi", "stance", "td")}
+    rising = np.gradient(x, t) > 0
+    fields: dict[str, list[float]] = {k: [] for k in ("start", "end", "peak", "lo", "hi", "rise", "stance", "td")}
     for a, b in zip(mins[:-1], mins[1:]):
         if t[b] - t[a] < min_period_ms:
             continue
@@ -326,6 +330,7 @@ def segment_steps(
         fields["peak"].append(t[peak])
         fields["lo"].append(x[a])
         fields["hi"].append(x[peak])
+        fields["rise"].append(float(np.mean(rising[seg])))
         if stance is not None:
             s = np.asarray(stance[seg], bool)
             fields["stance"].append(float(np.mean(s)))
@@ -335,7 +340,7 @@ def segment_steps(
             fields["stance"].append(math.nan)
             fields["td"].append(math.nan)
     f = {k: np.asarray(v, float) for k, v in fields.items()}
-    return Steps(f["start"], f["end"], f["peak"], f["lo"], f["hi"], f["stance"], f["td"])
+    return Steps(f["start"], f["end"], f["peak"], f["lo"], f["hi"], f["rise"], f["stance"], f["td"])
 
 
 @dataclasses.dataclass(frozen=True)

@@ -106,7 +106,8 @@ def targets_from_trial(trial: RecordedTrial, n_bins: int = 50, threshold_deg: fl
     s = summarize_steps(steps)
     _, mean, _ = phase_average(trial.t_ms, trial.gamma_deg, steps, n_bins)
     f = lambda x: jnp.asarray(x, dtype=float)  # noqa: E731
-    return losses.GaitTargets(f(s.period_ms), f(s.flexion_fraction), f(s.fti_min_deg), f(s.fti_max_deg), f(mean))
+    cycle = losses.rise_aligned_cycle(mean)
+    return losses.GaitTargets(f(s.period_ms), f(s.flexion_fraction), f(s.fti_min_deg), f(s.fti_max_deg), f(cycle))
 
 
 # --------------------------------------------------------------------------------------------
@@ -236,7 +237,8 @@ def _finite_or_none(x: float) -> float | None:
 def _fingerprint(trained, options: FitOptions, targets, subject) -> str:
     payload = {
         "trained": {k: repr(v) for k, v in trained.items()},
-        "options": repr(options),
+        # The step budget and checkpoint interval may change between a run and its resumption.
+        "options": repr(dataclasses.replace(options, steps=1, checkpoint_every=1)),
         "targets": [np.asarray(leaf).round(9).tolist() for t in targets for leaf in jax.tree.leaves(t)],
         "start": [np.asarray(leaf).round(12).tolist() for leaf in jax.tree.leaves(eqx.filter(subject, eqx.is_array))],
     }
@@ -265,6 +267,75 @@ def _load_checkpoint(path: Path, template: dict[str, Any], fingerprint: str) -> 
         if np.shape(a) != np.shape(b):
             raise ValueError(f"{path}: checkpoint shapes do not match this fit")
     return jax.tree.unflatten(treedef, loaded), meta
+
+
+@dataclasses.dataclass(frozen=True)
+class _Static:
+    """Everything about a fit that fixes the compiled step (hashable, so a second fit with the
+    same settings and shapes reuses the compiled step)."""
+
+    paths: tuple[str, ...]
+    constraints: tuple[Constraint, ...]
+    options: FitOptions
+    n_cycles: int
+
+
+def _loss_one(free: dict[str, jax.Array], subject: Subject, targets: losses.GaitTargets, static: _Static):
+    """Loss of one start (free coordinates) against the stacked targets, and its terms."""
+    o = static.options
+    s = set_values(subject, {p: c.from_free(free[p]) for p, c in zip(static.paths, static.constraints)})
+    traj = simulate(
+        s.model,
+        s.commands,
+        t1_ms=o.t_end_ms,
+        save_dt_ms=o.save_dt_ms,
+        rtol=o.rtol,
+        atol=o.atol,
+        max_steps=o.max_steps,
+        solver=o.solver,
+    )
+    per_target = jax.vmap(
+        lambda tg: losses.gait_loss_terms(traj, tg, o.weights, o.transient_ms, o.save_dt_ms, static.n_cycles)
+    )(targets)
+    terms = {k: jnp.mean(v) for k, v in per_target.items()}
+    total = jnp.where(traj.ok, sum(terms.values()), jnp.nan)
+    return total, terms
+
+
+def _per_start(mask: jax.Array, new: jax.Array, old: jax.Array) -> jax.Array:
+    """``new`` where ``mask`` (one flag per start, leading axis), else ``old``."""
+    return jnp.where(mask.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
+
+
+@eqx.filter_jit
+def _step(state: dict[str, Any], subject: Subject, targets: losses.GaitTargets, static: _Static):
+    """One optimiser step of every start (vmapped), with masking and early-stopping flags."""
+    o = static.options
+    opt = optax.adam(o.learning_rate)
+    value_and_grad = jax.vmap(jax.value_and_grad(_loss_one, has_aux=True), in_axes=(0, None, None, None))
+    (loss, terms), grads = value_and_grad(state["free"], subject, targets, static)
+    leaves = jax.tree.leaves(grads)
+    finite_grad = jnp.all(jnp.stack([jnp.all(jnp.isfinite(g), axis=tuple(range(1, g.ndim))) for g in leaves]), axis=0)
+    good = jnp.isfinite(loss) & finite_grad
+    active = good & ~state["failed"] & ~state["converged"]
+    updates, new_opt = jax.vmap(opt.update)(grads, state["opt"], state["free"])
+    new_free = optax.apply_updates(state["free"], updates)
+    best = state["best_loss"]
+    improved = good & (loss < best - o.min_delta * jnp.abs(jnp.where(jnp.isfinite(best), best, 0.0)))
+    better = good & (loss < best)
+    since = jnp.where(improved, 0, state["since_improved"] + 1)
+    failed = state["failed"] | (~good & ~state["converged"])
+    out = {
+        "free": jax.tree.map(lambda n, old: _per_start(active, n, old), new_free, state["free"]),
+        "opt": jax.tree.map(lambda n, old: _per_start(active, n, old), new_opt, state["opt"]),
+        "best_free": jax.tree.map(lambda b, f: _per_start(better, f, b), state["best_free"], state["free"]),
+        "best_loss": jnp.where(better, loss, best),
+        "since_improved": since,
+        "failed": failed,
+        "converged": state["converged"] | ((since >= o.patience) & ~failed),
+        "step": state["step"] + 1,
+    }
+    return out, loss, terms, good
 
 
 def fit(
@@ -351,64 +422,11 @@ def fit(
             "with headroom; raise t_end_ms"
         )
     stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *target_list)
-    constraints = dict(trained)
     paths = list(trained)
-
-    def build(free: dict[str, jax.Array]) -> Subject:
-        return set_values(subject, {p: constraints[p].from_free(free[p]) for p in paths})
-
-    def loss_one(free):
-        s = build(free)
-        traj = simulate(
-            s.model,
-            s.commands,
-            t1_ms=options.t_end_ms,
-            save_dt_ms=options.save_dt_ms,
-            rtol=options.rtol,
-            atol=options.atol,
-            max_steps=options.max_steps,
-            solver=options.solver,
-        )
-        per_target = jax.vmap(
-            lambda tg: losses.gait_loss_terms(traj, tg, options.weights, options.transient_ms, options.save_dt_ms, n_cycles)
-        )(stacked)
-        terms = {k: jnp.mean(v) for k, v in per_target.items()}
-        total = sum(terms.values())
-        total = jnp.where(traj.ok, total, jnp.nan)
-        return total, terms
-
-    value_and_grad = jax.vmap(jax.value_and_grad(loss_one, has_aux=True))
+    # Settings that do not enter the step are normalised so that they never force a recompile.
+    step_options = dataclasses.replace(options, steps=1, checkpoint_every=1, n_starts=1, seed=0, start_spread=0.0)
+    static = _Static(tuple(paths), tuple(trained[p] for p in paths), step_options, n_cycles)
     opt = optax.adam(options.learning_rate)
-
-    @eqx.filter_jit
-    def step_fn(state):
-        (loss, terms), grads = value_and_grad(state["free"])
-        finite_grad = jnp.all(jnp.stack([jnp.all(jnp.isfinite(g), axis=tuple(range(1, g.ndim))) for g in jax.tree.leaves(grads)]), axis=0)
-        good = jnp.isfinite(loss) & finite_grad
-        active = good & ~state["failed"] & ~state["converged"]
-        updates, new_opt = jax.vmap(opt.update)(grads, state["opt"], state["free"])
-        new_free = optax.apply_updates(state["free"], updates)
-
-        def pick(new, old):
-            mask = active.reshape((-1,) + (1,) * (new.ndim - 1))
-            return jnp.where(mask, new, old)
-
-        improved = good & (loss < state["best_loss"] - options.min_delta * jnp.abs(jnp.where(jnp.isfinite(state["best_loss"]), state["best_loss"], 0.0)))
-        better = good & (loss < state["best_loss"])
-        out = {
-            "free": jax.tree.map(pick, new_free, state["free"]),
-            "opt": jax.tree.map(pick, new_opt, state["opt"]),
-            "best_free": jax.tree.map(
-                lambda b, f: jnp.where(better.reshape((-1,) + (1,) * (f.ndim - 1)), f, b), state["best_free"], state["free"]
-            ),
-            "best_loss": jnp.where(better, loss, state["best_loss"]),
-            "since_improved": jnp.where(improved, 0, state["since_improved"] + 1),
-            "failed": state["failed"] | (~good & ~state["converged"]),
-            "converged": state["converged"],
-            "step": state["step"] + 1,
-        }
-        out["converged"] = out["converged"] | ((out["since_improved"] >= options.patience) & ~out["failed"])
-        return out, loss, terms, good
 
     state = {
         "free": free0,
@@ -445,7 +463,7 @@ def fit(
     while int(state["step"]) < options.steps and not bool(jnp.all(state["failed"] | state["converged"])):
         was_failed = np.asarray(state["failed"])
         was_done = np.asarray(state["converged"]) | was_failed
-        state, loss, terms, good = step_fn(state)
+        state, loss, terms, good = _step(state, subject, stacked, static)
         loss_np, good_np = np.asarray(loss), np.asarray(good)
         history.append([None if was_done[i] or not good_np[i] else float(loss_np[i]) for i in range(n)])
         for i in np.nonzero(np.asarray(state["failed"]) & ~was_failed)[0]:
@@ -471,7 +489,7 @@ def fit(
     if np.all(np.isnan(best_loss)):
         raise RuntimeError(f"every start failed: {reasons}")
     best_start = int(np.nanargmin(best_loss))
-    values = {p: np.asarray(constraints[p].from_free(state["best_free"][p])) for p in paths}
+    values = {p: np.asarray(trained[p].from_free(state["best_free"][p])) for p in paths}
     fitted = set_values(subject, {p: v[best_start] for p, v in values.items()})
     labels = list(trial_labels) or [f"target {i}" for i in range(len(target_list))]
     today = datetime.date.today().isoformat()

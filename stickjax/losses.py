@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array
 
-from .observables import smooth_flexion_fraction, smooth_period_ms, smooth_range_deg
+from .observables import crossing_period_ms, first_rise_ms, smooth_flexion_fraction, smooth_period_ms, smooth_range_deg
 from .trajectory import Trajectory
 
 
@@ -19,7 +20,9 @@ class FEGaitMetrics(eqx.Module):
     fti_max_deg: Array
 
 
-def smooth_fe_metrics(trajectory: Trajectory, transient_ms: float, dt_ms: float) -> FEGaitMetrics:
+def smooth_fe_metrics(
+    trajectory: Trajectory, transient_ms: float, dt_ms: float, speed_scale_deg_s: float = 5.0
+) -> FEGaitMetrics:
     """Smooth period, flexion fraction and γ range after ``transient_ms``.
 
     Args:
@@ -31,7 +34,7 @@ def smooth_fe_metrics(trajectory: Trajectory, transient_ms: float, dt_ms: float)
     lo, hi = smooth_range_deg(gamma, mask)
     return FEGaitMetrics(
         period_ms=smooth_period_ms(gamma, omega, mask, dt_ms),
-        flexion_fraction=smooth_flexion_fraction(omega, mask),
+        flexion_fraction=smooth_flexion_fraction(omega, mask, speed_scale_deg_s),
         fti_min_deg=lo,
         fti_max_deg=hi,
     )
@@ -54,36 +57,68 @@ def hinge_below(value: Array, bound: float, scale: float) -> Array:
 def model_cycle_deg(
     trajectory: Trajectory, transient_ms: float, period_ms: Array, n_bins: int, n_cycles: int
 ) -> Array:
-    """Mean γ cycle (deg) on ``n_bins`` phases, folded with ``period_ms`` from ``transient_ms``.
+    """Mean γ cycle (deg) on ``n_bins`` phases, folded with ``period_ms``.
 
+    Phase 0 is the first upward midpoint crossing of γ after ``transient_ms`` (the mid-point of
+    the rise, a sharp event), so the cycle is aligned like :func:`rise_aligned_cycle`.
     Differentiable in the trajectory and in ``period_ms`` (linear interpolation between saved
-    samples). Phase 0 is ``transient_ms``; :func:`waveform_loss` aligns phases, so the origin
-    does not matter.
+    samples and through the crossing time).
     """
+    mask = (trajectory.ts_ms >= transient_ms).astype(trajectory.ts_ms.dtype)
+    t0 = first_rise_ms(trajectory.ts_ms, trajectory.fti_deg, mask)
+    t0 = jnp.where(jnp.isfinite(t0), t0, transient_ms)
     phase = jnp.arange(n_bins) / n_bins
-    times = transient_ms + (phase[None, :] + jnp.arange(n_cycles)[:, None]) * period_ms
+    times = t0 + (phase[None, :] + jnp.arange(n_cycles)[:, None]) * period_ms
     cycles = jnp.interp(times.reshape(-1), trajectory.ts_ms, trajectory.fti_deg).reshape(n_cycles, n_bins)
     return jnp.mean(cycles, axis=0)
 
 
-def aligned_waveform_error(cycle_deg: Array, target_deg: Array) -> Array:
-    """Mean squared difference (deg²) of two cycles on the same phase grid, at the best
-    circular shift of the target (phase alignment). Piecewise smooth: the gradient is that of
-    the best shift."""
-    n = target_deg.shape[0]
-    shifted = jnp.stack([jnp.roll(target_deg, s) for s in range(n)])
-    return jnp.min(jnp.mean(jnp.square(cycle_deg[None, :] - shifted), axis=1))
+def rise_aligned_cycle(cycle_deg: np.ndarray) -> np.ndarray:
+    """Re-phase a periodic mean cycle so that phase 0 is its upward midpoint crossing (linear
+    interpolation on the circle); raises ``ValueError`` if it has no crossing."""
+    x = np.asarray(cycle_deg, float)
+    n = x.size
+    mid = 0.5 * (x.min() + x.max())
+    nxt = np.roll(x, -1)
+    idx = np.nonzero((x < mid) & (nxt >= mid))[0]
+    if idx.size == 0:
+        raise ValueError("the cycle has no upward midpoint crossing")
+    i = idx[0]
+    phase0 = (i + (mid - x[i]) / (nxt[i] - x[i])) / n
+    grid = np.arange(n + 1) / n
+    return np.interp((phase0 + np.arange(n) / n) % 1.0, grid, np.append(x, x[0]))
+
+
+def waveform_error(cycle_deg: Array, target_deg: Array) -> Array:
+    """Mean squared difference (deg²) of two rise-aligned cycles on the same phase grid."""
+    return jnp.mean(jnp.square(cycle_deg - target_deg))
+
+
+def fit_gait_metrics(trajectory: Trajectory, transient_ms: float, speed_scale_deg_s: float = 0.5) -> FEGaitMetrics:
+    """The metrics a fit to recorded data matches: soft γ range, smooth flexion fraction, and
+    the midpoint-crossing period (:func:`~stickjax.observables.crossing_period_ms`; unlike the
+    total-variation period it stays exact when γ overshoots)."""
+    mask = (trajectory.ts_ms >= transient_ms).astype(trajectory.ts_ms.dtype)
+    gamma, omega = trajectory.fti_deg, trajectory.fti_velocity_deg_s
+    lo, hi = smooth_range_deg(gamma, mask)
+    return FEGaitMetrics(
+        period_ms=crossing_period_ms(trajectory.ts_ms, gamma, mask),
+        flexion_fraction=smooth_flexion_fraction(omega, mask, speed_scale_deg_s),
+        fti_min_deg=lo,
+        fti_max_deg=hi,
+    )
 
 
 class GaitTargets(eqx.Module):
     """What a fit matches: medians over the steps of recorded trials (see
-    :func:`stickjax.data.summarize_steps`) and their phase-averaged γ cycle."""
+    :func:`stickjax.data.summarize_steps`) and their phase-averaged γ cycle, re-phased by
+    :func:`rise_aligned_cycle`."""
 
     period_ms: Array
     flexion_fraction: Array
     fti_min_deg: Array
     fti_max_deg: Array
-    cycle_deg: Array  # mean γ cycle, phase 0 = flexion onset, shape (n_bins,)
+    cycle_deg: Array  # mean γ cycle, phase 0 = upward midpoint crossing, shape (n_bins,)
 
 
 class LossWeights(eqx.Module):
@@ -102,6 +137,7 @@ class LossWeights(eqx.Module):
     period_scale_ms: float = 20.0
     flexion_scale: float = 0.02
     waveform_scale_deg: float = 4.0
+    flexion_speed_scale_deg_s: float = 0.5  # sigmoid width of the smooth flexion fraction
 
 
 def gait_loss_terms(
@@ -114,7 +150,7 @@ def gait_loss_terms(
 ) -> dict[str, Array]:
     """Weighted loss terms of one run against one target: ``angle_range``, ``period``,
     ``flexion_fraction``, ``waveform``."""
-    m = smooth_fe_metrics(trajectory, transient_ms, dt_ms)
+    m = fit_gait_metrics(trajectory, transient_ms, weights.flexion_speed_scale_deg_s)
     w = weights
     cycle = model_cycle_deg(trajectory, transient_ms, m.period_ms, target.cycle_deg.shape[0], n_cycles)
     return {
@@ -124,5 +160,5 @@ def gait_loss_terms(
         "period": w.period * squared_error(m.period_ms, target.period_ms, w.period_scale_ms),
         "flexion_fraction": w.flexion_fraction
         * squared_error(m.flexion_fraction, target.flexion_fraction, w.flexion_scale),
-        "waveform": w.waveform * aligned_waveform_error(cycle, target.cycle_deg) / w.waveform_scale_deg**2,
+        "waveform": w.waveform * waveform_error(cycle, target.cycle_deg) / w.waveform_scale_deg**2,
     }

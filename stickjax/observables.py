@@ -134,3 +134,39 @@ def smooth_period_ms(
     duration_ms = jnp.sum(mask) * dt_ms
     travel_deg = jnp.sum(smooth_abs(velocity_deg_s, speed_eps_deg_s) * mask) * dt_ms / 1000.0
     return 2.0 * (hi - lo) * duration_ms / jnp.maximum(travel_deg, 1e-9)
+
+
+def _upward_midpoint_crossings(t_ms: Array, angle_deg: Array, mask: Array):
+    """(crossing flags, interpolated times, min, max) of the masked samples."""
+    keep = mask > 0
+    lo = jnp.min(jnp.where(keep, angle_deg, jnp.inf))
+    hi = jnp.max(jnp.where(keep, angle_deg, -jnp.inf))
+    mid = 0.5 * (lo + hi)
+    x0, x1 = angle_deg[:-1], angle_deg[1:]
+    cross = keep[:-1] & keep[1:] & (x0 < mid) & (x1 >= mid)
+    frac = (mid - x0) / jnp.where(cross, x1 - x0, 1.0)
+    return cross, t_ms[:-1] + frac * (t_ms[1:] - t_ms[:-1]), lo, hi
+
+
+def first_rise_ms(t_ms: Array, angle_deg: Array, mask: Array) -> Array:
+    """Time (ms) of the first upward midpoint crossing of the masked samples (differentiable;
+    +inf without one)."""
+    cross, t_cross, _, _ = _upward_midpoint_crossings(t_ms, angle_deg, mask)
+    return jnp.min(jnp.where(cross, t_cross, jnp.inf))
+
+
+def crossing_period_ms(t_ms: Array, angle_deg: Array, mask: Array, min_amplitude_deg: ArrayLike = 5.0) -> Array:
+    """Mean cycle (ms) between the first and last upward midpoint crossings of the masked
+    samples: the definition of :func:`step_period_ms`, in JAX.
+
+    Differentiable almost everywhere (through the interpolated crossing times and the range);
+    NaN when the angle does not oscillate (range below ``min_amplitude_deg`` or fewer than two
+    crossings).
+    """
+    cross, t_cross, lo, hi = _upward_midpoint_crossings(t_ms, angle_deg, mask)
+    n = jnp.sum(cross)
+    first = jnp.min(jnp.where(cross, t_cross, jnp.inf))
+    last = jnp.max(jnp.where(cross, t_cross, -jnp.inf))
+    oscillating = (hi - lo >= min_amplitude_deg) & (n >= 2)
+    safe = jnp.where(oscillating, last - first, 1.0) / jnp.maximum(n - 1, 1)
+    return jnp.where(oscillating, safe, jnp.nan)

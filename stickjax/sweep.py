@@ -35,6 +35,7 @@ import numpy as np
 from jax.sharding import PartitionSpec as P
 
 from .fe_system import FECommands, FESystem
+from .observables import crossing_period_ms
 from .paths import Subject, get_values, set_values
 from .simulate import DEFAULT_ATOL, DEFAULT_RTOL, simulate
 
@@ -134,23 +135,14 @@ class SweepResult:
 
 
 def _gait_scalars(ts_ms, gamma_deg, omega_deg_s, transient_ms: float, min_amplitude_deg: float):
-    """On-device exact metrics of one run: the same definitions as
+    """On-device exact metrics of one run: the definitions of
     :func:`stickjax.observables.step_period_ms` and :func:`~stickjax.observables.flexion_fraction`
     (the latter over the whole window rather than whole cycles)."""
     keep = ts_ms >= transient_ms
-    big = jnp.inf
-    lo = jnp.min(jnp.where(keep, gamma_deg, big))
-    hi = jnp.max(jnp.where(keep, gamma_deg, -big))
-    mid = 0.5 * (lo + hi)
-    x0, x1 = gamma_deg[:-1], gamma_deg[1:]
-    cross = keep[:-1] & (x0 < mid) & (x1 >= mid)
-    frac = (mid - x0) / jnp.where(cross, x1 - x0, 1.0)
-    t_cross = ts_ms[:-1] + frac * (ts_ms[1:] - ts_ms[:-1])
-    n = jnp.sum(cross)
-    first = jnp.min(jnp.where(cross, t_cross, big))
-    last = jnp.max(jnp.where(cross, t_cross, -big))
-    oscillating = (hi - lo >= min_amplitude_deg) & (n >= 2)
-    period = jnp.where(oscillating, (last - first) / jnp.maximum(n - 1, 1), jnp.nan)
+    lo = jnp.min(jnp.where(keep, gamma_deg, jnp.inf))
+    hi = jnp.max(jnp.where(keep, gamma_deg, -jnp.inf))
+    period = crossing_period_ms(ts_ms, gamma_deg, keep.astype(gamma_deg.dtype), min_amplitude_deg)
+    oscillating = jnp.isfinite(period)
     flex = jnp.sum(keep & (omega_deg_s > 0)) / jnp.sum(keep)
     return period, jnp.where(oscillating, flex, jnp.nan), lo, hi, oscillating
 
