@@ -193,7 +193,9 @@ def cmd_fit(args: argparse.Namespace) -> int:
     checkpoint.unlink(missing_ok=True)
     worst = t10_summary(record)
     tag = " [SYNTHETIC]" if record["synthetic"] else ""
-    log(f"stickjax: fit done{tag}: best loss {result.best_loss[result.best_start]:.4g} after {result.steps_run} steps → {out}/fit.json")
+    log(
+        f"stickjax: fit done{tag}: best loss {result.best_loss[result.best_start]:.4g} after {result.steps_run} steps → {out}/fit.json"
+    )
     if worst:
         log(
             f"stickjax: held-out{tag}: γ range error {worst['fti_range_error_deg']:.2f}°, period error "
@@ -287,10 +289,15 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         if len(axes) == 2 and not args.no_figure:
             from stickjax.plotting import sweep_heatmap
 
-            sweep_heatmap(tmp / "heatmap.png", result.samples[axes[0]], result.samples[axes[1]], result.metrics, axes[0], axes[1])
+            sweep_heatmap(
+                tmp / "heatmap.png", result.samples[axes[0]], result.samples[axes[1]], result.metrics, axes[0], axes[1]
+            )
         (tmp / "sweep.json").write_text(json.dumps(summary, indent=2) + "\n")
     if result.n_failed:
-        print(f"stickjax: {result.n_failed} of {result.n} samples failed (ok = 0 in sweep.csv; listed in sweep.json)", file=sys.stderr)
+        print(
+            f"stickjax: {result.n_failed} of {result.n} samples failed (ok = 0 in sweep.csv; listed in sweep.json)",
+            file=sys.stderr,
+        )
     print(f"stickjax: sweep done in {result.wall_time_s:.1f} s → {args.out}/sweep.csv", file=sys.stderr)
     return 0
 
@@ -313,14 +320,20 @@ def build_parser() -> argparse.ArgumentParser:
     sim.set_defaults(func=cmd_simulate)
 
     def common(p):
-        p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a job key (fit.steps=20)")
+        p.add_argument(
+            "--set", action="append", default=[], metavar="KEY=VALUE", help="override a job key (fit.steps=20)"
+        )
         p.add_argument("--out", required=True, help="output folder")
         p.add_argument("--no-progress", action="store_true", help="no progress bar")
         p.add_argument("--no-figure", action="store_true", help="skip the PNG figures")
 
-    fit = sub.add_parser("fit", help="fit parameters to recorded FTi data; writes fit.json, params.fitted.toml, figures")
+    fit = sub.add_parser(
+        "fit", help="fit parameters to recorded FTi data; writes fit.json, params.fitted.toml, figures"
+    )
     fit.add_argument("config", help="fit job TOML, e.g. configs/fit_fti.toml")
-    fit.add_argument("--data", default=None, help="data root (default: config data.root, $STICKJAX_DATA, ../shared/data)")
+    fit.add_argument(
+        "--data", default=None, help="data root (default: config data.root, $STICKJAX_DATA, ../shared/data)"
+    )
     fit.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz")
     fit.add_argument(
         "--synthetic-if-missing",
@@ -333,7 +346,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev = sub.add_parser("evaluate", help="compare a parameter set with a recorded trial; writes metrics.json")
     ev.add_argument("params", help="fit.json of a fit, or a parameter TOML file")
     ev.add_argument("--data", required=True, help="trial CSV path (or a trial name, looked up under --data-root)")
-    ev.add_argument("--data-root", default=None, help="data root for trial names (default $STICKJAX_DATA or ../shared/data)")
+    ev.add_argument(
+        "--data-root", default=None, help="data root for trial names (default $STICKJAX_DATA or ../shared/data)"
+    )
     ev.add_argument("--leg", default="LM", help="leg prefix: LF LM LH RF RM RH (default LM)")
     ev.add_argument("--g-app5", type=float, default=None, help="override g_app5 (nS); default from fit.json or 0.2095")
     ev.add_argument("--g-app6", type=float, default=None, help="override g_app6 (nS); default from fit.json or 0.1")
@@ -341,7 +356,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", required=True, help="output folder")
     ev.set_defaults(func=cmd_evaluate)
 
-    sw = sub.add_parser("sweep", help="run a parameter grid, sharded over local devices; writes sweep.csv/.npz, heatmap")
+    sw = sub.add_parser(
+        "sweep", help="run a parameter grid, sharded over local devices; writes sweep.csv/.npz, heatmap"
+    )
     sw.add_argument("config", help="sweep job TOML, e.g. configs/sweep_gapp.toml")
     common(sw)
     sw.set_defaults(func=cmd_sweep)

@@ -226,7 +226,7 @@ def _key_parts(key: str, where: str) -> list[str]:
         raise ConfigError(f"{where}: --set key {key!r} is not a valid TOML key") from None
     parts = []
     while isinstance(node, dict):
-        (k, node), = node.items()
+        ((k, node),) = node.items()
         parts.append(k)
     return parts
 

@@ -271,9 +271,11 @@ def turning_points(x: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndar
 class Steps:
     """FTi cycles of a trace, each from a flexion onset (γ minimum) to the next.
 
-    Arrays have one entry per step. ``flexion_fraction`` is the share of the step's time in
-    which γ increases (the definition of :func:`stickjax.observables.flexion_fraction`, so model
-    and recording are measured alike, and plateaus count by the sign of their drift). ``stance_fraction`` and ``touchdown_phase`` (phase of the
+    Arrays have one entry per step. ``flexing_fraction`` (target T10) is the time the joint
+    flexes (dγ/dt > ``hold_speed_deg_s``) over the time it moves at all (|dγ/dt| above the
+    dead band): holds — the model's slow creep at a spring equilibrium, a recording's noise —
+    count for neither phase. (The FE targets T3/T4 use the plain share of dγ/dt > 0,
+    :func:`stickjax.observables.flexion_fraction`, as the paper does.) ``stance_fraction`` and ``touchdown_phase`` (phase of the
     first touchdown after the flexion onset, in [0, 1)) are NaN without stance flags.
     """
 
@@ -282,7 +284,7 @@ class Steps:
     peak_ms: np.ndarray  # end of flexion (γ maximum)
     min_deg: np.ndarray
     max_deg: np.ndarray
-    flexion_fraction: np.ndarray  # share of the step's samples with dγ/dt > 0
+    flexing_fraction: np.ndarray  # flexing time / (flexing + extending time), holds excluded
     stance_fraction: np.ndarray
     touchdown_phase: np.ndarray
 
@@ -306,6 +308,7 @@ def segment_steps(
     *,
     threshold_deg: float = 15.0,
     min_period_ms: float = 150.0,
+    hold_speed_deg_s: float = 10.0,
 ) -> Steps:
     """Split a γ trace into flexion-onset-to-flexion-onset cycles.
 
@@ -313,12 +316,14 @@ def segment_steps(
         threshold_deg: the hysteresis of :func:`turning_points`; a flexion must raise γ by at
             least this much to count.
         min_period_ms: shorter cycles (detector artefacts) are dropped.
+        hold_speed_deg_s: dead band of the flexing fraction: slower movement counts as holding.
         stance: optional stance flags on the same samples.
     """
     t, x = np.asarray(t_ms, float), np.asarray(gamma_deg, float)
     idx, kinds = turning_points(x, threshold_deg)
     mins = idx[kinds == -1]
-    rising = np.gradient(x, t) > 0
+    speed = np.gradient(x, t) * 1000.0  # deg/s
+    flexing, extending = speed > hold_speed_deg_s, speed < -hold_speed_deg_s
     fields: dict[str, list[float]] = {k: [] for k in ("start", "end", "peak", "lo", "hi", "rise", "stance", "td")}
     for a, b in zip(mins[:-1], mins[1:]):
         if t[b] - t[a] < min_period_ms:
@@ -330,7 +335,8 @@ def segment_steps(
         fields["peak"].append(t[peak])
         fields["lo"].append(x[a])
         fields["hi"].append(x[peak])
-        fields["rise"].append(float(np.mean(rising[seg])))
+        n_flex, n_ext = np.sum(flexing[seg]), np.sum(extending[seg])
+        fields["rise"].append(float(n_flex / (n_flex + n_ext)) if n_flex + n_ext else math.nan)
         if stance is not None:
             s = np.asarray(stance[seg], bool)
             fields["stance"].append(float(np.mean(s)))
@@ -349,7 +355,7 @@ class GaitSummary:
 
     n_steps: int
     period_ms: float
-    flexion_fraction: float
+    flexing_fraction: float
     fti_min_deg: float
     fti_max_deg: float
     period_iqr_ms: float
@@ -358,7 +364,10 @@ class GaitSummary:
     stance_fraction: float
 
     def as_dict(self) -> dict[str, float | int | None]:
-        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in dataclasses.asdict(self).items()}
+        return {
+            k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+            for k, v in dataclasses.asdict(self).items()
+        }
 
 
 def _iqr(x: np.ndarray) -> float:
@@ -366,13 +375,13 @@ def _iqr(x: np.ndarray) -> float:
 
 
 def summarize_steps(steps: Steps) -> GaitSummary:
-    """Median period, flexion fraction and per-step γ range, with interquartile ranges."""
+    """Median period, flexing fraction and per-step γ range, with interquartile ranges."""
     med = (lambda x: float(np.median(x))) if len(steps) else (lambda x: math.nan)
     stance = steps.stance_fraction[np.isfinite(steps.stance_fraction)]
     return GaitSummary(
         n_steps=len(steps),
         period_ms=med(steps.period_ms),
-        flexion_fraction=med(steps.flexion_fraction),
+        flexing_fraction=float(np.nanmedian(steps.flexing_fraction)) if len(steps) else math.nan,
         fti_min_deg=med(steps.min_deg),
         fti_max_deg=med(steps.max_deg),
         period_iqr_ms=_iqr(steps.period_ms),
@@ -398,9 +407,7 @@ def phase_average(
     if len(steps) == 0:
         raise DataError("no complete step to phase-average")
     phase = np.arange(n_bins) / n_bins
-    cycles = np.stack(
-        [np.interp(a + phase * (b - a), t_ms, gamma_deg) for a, b in zip(steps.start_ms, steps.end_ms)]
-    )
+    cycles = np.stack([np.interp(a + phase * (b - a), t_ms, gamma_deg) for a, b in zip(steps.start_ms, steps.end_ms)])
     return phase, cycles.mean(axis=0), cycles.std(axis=0)
 
 
@@ -412,14 +419,26 @@ def synthetic_trial(
     noise_deg: float = 0.0,
     seed: int = 0,
     sample_rate_hz: float = SAMPLE_RATE_HZ,
+    lowpass_hz: float | None = 20.0,
 ) -> RecordedTrial:
-    """A model-generated stand-in for a recorded trial, resampled at ``sample_rate_hz`` with
-    optional Gaussian noise; labelled ``synthetic`` in every record that uses it."""
+    """A model-generated stand-in for a recorded trial, labelled ``synthetic`` in every record
+    that uses it.
+
+    Mirrors the recording pipeline of the Dürr-lab data: resampled at ``sample_rate_hz``,
+    Gaussian measurement noise of ``noise_deg``, then a zero-phase 4th-order Butterworth
+    low-pass at ``lowpass_hz`` (the recordings were filtered at 20 Hz; None = unfiltered).
+    """
     t = np.asarray(t_ms, float)
     dt = 1000.0 / sample_rate_hz
     ts = np.arange(t[0], t[-1] + 1e-9, dt) - t[0]
     g = np.interp(ts + t[0], t, np.asarray(gamma_deg, float))
-    g = g + np.random.default_rng(seed).normal(0.0, noise_deg, g.shape) if noise_deg > 0 else g
+    if noise_deg > 0:
+        g = g + np.random.default_rng(seed).normal(0.0, noise_deg, g.shape)
+    if lowpass_hz is not None:
+        from scipy.signal import butter, filtfilt
+
+        b, a = butter(4, lowpass_hz / (0.5 * sample_rate_hz))
+        g = filtfilt(b, a, g)
     return RecordedTrial(name, "model", ts, g, None, float(sample_rate_hz), ("model-generated",), synthetic=True)
 
 

@@ -6,7 +6,8 @@ Both traces are cut into flexion-onset-to-flexion-onset steps by
 
 * ``fti_range_error_deg`` = max(|min γ error|, |max γ error|) of the median per-step extremes,
 * ``period_error_frac`` = |model period − recorded period| / recorded period,
-* ``flexing_fraction_error`` = |model flexion fraction − recorded flexion fraction|.
+* ``flexing_fraction_error`` = |model − recorded flexing fraction| (flexing time over moving time, see
+  :class:`stickjax.data.Steps`).
 """
 
 from __future__ import annotations
@@ -62,7 +63,7 @@ def compare(model: GaitSummary, recorded: GaitSummary) -> dict[str, Any]:
         range_err = max(e_lo, e_hi)
     period_err = _err(model.period_ms, recorded.period_ms)
     period_frac = period_err / recorded.period_ms if period_err is not None else None
-    flex_err = _err(model.flexion_fraction, recorded.flexion_fraction)
+    flex_err = _err(model.flexing_fraction, recorded.flexing_fraction)
     return {
         "fti_range_error_deg": range_err,
         "fti_min_error_deg": None if e_lo is None else model.fti_min_deg - recorded.fti_min_deg,
@@ -103,7 +104,9 @@ def evaluate_trial(
     )
     metrics = {"trial": trial.label, "source": list(trial.source), "synthetic": trial.synthetic, **compare(mod, rec)}
     arrays: dict[str, np.ndarray] = {"model_t_ms": t, "model_gamma_deg": g}
-    _, arrays["recorded_cycle_deg"], arrays["recorded_cycle_std_deg"] = phase_average(trial.t_ms, trial.gamma_deg, rec_steps)
+    _, arrays["recorded_cycle_deg"], arrays["recorded_cycle_std_deg"] = phase_average(
+        trial.t_ms, trial.gamma_deg, rec_steps
+    )
     mod_steps = segment_steps(t, g, threshold_deg=threshold_deg)
     if len(mod_steps):
         arrays["phase"], arrays["model_cycle_deg"], arrays["model_cycle_std_deg"] = phase_average(t, g, mod_steps)

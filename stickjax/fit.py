@@ -8,7 +8,7 @@ step) and reported. Each start stops when its best loss has not improved by ``mi
 (relative) for ``patience`` steps. The fit state can be checkpointed and resumed.
 
 Loss (see :mod:`stickjax.losses`): per target trial, the angle-range, gait-phase (period,
-flexion fraction) and phase-aligned waveform terms of one simulated run; averaged over trials.
+flexing fraction) and phase-aligned waveform terms of one simulated run; averaged over trials.
 """
 
 from __future__ import annotations
@@ -99,7 +99,7 @@ DEFAULT_TRAINED: dict[str, Constraint] = {
 
 
 def targets_from_trial(trial: RecordedTrial, n_bins: int = 50, threshold_deg: float = 15.0) -> losses.GaitTargets:
-    """Median period, flexion fraction and γ range, and the mean cycle, of a trial's steps."""
+    """Median period, flexing fraction and γ range, and the mean cycle, of a trial's steps."""
     steps = trial_steps(trial, threshold_deg=threshold_deg)
     if len(steps) < 2:
         raise ValueError(f"{trial.label}: found {len(steps)} complete steps, need at least 2 to fit")
@@ -107,7 +107,7 @@ def targets_from_trial(trial: RecordedTrial, n_bins: int = 50, threshold_deg: fl
     _, mean, _ = phase_average(trial.t_ms, trial.gamma_deg, steps, n_bins)
     f = lambda x: jnp.asarray(x, dtype=float)  # noqa: E731
     cycle = losses.rise_aligned_cycle(mean)
-    return losses.GaitTargets(f(s.period_ms), f(s.flexion_fraction), f(s.fti_min_deg), f(s.fti_max_deg), f(cycle))
+    return losses.GaitTargets(f(s.period_ms), f(s.flexing_fraction), f(s.fti_min_deg), f(s.fti_max_deg), f(cycle))
 
 
 # --------------------------------------------------------------------------------------------
@@ -125,6 +125,7 @@ class FitOptions:
 
     steps: int = 100
     learning_rate: float = 0.03
+    lr_decay: float = 1.0  # learning rate × lr_decay per step (1 = constant)
     n_starts: int = 4
     start_spread: float = 0.1  # std of the start jitter in free coordinates (≈ relative for Positive)
     seed: int = 0
@@ -145,6 +146,12 @@ class FitOptions:
             raise ValueError("steps, n_starts, patience and checkpoint_every must be >= 1")
         if not (self.learning_rate > 0 and self.start_spread >= 0 and self.min_delta >= 0):
             raise ValueError("learning_rate must be > 0, start_spread and min_delta >= 0")
+        if not 0 < self.lr_decay <= 1:
+            raise ValueError(f"lr_decay must lie in (0, 1], got {self.lr_decay}")
+
+    def optimizer(self) -> optax.GradientTransformation:
+        """Adam with an exponentially decaying learning rate."""
+        return optax.adam(optax.exponential_decay(self.learning_rate, 1, self.lr_decay))
         if not 0 <= self.transient_ms < self.t_end_ms:
             raise ValueError(f"need 0 <= transient_ms < t_end_ms, got {self.transient_ms}, {self.t_end_ms}")
 
@@ -207,7 +214,10 @@ class FitResult:
             "best_start": self.best_start,
             "best_loss": [_finite_or_none(x) for x in self.best_loss],
             "spread_across_starts": self.spread(),
-            "values_per_start": {p: _jsonable(v.reshape(v.shape[0], -1).squeeze(-1) if p.startswith("commands.") else v) for p, v in self.values.items()},
+            "values_per_start": {
+                p: _jsonable(v.reshape(v.shape[0], -1).squeeze(-1) if p.startswith("commands.") else v)
+                for p, v in self.values.items()
+            },
             "failed_starts": {str(k): v for k, v in self.failed.items()},
             "converged": self.converged.tolist(),
             "steps_run": self.steps_run,
@@ -311,7 +321,7 @@ def _per_start(mask: jax.Array, new: jax.Array, old: jax.Array) -> jax.Array:
 def _step(state: dict[str, Any], subject: Subject, targets: losses.GaitTargets, static: _Static):
     """One optimiser step of every start (vmapped), with masking and early-stopping flags."""
     o = static.options
-    opt = optax.adam(o.learning_rate)
+    opt = o.optimizer()
     value_and_grad = jax.vmap(jax.value_and_grad(_loss_one, has_aux=True), in_axes=(0, None, None, None))
     (loss, terms), grads = value_and_grad(state["free"], subject, targets, static)
     leaves = jax.tree.leaves(grads)
@@ -399,7 +409,11 @@ def fit(
     rng = np.random.default_rng(options.seed)
     free_starts = []
     for i in range(n):
-        vals = dict(start_values) if starts is None else {**start_values, **{k: np.asarray(v, float) for k, v in starts[i].items()}}
+        vals = (
+            dict(start_values)
+            if starts is None
+            else {**start_values, **{k: np.asarray(v, float) for k, v in starts[i].items()}}
+        )
         unknown = set(vals) - set(trained)
         if unknown:
             raise ValueError(f"start {i} sets untrained parameters: {sorted(unknown)}")
@@ -426,7 +440,7 @@ def fit(
     # Settings that do not enter the step are normalised so that they never force a recompile.
     step_options = dataclasses.replace(options, steps=1, checkpoint_every=1, n_starts=1, seed=0, start_spread=0.0)
     static = _Static(tuple(paths), tuple(trained[p] for p in paths), step_options, n_cycles)
-    opt = optax.adam(options.learning_rate)
+    opt = options.optimizer()
 
     state = {
         "free": free0,
@@ -475,7 +489,9 @@ def fit(
         best = np.asarray(state["best_loss"])
         if bar is not None:
             bar.update(1)
-            bar.set_postfix(best=f"{np.nanmin(np.where(np.isfinite(best), best, np.nan)) if np.any(np.isfinite(best)) else float('nan'):.4g}")
+            bar.set_postfix(
+                best=f"{np.nanmin(np.where(np.isfinite(best), best, np.nan)) if np.any(np.isfinite(best)) else float('nan'):.4g}"
+            )
         if log:
             parts = " ".join("--" if v is None else f"{v:.4g}" for v in history[-1])
             log(f"[{step_i}/{options.steps}] loss per start: {parts}")

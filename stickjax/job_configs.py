@@ -125,6 +125,7 @@ _FIT_FIT_KEYS = {
     "bounds",
     "steps",
     "learning_rate",
+    "lr_decay",
     "n_starts",
     "start_spread",
     "seed",
@@ -142,7 +143,13 @@ def load_fit_job(path: str | Path, sets: list[str] | None = None) -> FitJob:
     data = apply_overrides(_read_toml(path), list(sets or []), where)
     data.pop("_param_overrides", None)
     _top(data, where, "fit", _FIT_KEYS)
-    d = _table(data, "data", where, {"root", "leg", "fit_trials", "evaluate_trials", "step_threshold_deg"}, {"leg", "fit_trials"})
+    d = _table(
+        data,
+        "data",
+        where,
+        {"root", "leg", "fit_trials", "evaluate_trials", "step_threshold_deg"},
+        {"leg", "fit_trials"},
+    )
     from .data import LEGS
 
     if d["leg"] not in LEGS:
@@ -181,10 +188,8 @@ def load_fit_job(path: str | Path, sets: list[str] | None = None) -> FitJob:
         raise ConfigError(f"{where}: 'fit.bounds' names '{stray[0]}', which is not in fit.trained")
 
     loss_t = _table(data, "loss", where, _LOSS_KEYS, set())
-    weights = losses.LossWeights(
-        **{k: _number(v, f"loss.{k}", where) for k, v in loss_t.items() if k != "n_bins"}
-    )
-    for k in ("angle_scale_deg", "period_scale_ms", "flexion_scale", "waveform_scale_deg", "flexion_speed_scale_deg_s"):
+    weights = losses.LossWeights(**{k: _number(v, f"loss.{k}", where) for k, v in loss_t.items() if k != "n_bins"})
+    for k in ("angle_scale_deg", "period_scale_ms", "flexing_scale", "waveform_scale_deg", "flexing_speed_scale_deg_s"):
         if getattr(weights, k) <= 0:
             raise ConfigError(f"{where}: 'loss.{k}' must be > 0")
     n_bins = _int(loss_t.get("n_bins", 50), "loss.n_bins", where, 8)
@@ -194,6 +199,7 @@ def load_fit_job(path: str | Path, sets: list[str] | None = None) -> FitJob:
         options = FitOptions(
             steps=_int(f.get("steps", 100), "fit.steps", where),
             learning_rate=_positive(f.get("learning_rate", 0.03), "fit.learning_rate", where),
+            lr_decay=_positive(f.get("lr_decay", 1.0), "fit.lr_decay", where),
             n_starts=_int(f.get("n_starts", 4), "fit.n_starts", where),
             start_spread=_number(f.get("start_spread", 0.1), "fit.start_spread", where),
             seed=_int(f.get("seed", 0), "fit.seed", where, 0),

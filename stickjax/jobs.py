@@ -48,7 +48,9 @@ def synthetic_reference(job: FitJob, model, commands) -> tuple[list[RecordedTria
     second = t >= half
     trials = [
         synthetic_trial(t[first], g[first], name="synthetic_fit", noise_deg=syn["noise_deg"], seed=syn["seed"]),
-        synthetic_trial(t[second], g[second], name="synthetic_heldout", noise_deg=syn["noise_deg"], seed=syn["seed"] + 1),
+        synthetic_trial(
+            t[second], g[second], name="synthetic_heldout", noise_deg=syn["noise_deg"], seed=syn["seed"] + 1
+        ),
     ]
     return trials, {p: np.asarray(v).tolist() for p, v in truth.items()}
 
@@ -132,15 +134,16 @@ def run_fit_job(
         "fit_trials": labels,
         "evaluate_trials": [t.label for t in held_out],
         **result.to_json(),
-        "commands": {k: result.params[f"commands.{k}"] if f"commands.{k}" in result.params else v for k, v in job.commands.items()},
+        "commands": {
+            k: result.params[f"commands.{k}"] if f"commands.{k}" in result.params else v
+            for k, v in job.commands.items()
+        },
         "params_file": "params.fitted.toml",
         "metrics": {f"{m['role']}: {m['trial']}": m for _, m, _, _ in evaluations},
         "config": {"path": job.path, **job.resolved},
     }
     if truth is not None:
-        record["recovery_error_frac"] = {
-            p: _rel_err(result.params[p], truth[p]) for p in job.trained
-        }
+        record["recovery_error_frac"] = {p: _rel_err(result.params[p], truth[p]) for p in job.trained}
     return record, result, evaluations, provenance
 
 

@@ -7,7 +7,14 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
 
-from .observables import crossing_period_ms, first_rise_ms, smooth_flexion_fraction, smooth_period_ms, smooth_range_deg
+from .observables import (
+    crossing_period_ms,
+    first_rise_ms,
+    smooth_flexing_fraction,
+    smooth_flexion_fraction,
+    smooth_period_ms,
+    smooth_range_deg,
+)
 from .trajectory import Trajectory
 
 
@@ -54,9 +61,7 @@ def hinge_below(value: Array, bound: float, scale: float) -> Array:
 # Losses against recorded gait (used by :func:`stickjax.fit`).
 
 
-def model_cycle_deg(
-    trajectory: Trajectory, transient_ms: float, period_ms: Array, n_bins: int, n_cycles: int
-) -> Array:
+def model_cycle_deg(trajectory: Trajectory, transient_ms: float, period_ms: Array, n_bins: int, n_cycles: int) -> Array:
     """Mean γ cycle (deg) on ``n_bins`` phases, folded with ``period_ms``.
 
     Phase 0 is the first upward midpoint crossing of γ after ``transient_ms`` (the mid-point of
@@ -94,16 +99,29 @@ def waveform_error(cycle_deg: Array, target_deg: Array) -> Array:
     return jnp.mean(jnp.square(cycle_deg - target_deg))
 
 
-def fit_gait_metrics(trajectory: Trajectory, transient_ms: float, speed_scale_deg_s: float = 0.5) -> FEGaitMetrics:
-    """The metrics a fit to recorded data matches: soft γ range, smooth flexion fraction, and
-    the midpoint-crossing period (:func:`~stickjax.observables.crossing_period_ms`; unlike the
-    total-variation period it stays exact when γ overshoots)."""
+class FitGaitMetrics(eqx.Module):
+    """Smooth FTi gait metrics with the definitions used against recorded data (T10)."""
+
+    period_ms: Array
+    flexing_fraction: Array
+    fti_min_deg: Array
+    fti_max_deg: Array
+
+
+def fit_gait_metrics(
+    trajectory: Trajectory, transient_ms: float, hold_speed_deg_s: float = 10.0, speed_scale_deg_s: float = 2.0
+) -> FitGaitMetrics:
+    """The metrics a fit to recorded data matches: soft γ range, smooth *flexing* fraction
+    (dead band ``hold_speed_deg_s``, :func:`~stickjax.observables.smooth_flexing_fraction`), and
+    the midpoint-crossing period
+    (:func:`~stickjax.observables.crossing_period_ms`; unlike the total-variation period it stays
+    exact when γ overshoots)."""
     mask = (trajectory.ts_ms >= transient_ms).astype(trajectory.ts_ms.dtype)
     gamma, omega = trajectory.fti_deg, trajectory.fti_velocity_deg_s
     lo, hi = smooth_range_deg(gamma, mask)
-    return FEGaitMetrics(
+    return FitGaitMetrics(
         period_ms=crossing_period_ms(trajectory.ts_ms, gamma, mask),
-        flexion_fraction=smooth_flexion_fraction(omega, mask, speed_scale_deg_s),
+        flexing_fraction=smooth_flexing_fraction(omega, mask, hold_speed_deg_s, speed_scale_deg_s),
         fti_min_deg=lo,
         fti_max_deg=hi,
     )
@@ -115,7 +133,7 @@ class GaitTargets(eqx.Module):
     :func:`rise_aligned_cycle`."""
 
     period_ms: Array
-    flexion_fraction: Array
+    flexing_fraction: Array
     fti_min_deg: Array
     fti_max_deg: Array
     cycle_deg: Array  # mean γ cycle, phase 0 = upward midpoint crossing, shape (n_bins,)
@@ -125,19 +143,20 @@ class LossWeights(eqx.Module):
     """Weights of the loss terms and the error that counts as one unit of each.
 
     The angle-range term is ``((min − min*)/s)² + ((max − max*)/s)²``; the gait-phase terms are
-    period and flexion fraction; the waveform term is the phase-aligned mean squared γ error
+    period and flexing fraction; the waveform term is the phase-aligned mean squared γ error
     over ``waveform_scale_deg²``.
     """
 
     angle_range: float = 1.0
     period: float = 1.0
-    flexion_fraction: float = 1.0
+    flexing_fraction: float = 1.0
     waveform: float = 0.5
     angle_scale_deg: float = 2.0
     period_scale_ms: float = 20.0
-    flexion_scale: float = 0.02
+    flexing_scale: float = 0.02
     waveform_scale_deg: float = 4.0
-    flexion_speed_scale_deg_s: float = 0.5  # sigmoid width of the smooth flexion fraction
+    hold_speed_deg_s: float = 10.0  # dead band of the flexing fraction (slower = holding)
+    flexing_speed_scale_deg_s: float = 2.0  # sigmoid width of the smooth flexing fraction
 
 
 def gait_loss_terms(
@@ -149,16 +168,18 @@ def gait_loss_terms(
     n_cycles: int,
 ) -> dict[str, Array]:
     """Weighted loss terms of one run against one target: ``angle_range``, ``period``,
-    ``flexion_fraction``, ``waveform``."""
-    m = fit_gait_metrics(trajectory, transient_ms, weights.flexion_speed_scale_deg_s)
+    ``flexing_fraction``, ``waveform``."""
+    m = fit_gait_metrics(trajectory, transient_ms, weights.hold_speed_deg_s, weights.flexing_speed_scale_deg_s)
     w = weights
     cycle = model_cycle_deg(trajectory, transient_ms, m.period_ms, target.cycle_deg.shape[0], n_cycles)
     return {
         "angle_range": w.angle_range
-        * (squared_error(m.fti_min_deg, target.fti_min_deg, w.angle_scale_deg)
-           + squared_error(m.fti_max_deg, target.fti_max_deg, w.angle_scale_deg)),
+        * (
+            squared_error(m.fti_min_deg, target.fti_min_deg, w.angle_scale_deg)
+            + squared_error(m.fti_max_deg, target.fti_max_deg, w.angle_scale_deg)
+        ),
         "period": w.period * squared_error(m.period_ms, target.period_ms, w.period_scale_ms),
-        "flexion_fraction": w.flexion_fraction
-        * squared_error(m.flexion_fraction, target.flexion_fraction, w.flexion_scale),
+        "flexing_fraction": w.flexing_fraction
+        * squared_error(m.flexing_fraction, target.flexing_fraction, w.flexing_scale),
         "waveform": w.waveform * waveform_error(cycle, target.cycle_deg) / w.waveform_scale_deg**2,
     }

@@ -170,3 +170,14 @@ def crossing_period_ms(t_ms: Array, angle_deg: Array, mask: Array, min_amplitude
     oscillating = (hi - lo >= min_amplitude_deg) & (n >= 2)
     safe = jnp.where(oscillating, last - first, 1.0) / jnp.maximum(n - 1, 1)
     return jnp.where(oscillating, safe, jnp.nan)
+
+
+def smooth_flexing_fraction(
+    velocity_deg_s: Array, mask: Array, hold_speed_deg_s: ArrayLike = 10.0, speed_scale_deg_s: ArrayLike = 2.0
+) -> Array:
+    """Smooth flexing time / moving time (holds excluded): ``Σσ((γ̇ − v)/s) / (Σσ((γ̇ − v)/s) +
+    Σσ((−γ̇ − v)/s))`` with dead band ``v`` and width ``s``; → the exact ratio of
+    :func:`stickjax.data.segment_steps` as ``s`` → 0."""
+    flex = jnp.sum(jax.nn.sigmoid((velocity_deg_s - hold_speed_deg_s) / speed_scale_deg_s) * mask)
+    ext = jnp.sum(jax.nn.sigmoid((-velocity_deg_s - hold_speed_deg_s) / speed_scale_deg_s) * mask)
+    return flex / jnp.maximum(flex + ext, 1e-9)

@@ -81,11 +81,15 @@ def fit_figures(
         t_rec = trial.t_ms / 1000.0
         ax.plot(t_rec, trial.gamma_deg, color="k", lw=0.9, label=f"recorded {trial.label}")
         if trial.stance is not None:
-            ax.fill_between(t_rec, 0, 1, where=trial.stance, color="0.85", transform=ax.get_xaxis_transform(), lw=0, label="stance")
+            ax.fill_between(
+                t_rec, 0, 1, where=trial.stance, color="0.85", transform=ax.get_xaxis_transform(), lw=0, label="stance"
+            )
         tm = arrays["model_t_ms"]
         tm = (tm - tm[0]) / 1000.0
         show = tm <= t_rec[-1]
-        ax.plot(tm[show], arrays["model_gamma_deg"][show], color="tab:red", lw=0.9, label="model (steady state, own phase)")
+        ax.plot(
+            tm[show], arrays["model_gamma_deg"][show], color="tab:red", lw=0.9, label="model (steady state, own phase)"
+        )
         ax.set_ylabel("γ (deg)")
         err = metrics.get("fti_range_error_deg")
         per = metrics.get("period_error_frac")
@@ -121,7 +125,12 @@ def fit_figures(
     fig, ax = plt.subplots(figsize=(6, 3.6), constrained_layout=True)
     hist = np.asarray([[np.nan if v is None else v for v in row] for row in loss_history], float)
     for i in range(hist.shape[1] if hist.ndim == 2 else 0):
-        ax.plot(np.arange(1, hist.shape[0] + 1), hist[:, i], lw=1.6 if i == best_start else 0.8, label=f"start {i}" + (" (best)" if i == best_start else ""))
+        ax.plot(
+            np.arange(1, hist.shape[0] + 1),
+            hist[:, i],
+            lw=1.6 if i == best_start else 0.8,
+            label=f"start {i}" + (" (best)" if i == best_start else ""),
+        )
     ax.set_yscale("log")
     ax.set_xlabel("optimiser step")
     ax.set_ylabel("loss")
@@ -132,7 +141,9 @@ def fit_figures(
     return names
 
 
-def sweep_heatmap(path: str | Path, x: np.ndarray, y: np.ndarray, columns: dict[str, np.ndarray], x_label: str, y_label: str):
+def sweep_heatmap(
+    path: str | Path, x: np.ndarray, y: np.ndarray, columns: dict[str, np.ndarray], x_label: str, y_label: str
+):
     """Heatmaps of step period and flexion fraction over a 2-D grid (``x`` slowest); samples
     that do not oscillate or failed are blank."""
     plt = _pyplot()

@@ -126,7 +126,9 @@ class SweepResult:
             row = []
             for k in names:
                 x = cols[k][i]
-                row.append(str(int(x)) if cols[k].dtype == bool or np.issubdtype(cols[k].dtype, np.integer) else repr(float(x)))
+                row.append(
+                    str(int(x)) if cols[k].dtype == bool or np.issubdtype(cols[k].dtype, np.integer) else repr(float(x))
+                )
             lines.append(",".join(row))
         Path(path).write_text("\n".join(lines) + "\n")
 

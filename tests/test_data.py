@@ -140,7 +140,7 @@ def test_turning_points_ignore_small_wiggles():
     np.testing.assert_allclose(steps.period_ms, 800.0, atol=40.0)
     s = d.summarize_steps(steps)
     assert s.fti_min_deg == pytest.approx(30.0, abs=4) and s.fti_max_deg == pytest.approx(90.0, abs=4)
-    assert s.flexion_fraction == pytest.approx(0.5, abs=0.06)
+    assert s.flexing_fraction == pytest.approx(0.5, abs=0.06)
 
 
 def test_segment_steps_flexion_fraction_is_exact_for_sawtooth():
@@ -150,7 +150,7 @@ def test_segment_steps_flexion_fraction_is_exact_for_sawtooth():
     s = d.summarize_steps(d.segment_steps(t, x))
     assert s.n_steps == 8  # 10 cycles; the minima at both ends of the trace are not turning points
     assert s.period_ms == pytest.approx(500.0)
-    assert s.flexion_fraction == pytest.approx(0.3, abs=0.003)
+    assert s.flexing_fraction == pytest.approx(0.3, abs=0.003)
 
 
 @needs_data
@@ -162,7 +162,7 @@ def test_real_flat_trials(trial):
         s = d.summarize_steps(d.trial_steps(tr))
         assert s.n_steps >= 5  # README: 7-8 middle-leg steps per flat trial
         assert 600 < s.period_ms < 1600
-        assert 0.3 < s.flexion_fraction < 0.6
+        assert 0.3 < s.flexing_fraction < 0.6
         assert 0 < s.fti_min_deg < s.fti_max_deg < 150
         assert 0.5 < s.stance_fraction < 0.85
 

@@ -72,10 +72,10 @@ def test_smooth_losses_match_exact_counterparts(fe_model):
     """Each smooth term against its exact definition on a model run."""
     target, trial = model_target(fe_model)
     tr = sj.simulate(fe_model, commands(*FORWARD), t1_ms=6000.0)
-    m = losses.fit_gait_metrics(tr, 1500.0, speed_scale_deg_s=0.5)
+    m = losses.fit_gait_metrics(tr, 1500.0)
     t, g, exact = evaluation.simulate_gait(fe_model, commands(*FORWARD), transient_ms=1500.0, t_end_ms=6000.0)
     assert float(m.period_ms) == pytest.approx(exact.period_ms, rel=0.01)
-    assert float(m.flexion_fraction) == pytest.approx(exact.flexion_fraction, abs=0.02)
+    assert float(m.flexing_fraction) == pytest.approx(exact.flexing_fraction, abs=0.01)
     assert float(m.fti_min_deg) == pytest.approx(exact.fti_min_deg, abs=0.5)
     assert float(m.fti_max_deg) == pytest.approx(exact.fti_max_deg, abs=0.5)
     # Waveform: the model's own folded cycle matches the recorded-style (segmented, phase-
@@ -111,10 +111,25 @@ def test_checkpoint_resume_equals_uninterrupted(fe_model, tmp_path):
     kw = dict(trained=trained, progress=False)
     full = F.fit(fe_model, commands(*FORWARD), target, options=F.FitOptions(steps=4, n_starts=2, **FAST), **kw)
     ck = tmp_path / "ck.npz"
-    F.fit(fe_model, commands(*FORWARD), target, options=F.FitOptions(steps=2, n_starts=2, checkpoint_every=1, **FAST), checkpoint=ck, **kw)
+    F.fit(
+        fe_model,
+        commands(*FORWARD),
+        target,
+        options=F.FitOptions(steps=2, n_starts=2, checkpoint_every=1, **FAST),
+        checkpoint=ck,
+        **kw,
+    )
     # Same fit, longer budget: the fingerprint ignores nothing but must accept only this fit.
     with pytest.raises(ValueError, match="different fit"):
-        F.fit(fe_model, commands(*FORWARD), target, options=F.FitOptions(steps=4, n_starts=3, **FAST), checkpoint=ck, resume=True, **kw)
+        F.fit(
+            fe_model,
+            commands(*FORWARD),
+            target,
+            options=F.FitOptions(steps=4, n_starts=3, **FAST),
+            checkpoint=ck,
+            resume=True,
+            **kw,
+        )
     resumed = F.fit(
         fe_model,
         commands(*FORWARD),
