@@ -1,0 +1,146 @@
+"""Fit, evaluate and sweep jobs through their TOML files and the CLI."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import FORWARD, ROOT, commands
+from test_config_cli import _edited_copy
+
+import stickjax as sj
+from stickjax import data as d
+from stickjax.cli import main
+from stickjax.config import ConfigError
+from stickjax.job_configs import load_fit_job, load_sweep_job
+
+FIT_CFG = Path(ROOT) / "configs" / "fit_fti.toml"
+SWEEP_CFG = Path(ROOT) / "configs" / "sweep_gapp.toml"
+PARAMS = Path(ROOT) / "configs" / "params" / "fe.toml"
+# A fast fit: 2 starts × 2 steps on short runs.
+QUICK = ["fit.steps=2", "fit.n_starts=2", "simulation.t_end_ms=4000.0", "solver.rtol=1e-5", "solver.atol=1e-5"]
+
+
+def test_fit_job_loads_with_typed_objects():
+    job = load_fit_job(FIT_CFG)
+    assert job.leg == "RM" and job.fit_trials == ["Animal12_110415_00_32"]
+    assert type(job.trained["commands.g_app5_ns"]).__name__ == "Bounded"
+    assert type(job.trained["springs.k_flexor_flexion"]).__name__ == "Positive"
+    assert type(job.options.solver).__name__ == "Tsit5"
+    assert job.options.n_starts == 4
+
+
+@pytest.mark.parametrize(
+    "old, new, message",
+    [
+        ('leg = "RM"', 'leg = "XM"', "'data.leg' must be one of"),
+        ("[fit]\n", "[fit]\nbogus = 1\n", "unknown key 'fit.bogus'"),
+        ('bounds = { "commands.g_app5_ns"', 'bounds = { "cpg.g_leak_ns" = [0, 1], "commands.g_app5_ns"', "not in fit.trained"),
+        ('fit_trials = ["Animal12_110415_00_32"]', "fit_trials = []", "at least one trial"),
+        ('"cpg.tau_h_max_ms",\n]', '"cpg.tau_h_max_ms", "springs.nope",\n]', "unknown parameter path 'springs.nope'"),
+        ("steps = 60", "steps = 0", "'fit.steps' must be an integer >= 1"),
+        ('name = "tsit5"', 'name = "euler"', "unknown solver"),
+        ("angle_scale_deg = 2.0", "angle_scale_deg = 0.0", "'loss.angle_scale_deg' must be > 0"),
+    ],
+)
+def test_bad_fit_jobs_name_the_key(tmp_path, old, new, message):
+    bad = _edited_copy(FIT_CFG.read_text(), tmp_path / "fit.toml", old, new)
+    (tmp_path / "params").mkdir()
+    (tmp_path / "params" / "fe.toml").write_text(PARAMS.read_text())
+    with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        load_fit_job(bad)
+
+
+def test_fit_without_data_says_so(tmp_path, capsys):
+    code = main(["fit", str(FIT_CFG), "--data", str(tmp_path / "nowhere"), "--out", str(tmp_path / "out"), "--no-progress"])
+    assert code == 2
+    assert "recorded data not found" in capsys.readouterr().err
+    assert not (tmp_path / "out" / "fit.json").exists()
+
+
+def test_fit_synthetic_fallback_end_to_end(tmp_path, capsys):
+    out = tmp_path / "fit"
+    args = ["fit", str(FIT_CFG), "--data", str(tmp_path / "nowhere"), "--synthetic-if-missing", "--out", str(out), "--no-progress"]
+    sets = [x for s in QUICK for x in ("--set", s)]
+    assert main(args + sets) == 0
+    err = capsys.readouterr().err
+    assert "SYNTHETIC" in err
+    rec = json.loads((out / "fit.json").read_text())
+    assert rec["synthetic"] is True and rec["data_source"].startswith("synthetic")
+    assert all("(synthetic)" in t for t in rec["fit_trials"] + rec["evaluate_trials"])
+    assert len(rec["loss_history"]) == 2 and len(rec["loss_history"][0]) == 2
+    assert set(rec["params"]) == set(load_fit_job(FIT_CFG).trained)
+    assert set(rec["recovery_error_frac"]) == set(rec["params"])
+    for m in rec["metrics"].values():
+        assert {"fti_range_error_deg", "period_error_frac", "flexing_fraction_error"} <= set(m)
+    assert sorted(rec["figures"]) == ["cycle.png", "gamma_time.png", "loss.png"]
+    for f in rec["figures"]:
+        assert (out / f).stat().st_size > 10_000
+    assert not (out / "checkpoint.npz").exists()  # removed once the results are published
+    # The fitted parameter file loads and marks the fitted values.
+    model, prov = sj.load_params(out / "params.fitted.toml")
+    assert prov["springs.k_flexor_flexion"].startswith("fitted: synthetic_fit")
+    assert float(model.springs.k_flexor_flexion) == pytest.approx(rec["params"]["springs.k_flexor_flexion"])
+    assert prov["cpg.g_nap_ns"].startswith("calibrated")  # untouched values keep theirs
+
+
+def test_fit_refuses_to_overwrite_a_checkpoint(tmp_path, capsys):
+    out = tmp_path / "fit"
+    out.mkdir()
+    (out / "checkpoint.npz").write_bytes(b"x")
+    assert main(["fit", str(FIT_CFG), "--synthetic-if-missing", "--out", str(out)]) == 2
+    assert "--resume" in capsys.readouterr().err
+
+
+def _model_csv(path, model, g5, g6, t_end_ms=7000.0):
+    """A trial CSV (RM_FTi column, 200 Hz) made from a model run, after a 2 s transient."""
+    tr = sj.simulate(model, commands(g5, g6), t1_ms=t_end_ms, save_dt_ms=5.0)
+    t = np.asarray(tr.ts_ms)
+    fti = 180.0 - np.asarray(tr.fti_deg)[t >= 2000.0]
+    path.write_text("RM_FTi\n" + "\n".join(repr(float(x)) for x in fti) + "\n")
+    return path
+
+
+def test_evaluate_cli(tmp_path, fe_model):
+    csv = _model_csv(tmp_path / "trial.csv", fe_model, *FORWARD)
+    out = tmp_path / "ev"
+    assert main(["evaluate", str(PARAMS), "--data", str(csv), "--leg", "RM", "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    # The same model and drives as the "recording": errors at the sampling resolution.
+    assert m["fti_range_error_deg"] < 0.5
+    assert m["period_error_frac"] < 0.02
+    assert m["flexing_fraction_error"] < 0.02
+    assert m["t10_met"] == {"fti_range": True, "period": True, "flexing_fraction": True}
+    # Other drives: a measurable difference.
+    assert main(["evaluate", str(PARAMS), "--data", str(csv), "--leg", "RM", "--g-app6", "0.14", "--out", str(out)]) == 0
+    m2 = json.loads((out / "metrics.json").read_text())
+    assert m2["flexing_fraction_error"] > 0.05
+    assert main(["evaluate", str(PARAMS), "--data", str(csv), "--leg", "LM", "--out", str(out)]) == 2
+
+
+def test_sweep_cli(tmp_path):
+    out = tmp_path / "sw"
+    sets = ['grid."commands.g_app5_ns"=[0.15, 0.21]', 'grid."commands.g_app6_ns"=[0.04, 0.1]', "simulation.t_end_ms=3500.0"]
+    assert main(["sweep", str(SWEEP_CFG), "--out", str(out), "--no-progress"] + [x for s in sets for x in ("--set", s)]) == 0
+    summary = json.loads((out / "sweep.json").read_text())
+    assert summary["n_samples"] == 4 and summary["n_failed"] == 0 and summary["n_devices"] >= 1
+    rows = (out / "sweep.csv").read_text().splitlines()
+    assert rows[0].startswith("commands.g_app5_ns,commands.g_app6_ns,period_ms") and len(rows) == 5
+    assert (out / "heatmap.png").stat().st_size > 10_000
+    z = np.load(out / "sweep.npz")
+    assert z["ok"].all() and z["period_ms"].shape == (4,)
+
+
+def test_bad_sweep_job(tmp_path):
+    bad = _edited_copy(SWEEP_CFG.read_text(), tmp_path / "s.toml", '"commands.g_app5_ns" = {', '"springs.nope" = {')
+    (tmp_path / "params").mkdir()
+    (tmp_path / "params" / "fe.toml").write_text(PARAMS.read_text())
+    with pytest.raises(ConfigError, match="unknown parameter path 'springs.nope'"):
+        load_sweep_job(bad)
+    assert main(["sweep", str(bad), "--out", str(tmp_path / "o")]) == 2
+
+
+def test_synthetic_trial_is_labelled():
+    t = np.arange(0, 3000.0, 1.0)
+    tr = d.synthetic_trial(t, 60 + 30 * np.sin(2 * np.pi * t / 500), noise_deg=0.5)
+    assert tr.synthetic and "(synthetic)" in tr.label and tr.dt_ms == 5.0
