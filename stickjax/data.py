@@ -301,6 +301,27 @@ class Steps:
         return int(self.start_ms.size)
 
 
+def _smooth_derivative(t_ms: np.ndarray, x: np.ndarray, window_ms: float) -> np.ndarray:
+    """dx/dt (per ms) by a Savitzky–Golay quadratic over ``window_ms`` (uniform samples)."""
+    dt = float(t_ms[1] - t_ms[0]) if t_ms.size > 1 else 1.0
+    n = int(round(window_ms / dt)) // 2 * 2 + 1
+    if n < 5 or x.size < n:
+        return np.gradient(x, t_ms)
+    from scipy.signal import savgol_filter
+
+    return savgol_filter(x, n, 2, deriv=1, delta=dt, mode="interp")
+
+
+def _share_above(v: np.ndarray, level: float) -> np.ndarray:
+    """For each interval between samples, the share of it in which the linearly interpolated
+    ``v`` exceeds ``level``; shape ``(len(v) - 1,)``."""
+    v0, v1 = v[:-1] - level, v[1:] - level
+    both = (v0 > 0) & (v1 > 0)
+    mixed = (v0 > 0) != (v1 > 0)
+    share = np.where(mixed, np.maximum(v0, v1) / np.where(mixed, np.abs(v1 - v0), 1.0), 0.0)
+    return np.where(both, 1.0, share)
+
+
 def segment_steps(
     t_ms: np.ndarray,
     gamma_deg: np.ndarray,
@@ -309,6 +330,7 @@ def segment_steps(
     threshold_deg: float = 15.0,
     min_period_ms: float = 150.0,
     hold_speed_deg_s: float = 10.0,
+    velocity_window_ms: float = 40.0,
 ) -> Steps:
     """Split a γ trace into flexion-onset-to-flexion-onset cycles.
 
@@ -317,13 +339,18 @@ def segment_steps(
             least this much to count.
         min_period_ms: shorter cycles (detector artefacts) are dropped.
         hold_speed_deg_s: dead band of the flexing fraction: slower movement counts as holding.
+        velocity_window_ms: dγ/dt is a local quadratic (Savitzky–Golay) fit over this window,
+            so measurement noise does not flip the sign of slow movements.
         stance: optional stance flags on the same samples.
     """
     t, x = np.asarray(t_ms, float), np.asarray(gamma_deg, float)
     idx, kinds = turning_points(x, threshold_deg)
     mins = idx[kinds == -1]
-    speed = np.gradient(x, t) * 1000.0  # deg/s
-    flexing, extending = speed > hold_speed_deg_s, speed < -hold_speed_deg_s
+    speed = _smooth_derivative(t, x, velocity_window_ms) * 1000.0  # deg/s
+    # Share of each sample interval spent flexing / extending (velocity interpolated linearly,
+    # so the result does not depend on where the 200 Hz samples happen to fall).
+    flexing = _share_above(speed, hold_speed_deg_s)
+    extending = _share_above(-speed, hold_speed_deg_s)
     fields: dict[str, list[float]] = {k: [] for k in ("start", "end", "peak", "lo", "hi", "rise", "stance", "td")}
     for a, b in zip(mins[:-1], mins[1:]):
         if t[b] - t[a] < min_period_ms:
@@ -335,7 +362,7 @@ def segment_steps(
         fields["peak"].append(t[peak])
         fields["lo"].append(x[a])
         fields["hi"].append(x[peak])
-        n_flex, n_ext = np.sum(flexing[seg]), np.sum(extending[seg])
+        n_flex, n_ext = np.sum(flexing[a:b]), np.sum(extending[a:b])
         fields["rise"].append(float(n_flex / (n_flex + n_ext)) if n_flex + n_ext else math.nan)
         if stance is not None:
             s = np.asarray(stance[seg], bool)

@@ -189,7 +189,14 @@ def load_fit_job(path: str | Path, sets: list[str] | None = None) -> FitJob:
 
     loss_t = _table(data, "loss", where, _LOSS_KEYS, set())
     weights = losses.LossWeights(**{k: _number(v, f"loss.{k}", where) for k, v in loss_t.items() if k != "n_bins"})
-    for k in ("angle_scale_deg", "period_scale_ms", "flexing_scale", "waveform_scale_deg", "flexing_speed_scale_deg_s"):
+    for k in (
+        "angle_scale_deg",
+        "period_scale_ms",
+        "flexing_scale",
+        "waveform_scale_deg",
+        "flexing_speed_scale_deg_s",
+        "range_temperature_deg",
+    ):
         if getattr(weights, k) <= 0:
             raise ConfigError(f"{where}: 'loss.{k}' must be > 0")
     n_bins = _int(loss_t.get("n_bins", 50), "loss.n_bins", where, 8)

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
 
 from .observables import (
+    _upward_midpoint_crossings,
     crossing_period_ms,
     first_rise_ms,
     smooth_flexing_fraction,
@@ -99,6 +101,21 @@ def waveform_error(cycle_deg: Array, target_deg: Array) -> Array:
     return jnp.mean(jnp.square(cycle_deg - target_deg))
 
 
+def savgol_velocity_deg_s(angle_deg: Array, dt_ms: float, window_ms: float) -> tuple[Array, Array]:
+    """dγ/dt (deg/s) by the Savitzky–Golay quadratic of :func:`stickjax.data.segment_steps`, as
+    a (differentiable) convolution; returns the velocity and a mask of the samples at least half
+    a window from both ends (where the estimate is valid)."""
+    from scipy.signal import savgol_coeffs
+
+    n = int(round(window_ms / dt_ms)) // 2 * 2 + 1
+    n = max(n, 5)
+    kernel = jnp.asarray(savgol_coeffs(n, 2, deriv=1, delta=dt_ms, use="conv"))
+    v = jnp.convolve(angle_deg, kernel, mode="same") * 1000.0
+    idx = jnp.arange(angle_deg.shape[0])
+    valid = (idx >= n // 2) & (idx < angle_deg.shape[0] - n // 2)
+    return v, valid
+
+
 class FitGaitMetrics(eqx.Module):
     """Smooth FTi gait metrics with the definitions used against recorded data (T10)."""
 
@@ -109,7 +126,13 @@ class FitGaitMetrics(eqx.Module):
 
 
 def fit_gait_metrics(
-    trajectory: Trajectory, transient_ms: float, hold_speed_deg_s: float = 10.0, speed_scale_deg_s: float = 2.0
+    trajectory: Trajectory,
+    transient_ms: float,
+    dt_ms: float,
+    hold_speed_deg_s: float = 10.0,
+    speed_scale_deg_s: float = 1.0,
+    range_temperature_deg: float = 0.1,
+    velocity_window_ms: float = 40.0,
 ) -> FitGaitMetrics:
     """The metrics a fit to recorded data matches: soft γ range, smooth *flexing* fraction
     (dead band ``hold_speed_deg_s``, :func:`~stickjax.observables.smooth_flexing_fraction`), and
@@ -117,11 +140,20 @@ def fit_gait_metrics(
     (:func:`~stickjax.observables.crossing_period_ms`; unlike the total-variation period it stays
     exact when γ overshoots)."""
     mask = (trajectory.ts_ms >= transient_ms).astype(trajectory.ts_ms.dtype)
-    gamma, omega = trajectory.fti_deg, trajectory.fti_velocity_deg_s
-    lo, hi = smooth_range_deg(gamma, mask)
+    gamma = trajectory.fti_deg
+    lo, hi = smooth_range_deg(gamma, mask, range_temperature_deg)
+    velocity, valid = savgol_velocity_deg_s(gamma, dt_ms, velocity_window_ms)
+    # The flexing fraction counts whole cycles only (first to last upward midpoint crossing), as
+    # the step segmentation of recorded data does; the window edges carry no gradient.
+    cross, t_cross, _, _ = _upward_midpoint_crossings(trajectory.ts_ms, gamma, mask)
+    first = jnp.min(jnp.where(cross, t_cross, jnp.inf))
+    last = jnp.max(jnp.where(cross, t_cross, -jnp.inf))
+    ts = trajectory.ts_ms
+    whole = jax.lax.stop_gradient(((ts >= first) & (ts < last)).astype(ts.dtype))
+    whole = jnp.where(last > first, whole, mask)  # fewer than two crossings: the whole window
     return FitGaitMetrics(
         period_ms=crossing_period_ms(trajectory.ts_ms, gamma, mask),
-        flexing_fraction=smooth_flexing_fraction(omega, mask, hold_speed_deg_s, speed_scale_deg_s),
+        flexing_fraction=smooth_flexing_fraction(velocity, whole * valid, hold_speed_deg_s, speed_scale_deg_s),
         fti_min_deg=lo,
         fti_max_deg=hi,
     )
@@ -150,13 +182,14 @@ class LossWeights(eqx.Module):
     angle_range: float = 1.0
     period: float = 1.0
     flexing_fraction: float = 1.0
-    waveform: float = 0.5
+    waveform: float = 1.0
     angle_scale_deg: float = 2.0
     period_scale_ms: float = 20.0
     flexing_scale: float = 0.02
-    waveform_scale_deg: float = 4.0
+    waveform_scale_deg: float = 1.0
     hold_speed_deg_s: float = 10.0  # dead band of the flexing fraction (slower = holding)
-    flexing_speed_scale_deg_s: float = 2.0  # sigmoid width of the smooth flexing fraction
+    flexing_speed_scale_deg_s: float = 1.0  # sigmoid width of the smooth flexing fraction
+    range_temperature_deg: float = 0.1  # softness of the smooth γ min and max
 
 
 def gait_loss_terms(
@@ -169,7 +202,14 @@ def gait_loss_terms(
 ) -> dict[str, Array]:
     """Weighted loss terms of one run against one target: ``angle_range``, ``period``,
     ``flexing_fraction``, ``waveform``."""
-    m = fit_gait_metrics(trajectory, transient_ms, weights.hold_speed_deg_s, weights.flexing_speed_scale_deg_s)
+    m = fit_gait_metrics(
+        trajectory,
+        transient_ms,
+        dt_ms,
+        weights.hold_speed_deg_s,
+        weights.flexing_speed_scale_deg_s,
+        weights.range_temperature_deg,
+    )
     w = weights
     cycle = model_cycle_deg(trajectory, transient_ms, m.period_ms, target.cycle_deg.shape[0], n_cycles)
     return {

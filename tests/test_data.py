@@ -147,7 +147,8 @@ def test_segment_steps_flexion_fraction_is_exact_for_sawtooth():
     t = np.arange(0, 5000, 1.0)
     ph = (t % 500) / 500
     x = np.where(ph < 0.3, 20 + 60 * ph / 0.3, 80 - 60 * (ph - 0.3) / 0.7)  # 30 % rise
-    s = d.summarize_steps(d.segment_steps(t, x))
+    # Sharp corners: no velocity smoothing (a 40 ms Savitzky-Golay window rounds them).
+    s = d.summarize_steps(d.segment_steps(t, x, velocity_window_ms=0.0))
     assert s.n_steps == 8  # 10 cycles; the minima at both ends of the trace are not turning points
     assert s.period_ms == pytest.approx(500.0)
     assert s.flexing_fraction == pytest.approx(0.3, abs=0.003)
@@ -171,3 +172,18 @@ def test_real_flat_trials(trial):
 def test_real_stair_trial_has_no_gait_file():
     tr = d.load_trial("Animal12_110415_24_27", "LM")
     assert tr.stance is None
+
+
+def test_flexing_fraction_ignores_noise_and_holds():
+    """Holds (slow creep) count for neither phase, and 0.3° noise does not flip them."""
+    t = np.arange(0, 6000, 5.0)
+    ph = (t % 1000) / 1000
+    # rise 0-0.2, hold 0.2-0.5 with a slow creep (+2 deg/s), fall 0.5-0.8, hold 0.8-1
+    x = np.select(
+        [ph < 0.2, ph < 0.5, ph < 0.8],
+        [30 + 60 * ph / 0.2, 90 + 2 * (ph - 0.2), 90.6 - 60.6 * (ph - 0.5) / 0.3],
+        30.0,
+    )
+    tr = d.synthetic_trial(t, x, noise_deg=0.3, seed=1)
+    s = d.summarize_steps(d.trial_steps(tr))
+    assert s.flexing_fraction == pytest.approx(0.2 / 0.5, abs=0.03)

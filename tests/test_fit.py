@@ -72,7 +72,7 @@ def test_smooth_losses_match_exact_counterparts(fe_model):
     """Each smooth term against its exact definition on a model run."""
     target, trial = model_target(fe_model)
     tr = sj.simulate(fe_model, commands(*FORWARD), t1_ms=6000.0)
-    m = losses.fit_gait_metrics(tr, 1500.0)
+    m = losses.fit_gait_metrics(tr, 1500.0, 1.0)
     t, g, exact = evaluation.simulate_gait(fe_model, commands(*FORWARD), transient_ms=1500.0, t_end_ms=6000.0)
     assert float(m.period_ms) == pytest.approx(exact.period_ms, rel=0.01)
     assert float(m.flexing_fraction) == pytest.approx(exact.flexing_fraction, abs=0.01)

@@ -35,7 +35,11 @@ def test_fit_job_loads_with_typed_objects():
     [
         ('leg = "RM"', 'leg = "XM"', "'data.leg' must be one of"),
         ("[fit]\n", "[fit]\nbogus = 1\n", "unknown key 'fit.bogus'"),
-        ('bounds = { "commands.g_app5_ns"', 'bounds = { "cpg.g_leak_ns" = [0, 1], "commands.g_app5_ns"', "not in fit.trained"),
+        (
+            'bounds = { "commands.g_app5_ns"',
+            'bounds = { "cpg.g_leak_ns" = [0, 1], "commands.g_app5_ns"',
+            "not in fit.trained",
+        ),
         ('fit_trials = ["Animal12_110415_00_32"]', "fit_trials = []", "at least one trial"),
         ('"cpg.tau_h_max_ms",\n]', '"cpg.tau_h_max_ms", "springs.nope",\n]', "unknown parameter path 'springs.nope'"),
         ("steps = 60", "steps = 0", "'fit.steps' must be an integer >= 1"),
@@ -52,7 +56,9 @@ def test_bad_fit_jobs_name_the_key(tmp_path, old, new, message):
 
 
 def test_fit_without_data_says_so(tmp_path, capsys):
-    code = main(["fit", str(FIT_CFG), "--data", str(tmp_path / "nowhere"), "--out", str(tmp_path / "out"), "--no-progress"])
+    code = main(
+        ["fit", str(FIT_CFG), "--data", str(tmp_path / "nowhere"), "--out", str(tmp_path / "out"), "--no-progress"]
+    )
     assert code == 2
     assert "recorded data not found" in capsys.readouterr().err
     assert not (tmp_path / "out" / "fit.json").exists()
@@ -60,7 +66,16 @@ def test_fit_without_data_says_so(tmp_path, capsys):
 
 def test_fit_synthetic_fallback_end_to_end(tmp_path, capsys):
     out = tmp_path / "fit"
-    args = ["fit", str(FIT_CFG), "--data", str(tmp_path / "nowhere"), "--synthetic-if-missing", "--out", str(out), "--no-progress"]
+    args = [
+        "fit",
+        str(FIT_CFG),
+        "--data",
+        str(tmp_path / "nowhere"),
+        "--synthetic-if-missing",
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
     sets = [x for s in QUICK for x in ("--set", s)]
     assert main(args + sets) == 0
     err = capsys.readouterr().err
@@ -112,7 +127,9 @@ def test_evaluate_cli(tmp_path, fe_model):
     assert m["flexing_fraction_error"] < 0.02
     assert m["t10_met"] == {"fti_range": True, "period": True, "flexing_fraction": True}
     # Other drives: a measurable difference.
-    assert main(["evaluate", str(PARAMS), "--data", str(csv), "--leg", "RM", "--g-app6", "0.14", "--out", str(out)]) == 0
+    assert (
+        main(["evaluate", str(PARAMS), "--data", str(csv), "--leg", "RM", "--g-app6", "0.14", "--out", str(out)]) == 0
+    )
     m2 = json.loads((out / "metrics.json").read_text())
     assert m2["flexing_fraction_error"] > 0.05
     assert main(["evaluate", str(PARAMS), "--data", str(csv), "--leg", "LM", "--out", str(out)]) == 2
@@ -120,8 +137,15 @@ def test_evaluate_cli(tmp_path, fe_model):
 
 def test_sweep_cli(tmp_path):
     out = tmp_path / "sw"
-    sets = ['grid."commands.g_app5_ns"=[0.15, 0.21]', 'grid."commands.g_app6_ns"=[0.04, 0.1]', "simulation.t_end_ms=3500.0"]
-    assert main(["sweep", str(SWEEP_CFG), "--out", str(out), "--no-progress"] + [x for s in sets for x in ("--set", s)]) == 0
+    sets = [
+        'grid."commands.g_app5_ns"=[0.15, 0.21]',
+        'grid."commands.g_app6_ns"=[0.04, 0.1]',
+        "simulation.t_end_ms=3500.0",
+    ]
+    assert (
+        main(["sweep", str(SWEEP_CFG), "--out", str(out), "--no-progress"] + [x for s in sets for x in ("--set", s)])
+        == 0
+    )
     summary = json.loads((out / "sweep.json").read_text())
     assert summary["n_samples"] == 4 and summary["n_failed"] == 0 and summary["n_devices"] >= 1
     rows = (out / "sweep.csv").read_text().splitlines()

@@ -26,7 +26,9 @@ def test_grid_order_and_errors():
 
 
 def test_sweep_matches_single_runs_and_reports_non_oscillating(fe_model):
-    res = S.sweep(fe_model, commands(*FORWARD), S.grid(AXES), options=S.SweepOptions(chunk_size=4, **OPTS), progress=False)
+    res = S.sweep(
+        fe_model, commands(*FORWARD), S.grid(AXES), options=S.SweepOptions(chunk_size=4, **OPTS), progress=False
+    )
     assert res.n == 6 and res.n_failed == 0 and res.chunk_size == 4  # two chunks, the last one padded
     for i in range(res.n):
         g5, g6 = res.samples["commands.g_app5_ns"][i], res.samples["commands.g_app6_ns"][i]
@@ -44,15 +46,29 @@ def test_sweep_matches_single_runs_and_reports_non_oscillating(fe_model):
 
 def test_diverging_sample_is_masked(fe_model):
     # About 7.8k solver steps for the normal sample, 9.8k for the stiff one (measured).
-    samples = {"springs.k_extensor_extension": [2700.0, 2700.0 * 3e3], "springs.k_flexor_flexion": [197.47, 197.47 * 3e3]}
-    res = S.sweep(fe_model, commands(*FORWARD), samples, options=S.SweepOptions(max_steps=8_800, rtol=1e-5, atol=1e-5, **OPTS), progress=False)
+    samples = {
+        "springs.k_extensor_extension": [2700.0, 2700.0 * 3e3],
+        "springs.k_flexor_flexion": [197.47, 197.47 * 3e3],
+    }
+    res = S.sweep(
+        fe_model,
+        commands(*FORWARD),
+        samples,
+        options=S.SweepOptions(max_steps=8_800, rtol=1e-5, atol=1e-5, **OPTS),
+        progress=False,
+    )
     assert res.metrics["ok"].tolist() == [True, False] and res.n_failed == 1
     assert np.isnan(res.metrics["period_ms"][1]) and np.isfinite(res.metrics["period_ms"][0])
 
 
 def test_sweep_input_errors(fe_model):
     with pytest.raises(ValueError, match="equal length"):
-        S.sweep(fe_model, commands(*FORWARD), {"commands.g_app5_ns": [0.1, 0.2], "commands.g_app6_ns": [0.1]}, progress=False)
+        S.sweep(
+            fe_model,
+            commands(*FORWARD),
+            {"commands.g_app5_ns": [0.1, 0.2], "commands.g_app6_ns": [0.1]},
+            progress=False,
+        )
     with pytest.raises(ValueError, match="unknown parameter path"):
         S.sweep(fe_model, commands(*FORWARD), {"springs.nope": [1.0]}, progress=False)
     with pytest.raises(ValueError, match="shape"):
@@ -83,7 +99,9 @@ def test_sharded_over_four_forced_cpu_devices_equals_one(fe_model):
     assert proc.returncode == 0, proc.stderr[-2000:]
     four = json.loads(proc.stdout.strip().splitlines()[-1])
     assert four["n_devices"] == 4 and four["jax_devices"] == 4
-    one = S.sweep(fe_model, commands(*FORWARD), S.grid(AXES), options=S.SweepOptions(chunk_size=4, **OPTS), progress=False)
+    one = S.sweep(
+        fe_model, commands(*FORWARD), S.grid(AXES), options=S.SweepOptions(chunk_size=4, **OPTS), progress=False
+    )
     assert one.n_devices == 1
     for k in ("period_ms", "fti_min_deg", "fti_max_deg", "flexion_fraction"):
         np.testing.assert_allclose(np.asarray(four[k], float), one.metrics[k], rtol=1e-6, equal_nan=True)
