@@ -108,6 +108,7 @@ def run_fit_job(
         checkpoint=checkpoint,
         resume=resume,
         progress=progress,
+        log=None if progress else log,  # without a progress bar, one line per step
     )
     fitted = result.subject
     provenance = {**provenance, **{p: v for p, v in result.provenance.items() if not p.startswith("commands.")}}
