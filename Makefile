@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.stickjax-installed
 
-.PHONY: demo test test-slow lint bench calibrate clean
+.PHONY: demo test test-slow lint bench bench-fit calibrate fit clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -16,6 +16,12 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/stickjax simulate configs/fti_forward.toml --out results/fti_forward
 	$(VENV)/bin/stickjax simulate configs/fti_sideward.toml --out results/fti_sideward
+	# A short fit on the recorded flat trials (or, without the data, on a labelled synthetic
+	# reference); `make fit` runs the full job.
+	rm -f results/fit_fti/checkpoint.npz
+	$(VENV)/bin/stickjax fit configs/fit_fti.toml --out results/fit_fti --synthetic-if-missing \
+		--set fit.steps=20 --set fit.n_starts=2
+	$(VENV)/bin/stickjax sweep configs/sweep_gapp.toml --out results/sweep_gapp
 
 test: $(STAMP)
 	$(PY) -m pytest -q
@@ -31,8 +37,16 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(PY) benchmarks/solvers.py --out benchmarks/results/solvers_cpu.json
 
+bench-fit: $(STAMP)
+	$(PY) benchmarks/fit_sweep.py --out benchmarks/results/fit_sweep_cpu.json
+
 calibrate: $(STAMP)
 	$(PY) fitting/calibrate_fe.py
+
+# The full fit to the recorded data (about 10 min on 2 CPU cores); needs ../shared/data or
+# STICKJAX_DATA. Its record is fitting/results/fit_fti (tested by tests/test_t10.py).
+fit: $(STAMP)
+	$(VENV)/bin/stickjax fit configs/fit_fti.toml --out fitting/results/fit_fti
 
 clean:
 	rm -rf results .pytest_cache

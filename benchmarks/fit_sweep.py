@@ -39,9 +39,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import stickjax as sj  # noqa: E402
-from stickjax import fit as F  # noqa: E402
+from stickjax import fitting as F  # noqa: E402
 from stickjax import losses, paths  # noqa: E402
-from stickjax import sweep as S  # noqa: E402
+from stickjax import sweeps as S  # noqa: E402
 from stickjax.data import synthetic_trial  # noqa: E402
 
 FORWARD = (0.2095, 0.1000)
@@ -180,7 +180,10 @@ def sweep_throughput(model, cmd, batches: list[int], repeats: int) -> list[dict]
                 "failed": first.n_failed,
             }
         )
-        print(f"batch {n:5d}: {n / med:8.2f} sims/s ({med:.2f} s; {time.perf_counter() - record_start:.0f} s in all)", flush=True)
+        print(
+            f"batch {n:5d}: {n / med:8.2f} sims/s ({med:.2f} s; {time.perf_counter() - record_start:.0f} s in all)",
+            flush=True,
+        )
     return out
 
 

@@ -256,7 +256,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     jax = _x64()
     from stickjax.config import ConfigError
     from stickjax.job_configs import load_sweep_job
-    from stickjax.sweep import grid, sweep
+    from stickjax.sweeps import grid, sweep
 
     try:
         job = load_sweep_job(args.config, args.set)

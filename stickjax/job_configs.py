@@ -16,9 +16,9 @@ import numpy as np
 from . import losses
 from .config import SOLVERS, ConfigError, _number, _read_toml, apply_overrides, load_params
 from .fe_system import FECommands
-from .fit import Bounded, Constraint, FitOptions, Positive
+from .fitting import Bounded, Constraint, FitOptions, Positive
 from .schedules import Schedule
-from .sweep import SweepOptions
+from .sweeps import SweepOptions
 
 
 def _table(data: dict[str, Any], key: str, where: str, allowed: set[str], required: set[str]) -> dict[str, Any]:

@@ -15,7 +15,7 @@ import numpy as np
 
 from .data import DATASET, DataError, RecordedTrial, data_root, load_trial, synthetic_trial
 from .evaluation import evaluate_trial
-from .fit import FitResult, fit, targets_from_trial
+from .fitting import FitResult, fit, targets_from_trial
 from .job_configs import FitJob
 from .paths import Subject, get_values, set_values
 from .simulate import simulate

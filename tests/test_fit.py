@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 import stickjax as sj
 from stickjax import data as d
 from stickjax import evaluation, losses, paths
-from stickjax import fit as F
+from stickjax import fitting as F
 
 # Short runs keep the suite fast: 1.5 s transient, 2 s window (about 4 cycles).
 FAST = dict(t_end_ms=3500.0, transient_ms=1500.0, rtol=1e-5, atol=1e-5)

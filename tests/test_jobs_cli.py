@@ -42,7 +42,7 @@ def test_fit_job_loads_with_typed_objects():
         ),
         ('fit_trials = ["Animal12_110415_00_32"]', "fit_trials = []", "at least one trial"),
         ('"cpg.tau_h_max_ms",\n]', '"cpg.tau_h_max_ms", "springs.nope",\n]', "unknown parameter path 'springs.nope'"),
-        ("steps = 80", "steps = 0", "'fit.steps' must be an integer >= 1"),
+        ("steps = 100", "steps = 0", "'fit.steps' must be an integer >= 1"),
         ('name = "tsit5"', 'name = "euler"', "unknown solver"),
         ("angle_scale_deg = 2.0", "angle_scale_deg = 0.0", "'loss.angle_scale_deg' must be > 0"),
     ],

@@ -22,3 +22,14 @@ def test_import_does_not_pull_in_matplotlib_or_mujoco():
     code = "import sys, stickjax; print('matplotlib' in sys.modules, 'mujoco' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.stdout.strip() == "False False", out.stderr
+
+
+def test_readme_fitting_and_sweep_example_runs():
+    text = open(os.path.join(ROOT, "README.md")).read()
+    block = re.search(r"## Fitting and sweeps\n\n```python\n(.*?)```", text, re.S).group(1)
+    result = subprocess.run([sys.executable, "-c", block], cwd=ROOT, capture_output=True, text=True, timeout=900)
+    assert result.returncode == 0, result.stderr
+    sweep_line, fit_line = result.stdout.strip().split("\n")[-2:]
+    assert sweep_line.endswith(" 0")  # no failed samples
+    g5, failed = fit_line.split(" ", 1)
+    assert abs(float(g5) - 0.22) < 0.011 and failed == "{}"  # recovered within 5 %

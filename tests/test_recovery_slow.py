@@ -12,7 +12,7 @@ from conftest import FORWARD, commands
 
 import stickjax as sj
 from stickjax import data as d
-from stickjax import fit as F
+from stickjax import fitting as F
 from stickjax import paths
 
 TRUTH_FACTORS = {
@@ -37,7 +37,9 @@ def test_fit_recovers_true_parameters_within_5_percent(fe_model):
     keep = t >= 2000.0
     trial = d.synthetic_trial(t[keep], np.asarray(tr.fti_deg)[keep], noise_deg=0.5, seed=0)
     target = F.targets_from_trial(trial)
-    options = F.FitOptions(steps=80, n_starts=3, t_end_ms=4500.0, transient_ms=2000.0, learning_rate=0.03, lr_decay=0.97, patience=30)
+    options = F.FitOptions(
+        steps=80, n_starts=3, t_end_ms=4500.0, transient_ms=2000.0, learning_rate=0.03, lr_decay=0.97, patience=30
+    )
     res = F.fit(fe_model, commands(*FORWARD), target, options=options, trial_labels=[trial.label], progress=False)
     errors = {p: abs(float(np.ravel(res.params[p])[0]) / float(np.ravel(truth[p])[0]) - 1.0) for p in TRUTH_FACTORS}
     print("recovery errors:", {p: round(e, 4) for p, e in errors.items()})

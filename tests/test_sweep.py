@@ -12,7 +12,7 @@ from conftest import FORWARD, ROOT, commands
 
 import stickjax as sj
 from stickjax import observables as ob
-from stickjax import sweep as S
+from stickjax import sweeps as S
 
 OPTS = dict(t_end_ms=3500.0, transient_ms=1500.0)
 AXES = {"commands.g_app5_ns": [0.15, 0.21, 0.27], "commands.g_app6_ns": [0.04, 0.10]}
@@ -80,7 +80,7 @@ import json, sys
 import jax
 jax.config.update("jax_enable_x64", True)
 import stickjax as sj
-from stickjax import sweep as S
+from stickjax import sweeps as S
 model, _ = sj.load_params(sys.argv[1])
 cmd = sj.FECommands(sj.Schedule.constant(0.2095), sj.Schedule.constant(0.1))
 axes = json.loads(sys.argv[2])

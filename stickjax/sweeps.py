@@ -10,11 +10,12 @@ A sample whose solve fails or whose state stops being finite is kept in the tabl
 ``ok = False`` and NaN metrics, and counted in :attr:`SweepResult.n_failed`.
 
 Several hosts: start every process with :func:`jax.distributed.initialize` (coordinator
-address, process count and id), build the mesh over ``jax.devices()`` (all hosts' devices)
-instead of ``jax.local_devices()`` by passing ``devices=jax.devices()``, and give each process
-the same sample table; each process then holds the chunk rows of its own devices, and
-:func:`jax.experimental.multihost_utils.process_allgather` collects the metrics. This module
-runs the single-host case; the multi-host path is documented, not tested here.
+address, process count and id), pass ``devices=jax.devices()`` (all hosts' devices) so the mesh
+spans the hosts, and give each process the same sample table. Each process feeds and computes
+the chunk rows of its own devices, and the metrics are gathered on every process with
+:func:`jax.experimental.multihost_utils.process_allgather` (let only process 0 write files).
+That path is written but untested here (the project has one host); the single-host path is
+tested on 1 and 4 (forced CPU) devices.
 """
 
 from __future__ import annotations
@@ -240,7 +241,12 @@ def sweep(
         idx = np.minimum(np.arange(start, start + chunk), n - 1)  # pad by repeating the last sample
         batch = {k: jax.device_put(jnp.asarray(v[idx], float), sharding) for k, v in cols.items()}
         tc = time.perf_counter()
-        res = jax.device_get(run_chunk(batch))
+        res = run_chunk(batch)
+        if jax.process_count() > 1:  # several hosts: every process gathers all rows
+            from jax.experimental import multihost_utils
+
+            res = multihost_utils.process_allgather(res, tiled=True)
+        res = jax.device_get(res)
         chunk_times.append(time.perf_counter() - tc)
         for k in METRICS:
             out[k].append(np.asarray(res[k])[: stop - start])
