@@ -14,9 +14,11 @@ one row per frame at 200 Hz (row *i* at t = i/200 s). ``<trial>_gait.csv`` (flat
 holds 0/1 stance flags per leg. The model's FTi angle is ``γ = 180° − <leg>_FTi`` (γ grows with
 flexion), and time is in ms.
 
-A *step* here is one FTi cycle from a flexion onset (a γ minimum) to the next. Cycles are found
-with a hysteresis (zig-zag) detector, so the small wiggles of a real recording do not count as
-steps; where stance flags exist, each step also carries its stance share and touchdown phase.
+A *step* here is one FTi cycle from a flexion onset (a γ minimum) to the next
+(:func:`segment_steps`). Cycles are found with a hysteresis (zig-zag) detector, so the small
+wiggles of a real recording do not count as steps; where stance flags exist, each step also
+carries its stance share and touchdown phase. :func:`stance_steps` cuts touchdown-to-touchdown
+steps from the stance flags instead.
 """
 
 from __future__ import annotations
@@ -345,14 +347,46 @@ def segment_steps(
     """
     t, x = np.asarray(t_ms, float), np.asarray(gamma_deg, float)
     idx, kinds = turning_points(x, threshold_deg)
-    mins = idx[kinds == -1]
+    return _steps_between(t, x, idx[kinds == -1], stance, min_period_ms, hold_speed_deg_s, velocity_window_ms)
+
+
+def stance_steps(
+    t_ms: np.ndarray,
+    gamma_deg: np.ndarray,
+    stance: np.ndarray,
+    *,
+    min_period_ms: float = 150.0,
+    hold_speed_deg_s: float = 10.0,
+    velocity_window_ms: float = 40.0,
+) -> Steps:
+    """Split a trace into touchdown-to-touchdown steps by its stance flags (1 = stance).
+
+    The fields mean what they mean in :func:`segment_steps`, except that a step starts at a
+    touchdown (``touchdown_phase`` is 0) and ``min_deg`` is the step's lowest γ.
+    """
+    t, x = np.asarray(t_ms, float), np.asarray(gamma_deg, float)
+    s = np.asarray(stance, bool)
+    if s.shape != x.shape:
+        raise DataError(f"stance flags have shape {s.shape}, the angle {x.shape}")
+    touchdowns = np.nonzero(s[1:] & ~s[:-1])[0] + 1
+    return _steps_between(t, x, touchdowns, s, min_period_ms, hold_speed_deg_s, velocity_window_ms, onset_is_min=False)
+
+
+def _steps_between(
+    t, x, bounds, stance, min_period_ms, hold_speed_deg_s, velocity_window_ms, onset_is_min: bool = True
+) -> Steps:
+    """Per-step fields between consecutive sample indices ``bounds`` (``onset_is_min``: each
+    step starts at its γ minimum, the flexion onset)."""
     speed = _smooth_derivative(t, x, velocity_window_ms) * 1000.0  # deg/s
     # Share of each sample interval spent flexing / extending (velocity interpolated linearly,
     # so the result does not depend on where the 200 Hz samples happen to fall).
     flexing = _share_above(speed, hold_speed_deg_s)
     extending = _share_above(-speed, hold_speed_deg_s)
     fields: dict[str, list[float]] = {k: [] for k in ("start", "end", "peak", "lo", "hi", "rise", "stance", "td")}
-    for a, b in zip(mins[:-1], mins[1:]):
+    if stance is not None:
+        stance = np.asarray(stance, bool)
+        touchdowns = np.nonzero(stance[1:] & ~stance[:-1])[0] + 1  # first stance sample
+    for a, b in zip(bounds[:-1], bounds[1:]):
         if t[b] - t[a] < min_period_ms:
             continue
         seg = slice(a, b)
@@ -360,15 +394,14 @@ def segment_steps(
         fields["start"].append(t[a])
         fields["end"].append(t[b])
         fields["peak"].append(t[peak])
-        fields["lo"].append(x[a])
+        fields["lo"].append(float(x[a] if onset_is_min else np.min(x[seg])))
         fields["hi"].append(x[peak])
         n_flex, n_ext = np.sum(flexing[a:b]), np.sum(extending[a:b])
         fields["rise"].append(float(n_flex / (n_flex + n_ext)) if n_flex + n_ext else math.nan)
         if stance is not None:
-            s = np.asarray(stance[seg], bool)
-            fields["stance"].append(float(np.mean(s)))
-            touch = np.nonzero(s[1:] & ~s[:-1])[0]
-            fields["td"].append((t[a + 1 + touch[0]] - t[a]) / (t[b] - t[a]) if touch.size else math.nan)
+            fields["stance"].append(float(np.mean(stance[a:b])))
+            touch = touchdowns[(touchdowns >= a) & (touchdowns < b)]
+            fields["td"].append((t[touch[0]] - t[a]) / (t[b] - t[a]) if touch.size else math.nan)
         else:
             fields["stance"].append(math.nan)
             fields["td"].append(math.nan)
@@ -464,7 +497,7 @@ def synthetic_trial(
     if lowpass_hz is not None:
         from scipy.signal import butter, filtfilt
 
-        b, a = butter(4, lowpass_hz / (0.5 * sample_rate_hz))
+        b, a = butter(4, lowpass_hz / (0.5 * sample_rate_hz), output="ba")  # type: ignore[misc]
         g = filtfilt(b, a, g)
     return RecordedTrial(name, "model", ts, g, None, float(sample_rate_hz), ("model-generated",), synthetic=True)
 
@@ -486,6 +519,7 @@ __all__ = [
     "load_trials",
     "phase_average",
     "segment_steps",
+    "stance_steps",
     "summarize_steps",
     "synthetic_trial",
     "trial_path",

@@ -156,7 +156,7 @@ def sweep(
     samples: Mapping[str, Any],
     *,
     options: SweepOptions | None = None,
-    devices: Sequence[jax.Device] | None = None,
+    devices: Sequence[Any] | None = None,
     progress: bool = True,
 ) -> SweepResult:
     """Run every sample (path → values with a leading sample axis) and reduce gait metrics.

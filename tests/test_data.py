@@ -108,6 +108,17 @@ def test_malformed_input_names_file_and_column(tmp_path, case, message):
     assert "bad" in text  # names the file
 
 
+def test_stance_steps_on_fixture(tmp_path):
+    fti = stepping()
+    gait = (np.sin(2 * np.pi * np.arange(fti.size) / 160) > -0.3).astype(int)
+    tr = d.load_trial(write_trial(tmp_path / "t.csv", fti, gait=gait), "LM")
+    steps = d.stance_steps(tr.t_ms, tr.gamma_deg, tr.stance)
+    np.testing.assert_allclose(steps.period_ms, 800.0)
+    assert len(steps) == 6  # 7 touchdowns in 1200 frames
+    with pytest.raises(d.DataError, match="shape"):
+        d.stance_steps(tr.t_ms, tr.gamma_deg, tr.stance[:-1])
+
+
 def test_short_nan_gap_is_interpolated(tmp_path):
     fti = stepping()
     fti[300:302] = np.nan
@@ -166,6 +177,17 @@ def test_real_flat_trials(trial):
         assert 0.3 < s.flexing_fraction < 0.6
         assert 0 < s.fti_min_deg < s.fti_max_deg < 150
         assert 0.5 < s.stance_fraction < 0.85
+
+
+@needs_data
+def test_stance_steps_agree_with_fti_steps_on_real_trial():
+    """Touchdown-to-touchdown steps have the same median period as FTi cycles (00_32, RM)."""
+    tr = d.load_trial("Animal12_110415_00_32", "RM")
+    by_stance = d.summarize_steps(d.stance_steps(tr.t_ms, tr.gamma_deg, tr.stance))
+    by_fti = d.summarize_steps(d.trial_steps(tr))
+    assert by_stance.n_steps >= 5
+    assert by_stance.period_ms == pytest.approx(by_fti.period_ms, rel=0.1)
+    assert np.all(d.stance_steps(tr.t_ms, tr.gamma_deg, tr.stance).touchdown_phase < 0.05)
 
 
 @needs_data
