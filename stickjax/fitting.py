@@ -198,6 +198,7 @@ class FitResult:
         ok = [i for i in range(self.best_loss.size) if i not in self.failed]
         out = {}
         for p, v in self.values.items():
+            v = v.reshape(v.shape[0]) if p.startswith("commands.") and v[0].size == 1 else v
             sel = v[ok] if ok else v[:0]
             out[p] = {
                 "min": _jsonable(sel.min(axis=0)) if ok else None,

@@ -209,3 +209,18 @@ def test_flexing_fraction_ignores_noise_and_holds():
     tr = d.synthetic_trial(t, x, noise_deg=0.3, seed=1)
     s = d.summarize_steps(d.trial_steps(tr))
     assert s.flexing_fraction == pytest.approx(0.2 / 0.5, abs=0.03)
+
+
+@needs_data
+def test_docs_table_of_recorded_trials_matches_the_code():
+    """docs/fitting.md lists per-trial summaries; they are what summarize_steps gives."""
+    import re
+
+    text = (d.Path(__file__).resolve().parents[1] / "docs" / "fitting.md").read_text()
+    rows = re.findall(r"^\| (\d\d_\d\d):(\w\w) \| (\d+) \| (\d+) \(IQR \d+\) \| ([\d.]+) \| ([\d.]+)–([\d.]+) \| ([\d.]+) \|$", text, re.M)
+    assert len(rows) == 4
+    for trial, leg, n, period, flex, lo, hi, stance in rows:
+        s = d.summarize_steps(d.trial_steps(d.load_trial(f"Animal12_110415_{trial}", leg)))
+        assert s.n_steps == int(n) and round(s.period_ms) == int(period)
+        assert f"{s.flexing_fraction:.2f}" == flex and f"{s.stance_fraction:.2f}" == stance
+        assert f"{s.fti_min_deg:.1f}" == lo and f"{s.fti_max_deg:.1f}" == hi
