@@ -7,7 +7,8 @@
   peak resident memory;
 * fit step: seconds per optimiser step of :func:`stickjax.fit` with 4 starts (5 s runs);
 * sweep throughput: simulations per second of :func:`stickjax.sweep` (5 s runs) against the
-  batch (chunk) size, on whatever devices JAX sees.
+  batch (chunk) size, on whatever devices JAX sees, next to one plain ``simulate`` call (the
+  cost per run of a Python loop).
 
 Writes JSON with machine, versions and medians:
 
@@ -156,6 +157,14 @@ def fit_step(model, cmd, steps: int) -> dict:
     }
 
 
+def sequential_baseline(model, cmd, repeats: int) -> dict:
+    """One plain ``simulate`` call of 5 s (no vmap): the cost a Python loop of runs would pay."""
+    go = lambda: sj.simulate(model, cmd, t1_ms=5000.0).fti_deg  # noqa: E731
+    jax.block_until_ready(go())
+    med, all_s = median_time(go, repeats)
+    return {"simulated_ms": 5000.0, "median_s": med, "all_s": all_s, "sims_per_s": 1.0 / med}
+
+
 def sweep_throughput(model, cmd, batches: list[int], repeats: int) -> list[dict]:
     out = []
     for b in batches:
@@ -205,6 +214,8 @@ def main(argv=None) -> int:
         out.write_text(json.dumps(record, indent=2) + "\n")
 
     if "sweep" not in args.skip:
+        record["sequential_simulate_5s"] = sequential_baseline(model, cmd, args.repeats)
+        print(f"plain simulate, 5 s: {record['sequential_simulate_5s']['median_s']:.3f} s", flush=True)
         record["sweep_throughput"] = sweep_throughput(model, cmd, args.batches, args.repeats)
         save()
     if "gradient" not in args.skip:

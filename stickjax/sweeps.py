@@ -150,6 +150,57 @@ def _gait_scalars(ts_ms, gamma_deg, omega_deg_s, transient_ms: float, min_amplit
     return period, jnp.where(oscillating, flex, jnp.nan), lo, hi, oscillating
 
 
+def _one_sample(values: dict[str, jax.Array], subject: Subject, options: SweepOptions) -> dict[str, jax.Array]:
+    """Simulate one sample and reduce it to the sweep's metrics (on the device)."""
+    s = set_values(subject, values)
+    traj = simulate(
+        s.model,
+        s.commands,
+        t1_ms=options.t_end_ms,
+        save_dt_ms=options.save_dt_ms,
+        rtol=options.rtol,
+        atol=options.atol,
+        max_steps=options.max_steps,
+        solver=options.solver,
+    )
+    period, flex, lo, hi, osc = _gait_scalars(
+        traj.ts_ms, traj.fti_deg, traj.fti_velocity_deg_s, options.transient_ms, options.min_amplitude_deg
+    )
+    ok = traj.ok
+    nan = jnp.nan
+    return {
+        "period_ms": jnp.where(ok, period, nan),
+        "flexion_fraction": jnp.where(ok, flex, nan),
+        "fti_min_deg": jnp.where(ok, lo, nan),
+        "fti_max_deg": jnp.where(ok, hi, nan),
+        "oscillating": ok & osc,
+        "num_steps": traj.num_steps,
+        "ok": ok,
+    }
+
+
+@dataclasses.dataclass(frozen=True)
+class _ChunkStatic:
+    """What fixes the compiled chunk (hashable: a later sweep with the same settings, mesh and
+    chunk shape reuses the compiled program)."""
+
+    options: SweepOptions
+    mesh: jax.sharding.Mesh
+
+
+@eqx.filter_jit
+def _run_chunk(batch: dict[str, jax.Array], subject: Subject, static: _ChunkStatic) -> dict[str, jax.Array]:
+    """One chunk: rows split over the mesh's devices, each device a vmapped solve; the base
+    system is replicated."""
+
+    def per_device(rows, subj):
+        return jax.vmap(lambda v: _one_sample(v, subj, static.options))(rows)
+
+    return jax.shard_map(
+        per_device, mesh=static.mesh, in_specs=(P("batch"), P()), out_specs=P("batch"), check_vma=False
+    )(batch, subject)
+
+
 def sweep(
     model: FESystem,
     commands: FECommands,
@@ -195,36 +246,7 @@ def sweep(
     chunk = min(chunk, int(math.ceil(n / n_dev) * n_dev))
     mesh = jax.sharding.Mesh(np.asarray(devs), ("batch",))
 
-    def one(values):
-        s = set_values(subject, values)
-        traj = simulate(
-            s.model,
-            s.commands,
-            t1_ms=options.t_end_ms,
-            save_dt_ms=options.save_dt_ms,
-            rtol=options.rtol,
-            atol=options.atol,
-            max_steps=options.max_steps,
-            solver=options.solver,
-        )
-        period, flex, lo, hi, osc = _gait_scalars(
-            traj.ts_ms, traj.fti_deg, traj.fti_velocity_deg_s, options.transient_ms, options.min_amplitude_deg
-        )
-        ok = traj.ok
-        nan = jnp.nan
-        return {
-            "period_ms": jnp.where(ok, period, nan),
-            "flexion_fraction": jnp.where(ok, flex, nan),
-            "fti_min_deg": jnp.where(ok, lo, nan),
-            "fti_max_deg": jnp.where(ok, hi, nan),
-            "oscillating": ok & osc,
-            "num_steps": traj.num_steps,
-            "ok": ok,
-        }
-
-    run_chunk = eqx.filter_jit(
-        jax.shard_map(jax.vmap(one), mesh=mesh, in_specs=P("batch"), out_specs=P("batch"), check_vma=False)
-    )
+    static = _ChunkStatic(options, mesh)
     sharding = jax.sharding.NamedSharding(mesh, P("batch"))
 
     out: dict[str, list[np.ndarray]] = {k: [] for k in METRICS}
@@ -241,7 +263,7 @@ def sweep(
         idx = np.minimum(np.arange(start, start + chunk), n - 1)  # pad by repeating the last sample
         batch = {k: jax.device_put(jnp.asarray(v[idx], float), sharding) for k, v in cols.items()}
         tc = time.perf_counter()
-        res = run_chunk(batch)
+        res = _run_chunk(batch, subject, static)
         if jax.process_count() > 1:  # several hosts: every process gathers all rows
             from jax.experimental import multihost_utils
 
