@@ -217,7 +217,11 @@ def test_docs_table_of_recorded_trials_matches_the_code():
     import re
 
     text = (d.Path(__file__).resolve().parents[1] / "docs" / "fitting.md").read_text()
-    rows = re.findall(r"^\| (\d\d_\d\d):(\w\w) \| (\d+) \| (\d+) \(IQR \d+\) \| ([\d.]+) \| ([\d.]+)–([\d.]+) \| ([\d.]+) \|$", text, re.M)
+    rows = re.findall(
+        r"^\| (\d\d_\d\d):(\w\w) \| (\d+) \| (\d+) \(IQR \d+\) \| ([\d.]+) \| ([\d.]+)–([\d.]+) \| ([\d.]+) \|$",
+        text,
+        re.M,
+    )
     assert len(rows) == 4
     for trial, leg, n, period, flex, lo, hi, stance in rows:
         s = d.summarize_steps(d.trial_steps(d.load_trial(f"Animal12_110415_{trial}", leg)))
