@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .fe_system import FECommands, FESystem
+from .leg import Leg
 from .schedules import Schedule
 
 PROVENANCE = re.compile(r"^(published|analogue: .+|calibrated: .+|fitted: .+)$")
@@ -37,7 +38,7 @@ SOLVERS: dict[str, type[dfx.AbstractSolver]] = {
     "kvaerno5": dfx.Kvaerno5,
 }
 
-SYSTEMS: dict[str, type[eqx.Module]] = {"fe": FESystem}
+SYSTEMS: dict[str, type[eqx.Module]] = {"fe": FESystem, "leg": Leg}
 
 
 class ConfigError(ValueError):
@@ -110,7 +111,7 @@ def load_params(path: str | Path, system: str = "fe", overrides: dict[str, Any] 
 
     Args:
         path: the TOML parameter file.
-        system: which system class the file describes (``"fe"``).
+        system: which system class the file describes (``"fe"`` or ``"leg"``).
         overrides: dotted keys (``"cpg.g_leak_ns"``) → new values; provenance becomes
             ``calibrated: --set override`` so a changed value is never reported as published.
 

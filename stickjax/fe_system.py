@@ -110,11 +110,25 @@ class FESystem(eqx.Module):
         g_app = jnp.stack([args.g_app5_ns(t_ms), args.g_app6_ns(t_ms)])
         return self.derivatives(y, g_app, beta_drive_ns=0.0)
 
-    def derivatives(self, y: FEState, g_app_ns: Array, beta_drive_ns: ArrayLike) -> FEState:
+    def derivatives(
+        self,
+        y: FEState,
+        g_app_ns: Array,
+        beta_drive_ns: ArrayLike,
+        parallel_gate: ArrayLike = 1.0,
+        cross_ns: ArrayLike = 0.0,
+    ) -> FEState:
         """Time derivatives (per ms) for CPG drives ``g_app_ns = [g_app5, g_app6]``.
 
         ``beta_drive_ns`` is the conductance of the β → IN12 excitation already gated by the
         β threshold (0 in the isolated system); the three-joint leg supplies it.
+
+        The three-joint leg reuses this network for its PR and LD systems (same structure,
+        other parameters, Knops et al. 2013 section 2.2.2). For the PR system it adds the
+        forward/backward switch: ``parallel_gate`` (shape () or (2,)) multiplies the parallel
+        CPG → premotor connections (presynaptic inhibition by SB), and ``cross_ns`` (already
+        gated by SF) is the conductance of the cross connections ``[Cb → INa, Ca → INb]``.
+        The defaults leave the FE system as published.
         """
         syn = self.synapses
         e_exc, e_inh = syn.e_excitatory_mv, syn.e_inhibitory_mv
@@ -132,7 +146,8 @@ class FESystem(eqx.Module):
         # Interneurons.
         gamma_deg = jnp.rad2deg(y.gamma_rad)
         fco = angle_gate(gamma_deg, syn.gamma_threshold_deg, syn.gate_width_deg)
-        i_premotor = synaptic_current_pa(syn.cpg_to_premotor_ns, s_cpg, v_in[:2], e_exc)
+        i_premotor = synaptic_current_pa(syn.cpg_to_premotor_ns * parallel_gate, s_cpg, v_in[:2], e_exc)
+        i_premotor = i_premotor + synaptic_current_pa(cross_ns, s_cpg[::-1], v_in[:2], e_exc)
         i_premotor = i_premotor + syn.g_d_ns * (v_in[:2] - e_inh)
         i_in11 = synaptic_current_pa(syn.in12_to_in11_ns, s_in[IN12], v_in[IN11], e_exc)
         i_in12 = synaptic_current_pa(syn.fco_to_in12_ns, fco, v_in[IN12], e_inh)
