@@ -110,11 +110,20 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             f"{int(traj.num_steps)} steps); nothing was written. Try tighter tolerances or another solver.",
             code=1,
         )
+    if scenario.system == "leg":
+        from stickjax.leg import leg_arrays, leg_metrics
+
+        arrays = leg_arrays(model, traj)
+        freeze = scenario.commands["g_freeze_ns"]["times_ms"]
+        metrics = leg_metrics(arrays, scenario.transient_ms, freeze[0] if freeze else None)
+    else:
+        arrays = traj.to_numpy()
+        metrics = fe_metrics(traj, scenario.transient_ms)
     summary = {
         "scenario": scenario.name,
         "config": {"path": args.config, **scenario.resolved},
         "stickjax_version": sj.__version__,
-        "metrics": fe_metrics(traj, scenario.transient_ms),
+        "metrics": metrics,
         "solver": {
             "name": scenario.solver.name,
             "rtol": scenario.solver.rtol,
@@ -127,15 +136,17 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     }
     out = Path(args.out)
     with _staging(out) as tmp:
-        arrays = traj.to_numpy()
         np.savez_compressed(tmp / "trajectory.npz", **arrays)
         (tmp / "params.resolved.toml").write_text(
             params_to_toml(model, provenance, f"Parameters used by scenario {scenario.name} (resolved)")
         )
         if not args.no_figure:
-            from stickjax.plotting import fe_figure
+            from stickjax.plotting import fe_figure, leg_figure
 
-            fe_figure(arrays, tmp / "figure.png", f"{scenario.name}: isolated FE system")
+            if scenario.system == "leg":
+                leg_figure(arrays, tmp / "figure.png", f"{scenario.name}: three-joint leg (not yet calibrated)")
+            else:
+                fe_figure(arrays, tmp / "figure.png", f"{scenario.name}: isolated FE system")
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     m = summary["metrics"]
     print(

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .fe_system import FECommands, FESystem
-from .leg import Leg
+from .leg import Leg, LegCommands
 from .schedules import Schedule
 
 PROVENANCE = re.compile(r"^(published|analogue: .+|calibrated: .+|fitted: .+)$")
@@ -193,10 +193,10 @@ class Scenario:
         """``(model, provenance)`` for this scenario's system and parameter file."""
         return load_params(self.params_path, self.system, self.param_overrides)
 
-    def build_commands(self) -> FECommands:
+    def build_commands(self) -> FECommands | LegCommands:
         """Command schedules as typed objects."""
         sched = {k: Schedule(v["values"], v["times_ms"]) for k, v in self.commands.items()}
-        return FECommands(**sched)
+        return LegCommands(**sched) if self.system == "leg" else FECommands(**sched)
 
 
 _SCENARIO_KEYS = {
@@ -209,7 +209,7 @@ _SCENARIO_KEYS = {
 }
 _SIMULATION_KEYS = {"t_end_ms", "transient_ms", "save_dt_ms"}
 _SOLVER_KEYS = {"name", "rtol", "atol"}
-_COMMANDS = {"fe": {"g_app5_ns", "g_app6_ns"}}
+_COMMANDS = {"fe": {"g_app5_ns", "g_app6_ns"}, "leg": {"g_sf_ns", "g_sb_ns", "g_freeze_ns", "g_app5_ns", "g_app6_ns"}}
 
 
 def _parse_value(text: str) -> Any:

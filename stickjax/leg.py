@@ -182,3 +182,81 @@ class Leg(eqx.Module):
 
 
 __all__ = ["Leg", "LegCommands", "LegDrives", "LegState", "SensoryCoupling", "SwitchNetwork"]
+
+
+# ---------------------------------------------------------------------------------------------
+# Reporting: named arrays and exact metrics of a leg run.
+
+PR_RETRACTOR, PR_PROTRACTOR = 0, 1  # PR slot order (see the module docstring)
+
+
+def leg_arrays(model: Leg, trajectory) -> dict:
+    """Named NumPy arrays of a leg run (angles in deg, voltages in mV, stance as 0/1)."""
+    import numpy as np
+
+    ys = trajectory.ys
+    beta = np.asarray(model.beta_deg(ys))
+    return {
+        "t_ms": np.asarray(trajectory.ts_ms),
+        "thc_deg": np.asarray(model.alpha_deg(ys)),
+        "ctr_deg": beta,
+        "fti_deg": np.rad2deg(np.asarray(ys.fe.gamma_rad)),
+        "fti_velocity_deg_s": np.rad2deg(np.asarray(ys.fe.omega_rad_s)),
+        "stance": (beta < float(model.coupling.beta_threshold_fe_deg)).astype(np.int8),
+        "protractor_mn_v_mv": np.asarray(ys.pr.mn_v_mv[:, PR_PROTRACTOR]),
+        "retractor_mn_v_mv": np.asarray(ys.pr.mn_v_mv[:, PR_RETRACTOR]),
+        "pr_cpg_v_mv": np.asarray(ys.pr.cpg_v_mv),
+        "pr_premotor_v_mv": np.asarray(ys.pr.in_v_mv[:, :2]),
+        "switch_v_mv": np.asarray(ys.switch_v_mv),
+    }
+
+
+def leg_metrics(arrays: dict, transient_ms: float, freeze_ms: float | None = None) -> dict:
+    """Exact metrics of a leg run after ``transient_ms`` (``summary.json``).
+
+    Stance is β below β_thrFE (leg down). ``protractor_stance_fraction`` is the share of the
+    protractor MN's spikes that fall in stance (near 0 in forward walking, where the protractor
+    drives the swing), likewise for the retractor. With ``freeze_ms`` (time of the freeze
+    command) also ``thc_stationary_deg`` (mean α over the last 500 ms) and
+    ``thc_drift_deg_per_step`` (|Δα| over the last step period).
+    """
+    import numpy as np
+
+    from . import observables as ob
+
+    t = arrays["t_ms"]
+    k = t >= transient_ms
+    stance = arrays["stance"].astype(bool)
+
+    def num(x):
+        return None if x is None or not np.isfinite(x) else float(x)
+
+    def spikes_in_stance(v):
+        spikes = ob.spike_times_ms(t[k], v[k])
+        if spikes.size == 0:
+            return None
+        return float(np.mean(stance[np.searchsorted(t, spikes).clip(0, t.size - 1)]))
+
+    gamma = arrays["fti_deg"]
+    period = ob.step_period_ms(t[k], gamma[k])
+    out = {
+        "step_period_ms": num(period),
+        "thc_min_deg": float(arrays["thc_deg"][k].min()),
+        "thc_max_deg": float(arrays["thc_deg"][k].max()),
+        "ctr_min_deg": float(arrays["ctr_deg"][k].min()),
+        "ctr_max_deg": float(arrays["ctr_deg"][k].max()),
+        "fti_min_deg": float(gamma[k].min()),
+        "fti_max_deg": float(gamma[k].max()),
+        "fti_flexion_fraction": num(ob.flexion_fraction(t[k], gamma[k], arrays["fti_velocity_deg_s"][k])),
+        "stance_fraction": float(np.mean(stance[k])),
+        "protractor_stance_fraction": spikes_in_stance(arrays["protractor_mn_v_mv"]),
+        "retractor_stance_fraction": spikes_in_stance(arrays["retractor_mn_v_mv"]),
+    }
+    if freeze_ms is not None:
+        last = t >= t[-1] - 500.0
+        step = np.isfinite(period) and period or 500.0
+        window = t >= t[-1] - step
+        alpha = arrays["thc_deg"]
+        out["thc_stationary_deg"] = float(np.mean(alpha[last]))
+        out["thc_drift_deg_per_step"] = float(np.ptp(alpha[window]))
+    return out

@@ -160,3 +160,30 @@ def sweep_heatmap(
         ax.set_title(label + " (blank: no oscillation or failed)", fontsize=9)
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def leg_figure(arrays: dict, path: str | Path, title: str, window_ms: tuple[float, float] | None = None):
+    """Fig. 6-style figure of the leg: α, β and γ over time with stance (β < β_thrFE) shaded,
+    and the protractor and retractor MNs."""
+    plt = _pyplot()
+    t = arrays["t_ms"]
+    if window_ms is None:
+        window_ms = (t[0], t[-1])
+    k = (t >= window_ms[0]) & (t <= window_ms[1])
+    ts = t[k] / 1000.0
+    fig, axes = plt.subplots(5, 1, figsize=(9, 9), sharex=True, constrained_layout=True)
+    panels = [
+        ("thc_deg", "α ThC (deg)"),
+        ("ctr_deg", "β CTr (deg)"),
+        ("fti_deg", "γ FTi (deg)"),
+        ("protractor_mn_v_mv", "protractor MN (mV)"),
+        ("retractor_mn_v_mv", "retractor MN (mV)"),
+    ]
+    for ax, (key, label) in zip(axes, panels):
+        ax.fill_between(ts, 0, 1, where=arrays["stance"][k] > 0, color="0.88", lw=0, transform=ax.get_xaxis_transform())
+        ax.plot(ts, arrays[key][k], color="k", lw=0.8)
+        ax.set_ylabel(label)
+    axes[-1].set_xlabel("time (s); grey = stance (β < β_thrFE)")
+    axes[0].set_title(title)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -64,3 +64,108 @@ def test_forward_stepping_locks_all_joints_at_one_period(leg):
         periods[name] = s.period_ms
     assert all(450.0 <= p <= 550.0 for p in periods.values()), periods
     assert max(periods.values()) - min(periods.values()) <= 2.0, periods
+
+
+def _leg_run(model, commands, t_end_ms=6000.0, freeze_ms=None):
+    from stickjax.leg import leg_arrays, leg_metrics
+
+    tr = sj.simulate(model, commands, t1_ms=t_end_ms)
+    assert bool(tr.ok)
+    return leg_metrics(leg_arrays(model, tr), 2000.0, freeze_ms)
+
+
+def test_forward_and_backward_swap_the_pr_muscles_between_stance_and_swing(leg):
+    """Measured with the starting parameters (T5/T6 are asserted once calibrated): forward,
+    the retractor fires in stance and the protractor in swing; SB instead of SF reverses it."""
+    model, _ = leg
+    c = sj.Schedule.constant
+    fwd = _leg_run(model, LegCommands.forward(*FORWARD))
+    bwd = _leg_run(model, LegCommands(c(0.0), c(1.0), c(0.0), c(FORWARD[0]), c(FORWARD[1])))
+    assert fwd["retractor_stance_fraction"] > 0.8 and fwd["protractor_stance_fraction"] < 0.1
+    assert bwd["protractor_stance_fraction"] > 0.8 and bwd["retractor_stance_fraction"] < 0.1
+    # LD and FE patterns do not change with the direction
+    assert abs(fwd["fti_flexion_fraction"] - bwd["fti_flexion_fraction"]) < 0.05
+    assert fwd["ctr_min_deg"] == pytest.approx(bwd["ctr_min_deg"], abs=1.0)
+
+
+def test_freeze_command_holds_alpha_while_ld_and_fe_step(leg, tmp_path):
+    """The sideward scenario through the CLI: after the freeze command α is stationary."""
+    import json
+
+    from stickjax.cli import main
+
+    out = tmp_path / "side"
+    assert (
+        main(["simulate", f"{ROOT}/configs/leg_sideward.toml", "--out", str(out), "--no-progress", "--no-figure"]) == 0
+    )
+    m = json.loads((out / "summary.json").read_text())["metrics"]
+    assert m["thc_drift_deg_per_step"] < 2.0
+    assert m["ctr_max_deg"] - m["ctr_min_deg"] > 40.0 and m["fti_max_deg"] - m["fti_min_deg"] > 40.0
+    for key in (
+        "step_period_ms",
+        "thc_min_deg",
+        "thc_max_deg",
+        "ctr_min_deg",
+        "ctr_max_deg",
+        "fti_min_deg",
+        "fti_max_deg",
+        "fti_flexion_fraction",
+        "protractor_stance_fraction",
+        "retractor_stance_fraction",
+        "thc_stationary_deg",
+    ):
+        assert key in m
+
+
+def test_leg_gradients_match_central_differences(leg):
+    """Reverse mode through the whole leg (fixed step, 200 ms) for parameters of each joint
+    system, the coupling and the commands, against central differences (1e-4 relative)."""
+    import diffrax as dfx
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+
+    model, _ = leg
+    getters = [
+        lambda m: m.pr.springs.k_flexor_flexion,
+        lambda m: m.ld.joint.viscosity_b_v_g_per_s,
+        lambda m: m.fe.springs.k_extensor_extension,
+        lambda m: m.coupling.beta_to_fe_ns,
+        lambda m: m.switching.cross_ns,
+    ]
+
+    def loss(theta):
+        m = eqx.tree_at(lambda m: [g(m) for g in getters[:4]], model, list(theta[:4]))
+        m = eqx.tree_at(getters[4], m, jnp.stack([theta[4], theta[4]]))
+        c = sj.Schedule.constant
+        cmd = LegCommands(c(1.0), c(0.0), c(0.0), c(theta[5]), c(0.1))
+        y0 = m.initial_state()
+        tr = sj.simulate(
+            m,
+            cmd,
+            y0=y0,
+            t1_ms=200.0,
+            save_dt_ms=2.0,
+            dt0_ms=0.02,
+            stepsize_controller=dfx.ConstantStepSize(),
+            max_steps=20_000,
+        )
+        alpha, beta = m.alpha_deg(tr.ys), m.beta_deg(tr.ys)
+        gamma = jnp.rad2deg(tr.ys.fe.gamma_rad)
+        return jnp.mean((alpha - 90.0) ** 2 + (beta - 60.0) ** 2 + (gamma - 80.0) ** 2) / 100.0
+
+    theta = jnp.asarray([float(g(model)) if g(model).ndim == 0 else float(g(model)[0]) for g in getters] + [0.2095])
+    grad = np.asarray(jax.jit(jax.grad(loss))(theta))
+    f = jax.jit(loss)
+    for i in range(theta.size):
+        # Richardson-extrapolated central differences (O(h^4)); the cross connections barely act
+        # in forward stepping, so their step is larger to keep round-off (eps·loss/h) small.
+        h = (1e-2 if i == 4 else 1e-4) * abs(float(theta[i]))
+
+        def central(step, i=i):
+            return (float(f(theta.at[i].add(step))) - float(f(theta.at[i].add(-step)))) / (2 * step)
+
+        fd = (4.0 * central(h / 2) - central(h)) / 3.0
+        assert np.isfinite(grad[i])
+        assert grad[i] == pytest.approx(fd, rel=1e-4, abs=1e-12), (i, grad[i], fd)
+        assert abs(grad[i]) > 1e-8  # every path is exercised
