@@ -16,6 +16,9 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/stickjax simulate configs/fti_forward.toml --out results/fti_forward
 	$(VENV)/bin/stickjax simulate configs/fti_sideward.toml --out results/fti_sideward
+	# The three-joint leg (starting parameters, not yet calibrated): Fig. 6 switch, sideward.
+	$(VENV)/bin/stickjax simulate configs/leg_switch.toml --out results/leg_switch
+	$(VENV)/bin/stickjax simulate configs/leg_sideward.toml --out results/leg_sideward
 	# A short fit on the recorded flat trials (or, without the data, on a labelled synthetic
 	# reference); `make fit` runs the full job.
 	rm -f results/fit_fti/checkpoint.npz
@@ -36,6 +39,7 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/solvers.py --out benchmarks/results/solvers_cpu.json
+	$(PY) benchmarks/leg.py --out benchmarks/results/leg_cpu.json
 
 bench-fit: $(STAMP)
 	$(PY) benchmarks/fit_sweep.py --out benchmarks/results/fit_sweep_cpu.json

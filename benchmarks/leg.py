@@ -1,0 +1,111 @@
+"""Full-leg benchmark: 9 s simulated of the three-joint leg (the paper's workload; its C/CVODE
+program took 15 s), forward stepping, starting parameters (configs/params/leg_initial.toml).
+
+Per solver: compile time (first call − timed call), run time (median of repeated calls),
+steps, and the error against a Tsit5 reference at rtol = atol = 1e-10 (max |Δα|, |Δβ|, |Δγ|
+over the run, deg). Writes JSON with machine, versions and medians.
+
+    python benchmarks/leg.py --out benchmarks/results/leg_cpu.json [--skip-implicit]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from solvers import machine_info  # noqa: E402
+
+import stickjax as sj  # noqa: E402
+from stickjax.leg import LegCommands  # noqa: E402
+
+T_END_MS = 9000.0
+
+
+def angles(model, tr) -> np.ndarray:
+    return np.stack(
+        [
+            np.asarray(model.alpha_deg(tr.ys)),
+            np.asarray(model.beta_deg(tr.ys)),
+            np.rad2deg(np.asarray(tr.ys.fe.gamma_rad)),
+        ]
+    )
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", default=str(ROOT / "benchmarks/results/leg_cpu.json"))
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--skip-implicit", action="store_true")
+    args = p.parse_args(argv)
+    model, _ = sj.load_params(ROOT / "configs/params/leg_initial.toml", "leg")
+    cmd = LegCommands.forward()
+    ref = sj.simulate(model, cmd, t1_ms=T_END_MS, rtol=1e-10, atol=1e-10)
+    ref_angles = angles(model, ref)
+    grid = [("tsit5", 1e-5), ("tsit5", 1e-6), ("dopri8", 1e-6), ("dopri5", 1e-6)]
+    if not args.skip_implicit:
+        grid.append(("kvaerno3", 1e-6))
+    rows = []
+    record = {
+        "benchmark": "leg_9s",
+        "t_end_ms": T_END_MS,
+        "machine": machine_info(),
+        "rows": rows,
+        "reference": {"solver": "tsit5", "tol": 1e-10, "num_steps": int(ref.num_steps)},
+        "params": "configs/params/leg_initial.toml (starting values, not calibrated)",
+    }
+    for name, tol in grid:
+        solver = sj.config.SOLVERS[name]()
+        repeats = 1 if name.startswith("kvaerno") else args.repeats
+
+        def go(solver=solver, tol=tol):
+            tr = sj.simulate(model, cmd, t1_ms=T_END_MS, solver=solver, rtol=tol, atol=tol)
+            jax.block_until_ready(tr.ys)
+            return tr
+
+        jax.clear_caches()
+        t0 = time.perf_counter()
+        tr = go()
+        first = time.perf_counter() - t0
+        runs = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            go()
+            runs.append(time.perf_counter() - t0)
+        run = float(np.median(runs))
+        err = np.max(np.abs(angles(model, tr) - ref_angles), axis=1)
+        row = {
+            "solver": name,
+            "tol": tol,
+            "compile_s": max(first - run, 0.0),
+            "run_s_median": run,
+            "run_s_all": runs,
+            "num_steps": int(tr.num_steps),
+            "ok": bool(tr.ok),
+            "max_abs_error_deg": {"alpha": float(err[0]), "beta": float(err[1]), "gamma": float(err[2])},
+        }
+        rows.append(row)
+        print(
+            f"{name:9s} {tol:.0e}: compile {row['compile_s']:5.2f} s run {run:6.3f} s steps {row['num_steps']:7d} "
+            f"max err α/β/γ {err[0]:.1e}/{err[1]:.1e}/{err[2]:.1e}°",
+            flush=True,
+        )
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(record, indent=2) + "\n")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
