@@ -20,13 +20,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import resource
 import statistics
 import sys
 import time
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 import jax
@@ -38,6 +35,9 @@ import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import solvers  # noqa: E402
 
 import stickjax as sj  # noqa: E402
 from stickjax import fitting as F  # noqa: E402
@@ -48,25 +48,13 @@ from stickjax.data import synthetic_trial  # noqa: E402
 FORWARD = (0.2095, 0.1000)
 
 
-def _version(p: str) -> str:
-    try:
-        return version(p)
-    except PackageNotFoundError:
-        return "not installed"
-
-
 def machine_info() -> dict:
-    return {
-        "platform": platform.platform(),
-        "processor": platform.processor() or platform.machine(),
-        "cpu_count": os.cpu_count(),
-        "jax_backend": jax.default_backend(),
-        "devices": [str(d) for d in jax.devices()],
-        "device_kind": jax.devices()[0].device_kind,
-        "python": sys.version.split()[0],
-        "versions": {p: _version(p) for p in ("jax", "jaxlib", "diffrax", "equinox", "optax", "stickjax")},
-        "dtype": "float64",
-    }
+    """The solver benchmark's machine record, plus optax and the device kind."""
+    info = solvers.machine_info()
+    info["versions"]["optax"] = solvers._version("optax")
+    info["device_kind"] = jax.devices()[0].device_kind
+    info["dtype"] = "float64"
+    return info
 
 
 def median_time(fn, repeats: int) -> tuple[float, list[float]]:

@@ -17,7 +17,7 @@ import platform
 import statistics
 import sys
 import time
-from importlib.metadata import version
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 import jax
@@ -33,6 +33,13 @@ ROOT = Path(__file__).resolve().parents[1]
 T_END_MS = 9000.0
 
 
+def _version(package: str) -> str:
+    try:
+        return version(package)
+    except PackageNotFoundError:  # e.g. run from a source tree without installation
+        return "not installed"
+
+
 def machine_info() -> dict:
     return {
         "platform": platform.platform(),
@@ -41,7 +48,7 @@ def machine_info() -> dict:
         "jax_backend": jax.default_backend(),
         "devices": [str(d) for d in jax.devices()],
         "python": sys.version.split()[0],
-        "versions": {p: version(p) for p in ("jax", "jaxlib", "diffrax", "equinox", "stickjax")},
+        "versions": {p: _version(p) for p in ("jax", "jaxlib", "diffrax", "equinox", "stickjax")},
     }
 
 

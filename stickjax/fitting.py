@@ -35,7 +35,6 @@ from . import losses
 from .data import RecordedTrial, phase_average, summarize_steps, trial_steps
 from .fe_system import FECommands, FESystem
 from .paths import Subject, get_values, set_values
-from .simulate import simulate
 
 # --------------------------------------------------------------------------------------------
 # Reversible constraints.
@@ -295,16 +294,7 @@ def _loss_one(free: dict[str, jax.Array], subject: Subject, targets: losses.Gait
     """Loss of one start (free coordinates) against the stacked targets, and its terms."""
     o = static.options
     s = set_values(subject, {p: c.from_free(free[p]) for p, c in zip(static.paths, static.constraints)})
-    traj = simulate(
-        s.model,
-        s.commands,
-        t1_ms=o.t_end_ms,
-        save_dt_ms=o.save_dt_ms,
-        rtol=o.rtol,
-        atol=o.atol,
-        max_steps=o.max_steps,
-        solver=o.solver,
-    )
+    traj = s.run(o)
     per_target = jax.vmap(
         lambda tg: losses.gait_loss_terms(traj, tg, o.weights, o.transient_ms, o.save_dt_ms, static.n_cycles)
     )(targets)

@@ -94,13 +94,26 @@ def _simulation(data: dict[str, Any], where: str) -> dict[str, float]:
 
 
 @dataclasses.dataclass(frozen=True)
-class FitJob:
-    """A resolved fit job (see ``configs/fit_fti.toml`` for every key, with comments)."""
+class _Job:
+    """What every job file resolves: its name and path, the parameter file and the commands."""
 
     name: str
     path: str
     params_path: str
     commands: dict[str, float]
+
+    def load_model(self):
+        """``(model, provenance)`` of the job's parameter file."""
+        return load_params(self.params_path)
+
+    def build_commands(self) -> FECommands:
+        return build_commands(self.commands)
+
+
+@dataclasses.dataclass(frozen=True)
+class FitJob(_Job):
+    """A resolved fit job (see ``configs/fit_fti.toml`` for every key, with comments)."""
+
     data_root: str | None
     leg: str
     fit_trials: list[str]
@@ -111,12 +124,6 @@ class FitJob:
     options: FitOptions
     synthetic: dict[str, Any]
     resolved: dict[str, Any]
-
-    def load_model(self):
-        return load_params(self.params_path)
-
-    def build_commands(self) -> FECommands:
-        return build_commands(self.commands)
 
 
 _FIT_KEYS = {"job", "name", "params", "data", "commands", "fit", "loss", "simulation", "solver", "synthetic"}
@@ -277,22 +284,12 @@ def load_fit_job(path: str | Path, sets: list[str] | None = None) -> FitJob:
 
 
 @dataclasses.dataclass(frozen=True)
-class SweepJob:
+class SweepJob(_Job):
     """A resolved sweep job (see ``configs/sweep_gapp.toml``)."""
 
-    name: str
-    path: str
-    params_path: str
-    commands: dict[str, float]
     axes: dict[str, np.ndarray]
     options: SweepOptions
     resolved: dict[str, Any]
-
-    def load_model(self):
-        return load_params(self.params_path)
-
-    def build_commands(self) -> FECommands:
-        return build_commands(self.commands)
 
 
 def _axis(value: Any, key: str, where: str) -> np.ndarray:

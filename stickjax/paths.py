@@ -24,6 +24,22 @@ class Subject(eqx.Module):
     model: FESystem
     commands: FECommands
 
+    def run(self, options: Any):
+        """:func:`stickjax.simulate` with the run settings of a fit or sweep ``options``
+        (``t_end_ms``, ``save_dt_ms``, ``rtol``, ``atol``, ``max_steps``, ``solver``)."""
+        from .simulate import simulate
+
+        return simulate(
+            self.model,
+            self.commands,
+            t1_ms=options.t_end_ms,
+            save_dt_ms=options.save_dt_ms,
+            rtol=options.rtol,
+            atol=options.atol,
+            max_steps=options.max_steps,
+            solver=options.solver,
+        )
+
 
 def _locate(subject: Subject, path: str):
     """The array leaf at a dotted ``path``: ``commands.<name>`` is a command schedule's

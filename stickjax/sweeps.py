@@ -38,7 +38,7 @@ from jax.sharding import PartitionSpec as P
 from .fe_system import FECommands, FESystem
 from .observables import crossing_period_ms
 from .paths import Subject, get_values, set_values
-from .simulate import DEFAULT_ATOL, DEFAULT_RTOL, simulate
+from .simulate import DEFAULT_ATOL, DEFAULT_RTOL
 
 METRICS = ("period_ms", "flexion_fraction", "fti_min_deg", "fti_max_deg", "oscillating", "num_steps", "ok")
 
@@ -152,17 +152,7 @@ def _gait_scalars(ts_ms, gamma_deg, omega_deg_s, transient_ms: float, min_amplit
 
 def _one_sample(values: dict[str, jax.Array], subject: Subject, options: SweepOptions) -> dict[str, jax.Array]:
     """Simulate one sample and reduce it to the sweep's metrics (on the device)."""
-    s = set_values(subject, values)
-    traj = simulate(
-        s.model,
-        s.commands,
-        t1_ms=options.t_end_ms,
-        save_dt_ms=options.save_dt_ms,
-        rtol=options.rtol,
-        atol=options.atol,
-        max_steps=options.max_steps,
-        solver=options.solver,
-    )
+    traj = set_values(subject, values).run(options)
     period, flex, lo, hi, osc = _gait_scalars(
         traj.ts_ms, traj.fti_deg, traj.fti_velocity_deg_s, options.transient_ms, options.min_amplitude_deg
     )
