@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 import jax
@@ -25,7 +24,7 @@ import numpy as np  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from solvers import machine_info  # noqa: E402
+from solvers import compile_and_time, machine_info  # noqa: E402
 
 import stickjax as sj  # noqa: E402
 from stickjax.leg import LegCommands  # noqa: E402
@@ -74,23 +73,13 @@ def main(argv=None) -> int:
             jax.block_until_ready(tr.ys)
             return tr
 
-        jax.clear_caches()
-        t0 = time.perf_counter()
-        tr = go()
-        first = time.perf_counter() - t0
-        runs = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            go()
-            runs.append(time.perf_counter() - t0)
-        run = float(np.median(runs))
+        tr, timing = compile_and_time(go, repeats)
+        run = timing["run_s_median"]
         err = np.max(np.abs(angles(model, tr) - ref_angles), axis=1)
         row = {
             "solver": name,
             "tol": tol,
-            "compile_s": max(first - run, 0.0),
-            "run_s_median": run,
-            "run_s_all": runs,
+            **timing,
             "num_steps": int(tr.num_steps),
             "ok": bool(tr.ok),
             "max_abs_error_deg": {"alpha": float(err[0]), "beta": float(err[1]), "gamma": float(err[2])},

@@ -52,15 +52,12 @@ def machine_info() -> dict:
     }
 
 
-def timed_run(model, cmd, solver, tol, repeats):
-    def go():
-        tr = sj.simulate(model, cmd, t1_ms=T_END_MS, solver=solver, rtol=tol, atol=tol)
-        jax.block_until_ready(tr.ys)
-        return tr
-
+def compile_and_time(go, repeats: int):
+    """``(result, timing)`` of ``go()``: the first call after clearing JAX's caches (compiles)
+    and ``repeats`` timed calls; compile = first − median run."""
     jax.clear_caches()  # so the first call compiles even if an earlier run used the same structure
     t0 = time.perf_counter()
-    tr = go()
+    result = go()
     first = time.perf_counter() - t0
     runs = []
     for _ in range(repeats):
@@ -68,7 +65,16 @@ def timed_run(model, cmd, solver, tol, repeats):
         go()
         runs.append(time.perf_counter() - t0)
     run = statistics.median(runs)
-    return tr, {"compile_s": max(first - run, 0.0), "run_s_median": run, "run_s_all": runs}
+    return result, {"compile_s": max(first - run, 0.0), "run_s_median": run, "run_s_all": runs}
+
+
+def timed_run(model, cmd, solver, tol, repeats):
+    def go():
+        tr = sj.simulate(model, cmd, t1_ms=T_END_MS, solver=solver, rtol=tol, atol=tol)
+        jax.block_until_ready(tr.ys)
+        return tr
+
+    return compile_and_time(go, repeats)
 
 
 def write(path, ref, ref_period, rows) -> None:

@@ -109,6 +109,16 @@ class _Job:
     def build_commands(self) -> FECommands:
         return build_commands(self.commands)
 
+    def check_paths(self, paths: list[str], section: str) -> None:
+        """Raise :class:`ConfigError` unless every path names a parameter of the job's system."""
+        from .paths import Subject, get_values
+
+        model, _ = self.load_model()
+        try:
+            get_values(Subject(model, self.build_commands()), paths)
+        except ValueError as err:
+            raise ConfigError(f"{self.path}: {section}: {err}") from err
+
 
 @dataclasses.dataclass(frozen=True)
 class FitJob(_Job):
@@ -270,13 +280,7 @@ def load_fit_job(path: str | Path, sets: list[str] | None = None) -> FitJob:
             "synthetic": synthetic,
         },
     )
-    model, _ = job.load_model()
-    from .paths import Subject, get_values
-
-    try:
-        get_values(Subject(model, job.build_commands()), list(trained))
-    except ValueError as err:
-        raise ConfigError(f"{where}: fit.trained: {err}") from err
+    job.check_paths(list(trained), "fit.trained")
     return job
 
 
@@ -349,13 +353,7 @@ def load_sweep_job(path: str | Path, sets: list[str] | None = None) -> SweepJob:
             "sweep": {"chunk_size": options.chunk_size, "min_amplitude_deg": options.min_amplitude_deg},
         },
     )
-    model, _ = job.load_model()
-    from .paths import Subject, get_values
-
-    try:
-        get_values(Subject(model, job.build_commands()), list(axes))
-    except ValueError as err:
-        raise ConfigError(f"{where}: grid: {err}") from err
+    job.check_paths(list(axes), "grid")
     return job
 
 
