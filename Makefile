@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.stickjax-installed
 
-.PHONY: demo test test-slow lint bench bench-fit calibrate fit clean
+.PHONY: demo test test-slow lint bench bench-fit calibrate calibrate-leg fit clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/stickjax simulate configs/fti_forward.toml --out results/fti_forward
 	$(VENV)/bin/stickjax simulate configs/fti_sideward.toml --out results/fti_sideward
-	# The three-joint leg (starting parameters, not yet calibrated): Fig. 6 switch, sideward.
+	# The three-joint leg (calibrated against T5-T7): Fig. 6 switch, sideward (Fig. 8 figure).
 	$(VENV)/bin/stickjax simulate configs/leg_switch.toml --out results/leg_switch
 	$(VENV)/bin/stickjax simulate configs/leg_sideward.toml --out results/leg_sideward
 	# A short fit on the recorded flat trials (or, without the data, on a labelled synthetic
@@ -46,6 +46,11 @@ bench-fit: $(STAMP)
 
 calibrate: $(STAMP)
 	$(PY) fitting/calibrate_fe.py
+
+# The leg's reconstructed coupling against T5-T7 (about 8 min on 2 CPU cores); writes
+# configs/params/leg.toml and fitting/results/calibrate_leg.json.
+calibrate-leg: $(STAMP)
+	$(PY) fitting/calibrate_leg.py
 
 # The full fit to the recorded data (about 10 min on 2 CPU cores); needs ../shared/data or
 # STICKJAX_DATA. Its record is fitting/results/fit_fti (tested by tests/test_t10.py).

@@ -1,5 +1,5 @@
 """Full-leg benchmark: 9 s simulated of the three-joint leg (the paper's workload; its C/CVODE
-program took 15 s), forward stepping, starting parameters (configs/params/leg_initial.toml).
+program took 15 s), forward stepping, calibrated parameters (configs/params/leg.toml).
 
 Per solver: compile time (first call − timed call), run time (median of repeated calls),
 steps, and the error against a Tsit5 reference at rtol = atol = 1e-10 (max |Δα|, |Δβ|, |Δγ|
@@ -48,7 +48,7 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--skip-implicit", action="store_true")
     args = p.parse_args(argv)
-    model, _ = sj.load_params(ROOT / "configs/params/leg_initial.toml", "leg")
+    model, _ = sj.load_params(ROOT / "configs/params/leg.toml", "leg")
     cmd = LegCommands.forward()
     ref = sj.simulate(model, cmd, t1_ms=T_END_MS, rtol=1e-10, atol=1e-10)
     ref_angles = angles(model, ref)
@@ -62,7 +62,7 @@ def main(argv=None) -> int:
         "machine": machine_info(),
         "rows": rows,
         "reference": {"solver": "tsit5", "tol": 1e-10, "num_steps": int(ref.num_steps)},
-        "params": "configs/params/leg_initial.toml (starting values, not calibrated)",
+        "params": "configs/params/leg.toml (calibrated, fitting/calibrate_leg.py)",
     }
     for name, tol in grid:
         solver = sj.config.SOLVERS[name]()

@@ -99,9 +99,9 @@ def main() -> int:
         beta_threshold_pr_deg=f(50.0),
         gate_width_deg=f(1.5),
         cs_drive_ns=f(0.0),
-        alpha_sign=f(1.0),
+        alpha_gain=f(1.0),
         alpha_offset_deg=f(15.0),
-        beta_sign=f(-1.0),
+        beta_gain=f(-1.0),
         beta_offset_deg=f(140.0),
     )
     for field in (
@@ -115,13 +115,13 @@ def main() -> int:
         prov[f"coupling.{field}"] = START
     prov["coupling.beta_threshold_fe_deg"] = "published"
     prov["coupling.gate_width_deg"] = "calibrated: smooth stand-in for the paper's threshold (MODEL.md: 1-2 deg)"
-    prov["coupling.alpha_sign"] = "calibrated: slot convention of stickjax.leg (alpha grows with retraction)"
-    prov["coupling.beta_sign"] = "calibrated: slot convention of stickjax.leg (depressor activity lowers beta)"
+    prov["coupling.alpha_gain"] = START + " (sign: alpha grows with retraction, the slot convention of stickjax.leg)"
+    prov["coupling.beta_gain"] = START + " (sign: depressor activity lowers beta, the slot convention of stickjax.leg)"
     drives = LegDrives(g_app_pr_ns=f([0.2095, 0.1000]), g_app_ld_ns=f([0.2095, 0.1000]))
     prov["drives.g_app_pr_ns"] = prov["drives.g_app_ld_ns"] = START + " (the FE forward drives)"
     leg = Leg(pr=lever, ld=lever, fe=fe, switching=switching, coupling=coupling, drives=drives)
     header = (
-        "Three-joint middle leg: STARTING values (not yet calibrated; issue 3).\n"
+        "Three-joint middle leg: STARTING values of the calibration job fitting/calibrate_leg.py.\n"
         "Written by fitting/make_leg_initial.py; do not edit by hand. Slot order: see stickjax/leg.py.\n"
         "Provenance: published / analogue: <source> / calibrated: <job>."
     )

@@ -141,10 +141,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             params_to_toml(model, provenance, f"Parameters used by scenario {scenario.name} (resolved)")
         )
         if not args.no_figure:
-            from stickjax.plotting import fe_figure, leg_figure
+            from stickjax.plotting import fe_figure, freeze_figure, leg_figure
 
             if scenario.system == "leg":
-                leg_figure(arrays, tmp / "figure.png", f"{scenario.name}: three-joint leg (not yet calibrated)")
+                label = f"{scenario.name}: three-joint leg ({Path(scenario.params_path).name})"
+                leg_figure(arrays, tmp / "figure.png", label)
+                if freeze:
+                    freeze_figure(arrays, tmp / "freeze.png", label, freeze[0])
             else:
                 fe_figure(arrays, tmp / "figure.png", f"{scenario.name}: isolated FE system")
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -313,6 +316,96 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_replay(args: argparse.Namespace) -> int:
+    _x64()
+    import numpy as np
+
+    from stickjax.config import ConfigError, load_params
+    from stickjax.data import DataError
+    from stickjax.job_configs import load_replay_job
+
+    try:
+        job = load_replay_job(args.config, args.set)
+    except ConfigError as err:
+        return _fail(str(err))
+    try:
+        from stickjax.replay import _mujoco
+
+        _mujoco()
+    except ImportError as err:
+        return _fail(str(err))
+    t0 = time.perf_counter()
+    summary: dict = {"job": job.name, "kind": job.kind, "config": {"path": args.config, **job.resolved}}
+    if job.kind == "curve_walking":
+        from stickjax.curve_walking import run_curve_walking
+
+        model, _ = load_params(job.params_path, "leg")
+        print(f"stickjax: {job.name}: simulating both middle legs, then replaying turns A and B", file=sys.stderr)
+        result, legs, metrics = run_curve_walking(model, job.walking, job.geometry, job.options)
+        summary["metrics"] = metrics
+        summary["period_ms"] = legs["period_ms"]
+        summary["turn_command_ms"] = [legs["turn_ms"], legs["back_ms"]]
+        if not result.ok.all():
+            print(
+                f"stickjax: replay diverged for scenario(s) {result.failed} (ok = false in summary.json)",
+                file=sys.stderr,
+            )
+    else:
+        from stickjax.recorded_walking import load_six_legs, replay_recorded
+
+        try:
+            trial = load_six_legs(job.trial, args.data or job.data_root, job.geometry)
+        except DataError as err:
+            return _fail(str(err))
+        print(f"stickjax: {job.name}: replaying {trial.name} ({trial.t_s[-1]:.1f} s, six legs)", file=sys.stderr)
+        result, metrics = replay_recorded(trial, job.geometry)
+        summary["metrics"] = metrics
+    summary["wall_time_s"] = time.perf_counter() - t0
+    summary["versions"] = _versions()
+    with _staging(Path(args.out)) as tmp:
+        np.savez_compressed(
+            tmp / "replay.npz",
+            t_s=result.t_s,
+            x_mm=result.x_mm,
+            y_mm=result.y_mm,
+            height_mm=result.height_mm,
+            heading_deg=result.heading_deg,
+            contact=result.contact,
+        )
+        if not args.no_figure:
+            from stickjax.plotting import body_paths_figure, frame_strip_figure
+
+            if job.kind == "curve_walking":
+                from stickjax.curve_walking import TURNS, curve_walking_inputs
+
+                angles, _ = curve_walking_inputs(legs, job.geometry)
+                labels = [f"turn {'AB'[i]}: inner leg {t}" for i, t in enumerate(TURNS)]
+                body_paths_figure(result, labels, tmp / "paths.png", "Curve walking (cf. Knops et al. 2013 Fig. 10)")
+                frame_strip_figure(result, angles, job.geometry, labels, tmp / "frames.png")
+            else:
+                body_paths_figure(
+                    result,
+                    [f"replay of {trial.name}"],
+                    tmp / "paths.png",
+                    f"Recorded kinematics replayed: {trial.name}",
+                )
+        (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    m = summary["metrics"]
+    if job.kind == "curve_walking":
+        print(
+            f"stickjax: heading change backward {m['backward']['heading_change_deg']:.1f}°, sideward "
+            f"{m['sideward']['heading_change_deg']:.1f}°; path {m['backward']['path_length_mm']:.1f} / "
+            f"{m['sideward']['path_length_mm']:.1f} mm; T8 met: {m['T8']['met']} → {args.out}/summary.json",
+            file=sys.stderr,
+        )
+    else:
+        print(
+            f"stickjax: speed ratio {m['speed_ratio']:.2f}, heading change error {m['heading_change_error_deg']:.1f}° → {args.out}/summary.json",
+            file=sys.stderr,
+        )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="stickjax", description="Stick insect middle-leg neuro-mechanics in JAX.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -373,6 +466,16 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("config", help="sweep job TOML, e.g. configs/sweep_gapp.toml")
     common(sw)
     sw.set_defaults(func=cmd_sweep)
+
+    rp = sub.add_parser(
+        "replay", help="six-legged MJX replay: curve walking (T8) or recorded kinematics; writes summary.json, figures"
+    )
+    rp.add_argument("config", help="replay job TOML, e.g. configs/curve_walking.toml")
+    rp.add_argument(
+        "--data", default=None, help="data root for recorded trials (default: $STICKJAX_DATA or ../shared/data)"
+    )
+    common(rp)
+    rp.set_defaults(func=cmd_replay)
     return parser
 
 

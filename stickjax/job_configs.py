@@ -358,3 +358,97 @@ def load_sweep_job(path: str | Path, sets: list[str] | None = None) -> SweepJob:
 
 
 __all__ = ["FitJob", "SweepJob", "build_commands", "load_fit_job", "load_sweep_job"]
+
+
+# --------------------------------------------------------------------------------------------
+# Replay jobs: curve walking (configs/curve_walking.toml) and recorded six-leg replay
+# (configs/replay_recorded.toml).
+
+
+@dataclasses.dataclass(frozen=True)
+class ReplayJob:
+    """A resolved replay job: ``kind`` is ``"curve_walking"`` or ``"recorded"``."""
+
+    name: str
+    path: str
+    kind: str
+    params_path: str | None
+    walking: Any  # stickjax.curve_walking.CurveWalking (curve walking only)
+    trial: str | None
+    data_root: str | None
+    geometry: Any  # stickjax.body.BodyGeometry
+    options: Any  # stickjax.replay.ReplayOptions
+    resolved: dict[str, Any]
+
+
+def load_replay_job(path: str | Path, overrides: list[str] | None = None) -> ReplayJob:
+    """Read and validate a replay job file (``job = "curve_walking"`` or ``"recorded"``)."""
+    from .body import BodyGeometry
+    from .curve_walking import CurveWalking
+    from .replay import ReplayOptions
+
+    path = Path(path)
+    where = str(path)
+    data = apply_overrides(_read_toml(path), overrides or [], where)
+    kind = data.get("job")
+    allowed = {"job", "name", "params", "walking", "engine", "body", "trial", "data"}
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        raise ConfigError(f"{where}: unknown key '{unknown[0]}' (expected one of {sorted(allowed)})")
+    if kind not in ("curve_walking", "recorded"):
+        raise ConfigError(f'{where}: \'job\' must be "curve_walking" or "recorded", got {kind!r}')
+    eng = _table(data, "engine", where, {"timestep_s", "substeps"}, {"timestep_s", "substeps"})
+    options = ReplayOptions(
+        _positive(eng["timestep_s"], "engine.timestep_s", where), _int(eng["substeps"], "engine.substeps", where)
+    )
+    body_fields = {f.name: f for f in dataclasses.fields(BodyGeometry)}
+    body = data.get("body", {})
+    if not isinstance(body, dict):
+        raise ConfigError(f"{where}: 'body' must be a table")
+    bad = sorted(set(body) - set(body_fields))
+    if bad:
+        raise ConfigError(f"{where}: unknown key 'body.{bad[0]}' (expected one of {sorted(body_fields)})")
+    try:
+        values = {
+            k: (tuple(tuple(x) if isinstance(x, list) else x for x in v) if isinstance(v, list) else float(v))
+            for k, v in body.items()
+        }
+        geometry = BodyGeometry(**values)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"{where}: body: {err}") from err
+    walking, params_path, trial, root = None, None, None, None
+    if kind == "curve_walking":
+        if not isinstance(data.get("params"), str):
+            raise ConfigError(f"{where}: missing key 'params' (path of the leg parameter file)")
+        params_path = str((path.parent / data["params"]).resolve())
+        keys = {"forward_steps", "turn_steps", "after_steps", "transient_ms"}
+        w = _table(data, "walking", where, keys, keys)
+        try:
+            walking = CurveWalking(
+                forward_steps=_int(w["forward_steps"], "walking.forward_steps", where, 0),
+                turn_steps=_int(w["turn_steps"], "walking.turn_steps", where, 1),
+                after_steps=_int(w["after_steps"], "walking.after_steps", where, 0),
+                transient_ms=_positive(w["transient_ms"], "walking.transient_ms", where),
+            )
+        except ValueError as err:
+            raise ConfigError(f"{where}: walking: {err}") from err
+    else:
+        if not isinstance(data.get("trial"), str):
+            raise ConfigError(f"{where}: missing key 'trial' (a recorded flat trial, e.g. Animal12_110415_00_32)")
+        trial = data["trial"]
+        d = data.get("data", {})
+        if not isinstance(d, dict) or set(d) - {"root"}:
+            raise ConfigError(f"{where}: '[data]' takes only 'root'")
+        root = d.get("root") or None
+    return ReplayJob(
+        name=str(data.get("name", path.stem)),
+        path=where,
+        kind=kind,
+        params_path=params_path,
+        walking=walking,
+        trial=trial,
+        data_root=root,
+        geometry=geometry,
+        options=options,
+        resolved=data,
+    )

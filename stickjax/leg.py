@@ -1,9 +1,10 @@
 """The three-joint middle leg: PR (ThC, α), LD (CTr, β) and FE (FTi, γ) systems coupled by
 sensory signals, with the SF/SB forward/backward switch (Knops et al. 2013, Fig. 1 and 7).
 
-**Work in progress (issue 3).** The structure is built and runs; the PR, LD, coupling and
-switching parameters in ``configs/params/leg_initial.toml`` are hand-chosen starting values,
-not yet calibrated against targets T5–T7.
+Parameters: ``configs/params/leg.toml``, written by ``fitting/calibrate_leg.py`` (gradient
+calibration of the angle maps, β_thrPR and the PR set-switching rate against T5–T7) from the
+starting values ``configs/params/leg_initial.toml`` (``fitting/make_leg_initial.py``). The T5–T7
+measures are in :mod:`stickjax.stepping`.
 
 Structure (topology published, parameters reconstructed):
 
@@ -23,8 +24,8 @@ Structure (topology published, parameters reconstructed):
   FE    [C5, C6]               [IN9, IN10]            [MN5 flexor, MN6 ext.]     IN12 (β, fCO)
   ====  =====================  =====================  =========================  ==========
 
-  The anatomical angles are affine maps of θ: α = α_sign·θ + α_offset (grows with
-  retraction), β = β_sign·θ + β_offset (levation; small β = leg down), γ = θ_FE.
+  The anatomical angles are affine maps of θ: α = α_gain·θ + α_offset (grows with
+  retraction), β = β_gain·θ + β_offset (levation; small β = leg down), γ = θ_FE.
 * Coupling: β < β_thrFE (50°, published) excites IN12 of FE (extension → flexion at stance
   onset); β < β_thrPR (calibrated) excites IN4 of PR (protraction → retraction); γ > γ_thrFE
   (90°) inhibits IN12 (fCO, inside :class:`FESystem`); INCS of LD gets the tonic
@@ -90,9 +91,9 @@ class SensoryCoupling(eqx.Module):
     beta_threshold_pr_deg: Array  # β_thrPR (not published)
     gate_width_deg: Array
     cs_drive_ns: Array  # g_appCS onto INCS
-    alpha_sign: Array
+    alpha_gain: Array
     alpha_offset_deg: Array
-    beta_sign: Array
+    beta_gain: Array
     beta_offset_deg: Array
 
 
@@ -148,12 +149,12 @@ class Leg(eqx.Module):
     def alpha_deg(self, y: LegState) -> Array:
         """ThC angle α (deg), grows with retraction."""
         c = self.coupling
-        return c.alpha_sign * jnp.rad2deg(y.pr.gamma_rad) + c.alpha_offset_deg
+        return c.alpha_gain * jnp.rad2deg(y.pr.gamma_rad) + c.alpha_offset_deg
 
     def beta_deg(self, y: LegState) -> Array:
         """CTr angle β (deg), levation; small β = leg down."""
         c = self.coupling
-        return c.beta_sign * jnp.rad2deg(y.ld.gamma_rad) + c.beta_offset_deg
+        return c.beta_gain * jnp.rad2deg(y.ld.gamma_rad) + c.beta_offset_deg
 
     def __call__(self, t_ms: ArrayLike, y: LegState, args: LegCommands) -> LegState:
         c = self.coupling
@@ -208,6 +209,11 @@ def leg_arrays(model: Leg, trajectory) -> dict:
         "pr_cpg_v_mv": np.asarray(ys.pr.cpg_v_mv),
         "pr_premotor_v_mv": np.asarray(ys.pr.in_v_mv[:, :2]),
         "switch_v_mv": np.asarray(ys.switch_v_mv),
+        "pr_spring_switch": np.asarray(ys.pr.spring_switch),
+        "ld_spring_switch": np.asarray(ys.ld.spring_switch),
+        "fe_spring_switch": np.asarray(ys.fe.spring_switch),
+        "ld_cpg_v_mv": np.asarray(ys.ld.cpg_v_mv),
+        "fe_cpg_v_mv": np.asarray(ys.fe.cpg_v_mv),
     }
 
 

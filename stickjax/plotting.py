@@ -187,3 +187,34 @@ def leg_figure(arrays: dict, path: str | Path, title: str, window_ms: tuple[floa
     axes[0].set_title(title)
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def freeze_figure(arrays: dict, path: str | Path, title: str, command_ms: float, window_ms: float = 1000.0):
+    """Fig. 8-style figure of a freeze (sideward) command: α with the PR network around the
+    command — premotor IN1 and IN2, the protractor and retractor MNs, and the CPG pair C1, C2.
+    Slot order of the PR arrays: premotor ``[IN2, IN1]``, CPG ``[C2, C1]`` (see stickjax.leg)."""
+    plt = _pyplot()
+    t = arrays["t_ms"]
+    k = (t >= command_ms - window_ms) & (t <= command_ms + window_ms)
+    ts = t[k] / 1000.0
+    fig, axes = plt.subplots(5, 1, figsize=(9, 9), sharex=True, constrained_layout=True)
+    panels = [
+        ([("thc_deg", None, "α")], "α ThC (deg)"),
+        ([("pr_premotor_v_mv", 1, "IN1"), ("pr_premotor_v_mv", 0, "IN2")], "premotor IN (mV)"),
+        ([("protractor_mn_v_mv", None, "MN1 protractor")], "MN1 (mV)"),
+        ([("retractor_mn_v_mv", None, "MN2 retractor")], "MN2 (mV)"),
+        ([("pr_cpg_v_mv", 1, "C1"), ("pr_cpg_v_mv", 0, "C2")], "PR CPG (mV)"),
+    ]
+    for ax, (lines, label) in zip(axes, panels):
+        ax.fill_between(ts, 0, 1, where=arrays["stance"][k] > 0, color="0.9", lw=0, transform=ax.get_xaxis_transform())
+        for (key, col, name), colour in zip(lines, ("k", "tab:red")):
+            y = arrays[key][k] if col is None else arrays[key][k, col]
+            ax.plot(ts, y, color=colour, lw=0.8, label=name)
+        if len(lines) > 1:
+            ax.legend(loc="upper right", fontsize=8, frameon=False)
+        ax.axvline(command_ms / 1000.0, color="tab:blue", lw=1.0, ls="--")
+        ax.set_ylabel(label)
+    axes[-1].set_xlabel("time (s); dashed = freeze command; grey = stance (β < β_thrFE)")
+    axes[0].set_title(title)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

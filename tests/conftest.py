@@ -25,3 +25,14 @@ def fe_model():
 
 def commands(g5: float, g6: float) -> sj.FECommands:
     return sj.FECommands(sj.Schedule.constant(g5), sj.Schedule.constant(g6))
+
+
+@pytest.fixture
+def data_root():
+    """The recorded-data root; skips the test when the data are absent."""
+    from stickjax import data as d
+
+    root = d.data_root()
+    if not (root / d.DATASET / "csv").is_dir():
+        pytest.skip(f"recorded data not found at {root / d.DATASET} (set STICKJAX_DATA to the data root)")
+    return root

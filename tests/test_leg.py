@@ -1,4 +1,6 @@
-"""The three-joint leg (work in progress, issue 3): parameters, structure, forward stepping."""
+"""The three-joint leg with its starting parameters (configs/params/leg_initial.toml): structure,
+provenance, FE inside the leg, the switch and the freeze command, gradients. The calibrated
+parameters meet T5-T7 in test_targets_leg.py."""
 
 import numpy as np
 import pytest

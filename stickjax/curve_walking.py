@@ -1,0 +1,174 @@
+"""Curve walking (Knops et al. 2013 section 3.4, Figs. 9–10; target T8) and the replay of
+recorded six-leg kinematics, both on the MJX body of :mod:`stickjax.replay`.
+
+Curve walking: both middle legs are driven by angle trajectories of the three-joint leg
+simulation, half a period apart; the other four legs hold a fixed posture and slide without
+friction. After ``forward_steps`` forward steps the inner (left) middle leg steps backward
+(turn A) or sideward (turn B, the freeze command plus the sideward FE drives) for
+``turn_steps`` steps, then forward again for ``after_steps``. Both turns replay as one batch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .body import LEGS, BodyGeometry
+from .replay import ReplayOptions, ReplayResult, replay
+
+FORWARD_FE = (0.2095, 0.1000)
+SIDEWARD_FE = (0.1895, 0.1200)
+TURNS = ("backward", "sideward")
+
+
+@dataclasses.dataclass(frozen=True)
+class CurveWalking:
+    """Step counts and timing of the curve-walking scenario (ms)."""
+
+    forward_steps: int = 3
+    turn_steps: int = 5
+    after_steps: int = 2
+    transient_ms: float = 2000.0
+    freeze_ns: float = 2.0
+
+    def __post_init__(self):
+        for name in ("forward_steps", "turn_steps", "after_steps"):
+            if int(getattr(self, name)) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.turn_steps < 1:
+            raise ValueError("turn_steps must be >= 1")
+
+
+def _leg_commands(kind: str, t_turn: float, t_back: float, setup: CurveWalking):
+    from .leg import LegCommands
+    from .schedules import Schedule as S
+
+    times = [t_turn, t_back]
+    if kind == "forward":
+        return LegCommands.forward(*FORWARD_FE)
+    if kind == "backward":
+        return LegCommands(
+            S([1.0, 0.0, 1.0], times),
+            S([0.0, 1.0, 0.0], times),
+            S.constant(0.0),
+            S.constant(FORWARD_FE[0]),
+            S.constant(FORWARD_FE[1]),
+        )
+    if kind == "sideward":
+        return LegCommands(
+            S.constant(1.0),
+            S.constant(0.0),
+            S([0.0, setup.freeze_ns, 0.0], times),
+            S([FORWARD_FE[0], SIDEWARD_FE[0], FORWARD_FE[0]], times),
+            S([FORWARD_FE[1], SIDEWARD_FE[1], FORWARD_FE[1]], times),
+        )
+    raise ValueError(f"unknown leg command kind '{kind}'")
+
+
+def middle_leg_angles(model, setup: CurveWalking, frame_dt_ms: float) -> dict:
+    """Simulated (α, β, γ) of both middle legs for both turns, at the replay's frame times.
+
+    Returns a dict with ``t_ms`` (frame times from the end of the transient), ``period_ms``,
+    ``turn_ms`` and ``back_ms`` (command times), ``right`` ``[frame, 3]`` (forward, half a
+    period later) and ``left_<turn>`` ``[frame, 3]``, with stance flags ``stance_<...>``.
+    """
+    from .leg import leg_arrays
+    from .simulate import simulate
+    from .stepping import joint_periods_ms
+
+    probe = simulate(model, _leg_commands("forward", 0, 0, setup), t1_ms=setup.transient_ms + 3000.0)
+    period = joint_periods_ms(leg_arrays(model, probe), setup.transient_ms)["fti"]
+    if not np.isfinite(period):
+        raise ValueError("the leg does not step forward with these parameters")
+    t_turn = setup.transient_ms + setup.forward_steps * period
+    t_back = t_turn + setup.turn_steps * period
+    t_end = t_back + setup.after_steps * period
+    frames = np.arange(setup.transient_ms, t_end, frame_dt_ms)
+    out = {
+        "t_ms": frames - setup.transient_ms,
+        "period_ms": period,
+        "turn_ms": t_turn - setup.transient_ms,
+        "back_ms": t_back - setup.transient_ms,
+    }
+
+    def run(kind, shift_ms=0.0):
+        tr = simulate(
+            model,
+            _leg_commands(kind, t_turn, t_back, setup),
+            t1_ms=t_end + shift_ms + 1.0,
+            save_ts_ms=frames + shift_ms,
+        )
+        if not bool(tr.ok):
+            raise RuntimeError(f"the {kind} leg simulation failed (result code {int(tr.result_code)})")
+        a = leg_arrays(model, tr)
+        return np.stack([a["thc_deg"], a["ctr_deg"], a["fti_deg"]], axis=-1), a["stance"]
+
+    out["right"], out["stance_right"] = run("forward", 0.5 * period)
+    for turn in TURNS:
+        out[f"left_{turn}"], out[f"stance_left_{turn}"] = run(turn)
+    return out
+
+
+def curve_walking_inputs(legs: dict, geometry: BodyGeometry) -> tuple[np.ndarray, np.ndarray]:
+    """``(angles [2, frame, 6, 3], grip [2, frame, 6])`` for turns A and B: middle legs driven
+    and gripping, the others fixed in ``geometry.passive_pose_deg`` and sliding."""
+    n = legs["t_ms"].size
+    angles = np.zeros((len(TURNS), n, 6, 3))
+    grip = np.zeros((len(TURNS), n, 6))
+    for i, leg in enumerate(LEGS):
+        angles[:, :, i] = geometry.passive_pose_deg[geometry.pose_index(leg)]
+    for b, turn in enumerate(TURNS):
+        angles[b, :, LEGS.index("LM")] = legs[f"left_{turn}"]
+        angles[b, :, LEGS.index("RM")] = legs["right"]
+        grip[b, :, [LEGS.index("LM"), LEGS.index("RM")]] = 1.0
+    return angles, grip
+
+
+def turn_metrics(result: ReplayResult, legs: dict) -> dict:
+    """Per turn: heading change, path length and turn radius from the turn command to one
+    period after the return command (the turn window), and over the whole replay."""
+    t_ms = result.t_s * 1000.0
+    window = (t_ms >= legs["turn_ms"]) & (t_ms <= legs["back_ms"] + legs["period_ms"])
+    out = {}
+    for b, turn in enumerate(TURNS):
+        x, y, h = result.x_mm[b], result.y_mm[b], result.heading_deg[b]
+        xw, yw, hw = x[window], y[window], h[window]
+        path = float(np.sum(np.hypot(np.diff(xw), np.diff(yw))))
+        change = float(hw[-1] - hw[0])
+        radius = path / abs(np.deg2rad(change)) if abs(change) > 1e-6 else float("inf")
+        out[turn] = {
+            "heading_change_deg": change,
+            "path_length_mm": path,
+            "turn_radius_mm": radius,
+            "whole_run_heading_change_deg": float(h[-1] - h[0]),
+            "whole_run_path_length_mm": float(np.sum(np.hypot(np.diff(x), np.diff(y)))),
+            "tracking_error_deg": float(result.tracking_error_deg[b]),
+            "ok": bool(result.ok[b]),
+        }
+    a, s = out["backward"], out["sideward"]
+    out["T8"] = {
+        "heading_ratio_backward_over_sideward": abs(a["heading_change_deg"]) / max(abs(s["heading_change_deg"]), 1e-9),
+        "sideward_travels_farther": s["path_length_mm"] > a["path_length_mm"],
+    }
+    out["T8"]["met"] = bool(
+        out["T8"]["heading_ratio_backward_over_sideward"] >= 2.0 and out["T8"]["sideward_travels_farther"]
+    )
+    return out
+
+
+def run_curve_walking(
+    model,
+    setup: CurveWalking = CurveWalking(),
+    geometry: BodyGeometry = BodyGeometry(),
+    options: ReplayOptions = ReplayOptions(),
+):
+    """Simulate both middle legs, replay turns A and B as one batch; returns
+    ``(result, legs, metrics)``."""
+    legs = middle_leg_angles(model, setup, options.frame_dt_s * 1000.0)
+    angles, grip = curve_walking_inputs(legs, geometry)
+    result = replay(angles, grip, geometry, options)
+    return result, legs, turn_metrics(result, legs)
+
+
+__all__ = ["TURNS", "CurveWalking", "curve_walking_inputs", "middle_leg_angles", "run_curve_walking", "turn_metrics"]

@@ -1,0 +1,208 @@
+"""Batched kinematic replay of six-legged stepping on MuJoCo MJX (Knops et al. 2013 Figs. 9–10).
+
+Joint-angle trajectories go in; the body's trajectory (x, y, heading, height) and the foot
+contacts come out. The engine moves only the free body: every hinge is held at its prescribed
+angle by a joint equality constraint whose target changes each substep (linear interpolation
+between frames), and :class:`ReplayResult` reports how far the engine let the angles stray.
+Each foot's friction is set per frame (``grip``): a gripping foot has the body's
+``grip_friction``, any other foot slides without friction, as in the paper. Many scenarios run
+at once under ``vmap`` (a ``jit``-ed ``lax.scan`` over frames).
+
+MuJoCo is optional: ``pip install 'stickjax[mjx]'``. ``import stickjax`` never imports it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import numpy as np
+
+from .body import JOINTS, LEGS, BodyGeometry, mjcf
+
+INSTALL_HINT = "the MuJoCo replay needs MuJoCo MJX: pip install 'stickjax[mjx]' (mujoco, mujoco-mjx)"
+
+
+def _mujoco():
+    try:
+        import mujoco
+        from mujoco import mjx
+    except ImportError as err:  # pragma: no cover - exercised by a test with a fake import
+        raise ImportError(INSTALL_HINT) from err
+    return mujoco, mjx
+
+
+@dataclasses.dataclass(frozen=True)
+class ReplayOptions:
+    """Engine settings: MuJoCo step (s) and substeps per input frame."""
+
+    timestep_s: float = 0.001
+    substeps: int = 5
+    max_height_factor: float = 4.0  # a body higher than this × its start height has diverged
+
+    def __post_init__(self):
+        if not self.timestep_s > 0:
+            raise ValueError(f"timestep_s must be > 0, got {self.timestep_s}")
+        if int(self.substeps) < 1:
+            raise ValueError(f"substeps must be >= 1, got {self.substeps}")
+
+    @property
+    def frame_dt_s(self) -> float:
+        return self.timestep_s * self.substeps
+
+
+@dataclasses.dataclass
+class ReplayResult:
+    """Body trajectories of a batch (NumPy, shapes ``[batch, frame]`` unless noted).
+
+    Attributes:
+        t_s: frame times (s), shape ``[frame]``.
+        x_mm, y_mm, height_mm: thorax centre.
+        heading_deg: yaw of the thorax, unwrapped, 0 = the start direction (+x), positive = left.
+        contact: ``[batch, frame, 6]`` foot touching the ground (legs in :data:`LEGS` order).
+        tracking_error_deg: ``[batch]`` largest |hinge − prescribed| over all hinges and frames.
+        ok: ``[batch]`` finite and not diverged; a failed scenario is kept (NaN-free zeros are
+            not substituted) and listed in ``failed``.
+    """
+
+    t_s: np.ndarray
+    x_mm: np.ndarray
+    y_mm: np.ndarray
+    height_mm: np.ndarray
+    heading_deg: np.ndarray
+    contact: np.ndarray
+    tracking_error_deg: np.ndarray
+    ok: np.ndarray
+
+    @property
+    def failed(self) -> list[int]:
+        return [int(i) for i in np.flatnonzero(~self.ok)]
+
+    def path_length_mm(self) -> np.ndarray:
+        return np.sum(np.hypot(np.diff(self.x_mm, axis=1), np.diff(self.y_mm, axis=1)), axis=1)
+
+    def heading_change_deg(self) -> np.ndarray:
+        return self.heading_deg[:, -1] - self.heading_deg[:, 0]
+
+    def turn_radius_mm(self) -> np.ndarray:
+        """Path length / |heading change in rad| (inf for a straight path)."""
+        turn = np.abs(np.deg2rad(self.heading_change_deg()))
+        with np.errstate(divide="ignore"):
+            return np.where(turn > 1e-6, self.path_length_mm() / np.maximum(turn, 1e-12), np.inf)
+
+
+@functools.lru_cache(maxsize=8)
+def _compiled(geometry: BodyGeometry, options: ReplayOptions):
+    """MuJoCo model, its MJX copy, the hinge/foot indices and the jitted batched replay."""
+    import jax
+    import jax.numpy as jnp
+
+    mujoco, mjx = _mujoco()
+    model = mujoco.MjModel.from_xml_string(mjcf(geometry, options.timestep_s))
+    hinge_names = [f"{leg}_{j}" for leg in LEGS for j in JOINTS]
+    qadr = np.asarray([model.jnt_qposadr[model.joint(n).id] for n in hinge_names])
+    eq_ids = np.asarray([model.equality(n).id for n in hinge_names])
+    foot_geoms = np.asarray([model.geom(f"{leg}_foot").id for leg in LEGS])
+    foot_sites = np.asarray([model.site(f"{leg}_foot").id for leg in LEGS])
+    mx = mjx.put_model(model)
+    h0 = float(model.body("thorax").pos[2])
+    radius = geometry.foot_radius_mm
+    n_sub = int(options.substeps)
+
+    def one(angles_rad, grip):
+        d0 = mjx.make_data(mx)
+        d0 = d0.replace(qpos=d0.qpos.at[qadr].set(angles_rad[0]))
+        friction0 = mx.geom_friction
+
+        def frame(d, inputs):
+            a0, a1, g = inputs
+            slide = geometry.slide_friction
+            fr = friction0.at[foot_geoms, 0].set(slide + g * (geometry.grip_friction - slide))
+            fr = fr.at[foot_geoms, 1].set(g * 0.005).at[foot_geoms, 2].set(g * 1e-4)
+            m = mx.replace(geom_friction=fr)
+
+            def sub(d, k):
+                target = a0 + (a1 - a0) * (k + 1.0) / n_sub
+                m_k = m.replace(eq_data=m.eq_data.at[eq_ids, 0].set(target))
+                return mjx.step(m_k, d), None
+
+            d, _ = jax.lax.scan(sub, d, jnp.arange(n_sub, dtype=angles_rad.dtype))
+            q = d.qpos
+            w, x, y, z = q[3], q[4], q[5], q[6]
+            yaw = jnp.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+            foot_z = d.site_xpos[foot_sites, 2]
+            err = jnp.max(jnp.abs(q[qadr] - a1))
+            return d, (q[0], q[1], q[2], yaw, foot_z < radius + 0.05, err)
+
+        inputs = (angles_rad[:-1], angles_rad[1:], grip[1:])
+        _, (x, y, z, yaw, contact, err) = jax.lax.scan(frame, d0, inputs)
+        first = lambda v0, v: jnp.concatenate([jnp.reshape(v0, (1,) + v.shape[1:]), v])  # noqa: E731
+        x, y, z, yaw = first(d0.qpos[0], x), first(d0.qpos[1], y), first(d0.qpos[2], z), first(0.0, yaw)
+        contact = first(jnp.zeros(6, bool), contact)
+        finite = jnp.all(jnp.isfinite(x) & jnp.isfinite(y) & jnp.isfinite(z) & jnp.isfinite(yaw))
+        ok = finite & jnp.all(z < options.max_height_factor * h0) & jnp.all(z > -h0)
+        return x, y, z, yaw, contact, jnp.max(err), ok
+
+    return jax.jit(jax.vmap(one))
+
+
+def replay(
+    angles_deg: np.ndarray,
+    grip: np.ndarray,
+    geometry: BodyGeometry = BodyGeometry(),
+    options: ReplayOptions = ReplayOptions(),
+) -> ReplayResult:
+    """Replay joint-angle trajectories on the six-legged body, many scenarios at once.
+
+    Args:
+        angles_deg: ``[batch, frame, 6, 3]`` model angles (α, β, γ in deg) per leg in
+            :data:`stickjax.body.LEGS` order, one frame every ``options.frame_dt_s`` seconds
+            (use :func:`stickjax.body.recorded_to_model` for recorded angles).
+        grip: ``[batch, frame, 6]`` 1 where a foot grips (has friction), 0 where it slides.
+        geometry, options: the body and the engine settings.
+
+    Returns:
+        A :class:`ReplayResult`; scenarios that diverged have ``ok = False``.
+
+    Raises:
+        ValueError: wrong shapes or non-finite input (before anything is compiled).
+        ImportError: MuJoCo MJX is not installed (with the install hint).
+    """
+    a = np.asarray(angles_deg, float)
+    g = np.asarray(grip, float)
+    if a.ndim != 4 or a.shape[2:] != (6, 3):
+        raise ValueError(f"angles_deg must have shape [batch, frame, 6, 3], got {a.shape}")
+    if g.shape != a.shape[:3]:
+        raise ValueError(f"grip must have shape {a.shape[:3]} (batch, frame, legs), got {g.shape}")
+    if a.shape[1] < 2:
+        raise ValueError("need at least two frames")
+    if not np.all(np.isfinite(a)):
+        raise ValueError("angles_deg contains NaN or inf")
+    if np.any((g < 0) | (g > 1)):
+        raise ValueError("grip must lie in [0, 1]")
+    import jax
+    import jax.numpy as jnp
+
+    if not jax.config.jax_enable_x64:
+        raise RuntimeError(
+            "the replay runs in float64 (MJX's contact solver is unstable in float32 with the near-zero "
+            "friction of sliding feet): call jax.config.update('jax_enable_x64', True) first"
+        )
+    q = np.deg2rad(np.stack([a[..., 0], a[..., 1] - geometry.ctr_horizontal_deg, a[..., 2]], axis=-1))
+    run = _compiled(geometry, options)
+    x, y, z, yaw, contact, err, ok = run(jnp.asarray(q.reshape(a.shape[0], a.shape[1], 18)), jnp.asarray(g))
+    yaw = np.unwrap(np.asarray(yaw), axis=1)
+    ok = np.asarray(ok)
+    return ReplayResult(
+        t_s=np.arange(a.shape[1]) * options.frame_dt_s,
+        x_mm=np.asarray(x),
+        y_mm=np.asarray(y),
+        height_mm=np.asarray(z),
+        heading_deg=np.rad2deg(yaw - yaw[:, :1]),
+        contact=np.asarray(contact),
+        tracking_error_deg=np.rad2deg(np.asarray(err)),
+        ok=ok,
+    )
+
+
+__all__ = ["INSTALL_HINT", "ReplayOptions", "ReplayResult", "replay"]

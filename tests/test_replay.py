@@ -1,0 +1,134 @@
+"""The six-legged MJX replay: body conventions, batching, failures, optional import, T8."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from conftest import ROOT
+
+from stickjax.body import LEGS, BodyGeometry, mjcf, model_to_recorded, recorded_to_model
+
+GEOM = BodyGeometry()
+
+
+def test_one_leg_foot_position_by_hand():
+    # α = 90° (straight out), β = 40° (femur horizontal), γ = 90° (tibia straight down)
+    foot = GEOM.foot_offset_mm(90.0, 40.0, 90.0, left=True)
+    np.testing.assert_allclose(foot, [0.0, 1.5 + 12.0, -12.0], atol=1e-12)
+    # α = 180° (pointing back), femur raised 30°, tibia continuing it (γ = 0)
+    foot = GEOM.foot_offset_mm(180.0, 70.0, 0.0, left=False)
+    reach = 1.5 + 24.0 * np.cos(np.deg2rad(30.0))
+    np.testing.assert_allclose(foot, [-reach, 0.0, 24.0 * np.sin(np.deg2rad(30.0))], atol=1e-12)
+
+
+def test_mujoco_body_matches_the_hand_kinematics():
+    mujoco = pytest.importorskip("mujoco")
+    m = mujoco.MjModel.from_xml_string(mjcf(GEOM))
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(0)
+    angles = {leg: (rng.uniform(20, 150), rng.uniform(20, 80), rng.uniform(30, 120)) for leg in LEGS}
+    for leg, (a, b, c) in angles.items():
+        for joint, value in zip(("thc", "ctr", "fti"), (a, b - GEOM.ctr_horizontal_deg, c)):
+            d.qpos[m.jnt_qposadr[m.joint(f"{leg}_{joint}").id]] = np.deg2rad(value)
+    mujoco.mj_kinematics(m, d)
+    for leg, (a, b, c) in angles.items():
+        i = GEOM.pose_index(leg)
+        coxa = np.asarray(
+            [GEOM.coxa_x_mm[i], GEOM.coxa_y_mm[i] * (1 if leg[0] == "L" else -1), m.body("thorax").pos[2]]
+        )
+        expected = coxa + GEOM.foot_offset_mm(a, b, c, left=leg[0] == "L")
+        np.testing.assert_allclose(d.site_xpos[m.site(f"{leg}_foot").id], expected, atol=1e-9)
+
+
+def test_recorded_angle_convention_round_trip():
+    thc, ctr, fti = np.asarray([-33.0, 17.0]), np.asarray([-22.0, 19.0]), np.asarray([36.0, 172.0])
+    alpha, beta, gamma = recorded_to_model(thc, ctr, fti, GEOM)
+    np.testing.assert_allclose(alpha, [123.0, 73.0])  # retraction (ThC < 0) is α > 90°
+    np.testing.assert_allclose(gamma, [144.0, 8.0])  # γ = 180° − FTi, as for the fits
+    back = model_to_recorded(alpha, beta, gamma, GEOM)
+    for x, y in zip(back, (thc, ctr, fti)):
+        np.testing.assert_allclose(x, y, atol=1e-12)
+
+
+def test_recorded_columns_round_trip(data_root):
+    from stickjax.recorded_walking import load_six_legs
+
+    rec = load_six_legs("Animal12_110415_00_32", data_root)
+    alpha, beta, gamma = (rec.angles_deg[..., k] for k in range(3))
+    thc, ctr, fti = model_to_recorded(alpha, beta, gamma, GEOM)
+    np.testing.assert_allclose(thc, rec.raw["ThC"], atol=1e-9)
+    np.testing.assert_allclose(fti, rec.raw["FTi"], atol=1e-9)
+    # in stance the legs retract: α rises
+    lm = LEGS.index("LM")
+    rising = np.gradient(alpha[:, lm])[rec.stance[:, lm] > 0]
+    assert np.mean(rising > 0) > 0.7
+
+
+def test_import_stickjax_does_not_import_mujoco():
+    code = "import sys, stickjax, stickjax.body; assert 'mujoco' not in sys.modules, 'mujoco imported'"
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
+
+
+def test_missing_mujoco_gives_an_install_hint(monkeypatch):
+    import stickjax.replay as rp
+
+    monkeypatch.setitem(sys.modules, "mujoco", None)
+    with pytest.raises(ImportError, match=r"pip install 'stickjax\[mjx\]'"):
+        rp._mujoco()
+
+
+def _still(n_frames=60, batch=1):
+    angles = np.zeros((batch, n_frames, 6, 3))
+    for i, leg in enumerate(LEGS):
+        angles[:, :, i] = GEOM.passive_pose_deg[GEOM.pose_index(leg)]
+    return angles, np.zeros((batch, n_frames, 6))
+
+
+def test_replay_rejects_bad_input():
+    from stickjax.replay import replay
+
+    angles, grip = _still()
+    with pytest.raises(ValueError, match="shape"):
+        replay(angles[0], grip[0])
+    with pytest.raises(ValueError, match="grip"):
+        replay(angles, grip[:, :, :5])
+    bad = angles.copy()
+    bad[0, 3, 1, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        replay(bad, grip)
+
+
+@pytest.mark.mjx
+def test_batched_replay_equals_single_and_repeats_exactly():
+    pytest.importorskip("mujoco.mjx")
+    from stickjax.replay import replay
+
+    angles, grip = _still(80, batch=3)
+    t = np.arange(80) * 0.005
+    for b, amp in enumerate((10.0, 20.0, 30.0)):  # three different middle-leg swings
+        angles[b, :, LEGS.index("LM"), 0] = 90.0 + amp * np.sin(2 * np.pi * t / 0.4)
+        grip[b, :, LEGS.index("LM")] = 1.0
+    batch = replay(angles, grip)
+    again = replay(angles, grip)
+    single = replay(angles[1:2], grip[1:2])
+    assert batch.ok.all()
+    np.testing.assert_array_equal(batch.x_mm, again.x_mm)
+    # the batch is vectorised differently from a single run: equal to float64 round-off of the
+    # iterative constraint solver (about 1e-7 mm after 0.4 s), not bit for bit
+    np.testing.assert_allclose(single.x_mm[0], batch.x_mm[1], rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(single.heading_deg[0], batch.heading_deg[1], rtol=1e-6, atol=1e-6)
+    assert batch.tracking_error_deg.max() < 2.0
+
+
+@pytest.mark.mjx
+def test_a_diverging_scenario_is_masked_and_reported():
+    pytest.importorskip("mujoco.mjx")
+    from stickjax.replay import replay
+
+    angles, grip = _still(40, batch=2)
+    # scenario 1 slams every femur down through the ground from one frame to the next
+    angles[1, 20:, :, 1] = -80.0
+    r = replay(angles, grip)
+    assert r.ok[0] and not r.ok[1]
+    assert r.failed == [1]

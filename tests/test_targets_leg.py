@@ -1,0 +1,136 @@
+"""Targets T5, T6 and T7 (MODEL.md section 8) on the calibrated leg (configs/params/leg.toml,
+written by fitting/calibrate_leg.py). Measures: :mod:`stickjax.stepping`."""
+
+import numpy as np
+import pytest
+from conftest import FORWARD, ROOT
+
+import stickjax as sj
+from stickjax import stepping
+from stickjax.leg import LegCommands, leg_arrays, leg_metrics
+
+LEG = f"{ROOT}/configs/params/leg.toml"
+TRANSIENT_MS = 2000.0
+
+
+@pytest.fixture(scope="module")
+def leg():
+    model, prov = sj.load_params(LEG, "leg")
+    return model, prov
+
+
+@pytest.fixture(scope="module")
+def forward(leg):
+    model, _ = leg
+    tr = sj.simulate(model, LegCommands.forward(*FORWARD), t1_ms=6000.0)
+    assert bool(tr.ok)
+    return leg_arrays(model, tr)
+
+
+def test_calibrated_leg_says_what_was_calibrated(leg):
+    _, prov = leg
+    for key in ("coupling.alpha_gain", "coupling.beta_threshold_pr_deg", "pr.springs.rate_per_ms"):
+        assert prov[key].startswith("calibrated: fitting/calibrate_leg.py"), key
+    assert prov["coupling.beta_threshold_fe_deg"] == "published"
+
+
+def test_t5_forward_joints_lock_at_one_period(forward):
+    periods = stepping.joint_periods_ms(forward, TRANSIENT_MS)
+    assert all(450.0 <= p <= 550.0 for p in periods.values()), periods
+    assert max(periods.values()) - min(periods.values()) <= 0.01 * periods["fti"], periods
+
+
+def test_t5_stance_is_retraction_depression_and_flexion(forward):
+    c = stepping.stance_coordination(forward, TRANSIENT_MS)
+    for name in ("retraction", "depression", "flexion"):
+        assert c[f"{name}_set_in_stance"] >= 0.8, (name, c)
+        assert c[f"{name}_set_in_swing"] <= 0.5, (name, c)
+    assert c["stance_alpha_rising_fraction"] >= 0.85, c
+    assert c["stance_gamma_rising_fraction"] >= 0.9, c
+    m = leg_metrics(forward, TRANSIENT_MS)
+    assert m["retractor_stance_fraction"] >= 0.8 and m["protractor_stance_fraction"] <= 0.1, m
+
+
+def test_t5_flexion_starts_within_30_ms_of_touchdown(forward):
+    lags = stepping.flexion_onset_lags_ms(forward, TRANSIENT_MS)
+    assert lags.size >= 6
+    assert np.all(np.abs(lags) <= 30.0), lags
+
+
+def _pattern(arrays, t0, t1):
+    """Protractor and retractor spike shares in stance within [t0, t1), and the FTi flexion
+    fraction there."""
+    from stickjax import observables as ob
+
+    t = arrays["t_ms"]
+    k = (t >= t0) & (t < t1)
+    stance = arrays["stance"].astype(bool)
+
+    def share(v):
+        s = ob.spike_times_ms(t[k], v[k])
+        return float(np.mean(stance[np.searchsorted(t, s)])) if s.size else np.nan
+
+    flex = ob.flexion_fraction(t[k], arrays["fti_deg"][k], arrays["fti_velocity_deg_s"][k])
+    return share(arrays["protractor_mn_v_mv"]), share(arrays["retractor_mn_v_mv"]), flex
+
+
+def test_t6_forward_backward_forward_switches_within_one_period(leg):
+    """Paper Fig. 6: backward from 6000 ms, forward again from 9250 ms (configs/leg_switch.toml).
+    Each new pattern holds from one period after the switch on; the run goes on 1 s past the
+    scenario's 10 s so that the last forward window holds whole steps."""
+    model, _ = leg
+    scenario = sj.load_scenario(f"{ROOT}/configs/leg_switch.toml")
+    assert scenario.params_path.endswith("leg.toml")
+    t_end = scenario.t_end_ms + 1000.0
+    tr = sj.simulate(model, scenario.build_commands(), t1_ms=t_end)
+    assert bool(tr.ok)
+    a = leg_arrays(model, tr)
+    period = stepping.joint_periods_ms(a, TRANSIENT_MS)["fti"]
+    pro_f, ret_f, flex_f = _pattern(a, TRANSIENT_MS, 6000.0)
+    pro_b, ret_b, flex_b = _pattern(a, 6000.0 + period, 9250.0)
+    pro_f2, ret_f2, _ = _pattern(a, 9250.0 + period, t_end)
+    assert ret_f >= 0.8 and pro_f <= 0.1  # forward: retractor in stance
+    assert pro_b >= 0.8 and ret_b <= 0.2  # backward: protractor in stance, retractor in swing
+    assert ret_f2 >= 0.8 and pro_f2 <= 0.1
+    assert abs(flex_b - flex_f) <= 0.05  # FE pattern unchanged
+    ctr_f = np.ptp(a["ctr_deg"][(a["t_ms"] >= TRANSIENT_MS) & (a["t_ms"] < 6000.0)])
+    ctr_b = np.ptp(a["ctr_deg"][(a["t_ms"] >= 6000.0 + period) & (a["t_ms"] < 9250.0)])
+    assert ctr_b == pytest.approx(ctr_f, abs=2.0)  # LD pattern unchanged
+
+
+@pytest.fixture(scope="module")
+def freeze_runs(leg, forward):
+    """The three T7 command times of the forward run, and a run frozen at each."""
+    import sys
+
+    sys.path.insert(0, f"{ROOT}/fitting")
+    from calibrate_leg import AFTER_MS, sideward_commands
+
+    model, _ = leg
+    tr = sj.simulate(model, LegCommands.forward(*FORWARD), t1_ms=AFTER_MS + 1200.0)
+    times = stepping.freeze_times_ms(leg_arrays(model, tr), AFTER_MS)
+    runs = {}
+    for phase, t_cmd in times.items():
+        tr = sj.simulate(model, sideward_commands(t_cmd), t1_ms=t_cmd + 2500.0)
+        assert bool(tr.ok)
+        runs[phase] = (t_cmd, leg_arrays(model, tr))
+    return runs
+
+
+@pytest.mark.parametrize(
+    "phase, target_deg",
+    [("end_of_protractor_burst", 28.0), ("after_retractor_onset", 102.0), ("end_of_retractor_burst", 128.0)],
+)
+def test_t7_sideward_command_freezes_alpha_at_the_target(freeze_runs, phase, target_deg):
+    t_cmd, a = freeze_runs[phase]
+    m = leg_metrics(a, TRANSIENT_MS, t_cmd)
+    assert m["thc_stationary_deg"] == pytest.approx(target_deg, abs=5.0), m
+    assert m["thc_drift_deg_per_step"] < 2.0
+    assert stepping.settle_time_ms(a, t_cmd) <= 500.0
+    after = a["t_ms"] > t_cmd + 500.0  # LD and FE keep stepping
+    assert np.ptp(a["ctr_deg"][after]) > 30.0 and np.ptp(a["fti_deg"][after]) > 40.0
+
+
+def test_t7_three_command_times_give_three_distinct_angles(freeze_runs):
+    alpha0 = sorted(leg_metrics(a, TRANSIENT_MS, t)["thc_stationary_deg"] for t, a in freeze_runs.values())
+    assert np.min(np.diff(alpha0)) > 10.0, alpha0
