@@ -5,12 +5,12 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.stickjax-installed
 
-.PHONY: demo test test-slow lint bench bench-fit calibrate calibrate-leg fit clean
+.PHONY: demo test test-slow lint bench bench-fit bench-replay calibrate calibrate-leg fit replay-recorded clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev,plot]'
+	$(PY) -m pip install --quiet -e '.[dev,plot,mjx]'
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -25,6 +25,8 @@ demo: $(STAMP)
 	$(VENV)/bin/stickjax fit configs/fit_fti.toml --out results/fit_fti --synthetic-if-missing \
 		--set fit.steps=20 --set fit.n_starts=2
 	$(VENV)/bin/stickjax sweep configs/sweep_gapp.toml --out results/sweep_gapp
+	# Curve walking on the six-legged MJX body (Figs. 9-10, T8): turns A and B in one batch.
+	$(VENV)/bin/stickjax replay configs/curve_walking.toml --out results/curve_walking
 
 test: $(STAMP)
 	$(PY) -m pytest -q
@@ -43,6 +45,13 @@ bench: $(STAMP)
 
 bench-fit: $(STAMP)
 	$(PY) benchmarks/fit_sweep.py --out benchmarks/results/fit_sweep_cpu.json
+
+bench-replay: $(STAMP)
+	$(PY) benchmarks/replay.py --out benchmarks/results/replay_cpu.json
+
+# Replay of a recorded six-leg trial (needs ../shared/data or STICKJAX_DATA).
+replay-recorded: $(STAMP)
+	$(VENV)/bin/stickjax replay configs/replay_recorded.toml --out results/replay_recorded
 
 calibrate: $(STAMP)
 	$(PY) fitting/calibrate_fe.py

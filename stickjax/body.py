@@ -59,6 +59,12 @@ class BodyGeometry:
     # negligible one (MJX's pyramidal cones divide by the friction, so it cannot be exactly 0)
     grip_friction: float = 1.5
     slide_friction: float = 1e-4
+    # viscous drag on the body's horizontal motion and yaw (reconstructed): makes the replay
+    # quasi-static, as the paper's engine only "visualised" the angles; without it the body,
+    # free of friction except at one stance foot, keeps the spin of each turn for ever.
+    # Yaw drag = drag × thorax_length² / 12 (a uniform rod); time constants ≈ 90 ms, and at
+    # walking speed the drag (≈ 0.4 mN) stays far below what a gripping foot holds (≈ 2.5 mN).
+    body_drag_g_per_s: float = 10.0
     # fixed angles (α, β, γ in deg) of the passive legs, front / middle / hind
     passive_pose_deg: tuple[tuple[float, float, float], ...] = (
         (40.0, 30.0, 50.0),
@@ -136,13 +142,20 @@ def mjcf(geometry: BodyGeometry = BodyGeometry(), timestep_s: float = 0.001) -> 
     parts = [
         '<mujoco model="stick_insect">',
         f'  <option timestep="{timestep_s}" gravity="0 0 -9810" integrator="implicitfast" cone="pyramidal"/>',
-        f'  <default><geom contype="0" conaffinity="0" condim="3" friction="{g.slide_friction} 0 0"/>',
+        f'  <default><geom contype="0" conaffinity="0" condim="3" friction="{g.slide_friction} 0 0" solref="{2 * timestep_s} 1" solimp="0.99 0.999 0.0001"/>',
         f'    <equality solref="{2 * timestep_s} 1" solimp="0.99 0.999 0.001"/></default>',
         "  <worldbody>",
         '    <geom name="ground" type="plane" size="500 500 1" contype="1" conaffinity="1"/>',
         f'    <body name="thorax" pos="0 0 {h:.4f}">',
-        "      <freejoint/>",
-        '      <site name="thorax_centre" pos="0 0 0"/>',
+        # x, y, z slides in the world frame, then yaw, pitch and roll hinges: each with its own
+        # drag (a free joint has one damping value for translation and rotation alike)
+        f'      <joint name="body_x" type="slide" axis="1 0 0" damping="{g.body_drag_g_per_s}"/>',
+        f'      <joint name="body_y" type="slide" axis="0 1 0" damping="{g.body_drag_g_per_s}"/>',
+        '      <joint name="body_z" type="slide" axis="0 0 1"/>',
+        f'      <joint name="body_yaw" type="hinge" axis="0 0 1" damping="{g.body_drag_g_per_s * g.thorax_length_mm**2 / 12.0}"/>',
+        '      <joint name="body_pitch" type="hinge" axis="0 1 0"/>',
+        '      <joint name="body_roll" type="hinge" axis="1 0 0"/>',
+        f'      <site name="thorax_centre" pos="{x_mid:.4f} 0 0"/>',
         f'      <geom name="thorax" type="capsule" fromto="{x_mid + half:.3f} 0 0 {x_mid - half:.3f} 0 0" size="1.2" mass="{g.thorax_mass_g}"/>',
     ]
     for leg in LEGS:

@@ -344,7 +344,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         result, legs, metrics = run_curve_walking(model, job.walking, job.geometry, job.options)
         summary["metrics"] = metrics
         summary["period_ms"] = legs["period_ms"]
-        summary["turn_command_ms"] = [legs["turn_ms"], legs["back_ms"]]
+        summary["turn_commands_ms_after_transient"] = legs["commands_ms"]
         if not result.ok.all():
             print(
                 f"stickjax: replay diverged for scenario(s) {result.failed} (ok = false in summary.json)",

@@ -31,6 +31,9 @@ class CurveWalking:
     after_steps: int = 2
     transient_ms: float = 2000.0
     freeze_ns: float = 2.0
+    # when the sideward command comes (a phase of stickjax.stepping.FREEZE_PHASES): "just after
+    # retractor onset" freezes α near 102°, the angle of the paper's sideward video (S2)
+    sideward_phase: str = "after_retractor_onset"
 
     def __post_init__(self):
         for name in ("forward_steps", "turn_steps", "after_steps"):
@@ -38,6 +41,10 @@ class CurveWalking:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.turn_steps < 1:
             raise ValueError("turn_steps must be >= 1")
+        from .stepping import FREEZE_PHASES
+
+        if self.sideward_phase not in FREEZE_PHASES:
+            raise ValueError(f"sideward_phase must be one of {FREEZE_PHASES}, got {self.sideward_phase!r}")
 
 
 def _leg_commands(kind: str, t_turn: float, t_back: float, setup: CurveWalking):
@@ -69,44 +76,49 @@ def _leg_commands(kind: str, t_turn: float, t_back: float, setup: CurveWalking):
 def middle_leg_angles(model, setup: CurveWalking, frame_dt_ms: float) -> dict:
     """Simulated (α, β, γ) of both middle legs for both turns, at the replay's frame times.
 
+    The backward command comes after ``forward_steps`` periods; the sideward command at the
+    first "just after retractor onset" phase (:func:`stickjax.stepping.freeze_times_ms`) after
+    that time, which freezes α near 102° as in the paper's sideward video (S2). Each turn lasts
+    ``turn_steps`` periods from its command.
+
     Returns a dict with ``t_ms`` (frame times from the end of the transient), ``period_ms``,
-    ``turn_ms`` and ``back_ms`` (command times), ``right`` ``[frame, 3]`` (forward, half a
-    period later) and ``left_<turn>`` ``[frame, 3]``, with stance flags ``stance_<...>``.
+    ``commands_ms`` (``{turn: (on, off)}``, from the end of the transient), ``right``
+    ``[frame, 3]`` (forward, half a period later) and ``left_<turn>`` ``[frame, 3]``, with
+    stance flags ``stance_<...>``.
     """
     from .leg import leg_arrays
     from .simulate import simulate
-    from .stepping import joint_periods_ms
+    from .stepping import freeze_times_ms, joint_periods_ms
 
-    probe = simulate(model, _leg_commands("forward", 0, 0, setup), t1_ms=setup.transient_ms + 3000.0)
-    period = joint_periods_ms(leg_arrays(model, probe), setup.transient_ms)["fti"]
+    t_turn = setup.transient_ms + setup.forward_steps * 520.0  # refined below from the period
+    probe = simulate(model, _leg_commands("forward", 0, 0, setup), t1_ms=t_turn + 4000.0)
+    arrays = leg_arrays(model, probe)
+    period = joint_periods_ms(arrays, setup.transient_ms)["fti"]
     if not np.isfinite(period):
         raise ValueError("the leg does not step forward with these parameters")
     t_turn = setup.transient_ms + setup.forward_steps * period
-    t_back = t_turn + setup.turn_steps * period
-    t_end = t_back + setup.after_steps * period
+    t_side = freeze_times_ms(arrays, t_turn - 0.5 * period)[setup.sideward_phase]
+    commands = {"backward": (t_turn, t_turn + setup.turn_steps * period)}
+    commands["sideward"] = (t_side, t_side + setup.turn_steps * period)
+    t_end = max(off for _, off in commands.values()) + setup.after_steps * period
     frames = np.arange(setup.transient_ms, t_end, frame_dt_ms)
     out = {
         "t_ms": frames - setup.transient_ms,
         "period_ms": period,
-        "turn_ms": t_turn - setup.transient_ms,
-        "back_ms": t_back - setup.transient_ms,
+        "commands_ms": {k: (on - setup.transient_ms, off - setup.transient_ms) for k, (on, off) in commands.items()},
     }
 
-    def run(kind, shift_ms=0.0):
-        tr = simulate(
-            model,
-            _leg_commands(kind, t_turn, t_back, setup),
-            t1_ms=t_end + shift_ms + 1.0,
-            save_ts_ms=frames + shift_ms,
-        )
+    def run(kind, on, off, shift_ms=0.0):
+        cmd = _leg_commands(kind, on, off, setup)
+        tr = simulate(model, cmd, t1_ms=t_end + shift_ms + 1.0, save_ts_ms=frames + shift_ms)
         if not bool(tr.ok):
             raise RuntimeError(f"the {kind} leg simulation failed (result code {int(tr.result_code)})")
         a = leg_arrays(model, tr)
         return np.stack([a["thc_deg"], a["ctr_deg"], a["fti_deg"]], axis=-1), a["stance"]
 
-    out["right"], out["stance_right"] = run("forward", 0.5 * period)
+    out["right"], out["stance_right"] = run("forward", 0.0, 0.0, 0.5 * period)
     for turn in TURNS:
-        out[f"left_{turn}"], out[f"stance_left_{turn}"] = run(turn)
+        out[f"left_{turn}"], out[f"stance_left_{turn}"] = run(turn, *commands[turn])
     return out
 
 
@@ -127,11 +139,13 @@ def curve_walking_inputs(legs: dict, geometry: BodyGeometry) -> tuple[np.ndarray
 
 def turn_metrics(result: ReplayResult, legs: dict) -> dict:
     """Per turn: heading change, path length and turn radius from the turn command to one
-    period after the return command (the turn window), and over the whole replay."""
+    period after the return command (the turn window: whole steps, so the yaw swing of each
+    step cancels), and over the whole replay."""
     t_ms = result.t_s * 1000.0
-    window = (t_ms >= legs["turn_ms"]) & (t_ms <= legs["back_ms"] + legs["period_ms"])
     out = {}
     for b, turn in enumerate(TURNS):
+        on, off = legs["commands_ms"][turn]
+        window = (t_ms >= on) & (t_ms <= off + legs["period_ms"])
         x, y, h = result.x_mm[b], result.y_mm[b], result.heading_deg[b]
         xw, yw, hw = x[window], y[window], h[window]
         path = float(np.sum(np.hypot(np.diff(xw), np.diff(yw))))

@@ -390,6 +390,8 @@ def load_replay_job(path: str | Path, overrides: list[str] | None = None) -> Rep
     path = Path(path)
     where = str(path)
     data = apply_overrides(_read_toml(path), overrides or [], where)
+    if data.pop("_param_overrides", None):
+        raise ConfigError(f"{where}: a replay job takes no params.* overrides (edit the leg parameter file)")
     kind = data.get("job")
     allowed = {"job", "name", "params", "walking", "engine", "body", "trial", "data"}
     unknown = sorted(set(data) - allowed)

@@ -57,7 +57,8 @@ class ReplayResult:
 
     Attributes:
         t_s: frame times (s), shape ``[frame]``.
-        x_mm, y_mm, height_mm: thorax centre.
+        x_mm, y_mm, height_mm: thorax centre (the middle of the thorax capsule, the "center of
+            the body" of the paper's Fig. 10).
         heading_deg: yaw of the thorax, unwrapped, 0 = the start direction (+x), positive = left.
         contact: ``[batch, frame, 6]`` foot touching the ground (legs in :data:`LEGS` order).
         tracking_error_deg: ``[batch]`` largest |hinge − prescribed| over all hinges and frames.
@@ -104,6 +105,8 @@ def _compiled(geometry: BodyGeometry, options: ReplayOptions):
     eq_ids = np.asarray([model.equality(n).id for n in hinge_names])
     foot_geoms = np.asarray([model.geom(f"{leg}_foot").id for leg in LEGS])
     foot_sites = np.asarray([model.site(f"{leg}_foot").id for leg in LEGS])
+    body = np.asarray([model.jnt_qposadr[model.joint(f"body_{n}").id] for n in ("x", "y", "z", "yaw")])
+    centre = model.site("thorax_centre").id
     mx = mjx.put_model(model)
     h0 = float(model.body("thorax").pos[2])
     radius = geometry.foot_radius_mm
@@ -128,19 +131,20 @@ def _compiled(geometry: BodyGeometry, options: ReplayOptions):
 
             d, _ = jax.lax.scan(sub, d, jnp.arange(n_sub, dtype=angles_rad.dtype))
             q = d.qpos
-            w, x, y, z = q[3], q[4], q[5], q[6]
-            yaw = jnp.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+            yaw = q[body[3]]
             foot_z = d.site_xpos[foot_sites, 2]
             err = jnp.max(jnp.abs(q[qadr] - a1))
-            return d, (q[0], q[1], q[2], yaw, foot_z < radius + 0.05, err)
+            c = d.site_xpos[centre]
+            return d, (c[0], c[1], c[2], yaw, foot_z < radius + 0.05, err)
 
         inputs = (angles_rad[:-1], angles_rad[1:], grip[1:])
         _, (x, y, z, yaw, contact, err) = jax.lax.scan(frame, d0, inputs)
         first = lambda v0, v: jnp.concatenate([jnp.reshape(v0, (1,) + v.shape[1:]), v])  # noqa: E731
-        x, y, z, yaw = first(d0.qpos[0], x), first(d0.qpos[1], y), first(d0.qpos[2], z), first(0.0, yaw)
+        c0 = jnp.asarray(model.site_pos[centre]) + jnp.asarray([0.0, 0.0, h0])
+        x, y, z, yaw = first(c0[0], x), first(c0[1], y), first(c0[2], z), first(0.0, yaw)
         contact = first(jnp.zeros(6, bool), contact)
         finite = jnp.all(jnp.isfinite(x) & jnp.isfinite(y) & jnp.isfinite(z) & jnp.isfinite(yaw))
-        ok = finite & jnp.all(z < options.max_height_factor * h0) & jnp.all(z > -h0)
+        ok = finite & jnp.all(z < options.max_height_factor * h0) & jnp.all(z > 0.0)
         return x, y, z, yaw, contact, jnp.max(err), ok
 
     return jax.jit(jax.vmap(one))

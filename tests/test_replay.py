@@ -114,10 +114,11 @@ def test_batched_replay_equals_single_and_repeats_exactly():
     single = replay(angles[1:2], grip[1:2])
     assert batch.ok.all()
     np.testing.assert_array_equal(batch.x_mm, again.x_mm)
-    # the batch is vectorised differently from a single run: equal to float64 round-off of the
-    # iterative constraint solver (about 1e-7 mm after 0.4 s), not bit for bit
-    np.testing.assert_allclose(single.x_mm[0], batch.x_mm[1], rtol=1e-6, atol=1e-6)
-    np.testing.assert_allclose(single.heading_deg[0], batch.heading_deg[1], rtol=1e-6, atol=1e-6)
+    # A batch is vectorised differently from a single run, so round-off differs, and the stiff
+    # foot contacts amplify it (measured: 7e-4 mm after 0.4 s): equal within 0.01 mm and 0.01°,
+    # far below any reported quantity, not bit for bit.
+    np.testing.assert_allclose(single.x_mm[0], batch.x_mm[1], rtol=0, atol=1e-2)
+    np.testing.assert_allclose(single.heading_deg[0], batch.heading_deg[1], rtol=0, atol=1e-2)
     assert batch.tracking_error_deg.max() < 2.0
 
 
@@ -132,3 +133,77 @@ def test_a_diverging_scenario_is_masked_and_reported():
     r = replay(angles, grip)
     assert r.ok[0] and not r.ok[1]
     assert r.failed == [1]
+
+
+@pytest.fixture(scope="module")
+def short_curve_walking():
+    """One forward step, three turning steps, one forward step (fast-suite version of T8)."""
+    pytest.importorskip("mujoco.mjx")
+    import stickjax as sj
+    from stickjax.curve_walking import CurveWalking, run_curve_walking
+
+    model, _ = sj.load_params(f"{ROOT}/configs/params/leg.toml", "leg")
+    return run_curve_walking(model, CurveWalking(forward_steps=1, turn_steps=3, after_steps=1))
+
+
+@pytest.mark.mjx
+def test_t8_backward_inner_leg_turns_more_sharply_than_sideward(short_curve_walking):
+    """What of T8 the reconstructed body meets: both turns go to the inner (left) side, the
+    backward turn changes heading more and on a tighter radius, and forward walking before the
+    turn is the same in both."""
+    result, legs, m = short_curve_walking
+    a, b = m["backward"], m["sideward"]
+    assert a["ok"] and b["ok"]
+    assert a["heading_change_deg"] > 30.0 and b["heading_change_deg"] > 30.0  # left turns
+    assert a["heading_change_deg"] > 1.3 * b["heading_change_deg"]
+    assert a["turn_radius_mm"] < b["turn_radius_mm"]
+    before = result.t_s * 1000.0 < legs["commands_ms"]["backward"][0]
+    # the two left-leg simulations differ before the command only by solver round-off (their
+    # step sequences differ: other switch times), which the contacts amplify a little
+    np.testing.assert_allclose(result.x_mm[0, before], result.x_mm[1, before], atol=0.05)
+    assert max(a["tracking_error_deg"], b["tracking_error_deg"]) < 6.0
+
+
+@pytest.mark.mjx
+@pytest.mark.xfail(
+    strict=True,
+    reason="T8 not met by the reconstructed body: heading ratio about 1.75 (< 2) and the sideward turn "
+    "travels less far (docs/replay.md; closing note of issue 5)",
+)
+def test_t8_heading_ratio_and_path_length(short_curve_walking):
+    _, _, m = short_curve_walking
+    assert m["T8"]["heading_ratio_backward_over_sideward"] >= 2.0
+    assert m["T8"]["sideward_travels_farther"]
+
+
+@pytest.mark.slow
+@pytest.mark.mjx
+def test_curve_walking_job_through_the_cli(tmp_path):
+    """The full scenario (configs/curve_walking.toml) writes its summary and figures."""
+    import json
+
+    from stickjax.cli import main
+
+    out = tmp_path / "cw"
+    assert main(["replay", f"{ROOT}/configs/curve_walking.toml", "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    for turn in ("backward", "sideward"):
+        for key in ("heading_change_deg", "path_length_mm", "turn_radius_mm"):
+            assert np.isfinite(s["metrics"][turn][key])
+    assert abs(s["metrics"]["backward"]["heading_change_deg"]) > abs(s["metrics"]["sideward"]["heading_change_deg"])
+    assert (out / "paths.png").stat().st_size > 10_000 and (out / "frames.png").stat().st_size > 10_000
+
+
+@pytest.mark.mjx
+def test_recorded_replay_runs_and_compares(data_root, tmp_path):
+    """The recorded trial of configs/replay_recorded.toml (6.2 s, six legs) through the CLI."""
+    import json
+
+    from stickjax.cli import main
+
+    out = tmp_path / "rec"
+    cfg = f"{ROOT}/configs/replay_recorded.toml"
+    assert main(["replay", cfg, "--out", str(out), "--data", str(data_root), "--no-figure"]) == 0
+    m = json.loads((out / "summary.json").read_text())["metrics"]
+    assert m["ok"] and 0.2 < m["speed_ratio"] < 5.0
+    assert np.isfinite(m["heading_change_error_deg"]) and m["tracking_error_deg"] < 6.0
