@@ -33,3 +33,12 @@ def test_readme_fitting_and_sweep_example_runs():
     assert sweep_line.endswith(" 0")  # no failed samples
     g5, failed = fit_line.split(" ", 1)
     assert abs(float(g5) - 0.22) < 0.011 and failed == "{}"  # recovered within 5 %
+
+
+def test_readme_leg_example_runs():
+    text = open(os.path.join(ROOT, "README.md")).read()
+    block = re.search(r"## The three-joint leg and the six-legged replay\n\n```python\n(.*?)```", text, re.S).group(1)
+    result = subprocess.run([sys.executable, "-c", block], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr
+    period, lo, hi, retractor = result.stdout.split()
+    assert 450 < float(period) < 550 and float(lo) < 35 and float(hi) > 120 and retractor == "True"
