@@ -34,7 +34,7 @@ FLEXOR, EXTENSOR = 0, 1
 
 
 class FEState(eqx.Module):
-    """Named state of the FE system (21 ODE states).
+    """Named state of the FE system (19 ODE states).
 
     Attributes:
         cpg_v_mv, cpg_h: C5, C6 voltage (mV) and NaP inactivation, shape (2,).

@@ -128,7 +128,7 @@ class LegCommands(eqx.Module):
 
 class LegState(eqx.Module):
     """Named state of the leg: one :class:`FEState`-shaped block per joint system, and the
-    SF/SB voltages (67 ODE states)."""
+    SF/SB voltages (59 ODE states: 3 × 19 + 2)."""
 
     pr: FEState
     ld: FEState

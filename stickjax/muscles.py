@@ -12,7 +12,7 @@ during flexion) but defers how (Tóth et al. 2012). stickjax makes it smooth and
 * ``k = k_extension + (k_flexion − k_extension) · w`` for each muscle.
 
 These add three ODE states per joint (two activations, one switch) to the paper's 72: the
-stickjax FE system has 21 states, the paper's equivalent would have 18 (see docs/model.md).
+stickjax FE system has 19 states, 16 without them (see docs/model.md).
 """
 
 from __future__ import annotations
