@@ -27,7 +27,7 @@ def test_reference_rhs_matches_the_jax_vector_field():
     rng = np.random.default_rng(1)
     field = jax.jit(lambda t, y, c: ravel_pytree(leg(t, unravel(y), c))[0])
     worst = 0.0
-    for trial in range(200):
+    for _ in range(200):
         # random physiological states: voltages −90…+20 mV, gates and activations in [0, 1],
         # angles 20°–130°, angular velocities ±20 rad/s
         y = ravel_pytree(y0)[0].__array__().copy()
