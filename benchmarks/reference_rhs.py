@@ -246,3 +246,25 @@ def rhs_numpy(t_ms: float, y: np.ndarray, p: np.ndarray, commands: np.ndarray) -
 
 
 __all__ = ["PARAM_SIZE", "STATE_SIZE", "pack", "rhs", "rhs_numpy"]
+
+
+def pack_system(system) -> np.ndarray:
+    """The parameters of one :class:`stickjax.FESystem` (the isolated FE system) as a vector."""
+    p = np.empty(SYSTEM_SIZE)
+    for name, n in _SYSTEM_FIELDS:
+        p[_S[name] : _S[name] + n] = np.broadcast_to(_get(system, name), (n,))
+    return p
+
+
+#: offsets of the FE parameters a T9-style gradient takes, inside :func:`pack_system`'s vector
+FE_OFFSETS = {
+    "springs.k_extensor_extension": K_EE,
+    "springs.k_flexor_flexion": K_FF,
+    "joint.viscosity_b_v_g_per_s": J_BV,
+}
+
+
+@njit(cache=True)
+def rhs_fe(t_ms, y, p, g_app5, g_app6, dy):
+    """dy/dt (per ms) of the isolated FE system (19 states, FEState order), constant drives."""
+    _system(y, 0, p, 0, g_app5, g_app6, 0.0, 1.0, 0.0, 0.0, dy)

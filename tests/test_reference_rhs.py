@@ -51,3 +51,31 @@ def test_reference_rhs_matches_the_jax_vector_field():
         worst = max(worst, float(np.max(np.abs(got - expected) / scale)))
     print("worst relative difference", worst)
     assert worst < 1e-10, worst
+
+
+def test_reference_fe_rhs_matches_the_isolated_fe_system(fe_model):
+    import jax
+    from jax.flatten_util import ravel_pytree
+    from reference_rhs import pack_system, rhs_fe
+
+    import stickjax as sj
+
+    y0 = fe_model.initial_state()
+    flat0, unravel = ravel_pytree(y0)
+    p = pack_system(fe_model)
+    rng = np.random.default_rng(2)
+    c = sj.Schedule.constant
+    field = jax.jit(lambda y, g5, g6: ravel_pytree(fe_model(0.0, unravel(y), sj.FECommands(c(g5), c(g6))))[0])
+    worst = 0.0
+    for _ in range(100):
+        y = np.asarray(flat0).copy()
+        y[0:2], y[2:4] = rng.uniform(-90, 20, 2), rng.uniform(0, 1, 2)
+        y[4:10], y[10:17] = rng.uniform(-90, 20, 6), rng.uniform(0, 1, 7)
+        y[17], y[18] = np.deg2rad(rng.uniform(20, 130)), rng.uniform(-20, 20)
+        g5, g6 = rng.uniform(0.15, 0.25), rng.uniform(0.05, 0.15)
+        expected = np.asarray(field(y, g5, g6))
+        got = np.empty(19)
+        rhs_fe(0.0, y, p, g5, g6, got)
+        scale = np.maximum(np.abs(expected), 1e-12 * np.max(np.abs(expected)))
+        worst = max(worst, float(np.max(np.abs(got - expected) / scale)))
+    assert worst < 1e-10, worst
