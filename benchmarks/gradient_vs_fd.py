@@ -50,7 +50,7 @@ def main(argv=None) -> int:
     model, _ = sj.load_params(ROOT / "configs/params/fe.toml")
     cmd = sj.FECommands(sj.Schedule.constant(0.2095), sj.Schedule.constant(0.1000))
     subject = paths.Subject(model, cmd)
-    base = {k: float(v) for k, v in paths.get_values(subject, NAMES).items()}
+    base = {k: float(np.ravel(v)[0]) for k, v in paths.get_values(subject, NAMES).items()}
     theta0 = np.asarray([base[k] for k in NAMES])
     ts = np.arange(0.0, T_END_MS + 0.5, 1.0)
     keep = ts >= T_FROM_MS
