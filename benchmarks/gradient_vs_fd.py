@@ -33,7 +33,13 @@ from solvers import _version, machine_info  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 T_END_MS, T_FROM_MS = 5000.0, 2000.0
-NAMES = ["springs.k_extensor_extension", "springs.k_flexor_flexion", "joint.viscosity_b_v_g_per_s", "commands.g_app5_ns", "commands.g_app6_ns"]
+NAMES = [
+    "springs.k_extensor_extension",
+    "springs.k_flexor_flexion",
+    "joint.viscosity_b_v_g_per_s",
+    "commands.g_app5_ns",
+    "commands.g_app6_ns",
+]
 
 
 def main(argv=None) -> int:
@@ -84,7 +90,17 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         jax.block_until_ready(f(th))
         fwd = time.perf_counter() - t0
-        rows.append({"tool": "stickjax reverse mode", "method": "tsit5", "tol": tol, "gradient_s": float(np.median(runs)), "forward_s": fwd, "max_rel_error": err, "gradient": grad.tolist()})
+        rows.append(
+            {
+                "tool": "stickjax reverse mode",
+                "method": "tsit5",
+                "tol": tol,
+                "gradient_s": float(np.median(runs)),
+                "forward_s": fwd,
+                "max_rel_error": err,
+                "gradient": grad.tolist(),
+            }
+        )
         print(rows[-1]["tool"], tol, rows[-1]["gradient_s"], err, flush=True)
 
     # CVODE central differences
@@ -120,7 +136,17 @@ def main(argv=None) -> int:
                     grad[i] = (loss_cvode(up, method, tol) - loss_cvode(down, method, tol)) / (2 * step)
                 seconds = time.perf_counter() - t0
                 err = float(np.max(np.abs(grad - ref) / np.abs(ref)))
-                rows.append({"tool": "CVODE central differences", "method": method, "tol": tol, "h_rel": h, "gradient_s": seconds, "max_rel_error": err, "gradient": grad.tolist()})
+                rows.append(
+                    {
+                        "tool": "CVODE central differences",
+                        "method": method,
+                        "tol": tol,
+                        "h_rel": h,
+                        "gradient_s": seconds,
+                        "max_rel_error": err,
+                        "gradient": grad.tolist(),
+                    }
+                )
                 print(rows[-1]["tool"], method, tol, h, seconds, err, flush=True)
 
     out = {
