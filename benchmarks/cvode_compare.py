@@ -15,7 +15,6 @@ Run: ``python benchmarks/cvode_compare.py --out benchmarks/results/cvode_cpu.jso
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -28,7 +27,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from reference_rhs import pack, rhs  # noqa: E402
-from solvers import _version, machine_info  # noqa: E402
+from solvers import _version, machine_info, write_json  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 T_END_MS = 9000.0
@@ -144,8 +143,7 @@ def main(argv=None) -> int:
         "versions_reference": {k: _version(k) for k in ("scikit-sundae", "scipy", "numba")},
         "rows": rows,
     }
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
+    write_json(args.out, out)
     import matplotlib
 
     matplotlib.use("Agg")

@@ -29,7 +29,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from solvers import machine_info  # noqa: E402
+from solvers import machine_info, write_json  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 T_END_MS = 9000.0
@@ -137,9 +137,7 @@ def main(argv=None) -> int:
         rows.append(row)
         print(json.dumps(row), flush=True)
     out = {"benchmark": "leg_ensemble_9s", "tol": args.tol, "machine": machine_info(), "rows": rows}
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
-    print(f"wrote {args.out}")
+    write_json(args.out, out, announce=True)
     return 0
 
 

@@ -15,7 +15,6 @@ Run: ``python benchmarks/gradient_vs_fd.py --out benchmarks/results/gradient_fd_
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -29,7 +28,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from reference_rhs import FE_OFFSETS, pack_system, rhs_fe  # noqa: E402
-from solvers import _version, machine_info  # noqa: E402
+from solvers import _version, machine_info, write_json  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 T_END_MS, T_FROM_MS = 5000.0, 2000.0
@@ -159,9 +158,7 @@ def main(argv=None) -> int:
         "versions_reference": {k: _version(k) for k in ("scikit-sundae", "numba")},
         "rows": rows,
     }
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
-    print(f"wrote {args.out}")
+    write_json(args.out, out, announce=True)
     return 0
 
 

@@ -11,7 +11,6 @@ over the run, deg). Writes JSON with machine, versions and medians.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -24,7 +23,7 @@ import numpy as np  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from solvers import compile_and_time, machine_info  # noqa: E402
+from solvers import compile_and_time, machine_info, write_json  # noqa: E402
 
 import stickjax as sj  # noqa: E402
 from stickjax.leg import LegCommands  # noqa: E402
@@ -90,8 +89,7 @@ def main(argv=None) -> int:
             f"max err α/β/γ {err[0]:.1e}/{err[1]:.1e}/{err[2]:.1e}°",
             flush=True,
         )
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps(record, indent=2) + "\n")
+        write_json(args.out, record)
     print(f"wrote {args.out}")
     return 0
 

@@ -24,7 +24,7 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from solvers import _version, machine_info  # noqa: E402
+from solvers import _version, machine_info, write_json  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 PERIOD_S = 0.509
@@ -89,9 +89,7 @@ def main(argv=None) -> int:
         }
         rows.append(row)
         print(json.dumps(row), flush=True)
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(record, indent=2) + "\n")
-    print(f"wrote {args.out}")
+    write_json(args.out, record, announce=True)
     return 0
 
 

@@ -77,6 +77,14 @@ def timed_run(model, cmd, solver, tol, repeats):
     return compile_and_time(go, repeats)
 
 
+def write_json(path, record: dict, announce: bool = False) -> None:
+    """Write a benchmark record (creating the folder); ``announce`` prints where."""
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(json.dumps(record, indent=2) + "\n")
+    if announce:
+        print(f"wrote {path}")
+
+
 def write(path, ref, ref_period, rows) -> None:
     out = {
         "benchmark": "fe_solvers_9s",
@@ -85,8 +93,7 @@ def write(path, ref, ref_period, rows) -> None:
         "reference": {"solver": "tsit5", "tol": 1e-10, "num_steps": int(ref.num_steps), "period_ms": ref_period},
         "rows": rows,
     }
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Path(path).write_text(json.dumps(out, indent=2) + "\n")
+    write_json(path, out)
 
 
 def main(argv=None) -> int:
