@@ -60,9 +60,6 @@ START = ROOT / "configs/params/leg_initial.toml"
 OUT_PARAMS = ROOT / "configs/params/leg.toml"
 OUT_RECORD = ROOT / "fitting/results/calibrate_leg.json"
 
-FORWARD_FE = (0.2095, 0.1000)
-SIDEWARD_FE = (0.1895, 0.1200)
-FREEZE_NS = 2.0
 AFTER_MS = 3000.0  # the freeze cycle is the first protractor burst ending after this
 TRANSIENT_MS = 2000.0
 T_END_MS = 5200.0  # ≥ 1.5 s frozen for every command time
@@ -126,25 +123,12 @@ def from_coordinates(free: dict) -> dict:
     }
 
 
-def sideward_commands(freeze_ms) -> LegCommands:
-    """Forward stepping, then at ``freeze_ms`` the freeze command and the sideward FE drives."""
-    s = sj.Schedule
-    at = jnp.reshape(jnp.asarray(freeze_ms, float), (1,))
-    return LegCommands(
-        s.constant(1.0),
-        s.constant(0.0),
-        s(jnp.asarray([0.0, FREEZE_NS]), at),
-        s(jnp.asarray([FORWARD_FE[0], SIDEWARD_FE[0]]), at),
-        s(jnp.asarray([FORWARD_FE[1], SIDEWARD_FE[1]]), at),
-    )
-
-
 def command_times(model: sj.Leg):
     """The three T7 command times of the current model (exact, from a forward run) and the
     state at ``TRANSIENT_MS``, where the differentiated freeze runs start."""
     tr = sj.simulate(
         model,
-        LegCommands.forward(*FORWARD_FE),
+        LegCommands.forward(),
         t1_ms=AFTER_MS + 1200.0,
         save_ts_ms=np.arange(TRANSIENT_MS, AFTER_MS + 1200.0, DT_MS),
     )
@@ -160,16 +144,13 @@ def _smooth_measures(model: sj.Leg, freeze_ms: jax.Array, y0):
 
     def one(t_freeze):
         tr = sj.simulate(
-            model, sideward_commands(t_freeze), t0_ms=TRANSIENT_MS, t1_ms=T_END_MS, y0=y0, save_dt_ms=DT_MS
+            model, LegCommands.sideward(t_freeze), t0_ms=TRANSIENT_MS, t1_ms=T_END_MS, y0=y0, save_dt_ms=DT_MS
         )
         alpha = model.alpha_deg(tr.ys)
         beta = model.beta_deg(tr.ys)
         t = tr.ts_ms
-        alpha0 = (
-            jnp.mean(jnp.where(t >= T_END_MS - ALPHA0_WINDOW_MS, alpha, 0.0))
-            * t.size
-            / jnp.sum(t >= T_END_MS - ALPHA0_WINDOW_MS)
-        )
+        last = t >= T_END_MS - ALPHA0_WINDOW_MS
+        alpha0 = jnp.sum(jnp.where(last, alpha, 0.0)) / jnp.sum(last)
         return alpha0, beta, tr.ys, t, tr.ok
 
     alpha0, beta, ys, t, ok = jax.vmap(one)(freeze_ms)
@@ -206,7 +187,7 @@ def loss_fn(free: dict, subject: Subject, freeze_ms: jax.Array, y0, targets: jax
 
 def exact_report(model: sj.Leg) -> dict:
     """Exact T5–T7 measures of a parameter set (what the tests check)."""
-    fwd = sj.simulate(model, LegCommands.forward(*FORWARD_FE), t1_ms=9000.0)
+    fwd = sj.simulate(model, LegCommands.forward(), t1_ms=9000.0)
     a = leg_arrays(model, fwd)
     t5 = {
         **leg_metrics(a, TRANSIENT_MS),
@@ -217,7 +198,7 @@ def exact_report(model: sj.Leg) -> dict:
     times = stepping.freeze_times_ms(a, AFTER_MS)
     t7 = {}
     for phase, t_cmd in times.items():
-        tr = sj.simulate(model, sideward_commands(t_cmd), t1_ms=t_cmd + 3000.0)
+        tr = sj.simulate(model, LegCommands.sideward(t_cmd), t1_ms=t_cmd + 3000.0)
         arrays = leg_arrays(model, tr)
         m = leg_metrics(arrays, TRANSIENT_MS, t_cmd)
         t7[phase] = {
@@ -235,7 +216,7 @@ def exact_report(model: sj.Leg) -> dict:
 def calibrate(steps: int = 50, lr: float = 0.1, log=print):
     """Run the calibration; returns ``(fitted_model, provenance, record)`` without writing files."""
     model, provenance = sj.load_params(START, "leg")
-    subject = Subject(model, LegCommands.forward(*FORWARD_FE))
+    subject = Subject(model, LegCommands.forward())
     start_values = get_values(subject, TRAINED)
     free = to_coordinates(start_values)
     opt = optax.adam(optax.exponential_decay(lr, 1, LR_DECAY_PER_STEP))

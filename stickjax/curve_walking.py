@@ -17,8 +17,6 @@ import numpy as np
 from .body import LEGS, BodyGeometry
 from .replay import ReplayOptions, ReplayResult, replay
 
-FORWARD_FE = (0.2095, 0.1000)
-SIDEWARD_FE = (0.1895, 0.1200)
 TURNS = ("backward", "sideward")
 
 
@@ -47,29 +45,15 @@ class CurveWalking:
             raise ValueError(f"sideward_phase must be one of {FREEZE_PHASES}, got {self.sideward_phase!r}")
 
 
-def _leg_commands(kind: str, t_turn: float, t_back: float, setup: CurveWalking):
+def _leg_commands(kind: str, on_ms: float, off_ms: float, setup: CurveWalking):
     from .leg import LegCommands
-    from .schedules import Schedule as S
 
-    times = [t_turn, t_back]
     if kind == "forward":
-        return LegCommands.forward(*FORWARD_FE)
+        return LegCommands.forward()
     if kind == "backward":
-        return LegCommands(
-            S([1.0, 0.0, 1.0], times),
-            S([0.0, 1.0, 0.0], times),
-            S.constant(0.0),
-            S.constant(FORWARD_FE[0]),
-            S.constant(FORWARD_FE[1]),
-        )
+        return LegCommands.backward(on_ms, off_ms)
     if kind == "sideward":
-        return LegCommands(
-            S.constant(1.0),
-            S.constant(0.0),
-            S([0.0, setup.freeze_ns, 0.0], times),
-            S([FORWARD_FE[0], SIDEWARD_FE[0], FORWARD_FE[0]], times),
-            S([FORWARD_FE[1], SIDEWARD_FE[1], FORWARD_FE[1]], times),
-        )
+        return LegCommands.sideward(on_ms, off_ms, setup.freeze_ns)
     raise ValueError(f"unknown leg command kind '{kind}'")
 
 

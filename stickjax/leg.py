@@ -104,6 +104,20 @@ class LegDrives(eqx.Module):
     g_app_ld_ns: Array  # [g_app3 (C3), g_app4 (C4)]
 
 
+#: The paper's FE CPG drives ``(g_app5, g_app6)`` in nS for forward and sideward stepping (published).
+FORWARD_FE_NS = (0.2095, 0.1000)
+SIDEWARD_FE_NS = (0.1895, 0.1200)
+
+
+def _window(on_ms, off_ms, during, outside) -> Schedule:
+    """A schedule that holds ``during`` from ``on_ms`` (to ``off_ms`` if given), else ``outside``;
+    the times may be traced (under ``vmap``)."""
+    if off_ms is None:
+        return Schedule(jnp.asarray([outside, during]), jnp.reshape(jnp.asarray(on_ms, float), (1,)))
+    times = jnp.stack([jnp.asarray(on_ms, float), jnp.asarray(off_ms, float)])
+    return Schedule(jnp.asarray([outside, during, outside]), times)
+
+
 class LegCommands(eqx.Module):
     """Descending commands (schedules, nS): SF and SB drives, the freeze command onto both,
     and the FE CPG drives."""
@@ -120,10 +134,32 @@ class LegCommands(eqx.Module):
         )
 
     @classmethod
-    def forward(cls, g_app5_ns: float = 0.2095, g_app6_ns: float = 0.1000, g_sf_ns: float = 1.0) -> LegCommands:
+    def forward(
+        cls, g_app5_ns: float = FORWARD_FE_NS[0], g_app6_ns: float = FORWARD_FE_NS[1], g_sf_ns: float = 1.0
+    ) -> LegCommands:
         """Constant forward stepping: SF driven, SB not, no freeze."""
         c = Schedule.constant
         return cls(c(g_sf_ns), c(0.0), c(0.0), c(g_app5_ns), c(g_app6_ns))
+
+    @classmethod
+    def backward(cls, on_ms, off_ms=None) -> LegCommands:
+        """Forward stepping, then SB instead of SF from ``on_ms`` (until ``off_ms``)."""
+        c = Schedule.constant
+        sf, sb = _window(on_ms, off_ms, 0.0, 1.0), _window(on_ms, off_ms, 1.0, 0.0)
+        return cls(sf, sb, c(0.0), c(FORWARD_FE_NS[0]), c(FORWARD_FE_NS[1]))
+
+    @classmethod
+    def sideward(cls, on_ms, off_ms=None, freeze_ns: float = 2.0) -> LegCommands:
+        """Forward stepping, then from ``on_ms`` (until ``off_ms``) the freeze command onto SF and
+        SB with the sideward FE drives (Knops et al. 2013 section 3.3)."""
+        c = Schedule.constant
+        return cls(
+            c(1.0),
+            c(0.0),
+            _window(on_ms, off_ms, freeze_ns, 0.0),
+            _window(on_ms, off_ms, SIDEWARD_FE_NS[0], FORWARD_FE_NS[0]),
+            _window(on_ms, off_ms, SIDEWARD_FE_NS[1], FORWARD_FE_NS[1]),
+        )
 
 
 class LegState(eqx.Module):
@@ -182,7 +218,16 @@ class Leg(eqx.Module):
         )
 
 
-__all__ = ["Leg", "LegCommands", "LegDrives", "LegState", "SensoryCoupling", "SwitchNetwork"]
+__all__ = [
+    "FORWARD_FE_NS",
+    "SIDEWARD_FE_NS",
+    "Leg",
+    "LegCommands",
+    "LegDrives",
+    "LegState",
+    "SensoryCoupling",
+    "SwitchNetwork",
+]
 
 
 # ---------------------------------------------------------------------------------------------

@@ -104,14 +104,14 @@ def freeze_runs(leg, forward):
     import sys
 
     sys.path.insert(0, f"{ROOT}/fitting")
-    from calibrate_leg import AFTER_MS, sideward_commands
+    from calibrate_leg import AFTER_MS
 
     model, _ = leg
     tr = sj.simulate(model, LegCommands.forward(*FORWARD), t1_ms=AFTER_MS + 1200.0)
     times = stepping.freeze_times_ms(leg_arrays(model, tr), AFTER_MS)
     runs = {}
     for phase, t_cmd in times.items():
-        tr = sj.simulate(model, sideward_commands(t_cmd), t1_ms=t_cmd + 2500.0)
+        tr = sj.simulate(model, LegCommands.sideward(t_cmd), t1_ms=t_cmd + 2500.0)
         assert bool(tr.ok)
         runs[phase] = (t_cmd, leg_arrays(model, tr))
     return runs
