@@ -49,10 +49,9 @@ FORWARD = (0.2095, 0.1000)
 
 
 def machine_info() -> dict:
-    """The solver benchmark's machine record, plus optax and the device kind."""
+    """The solver benchmark's machine record, plus optax and the dtype."""
     info = solvers.machine_info()
     info["versions"]["optax"] = solvers._version("optax")
-    info["device_kind"] = jax.devices()[0].device_kind
     info["dtype"] = "float64"
     return info
 

@@ -52,7 +52,7 @@ def scenario(batch: int):
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", default=str(ROOT / "benchmarks/results/replay_cpu.json"))
-    p.add_argument("--batches", default="1,4,16,64")
+    p.add_argument("--batches", default="1,4,16,32,64")
     p.add_argument("--repeats", type=int, default=3)
     args = p.parse_args(argv)
     from stickjax.replay import ReplayOptions, replay
@@ -86,9 +86,13 @@ def main(argv=None) -> int:
             "body_steps_per_s": steps / run,
             "scenarios_ok": int(r.ok.sum()),
             "tracking_error_deg_max": float(r.tracking_error_deg.max()),
+            "tracking_error_deg_median": float(np.median(r.tracking_error_deg)),
+            "failed": r.failed[:20],
+            "chunk": options.resolved_chunk(batch, jax.default_backend()),
         }
         rows.append(row)
         print(json.dumps(row), flush=True)
+        write_json(args.out, record)  # after every batch size: a cut-off run keeps what it measured
     write_json(args.out, record, announce=True)
     return 0
 

@@ -47,6 +47,7 @@ def machine_info() -> dict:
         "cpu_count": os.cpu_count(),
         "jax_backend": jax.default_backend(),
         "devices": [str(d) for d in jax.devices()],
+        "device_kind": jax.devices()[0].device_kind,
         "python": sys.version.split()[0],
         "versions": {p: _version(p) for p in ("jax", "jaxlib", "diffrax", "equinox", "stickjax")},
     }

@@ -20,6 +20,8 @@ import numpy as np
 
 from .body import JOINTS, LEGS, BodyGeometry, mjcf
 
+CPU_CHUNK = 32
+
 INSTALL_HINT = "the MuJoCo replay needs MuJoCo MJX: pip install 'stickjax[mjx]' (mujoco, mujoco-mjx)"
 
 
@@ -39,12 +41,26 @@ class ReplayOptions:
     timestep_s: float = 0.001
     substeps: int = 5
     max_height_factor: float = 4.0  # a body higher than this × its start height has diverged
+    max_tracking_error_deg: float = 15.0  # a hinge that strays farther was not replayed: failed
+    chunk_size: int | None = None  # scenarios per compiled call; None: 32 on the CPU, all elsewhere
 
     def __post_init__(self):
         if not self.timestep_s > 0:
             raise ValueError(f"timestep_s must be > 0, got {self.timestep_s}")
         if int(self.substeps) < 1:
             raise ValueError(f"substeps must be >= 1, got {self.substeps}")
+        if not self.max_tracking_error_deg > 0:
+            raise ValueError(f"max_tracking_error_deg must be > 0, got {self.max_tracking_error_deg}")
+        if self.chunk_size is not None and int(self.chunk_size) < 1:
+            raise ValueError(f"chunk_size must be >= 1 or None, got {self.chunk_size}")
+
+    def resolved_chunk(self, batch: int, backend: str) -> int:
+        """Scenarios per compiled call. On the CPU the default is :data:`CPU_CHUNK`: with
+        jaxlib 0.10 a batch of 64 or more deadlocked XLA's CPU thread pool (all threads idle,
+        the result never ready), while 32 ran; on an accelerator the whole batch runs at once."""
+        if self.chunk_size is not None:
+            return min(int(self.chunk_size), batch)
+        return min(CPU_CHUNK, batch) if backend == "cpu" else batch
 
     @property
     def frame_dt_s(self) -> float:
@@ -62,7 +78,8 @@ class ReplayResult:
         heading_deg: yaw of the thorax, unwrapped, 0 = the start direction (+x), positive = left.
         contact: ``[batch, frame, 6]`` foot touching the ground (legs in :data:`LEGS` order).
         tracking_error_deg: ``[batch]`` largest |hinge − prescribed| over all hinges and frames.
-        ok: ``[batch]`` finite and not diverged; a failed scenario is kept (NaN-free zeros are
+        ok: ``[batch]`` finite, not diverged (height within bounds) and tracked (error below
+            ``ReplayOptions.max_tracking_error_deg``); a failed scenario is kept (NaN-free zeros are
             not substituted) and listed in ``failed``.
     """
 
@@ -144,8 +161,10 @@ def _compiled(geometry: BodyGeometry, options: ReplayOptions):
         x, y, z, yaw = first(c0[0], x), first(c0[1], y), first(c0[2], z), first(0.0, yaw)
         contact = first(jnp.zeros(6, bool), contact)
         finite = jnp.all(jnp.isfinite(x) & jnp.isfinite(y) & jnp.isfinite(z) & jnp.isfinite(yaw))
+        err = jnp.max(err)
         ok = finite & jnp.all(z < options.max_height_factor * h0) & jnp.all(z > 0.0)
-        return x, y, z, yaw, contact, jnp.max(err), ok
+        ok = ok & (err < np.deg2rad(options.max_tracking_error_deg))
+        return x, y, z, yaw, contact, err, ok
 
     return jax.jit(jax.vmap(one))
 
@@ -194,7 +213,15 @@ def replay(
         )
     q = np.deg2rad(np.stack([a[..., 0], a[..., 1] - geometry.ctr_horizontal_deg, a[..., 2]], axis=-1))
     run = _compiled(geometry, options)
-    x, y, z, yaw, contact, err, ok = run(jnp.asarray(q.reshape(a.shape[0], a.shape[1], 18)), jnp.asarray(g))
+    q = q.reshape(a.shape[0], a.shape[1], 18)
+    batch = a.shape[0]
+    chunk = options.resolved_chunk(batch, jax.default_backend())
+    parts = []
+    for start in range(0, batch, chunk):
+        idx = np.minimum(np.arange(start, start + chunk), batch - 1)  # pad with the last scenario
+        out = run(jnp.asarray(q[idx]), jnp.asarray(g[idx]))
+        parts.append([np.asarray(v)[: min(chunk, batch - start)] for v in out])
+    x, y, z, yaw, contact, err, ok = (np.concatenate(v) for v in zip(*parts))
     yaw = np.unwrap(np.asarray(yaw), axis=1)
     ok = np.asarray(ok)
     return ReplayResult(

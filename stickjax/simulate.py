@@ -9,6 +9,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, ArrayLike
 
 from .trajectory import Trajectory
@@ -90,13 +91,21 @@ def _solve(
     adjoint: dfx.AbstractAdjoint,
 ) -> dfx.Solution:
     _TRACES[0] += 1  # Python side effect: runs once per trace, never per call
-    return dfx.diffeqsolve(
-        dfx.ODETerm(model),
+    # The solver sees the state as one flat array: its stage sums, error norm and saving then
+    # act on one array instead of one per state leaf (dozens for the leg), which cut the compile
+    # time and the time per step (benchmarks/flat_state.py). The model still sees named states.
+    flat_y0, unravel = ravel_pytree(y0)
+
+    def field(t, y, args):
+        return ravel_pytree(model(t, unravel(y), args))[0]
+
+    sol = dfx.diffeqsolve(
+        dfx.ODETerm(field),
         solver,
         t0=t0_ms,
         t1=t1_ms,
         dt0=dt0_ms,
-        y0=y0,
+        y0=flat_y0,
         args=commands,
         saveat=dfx.SaveAt(ts=save_ts_ms),
         stepsize_controller=controller,
@@ -105,6 +114,7 @@ def _solve(
         adjoint=adjoint,
         throw=False,
     )
+    return eqx.tree_at(lambda s: s.ys, sol, jax.vmap(unravel)(sol.ys))
 
 
 def simulate(

@@ -120,6 +120,23 @@ def test_batched_replay_equals_single_and_repeats_exactly():
     np.testing.assert_allclose(single.x_mm[0], batch.x_mm[1], rtol=0, atol=1e-2)
     np.testing.assert_allclose(single.heading_deg[0], batch.heading_deg[1], rtol=0, atol=1e-2)
     assert batch.tracking_error_deg.max() < 2.0
+    # Chunked (two compiled calls, the last padded) equals one call over the whole batch.
+    from stickjax.replay import ReplayOptions
+
+    chunked = replay(angles, grip, options=ReplayOptions(chunk_size=2))
+    np.testing.assert_array_equal(chunked.ok, batch.ok)
+    np.testing.assert_allclose(chunked.x_mm, batch.x_mm, rtol=0, atol=1e-2)
+    np.testing.assert_allclose(chunked.tracking_error_deg, batch.tracking_error_deg, rtol=0, atol=1e-2)
+
+
+def test_replay_chunk_defaults():
+    from stickjax.replay import CPU_CHUNK, ReplayOptions
+
+    assert ReplayOptions().resolved_chunk(1000, "cpu") == CPU_CHUNK
+    assert ReplayOptions().resolved_chunk(1000, "gpu") == 1000
+    assert ReplayOptions(chunk_size=7).resolved_chunk(5, "gpu") == 5
+    with pytest.raises(ValueError, match="chunk_size"):
+        ReplayOptions(chunk_size=0)
 
 
 @pytest.mark.mjx
@@ -133,6 +150,19 @@ def test_a_diverging_scenario_is_masked_and_reported():
     r = replay(angles, grip)
     assert r.ok[0] and not r.ok[1]
     assert r.failed == [1]
+
+
+@pytest.mark.mjx
+def test_a_scenario_whose_hinges_were_not_followed_is_failed():
+    pytest.importorskip("mujoco.mjx")
+    from stickjax.replay import ReplayOptions, replay
+
+    angles, grip = _still(40, batch=1)
+    angles[0, :, LEGS.index("LM"), 0] += np.linspace(0.0, 20.0, 40)
+    r = replay(angles, grip)
+    assert r.ok[0] and r.tracking_error_deg[0] < 2.0
+    strict = replay(angles, grip, options=ReplayOptions(max_tracking_error_deg=r.tracking_error_deg[0] / 2))
+    assert not strict.ok[0] and strict.failed == [0]
 
 
 @pytest.fixture(scope="module")
