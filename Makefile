@@ -43,6 +43,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/solvers.py --out benchmarks/results/solvers_cpu.json
 	$(PY) benchmarks/leg.py --out benchmarks/results/leg_cpu.json --skip-implicit
 	$(PY) benchmarks/cvode_compare.py --out benchmarks/results/cvode_cpu.json
+	$(PY) benchmarks/flat_state.py --n 1,16 --out benchmarks/results/flat_state_cpu.json
 
 bench-fit: $(STAMP)
 	$(PY) benchmarks/fit_sweep.py --out benchmarks/results/fit_sweep_cpu.json
