@@ -169,4 +169,55 @@ def run_curve_walking(
     return result, legs, turn_metrics(result, legs)
 
 
-__all__ = ["TURNS", "CurveWalking", "curve_walking_inputs", "middle_leg_angles", "run_curve_walking", "turn_metrics"]
+def single_leg_contributions(
+    model,
+    setup: CurveWalking = CurveWalking(),
+    geometry: BodyGeometry = BodyGeometry(),
+    options: ReplayOptions = ReplayOptions(),
+) -> dict:
+    """Where each turn's heading change comes from: turns A and B replayed with both middle
+    legs, and with only one of them stepping through the turn window (the other frozen at its
+    angles at the command, not gripping), six replays in one batch.
+
+    Returns ``{turn: {"both" | "outer_only" | "inner_only": {"heading_change_deg",
+    "path_length_mm", "ok"}}}`` over the turn window of :func:`turn_metrics`.
+    """
+    legs = middle_leg_angles(model, setup, options.frame_dt_s * 1000.0)
+    angles, grip = curve_walking_inputs(legs, geometry)
+    t_ms, period = legs["t_ms"], legs["period_ms"]
+    cases, windows, batch_a, batch_g = [], [], [], []
+    for b, turn in enumerate(TURNS):
+        on, off = legs["commands_ms"][turn]
+        window = (t_ms >= on) & (t_ms <= off + period)
+        first = int(np.argmax(window))
+        for case, frozen in (("both", None), ("outer_only", "LM"), ("inner_only", "RM")):
+            a, g = angles[b].copy(), grip[b].copy()
+            if frozen is not None:
+                i = LEGS.index(frozen)
+                a[window, i] = a[first, i]
+                g[window, i] = 0.0
+            cases.append((turn, case))
+            windows.append(window)
+            batch_a.append(a)
+            batch_g.append(g)
+    result = replay(np.stack(batch_a), np.stack(batch_g), geometry, options)
+    out: dict = {turn: {} for turn in TURNS}
+    for k, ((turn, case), window) in enumerate(zip(cases, windows)):
+        x, y, h = result.x_mm[k][window], result.y_mm[k][window], result.heading_deg[k][window]
+        out[turn][case] = {
+            "heading_change_deg": float(h[-1] - h[0]),
+            "path_length_mm": float(np.sum(np.hypot(np.diff(x), np.diff(y)))),
+            "ok": bool(result.ok[k]),
+        }
+    return out
+
+
+__all__ = [
+    "TURNS",
+    "CurveWalking",
+    "curve_walking_inputs",
+    "middle_leg_angles",
+    "run_curve_walking",
+    "single_leg_contributions",
+    "turn_metrics",
+]

@@ -195,6 +195,25 @@ def test_t8_backward_inner_leg_turns_more_sharply_than_sideward(short_curve_walk
 
 
 @pytest.mark.mjx
+def test_single_leg_contributions_separate_the_two_middle_legs():
+    """The decomposition behind docs/replay.md: with the outer leg frozen, the backward inner
+    leg still turns the body left, the sideward one hardly (it pulls the body sideways);
+    the outer leg alone turns it left in both; the unfrozen rows are turns A and B."""
+    pytest.importorskip("mujoco.mjx")
+    import stickjax as sj
+    from stickjax.curve_walking import CurveWalking, single_leg_contributions
+
+    model, _ = sj.load_params(f"{ROOT}/configs/params/leg.toml", "leg")
+    c = single_leg_contributions(model, CurveWalking(forward_steps=1, turn_steps=3, after_steps=1))
+    assert all(v["ok"] for turn in c.values() for v in turn.values())
+    back, side = c["backward"], c["sideward"]
+    assert back["inner_only"]["heading_change_deg"] > 30.0
+    assert abs(side["inner_only"]["heading_change_deg"]) < 0.5 * back["inner_only"]["heading_change_deg"]
+    assert back["outer_only"]["heading_change_deg"] > 30.0 and side["outer_only"]["heading_change_deg"] > 30.0
+    assert back["both"]["heading_change_deg"] > side["both"]["heading_change_deg"]
+
+
+@pytest.mark.mjx
 @pytest.mark.xfail(
     strict=True,
     reason="T8 not met by the reconstructed body: heading ratio about 1.75 (< 2) and the sideward turn "
