@@ -84,3 +84,28 @@ def test_schedule_validation():
         sj.Schedule([1.0, 2.0, 3.0], [5.0, 5.0])
     s = sj.Schedule([1.0, 2.0, 3.0], [10.0, 20.0])
     assert [float(s(t)) for t in (0.0, 10.0, 15.0, 25.0)] == [1.0, 2.0, 2.0, 3.0]
+
+
+def test_flat_state_solve_equals_a_solve_over_the_named_state(fe_model):
+    """simulate hands diffrax one flat array; the result, unravelled into the named state, is the
+    solve diffrax makes over the state pytree itself (same fixed steps, so equal to round-off)."""
+    cmd = commands(*FORWARD)
+    save = jnp.arange(0.0, T1 + 0.5, 5.0)
+    traj = sj.simulate(
+        fe_model, cmd, t1_ms=T1, save_ts_ms=save, stepsize_controller=dfx.ConstantStepSize(), dt0_ms=0.025
+    )
+    ref = dfx.diffeqsolve(
+        dfx.ODETerm(fe_model),
+        dfx.Tsit5(),
+        0.0,
+        T1,
+        0.025,
+        fe_model.initial_state(),
+        args=cmd,
+        saveat=dfx.SaveAt(ts=save),
+        stepsize_controller=dfx.ConstantStepSize(),
+        max_steps=100_000,
+    )
+    assert jax.tree.structure(traj.ys) == jax.tree.structure(ref.ys)  # named states come back
+    for got, want in zip(jax.tree.leaves(traj.ys), jax.tree.leaves(ref.ys)):
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-9, atol=1e-9)
