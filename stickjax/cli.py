@@ -373,7 +373,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
             contact=result.contact,
         )
         if not args.no_figure:
-            from stickjax.plotting import body_paths_figure, frame_strip_figure
+            from stickjax.plotting import body_paths_figure, frame_strip_figure, replay_animation
 
             if job.kind == "curve_walking":
                 from stickjax.curve_walking import TURNS, curve_walking_inputs
@@ -382,6 +382,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
                 labels = [f"turn {'AB'[i]}: inner leg {t}" for i, t in enumerate(TURNS)]
                 body_paths_figure(result, labels, tmp / "paths.png", "Curve walking (cf. Knops et al. 2013 Fig. 10)")
                 frame_strip_figure(result, angles, job.geometry, labels, tmp / "frames.png")
+                replay_animation(result, angles, job.geometry, labels, tmp / "turns.gif")
             else:
                 body_paths_figure(
                     result,

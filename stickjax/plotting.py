@@ -250,53 +250,94 @@ def body_paths_figure(result, labels: list[str], path: str | Path, title: str):
     plt.close(fig)
 
 
+def _top_view(ax, result, angles_deg, geometry, b: int, f: int, trail: bool = False) -> None:
+    """Draw scenario ``b`` at frame ``f`` from above: thorax, legs (forward kinematics of
+    :class:`stickjax.body.BodyGeometry`; driven middle legs red), feet on the ground black, and
+    with ``trail`` the thorax centre's path so far."""
+    import numpy as np
+
+    from .body import LEGS
+
+    g = geometry
+    half = g.thorax_length_mm / 2.0
+    x_mid = 0.5 * (g.coxa_x_mm[0] + g.coxa_x_mm[2])
+    h = np.deg2rad(result.heading_deg[b, f])
+    rot = np.array([[np.cos(h), -np.sin(h)], [np.sin(h), np.cos(h)]])
+    origin = np.array([result.x_mm[b, f], result.y_mm[b, f]])
+
+    def world(p):  # body frame → world; origin = thorax centre
+        return origin + rot @ (np.asarray(p)[:2] - np.array([x_mid, 0.0]))
+
+    if trail:
+        ax.plot(result.x_mm[b, : f + 1], result.y_mm[b, : f + 1], color="tab:blue", lw=0.8)
+    body = np.array([world([x_mid + half, 0.0]), world([x_mid - half, 0.0])])
+    ax.plot(body[:, 0], body[:, 1], color="0.3", lw=4, solid_capstyle="round")
+    for i, leg in enumerate(LEGS):
+        k = g.pose_index(leg)
+        left = leg[0] == "L"
+        coxa = np.array([g.coxa_x_mm[k], g.coxa_y_mm[k] * (1 if left else -1), 0.0])
+        a, be, ga = angles_deg[b, f, i]
+        e = np.deg2rad(be - g.ctr_horizontal_deg)
+        reach_knee = g.coxa_mm + g.femur_mm * np.cos(e)
+        ar = np.deg2rad(a)
+        knee = coxa + np.array([reach_knee * np.cos(ar), (1 if left else -1) * reach_knee * np.sin(ar), 0.0])
+        foot = coxa + g.foot_offset_mm(a, be, ga, left=left)
+        pts = np.array([world(coxa), world(knee), world(foot)])
+        driven = leg[1] == "M"
+        touching = bool(result.contact[b, f, i])
+        ax.plot(pts[:, 0], pts[:, 1], color="tab:red" if driven else "0.6", lw=1.5 if driven else 1.0)
+        ax.plot(*pts[-1], "o", ms=4 if touching else 2, color="k" if touching else "0.6")
+    ax.set_aspect("equal")
+    ax.set_xlim(origin[0] - 45, origin[0] + 45)
+    ax.set_ylim(origin[1] - 35, origin[1] + 35)
+    ax.tick_params(labelsize=6)
+
+
 def frame_strip_figure(result, angles_deg, geometry, labels: list[str], path: str | Path, n_frames: int = 6):
     """Top views of the body and its legs at ``n_frames`` evenly spaced moments of each
     scenario (cf. Knops et al. 2013 Fig. 9), drawn from the replayed body pose and the leg
     angles with the forward kinematics of :class:`stickjax.body.BodyGeometry`."""
     import numpy as np
 
-    from .body import LEGS
-
     plt = _pyplot()
     n_b = len(labels)
     fig, axes = plt.subplots(n_frames, n_b, figsize=(3.2 * n_b, 2.6 * n_frames), constrained_layout=True, squeeze=False)
     idx = np.linspace(0, result.t_s.size - 1, n_frames).astype(int)
-    g = geometry
-    half = g.thorax_length_mm / 2.0
-    x_mid = 0.5 * (g.coxa_x_mm[0] + g.coxa_x_mm[2])
     for b, label in enumerate(labels):
         for r, f in enumerate(idx):
             ax = axes[r, b]
-            h = np.deg2rad(result.heading_deg[b, f])
-            rot = np.array([[np.cos(h), -np.sin(h)], [np.sin(h), np.cos(h)]])
-            origin = np.array([result.x_mm[b, f], result.y_mm[b, f]])
-
-            def world(p, rot=rot, origin=origin):  # body frame → world; origin = thorax centre
-                return origin + rot @ (np.asarray(p)[:2] - np.array([x_mid, 0.0]))
-
-            body = np.array([world([x_mid + half, 0.0]), world([x_mid - half, 0.0])])
-            ax.plot(body[:, 0], body[:, 1], color="0.3", lw=4, solid_capstyle="round")
-            for i, leg in enumerate(LEGS):
-                k = g.pose_index(leg)
-                left = leg[0] == "L"
-                coxa = np.array([g.coxa_x_mm[k], g.coxa_y_mm[k] * (1 if left else -1), 0.0])
-                a, be, ga = angles_deg[b, f, i]
-                e = np.deg2rad(be - g.ctr_horizontal_deg)
-                reach_knee = g.coxa_mm + g.femur_mm * np.cos(e)
-                ar = np.deg2rad(a)
-                knee = coxa + np.array([reach_knee * np.cos(ar), (1 if left else -1) * reach_knee * np.sin(ar), 0.0])
-                foot = coxa + g.foot_offset_mm(a, be, ga, left=left)
-                pts = np.array([world(coxa), world(knee), world(foot)])
-                driven = leg[1] == "M"
-                touching = bool(result.contact[b, f, i])
-                ax.plot(pts[:, 0], pts[:, 1], color="tab:red" if driven else "0.6", lw=1.5 if driven else 1.0)
-                ax.plot(*pts[-1], "o", ms=4 if touching else 2, color="k" if touching else "0.6")
-            ax.set_aspect("equal")
-            ax.set_xlim(origin[0] - 45, origin[0] + 45)
-            ax.set_ylim(origin[1] - 35, origin[1] + 35)
-            ax.tick_params(labelsize=6)
+            _top_view(ax, result, angles_deg, geometry, b, f)
             ax.set_title(f"{label}\nt = {result.t_s[f]:.2f} s" if r == 0 else f"t = {result.t_s[f]:.2f} s", fontsize=8)
     fig.suptitle("top views: red = driven middle legs; black dot = foot on the ground", fontsize=9)
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+def replay_animation(
+    result, angles_deg, geometry, labels: list[str], path: str | Path, frame_dt_s: float = 0.04, fps: int = 25
+) -> int:
+    """An animated GIF of the scenarios side by side, seen from above and following each body
+    (thorax path in blue), one GIF frame every ``frame_dt_s`` of simulated time (the default
+    plays in real time at ``fps`` = 25). Returns the number of GIF frames."""
+    import numpy as np
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    if not frame_dt_s > 0 or fps < 1:
+        raise ValueError(f"need frame_dt_s > 0 and fps >= 1, got {frame_dt_s}, {fps}")
+    plt = _pyplot()
+    step = max(int(round(frame_dt_s / float(result.t_s[1] - result.t_s[0]))), 1)
+    frames = np.arange(0, result.t_s.size, step)
+    n_b = len(labels)
+    fig, axes = plt.subplots(1, n_b, figsize=(3.6 * n_b, 3.2), constrained_layout=True, squeeze=False)
+
+    def draw(f):
+        for b, label in enumerate(labels):
+            ax = axes[0, b]
+            ax.clear()
+            _top_view(ax, result, angles_deg, geometry, b, int(f), trail=True)
+            ax.set_title(f"{label}\nt = {result.t_s[f]:.2f} s, heading {result.heading_deg[b, f]:.0f}°", fontsize=8)
+        return []
+
+    FuncAnimation(fig, draw, frames=frames, blit=False).save(str(path), writer=PillowWriter(fps=fps), dpi=70)
+    plt.close(fig)
+    return int(frames.size)

@@ -256,3 +256,34 @@ def test_recorded_replay_runs_and_compares(data_root, tmp_path):
     m = json.loads((out / "summary.json").read_text())["metrics"]
     assert m["ok"] and 0.2 < m["speed_ratio"] < 5.0
     assert np.isfinite(m["heading_change_error_deg"]) and m["tracking_error_deg"] < 6.0
+
+
+def test_replay_animation_writes_one_gif_frame_per_interval(tmp_path):
+    pytest.importorskip("matplotlib")
+    from PIL import Image
+
+    from stickjax.plotting import frame_strip_figure, replay_animation
+    from stickjax.replay import ReplayResult
+
+    geometry = BodyGeometry()
+    n = 50  # 0.25 s at 200 Hz, the body walking along +x while turning left
+    t = np.arange(n) * 0.005
+    angles, _ = _still(n, batch=2)
+    fake = ReplayResult(
+        t_s=t,
+        x_mm=np.tile(20.0 * t, (2, 1)),
+        y_mm=np.zeros((2, n)),
+        height_mm=np.full((2, n), 12.0),
+        heading_deg=np.stack([40.0 * t, 80.0 * t]),
+        contact=np.zeros((2, n, 6), bool),
+        tracking_error_deg=np.zeros(2),
+        ok=np.ones(2, bool),
+    )
+    count = replay_animation(fake, angles, geometry, ["a", "b"], tmp_path / "turns.gif", frame_dt_s=0.025)
+    assert count == 10
+    with Image.open(tmp_path / "turns.gif") as gif:
+        assert gif.n_frames == 10
+    frame_strip_figure(fake, angles, geometry, ["a", "b"], tmp_path / "frames.png", n_frames=3)
+    assert (tmp_path / "frames.png").stat().st_size > 0
+    with pytest.raises(ValueError, match="frame_dt_s"):
+        replay_animation(fake, angles, geometry, ["a", "b"], tmp_path / "x.gif", frame_dt_s=0.0)
