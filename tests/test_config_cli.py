@@ -136,3 +136,24 @@ def test_cli_simulate_writes_summary_trajectory_and_figure(tmp_path, capsys):
     assert (out / "figure.png").stat().st_size > 10_000
     assert (out / "params.resolved.toml").exists()
     shutil.rmtree(out)
+
+
+def test_every_shipped_config_loads():
+    """Each TOML in configs/ (not params/) validates with the loader of its `job` kind, so a
+    config that only runs on a GPU (sweep_100k.toml) is still checked here."""
+    import tomllib
+
+    from stickjax.config import load_scenario
+    from stickjax.job_configs import load_fit_job, load_replay_job, load_sweep_job
+
+    loaders = {
+        "fit": load_fit_job,
+        "sweep": load_sweep_job,
+        "curve_walking": load_replay_job,
+        "recorded": load_replay_job,
+    }
+    paths = sorted((Path(ROOT) / "configs").glob("*.toml"))
+    assert len(paths) >= 10
+    for path in paths:
+        kind = tomllib.loads(path.read_text()).get("job", "simulate")
+        loaders.get(kind, load_scenario)(path)
