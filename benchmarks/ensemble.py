@@ -87,6 +87,7 @@ def main(argv=None) -> int:
         return jax.vmap(one)(g5)
 
     rows = []
+    out = {"benchmark": "leg_ensemble_9s", "tol": args.tol, "machine": machine_info(), "rows": rows}
     for n in [int(x) for x in args.n.split(",")]:
         g5 = np.linspace(0.19, 0.23, n)
         chunk = min(args.chunk, n)
@@ -116,6 +117,7 @@ def main(argv=None) -> int:
         }
         rows.append(row)
         print(json.dumps(row), flush=True)
+        write_json(args.out, out)  # after every row: a cut-off run keeps what it measured
     if not args.skip_cvode:
         workers = os.cpu_count() or 1
         with get_context("spawn").Pool(workers) as pool:
@@ -136,7 +138,6 @@ def main(argv=None) -> int:
         }
         rows.append(row)
         print(json.dumps(row), flush=True)
-    out = {"benchmark": "leg_ensemble_9s", "tol": args.tol, "machine": machine_info(), "rows": rows}
     write_json(args.out, out, announce=True)
     return 0
 
