@@ -121,26 +121,34 @@ def curve_walking_inputs(legs: dict, geometry: BodyGeometry) -> tuple[np.ndarray
     return angles, grip
 
 
+def _turn_window(t_ms: np.ndarray, legs: dict, turn: str) -> np.ndarray:
+    """Frames from the turn command to one period after the return command (whole steps, so
+    the yaw swing of each step cancels)."""
+    on, off = legs["commands_ms"][turn]
+    return (t_ms >= on) & (t_ms <= off + legs["period_ms"])
+
+
+def _heading_and_path(result: ReplayResult, b: int, frames) -> tuple[float, float]:
+    """Heading change (deg) and path length (mm) of scenario ``b`` over ``frames``."""
+    x, y, h = result.x_mm[b][frames], result.y_mm[b][frames], result.heading_deg[b][frames]
+    return float(h[-1] - h[0]), float(np.sum(np.hypot(np.diff(x), np.diff(y))))
+
+
 def turn_metrics(result: ReplayResult, legs: dict) -> dict:
-    """Per turn: heading change, path length and turn radius from the turn command to one
-    period after the return command (the turn window: whole steps, so the yaw swing of each
-    step cancels), and over the whole replay."""
+    """Per turn: heading change, path length and turn radius over the turn window (from the
+    turn command to one period after the return command), and over the whole replay."""
     t_ms = result.t_s * 1000.0
     out = {}
     for b, turn in enumerate(TURNS):
-        on, off = legs["commands_ms"][turn]
-        window = (t_ms >= on) & (t_ms <= off + legs["period_ms"])
-        x, y, h = result.x_mm[b], result.y_mm[b], result.heading_deg[b]
-        xw, yw, hw = x[window], y[window], h[window]
-        path = float(np.sum(np.hypot(np.diff(xw), np.diff(yw))))
-        change = float(hw[-1] - hw[0])
+        change, path = _heading_and_path(result, b, _turn_window(t_ms, legs, turn))
         radius = path / abs(np.deg2rad(change)) if abs(change) > 1e-6 else float("inf")
+        whole_change, whole_path = _heading_and_path(result, b, slice(None))
         out[turn] = {
             "heading_change_deg": change,
             "path_length_mm": path,
             "turn_radius_mm": radius,
-            "whole_run_heading_change_deg": float(h[-1] - h[0]),
-            "whole_run_path_length_mm": float(np.sum(np.hypot(np.diff(x), np.diff(y)))),
+            "whole_run_heading_change_deg": whole_change,
+            "whole_run_path_length_mm": whole_path,
             "tracking_error_deg": float(result.tracking_error_deg[b]),
             "ok": bool(result.ok[b]),
         }
@@ -184,11 +192,9 @@ def single_leg_contributions(
     """
     legs = middle_leg_angles(model, setup, options.frame_dt_s * 1000.0)
     angles, grip = curve_walking_inputs(legs, geometry)
-    t_ms, period = legs["t_ms"], legs["period_ms"]
     cases, windows, batch_a, batch_g = [], [], [], []
     for b, turn in enumerate(TURNS):
-        on, off = legs["commands_ms"][turn]
-        window = (t_ms >= on) & (t_ms <= off + period)
+        window = _turn_window(legs["t_ms"], legs, turn)
         first = int(np.argmax(window))
         for case, frozen in (("both", None), ("outer_only", "LM"), ("inner_only", "RM")):
             a, g = angles[b].copy(), grip[b].copy()
@@ -203,12 +209,8 @@ def single_leg_contributions(
     result = replay(np.stack(batch_a), np.stack(batch_g), geometry, options)
     out: dict = {turn: {} for turn in TURNS}
     for k, ((turn, case), window) in enumerate(zip(cases, windows)):
-        x, y, h = result.x_mm[k][window], result.y_mm[k][window], result.heading_deg[k][window]
-        out[turn][case] = {
-            "heading_change_deg": float(h[-1] - h[0]),
-            "path_length_mm": float(np.sum(np.hypot(np.diff(x), np.diff(y)))),
-            "ok": bool(result.ok[k]),
-        }
+        change, path = _heading_and_path(result, k, window)
+        out[turn][case] = {"heading_change_deg": change, "path_length_mm": path, "ok": bool(result.ok[k])}
     return out
 
 

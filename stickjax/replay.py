@@ -221,17 +221,16 @@ def replay(
         idx = np.minimum(np.arange(start, start + chunk), batch - 1)  # pad with the last scenario
         out = run(jnp.asarray(q[idx]), jnp.asarray(g[idx]))
         parts.append([np.asarray(v)[: min(chunk, batch - start)] for v in out])
-    x, y, z, yaw, contact, err, ok = (np.concatenate(v) for v in zip(*parts))
-    yaw = np.unwrap(np.asarray(yaw), axis=1)
-    ok = np.asarray(ok)
+    x, y, z, yaw, contact, err, ok = (np.concatenate(v) for v in zip(*parts))  # NumPy from here
+    yaw = np.unwrap(yaw, axis=1)
     return ReplayResult(
         t_s=np.arange(a.shape[1]) * options.frame_dt_s,
-        x_mm=np.asarray(x),
-        y_mm=np.asarray(y),
-        height_mm=np.asarray(z),
+        x_mm=x,
+        y_mm=y,
+        height_mm=z,
         heading_deg=np.rad2deg(yaw - yaw[:, :1]),
-        contact=np.asarray(contact),
-        tracking_error_deg=np.rad2deg(np.asarray(err)),
+        contact=contact,
+        tracking_error_deg=np.rad2deg(err),
         ok=ok,
     )
 
