@@ -5,7 +5,8 @@ Each sample changes the FE drive g_app5 (0.19–0.23 nS) of the calibrated leg; 
 sample is the state saved every 10 ms (so memory stays bounded at large N). stickjax runs the
 samples in chunks of ``--chunk`` under one ``jit(vmap)``; CVODE runs one solve per sample,
 ``--cvode-n`` samples spread over ``os.cpu_count()`` worker processes (its throughput is
-constant in N, so a few dozen samples measure it).
+constant in N, so a few dozen samples measure it; it runs first). Compile time is measured by
+ahead-of-time compilation, so no warm-up run is spent.
 
 Run: ``python benchmarks/ensemble.py --n 1,8,32 --out benchmarks/results/ensemble_cpu.json``;
 on a GPU: ``--n 1,1024,10000 --chunk 10000 --skip-cvode``.
@@ -88,38 +89,12 @@ def main(argv=None) -> int:
 
     rows = []
     out = {"benchmark": "leg_ensemble_9s", "tol": args.tol, "machine": machine_info(), "rows": rows}
-    for n in [int(x) for x in args.n.split(",")]:
-        g5 = np.linspace(0.19, 0.23, n)
-        chunk = min(args.chunk, n)
-        pad = (-n) % chunk
-        g5p = np.concatenate([g5, np.full(pad, g5[-1])])
-        t0 = time.perf_counter()
-        jax.block_until_ready(batch(jnp.asarray(g5p[:chunk])))
-        first = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        ok, steps = [], []
-        for i in range(0, g5p.size, chunk):
-            _, o, s = jax.block_until_ready(batch(jnp.asarray(g5p[i : i + chunk])))
-            ok.append(np.asarray(o))
-            steps.append(np.asarray(s))
-        wall = time.perf_counter() - t0
-        ok = np.concatenate(ok)[:n]
-        row = {
-            "tool": "stickjax vmap",
-            "n": n,
-            "chunk": chunk,
-            "wall_s": wall,
-            "compile_s": first - wall * chunk / g5p.size,
-            "sims_per_s": n / wall,
-            "simulated_s_per_wall_s": n * T_END_MS / 1000.0 / wall,
-            "n_ok": int(ok.sum()),
-            "median_steps": float(np.median(np.concatenate(steps)[:n])),
-        }
-        rows.append(row)
-        print(json.dumps(row), flush=True)
-        write_json(args.out, out)  # after every row: a cut-off run keeps what it measured
     if not args.skip_cvode:
         workers = os.cpu_count() or 1
+        # The workers need JAX only to build the initial state: keep them off the GPU (spawned
+        # children read JAX_PLATFORMS at import).
+        jax.devices()  # this process's backend is fixed before the variable changes
+        os.environ["JAX_PLATFORMS"] = "cpu"
         with get_context("spawn").Pool(workers) as pool:
             pool.map(_cvode_one, [(0.21, args.cvode_tol)] * workers)  # warm-up: imports, numba cache
             g5 = np.linspace(0.19, 0.23, args.cvode_n)
@@ -138,6 +113,37 @@ def main(argv=None) -> int:
         }
         rows.append(row)
         print(json.dumps(row), flush=True)
+        write_json(args.out, out)
+    for n in [int(x) for x in args.n.split(",") if x]:
+        g5 = np.linspace(0.19, 0.23, n)
+        chunk = min(args.chunk, n)
+        pad = (-n) % chunk
+        g5p = np.concatenate([g5, np.full(pad, g5[-1])])
+        t0 = time.perf_counter()
+        compiled = batch.lower(jnp.asarray(g5p[:chunk])).compile()  # compile only, no warm-up run
+        compile_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        ok, steps = [], []
+        for i in range(0, g5p.size, chunk):
+            _, o, s = jax.block_until_ready(compiled(jnp.asarray(g5p[i : i + chunk])))
+            ok.append(np.asarray(o))
+            steps.append(np.asarray(s))
+        wall = time.perf_counter() - t0
+        ok = np.concatenate(ok)[:n]
+        row = {
+            "tool": "stickjax vmap",
+            "n": n,
+            "chunk": chunk,
+            "wall_s": wall,
+            "compile_s": compile_s,
+            "sims_per_s": n / wall,
+            "simulated_s_per_wall_s": n * T_END_MS / 1000.0 / wall,
+            "n_ok": int(ok.sum()),
+            "median_steps": float(np.median(np.concatenate(steps)[:n])),
+        }
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+        write_json(args.out, out)  # after every row: a cut-off run keeps what it measured
     write_json(args.out, out, announce=True)
     return 0
 
