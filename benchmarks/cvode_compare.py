@@ -83,6 +83,9 @@ def main(argv=None) -> int:
         ("tsit5", 1e-7),
         ("tsit5", 1e-8),
         ("dopri5", 1e-6),
+        ("tsit5_unrolled", 1e-6),
+        ("tsit5_unrolled", 1e-7),
+        ("tsit5_unrolled", 1e-8),
         ("dopri8", 1e-6),
         ("dopri8", 1e-8),
     ]:

@@ -69,11 +69,19 @@ def main(argv=None) -> int:
     ap.add_argument("--cvode-n", type=int, default=8)
     ap.add_argument("--cvode-tol", type=float, default=1e-7, help="CVODE Adams tolerance of matched accuracy")
     ap.add_argument("--skip-cvode", action="store_true")
+    ap.add_argument("--solver", choices=("default", "tsit5", "unrolled"), default="default",
+                    help="stickjax's default solver, diffrax.Tsit5, or stickjax.integrators.UnrolledTsit5")
     ap.add_argument("--out", default=str(ROOT / "benchmarks/results/ensemble_cpu.json"))
     args = ap.parse_args(argv)
     import stickjax as sj
     from stickjax.leg import LegCommands
 
+    import diffrax as dfx
+
+    from stickjax.integrators import UnrolledTsit5
+    from stickjax.simulate import default_solver
+
+    solver = {"default": default_solver(), "tsit5": dfx.Tsit5(), "unrolled": UnrolledTsit5()}[args.solver]
     leg, _ = sj.load_params(ROOT / "configs/params/leg.toml", "leg")
     save_ts = np.arange(0.0, T_END_MS + 0.5, SAVE_DT_MS)
 
@@ -82,13 +90,13 @@ def main(argv=None) -> int:
         def one(g):
             c = sj.Schedule.constant
             cmd = LegCommands(c(1.0), c(0.0), c(0.0), c(g), c(0.1))
-            tr = sj.simulate(leg, cmd, t1_ms=T_END_MS, save_ts_ms=save_ts, rtol=args.tol, atol=args.tol)
+            tr = sj.simulate(leg, cmd, t1_ms=T_END_MS, save_ts_ms=save_ts, rtol=args.tol, atol=args.tol, solver=solver)
             return tr.ys.fe.gamma_rad, tr.ok, tr.num_steps
 
         return jax.vmap(one)(g5)
 
     rows = []
-    out = {"benchmark": "leg_ensemble_9s", "tol": args.tol, "machine": machine_info(), "rows": rows}
+    out = {"benchmark": "leg_ensemble_9s", "tol": args.tol, "solver": type(solver).__name__, "machine": machine_info(), "rows": rows}
     if not args.skip_cvode:
         workers = os.cpu_count() or 1
         # The workers need JAX only to build the initial state: keep them off the GPU (spawned
@@ -131,7 +139,7 @@ def main(argv=None) -> int:
         wall = time.perf_counter() - t0
         ok = np.concatenate(ok)[:n]
         row = {
-            "tool": "stickjax vmap",
+            "tool": f"stickjax vmap ({type(solver).__name__})",
             "n": n,
             "chunk": chunk,
             "wall_s": wall,

@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .fe_system import FECommands, FESystem
+from .integrators import UnrolledTsit5
 from .leg import Leg, LegCommands
 from .schedules import Schedule
 
@@ -32,6 +33,7 @@ PROVENANCE = re.compile(r"^(published|analogue: .+|calibrated: .+|fitted: .+)$")
 
 SOLVERS: dict[str, type[dfx.AbstractSolver]] = {
     "tsit5": dfx.Tsit5,
+    "tsit5_unrolled": UnrolledTsit5,
     "dopri5": dfx.Dopri5,
     "dopri8": dfx.Dopri8,
     "kvaerno3": dfx.Kvaerno3,
