@@ -32,7 +32,7 @@ from solvers import machine_info, write_json  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def solve_fn(leg, t_end_ms: float, flat: bool):
+def solve_fn(leg, t_end_ms: float, flat: bool, solver=None):
     from stickjax.leg import LegCommands
     from stickjax.schedules import Schedule
 
@@ -49,7 +49,7 @@ def solve_fn(leg, t_end_ms: float, flat: bool):
             term, start = dfx.ODETerm(leg), y0
         sol = dfx.diffeqsolve(
             term,
-            dfx.Tsit5(),
+            dfx.Tsit5() if solver is None else solver,
             0.0,
             t_end_ms,
             0.01,
@@ -71,18 +71,23 @@ def main(argv=None) -> int:
     ap.add_argument("--n", default="1", help="comma-separated batch sizes")
     ap.add_argument("--t-ms", type=float, default=9000.0)
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--solver", choices=("tsit5", "unrolled"), default="tsit5",
+                    help="diffrax.Tsit5 or stickjax.integrators.UnrolledTsit5")
     ap.add_argument("--out", default=str(ROOT / "benchmarks/results/flat_state_cpu.json"))
     args = ap.parse_args(argv)
     import stickjax as sj
 
+    from stickjax.integrators import UnrolledTsit5
+
+    solver = dfx.Tsit5() if args.solver == "tsit5" else UnrolledTsit5()
     leg, _ = sj.load_params(ROOT / "configs/params/leg.toml", "leg")
     rows = []
-    record = {"benchmark": "flat_state", "t_end_ms": args.t_ms, "machine": machine_info(), "rows": rows}
+    record = {"benchmark": "flat_state", "solver": type(solver).__name__, "t_end_ms": args.t_ms, "machine": machine_info(), "rows": rows}
     for n in [int(x) for x in args.n.split(",")]:
         g5 = jnp.linspace(0.19, 0.23, n)
         finals = {}
         for flat in (False, True):
-            f = solve_fn(leg, args.t_ms, flat)
+            f = solve_fn(leg, args.t_ms, flat, solver)
             t0 = time.perf_counter()
             jax.block_until_ready(f(g5))
             first = time.perf_counter() - t0

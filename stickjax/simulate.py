@@ -12,10 +12,13 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, ArrayLike
 
+from .integrators import UnrolledTsit5
 from .trajectory import Trajectory
 
 # Defaults chosen by benchmarks/solvers.py (see benchmarks/README.md): explicit Tsit5 with a
-# PID controller at rtol = atol = 1e-6 was the fastest at matched accuracy on the FE system.
+# PID controller at rtol = atol = 1e-6 was the fastest at matched accuracy on the FE system;
+# benchmarks/unrolled_tsit5.py: its stages written out (UnrolledTsit5) run 1.2x (CPU) to 2.1x
+# (GPU) faster than diffrax.Tsit5's stage loop.
 DEFAULT_RTOL = 1e-6
 DEFAULT_ATOL = 1e-6
 DEFAULT_DT0_MS = 0.01
@@ -23,8 +26,15 @@ DEFAULT_MAX_STEPS = 2_000_000
 
 
 def default_solver() -> dfx.AbstractSolver:
-    """The benchmarked default solver (Tsit5)."""
-    return dfx.Tsit5()
+    """The benchmarked default solver: Tsitouras 5(4), stages unrolled (:class:`UnrolledTsit5`)."""
+    return UnrolledTsit5()
+
+
+def default_flat_state() -> bool:
+    """Whether the solver sees one flat state array (True on the CPU) or the named pytree (on
+    GPUs): benchmarks/flat_state.py measured the flat array 1.16x faster on the CPU and 4.1x
+    slower on an H100 at 10 000 lanes."""
+    return jax.default_backend() == "cpu"
 
 
 def _check_times(t0_ms: float, t1_ms: float, save_ts_ms: np.ndarray) -> None:
@@ -89,15 +99,21 @@ def _solve(
     max_steps: int,
     progress_meter: dfx.AbstractProgressMeter,
     adjoint: dfx.AbstractAdjoint,
+    flat: bool,
 ) -> dfx.Solution:
     _TRACES[0] += 1  # Python side effect: runs once per trace, never per call
-    # The solver sees the state as one flat array: its stage sums, error norm and saving then
-    # act on one array instead of one per state leaf (dozens for the leg), which cut the compile
-    # time and the time per step (benchmarks/flat_state.py). The model still sees named states.
-    flat_y0, unravel = ravel_pytree(y0)
+    # flat: the solver sees the state as one flat array, so its stage sums, error norm and
+    # saving act on one array instead of one per state leaf (dozens for the leg); on the CPU
+    # this cut the compile time and the time per step, on a GPU under vmap it is slower
+    # (benchmarks/flat_state.py). The model sees named states either way.
+    if flat:
+        flat_y0, unravel = ravel_pytree(y0)
 
-    def field(t, y, args):
-        return ravel_pytree(model(t, unravel(y), args))[0]
+        def field(t, y, args):
+            return ravel_pytree(model(t, unravel(y), args))[0]
+    else:
+        flat_y0, unravel = y0, None
+        field = model
 
     sol = dfx.diffeqsolve(
         dfx.ODETerm(field),
@@ -114,7 +130,7 @@ def _solve(
         adjoint=adjoint,
         throw=False,
     )
-    return eqx.tree_at(lambda s: s.ys, sol, jax.vmap(unravel)(sol.ys))
+    return eqx.tree_at(lambda s: s.ys, sol, jax.vmap(unravel)(sol.ys)) if flat else sol
 
 
 def simulate(
@@ -134,6 +150,7 @@ def simulate(
     max_steps: int = DEFAULT_MAX_STEPS,
     progress: bool = False,
     adjoint: dfx.AbstractAdjoint | None = None,
+    flat_state: bool | None = None,
 ) -> Trajectory:
     """Integrate ``model`` (a pure vector field ``(t, y, commands) -> dy``) from t0 to t1.
 
@@ -146,7 +163,8 @@ def simulate(
         y0: initial state; defaults to ``model.initial_state()``.
         save_dt_ms: spacing of saved times (ms) when ``save_ts_ms`` is not given.
         save_ts_ms: explicit saved times (ms), non-decreasing, inside ``[t0_ms, t1_ms]``.
-        solver: a diffrax solver object; default :func:`default_solver` (Tsit5, by benchmark).
+        solver: a diffrax solver object; default :func:`default_solver` (Tsitouras 5(4) with
+            its stages unrolled, by benchmark).
         rtol, atol: tolerances of the default PID controller (ignored when
             ``stepsize_controller`` is given).
         stepsize_controller: any diffrax controller, e.g. ``ConstantStepSize()`` for fixed steps.
@@ -155,6 +173,9 @@ def simulate(
         progress: show a tqdm progress bar (works under ``jax.grad`` too).
         adjoint: diffrax adjoint; default ``RecursiveCheckpointAdjoint`` (see docs: avoid
             ``BacksolveAdjoint`` for this stiff spiking system).
+        flat_state: hand the solver one flat state array (True) or the named state pytree
+            (False); default :func:`default_flat_state` (flat on the CPU only, by benchmark).
+            The results agree to rounding; only the speed differs.
 
     Returns:
         A :class:`Trajectory`; check ``trajectory.ok`` (solver success and finite states).
@@ -202,6 +223,7 @@ def simulate(
         int(max_steps),
         meter,
         adjoint,
+        default_flat_state() if flat_state is None else bool(flat_state),
     )
     return Trajectory(
         ts_ms=sol.ts,
@@ -217,4 +239,4 @@ def solver_name(solver: dfx.AbstractSolver) -> str:
     return type(solver).__name__.lower()
 
 
-__all__ = ["simulate", "default_solver", "solver_name"]
+__all__ = ["simulate", "default_solver", "default_flat_state", "solver_name"]
