@@ -136,7 +136,7 @@ def mjcf(geometry: BodyGeometry = BodyGeometry(), timestep_s: float = 0.001) -> 
     and all feet start (nearly) frictionless and the replay sets each foot's friction per frame.
     """
     g = geometry
-    h = g.body_height_mm() + g.foot_radius_mm + 0.05  # feet (spheres) start 0.05 mm above the ground
+    h = g.body_height_mm() + g.foot_radius_mm  # feet (spheres) start touching the ground
     half = g.thorax_length_mm / 2.0
     x_mid = 0.5 * (g.coxa_x_mm[0] + g.coxa_x_mm[2])
     parts = [

@@ -41,6 +41,24 @@ def test_mujoco_body_matches_the_hand_kinematics():
         np.testing.assert_allclose(d.site_xpos[m.site(f"{leg}_foot").id], expected, atol=1e-9)
 
 
+
+def test_feet_in_the_touch_posture_start_on_the_ground():
+    # The body starts at the height where a foot at (β, γ) = (30°, 50°) touches: its sphere, not
+    # its centre, meets the ground. Starting the spheres 0.35 mm inside the ground kicked the
+    # body up on the first steps and made some scenarios blow up (one of the replay benchmark's
+    # 256, on the CPU and the GPU alike); starting them 0.05 mm above it made the landing
+    # sensitive to round-off.
+    mujoco = pytest.importorskip("mujoco")
+    m = mujoco.MjModel.from_xml_string(mjcf(GEOM))
+    d = mujoco.MjData(m)
+    for leg in LEGS:
+        for joint, value in zip(("thc", "ctr", "fti"), (90.0, 30.0 - GEOM.ctr_horizontal_deg, 50.0)):
+            d.qpos[m.jnt_qposadr[m.joint(f"{leg}_{joint}").id]] = np.deg2rad(value)
+    mujoco.mj_kinematics(m, d)
+    gaps = [d.site_xpos[m.site(f"{leg}_foot").id][2] - GEOM.foot_radius_mm for leg in LEGS]
+    np.testing.assert_allclose(gaps, 0.0, atol=1e-4)  # MJCF positions are written rounded
+
+
 def test_recorded_angle_convention_round_trip():
     thc, ctr, fti = np.asarray([-33.0, 17.0]), np.asarray([-22.0, 19.0]), np.asarray([36.0, 172.0])
     alpha, beta, gamma = recorded_to_model(thc, ctr, fti, GEOM)

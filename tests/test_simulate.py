@@ -86,13 +86,21 @@ def test_schedule_validation():
     assert [float(s(t)) for t in (0.0, 10.0, 15.0, 25.0)] == [1.0, 2.0, 2.0, 3.0]
 
 
-def test_flat_state_solve_equals_a_solve_over_the_named_state(fe_model):
-    """simulate hands diffrax one flat array; the result, unravelled into the named state, is the
-    solve diffrax makes over the state pytree itself (same fixed steps, so equal to round-off)."""
+@pytest.mark.parametrize("flat_state", [True, False])
+def test_flat_state_solve_equals_a_solve_over_the_named_state(fe_model, flat_state):
+    """With flat_state, simulate hands diffrax one flat array; the result, unravelled into the
+    named state, is the solve diffrax makes over the state pytree itself (same fixed steps, so
+    equal to round-off). Without it, simulate solves over the pytree: the same again."""
     cmd = commands(*FORWARD)
     save = jnp.arange(0.0, T1 + 0.5, 5.0)
     traj = sj.simulate(
-        fe_model, cmd, t1_ms=T1, save_ts_ms=save, stepsize_controller=dfx.ConstantStepSize(), dt0_ms=0.025
+        fe_model,
+        cmd,
+        t1_ms=T1,
+        save_ts_ms=save,
+        stepsize_controller=dfx.ConstantStepSize(),
+        dt0_ms=0.025,
+        flat_state=flat_state,
     )
     ref = dfx.diffeqsolve(
         dfx.ODETerm(fe_model),
