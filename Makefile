@@ -44,6 +44,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/leg.py --out benchmarks/results/leg_cpu.json --skip-implicit
 	$(PY) benchmarks/cvode_compare.py --out benchmarks/results/cvode_cpu.json
 	$(PY) benchmarks/flat_state.py --n 1,16 --out benchmarks/results/flat_state_cpu.json
+	$(PY) benchmarks/unrolled_tsit5.py --n 1,16 --out benchmarks/results/unrolled_tsit5_cpu.json
 
 bench-fit: $(STAMP)
 	$(PY) benchmarks/fit_sweep.py --out benchmarks/results/fit_sweep_cpu.json

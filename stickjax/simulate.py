@@ -16,9 +16,10 @@ from .integrators import UnrolledTsit5
 from .trajectory import Trajectory
 
 # Defaults chosen by benchmarks/solvers.py (see benchmarks/README.md): explicit Tsit5 with a
-# PID controller at rtol = atol = 1e-6 was the fastest at matched accuracy on the FE system;
-# benchmarks/unrolled_tsit5.py: its stages written out (UnrolledTsit5) run 1.2x (CPU) to 2.1x
-# (GPU) faster than diffrax.Tsit5's stage loop.
+# PID controller at rtol = atol = 1e-6 was the fastest at matched accuracy on the FE system.
+# benchmarks/unrolled_tsit5.py: with its stages written out (UnrolledTsit5) it runs 1.8-2.1x
+# faster on a GPU; on the CPU 1.2x faster but it compiles twice as long, so diffrax's own
+# Tsit5 stays the CPU default (one-off runs and the test suite are compile-bound there).
 DEFAULT_RTOL = 1e-6
 DEFAULT_ATOL = 1e-6
 DEFAULT_DT0_MS = 0.01
@@ -26,8 +27,9 @@ DEFAULT_MAX_STEPS = 2_000_000
 
 
 def default_solver() -> dfx.AbstractSolver:
-    """The benchmarked default solver: Tsitouras 5(4), stages unrolled (:class:`UnrolledTsit5`)."""
-    return UnrolledTsit5()
+    """The benchmarked default solver, Tsitouras 5(4): ``diffrax.Tsit5`` on the CPU,
+    :class:`stickjax.integrators.UnrolledTsit5` (same method, stages unrolled) elsewhere."""
+    return dfx.Tsit5() if jax.default_backend() == "cpu" else UnrolledTsit5()
 
 
 def default_flat_state() -> bool:
@@ -163,8 +165,8 @@ def simulate(
         y0: initial state; defaults to ``model.initial_state()``.
         save_dt_ms: spacing of saved times (ms) when ``save_ts_ms`` is not given.
         save_ts_ms: explicit saved times (ms), non-decreasing, inside ``[t0_ms, t1_ms]``.
-        solver: a diffrax solver object; default :func:`default_solver` (Tsitouras 5(4) with
-            its stages unrolled, by benchmark).
+        solver: a diffrax solver object; default :func:`default_solver` (Tsitouras 5(4), by
+            benchmark; its stages unrolled on GPUs).
         rtol, atol: tolerances of the default PID controller (ignored when
             ``stepsize_controller`` is given).
         stepsize_controller: any diffrax controller, e.g. ``ConstantStepSize()`` for fixed steps.
