@@ -97,7 +97,7 @@ def main(argv=None) -> int:
                 last, steps = jax.block_until_ready(f(g5))
                 runs.append(time.perf_counter() - t0)
             wall = float(np.median(runs))
-            finals[flat] = np.asarray(last)
+            finals[flat] = np.array(last, copy=True)  # a copy: a view may outlive its buffer
             row = {
                 "state": "flat array" if flat else "pytree",
                 "n": n,

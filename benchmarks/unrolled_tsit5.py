@@ -75,7 +75,7 @@ def main(argv=None) -> int:
                 final, steps, ok = jax.block_until_ready(f(g5))
                 runs.append(time.perf_counter() - t0)
             wall = float(np.median(runs))
-            finals.append(np.asarray(final))
+            finals.append(np.array(final, copy=True))  # a copy: a view may outlive its buffer
             row = {
                 "solver": name,
                 "n": n,

@@ -56,7 +56,8 @@ class BodyGeometry:
     ctr_horizontal_deg: float = 40.0
     foot_radius_mm: float = 0.4
     # friction of a gripping (driven, in stance) foot; passive feet and the ground slide with a
-    # negligible one (MJX's pyramidal cones divide by the friction, so it cannot be exactly 0)
+    # negligible, non-zero one (chosen when the contacts used pyramidal cones, which MJX divides
+    # by the friction; kept with the elliptic cones used since, see docs/replay.md)
     grip_friction: float = 1.5
     slide_friction: float = 1e-4
     # viscous drag on the body's horizontal motion and yaw (reconstructed): makes the replay
@@ -141,7 +142,7 @@ def mjcf(geometry: BodyGeometry = BodyGeometry(), timestep_s: float = 0.001) -> 
     x_mid = 0.5 * (g.coxa_x_mm[0] + g.coxa_x_mm[2])
     parts = [
         '<mujoco model="stick_insect">',
-        f'  <option timestep="{timestep_s}" gravity="0 0 -9810" integrator="implicitfast" cone="pyramidal"/>',
+        f'  <option timestep="{timestep_s}" gravity="0 0 -9810" integrator="implicitfast" cone="elliptic"/>',
         f'  <default><geom contype="0" conaffinity="0" condim="3" friction="{g.slide_friction} 0 0" solref="{2 * timestep_s} 1" solimp="0.99 0.999 0.0001"/>',
         f'    <equality solref="{2 * timestep_s} 1" solimp="0.99 0.999 0.001"/></default>',
         "  <worldbody>",
