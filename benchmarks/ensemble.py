@@ -9,7 +9,7 @@ constant in N, so a few dozen samples measure it; it runs first). Compile time i
 ahead-of-time compilation, so no warm-up run is spent.
 
 Run: ``python benchmarks/ensemble.py --n 1,8,32 --out benchmarks/results/ensemble_cpu.json``;
-on a GPU: ``--n 1,1024,10000 --chunk 10000 --skip-cvode``.
+on a GPU host: ``--n 10000,32768 --chunk 32768 --cvode-n 64`` (the CVODE pool then uses the host's cores).
 """
 
 from __future__ import annotations
@@ -69,16 +69,19 @@ def main(argv=None) -> int:
     ap.add_argument("--cvode-n", type=int, default=8)
     ap.add_argument("--cvode-tol", type=float, default=1e-7, help="CVODE Adams tolerance of matched accuracy")
     ap.add_argument("--skip-cvode", action="store_true")
-    ap.add_argument("--solver", choices=("default", "tsit5", "unrolled"), default="default",
-                    help="stickjax's default solver, diffrax.Tsit5, or stickjax.integrators.UnrolledTsit5")
+    ap.add_argument(
+        "--solver",
+        choices=("default", "tsit5", "unrolled"),
+        default="default",
+        help="stickjax's default solver, diffrax.Tsit5, or stickjax.integrators.UnrolledTsit5",
+    )
     ap.add_argument("--out", default=str(ROOT / "benchmarks/results/ensemble_cpu.json"))
     args = ap.parse_args(argv)
-    import stickjax as sj
-    from stickjax.leg import LegCommands
-
     import diffrax as dfx
 
+    import stickjax as sj
     from stickjax.integrators import UnrolledTsit5
+    from stickjax.leg import LegCommands
     from stickjax.simulate import default_solver
 
     solver = {"default": default_solver(), "tsit5": dfx.Tsit5(), "unrolled": UnrolledTsit5()}[args.solver]
@@ -96,7 +99,13 @@ def main(argv=None) -> int:
         return jax.vmap(one)(g5)
 
     rows = []
-    out = {"benchmark": "leg_ensemble_9s", "tol": args.tol, "solver": type(solver).__name__, "machine": machine_info(), "rows": rows}
+    out = {
+        "benchmark": "leg_ensemble_9s",
+        "tol": args.tol,
+        "solver": type(solver).__name__,
+        "machine": machine_info(),
+        "rows": rows,
+    }
     if not args.skip_cvode:
         workers = os.cpu_count() or 1
         # The workers need JAX only to build the initial state: keep them off the GPU (spawned

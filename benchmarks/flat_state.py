@@ -71,18 +71,27 @@ def main(argv=None) -> int:
     ap.add_argument("--n", default="1", help="comma-separated batch sizes")
     ap.add_argument("--t-ms", type=float, default=9000.0)
     ap.add_argument("--repeats", type=int, default=2)
-    ap.add_argument("--solver", choices=("tsit5", "unrolled"), default="tsit5",
-                    help="diffrax.Tsit5 or stickjax.integrators.UnrolledTsit5")
+    ap.add_argument(
+        "--solver",
+        choices=("tsit5", "unrolled"),
+        default="tsit5",
+        help="diffrax.Tsit5 or stickjax.integrators.UnrolledTsit5",
+    )
     ap.add_argument("--out", default=str(ROOT / "benchmarks/results/flat_state_cpu.json"))
     args = ap.parse_args(argv)
     import stickjax as sj
-
     from stickjax.integrators import UnrolledTsit5
 
     solver = dfx.Tsit5() if args.solver == "tsit5" else UnrolledTsit5()
     leg, _ = sj.load_params(ROOT / "configs/params/leg.toml", "leg")
     rows = []
-    record = {"benchmark": "flat_state", "solver": type(solver).__name__, "t_end_ms": args.t_ms, "machine": machine_info(), "rows": rows}
+    record = {
+        "benchmark": "flat_state",
+        "solver": type(solver).__name__,
+        "t_end_ms": args.t_ms,
+        "machine": machine_info(),
+        "rows": rows,
+    }
     for n in [int(x) for x in args.n.split(",")]:
         g5 = jnp.linspace(0.19, 0.23, n)
         finals = {}

@@ -116,7 +116,6 @@ def main(argv=None) -> int:
     # timed repeat; explicit ones get three tolerances and --repeats repeats.
     grid = {
         "tsit5": [1e-5, 1e-6, 1e-7],
-        "tsit5_unrolled": [1e-6, 1e-7],
         "dopri8": [1e-6, 1e-7],
         "kvaerno3": [1e-6],
         "kvaerno5": [1e-6],

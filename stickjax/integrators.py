@@ -29,6 +29,7 @@ class UnrolledTsit5(dfx.Tsit5):
 
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
         tableau = self.tableau
+        assert solver_state is not None  # (first step?, f at t0) from init or the previous step
         first_step, f_first = solver_state
         control = terms.contr(t0, t1)
         dt = t1 - t0

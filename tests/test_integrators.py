@@ -4,11 +4,10 @@ import diffrax as dfx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from conftest import FORWARD, commands
 
 import stickjax as sj
 from stickjax.integrators import UnrolledTsit5
-
-from conftest import FORWARD, commands
 
 
 def _oscillator(t, y, args):
@@ -66,3 +65,14 @@ def test_unrolled_tsit5_on_the_fe_system_and_its_gradient(fe_model):
     np.testing.assert_allclose(lb, la, rtol=1e-10)
     np.testing.assert_allclose(gb, ga, rtol=1e-7)
     assert np.isfinite(gb) and gb != 0.0
+
+
+def test_default_solver_and_state_layout_follow_the_backend(monkeypatch):
+    # benchmarks/unrolled_tsit5.py and benchmarks/flat_state.py: unrolled stages and the pytree
+    # state on GPUs, diffrax's Tsit5 and the flat state on the CPU
+    from stickjax.simulate import default_flat_state, default_solver
+
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    assert isinstance(default_solver(), UnrolledTsit5) and default_flat_state() is False
+    monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
+    assert type(default_solver()) is dfx.Tsit5 and default_flat_state() is True

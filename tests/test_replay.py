@@ -41,7 +41,6 @@ def test_mujoco_body_matches_the_hand_kinematics():
         np.testing.assert_allclose(d.site_xpos[m.site(f"{leg}_foot").id], expected, atol=1e-9)
 
 
-
 def test_feet_in_the_touch_posture_start_on_the_ground():
     # The body starts at the height where a foot at (β, γ) = (30°, 50°) touches: its sphere, not
     # its centre, meets the ground. Starting the spheres 0.35 mm inside the ground kicked the
