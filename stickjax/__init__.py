@@ -23,6 +23,7 @@ from .fitting import FitResult as FitResult
 from .fitting import Positive as Positive
 from .fitting import fit as fit
 from .fitting import targets_from_trial as targets_from_trial
+from .integrators import UnrolledTsit5 as UnrolledTsit5
 from .joints import FTiJoint as FTiJoint
 from .joints import effective_femur_inertia_g_mm2 as effective_femur_inertia_g_mm2
 from .schedules import Schedule as Schedule
