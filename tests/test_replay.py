@@ -132,10 +132,11 @@ def test_batched_replay_equals_single_and_repeats_exactly():
     assert batch.ok.all()
     np.testing.assert_array_equal(batch.x_mm, again.x_mm)
     # A batch is vectorised differently from a single run, so round-off differs, and the stiff
-    # foot contacts amplify it (measured: 7e-4 mm after 0.4 s): equal within 0.01 mm and 0.01°,
-    # far below any reported quantity, not bit for bit.
-    np.testing.assert_allclose(single.x_mm[0], batch.x_mm[1], rtol=0, atol=1e-2)
-    np.testing.assert_allclose(single.heading_deg[0], batch.heading_deg[1], rtol=0, atol=1e-2)
+    # foot contacts amplify it: measured 3e-9 mm and 3e-8° after 0.4 s with the elliptic
+    # friction cones (7e-4 mm with the pyramidal ones used before). Equal within 1e-5 mm and
+    # 1e-5°, not bit for bit.
+    np.testing.assert_allclose(single.x_mm[0], batch.x_mm[1], rtol=0, atol=1e-5)
+    np.testing.assert_allclose(single.heading_deg[0], batch.heading_deg[1], rtol=0, atol=1e-5)
     assert batch.tracking_error_deg.max() < 2.0
     # Chunked (two compiled calls, the last padded) equals one call over the whole batch.
     from stickjax.replay import ReplayOptions
