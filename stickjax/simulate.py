@@ -18,7 +18,7 @@ from .trajectory import Trajectory
 # Defaults chosen by benchmarks/solvers.py (see benchmarks/README.md): explicit Tsit5 with a
 # PID controller at rtol = atol = 1e-6 was the fastest at matched accuracy on the FE system.
 # benchmarks/unrolled_tsit5.py: with its stages written out (UnrolledTsit5) it runs 1.8-2.1x
-# faster on a GPU; on the CPU 1.2x faster but it compiles twice as long, so diffrax's own
+# faster on a GPU; on the CPU 1.3-1.9x faster but it compiles three times as long, so diffrax's own
 # Tsit5 stays the CPU default (one-off runs and the test suite are compile-bound there).
 DEFAULT_RTOL = 1e-6
 DEFAULT_ATOL = 1e-6
@@ -108,14 +108,12 @@ def _solve(
     # saving act on one array instead of one per state leaf (dozens for the leg); on the CPU
     # this cut the compile time and the time per step, on a GPU under vmap it is slower
     # (benchmarks/flat_state.py). The model sees named states either way.
+    field, start = model, y0
     if flat:
-        flat_y0, unravel = ravel_pytree(y0)
+        start, unravel = ravel_pytree(y0)
 
         def field(t, y, args):
             return ravel_pytree(model(t, unravel(y), args))[0]
-    else:
-        flat_y0, unravel = y0, None
-        field = model
 
     sol = dfx.diffeqsolve(
         dfx.ODETerm(field),
@@ -123,7 +121,7 @@ def _solve(
         t0=t0_ms,
         t1=t1_ms,
         dt0=dt0_ms,
-        y0=flat_y0,
+        y0=start,
         args=commands,
         saveat=dfx.SaveAt(ts=save_ts_ms),
         stepsize_controller=controller,
@@ -132,7 +130,9 @@ def _solve(
         adjoint=adjoint,
         throw=False,
     )
-    return eqx.tree_at(lambda s: s.ys, sol, jax.vmap(unravel)(sol.ys)) if flat else sol
+    if flat:
+        sol = eqx.tree_at(lambda s: s.ys, sol, jax.vmap(unravel)(sol.ys))
+    return sol
 
 
 def simulate(
