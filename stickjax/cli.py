@@ -380,7 +380,13 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
                 angles, _ = curve_walking_inputs(legs, job.geometry)
                 labels = [f"turn {'AB'[i]}: inner leg {t}" for i, t in enumerate(TURNS)]
-                body_paths_figure(result, labels, tmp / "paths.png", "Curve walking (cf. Knops et al. 2013 Fig. 10)")
+                body_paths_figure(
+                    result,
+                    labels,
+                    tmp / "paths.png",
+                    "Curve walking (cf. Knops et al. 2013 Fig. 10)",
+                    step_period_s=legs["period_ms"] / 1000.0,
+                )
                 frame_strip_figure(result, angles, job.geometry, labels, tmp / "frames.png")
                 replay_animation(result, angles, job.geometry, labels, tmp / "turns.gif")
             else:
@@ -395,8 +401,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if job.kind == "curve_walking":
         print(
             f"stickjax: heading change backward {m['backward']['heading_change_deg']:.1f}°, sideward "
-            f"{m['sideward']['heading_change_deg']:.1f}°; path {m['backward']['path_length_mm']:.1f} / "
-            f"{m['sideward']['path_length_mm']:.1f} mm; T8 met: {m['T8']['met']} → {args.out}/summary.json",
+            f"{m['sideward']['heading_change_deg']:.1f}° (ratio {m['T8']['heading_ratio_backward_over_sideward']:.2f}); "
+            f"stride path {m['backward']['stride_path_mm']:.1f} / {m['sideward']['stride_path_mm']:.1f} mm, "
+            f"arc {m['backward']['path_length_mm']:.1f} / {m['sideward']['path_length_mm']:.1f} mm; "
+            f"T8 met: {m['T8']['met']} → {args.out}/summary.json",
             file=sys.stderr,
         )
     else:

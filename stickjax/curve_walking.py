@@ -134,19 +134,49 @@ def _heading_and_path(result: ReplayResult, b: int, frames) -> tuple[float, floa
     return float(h[-1] - h[0]), float(np.sum(np.hypot(np.diff(x), np.diff(y))))
 
 
+def _stride_path_mm(result: ReplayResult, b: int, legs: dict, turn: str) -> float:
+    """The distance walked step by step over the turn window (mm): the body centre is taken
+    once per period, at the phase of the turn command, and the straight distances between
+    consecutive steps are summed. Unlike the arc length it leaves out the sway within each
+    step (the body pivots about each stance foot in turn), as stride lengths do."""
+    on, off = legs["commands_ms"][turn]
+    period = legs["period_ms"]
+    t_ms = result.t_s * 1000.0
+    n_steps = int(round((off + period - on) / period))
+    ts = np.minimum(on + period * np.arange(n_steps + 1), t_ms[-1])
+    x = np.interp(ts, t_ms, result.x_mm[b])
+    y = np.interp(ts, t_ms, result.y_mm[b])
+    return float(np.sum(np.hypot(np.diff(x), np.diff(y))))
+
+
+def _radius(path_mm: float, change_deg: float) -> float:
+    return path_mm / abs(np.deg2rad(change_deg)) if abs(change_deg) > 1e-6 else float("inf")
+
+
 def turn_metrics(result: ReplayResult, legs: dict) -> dict:
-    """Per turn: heading change, path length and turn radius over the turn window (from the
-    turn command to one period after the return command), and over the whole replay."""
+    """Per turn, over the turn window (from the turn command to one period after the return
+    command) and over the whole replay: heading change, path length (the arc length of the
+    body centre's path, 5 ms frames) and turn radius (path / |heading change in rad|), and
+    the stride path (:func:`_stride_path_mm`, the distance walked step by step) with its
+    radius.
+
+    ``T8``: the heading ratio A / B (the paper's "much sharper turn": ≥ 2), and whether B
+    walked farther — by the stride path (``sideward_travels_farther``, the paper's "walking
+    distance ... at the same number of steps") and by the arc length (``sideward_arc_longer``).
+    ``met`` needs the ratio and the stride criterion (docs/replay.md says why not the arc).
+    """
     t_ms = result.t_s * 1000.0
     out = {}
     for b, turn in enumerate(TURNS):
         change, path = _heading_and_path(result, b, _turn_window(t_ms, legs, turn))
-        radius = path / abs(np.deg2rad(change)) if abs(change) > 1e-6 else float("inf")
+        stride = _stride_path_mm(result, b, legs, turn)
         whole_change, whole_path = _heading_and_path(result, b, slice(None))
         out[turn] = {
             "heading_change_deg": change,
             "path_length_mm": path,
-            "turn_radius_mm": radius,
+            "turn_radius_mm": _radius(path, change),
+            "stride_path_mm": stride,
+            "stride_turn_radius_mm": _radius(stride, change),
             "whole_run_heading_change_deg": whole_change,
             "whole_run_path_length_mm": whole_path,
             "tracking_error_deg": float(result.tracking_error_deg[b]),
@@ -155,7 +185,8 @@ def turn_metrics(result: ReplayResult, legs: dict) -> dict:
     a, s = out["backward"], out["sideward"]
     out["T8"] = {
         "heading_ratio_backward_over_sideward": abs(a["heading_change_deg"]) / max(abs(s["heading_change_deg"]), 1e-9),
-        "sideward_travels_farther": s["path_length_mm"] > a["path_length_mm"],
+        "sideward_travels_farther": s["stride_path_mm"] > a["stride_path_mm"],
+        "sideward_arc_longer": s["path_length_mm"] > a["path_length_mm"],
     }
     out["T8"]["met"] = bool(
         out["T8"]["heading_ratio_backward_over_sideward"] >= 2.0 and out["T8"]["sideward_travels_farther"]

@@ -220,16 +220,22 @@ def freeze_figure(arrays: dict, path: str | Path, title: str, command_ms: float,
     plt.close(fig)
 
 
-def body_paths_figure(result, labels: list[str], path: str | Path, title: str):
+def body_paths_figure(result, labels: list[str], path: str | Path, title: str, step_period_s: float | None = None):
     """Body-centre trajectories in the plane (cf. Knops et al. 2013 Fig. 10), one line per
-    scenario of a :class:`stickjax.replay.ReplayResult`, with a heading arrow every second."""
+    scenario of a :class:`stickjax.replay.ReplayResult`, with a heading arrow every second;
+    with ``step_period_s``, dots mark the body once per step (the stride path)."""
     import numpy as np
 
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6.5, 6), constrained_layout=True)
-    every = max(1, int(round(1.0 / (result.t_s[1] - result.t_s[0]))))
+    dt = result.t_s[1] - result.t_s[0]
+    every = max(1, int(round(1.0 / dt)))
     for b, label in enumerate(labels):
         (line,) = ax.plot(result.x_mm[b], result.y_mm[b], lw=1.2, label=label + ("" if result.ok[b] else " (diverged)"))
+        if step_period_s is not None:
+            ts = np.arange(0.0, result.t_s[-1], step_period_s)
+            xs, ys = np.interp(ts, result.t_s, result.x_mm[b]), np.interp(ts, result.t_s, result.y_mm[b])
+            ax.plot(xs, ys, "o", ms=3, color=line.get_color())
         h = np.deg2rad(result.heading_deg[b, ::every])
         ax.quiver(
             result.x_mm[b, ::every],
@@ -241,6 +247,8 @@ def body_paths_figure(result, labels: list[str], path: str | Path, title: str):
             width=0.004,
         )
     ax.plot([0], [0], "ko", ms=4)
+    if step_period_s is not None:
+        ax.text(0.01, 0.01, "dots: the body once per step", transform=ax.transAxes, fontsize=8)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")

@@ -231,16 +231,51 @@ def test_single_leg_contributions_separate_the_two_middle_legs():
     assert back["both"]["heading_change_deg"] > side["both"]["heading_change_deg"]
 
 
+def test_stride_path_leaves_out_the_sway_within_each_step():
+    """A body that walks at 10 mm/s along x and sways ±3 mm sideways with the step: the stride
+    path (once per period, at the command's phase) is the 10 mm/s × 2 s walked; the arc
+    length also counts the sway."""
+    from stickjax.curve_walking import turn_metrics
+    from stickjax.replay import ReplayResult
+
+    period_ms, dt = 500.0, 0.005
+    t = np.arange(0.0, 3.0 + dt / 2, dt)
+    x = 10.0 * t
+    y = 3.0 * np.sin(2 * np.pi * t * 1000.0 / period_ms)
+    heading = 20.0 * t  # deg
+    two = lambda v: np.stack([v, v])  # noqa: E731
+    result = ReplayResult(t, two(x), two(y), two(np.ones_like(t)), two(heading), np.zeros((2, t.size, 6), bool),
+                          np.zeros(2), np.ones(2, bool))  # fmt: skip
+    legs = {"period_ms": period_ms, "commands_ms": {"backward": (500.0, 2000.0), "sideward": (500.0, 2000.0)}}
+    m = turn_metrics(result, legs)["backward"]
+    np.testing.assert_allclose(m["stride_path_mm"], 10.0 * 2.0, rtol=1e-9)  # 0.5 s .. 2.5 s
+    assert m["path_length_mm"] > 1.5 * m["stride_path_mm"]
+    np.testing.assert_allclose(m["heading_change_deg"], 40.0, atol=0.2)
+    np.testing.assert_allclose(m["stride_turn_radius_mm"], 20.0 / np.deg2rad(m["heading_change_deg"]))
+
+
+@pytest.mark.mjx
+def test_t8_sideward_walks_farther_step_by_step(short_curve_walking):
+    """T8's path criterion, on the distance walked step by step (the stride path): the sideward
+    turn walks farther and the backward one turns nearly on the spot. The arc length of the
+    5 ms path does not show it (the body pivots about each stance foot in turn, and that sway
+    is longest in the backward turn; docs/replay.md)."""
+    _, _, m = short_curve_walking
+    a, b = m["backward"], m["sideward"]
+    assert m["T8"]["sideward_travels_farther"]
+    assert b["stride_path_mm"] > 1.3 * a["stride_path_mm"]
+    assert a["stride_turn_radius_mm"] < 0.5 * b["stride_turn_radius_mm"]
+
+
 @pytest.mark.mjx
 @pytest.mark.xfail(
     strict=True,
-    reason="T8 not met by the reconstructed body: heading ratio about 1.75 (< 2) and the sideward turn "
-    "travels less far (docs/replay.md; closing note of issue 5)",
+    reason="T8 not met by the reconstructed body: heading ratio about 1.8 (< 2) (docs/replay.md; closing "
+    "note of issue 5)",
 )
-def test_t8_heading_ratio_and_path_length(short_curve_walking):
+def test_t8_heading_ratio(short_curve_walking):
     _, _, m = short_curve_walking
     assert m["T8"]["heading_ratio_backward_over_sideward"] >= 2.0
-    assert m["T8"]["sideward_travels_farther"]
 
 
 @pytest.mark.slow
@@ -255,7 +290,7 @@ def test_curve_walking_job_through_the_cli(tmp_path):
     assert main(["replay", f"{ROOT}/configs/curve_walking.toml", "--out", str(out)]) == 0
     s = json.loads((out / "summary.json").read_text())
     for turn in ("backward", "sideward"):
-        for key in ("heading_change_deg", "path_length_mm", "turn_radius_mm"):
+        for key in ("heading_change_deg", "path_length_mm", "turn_radius_mm", "stride_path_mm"):
             assert np.isfinite(s["metrics"][turn][key])
     assert abs(s["metrics"]["backward"]["heading_change_deg"]) > abs(s["metrics"]["sideward"]["heading_change_deg"])
     assert (out / "paths.png").stat().st_size > 10_000 and (out / "frames.png").stat().st_size > 10_000
