@@ -54,14 +54,19 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=str(ROOT / "benchmarks/results/replay_cpu.json"))
     p.add_argument("--batches", default="1,4,16,32,64")
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--cone", choices=("elliptic", "pyramidal"), default="elliptic", help="MuJoCo friction cone")
     args = p.parse_args(argv)
+    from stickjax.body import BodyGeometry
     from stickjax.replay import ReplayOptions, replay
+
+    geometry = BodyGeometry(friction_cone=args.cone)
 
     options = ReplayOptions()
     rows = []
     record = {
         "benchmark": "mjx_replay",
         "workload": f"{FRAMES} frames x {options.substeps} steps of {options.timestep_s} s per scenario, float64",
+        "friction_cone": args.cone,
         "machine": machine_info(),
         "versions_mjx": {k: _version(k) for k in ("mujoco", "mujoco-mjx")},
         "rows": rows,
@@ -69,12 +74,12 @@ def main(argv=None) -> int:
     for batch in [int(b) for b in args.batches.split(",")]:
         angles, grip = scenario(batch)
         t0 = time.perf_counter()
-        r = replay(angles, grip, options=options)
+        r = replay(angles, grip, geometry, options)
         first = time.perf_counter() - t0
         runs = []
         for _ in range(args.repeats):
             t0 = time.perf_counter()
-            replay(angles, grip, options=options)
+            replay(angles, grip, geometry, options)
             runs.append(time.perf_counter() - t0)
         run = float(np.median(runs))
         steps = batch * (FRAMES - 1) * options.substeps

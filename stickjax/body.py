@@ -60,6 +60,9 @@ class BodyGeometry:
     # by the friction; kept with the elliptic cones used since, see docs/replay.md)
     grip_friction: float = 1.5
     slide_friction: float = 1e-4
+    # MuJoCo friction cone: "elliptic" (default since pyramidal cones with the sliding feet's
+    # near-zero friction threw hinges in 2 of 768 benchmark scenarios, docs/replay.md) or "pyramidal"
+    friction_cone: str = "elliptic"
     # viscous drag on the body's horizontal motion and yaw (reconstructed): makes the replay
     # quasi-static, as the paper's engine only "visualised" the angles; without it the body,
     # free of friction except at one stance foot, keeps the spin of each turn for ever.
@@ -72,6 +75,10 @@ class BodyGeometry:
         (90.0, 30.0, 50.0),
         (130.0, 30.0, 50.0),
     )
+
+    def __post_init__(self):
+        if self.friction_cone not in ("elliptic", "pyramidal"):
+            raise ValueError(f"friction_cone must be 'elliptic' or 'pyramidal', got {self.friction_cone!r}")
 
     def pose_index(self, leg: str) -> int:
         return "FMH".index(leg[1])
@@ -142,7 +149,7 @@ def mjcf(geometry: BodyGeometry = BodyGeometry(), timestep_s: float = 0.001) -> 
     x_mid = 0.5 * (g.coxa_x_mm[0] + g.coxa_x_mm[2])
     parts = [
         '<mujoco model="stick_insect">',
-        f'  <option timestep="{timestep_s}" gravity="0 0 -9810" integrator="implicitfast" cone="elliptic"/>',
+        f'  <option timestep="{timestep_s}" gravity="0 0 -9810" integrator="implicitfast" cone="{g.friction_cone}"/>',
         f'  <default><geom contype="0" conaffinity="0" condim="3" friction="{g.slide_friction} 0 0" solref="{2 * timestep_s} 1" solimp="0.99 0.999 0.0001"/>',
         f'    <equality solref="{2 * timestep_s} 1" solimp="0.99 0.999 0.001"/></default>',
         "  <worldbody>",

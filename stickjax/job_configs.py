@@ -412,7 +412,13 @@ def load_replay_job(path: str | Path, overrides: list[str] | None = None) -> Rep
         raise ConfigError(f"{where}: unknown key 'body.{bad[0]}' (expected one of {sorted(body_fields)})")
     try:
         values = {
-            k: (tuple(tuple(x) if isinstance(x, list) else x for x in v) if isinstance(v, list) else float(v))
+            k: (
+                tuple(tuple(x) if isinstance(x, list) else x for x in v)
+                if isinstance(v, list)
+                else v
+                if isinstance(v, str) and k == "friction_cone"
+                else float(v)
+            )
             for k, v in body.items()
         }
         geometry = BodyGeometry(**values)

@@ -2,6 +2,7 @@
 
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -56,6 +57,26 @@ def test_feet_in_the_touch_posture_start_on_the_ground():
     mujoco.mj_kinematics(m, d)
     gaps = [d.site_xpos[m.site(f"{leg}_foot").id][2] - GEOM.foot_radius_mm for leg in LEGS]
     np.testing.assert_allclose(gaps, 0.0, atol=1e-4)  # MJCF positions are written rounded
+
+
+def test_friction_cone_is_a_checked_body_setting(tmp_path):
+    """Elliptic cones by default (pyramidal ones threw hinges with the sliding feet's 1e-4
+    friction); pyramidal on request, in Python and in a replay job's [body] table; anything
+    else is refused."""
+    from stickjax.job_configs import ConfigError, load_replay_job
+
+    assert 'cone="elliptic"' in mjcf(GEOM)
+    assert 'cone="pyramidal"' in mjcf(BodyGeometry(friction_cone="pyramidal"))
+    with pytest.raises(ValueError, match="friction_cone"):
+        BodyGeometry(friction_cone="round")
+    text = Path(ROOT, "configs", "curve_walking.toml").read_text()
+    text = text.replace('params = "params/leg.toml"', f'params = "{Path(ROOT, "configs", "params", "leg.toml")}"')
+    job = tmp_path / "cw.toml"
+    job.write_text(text + '\n[body]\nfriction_cone = "pyramidal"\n')
+    assert load_replay_job(job).geometry.friction_cone == "pyramidal"
+    job.write_text(text + '\n[body]\nfriction_cone = "round"\n')
+    with pytest.raises(ConfigError, match="friction_cone"):
+        load_replay_job(job)
 
 
 def test_recorded_angle_convention_round_trip():
