@@ -149,6 +149,16 @@ def _stride_path_mm(result: ReplayResult, b: int, legs: dict, turn: str) -> floa
     return float(np.sum(np.hypot(np.diff(x), np.diff(y))))
 
 
+def _middle_foot_contact(result: ReplayResult, b: int, frames) -> dict:
+    """Share of the frames in which each middle foot, and both at once, touch the ground."""
+    lm, rm = (result.contact[b][frames][:, LEGS.index(leg)] for leg in ("LM", "RM"))
+    return {
+        "contact_fraction_LM": float(np.mean(lm)),
+        "contact_fraction_RM": float(np.mean(rm)),
+        "contact_fraction_both_middle": float(np.mean(lm & rm)),
+    }
+
+
 def _radius(path_mm: float, change_deg: float) -> float:
     return path_mm / abs(np.deg2rad(change_deg)) if abs(change_deg) > 1e-6 else float("inf")
 
@@ -158,7 +168,7 @@ def turn_metrics(result: ReplayResult, legs: dict) -> dict:
     command) and over the whole replay: heading change, path length (the arc length of the
     body centre's path, 5 ms frames) and turn radius (path / |heading change in rad|), and
     the stride path (:func:`_stride_path_mm`, the distance walked step by step) with its
-    radius.
+    radius, and the share of frames in which each middle foot and both touch the ground.
 
     ``T8``: the heading ratio A / B (the paper's "much sharper turn": ≥ 2), and whether B
     walked farther — by the stride path (``sideward_travels_farther``, the paper's "walking
@@ -168,7 +178,8 @@ def turn_metrics(result: ReplayResult, legs: dict) -> dict:
     t_ms = result.t_s * 1000.0
     out = {}
     for b, turn in enumerate(TURNS):
-        change, path = _heading_and_path(result, b, _turn_window(t_ms, legs, turn))
+        window = _turn_window(t_ms, legs, turn)
+        change, path = _heading_and_path(result, b, window)
         stride = _stride_path_mm(result, b, legs, turn)
         whole_change, whole_path = _heading_and_path(result, b, slice(None))
         out[turn] = {
@@ -177,6 +188,7 @@ def turn_metrics(result: ReplayResult, legs: dict) -> dict:
             "turn_radius_mm": _radius(path, change),
             "stride_path_mm": stride,
             "stride_turn_radius_mm": _radius(stride, change),
+            **_middle_foot_contact(result, b, window),
             "whole_run_heading_change_deg": whole_change,
             "whole_run_path_length_mm": whole_path,
             "tracking_error_deg": float(result.tracking_error_deg[b]),

@@ -255,7 +255,7 @@ def test_single_leg_contributions_separate_the_two_middle_legs():
 def test_stride_path_leaves_out_the_sway_within_each_step():
     """A body that walks at 10 mm/s along x and sways ±3 mm sideways with the step: the stride
     path (once per period, at the command's phase) is the 10 mm/s × 2 s walked; the arc
-    length also counts the sway."""
+    length also counts the sway. The middle feet's contact shares are those of the pattern."""
     from stickjax.curve_walking import turn_metrics
     from stickjax.replay import ReplayResult
 
@@ -265,14 +265,22 @@ def test_stride_path_leaves_out_the_sway_within_each_step():
     y = 3.0 * np.sin(2 * np.pi * t * 1000.0 / period_ms)
     heading = 20.0 * t  # deg
     two = lambda v: np.stack([v, v])  # noqa: E731
-    result = ReplayResult(t, two(x), two(y), two(np.ones_like(t)), two(heading), np.zeros((2, t.size, 6), bool),
-                          np.zeros(2), np.ones(2, bool))  # fmt: skip
+    contact = np.zeros((2, t.size, 6), bool)
+    phase = (t * 1000.0 / period_ms) % 1.0
+    contact[:, :, 1] = phase < 0.25  # LM touches for the first quarter of each step
+    contact[:, :, 4] = (phase >= 0.2) & (phase < 0.7)  # RM for half of it, overlapping LM by 0.05
+    result = ReplayResult(t, two(x), two(y), two(np.ones_like(t)), two(heading), contact, np.zeros(2), np.ones(2, bool))
     legs = {"period_ms": period_ms, "commands_ms": {"backward": (500.0, 2000.0), "sideward": (500.0, 2000.0)}}
     m = turn_metrics(result, legs)["backward"]
     np.testing.assert_allclose(m["stride_path_mm"], 10.0 * 2.0, rtol=1e-9)  # 0.5 s .. 2.5 s
     assert m["path_length_mm"] > 1.5 * m["stride_path_mm"]
     np.testing.assert_allclose(m["heading_change_deg"], 40.0, atol=0.2)
     np.testing.assert_allclose(m["stride_turn_radius_mm"], 20.0 / np.deg2rad(m["heading_change_deg"]))
+    np.testing.assert_allclose(
+        [m["contact_fraction_LM"], m["contact_fraction_RM"], m["contact_fraction_both_middle"]],
+        [0.25, 0.5, 0.05],
+        atol=0.01,  # whole steps plus one frame
+    )
 
 
 @pytest.mark.mjx
