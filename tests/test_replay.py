@@ -307,22 +307,53 @@ def test_t8_heading_ratio(short_curve_walking):
     assert m["T8"]["heading_ratio_backward_over_sideward"] >= 2.0
 
 
-@pytest.mark.slow
-@pytest.mark.mjx
-def test_curve_walking_job_through_the_cli(tmp_path):
-    """The full scenario (configs/curve_walking.toml) writes its summary and figures."""
-    import json
-
+@pytest.fixture(scope="module")
+def curve_walking_job(tmp_path_factory):
+    """The full scenario (configs/curve_walking.toml) run through the CLI: its output folder."""
+    pytest.importorskip("mujoco.mjx")
     from stickjax.cli import main
 
-    out = tmp_path / "cw"
+    out = tmp_path_factory.mktemp("cw") / "out"
     assert main(["replay", f"{ROOT}/configs/curve_walking.toml", "--out", str(out)]) == 0
-    s = json.loads((out / "summary.json").read_text())
+    return out
+
+
+def _summary(out):
+    import json
+
+    return json.loads((out / "summary.json").read_text())
+
+
+@pytest.mark.slow
+@pytest.mark.mjx
+def test_curve_walking_job_through_the_cli(curve_walking_job):
+    """The full scenario writes its summary and figures."""
+    out = curve_walking_job
+    s = _summary(out)
     for turn in ("backward", "sideward"):
         for key in ("heading_change_deg", "path_length_mm", "turn_radius_mm", "stride_path_mm"):
             assert np.isfinite(s["metrics"][turn][key])
     assert abs(s["metrics"]["backward"]["heading_change_deg"]) > abs(s["metrics"]["sideward"]["heading_change_deg"])
     assert (out / "paths.png").stat().st_size > 10_000 and (out / "frames.png").stat().st_size > 10_000
+
+
+@pytest.mark.slow
+@pytest.mark.mjx
+def test_t8_full_scenario_sideward_walks_farther_step_by_step(curve_walking_job):
+    """T8's path criterion on the full scenario (stride paths; docs/replay.md)."""
+    m = _summary(curve_walking_job)["metrics"]
+    assert m["T8"]["sideward_travels_farther"]
+    assert m["sideward"]["stride_path_mm"] > 1.3 * m["backward"]["stride_path_mm"]
+
+
+@pytest.mark.slow
+@pytest.mark.mjx
+@pytest.mark.xfail(
+    strict=True, reason="T8 not met by the reconstructed body: heading ratio 1.81 (< 2) (docs/replay.md)"
+)
+def test_t8_full_scenario_heading_ratio(curve_walking_job):
+    m = _summary(curve_walking_job)["metrics"]
+    assert m["T8"]["heading_ratio_backward_over_sideward"] >= 2.0
 
 
 @pytest.mark.mjx
