@@ -174,6 +174,7 @@ def replay(
     grip: np.ndarray,
     geometry: BodyGeometry = BodyGeometry(),
     options: ReplayOptions = ReplayOptions(),
+    progress: bool = False,
 ) -> ReplayResult:
     """Replay joint-angle trajectories on the six-legged body, many scenarios at once.
 
@@ -183,6 +184,8 @@ def replay(
             (use :func:`stickjax.body.recorded_to_model` for recorded angles).
         grip: ``[batch, frame, 6]`` 1 where a foot grips (has friction), 0 where it slides.
         geometry, options: the body and the engine settings.
+        progress: a tqdm bar over the scenarios, advanced after each compiled chunk
+            (``options.chunk_size``).
 
     Returns:
         A :class:`ReplayResult`; scenarios that diverged have ``ok = False``.
@@ -217,10 +220,19 @@ def replay(
     batch = a.shape[0]
     chunk = options.resolved_chunk(batch, jax.default_backend())
     parts = []
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=batch, desc=f"replay ({chunk} per call)", unit="scenario")
     for start in range(0, batch, chunk):
         idx = np.minimum(np.arange(start, start + chunk), batch - 1)  # pad with the last scenario
         out = run(jnp.asarray(q[idx]), jnp.asarray(g[idx]))
         parts.append([np.asarray(v)[: min(chunk, batch - start)] for v in out])
+        if bar is not None:
+            bar.update(min(chunk, batch - start))
+    if bar is not None:
+        bar.close()
     x, y, z, yaw, contact, err, ok = (np.concatenate(v) for v in zip(*parts))  # NumPy from here
     yaw = np.unwrap(yaw, axis=1)
     return ReplayResult(

@@ -138,7 +138,7 @@ def test_replay_rejects_bad_input():
 
 
 @pytest.mark.mjx
-def test_batched_replay_equals_single_and_repeats_exactly():
+def test_batched_replay_equals_single_and_repeats_exactly(capsys):
     pytest.importorskip("mujoco.mjx")
     from stickjax.replay import replay
 
@@ -162,7 +162,9 @@ def test_batched_replay_equals_single_and_repeats_exactly():
     # Chunked (two compiled calls, the last padded) equals one call over the whole batch.
     from stickjax.replay import ReplayOptions
 
-    chunked = replay(angles, grip, options=ReplayOptions(chunk_size=2))
+    capsys.readouterr()
+    chunked = replay(angles, grip, options=ReplayOptions(chunk_size=2), progress=True)
+    assert "3/3" in capsys.readouterr().err  # the bar counts scenarios, not padded chunks
     np.testing.assert_array_equal(chunked.ok, batch.ok)
     np.testing.assert_allclose(chunked.x_mm, batch.x_mm, rtol=0, atol=1e-2)
     np.testing.assert_allclose(chunked.tracking_error_deg, batch.tracking_error_deg, rtol=0, atol=1e-2)
