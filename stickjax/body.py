@@ -152,8 +152,12 @@ def mjcf(geometry: BodyGeometry = BodyGeometry(), timestep_s: float = 0.001) -> 
         f'  <option timestep="{timestep_s}" gravity="0 0 -9810" integrator="implicitfast" cone="{g.friction_cone}"/>',
         f'  <default><geom contype="0" conaffinity="0" condim="3" friction="{g.slide_friction} 0 0" solref="{2 * timestep_s} 1" solimp="0.99 0.999 0.0001"/>',
         f'    <equality solref="{2 * timestep_s} 1" solimp="0.99 0.999 0.001"/></default>',
+        # visual only (stickjax.render): a 10 mm checker ground, driven middle legs in red
+        '  <asset><texture name="grid" type="2d" builtin="checker" rgb1="0.85 0.85 0.8" rgb2="0.7 0.7 0.65" width="64" height="64"/>',
+        '    <material name="grid" texture="grid" texrepeat="50 50"/></asset>',
         "  <worldbody>",
-        '    <geom name="ground" type="plane" size="500 500 1" contype="1" conaffinity="1"/>',
+        '    <light pos="0 0 300" dir="0 0 -1" directional="true"/>',
+        '    <geom name="ground" type="plane" size="500 500 1" contype="1" conaffinity="1" material="grid"/>',
         f'    <body name="thorax" pos="0 0 {h:.4f}">',
         # x, y, z slides in the world frame, then yaw, pitch and roll hinges: each with its own
         # drag (a free joint has one damping value for translation and rotation alike)
@@ -164,23 +168,24 @@ def mjcf(geometry: BodyGeometry = BodyGeometry(), timestep_s: float = 0.001) -> 
         '      <joint name="body_pitch" type="hinge" axis="0 1 0"/>',
         '      <joint name="body_roll" type="hinge" axis="1 0 0"/>',
         f'      <site name="thorax_centre" pos="{x_mid:.4f} 0 0"/>',
-        f'      <geom name="thorax" type="capsule" fromto="{x_mid + half:.3f} 0 0 {x_mid - half:.3f} 0 0" size="1.2" mass="{g.thorax_mass_g}"/>',
+        f'      <geom name="thorax" type="capsule" fromto="{x_mid + half:.3f} 0 0 {x_mid - half:.3f} 0 0" size="1.2" mass="{g.thorax_mass_g}" rgba="0.45 0.35 0.2 1"/>',
     ]
     for leg in LEGS:
         i = g.pose_index(leg)
         left = leg[0] == "L"
         y = g.coxa_y_mm[i] * (1.0 if left else -1.0)
         thc_axis = "0 0 1" if left else "0 0 -1"
+        rgba = "0.8 0.15 0.1 1" if leg[1] == "M" else "0.55 0.5 0.35 1"
         parts += [
             f'      <body name="{leg}_coxa" pos="{g.coxa_x_mm[i]} {y} 0">',
             f'        <joint name="{leg}_thc" type="hinge" axis="{thc_axis}"/>',
-            f'        <geom type="capsule" fromto="0 0 0 {g.coxa_mm} 0 0" size="0.3" mass="0.001"/>',
+            f'        <geom type="capsule" fromto="0 0 0 {g.coxa_mm} 0 0" size="0.3" mass="0.001" rgba="{rgba}"/>',
             f'        <body name="{leg}_femur" pos="{g.coxa_mm} 0 0">',
             f'          <joint name="{leg}_ctr" type="hinge" axis="0 -1 0"/>',
-            f'          <geom type="capsule" fromto="0 0 0 {g.femur_mm} 0 0" size="0.3" mass="{g.femur_mass_g}"/>',
+            f'          <geom type="capsule" fromto="0 0 0 {g.femur_mm} 0 0" size="0.3" mass="{g.femur_mass_g}" rgba="{rgba}"/>',
             f'          <body name="{leg}_tibia" pos="{g.femur_mm} 0 0">',
             f'            <joint name="{leg}_fti" type="hinge" axis="0 1 0"/>',
-            f'            <geom type="capsule" fromto="0 0 0 {g.tibia_mm - g.foot_radius_mm} 0 0" size="0.2" mass="{g.tibia_mass_g}"/>',
+            f'            <geom type="capsule" fromto="0 0 0 {g.tibia_mm - g.foot_radius_mm} 0 0" size="0.2" mass="{g.tibia_mass_g}" rgba="{rgba}"/>',
             f'            <geom name="{leg}_foot" type="sphere" pos="{g.tibia_mm} 0 0" size="{g.foot_radius_mm}" mass="0.0005" contype="1" conaffinity="0"/>',
             f'            <site name="{leg}_foot" pos="{g.tibia_mm} 0 0"/>',
             "          </body>",

@@ -387,7 +387,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
                     "Curve walking (cf. Knops et al. 2013 Fig. 10)",
                     step_period_s=legs["period_ms"] / 1000.0,
                 )
-                frame_strip_figure(result, angles, job.geometry, labels, tmp / "frames.png")
+                summary["frames_renderer"] = frame_strip_figure(
+                    result, angles, job.geometry, labels, tmp / "frames.png"
+                )
+                if summary["frames_renderer"] == "matplotlib":
+                    print("stickjax: frames.png drawn with matplotlib (no OpenGL context for MuJoCo)", file=sys.stderr)
                 replay_animation(result, angles, job.geometry, labels, tmp / "turns.gif")
             else:
                 body_paths_figure(

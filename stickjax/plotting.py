@@ -301,24 +301,58 @@ def _top_view(ax, result, angles_deg, geometry, b: int, f: int, trail: bool = Fa
     ax.tick_params(labelsize=6)
 
 
-def frame_strip_figure(result, angles_deg, geometry, labels: list[str], path: str | Path, n_frames: int = 6):
-    """Top views of the body and its legs at ``n_frames`` evenly spaced moments of each
-    scenario (cf. Knops et al. 2013 Fig. 9), drawn from the replayed body pose and the leg
-    angles with the forward kinematics of :class:`stickjax.body.BodyGeometry`."""
+def frame_strip_figure(
+    result, angles_deg, geometry, labels: list[str], path: str | Path, n_frames: int = 6, renderer: str = "auto"
+) -> str:
+    """Views of the body at ``n_frames`` evenly spaced moments of each scenario (cf. Knops et
+    al. 2013 Fig. 9).
+
+    ``renderer``: ``"mujoco"`` renders the replayed pose offscreen with MuJoCo
+    (:func:`stickjax.render.render_frames`; raises :class:`stickjax.render.RenderUnavailable`
+    without an OpenGL context), ``"matplotlib"`` draws top views from the replayed body pose
+    and the leg angles with the forward kinematics of :class:`stickjax.body.BodyGeometry`, and
+    ``"auto"`` (default) tries MuJoCo and draws with matplotlib where it cannot, saying why in
+    the figure. Returns the renderer used: ``"mujoco (<backend>)"`` or ``"matplotlib"``.
+    """
     import numpy as np
 
+    if renderer not in ("auto", "mujoco", "matplotlib"):
+        raise ValueError(f"renderer must be 'auto', 'mujoco' or 'matplotlib', got {renderer!r}")
+    idx = np.linspace(0, result.t_s.size - 1, n_frames).astype(int)
+    images, used, why = None, "matplotlib", ""
+    if renderer != "matplotlib":
+        from .render import RenderUnavailable, render_frames
+
+        try:
+            rendered = [render_frames(result, angles_deg, geometry, b, idx) for b in range(len(labels))]
+            images = [imgs for imgs, _ in rendered]
+            used = f"mujoco ({rendered[0][1]})"
+        except RenderUnavailable as err:
+            if renderer == "mujoco":
+                raise
+            why = str(err)
     plt = _pyplot()
     n_b = len(labels)
     fig, axes = plt.subplots(n_frames, n_b, figsize=(3.2 * n_b, 2.6 * n_frames), constrained_layout=True, squeeze=False)
-    idx = np.linspace(0, result.t_s.size - 1, n_frames).astype(int)
     for b, label in enumerate(labels):
         for r, f in enumerate(idx):
             ax = axes[r, b]
-            _top_view(ax, result, angles_deg, geometry, b, f)
+            if images is not None:
+                ax.imshow(images[b][r])
+                ax.set_axis_off()
+            else:
+                _top_view(ax, result, angles_deg, geometry, b, f)
             ax.set_title(f"{label}\nt = {result.t_s[f]:.2f} s" if r == 0 else f"t = {result.t_s[f]:.2f} s", fontsize=8)
-    fig.suptitle("top views: red = driven middle legs; black dot = foot on the ground", fontsize=9)
+    if images is not None:
+        fig.suptitle(f"MuJoCo renderings from behind the body; red = driven middle legs ({used})", fontsize=9)
+    else:
+        title = "top views: red = driven middle legs; black dot = foot on the ground"
+        if why:
+            title += "\n(matplotlib drawing: " + why[:150] + ("…" if len(why) > 150 else "") + ")"
+        fig.suptitle(title, fontsize=9 if not why else 7)
     fig.savefig(path, dpi=100)
     plt.close(fig)
+    return used
 
 
 def replay_animation(

@@ -81,6 +81,9 @@ class ReplayResult:
         ok: ``[batch]`` finite, not diverged (height within bounds) and tracked (error below
             ``ReplayOptions.max_tracking_error_deg``); a failed scenario is kept (NaN-free zeros are
             not substituted) and listed in ``failed``.
+        pitch_deg, roll_deg: the thorax's pitch (positive = nose down) and roll (positive = right
+            side down) about its frame's hinges, applied after the yaw (``None`` where a result
+            was built without them); with the angles they give the full pose (:mod:`stickjax.render`).
     """
 
     t_s: np.ndarray
@@ -91,6 +94,8 @@ class ReplayResult:
     contact: np.ndarray
     tracking_error_deg: np.ndarray
     ok: np.ndarray
+    pitch_deg: np.ndarray | None = None
+    roll_deg: np.ndarray | None = None
 
     @property
     def failed(self) -> list[int]:
@@ -122,7 +127,7 @@ def _compiled(geometry: BodyGeometry, options: ReplayOptions):
     eq_ids = np.asarray([model.equality(n).id for n in hinge_names])
     foot_geoms = np.asarray([model.geom(f"{leg}_foot").id for leg in LEGS])
     foot_sites = np.asarray([model.site(f"{leg}_foot").id for leg in LEGS])
-    body = np.asarray([model.jnt_qposadr[model.joint(f"body_{n}").id] for n in ("x", "y", "z", "yaw")])
+    body = np.asarray([model.jnt_qposadr[model.joint(f"body_{n}").id] for n in ("x", "y", "z", "yaw", "pitch", "roll")])
     centre = model.site("thorax_centre").id
     mx = mjx.put_model(model)
     h0 = float(model.body("thorax").pos[2])
@@ -152,19 +157,20 @@ def _compiled(geometry: BodyGeometry, options: ReplayOptions):
             foot_z = d.site_xpos[foot_sites, 2]
             err = jnp.max(jnp.abs(q[qadr] - a1))
             c = d.site_xpos[centre]
-            return d, (c[0], c[1], c[2], yaw, foot_z < radius + 0.05, err)
+            return d, (c[0], c[1], c[2], yaw, q[body[4]], q[body[5]], foot_z < radius + 0.05, err)
 
         inputs = (angles_rad[:-1], angles_rad[1:], grip[1:])
-        _, (x, y, z, yaw, contact, err) = jax.lax.scan(frame, d0, inputs)
+        _, (x, y, z, yaw, pitch, roll, contact, err) = jax.lax.scan(frame, d0, inputs)
         first = lambda v0, v: jnp.concatenate([jnp.reshape(v0, (1,) + v.shape[1:]), v])  # noqa: E731
         c0 = jnp.asarray(model.site_pos[centre]) + jnp.asarray([0.0, 0.0, h0])
         x, y, z, yaw = first(c0[0], x), first(c0[1], y), first(c0[2], z), first(0.0, yaw)
+        pitch, roll = first(0.0, pitch), first(0.0, roll)
         contact = first(jnp.zeros(6, bool), contact)
         finite = jnp.all(jnp.isfinite(x) & jnp.isfinite(y) & jnp.isfinite(z) & jnp.isfinite(yaw))
         err = jnp.max(err)
         ok = finite & jnp.all(z < options.max_height_factor * h0) & jnp.all(z > 0.0)
         ok = ok & (err < np.deg2rad(options.max_tracking_error_deg))
-        return x, y, z, yaw, contact, err, ok
+        return x, y, z, yaw, pitch, roll, contact, err, ok
 
     return jax.jit(jax.vmap(one))
 
@@ -233,7 +239,7 @@ def replay(
             bar.update(min(chunk, batch - start))
     if bar is not None:
         bar.close()
-    x, y, z, yaw, contact, err, ok = (np.concatenate(v) for v in zip(*parts))  # NumPy from here
+    x, y, z, yaw, pitch, roll, contact, err, ok = (np.concatenate(v) for v in zip(*parts))  # NumPy from here
     yaw = np.unwrap(yaw, axis=1)
     return ReplayResult(
         t_s=np.arange(a.shape[1]) * options.frame_dt_s,
@@ -244,6 +250,8 @@ def replay(
         contact=contact,
         tracking_error_deg=np.rad2deg(err),
         ok=ok,
+        pitch_deg=np.rad2deg(pitch),
+        roll_deg=np.rad2deg(roll),
     )
 
 
