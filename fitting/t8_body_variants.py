@@ -10,10 +10,14 @@ differ in the two settings T8 is most sensitive to:
 * the yaw drag, as that of a 40 mm thorax (the default) or an 80 mm body (a whole stick
   insect), through ``thorax_length_mm``.
 
+and, on the default body, the sideward command at each of the three freeze phases
+(``CurveWalking.sideward_phase``; the job uses "just after retractor onset", α0 ≈ 102°, the
+angle of the paper's sideward video).
+
 Nothing here changes a default: it measures. Run ``make t8-variants`` (or
 ``python fitting/t8_body_variants.py``); it writes ``fitting/results/t8_body_variants.json``
 (each variant's settings and full turn metrics, with machine and versions) and prints a table.
-About 3 minutes on 2 CPU cores.
+About 5 minutes on 2 CPU cores.
 """
 
 from __future__ import annotations
@@ -113,6 +117,21 @@ def main(argv=None) -> int:
             + ("" if a["ok"] and b["ok"] else "  (a replay failed)"),
             flush=True,
         )
+    from stickjax.curve_walking import run_curve_walking
+    from stickjax.stepping import FREEZE_PHASES
+
+    phases = []
+    print("sideward phase (default body) | B heading / stride / arc | ratio  B farther")
+    for phase in FREEZE_PHASES:
+        setup = dataclasses.replace(job.walking, sideward_phase=phase)
+        _, _, m = run_curve_walking(model, setup, job.geometry, job.options)
+        b, t8 = m["sideward"], m["T8"]
+        phases.append({"sideward_phase": phase, "metrics": m})
+        print(
+            f"{phase:24s} | {b['heading_change_deg']:5.0f}° / {b['stride_path_mm']:5.1f} / {b['path_length_mm']:5.1f} mm | "
+            f"{t8['heading_ratio_backward_over_sideward']:4.2f}  {t8['sideward_travels_farther']}",
+            flush=True,
+        )
     sys.path.insert(0, str(ROOT / "benchmarks"))
     from solvers import machine_info, write_json
 
@@ -124,6 +143,7 @@ def main(argv=None) -> int:
         "note": "contact fractions are over the turn window (turn A's for the LM/RM/both columns of the printed table)",
         "machine": machine_info(),
         "rows": rows,
+        "sideward_phases": phases,
     }
     write_json(args.out, record, announce=True)
     return 0

@@ -66,7 +66,9 @@ class BodyGeometry:
     # viscous drag on the body's horizontal motion and yaw (reconstructed): makes the replay
     # quasi-static, as the paper's engine only "visualised" the angles; without it the body,
     # free of friction except at one stance foot, keeps the spin of each turn for ever.
-    # Yaw drag = drag × thorax_length² / 12 (a uniform rod); time constants ≈ 90 ms, and at
+    # Yaw drag = drag × thorax_length² / 12, and both act at the thorax's centre, as on a
+    # uniform rod (until 2026-12 they acted at the middle coxae, 5 mm behind the centre,
+    # docs/replay.md); time constants ≈ 90 ms, and at
     # walking speed the drag (≈ 0.4 mN) stays far below what a gripping foot holds (≈ 2.5 mN).
     body_drag_g_per_s: float = 10.0
     # fixed angles (α, β, γ in deg) of the passive legs, front / middle / hind
@@ -158,17 +160,18 @@ def mjcf(geometry: BodyGeometry = BodyGeometry(), timestep_s: float = 0.001) -> 
         "  <worldbody>",
         '    <light pos="0 0 300" dir="0 0 -1" directional="true"/>',
         '    <geom name="ground" type="plane" size="500 500 1" contype="1" conaffinity="1" material="grid"/>',
-        f'    <body name="thorax" pos="0 0 {h:.4f}">',
-        # x, y, z slides in the world frame, then yaw, pitch and roll hinges: each with its own
-        # drag (a free joint has one damping value for translation and rotation alike)
+        f'    <body name="thorax" pos="{x_mid:.4f} 0 {h:.4f}">',
+        # the thorax frame sits at its centre, midway between the front and hind coxae. x, y, z
+        # slides in the world frame, then yaw, pitch and roll hinges about that centre: each
+        # with its own drag (a free joint has one damping value for translation and rotation)
         f'      <joint name="body_x" type="slide" axis="1 0 0" damping="{g.body_drag_g_per_s}"/>',
         f'      <joint name="body_y" type="slide" axis="0 1 0" damping="{g.body_drag_g_per_s}"/>',
         '      <joint name="body_z" type="slide" axis="0 0 1"/>',
         f'      <joint name="body_yaw" type="hinge" axis="0 0 1" damping="{g.body_drag_g_per_s * g.thorax_length_mm**2 / 12.0}"/>',
         '      <joint name="body_pitch" type="hinge" axis="0 1 0"/>',
         '      <joint name="body_roll" type="hinge" axis="1 0 0"/>',
-        f'      <site name="thorax_centre" pos="{x_mid:.4f} 0 0"/>',
-        f'      <geom name="thorax" type="capsule" fromto="{x_mid + half:.3f} 0 0 {x_mid - half:.3f} 0 0" size="1.2" mass="{g.thorax_mass_g}" rgba="0.45 0.35 0.2 1"/>',
+        '      <site name="thorax_centre" pos="0 0 0"/>',
+        f'      <geom name="thorax" type="capsule" fromto="{half:.3f} 0 0 {-half:.3f} 0 0" size="1.2" mass="{g.thorax_mass_g}" rgba="0.45 0.35 0.2 1"/>',
     ]
     for leg in LEGS:
         i = g.pose_index(leg)
@@ -177,7 +180,7 @@ def mjcf(geometry: BodyGeometry = BodyGeometry(), timestep_s: float = 0.001) -> 
         thc_axis = "0 0 1" if left else "0 0 -1"
         rgba = "0.8 0.15 0.1 1" if leg[1] == "M" else "0.55 0.5 0.35 1"
         parts += [
-            f'      <body name="{leg}_coxa" pos="{g.coxa_x_mm[i]} {y} 0">',
+            f'      <body name="{leg}_coxa" pos="{g.coxa_x_mm[i] - x_mid:.4f} {y} 0">',
             f'        <joint name="{leg}_thc" type="hinge" axis="{thc_axis}"/>',
             f'        <geom type="capsule" fromto="0 0 0 {g.coxa_mm} 0 0" size="0.3" mass="0.001" rgba="{rgba}"/>',
             f'        <body name="{leg}_femur" pos="{g.coxa_mm} 0 0">',

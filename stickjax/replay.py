@@ -162,7 +162,7 @@ def _compiled(geometry: BodyGeometry, options: ReplayOptions):
         inputs = (angles_rad[:-1], angles_rad[1:], grip[1:])
         _, (x, y, z, yaw, pitch, roll, contact, err) = jax.lax.scan(frame, d0, inputs)
         first = lambda v0, v: jnp.concatenate([jnp.reshape(v0, (1,) + v.shape[1:]), v])  # noqa: E731
-        c0 = jnp.asarray(model.site_pos[centre]) + jnp.asarray([0.0, 0.0, h0])
+        c0 = jnp.asarray(model.body("thorax").pos + model.site_pos[centre])  # the centre at the start
         x, y, z, yaw = first(c0[0], x), first(c0[1], y), first(c0[2], z), first(0.0, yaw)
         pitch, roll = first(0.0, pitch), first(0.0, roll)
         contact = first(jnp.zeros(6, bool), contact)
