@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import sys
 import time
 from pathlib import Path
@@ -137,9 +138,7 @@ def main(argv=None) -> int:
 
     record = {
         "study": "t8_body_variants",
-        "config": args.config
-        if not Path(args.config).is_relative_to(ROOT)
-        else str(Path(args.config).relative_to(ROOT)),
+        "config": os.path.relpath(args.config, ROOT),  # no machine paths in results
         "note": "contact fractions are over the turn window (turn A's for the LM/RM/both columns of the printed table)",
         "machine": machine_info(),
         "rows": rows,

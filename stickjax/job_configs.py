@@ -381,6 +381,14 @@ class ReplayJob:
     resolved: dict[str, Any]
 
 
+def _body_value(key: str, value: Any) -> Any:
+    """A ``[body]`` value as :class:`stickjax.body.BodyGeometry` takes it: lists as tuples
+    (the passive pose), ``friction_cone`` as given, everything else a float."""
+    if isinstance(value, list):
+        return tuple(tuple(x) if isinstance(x, list) else x for x in value)
+    return value if key == "friction_cone" else float(value)
+
+
 def load_replay_job(path: str | Path, overrides: list[str] | None = None) -> ReplayJob:
     """Read and validate a replay job file (``job = "curve_walking"`` or ``"recorded"``)."""
     from .body import BodyGeometry
@@ -411,16 +419,7 @@ def load_replay_job(path: str | Path, overrides: list[str] | None = None) -> Rep
     if bad:
         raise ConfigError(f"{where}: unknown key 'body.{bad[0]}' (expected one of {sorted(body_fields)})")
     try:
-        values = {
-            k: (
-                tuple(tuple(x) if isinstance(x, list) else x for x in v)
-                if isinstance(v, list)
-                else v
-                if isinstance(v, str) and k == "friction_cone"
-                else float(v)
-            )
-            for k, v in body.items()
-        }
+        values = {k: _body_value(k, v) for k, v in body.items()}
         geometry = BodyGeometry(**values)
     except (TypeError, ValueError) as err:
         raise ConfigError(f"{where}: body: {err}") from err

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .body import JOINTS, LEGS, BodyGeometry, mjcf, model_to_joint_rad
+from .body import BodyGeometry, mjcf, model_to_joint_rad
 
 
 class RenderUnavailable(RuntimeError):
@@ -74,15 +74,13 @@ def pose_qpos(model, result, angles_deg: np.ndarray, geometry: BodyGeometry, b: 
     """``qpos`` of the MuJoCo body at frame ``f`` of scenario ``b``: the hinges at the
     prescribed ``angles_deg[b, f]``, the thorax rotated by the replay's yaw, pitch and roll and
     translated so that its centre is where the replay recorded it."""
-    from .replay import _mujoco
+    from .replay import _mujoco, hinge_qpos_addresses
 
     mujoco, _ = _mujoco()
     data = mujoco.MjData(model)
     q = data.qpos
     hinges = model_to_joint_rad(angles_deg[b, f, :, 0], angles_deg[b, f, :, 1], angles_deg[b, f, :, 2], geometry)
-    for i, leg in enumerate(LEGS):
-        for j, joint in enumerate(JOINTS):
-            q[model.jnt_qposadr[model.joint(f"{leg}_{joint}").id]] = hinges[i, j]
+    q[hinge_qpos_addresses(model)] = hinges.reshape(-1)
     pitch = 0.0 if result.pitch_deg is None else result.pitch_deg[b, f]
     roll = 0.0 if result.roll_deg is None else result.roll_deg[b, f]
     for name, deg in (("yaw", result.heading_deg[b, f]), ("pitch", pitch), ("roll", roll)):

@@ -114,6 +114,15 @@ class ReplayResult:
             return np.where(turn > 1e-6, self.path_length_mm() / np.maximum(turn, 1e-12), np.inf)
 
 
+HINGE_NAMES = tuple(f"{leg}_{j}" for leg in LEGS for j in JOINTS)  # joints and their equalities
+
+
+def hinge_qpos_addresses(model) -> np.ndarray:
+    """``qpos`` indices of the 18 leg hinges of an :func:`stickjax.body.mjcf` model, in
+    :data:`stickjax.body.LEGS` × :data:`stickjax.body.JOINTS` order."""
+    return np.asarray([model.jnt_qposadr[model.joint(n).id] for n in HINGE_NAMES])
+
+
 @functools.lru_cache(maxsize=8)
 def _compiled(geometry: BodyGeometry, options: ReplayOptions):
     """MuJoCo model, its MJX copy, the hinge/foot indices and the jitted batched replay."""
@@ -122,9 +131,8 @@ def _compiled(geometry: BodyGeometry, options: ReplayOptions):
 
     mujoco, mjx = _mujoco()
     model = mujoco.MjModel.from_xml_string(mjcf(geometry, options.timestep_s))
-    hinge_names = [f"{leg}_{j}" for leg in LEGS for j in JOINTS]
-    qadr = np.asarray([model.jnt_qposadr[model.joint(n).id] for n in hinge_names])
-    eq_ids = np.asarray([model.equality(n).id for n in hinge_names])
+    qadr = hinge_qpos_addresses(model)
+    eq_ids = np.asarray([model.equality(n).id for n in HINGE_NAMES])
     foot_geoms = np.asarray([model.geom(f"{leg}_foot").id for leg in LEGS])
     foot_sites = np.asarray([model.site(f"{leg}_foot").id for leg in LEGS])
     body = np.asarray([model.jnt_qposadr[model.joint(f"body_{n}").id] for n in ("x", "y", "z", "yaw", "pitch", "roll")])
