@@ -35,8 +35,8 @@ test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check stickjax fitting tests benchmarks
-	$(VENV)/bin/ruff format --check stickjax fitting tests benchmarks
+	$(VENV)/bin/ruff check stickjax studies tests benchmarks
+	$(VENV)/bin/ruff format --check stickjax studies tests benchmarks
 	$(VENV)/bin/pyright
 
 bench: $(STAMP)
@@ -54,24 +54,24 @@ bench-replay: $(STAMP)
 
 # T8 on body variants of the replay (docs/replay.md; about 3 minutes).
 t8-variants: $(STAMP)
-	$(PY) fitting/t8_body_variants.py
+	$(PY) studies/t8_body_variants.py
 
 # Replay of a recorded six-leg trial (needs ../shared/data or STICKJAX_DATA).
 replay-recorded: $(STAMP)
 	$(VENV)/bin/stickjax replay configs/replay_recorded.toml --out results/replay_recorded
 
 calibrate: $(STAMP)
-	$(PY) fitting/calibrate_fe.py
+	$(PY) studies/calibrate_fe.py
 
 # The leg's reconstructed coupling against T5-T7 (about 8 min on 2 CPU cores); writes
-# configs/params/leg.toml and fitting/results/calibrate_leg.json.
+# configs/params/leg.toml and studies/results/calibrate_leg.json.
 calibrate-leg: $(STAMP)
-	$(PY) fitting/calibrate_leg.py
+	$(PY) studies/calibrate_leg.py
 
 # The full fit to the recorded data (about 10 min on 2 CPU cores); needs ../shared/data or
-# STICKJAX_DATA. Its record is fitting/results/fit_fti (tested by tests/test_t10.py).
+# STICKJAX_DATA. Its record is studies/results/fit_fti (tested by tests/test_t10.py).
 fit: $(STAMP)
-	$(VENV)/bin/stickjax fit configs/fit_fti.toml --out fitting/results/fit_fti
+	$(VENV)/bin/stickjax fit configs/fit_fti.toml --out studies/results/fit_fti
 
 clean:
 	rm -rf results .pytest_cache

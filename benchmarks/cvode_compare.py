@@ -52,7 +52,7 @@ def main(argv=None) -> int:
     from sksundae.cvode import CVODE
 
     import stickjax as sj
-    from stickjax.leg import LegCommands
+    from stickjax.model.leg import LegCommands
 
     leg, _ = sj.load_params(ROOT / "configs/params/leg.toml", "leg")
     commands = LegCommands.forward()

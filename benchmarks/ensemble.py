@@ -73,16 +73,16 @@ def main(argv=None) -> int:
         "--solver",
         choices=("default", "tsit5", "unrolled"),
         default="default",
-        help="stickjax's default solver, diffrax.Tsit5, or stickjax.integrators.UnrolledTsit5",
+        help="stickjax's default solver, diffrax.Tsit5, or stickjax.solve.integrators.UnrolledTsit5",
     )
     ap.add_argument("--out", default=str(ROOT / "benchmarks/results/ensemble_cpu.json"))
     args = ap.parse_args(argv)
     import diffrax as dfx
 
     import stickjax as sj
-    from stickjax.integrators import UnrolledTsit5
-    from stickjax.leg import LegCommands
-    from stickjax.simulate import default_solver
+    from stickjax.model.leg import LegCommands
+    from stickjax.solve.integrators import UnrolledTsit5
+    from stickjax.solve.simulate import default_solver
 
     solver = {"default": default_solver(), "tsit5": dfx.Tsit5(), "unrolled": UnrolledTsit5()}[args.solver]
     leg, _ = sj.load_params(ROOT / "configs/params/leg.toml", "leg")

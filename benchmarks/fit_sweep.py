@@ -40,10 +40,11 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 import solvers  # noqa: E402
 
 import stickjax as sj  # noqa: E402
-from stickjax import fitting as F  # noqa: E402
-from stickjax import losses, paths  # noqa: E402
-from stickjax import sweeps as S  # noqa: E402
-from stickjax.data import synthetic_trial  # noqa: E402
+from stickjax.fit import fit as F  # noqa: E402
+from stickjax.fit import losses  # noqa: E402
+from stickjax.fit import param_paths as paths
+from stickjax.fit import sweep as S  # noqa: E402
+from stickjax.io.recordings import synthetic_trial  # noqa: E402
 
 FORWARD = (0.2095, 0.1000)
 
@@ -125,7 +126,7 @@ def fit_step(model, cmd, steps: int) -> dict:
     t = np.asarray(tr.ts_ms)
     k = t >= 2000.0
     target = F.targets_from_trial(synthetic_trial(t[k], np.asarray(tr.fti_deg)[k] * 1.02))
-    opts = F.FitOptions(steps=steps, n_starts=4, t_end_ms=5000.0, patience=10 * steps)
+    opts = F.FitOptions(steps=steps, n_starts=4, run=sj.RunSettings(t_end_ms=5000.0), patience=10 * steps)
     t0 = time.perf_counter()
     res = F.fit(model, cmd, target, options=opts, progress=False)
     total = time.perf_counter() - t0
@@ -160,7 +161,7 @@ def sweep_throughput(model, cmd, batches: list[int], repeats: int) -> list[dict]
         n = max(b, n_dev)
         rng = np.random.default_rng(0)
         samples = {"commands.g_app5_ns": rng.uniform(0.15, 0.28, n), "commands.g_app6_ns": rng.uniform(0.06, 0.14, n)}
-        opts = S.SweepOptions(t_end_ms=5000.0, chunk_size=n)
+        opts = S.SweepOptions(run=sj.RunSettings(t_end_ms=5000.0), chunk_size=n)
         first = S.sweep(model, cmd, samples, options=opts, progress=False)
         walls = [S.sweep(model, cmd, samples, options=opts, progress=False).wall_time_s for _ in range(repeats)]
         med = statistics.median(walls)

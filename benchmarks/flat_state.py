@@ -1,10 +1,10 @@
 """The leg's state as a pytree of named leaves vs one flat array inside the solver.
 
-With ``flat_state=True`` ``stickjax.simulate`` hands diffrax one flat array (the model still
+With ``flat_state=True`` ``stickjax.solve.simulate`` hands diffrax one flat array (the model still
 sees its named states): diffrax then does its stage sums, error norm and saving on one array
 instead of one per state leaf. This benchmark times both forms side by side on the same
 workload (``side_by_side.py``: N leg runs, Tsit5 at 1e-6, compiled ahead of time); its results
-chose ``stickjax.simulate.default_flat_state`` (flat on the CPU only).
+chose ``stickjax.solve.simulate.default_flat_state`` (flat on the CPU only).
 
 Run: ``python benchmarks/flat_state.py --n 1 --t-ms 9000`` (CPU); on a GPU
 ``--n 10000 --t-ms 1000``.
@@ -31,10 +31,10 @@ def main(argv=None) -> int:
         "--solver",
         choices=("tsit5", "unrolled"),
         default="tsit5",
-        help="diffrax.Tsit5 or stickjax.integrators.UnrolledTsit5",
+        help="diffrax.Tsit5 or stickjax.solve.integrators.UnrolledTsit5",
     )
     args = ap.parse_args(argv)
-    from stickjax.integrators import UnrolledTsit5
+    from stickjax.solve.integrators import UnrolledTsit5
 
     solver = dfx.Tsit5() if args.solver == "tsit5" else UnrolledTsit5()
     variants = [("pytree", solver, False), ("flat array", solver, True)]

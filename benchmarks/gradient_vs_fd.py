@@ -50,7 +50,7 @@ def main(argv=None) -> int:
     from sksundae.cvode import CVODE
 
     import stickjax as sj
-    from stickjax import paths
+    from stickjax.fit import param_paths as paths
 
     model, _ = sj.load_params(ROOT / "configs/params/fe.toml")
     cmd = sj.FECommands(sj.Schedule.constant(0.2095), sj.Schedule.constant(0.1000))

@@ -26,7 +26,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from solvers import compile_and_time, machine_info, write_json  # noqa: E402
 
 import stickjax as sj  # noqa: E402
-from stickjax.leg import LegCommands  # noqa: E402
+from stickjax.model.leg import LegCommands  # noqa: E402
 
 T_END_MS = 9000.0
 
@@ -61,7 +61,7 @@ def main(argv=None) -> int:
         "machine": machine_info(),
         "rows": rows,
         "reference": {"solver": "tsit5", "tol": 1e-10, "num_steps": int(ref.num_steps)},
-        "params": "configs/params/leg.toml (calibrated, fitting/calibrate_leg.py)",
+        "params": "configs/params/leg.toml (calibrated, studies/calibrate_leg.py)",
     }
     for name, tol in grid:
         solver = sj.config.SOLVERS[name]()

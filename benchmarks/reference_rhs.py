@@ -1,7 +1,7 @@
 """A NumPy/numba reference implementation of the full-leg vector field, for benchmarks against
 CVODE and SciPy (issue 6). Not part of the library.
 
-It computes exactly what ``stickjax.leg.Leg.__call__`` computes, written out by hand over flat
+It computes exactly what ``stickjax.model.leg.Leg.__call__`` computes, written out by hand over flat
 arrays: the state in the order of ``jax.flatten_util.ravel_pytree(LegState)`` (59 values:
 three FE-shaped blocks of 19 for PR, LD, FE, then SF and SB), the parameters packed by
 :func:`pack` into one float64 vector (one block per joint system plus the switch and
@@ -78,7 +78,7 @@ def _get(module, dotted: str):
 
 
 def pack(leg) -> np.ndarray:
-    """The parameters of a :class:`stickjax.leg.Leg` as one float64 vector (scalars broadcast to
+    """The parameters of a :class:`stickjax.model.leg.Leg` as one float64 vector (scalars broadcast to
     the cell count of their field)."""
     p = np.empty(PARAM_SIZE)
     for k, system in enumerate((leg.pr, leg.ld, leg.fe)):

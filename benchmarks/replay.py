@@ -32,7 +32,7 @@ FRAMES = 400
 
 
 def scenario(batch: int):
-    from stickjax.body import LEGS, BodyGeometry
+    from stickjax.mjx.body import LEGS, BodyGeometry
 
     g = BodyGeometry()
     t = np.arange(FRAMES) * 0.005
@@ -56,8 +56,8 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--cone", choices=("elliptic", "pyramidal"), default="elliptic", help="MuJoCo friction cone")
     args = p.parse_args(argv)
-    from stickjax.body import BodyGeometry
-    from stickjax.replay import ReplayOptions, replay
+    from stickjax.mjx.body import BodyGeometry
+    from stickjax.mjx.replay import ReplayOptions, replay
 
     geometry = BodyGeometry(friction_cone=args.cone)
 

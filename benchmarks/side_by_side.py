@@ -2,7 +2,7 @@
 workload, timed side by side in one process.
 
 Workload: N parameter sets (g_app5 0.19–0.23 nS) of the calibrated full leg through
-``stickjax.simulate`` (rtol = atol = 1e-6, state saved every 10 ms), one ``jit(vmap)``,
+``stickjax.solve.simulate`` (rtol = atol = 1e-6, state saved every 10 ms), one ``jit(vmap)``,
 compiled ahead of time (the compile time is measured without a warm-up run), then
 ``--repeats`` timed runs. Each row records wall time, compile time, steps and time per step;
 the second row of each N also the largest difference of the final states and the speed-up.
@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def leg_batch_fn(leg, t_end_ms: float, solver, flat_state: bool | None):
     """``jit(vmap)`` over g_app5 of one leg run: (final state as one array, steps, ok)."""
     import stickjax as sj
-    from stickjax.leg import LegCommands
+    from stickjax.model.leg import LegCommands
 
     save = np.arange(0.0, t_end_ms + 0.5, 10.0)
     c = sj.Schedule.constant

@@ -27,7 +27,7 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 import stickjax as sj  # noqa: E402
-from stickjax import observables as ob  # noqa: E402
+from stickjax.analysis import observables as ob  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 T_END_MS = 9000.0

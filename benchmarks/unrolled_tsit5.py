@@ -1,6 +1,6 @@
-"""``diffrax.Tsit5`` (stages in a loop) against ``stickjax.integrators.UnrolledTsit5`` (stages
+"""``diffrax.Tsit5`` (stages in a loop) against ``stickjax.solve.integrators.UnrolledTsit5`` (stages
 written out), side by side on the same workload (``side_by_side.py``: N leg runs through
-``stickjax.simulate`` with the backend's default state layout, compiled ahead of time).
+``stickjax.solve.simulate`` with the backend's default state layout, compiled ahead of time).
 
 Run: ``python benchmarks/unrolled_tsit5.py`` (CPU, N = 1 and 16, part of ``make bench``); on a
 GPU ``--n 1,10000``.
@@ -23,7 +23,7 @@ import side_by_side  # noqa: E402
 
 def main(argv=None) -> int:
     args = side_by_side.parser(__doc__, "1,16", "benchmarks/results/unrolled_tsit5_cpu.json").parse_args(argv)
-    from stickjax.integrators import UnrolledTsit5
+    from stickjax.solve.integrators import UnrolledTsit5
 
     variants = [("diffrax Tsit5", dfx.Tsit5(), None), ("UnrolledTsit5", UnrolledTsit5(), None)]
     return side_by_side.run(args, "unrolled_tsit5", "solver", variants, "speedup_vs_diffrax_tsit5")

@@ -30,7 +30,7 @@ def commands(g5: float, g6: float) -> sj.FECommands:
 @pytest.fixture
 def data_root():
     """The recorded-data root; skips the test when the data are absent."""
-    from stickjax import data as d
+    from stickjax.io import recordings as d
 
     root = d.data_root()
     if not (root / d.DATASET / "csv").is_dir():

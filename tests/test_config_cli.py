@@ -9,7 +9,7 @@ import pytest
 from conftest import ROOT
 
 import stickjax as sj
-from stickjax.cli import main
+from stickjax.app.cli import main
 
 FORWARD_CFG = Path(ROOT) / "configs" / "fti_forward.toml"
 PARAMS = Path(ROOT) / "configs" / "params" / "fe.toml"
@@ -26,7 +26,7 @@ def test_every_parameter_has_a_valid_provenance():
 
 
 def test_params_round_trip_through_toml(tmp_path):
-    from stickjax.config import params_to_toml
+    from stickjax.io.params import params_to_toml
 
     model, prov = sj.load_params(PARAMS)
     out = tmp_path / "p.toml"
@@ -80,14 +80,16 @@ def _scenario(tmp_path, old="", new=""):
 @pytest.mark.parametrize(
     "old, new, sets, message",
     [
-        ("", "", ["commands.g_app5_ns=-0.1"], "'commands.g_app5_ns' is a conductance and must be >= 0"),
-        ("", "", ["commands.g_app6_ns=nan"], "'commands.g_app6_ns' must be finite"),
-        ("", "", ['solver.name="rk4000"'], "unknown solver"),
-        ("", "", ["simulation.nope=1"], "unknown key 'simulation.nope'"),
+        ("", "", ["commands.g_app5_ns=-0.1"], "scenario.toml: commands.g_app5_ns: is a conductance and must be >= 0"),
+        ("", "", ["commands.g_app6_ns=nan"], "scenario.toml: commands.g_app6_ns: must be finite, got nan"),
+        ("", "", ['solver.name="rk4000"'], "scenario.toml: solver.name: Input should be 'auto', 'tsit5'"),
+        ("", "", ["simulation.nope=1"], "scenario.toml: simulation.nope: unknown key"),
+        ("", "", ["simulation.transient_ms=1e5"], "scenario.toml: simulation: need transient_ms < t_end_ms"),
         ("", "", ["params.cpg.g_leak_ns=[-0.1, 0.2]"], "'g_leak_ns' is a conductance"),
         ("", "", ["params.cpg.nonsense=1"], "unknown key 'params.cpg.nonsense'"),
-        ("[solver]", "[solvr]", [], "unknown key 'solvr'"),
-        ("atol = 1e-6", "", [], "missing key 'solver.atol'"),
+        ("[solver]", "[solvr]", [], "scenario.toml: solvr: unknown key"),
+        ('scenario = "fti_forward"', "", [], "scenario.toml: scenario: missing key"),
+        ('system = "fe"', 'system = "arm"', [], "scenario.toml: system: Input should be 'fe' or 'leg', got 'arm'"),
     ],
 )
 def test_bad_scenarios_fail_cleanly_in_the_cli(tmp_path, capsys, old, new, sets, message):
@@ -98,9 +100,25 @@ def test_bad_scenarios_fail_cleanly_in_the_cli(tmp_path, capsys, old, new, sets,
         argv += ["--set", s]
     assert main(argv) == 2
     err = capsys.readouterr().err
-    assert message in err
+    assert message in err, err
     assert not out.exists()  # nothing half-written
     assert not list(tmp_path.glob(".out.tmp-*"))
+
+
+def test_a_bad_scenario_reports_every_error_at_once(tmp_path, capsys):
+    """Five problems in four tables, all reported, one ``file: key: message`` line each."""
+    cfg = _scenario(tmp_path, "[solver]", "bogus = 1\n[solver]")
+    sets = ["commands.g_app5_ns=-0.1", "simulation.t_end_ms='9000'", 'solver.name="rk4000"', "solver.rtol=0"]
+    with pytest.raises(sj.ConfigError) as err:
+        sj.load_scenario(cfg, sets)
+    keys = sorted(line.split(": ")[1] for line in err.value.errors)
+    assert keys == ["bogus", "commands.g_app5_ns", "simulation.t_end_ms", "solver.name", "solver.rtol"], err.value
+    assert all(line.startswith(f"{cfg}: ") for line in err.value.errors)
+    argv = ["simulate", str(cfg), "--out", str(tmp_path / "out")] + [x for s in sets for x in ("--set", s)]
+    assert main(argv) == 2
+    printed = capsys.readouterr().err
+    assert "5 problems" in printed and all(line in printed for line in err.value.errors)
+    assert not (tmp_path / "out").exists()
 
 
 def test_missing_config_file(tmp_path, capsys):
@@ -143,8 +161,7 @@ def test_every_shipped_config_loads():
     config that only runs on a GPU (sweep_100k.toml) is still checked here."""
     import tomllib
 
-    from stickjax.config import load_scenario
-    from stickjax.job_configs import load_fit_job, load_replay_job, load_sweep_job
+    from stickjax.io.job_files import load_fit_job, load_replay_job, load_scenario, load_sweep_job
 
     loaders = {
         "fit": load_fit_job,

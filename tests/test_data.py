@@ -4,7 +4,8 @@
 import numpy as np
 import pytest
 
-from stickjax import data as d
+from stickjax.analysis import steps as steps_mod
+from stickjax.io import recordings as d
 
 REAL = d.data_root() / d.DATASET / "csv"
 needs_data = pytest.mark.skipif(
@@ -45,7 +46,7 @@ def test_gait_file_is_read(tmp_path):
     gait = (np.sin(2 * np.pi * np.arange(fti.size) / 160) > -0.3).astype(int)
     tr = d.load_trial(write_trial(tmp_path / "t.csv", fti, gait=gait), "LM")
     np.testing.assert_array_equal(tr.stance, gait.astype(bool))
-    steps = d.trial_steps(tr)
+    steps = steps_mod.trial_steps(tr)
     assert np.all(np.isfinite(steps.stance_fraction))
 
 
@@ -112,11 +113,11 @@ def test_stance_steps_on_fixture(tmp_path):
     fti = stepping()
     gait = (np.sin(2 * np.pi * np.arange(fti.size) / 160) > -0.3).astype(int)
     tr = d.load_trial(write_trial(tmp_path / "t.csv", fti, gait=gait), "LM")
-    steps = d.stance_steps(tr.t_ms, tr.gamma_deg, tr.stance)
+    steps = steps_mod.stance_steps(tr.t_ms, tr.gamma_deg, tr.stance)
     np.testing.assert_allclose(steps.period_ms, 800.0)
     assert len(steps) == 6  # 7 touchdowns in 1200 frames
     with pytest.raises(d.DataError, match="shape"):
-        d.stance_steps(tr.t_ms, tr.gamma_deg, tr.stance[:-1])
+        steps_mod.stance_steps(tr.t_ms, tr.gamma_deg, tr.stance[:-1])
 
 
 def test_short_nan_gap_is_interpolated(tmp_path):
@@ -144,12 +145,12 @@ def test_data_root_order(monkeypatch, tmp_path):
 def test_turning_points_ignore_small_wiggles():
     t = np.arange(0, 4000, 5.0)
     x = 60 + 30 * np.sin(2 * np.pi * t / 800) + 3 * np.sin(2 * np.pi * t / 37)
-    idx, kinds = d.turning_points(x, 15.0)
+    idx, kinds = steps_mod.turning_points(x, 15.0)
     assert np.all(kinds[1:] != kinds[:-1])  # alternate
     assert np.sum(kinds == -1) in (5, 6) and np.sum(kinds == 1) in (5, 6)
-    steps = d.segment_steps(t, x)
+    steps = steps_mod.segment_steps(t, x)
     np.testing.assert_allclose(steps.period_ms, 800.0, atol=40.0)
-    s = d.summarize_steps(steps)
+    s = steps_mod.summarize_steps(steps)
     assert s.fti_min_deg == pytest.approx(30.0, abs=4) and s.fti_max_deg == pytest.approx(90.0, abs=4)
     assert s.flexing_fraction == pytest.approx(0.5, abs=0.06)
 
@@ -159,7 +160,7 @@ def test_segment_steps_flexion_fraction_is_exact_for_sawtooth():
     ph = (t % 500) / 500
     x = np.where(ph < 0.3, 20 + 60 * ph / 0.3, 80 - 60 * (ph - 0.3) / 0.7)  # 30 % rise
     # Sharp corners: no velocity smoothing (a 40 ms Savitzky-Golay window rounds them).
-    s = d.summarize_steps(d.segment_steps(t, x, velocity_window_ms=0.0))
+    s = steps_mod.summarize_steps(steps_mod.segment_steps(t, x, velocity_window_ms=0.0))
     assert s.n_steps == 8  # 10 cycles; the minima at both ends of the trace are not turning points
     assert s.period_ms == pytest.approx(500.0)
     assert s.flexing_fraction == pytest.approx(0.3, abs=0.003)
@@ -171,7 +172,7 @@ def test_real_flat_trials(trial):
     for leg in ("LM", "RM"):
         tr = d.load_trial(trial, leg)
         assert tr.stance is not None and len(tr.source) == 2
-        s = d.summarize_steps(d.trial_steps(tr))
+        s = steps_mod.summarize_steps(steps_mod.trial_steps(tr))
         assert s.n_steps >= 5  # README: 7-8 middle-leg steps per flat trial
         assert 600 < s.period_ms < 1600
         assert 0.3 < s.flexing_fraction < 0.6
@@ -183,11 +184,11 @@ def test_real_flat_trials(trial):
 def test_stance_steps_agree_with_fti_steps_on_real_trial():
     """Touchdown-to-touchdown steps have the same median period as FTi cycles (00_32, RM)."""
     tr = d.load_trial("Animal12_110415_00_32", "RM")
-    by_stance = d.summarize_steps(d.stance_steps(tr.t_ms, tr.gamma_deg, tr.stance))
-    by_fti = d.summarize_steps(d.trial_steps(tr))
+    by_stance = steps_mod.summarize_steps(steps_mod.stance_steps(tr.t_ms, tr.gamma_deg, tr.stance))
+    by_fti = steps_mod.summarize_steps(steps_mod.trial_steps(tr))
     assert by_stance.n_steps >= 5
     assert by_stance.period_ms == pytest.approx(by_fti.period_ms, rel=0.1)
-    assert np.all(d.stance_steps(tr.t_ms, tr.gamma_deg, tr.stance).touchdown_phase < 0.05)
+    assert np.all(steps_mod.stance_steps(tr.t_ms, tr.gamma_deg, tr.stance).touchdown_phase < 0.05)
 
 
 @needs_data
@@ -207,7 +208,7 @@ def test_flexing_fraction_ignores_noise_and_holds():
         30.0,
     )
     tr = d.synthetic_trial(t, x, noise_deg=0.3, seed=1)
-    s = d.summarize_steps(d.trial_steps(tr))
+    s = steps_mod.summarize_steps(steps_mod.trial_steps(tr))
     assert s.flexing_fraction == pytest.approx(0.2 / 0.5, abs=0.03)
 
 
@@ -224,7 +225,7 @@ def test_docs_table_of_recorded_trials_matches_the_code():
     )
     assert len(rows) == 4
     for trial, leg, n, period, flex, lo, hi, stance in rows:
-        s = d.summarize_steps(d.trial_steps(d.load_trial(f"Animal12_110415_{trial}", leg)))
+        s = steps_mod.summarize_steps(steps_mod.trial_steps(d.load_trial(f"Animal12_110415_{trial}", leg)))
         assert s.n_steps == int(n) and round(s.period_ms) == int(period)
         assert f"{s.flexing_fraction:.2f}" == flex and f"{s.stance_fraction:.2f}" == stance
         assert f"{s.fti_min_deg:.1f}" == lo and f"{s.fti_max_deg:.1f}" == hi

@@ -8,25 +8,29 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import stickjax as sj
-from stickjax import data as d
-from stickjax import evaluation, losses, paths
-from stickjax import fitting as F
+from stickjax.analysis import evaluation
+from stickjax.analysis import steps as steps_mod
+from stickjax.fit import constraints as constraints
+from stickjax.fit import fit as F
+from stickjax.fit import losses
+from stickjax.fit import param_paths as paths
+from stickjax.io import recordings as d
 
 # Short runs keep the suite fast: 1.5 s transient, 2 s window (about 4 cycles).
-FAST = dict(t_end_ms=3500.0, transient_ms=1500.0, rtol=1e-5, atol=1e-5)
+FAST = dict(run=sj.RunSettings(t_end_ms=3500.0, transient_ms=1500.0, rtol=1e-5, atol=1e-5))
 
 
 @settings(max_examples=50, deadline=None)
 @given(st.floats(1e-3, 1e4))
 def test_positive_round_trip(x):
-    c = F.Positive()
+    c = constraints.Positive()
     assert float(c.from_free(c.to_free(jnp.asarray(x)))) == pytest.approx(x, rel=1e-12)
 
 
 @settings(max_examples=50, deadline=None)
 @given(st.floats(0.01, 0.99), st.floats(-5, 5), st.floats(0.1, 10))
 def test_bounded_round_trip(u, lo, width):
-    c = F.Bounded(lo, lo + width)
+    c = constraints.Bounded(lo, lo + width)
     x = lo + u * width
     assert float(c.from_free(c.to_free(jnp.asarray(x)))) == pytest.approx(x, rel=1e-9, abs=1e-9)
     assert lo < float(c.from_free(jnp.asarray(50.0))) <= lo + width  # never leaves the interval
@@ -34,11 +38,11 @@ def test_bounded_round_trip(u, lo, width):
 
 def test_constraint_checks():
     with pytest.raises(ValueError, match="must be > 0"):
-        F.Positive().check("x", np.asarray(-1.0))
+        constraints.Positive().check("x", np.asarray(-1.0))
     with pytest.raises(ValueError, match="must lie in"):
-        F.Bounded(0.0, 1.0).check("x", np.asarray(1.5))
+        constraints.Bounded(0.0, 1.0).check("x", np.asarray(1.5))
     with pytest.raises(ValueError, match="lower < upper"):
-        F.Bounded(1.0, 1.0)
+        constraints.Bounded(1.0, 1.0)
 
 
 def test_paths(fe_model):
@@ -83,7 +87,7 @@ def test_smooth_losses_match_exact_counterparts(fe_model):
     cycle = losses.model_cycle_deg(tr, 1500.0, m.period_ms, 50, 6)
     assert float(losses.waveform_error(cycle, target.cycle_deg)) < 0.5  # deg²
     # Re-phasing is independent of where the cycle started.
-    _, raw, _ = d.phase_average(trial.t_ms, trial.gamma_deg, d.trial_steps(trial))
+    _, raw, _ = steps_mod.phase_average(trial.t_ms, trial.gamma_deg, steps_mod.trial_steps(trial))
     np.testing.assert_allclose(losses.rise_aligned_cycle(np.roll(raw, 7)), losses.rise_aligned_cycle(raw), atol=1e-9)
     np.testing.assert_allclose(losses.rise_aligned_cycle(raw), target.cycle_deg)
 
@@ -92,7 +96,9 @@ def test_failed_start_is_masked_and_reported(fe_model):
     """A start that exhausts the step budget is masked; the others carry on."""
     target, _ = model_target(fe_model, {"commands.g_app5_ns": 0.22})
     # The normal start needs about 7.8k solver steps, the stiff one about 9.8k (measured).
-    opts = F.FitOptions(steps=3, n_starts=2, max_steps=8_800, patience=50, **FAST)
+    opts = F.FitOptions(
+        steps=3, n_starts=2, patience=50, run=sj.RunSettings(t_end_ms=3500.0, transient_ms=1500.0, rtol=1e-5, atol=1e-5, max_steps=8_800)
+    )
     stiff = {"springs.k_extensor_extension": 2700.0 * 3e3, "springs.k_flexor_flexion": 197.47 * 3e3}
     res = F.fit(fe_model, commands(*FORWARD), target, options=opts, starts=[{}, stiff], progress=False)
     assert list(res.failed) == [1] and "max_steps" in res.failed[1]
@@ -151,10 +157,10 @@ def test_fit_input_errors(fe_model):
     with pytest.raises(ValueError, match="unknown parameter path"):
         F.fit(fe_model, cmd, target, trained=["springs.bogus"], progress=False)
     with pytest.raises(ValueError, match="must lie in"):
-        F.fit(fe_model, cmd, target, trained={"commands.g_app5_ns": F.Bounded(0.3, 0.5)}, progress=False)
+        F.fit(fe_model, cmd, target, trained={"commands.g_app5_ns": constraints.Bounded(0.3, 0.5)}, progress=False)
     with pytest.raises(ValueError, match="untrained"):
         F.fit(fe_model, cmd, target, trained=["commands.g_app5_ns"], starts=[{"cpg.g_leak_ns": 1.0}], progress=False)
     with pytest.raises(ValueError, match="cannot hold a target period"):
-        F.fit(fe_model, cmd, target, options=F.FitOptions(t_end_ms=2000.0, transient_ms=1500.0), progress=False)
+        F.fit(fe_model, cmd, target, options=F.FitOptions(run=sj.RunSettings(t_end_ms=2000.0, transient_ms=1500.0)), progress=False)
     with pytest.raises(ValueError, match="steps"):
         F.FitOptions(steps=0)

@@ -7,7 +7,7 @@ import numpy as np
 from conftest import FORWARD, commands
 
 import stickjax as sj
-from stickjax.integrators import UnrolledTsit5
+from stickjax.solve.integrators import UnrolledTsit5
 
 
 def _oscillator(t, y, args):
@@ -70,7 +70,7 @@ def test_unrolled_tsit5_on_the_fe_system_and_its_gradient(fe_model):
 def test_default_solver_and_state_layout_follow_the_backend(monkeypatch):
     # benchmarks/unrolled_tsit5.py and benchmarks/flat_state.py: unrolled stages and the pytree
     # state on GPUs, diffrax's Tsit5 and the flat state on the CPU
-    from stickjax.simulate import default_flat_state, default_solver
+    from stickjax.solve.simulate import default_flat_state, default_solver
 
     monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
     assert isinstance(default_solver(), UnrolledTsit5) and default_flat_state() is False

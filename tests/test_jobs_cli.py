@@ -9,10 +9,10 @@ from conftest import FORWARD, ROOT, commands
 from test_config_cli import _edited_copy
 
 import stickjax as sj
-from stickjax import data as d
-from stickjax.cli import main
-from stickjax.config import ConfigError
-from stickjax.job_configs import load_fit_job, load_sweep_job
+from stickjax.app.cli import main
+from stickjax.io import recordings as d
+from stickjax.io.errors import ConfigError
+from stickjax.io.job_files import load_fit_job, load_sweep_job
 
 FIT_CFG = Path(ROOT) / "configs" / "fit_fti.toml"
 SWEEP_CFG = Path(ROOT) / "configs" / "sweep_gapp.toml"
@@ -26,33 +26,63 @@ def test_fit_job_loads_with_typed_objects():
     assert job.leg == "RM" and job.fit_trials == ["Animal12_110415_00_32"]
     assert type(job.trained["commands.g_app5_ns"]).__name__ == "Bounded"
     assert type(job.trained["springs.k_flexor_flexion"]).__name__ == "Positive"
-    assert type(job.options.solver).__name__ == "Tsit5"
+    assert type(job.options.run.make_solver()).__name__ == "Tsit5"
     assert job.options.n_starts == 4
 
 
 @pytest.mark.parametrize(
     "old, new, message",
     [
-        ('leg = "RM"', 'leg = "XM"', "'data.leg' must be one of"),
-        ("[fit]\n", "[fit]\nbogus = 1\n", "unknown key 'fit.bogus'"),
+        ('leg = "RM"', 'leg = "XM"', "data.leg: Input should be 'LF', 'LM', 'LH', 'RF', 'RM' or 'RH', got 'XM'"),
+        ("[fit]\n", "[fit]\nbogus = 1\n", "fit.bogus: unknown key"),
         (
             'bounds = { "commands.g_app5_ns"',
             'bounds = { "cpg.g_leak_ns" = [0, 1], "commands.g_app5_ns"',
-            "not in fit.trained",
+            "fit: bounds names ['cpg.g_leak_ns'], which are not in fit.trained",
         ),
-        ('fit_trials = ["Animal12_110415_00_32"]', "fit_trials = []", "at least one trial"),
-        ('"cpg.tau_h_max_ms",\n]', '"cpg.tau_h_max_ms", "springs.nope",\n]', "unknown parameter path 'springs.nope'"),
-        ("steps = 100", "steps = 0", "'fit.steps' must be an integer >= 1"),
-        ('name = "tsit5"', 'name = "euler"', "unknown solver"),
-        ("angle_scale_deg = 2.0", "angle_scale_deg = 0.0", "'loss.angle_scale_deg' must be > 0"),
+        ('fit_trials = ["Animal12_110415_00_32"]', "fit_trials = []", "data.fit_trials: List should have at least 1 item"),
+        ('"cpg.tau_h_max_ms",\n]', '"cpg.tau_h_max_ms", "springs.nope",\n]', "fit.trained: unknown parameter path 'springs.nope'"),
+        ("steps = 100", "steps = 0", "fit.steps: Input should be greater than or equal to 1"),
+        ('name = "tsit5"', 'name = "euler"', "solver.name: Input should be 'auto', 'tsit5'"),
+        ("angle_scale_deg = 2.0", "angle_scale_deg = 0.0", "loss: angle_scale_deg must be > 0"),
+        ("steps = 100", "steps = 100.0", "fit.steps: Input should be a valid integer"),
+        ("learning_rate = 0.05", 'learning_rate = "0.05"', "fit.learning_rate: Input should be a valid number"),
     ],
 )
 def test_bad_fit_jobs_name_the_key(tmp_path, old, new, message):
     bad = _edited_copy(FIT_CFG.read_text(), tmp_path / "fit.toml", old, new)
     (tmp_path / "params").mkdir()
     (tmp_path / "params" / "fe.toml").write_text(PARAMS.read_text())
-    with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
+    with pytest.raises(ConfigError) as err:
         load_fit_job(bad)
+    assert f"{bad}: {message}" in str(err.value).splitlines()[0] or any(
+        line.startswith(f"{bad}: {message}") for line in err.value.errors
+    ), str(err.value)
+
+
+def test_a_bad_fit_job_reports_every_error_at_once(tmp_path, capsys):
+    """Four problems in four tables: all four lines, each ``file: key: message``; exit 2,
+    nothing written."""
+    text = FIT_CFG.read_text()
+    for old, new in [
+        ('leg = "RM"', 'leg = "XM"'),
+        ("steps = 100", "steps = 0"),
+        ('name = "tsit5"', 'name = "euler"'),
+        ("t_end_ms = 5500.0", "t_end_ms = 5500.0\nbogus = 1"),
+    ]:
+        text = text.replace(old, new, 1)
+    bad = tmp_path / "fit.toml"
+    bad.write_text(text.replace('params = "params/fe.toml"', f'params = "{PARAMS}"'))
+    with pytest.raises(ConfigError) as err:
+        load_fit_job(bad)
+    keys = [line.split(": ")[1] for line in err.value.errors]
+    assert sorted(keys) == ["data.leg", "fit.steps", "simulation.bogus", "solver.name"], err.value.errors
+    assert all(line.startswith(f"{bad}: ") for line in err.value.errors)
+    out = tmp_path / "out"
+    assert main(["fit", str(bad), "--out", str(out)]) == 2
+    printed = capsys.readouterr().err
+    assert "4 problems" in printed and all(line in printed for line in err.value.errors)
+    assert not out.exists()
 
 
 def test_fit_without_data_says_so(tmp_path, capsys):

@@ -7,9 +7,9 @@ import pytest
 from conftest import FORWARD, ROOT, commands
 
 import stickjax as sj
-from stickjax import data as d
-from stickjax import paths  # noqa: F401  (the leg is addressed like the FE system)
-from stickjax.leg import LegCommands
+from stickjax.analysis import steps as steps_mod
+from stickjax.fit import param_paths as paths  # noqa: F401  (the leg is addressed like the FE system)
+from stickjax.model.leg import LegCommands
 
 LEG_PARAMS = f"{ROOT}/configs/params/leg_initial.toml"
 
@@ -61,7 +61,7 @@ def test_forward_stepping_locks_all_joints_at_one_period(leg):
     }
     periods = {}
     for name, x in angles.items():
-        s = d.summarize_steps(d.segment_steps(t[k], x[k]))
+        s = steps_mod.summarize_steps(steps_mod.segment_steps(t[k], x[k]))
         assert s.n_steps >= 6 and np.ptp(x[k]) > 40.0, name
         periods[name] = s.period_ms
     assert all(450.0 <= p <= 550.0 for p in periods.values()), periods
@@ -69,7 +69,7 @@ def test_forward_stepping_locks_all_joints_at_one_period(leg):
 
 
 def _leg_run(model, commands, t_end_ms=6000.0, freeze_ms=None):
-    from stickjax.leg import leg_arrays, leg_metrics
+    from stickjax.analysis.leg_measures import leg_arrays, leg_metrics
 
     tr = sj.simulate(model, commands, t1_ms=t_end_ms)
     assert bool(tr.ok)
@@ -94,7 +94,7 @@ def test_freeze_command_holds_alpha_while_ld_and_fe_step(leg, tmp_path):
     """The sideward scenario through the CLI: after the freeze command α is stationary."""
     import json
 
-    from stickjax.cli import main
+    from stickjax.app.cli import main
 
     out = tmp_path / "side"
     assert (

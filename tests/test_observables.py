@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from stickjax import observables as ob
+from stickjax.analysis import observables as ob
 
 
 def _trapezoid_wave(period_ms, flex_share, lo=45.0, hi=110.0, n_cycles=8, dt=1.0):

@@ -11,9 +11,9 @@ import pytest
 from conftest import FORWARD, commands
 
 import stickjax as sj
-from stickjax import data as d
-from stickjax import fitting as F
-from stickjax import paths
+from stickjax.fit import fit as F
+from stickjax.fit import param_paths as paths
+from stickjax.io import recordings as d
 
 TRUTH_FACTORS = {
     "springs.k_extensor_extension": 1.08,
@@ -38,7 +38,7 @@ def test_fit_recovers_true_parameters_within_5_percent(fe_model):
     trial = d.synthetic_trial(t[keep], np.asarray(tr.fti_deg)[keep], noise_deg=0.5, seed=0)
     target = F.targets_from_trial(trial)
     options = F.FitOptions(
-        steps=80, n_starts=3, t_end_ms=4500.0, transient_ms=2000.0, learning_rate=0.03, lr_decay=0.97, patience=30
+        steps=80, n_starts=3, run=sj.RunSettings(t_end_ms=4500.0, transient_ms=2000.0), learning_rate=0.03, lr_decay=0.97, patience=30
     )
     res = F.fit(fe_model, commands(*FORWARD), target, options=options, trial_labels=[trial.label], progress=False)
     errors = {p: abs(float(np.ravel(res.params[p])[0]) / float(np.ravel(truth[p])[0]) - 1.0) for p in TRUTH_FACTORS}

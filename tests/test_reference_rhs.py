@@ -17,7 +17,7 @@ def test_reference_rhs_matches_the_jax_vector_field():
     from reference_rhs import STATE_SIZE, pack, rhs
 
     import stickjax as sj
-    from stickjax.leg import LegCommands
+    from stickjax.model.leg import LegCommands
 
     leg, _ = sj.load_params(f"{ROOT}/configs/params/leg.toml", "leg")
     y0 = leg.initial_state()

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from stickjax.body import LEGS, BodyGeometry
+from stickjax.mjx.body import LEGS, BodyGeometry
 
 GEOM = BodyGeometry()
 
@@ -13,7 +13,7 @@ def walked():
     """A short replay in which the left middle leg swings while gripping, so the body moves,
     yaws and tilts: ``(result, angles)``."""
     pytest.importorskip("mujoco.mjx")
-    from stickjax.replay import replay
+    from stickjax.mjx.replay import replay
 
     n = 80
     angles = np.zeros((1, n, 6, 3))
@@ -32,8 +32,8 @@ def walked():
 def test_the_rendered_pose_puts_the_thorax_where_the_replay_recorded_it(walked):
     import mujoco
 
-    from stickjax.body import mjcf
-    from stickjax.render import pose_qpos
+    from stickjax.mjx.body import mjcf
+    from stickjax.mjx.render import pose_qpos
 
     result, angles = walked
     assert np.ptp(result.heading_deg[0]) > 1.0 and np.ptp(result.roll_deg[0]) > 0.01  # it moved and tilted
@@ -54,7 +54,7 @@ def test_the_rendered_pose_puts_the_thorax_where_the_replay_recorded_it(walked):
 
 @pytest.mark.mjx
 def test_render_frames_draws_the_body(walked):
-    from stickjax.render import RenderUnavailable, render_frames
+    from stickjax.mjx.render import RenderUnavailable, render_frames
 
     result, angles = walked
     try:
@@ -72,8 +72,8 @@ def test_render_frames_draws_the_body(walked):
 
 @pytest.mark.mjx
 def test_frame_strip_falls_back_to_matplotlib_without_opengl(walked, tmp_path, monkeypatch):
-    import stickjax.render as render
-    from stickjax.plotting import frame_strip_figure
+    import stickjax.mjx.render as render
+    from stickjax.app.plotting import frame_strip_figure
 
     def broken():
         raise OSError("no display")

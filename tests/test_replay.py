@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from conftest import ROOT
 
-from stickjax.body import LEGS, BodyGeometry, mjcf, model_to_recorded, recorded_to_model
+from stickjax.mjx.body import LEGS, BodyGeometry, mjcf, model_to_recorded, recorded_to_model
 
 GEOM = BodyGeometry()
 
@@ -63,7 +63,8 @@ def test_friction_cone_is_a_checked_body_setting(tmp_path):
     """Elliptic cones by default (pyramidal ones threw hinges with the sliding feet's 1e-4
     friction); pyramidal on request, in Python and in a replay job's [body] table; anything
     else is refused."""
-    from stickjax.job_configs import ConfigError, load_replay_job
+    from stickjax.io.errors import ConfigError
+    from stickjax.io.job_files import load_replay_job
 
     assert 'cone="elliptic"' in mjcf(GEOM)
     assert 'cone="pyramidal"' in mjcf(BodyGeometry(friction_cone="pyramidal"))
@@ -90,7 +91,7 @@ def test_recorded_angle_convention_round_trip():
 
 
 def test_recorded_columns_round_trip(data_root):
-    from stickjax.recorded_walking import load_six_legs
+    from stickjax.mjx.recorded_walking import load_six_legs
 
     rec = load_six_legs("Animal12_110415_00_32", data_root)
     alpha, beta, gamma = (rec.angles_deg[..., k] for k in range(3))
@@ -104,12 +105,12 @@ def test_recorded_columns_round_trip(data_root):
 
 
 def test_import_stickjax_does_not_import_mujoco():
-    code = "import sys, stickjax, stickjax.body; assert 'mujoco' not in sys.modules, 'mujoco imported'"
+    code = "import sys, stickjax, stickjax.mjx.body; assert 'mujoco' not in sys.modules, 'mujoco imported'"
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
 
 
 def test_missing_mujoco_gives_an_install_hint(monkeypatch):
-    import stickjax.replay as rp
+    import stickjax.mjx.replay as rp
 
     monkeypatch.setitem(sys.modules, "mujoco", None)
     with pytest.raises(ImportError, match=r"pip install 'stickjax\[mjx\]'"):
@@ -124,7 +125,7 @@ def _still(n_frames=60, batch=1):
 
 
 def test_replay_rejects_bad_input():
-    from stickjax.replay import replay
+    from stickjax.mjx.replay import replay
 
     angles, grip = _still()
     with pytest.raises(ValueError, match="shape"):
@@ -140,7 +141,7 @@ def test_replay_rejects_bad_input():
 @pytest.mark.mjx
 def test_batched_replay_equals_single_and_repeats_exactly(capsys):
     pytest.importorskip("mujoco.mjx")
-    from stickjax.replay import replay
+    from stickjax.mjx.replay import replay
 
     angles, grip = _still(80, batch=3)
     t = np.arange(80) * 0.005
@@ -160,7 +161,7 @@ def test_batched_replay_equals_single_and_repeats_exactly(capsys):
     np.testing.assert_allclose(single.heading_deg[0], batch.heading_deg[1], rtol=0, atol=1e-5)
     assert batch.tracking_error_deg.max() < 2.0
     # Chunked (two compiled calls, the last padded) equals one call over the whole batch.
-    from stickjax.replay import ReplayOptions
+    from stickjax.mjx.replay import ReplayOptions
 
     capsys.readouterr()
     chunked = replay(angles, grip, options=ReplayOptions(chunk_size=2), progress=True)
@@ -175,7 +176,7 @@ def test_the_first_frame_is_the_start_pose():
     """Frame 0 is the body as built (thorax centre midway between front and hind coxae, at the
     start height), and the body standing still does not jump from it."""
     pytest.importorskip("mujoco.mjx")
-    from stickjax.replay import replay
+    from stickjax.mjx.replay import replay
 
     angles, grip = _still(20)
     r = replay(angles, grip)
@@ -186,7 +187,7 @@ def test_the_first_frame_is_the_start_pose():
 
 
 def test_replay_chunk_defaults():
-    from stickjax.replay import CPU_CHUNK, ReplayOptions
+    from stickjax.mjx.replay import CPU_CHUNK, ReplayOptions
 
     assert ReplayOptions().resolved_chunk(1000, "cpu") == CPU_CHUNK
     assert ReplayOptions().resolved_chunk(1000, "gpu") == 1000
@@ -198,7 +199,7 @@ def test_replay_chunk_defaults():
 @pytest.mark.mjx
 def test_a_diverging_scenario_is_masked_and_reported():
     pytest.importorskip("mujoco.mjx")
-    from stickjax.replay import replay
+    from stickjax.mjx.replay import replay
 
     angles, grip = _still(40, batch=2)
     # scenario 1 slams every femur down through the ground from one frame to the next
@@ -211,7 +212,7 @@ def test_a_diverging_scenario_is_masked_and_reported():
 @pytest.mark.mjx
 def test_a_scenario_whose_hinges_were_not_followed_is_failed():
     pytest.importorskip("mujoco.mjx")
-    from stickjax.replay import ReplayOptions, replay
+    from stickjax.mjx.replay import ReplayOptions, replay
 
     angles, grip = _still(40, batch=1)
     angles[0, :, LEGS.index("LM"), 0] += np.linspace(0.0, 20.0, 40)
@@ -226,7 +227,7 @@ def short_curve_walking():
     """One forward step, three turning steps, one forward step (fast-suite version of T8)."""
     pytest.importorskip("mujoco.mjx")
     import stickjax as sj
-    from stickjax.curve_walking import CurveWalking, run_curve_walking
+    from stickjax.mjx.curve_walking import CurveWalking, run_curve_walking
 
     model, _ = sj.load_params(f"{ROOT}/configs/params/leg.toml", "leg")
     return run_curve_walking(model, CurveWalking(forward_steps=1, turn_steps=3, after_steps=1))
@@ -258,7 +259,7 @@ def test_single_leg_contributions_separate_the_two_middle_legs():
     outer leg alone turns it left in both; the unfrozen rows are turns A and B."""
     pytest.importorskip("mujoco.mjx")
     import stickjax as sj
-    from stickjax.curve_walking import CurveWalking, single_leg_contributions
+    from stickjax.mjx.curve_walking import CurveWalking, single_leg_contributions
 
     model, _ = sj.load_params(f"{ROOT}/configs/params/leg.toml", "leg")
     c = single_leg_contributions(model, CurveWalking(forward_steps=1, turn_steps=3, after_steps=1))
@@ -274,8 +275,8 @@ def test_stride_path_leaves_out_the_sway_within_each_step():
     """A body that walks at 10 mm/s along x and sways ±3 mm sideways with the step: the stride
     path (once per period, at the command's phase) is the 10 mm/s × 2 s walked; the arc
     length also counts the sway. The middle feet's contact shares are those of the pattern."""
-    from stickjax.curve_walking import turn_metrics
-    from stickjax.replay import ReplayResult
+    from stickjax.mjx.curve_walking import turn_metrics
+    from stickjax.mjx.replay import ReplayResult
 
     period_ms, dt = 500.0, 0.005
     t = np.arange(0.0, 3.0 + dt / 2, dt)
@@ -329,7 +330,7 @@ def test_t8_heading_ratio(short_curve_walking):
 def curve_walking_job(tmp_path_factory):
     """The full scenario (configs/curve_walking.toml) run through the CLI: its output folder."""
     pytest.importorskip("mujoco.mjx")
-    from stickjax.cli import main
+    from stickjax.app.cli import main
 
     out = tmp_path_factory.mktemp("cw") / "out"
     assert main(["replay", f"{ROOT}/configs/curve_walking.toml", "--out", str(out)]) == 0
@@ -379,7 +380,7 @@ def test_recorded_replay_runs_and_compares(data_root, tmp_path):
     """The recorded trial of configs/replay_recorded.toml (6.2 s, six legs) through the CLI."""
     import json
 
-    from stickjax.cli import main
+    from stickjax.app.cli import main
 
     out = tmp_path / "rec"
     cfg = f"{ROOT}/configs/replay_recorded.toml"
@@ -393,8 +394,8 @@ def test_replay_animation_writes_one_gif_frame_per_interval(tmp_path):
     pytest.importorskip("matplotlib")
     from PIL import Image
 
-    from stickjax.plotting import frame_strip_figure, replay_animation
-    from stickjax.replay import ReplayResult
+    from stickjax.app.plotting import frame_strip_figure, replay_animation
+    from stickjax.mjx.replay import ReplayResult
 
     geometry = BodyGeometry()
     n = 50  # 0.25 s at 200 Hz, the body walking along +x while turning left

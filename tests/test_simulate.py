@@ -9,7 +9,7 @@ import pytest
 from conftest import FORWARD, commands
 
 import stickjax as sj
-from stickjax.simulate import trace_count
+from stickjax.solve.simulate import trace_count
 
 T1 = 400.0  # short runs: these tests are about the machinery, not the gait
 

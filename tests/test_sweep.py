@@ -11,10 +11,10 @@ import pytest
 from conftest import FORWARD, ROOT, commands
 
 import stickjax as sj
-from stickjax import observables as ob
-from stickjax import sweeps as S
+from stickjax.analysis import observables as ob
+from stickjax.fit import sweep as S
 
-OPTS = dict(t_end_ms=3500.0, transient_ms=1500.0)
+OPTS = dict(run=sj.RunSettings(t_end_ms=3500.0, transient_ms=1500.0))
 AXES = {"commands.g_app5_ns": [0.15, 0.21, 0.27], "commands.g_app6_ns": [0.04, 0.10]}
 
 
@@ -32,7 +32,7 @@ def test_sweep_matches_single_runs_and_reports_non_oscillating(fe_model):
     assert res.n == 6 and res.n_failed == 0 and res.chunk_size == 4  # two chunks, the last one padded
     for i in range(res.n):
         g5, g6 = res.samples["commands.g_app5_ns"][i], res.samples["commands.g_app6_ns"][i]
-        tr = sj.simulate(fe_model, commands(g5, g6), t1_ms=OPTS["t_end_ms"])
+        tr = sj.simulate(fe_model, commands(g5, g6), t1_ms=OPTS["run"].t_end_ms)
         t = np.asarray(tr.ts_ms)
         k = t >= OPTS["transient_ms"]
         gamma = np.asarray(tr.fti_deg)[k]
@@ -54,7 +54,7 @@ def test_diverging_sample_is_masked(fe_model):
         fe_model,
         commands(*FORWARD),
         samples,
-        options=S.SweepOptions(max_steps=8_800, rtol=1e-5, atol=1e-5, **OPTS),
+        options=S.SweepOptions(run=sj.RunSettings(t_end_ms=3500.0, transient_ms=1500.0, max_steps=8_800, rtol=1e-5, atol=1e-5)),
         progress=False,
     )
     assert res.metrics["ok"].tolist() == [True, False] and res.n_failed == 1
@@ -80,11 +80,11 @@ import json, sys
 import jax
 jax.config.update("jax_enable_x64", True)
 import stickjax as sj
-from stickjax import sweeps as S
+from stickjax.fit import sweep as S
 model, _ = sj.load_params(sys.argv[1])
 cmd = sj.FECommands(sj.Schedule.constant(0.2095), sj.Schedule.constant(0.1))
 axes = json.loads(sys.argv[2])
-res = S.sweep(model, cmd, S.grid(axes), options=S.SweepOptions(chunk_size=4, t_end_ms=3500.0, transient_ms=1500.0), progress=False)
+res = S.sweep(model, cmd, S.grid(axes), options=S.SweepOptions(chunk_size=4, run=sj.RunSettings(t_end_ms=3500.0, transient_ms=1500.0)), progress=False)
 print(json.dumps({"n_devices": res.n_devices, "jax_devices": jax.local_device_count(),
                   **{k: [None if v != v else float(v) for v in res.metrics[k]] for k in ("period_ms", "fti_min_deg", "fti_max_deg", "flexion_fraction")}}))
 """

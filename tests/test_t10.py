@@ -1,5 +1,5 @@
 """Target T10 on the recorded data: the committed fit (``make fit`` →
-``fitting/results/fit_fti``) fitted on one flat trial and evaluated on the other.
+``studies/results/fit_fti``) fitted on one flat trial and evaluated on the other.
 
 The fitted parameters are re-evaluated here against the recordings, so the numbers in
 ``fit.json`` are what the code produces. Held-out T10 is *reported*, not asserted: the two flat
@@ -12,9 +12,10 @@ from pathlib import Path
 import pytest
 from conftest import ROOT
 
-from stickjax import data as d
-from stickjax import evaluation as ev
-from stickjax.cli import _model_from_params
+from stickjax.analysis import evaluation as ev
+from stickjax.analysis import steps as steps_mod
+from stickjax.app.cli import _model_from_params
+from stickjax.io import recordings as d
 
 FIT = Path(ROOT) / "fitting" / "results" / "fit_fti" / "fit.json"
 REAL = d.data_root() / d.DATASET / "csv"
@@ -60,8 +61,8 @@ def test_recorded_trials_differ_by_more_than_t10(record):
     """Why held-out T10 cannot be met by a model without a speed input: the recordings of the
     two flat trials differ from each other by more than the tolerances."""
     (fit_label,) = record["fit_trials"]
-    a = d.summarize_steps(d.trial_steps(_trial(fit_label)))
+    a = steps_mod.summarize_steps(steps_mod.trial_steps(_trial(fit_label)))
     for label in record["evaluate_trials"]:
-        b = d.summarize_steps(d.trial_steps(_trial(label)))
+        b = steps_mod.summarize_steps(steps_mod.trial_steps(_trial(label)))
         c = ev.compare(a, b)
         assert c["period_error_frac"] > ev.T10_PERIOD_FRAC

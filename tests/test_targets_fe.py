@@ -1,14 +1,14 @@
 """Targets T3 and T4 (MODEL.md section 8) on the calibrated FE system.
 
 Runs 7 s and measures after a 2.5 s transient (about 9 cycles). The tolerances are the
-project's targets; see fitting/results/calibrate_fe.json for the values on 9 s runs.
+project's targets; see studies/results/calibrate_fe.json for the values on 9 s runs.
 """
 
 import pytest
 from conftest import FORWARD, SIDEWARD, commands
 
 import stickjax as sj
-from stickjax.metrics import fe_metrics
+from stickjax.analysis.metrics import fe_metrics
 
 T_END_MS, TRANSIENT_MS = 7000.0, 2500.0
 

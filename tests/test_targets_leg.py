@@ -1,13 +1,14 @@
 """Targets T5, T6 and T7 (MODEL.md section 8) on the calibrated leg (configs/params/leg.toml,
-written by fitting/calibrate_leg.py). Measures: :mod:`stickjax.stepping`."""
+written by studies/calibrate_leg.py). Measures: :mod:`stickjax.analysis.leg_measures`."""
 
 import numpy as np
 import pytest
 from conftest import FORWARD, ROOT
 
 import stickjax as sj
-from stickjax import stepping
-from stickjax.leg import LegCommands, leg_arrays, leg_metrics
+from stickjax.analysis import leg_measures as stepping
+from stickjax.analysis.leg_measures import leg_arrays, leg_metrics
+from stickjax.model.leg import LegCommands
 
 LEG = f"{ROOT}/configs/params/leg.toml"
 TRANSIENT_MS = 2000.0
@@ -30,7 +31,7 @@ def forward(leg):
 def test_calibrated_leg_says_what_was_calibrated(leg):
     _, prov = leg
     for key in ("coupling.alpha_gain", "coupling.beta_threshold_pr_deg", "pr.springs.rate_per_ms"):
-        assert prov[key].startswith("calibrated: fitting/calibrate_leg.py"), key
+        assert prov[key].startswith("calibrated: studies/calibrate_leg.py"), key
     assert prov["coupling.beta_threshold_fe_deg"] == "published"
 
 
@@ -60,7 +61,7 @@ def test_t5_flexion_starts_within_30_ms_of_touchdown(forward):
 def _pattern(arrays, t0, t1):
     """Protractor and retractor spike shares in stance within [t0, t1), and the FTi flexion
     fraction there."""
-    from stickjax import observables as ob
+    from stickjax.analysis import observables as ob
 
     t = arrays["t_ms"]
     k = (t >= t0) & (t < t1)

@@ -1,0 +1,308 @@
+"""Command line: one sub-command per job, each a thin shell over :mod:`stickjax.app.jobs`.
+
+* ``stickjax simulate CONFIG [--set key=value ...] --out DIR``
+* ``stickjax fit CONFIG [--data PATH] [--set ...] --out DIR [--resume] [--synthetic-if-missing]``
+* ``stickjax evaluate PARAMS --data TRIAL_CSV --leg LM --out DIR``
+* ``stickjax sweep CONFIG [--set ...] --out DIR``
+* ``stickjax replay CONFIG [--data PATH] [--set ...] --out DIR``
+
+This module only parses the arguments, stages the output folder and prints. Bad input (a
+missing file, unknown keys, a negative conductance, NaN, an unknown solver) exits with status 2
+and every problem of the file, one ``file: dotted.key: message`` line each; a failed run exits
+with status 1. Results are written into a temporary folder and moved into ``DIR`` only when
+complete, so nothing is ever half-written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+
+def _log(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+def _fail(message: str, code: int = 2) -> int:
+    lines = message.splitlines() or [""]
+    head = "stickjax: error: " if len(lines) == 1 else f"stickjax: error: {len(lines)} problems\n  "
+    print(head + "\n  ".join(lines), file=sys.stderr)
+    return code
+
+
+def _publish(tmp: Path, out: Path) -> None:
+    """Move every file of ``tmp`` into ``out`` (created if needed), then remove ``tmp``."""
+    out.mkdir(parents=True, exist_ok=True)
+    for item in tmp.iterdir():
+        os.replace(item, out / item.name)
+    tmp.rmdir()
+
+
+@contextlib.contextmanager
+def _staging(out: Path):
+    """A temporary folder next to ``out`` whose files are moved into ``out`` on success and
+    deleted on failure, so a result folder is never half-written."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    try:
+        yield tmp
+        _publish(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def _x64() -> None:
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+
+
+def _fmt(x, digits: int = 3, unit: str = "") -> str:
+    """A measure rounded to what it means (``None`` as "n/a"); full precision stays in JSON."""
+    if x is None:
+        return "n/a"
+    return f"{float(x):.{digits}f}{unit}"
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    _x64()
+    from stickjax.app.jobs import run_simulate
+    from stickjax.io.errors import ConfigError
+    from stickjax.io.job_files import load_scenario
+
+    try:
+        scenario = load_scenario(args.config, args.set)
+    except ConfigError as err:
+        return _fail(str(err))
+    run = scenario.run
+    _log(f"stickjax: simulating {scenario.name}: {run.t_end_ms:.0f} ms with {scenario.resolved['solver']['name']}")
+    record = run_simulate(scenario, progress=run.t_end_ms >= 2000.0 and not args.no_progress)
+    if not record.ok:
+        s = record.summary["solver"]
+        return _fail(
+            f"the solver did not finish {scenario.name} (result code {s['result_code']}, {s['num_steps']} steps); "
+            "nothing was written. Try tighter tolerances or another solver.",
+            code=1,
+        )
+    out = Path(args.out)
+    with _staging(out) as tmp:
+        record.write(tmp, figures=not args.no_figure)
+    m = record.summary["metrics"]
+    _log(
+        f"stickjax: {scenario.name}: period {_fmt(m['step_period_ms'], 1, ' ms')}, flexion fraction "
+        f"{_fmt(m['fti_flexion_fraction'])}, γ {_fmt(m['fti_min_deg'], 1)}–{_fmt(m['fti_max_deg'], 1, '°')} "
+        f"→ {out}/summary.json"
+    )
+    return 0
+
+
+def cmd_fit(args: argparse.Namespace) -> int:
+    _x64()
+    from stickjax.app.fit_job import t10_summary
+    from stickjax.app.jobs import run_fit
+    from stickjax.io.errors import ConfigError, DataError
+    from stickjax.io.job_files import load_fit_job
+
+    try:
+        job = load_fit_job(args.config, args.set)
+    except ConfigError as err:
+        return _fail(str(err))
+    out = Path(args.out)
+    checkpoint = out / "checkpoint.npz"
+    if checkpoint.exists() and not args.resume:
+        return _fail(f"{checkpoint} exists from an earlier run: pass --resume to continue it, or remove it")
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        record = run_fit(
+            job,
+            data=args.data,
+            synthetic_if_missing=args.synthetic_if_missing,
+            checkpoint=checkpoint,
+            resume=args.resume,
+            progress=not args.no_progress,
+            log=_log,
+        )
+    except (DataError, ValueError) as err:
+        return _fail(str(err))
+    except RuntimeError as err:
+        return _fail(str(err), code=1)
+    with _staging(out) as tmp:
+        record.write(tmp, figures=not args.no_figure)
+    checkpoint.unlink(missing_ok=True)
+    result, tag = record.result, " [SYNTHETIC]" if record.record["synthetic"] else ""
+    _log(
+        f"stickjax: fit done{tag}: best loss {result.best_loss[result.best_start]:.4g} after {result.steps_run} "
+        f"steps → {out}/fit.json"
+    )
+    worst = t10_summary(record.record)
+    if worst:
+        _log(
+            f"stickjax: held-out{tag}: γ range error {_fmt(worst['fti_range_error_deg'], 2, '°')}, period error "
+            f"{_fmt(100 * worst['period_error_frac'], 1, ' %')}, flexing fraction error "
+            f"{_fmt(worst['flexing_fraction_error'])}"
+        )
+    return 0
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    _x64()
+    from stickjax.app.jobs import run_evaluate
+    from stickjax.io.errors import ConfigError, DataError
+
+    try:
+        record = run_evaluate(
+            args.params,
+            args.data,
+            args.leg,
+            data_root=args.data_root,
+            g_app5=args.g_app5,
+            g_app6=args.g_app6,
+            transient_ms=args.transient_ms,
+        )
+    except (ConfigError, DataError, ValueError) as err:
+        return _fail(str(err))
+    except RuntimeError as err:
+        return _fail(str(err), code=1)
+    with _staging(Path(args.out)) as tmp:
+        record.write(tmp)
+    m = record.metrics
+    _log(
+        f"stickjax: {m['trial']}: γ range error {_fmt(m['fti_range_error_deg'], 2, '°')}, period error "
+        f"{_fmt(m['period_error_frac'])}, flexing fraction error {_fmt(m['flexing_fraction_error'])} "
+        f"→ {args.out}/metrics.json"
+    )
+    return 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    _x64()
+    import jax
+
+    from stickjax.app.jobs import run_sweep
+    from stickjax.io.errors import ConfigError
+    from stickjax.io.job_files import load_sweep_job
+
+    try:
+        job = load_sweep_job(args.config, args.set)
+    except ConfigError as err:
+        return _fail(str(err))
+    n = 1
+    for axis in job.axes.values():
+        n *= len(axis)
+    _log(f"stickjax: sweep {job.name}: {n} simulations on {jax.local_device_count()} device(s)")
+    record = run_sweep(job, progress=not args.no_progress)
+    with _staging(Path(args.out)) as tmp:
+        record.write(tmp, figures=not args.no_figure)
+    result = record.result
+    if result.n_failed:
+        _log(f"stickjax: {result.n_failed} of {result.n} samples failed (ok = 0 in sweep.csv; listed in sweep.json)")
+    _log(f"stickjax: sweep done in {result.wall_time_s:.1f} s → {args.out}/sweep.csv")
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    _x64()
+    from stickjax.app.jobs import run_replay
+    from stickjax.io.errors import ConfigError, DataError
+    from stickjax.io.job_files import load_replay_job
+
+    try:
+        job = load_replay_job(args.config, args.set)
+        record = run_replay(job, data=args.data, log=_log)
+    except (ConfigError, DataError, ImportError) as err:
+        return _fail(str(err))
+    with _staging(Path(args.out)) as tmp:
+        record.write(tmp, figures=not args.no_figure, log=_log)
+    m = record.summary["metrics"]
+    if job.kind == "curve_walking":
+        a, b, t8 = m["backward"], m["sideward"], m["T8"]
+        _log(
+            f"stickjax: heading change backward {a['heading_change_deg']:.1f}°, sideward "
+            f"{b['heading_change_deg']:.1f}° (ratio {t8['heading_ratio_backward_over_sideward']:.2f}); "
+            f"stride path {a['stride_path_mm']:.1f} / {b['stride_path_mm']:.1f} mm, "
+            f"arc {a['path_length_mm']:.1f} / {b['path_length_mm']:.1f} mm; T8 met: {t8['met']} → {args.out}/summary.json"
+        )
+    else:
+        _log(
+            f"stickjax: speed ratio {m['speed_ratio']:.2f}, heading change error {m['heading_change_error_deg']:.1f}° "
+            f"→ {args.out}/summary.json"
+        )
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="stickjax", description="Stick insect middle-leg neuro-mechanics in JAX.")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    def common(p, set_help: str):
+        p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=set_help)
+        p.add_argument("--out", required=True, help="output folder")
+        p.add_argument("--no-progress", action="store_true", help="no progress bar")
+        p.add_argument("--no-figure", action="store_true", help="skip the PNG figures")
+
+    sim = sub.add_parser("simulate", help="run one scenario and write summary.json, trajectory.npz, figure.png")
+    sim.add_argument("config", help="scenario TOML file, e.g. configs/fti_forward.toml")
+    common(sim, "override a scenario key (commands.g_app5_ns=0.2) or a parameter (params.cpg.g_leak_ns=[0.3,0.2])")
+    sim.set_defaults(func=cmd_simulate)
+
+    fit = sub.add_parser(
+        "fit", help="fit parameters to recorded FTi data; writes fit.json, params.fitted.toml, figures"
+    )
+    fit.add_argument("config", help="fit job TOML, e.g. configs/fit_fti.toml")
+    fit.add_argument(
+        "--data", default=None, help="data root (default: config data.root, $STICKJAX_DATA, ../shared/data)"
+    )
+    fit.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz")
+    fit.add_argument(
+        "--synthetic-if-missing",
+        action="store_true",
+        help="without the recorded data, fit a model-generated reference (labelled synthetic)",
+    )
+    common(fit, "override a job key (fit.steps=20)")
+    fit.set_defaults(func=cmd_fit)
+
+    ev = sub.add_parser("evaluate", help="compare a parameter set with a recorded trial; writes metrics.json")
+    ev.add_argument("params", help="fit.json of a fit, or a parameter TOML file")
+    ev.add_argument("--data", required=True, help="trial CSV path (or a trial name, looked up under --data-root)")
+    ev.add_argument(
+        "--data-root", default=None, help="data root for trial names (default $STICKJAX_DATA or ../shared/data)"
+    )
+    ev.add_argument("--leg", default="LM", help="leg prefix: LF LM LH RF RM RH (default LM)")
+    ev.add_argument("--g-app5", type=float, default=None, help="override g_app5 (nS); default from fit.json or 0.2095")
+    ev.add_argument("--g-app6", type=float, default=None, help="override g_app6 (nS); default from fit.json or 0.1")
+    ev.add_argument("--transient-ms", type=float, default=2000.0, help="model transient to skip (ms)")
+    ev.add_argument("--out", required=True, help="output folder")
+    ev.set_defaults(func=cmd_evaluate)
+
+    sw = sub.add_parser(
+        "sweep", help="run a parameter grid, sharded over local devices; writes sweep.csv/.npz, heatmap"
+    )
+    sw.add_argument("config", help="sweep job TOML, e.g. configs/sweep_gapp.toml")
+    common(sw, "override a job key (sweep.chunk_size=32)")
+    sw.set_defaults(func=cmd_sweep)
+
+    rp = sub.add_parser(
+        "replay", help="six-legged MJX replay: curve walking (T8) or recorded kinematics; writes summary.json, figures"
+    )
+    rp.add_argument("config", help="replay job TOML, e.g. configs/curve_walking.toml")
+    rp.add_argument(
+        "--data", default=None, help="data root for recorded trials (default: $STICKJAX_DATA or ../shared/data)"
+    )
+    common(rp, "override a job key (body.grip_friction=1.0)")
+    rp.set_defaults(func=cmd_replay)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,108 @@
+"""The replay job behind ``stickjax replay`` (:func:`run_replay`, exported by
+:mod:`stickjax.app.jobs`): curve walking (T8) or the replay of a recorded six-leg walk."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from stickjax.app.records import versions, write_json
+from stickjax.io.job_files import ReplayJob
+
+
+@dataclasses.dataclass
+class ReplayRecord:
+    """A replay: ``summary`` (``summary.json``), the ``ReplayResult``, and what the figures
+    need (the middle legs' runs for curve walking, the trial for a recorded replay)."""
+
+    job: ReplayJob
+    summary: dict[str, Any]
+    result: Any
+    legs: dict[str, Any] | None = None
+    trial: Any = None
+
+    def write(self, folder: Path, figures: bool = True, log: Callable[[str], None] | None = None) -> None:
+        r = self.result
+        np.savez_compressed(
+            folder / "replay.npz",
+            t_s=r.t_s,
+            x_mm=r.x_mm,
+            y_mm=r.y_mm,
+            height_mm=r.height_mm,
+            heading_deg=r.heading_deg,
+            contact=r.contact,
+        )
+        if figures:
+            self._figures(folder, log)
+        write_json(folder / "summary.json", self.summary)
+
+    def _figures(self, folder: Path, log: Callable[[str], None] | None) -> None:
+        from stickjax.app.plotting import body_paths_figure, frame_strip_figure, replay_animation
+
+        job, r = self.job, self.result
+        if job.kind != "curve_walking":
+            name = self.trial.name
+            body_paths_figure(r, [f"replay of {name}"], folder / "paths.png", f"Recorded kinematics replayed: {name}")
+            return
+        from stickjax.mjx.curve_walking import TURNS, curve_walking_inputs
+
+        assert self.legs is not None
+        angles, _ = curve_walking_inputs(self.legs, job.geometry)
+        labels = [f"turn {'AB'[i]}: inner leg {t}" for i, t in enumerate(TURNS)]
+        title = "Curve walking (cf. Knops et al. 2013 Fig. 10)"
+        body_paths_figure(r, labels, folder / "paths.png", title, step_period_s=self.legs["period_ms"] / 1000.0)
+        renderer = frame_strip_figure(r, angles, job.geometry, labels, folder / "frames.png")
+        self.summary["frames_renderer"] = renderer
+        if renderer == "matplotlib" and log is not None:
+            log("stickjax: frames.png drawn with matplotlib (no OpenGL context for MuJoCo)")
+        replay_animation(r, angles, job.geometry, labels, folder / "turns.gif")
+
+
+def run_replay(
+    job: ReplayJob, *, data: str | Path | None = None, log: Callable[[str], None] | None = None
+) -> ReplayRecord:
+    """Run a replay job. ``data`` overrides the job's data root (recorded replays).
+
+    Raises:
+        ImportError: MuJoCo MJX is not installed (``pip install 'stickjax[mjx]'``).
+        DataError: the recorded trial is missing or malformed.
+    """
+    from stickjax.io.params import load_params
+    from stickjax.mjx.replay import _mujoco
+
+    _mujoco()
+    t0 = time.perf_counter()
+    summary: dict[str, Any] = {"job": job.name, "kind": job.kind, "config": {"path": job.path, **job.resolved}}
+    legs = trial = None
+    if job.kind == "curve_walking":
+        from stickjax.mjx.curve_walking import run_curve_walking
+
+        assert job.params_path is not None
+        model, _ = load_params(job.params_path, "leg")
+        if log:
+            log(f"stickjax: {job.name}: simulating both middle legs, then replaying turns A and B")
+        result, legs, metrics = run_curve_walking(model, job.walking, job.geometry, job.options)
+        summary["metrics"] = metrics
+        summary["period_ms"] = legs["period_ms"]
+        summary["turn_commands_ms_after_transient"] = legs["commands_ms"]
+        if not result.ok.all() and log:
+            log(f"stickjax: replay diverged for scenario(s) {result.failed} (ok = false in summary.json)")
+    else:
+        from stickjax.mjx.recorded_walking import load_six_legs, replay_recorded
+
+        assert job.trial is not None
+        trial = load_six_legs(job.trial, data or job.data_root, job.geometry)
+        if log:
+            log(f"stickjax: {job.name}: replaying {trial.name} ({trial.t_s[-1]:.1f} s, six legs)")
+        result, summary["metrics"] = replay_recorded(trial, job.geometry)
+    summary["wall_time_s"] = time.perf_counter() - t0
+    summary["versions"] = versions()
+    return ReplayRecord(job, summary, result, legs, trial)
+
+
+__all__ = ["ReplayRecord", "run_replay"]

@@ -1,0 +1,326 @@
+"""Job files → typed job objects: :func:`load_scenario`, :func:`load_fit_job`,
+:func:`load_sweep_job`, :func:`load_replay_job`.
+
+Each loader reads the TOML file, applies ``--set`` overrides, validates it against its schema
+(:mod:`stickjax.io.schema`) and builds the library objects the job runs — the model from its
+parameter file, :class:`~stickjax.solve.settings.RunSettings`, :class:`~stickjax.FitOptions`,
+the trained parameters' constraints, the replay body. Every problem found on the way is
+collected, and :class:`~stickjax.io.errors.ConfigError` reports them all, one
+``file: dotted.key: message`` line each.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import ValidationError
+
+from stickjax.fit.constraints import Bounded, Constraint, Positive
+from stickjax.fit.fit import FitOptions
+from stickjax.fit.param_paths import Subject, get_values
+from stickjax.fit.sweep import SweepOptions
+from stickjax.io.errors import ConfigError
+from stickjax.io.params import load_params, read_toml
+from stickjax.io.schema import (
+    FitFile,
+    ReplayFile,
+    ScenarioFile,
+    SweepFile,
+    apply_overrides,
+    messages,
+    run_settings,
+    validate_file,
+)
+from stickjax.model.fe import FECommands
+from stickjax.model.leg import LegCommands
+from stickjax.model.schedules import Schedule
+from stickjax.solve.settings import RunSettings
+
+
+class _Problems:
+    """Collects ``file: key: message`` lines while the library objects are built."""
+
+    def __init__(self, where: str):
+        self.where, self.lines = where, []
+
+    def attempt(self, key: str, build: Callable[[], Any]) -> Any:
+        """``build()``, or None with the error recorded under ``key``."""
+        try:
+            return build()
+        except ConfigError as err:
+            self.lines += err.errors
+        except ValidationError as err:
+            self.lines.append(f"{self.where}: {key}: {messages(err)}")
+        except (ValueError, TypeError) as err:
+            self.lines.append(f"{self.where}: {key}: {str(err).splitlines()[0].removeprefix('Value error, ')}")
+        return None
+
+    def raise_any(self) -> None:
+        if self.lines:
+            raise ConfigError.of(self.lines)
+
+
+def _read(path: str | Path, sets: list[str] | None, model: type) -> tuple[Path, Any, dict[str, Any], dict]:
+    path = Path(path)
+    data, param_overrides = apply_overrides(read_toml(path), list(sets or []), str(path))
+    return path, validate_file(model, data, str(path)), param_overrides, data
+
+
+def _constant_commands(values: dict[str, float]) -> FECommands:
+    return FECommands(Schedule.constant(values["g_app5_ns"]), Schedule.constant(values["g_app6_ns"]))
+
+
+def _check_paths(params_path: str, commands: FECommands, paths: list[str], key: str, where: str) -> None:
+    model, _ = load_params(params_path)
+    try:
+        get_values(Subject(model, commands), paths)
+    except ValueError as err:
+        raise ConfigError(f"{where}: {key}: {err}") from err
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    """A resolved scenario: everything needed to run and report one simulation."""
+
+    name: str
+    path: str
+    system: str
+    params_path: str
+    param_overrides: dict[str, Any]
+    commands: dict[str, dict[str, list[float]]]
+    run: RunSettings
+    resolved: dict[str, Any]
+
+    @property
+    def t_end_ms(self) -> float:
+        return self.run.t_end_ms
+
+    @property
+    def transient_ms(self) -> float:
+        return self.run.transient_ms
+
+    def load_model(self):
+        """``(model, provenance)`` for this scenario's system and parameter file."""
+        return load_params(self.params_path, self.system, self.param_overrides)
+
+    def build_commands(self) -> FECommands | LegCommands:
+        """Command schedules as typed objects."""
+        sched = {k: Schedule(v["values"], v["times_ms"]) for k, v in self.commands.items()}
+        return LegCommands(**sched) if self.system == "leg" else FECommands(**sched)
+
+
+def load_scenario(path: str | Path, sets: list[str] | None = None) -> Scenario:
+    """Load and validate a scenario file, applying ``--set`` overrides (``params.<key>`` ones
+    address the parameter file).
+
+    Raises:
+        ConfigError: every problem of the file, its overrides and its parameter file.
+    """
+    path, f, param_overrides, _ = _read(path, sets, ScenarioFile)
+    where = str(path)
+    problems = _Problems(where)
+    run = problems.attempt("simulation", lambda: run_settings(f.simulation, f.solver))
+    commands = {k: v.as_dict() for k, v in f.commands.items()}
+    params_path = str((path.parent / f.params).resolve())
+    problems.attempt("params", lambda: load_params(params_path, f.system, param_overrides))
+    problems.raise_any()
+    resolved = {**f.model_dump(), "param_overrides": param_overrides, "commands": commands}
+    return Scenario(f.scenario, where, f.system, params_path, param_overrides, commands, run, resolved)
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class FitJob:
+    """A resolved fit job (see ``configs/fit_fti.toml`` for every key, with comments)."""
+
+    name: str
+    path: str
+    params_path: str
+    commands: dict[str, float]
+    data_root: str | None
+    leg: str
+    fit_trials: list[str]
+    evaluate_trials: list[str]
+    step_threshold_deg: float
+    n_bins: int
+    trained: dict[str, Constraint]
+    options: FitOptions
+    synthetic: dict[str, Any]
+    resolved: dict[str, Any]
+
+    def load_model(self):
+        """``(model, provenance)`` of the job's parameter file."""
+        return load_params(self.params_path)
+
+    def build_commands(self) -> FECommands:
+        return _constant_commands(self.commands)
+
+
+def load_fit_job(path: str | Path, sets: list[str] | None = None) -> FitJob:
+    """Load and validate a fit job; ``sets`` are ``key=value`` overrides (dotted keys)."""
+    path, f, param_overrides, _ = _read(path, sets, FitFile)
+    where = str(path)
+    problems = _Problems(where)
+    if param_overrides:
+        problems.lines.append(f"{where}: params: a fit job takes no params.* overrides (edit its parameter file)")
+    trained: dict[str, Constraint] = {
+        p: Bounded(f.fit.bounds[p].lower, f.fit.bounds[p].upper) if p in f.fit.bounds else Positive()
+        for p in f.fit.trained
+    }
+    weights = f.loss.weights()
+    run = problems.attempt("simulation", lambda: run_settings(f.simulation, f.solver))
+    fit_keys = {k: v for k, v in f.fit.model_dump().items() if k not in ("trained", "bounds")}
+    options = None
+    if run is not None:
+        options = problems.attempt("fit", lambda: FitOptions(**fit_keys, run=run, weights=weights))
+    commands = f.commands.model_dump()
+    params_path = str((path.parent / f.params).resolve())
+    problems.attempt(
+        "fit.trained",
+        lambda: _check_paths(params_path, _constant_commands(commands), list(trained), "fit.trained", where),
+    )
+    problems.raise_any()
+    return FitJob(
+        name=f.name or path.stem,
+        path=where,
+        params_path=params_path,
+        commands=commands,
+        data_root=f.data.root or None,
+        leg=f.data.leg,
+        fit_trials=list(f.data.fit_trials),
+        evaluate_trials=list(f.data.evaluate_trials),
+        step_threshold_deg=f.data.step_threshold_deg,
+        n_bins=f.loss.n_bins,
+        trained=trained,
+        options=options,  # type: ignore[arg-type]
+        synthetic=f.synthetic.model_dump(),
+        resolved={
+            **f.model_dump(),
+            "fit": {**f.fit.model_dump(), "bounds": {p: [b.lower, b.upper] for p, b in f.fit.bounds.items()}},
+        },
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepJob:
+    """A resolved sweep job (see ``configs/sweep_gapp.toml``)."""
+
+    name: str
+    path: str
+    params_path: str
+    commands: dict[str, float]
+    axes: dict[str, np.ndarray]
+    options: SweepOptions
+    resolved: dict[str, Any]
+
+    def load_model(self):
+        return load_params(self.params_path)
+
+    def build_commands(self) -> FECommands:
+        return _constant_commands(self.commands)
+
+
+def load_sweep_job(path: str | Path, sets: list[str] | None = None) -> SweepJob:
+    """Load and validate a sweep job."""
+    path, f, param_overrides, _ = _read(path, sets, SweepFile)
+    where = str(path)
+    problems = _Problems(where)
+    if param_overrides:
+        problems.lines.append(f"{where}: params: a sweep job takes no params.* overrides (sweep them in [grid])")
+    axes = {
+        k: np.linspace(v.start, v.stop, v.num) if not isinstance(v, list) else np.asarray(v, float)
+        for k, v in f.grid.items()
+    }
+    run = problems.attempt("simulation", lambda: run_settings(f.simulation, f.solver))
+    options = None
+    if run is not None:
+        options = problems.attempt("sweep", lambda: SweepOptions(run=run, **f.sweep.model_dump()))
+    commands = f.commands.model_dump()
+    params_path = str((path.parent / f.params).resolve())
+    problems.attempt("grid", lambda: _check_paths(params_path, _constant_commands(commands), list(axes), "grid", where))
+    problems.raise_any()
+    resolved = {**f.model_dump(), "grid": {k: v.tolist() for k, v in axes.items()}}
+    return SweepJob(f.name or path.stem, where, params_path, commands, axes, options, resolved)  # type: ignore[arg-type]
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class ReplayJob:
+    """A resolved replay job: ``kind`` is ``"curve_walking"`` or ``"recorded"``."""
+
+    name: str
+    path: str
+    kind: str
+    params_path: str | None
+    walking: Any  # stickjax.mjx.curve_walking.CurveWalking (curve walking only)
+    trial: str | None
+    data_root: str | None
+    geometry: Any  # stickjax.mjx.body.BodyGeometry
+    options: Any  # stickjax.mjx.replay.ReplayOptions
+    resolved: dict[str, Any]
+
+
+def _tuples(value: Any) -> Any:
+    if isinstance(value, list):
+        return tuple(_tuples(x) for x in value)
+    return value
+
+
+def load_replay_job(path: str | Path, overrides: list[str] | None = None) -> ReplayJob:
+    """Read and validate a replay job file (``job = "curve_walking"`` or ``"recorded"``)."""
+    from stickjax.mjx.body import BodyGeometry
+    from stickjax.mjx.curve_walking import CurveWalking
+    from stickjax.mjx.replay import ReplayOptions
+
+    path, f, param_overrides, data = _read(path, overrides, ReplayFile)
+    where = str(path)
+    problems = _Problems(where)
+    if param_overrides:
+        problems.lines.append(
+            f"{where}: params: a replay job takes no params.* overrides (edit the leg parameter file)"
+        )
+    options = problems.attempt("engine", lambda: ReplayOptions(**f.engine.model_dump()))
+    body = {k: _tuples(v) for k, v in f.body.model_dump().items()}
+    geometry = problems.attempt("body", lambda: BodyGeometry(**body))
+    walking = None
+    if f.walking is not None:
+        walking = problems.attempt("walking", lambda: CurveWalking(**f.walking.model_dump()))
+    problems.raise_any()
+    return ReplayJob(
+        name=f.name or path.stem,
+        path=where,
+        kind=f.job,
+        params_path=str((path.parent / f.params).resolve()) if f.params else None,
+        walking=walking,
+        trial=f.trial,
+        data_root=f.data.root or None,
+        geometry=geometry,
+        options=options,
+        resolved={k: v for k, v in data.items()},
+    )
+
+
+__all__ = [
+    "FitJob",
+    "ReplayJob",
+    "Scenario",
+    "SweepJob",
+    "load_fit_job",
+    "load_replay_job",
+    "load_scenario",
+    "load_sweep_job",
+]

@@ -1,0 +1,266 @@
+"""Batched kinematic replay of six-legged stepping on MuJoCo MJX (Knops et al. 2013 Figs. 9–10).
+
+Joint-angle trajectories go in; the body's trajectory (x, y, heading, height) and the foot
+contacts come out. The engine moves only the free body: every hinge is held at its prescribed
+angle by a joint equality constraint whose target changes each substep (linear interpolation
+between frames), and :class:`ReplayResult` reports how far the engine let the angles stray.
+Each foot's friction is set per frame (``grip``): a gripping foot has the body's
+``grip_friction``, any other foot slides without friction, as in the paper. Many scenarios run
+at once under ``vmap`` (a ``jit``-ed ``lax.scan`` over frames).
+
+MuJoCo is optional: ``pip install 'stickjax[mjx]'``. ``import stickjax`` never imports it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import numpy as np
+
+from stickjax.mjx.body import JOINTS, LEGS, BodyGeometry, mjcf
+
+CPU_CHUNK = 32
+
+INSTALL_HINT = "the MuJoCo replay needs MuJoCo MJX: pip install 'stickjax[mjx]' (mujoco, mujoco-mjx)"
+
+
+def _mujoco():
+    try:
+        import mujoco
+        from mujoco import mjx
+    except ImportError as err:  # pragma: no cover - exercised by a test with a fake import
+        raise ImportError(INSTALL_HINT) from err
+    return mujoco, mjx
+
+
+@dataclasses.dataclass(frozen=True)
+class ReplayOptions:
+    """Engine settings: MuJoCo step (s) and substeps per input frame."""
+
+    timestep_s: float = 0.001
+    substeps: int = 5
+    max_height_factor: float = 4.0  # a body higher than this × its start height has diverged
+    max_tracking_error_deg: float = 15.0  # a hinge that strays farther was not replayed: failed
+    chunk_size: int | None = None  # scenarios per compiled call; None: 32 on the CPU, all elsewhere
+
+    def __post_init__(self):
+        if not self.timestep_s > 0:
+            raise ValueError(f"timestep_s must be > 0, got {self.timestep_s}")
+        if int(self.substeps) < 1:
+            raise ValueError(f"substeps must be >= 1, got {self.substeps}")
+        if not self.max_tracking_error_deg > 0:
+            raise ValueError(f"max_tracking_error_deg must be > 0, got {self.max_tracking_error_deg}")
+        if self.chunk_size is not None and int(self.chunk_size) < 1:
+            raise ValueError(f"chunk_size must be >= 1 or None, got {self.chunk_size}")
+
+    def resolved_chunk(self, batch: int, backend: str) -> int:
+        """Scenarios per compiled call. On the CPU the default is :data:`CPU_CHUNK`: with
+        jaxlib 0.10 a batch of 64 or more deadlocked XLA's CPU thread pool (all threads idle,
+        the result never ready), while 32 ran; on an accelerator the whole batch runs at once."""
+        if self.chunk_size is not None:
+            return min(int(self.chunk_size), batch)
+        return min(CPU_CHUNK, batch) if backend == "cpu" else batch
+
+    @property
+    def frame_dt_s(self) -> float:
+        return self.timestep_s * self.substeps
+
+
+@dataclasses.dataclass
+class ReplayResult:
+    """Body trajectories of a batch (NumPy, shapes ``[batch, frame]`` unless noted).
+
+    Attributes:
+        t_s: frame times (s), shape ``[frame]``.
+        x_mm, y_mm, height_mm: thorax centre (the middle of the thorax capsule, the "center of
+            the body" of the paper's Fig. 10).
+        heading_deg: yaw of the thorax, unwrapped, 0 = the start direction (+x), positive = left.
+        contact: ``[batch, frame, 6]`` foot touching the ground (legs in :data:`LEGS` order).
+        tracking_error_deg: ``[batch]`` largest |hinge − prescribed| over all hinges and frames.
+        ok: ``[batch]`` finite, not diverged (height within bounds) and tracked (error below
+            ``ReplayOptions.max_tracking_error_deg``); a failed scenario is kept (NaN-free zeros are
+            not substituted) and listed in ``failed``.
+        pitch_deg, roll_deg: the thorax's pitch (positive = nose down) and roll (positive = right
+            side down) about its frame's hinges, applied after the yaw (``None`` where a result
+            was built without them); with the angles they give the full pose (:mod:`stickjax.mjx.render`).
+    """
+
+    t_s: np.ndarray
+    x_mm: np.ndarray
+    y_mm: np.ndarray
+    height_mm: np.ndarray
+    heading_deg: np.ndarray
+    contact: np.ndarray
+    tracking_error_deg: np.ndarray
+    ok: np.ndarray
+    pitch_deg: np.ndarray | None = None
+    roll_deg: np.ndarray | None = None
+
+    @property
+    def failed(self) -> list[int]:
+        return [int(i) for i in np.flatnonzero(~self.ok)]
+
+    def path_length_mm(self) -> np.ndarray:
+        return np.sum(np.hypot(np.diff(self.x_mm, axis=1), np.diff(self.y_mm, axis=1)), axis=1)
+
+    def heading_change_deg(self) -> np.ndarray:
+        return self.heading_deg[:, -1] - self.heading_deg[:, 0]
+
+    def turn_radius_mm(self) -> np.ndarray:
+        """Path length / |heading change in rad| (inf for a straight path)."""
+        turn = np.abs(np.deg2rad(self.heading_change_deg()))
+        with np.errstate(divide="ignore"):
+            return np.where(turn > 1e-6, self.path_length_mm() / np.maximum(turn, 1e-12), np.inf)
+
+
+HINGE_NAMES = tuple(f"{leg}_{j}" for leg in LEGS for j in JOINTS)  # joints and their equalities
+
+
+def hinge_qpos_addresses(model) -> np.ndarray:
+    """``qpos`` indices of the 18 leg hinges of an :func:`stickjax.mjx.body.mjcf` model, in
+    :data:`stickjax.mjx.body.LEGS` × :data:`stickjax.mjx.body.JOINTS` order."""
+    return np.asarray([model.jnt_qposadr[model.joint(n).id] for n in HINGE_NAMES])
+
+
+@functools.lru_cache(maxsize=8)
+def _compiled(geometry: BodyGeometry, options: ReplayOptions):
+    """MuJoCo model, its MJX copy, the hinge/foot indices and the jitted batched replay."""
+    import jax
+    import jax.numpy as jnp
+
+    mujoco, mjx = _mujoco()
+    model = mujoco.MjModel.from_xml_string(mjcf(geometry, options.timestep_s))
+    qadr = hinge_qpos_addresses(model)
+    eq_ids = np.asarray([model.equality(n).id for n in HINGE_NAMES])
+    foot_geoms = np.asarray([model.geom(f"{leg}_foot").id for leg in LEGS])
+    foot_sites = np.asarray([model.site(f"{leg}_foot").id for leg in LEGS])
+    body = np.asarray([model.jnt_qposadr[model.joint(f"body_{n}").id] for n in ("x", "y", "z", "yaw", "pitch", "roll")])
+    centre = model.site("thorax_centre").id
+    mx = mjx.put_model(model)
+    h0 = float(model.body("thorax").pos[2])
+    radius = geometry.foot_radius_mm
+    n_sub = int(options.substeps)
+
+    def one(angles_rad, grip):
+        d0 = mjx.make_data(mx)
+        d0 = d0.replace(qpos=d0.qpos.at[qadr].set(angles_rad[0]))
+        friction0 = mx.geom_friction
+
+        def frame(d, inputs):
+            a0, a1, g = inputs
+            slide = geometry.slide_friction
+            fr = friction0.at[foot_geoms, 0].set(slide + g * (geometry.grip_friction - slide))
+            fr = fr.at[foot_geoms, 1].set(g * 0.005).at[foot_geoms, 2].set(g * 1e-4)
+            m = mx.replace(geom_friction=fr)
+
+            def sub(d, k):
+                target = a0 + (a1 - a0) * (k + 1.0) / n_sub
+                m_k = m.replace(eq_data=m.eq_data.at[eq_ids, 0].set(target))
+                return mjx.step(m_k, d), None
+
+            d, _ = jax.lax.scan(sub, d, jnp.arange(n_sub, dtype=angles_rad.dtype))
+            q = d.qpos
+            yaw = q[body[3]]
+            foot_z = d.site_xpos[foot_sites, 2]
+            err = jnp.max(jnp.abs(q[qadr] - a1))
+            c = d.site_xpos[centre]
+            return d, (c[0], c[1], c[2], yaw, q[body[4]], q[body[5]], foot_z < radius + 0.05, err)
+
+        inputs = (angles_rad[:-1], angles_rad[1:], grip[1:])
+        _, (x, y, z, yaw, pitch, roll, contact, err) = jax.lax.scan(frame, d0, inputs)
+        first = lambda v0, v: jnp.concatenate([jnp.reshape(v0, (1,) + v.shape[1:]), v])  # noqa: E731
+        c0 = jnp.asarray(model.body("thorax").pos + model.site_pos[centre])  # the centre at the start
+        x, y, z, yaw = first(c0[0], x), first(c0[1], y), first(c0[2], z), first(0.0, yaw)
+        pitch, roll = first(0.0, pitch), first(0.0, roll)
+        contact = first(jnp.zeros(6, bool), contact)
+        finite = jnp.all(jnp.isfinite(x) & jnp.isfinite(y) & jnp.isfinite(z) & jnp.isfinite(yaw))
+        err = jnp.max(err)
+        ok = finite & jnp.all(z < options.max_height_factor * h0) & jnp.all(z > 0.0)
+        ok = ok & (err < np.deg2rad(options.max_tracking_error_deg))
+        return x, y, z, yaw, pitch, roll, contact, err, ok
+
+    return jax.jit(jax.vmap(one))
+
+
+def replay(
+    angles_deg: np.ndarray,
+    grip: np.ndarray,
+    geometry: BodyGeometry = BodyGeometry(),
+    options: ReplayOptions = ReplayOptions(),
+    progress: bool = False,
+) -> ReplayResult:
+    """Replay joint-angle trajectories on the six-legged body, many scenarios at once.
+
+    Args:
+        angles_deg: ``[batch, frame, 6, 3]`` model angles (α, β, γ in deg) per leg in
+            :data:`stickjax.mjx.body.LEGS` order, one frame every ``options.frame_dt_s`` seconds
+            (use :func:`stickjax.mjx.body.recorded_to_model` for recorded angles).
+        grip: ``[batch, frame, 6]`` 1 where a foot grips (has friction), 0 where it slides.
+        geometry, options: the body and the engine settings.
+        progress: a tqdm bar over the scenarios, advanced after each compiled chunk
+            (``options.chunk_size``).
+
+    Returns:
+        A :class:`ReplayResult`; scenarios that diverged have ``ok = False``.
+
+    Raises:
+        ValueError: wrong shapes or non-finite input (before anything is compiled).
+        ImportError: MuJoCo MJX is not installed (with the install hint).
+    """
+    a = np.asarray(angles_deg, float)
+    g = np.asarray(grip, float)
+    if a.ndim != 4 or a.shape[2:] != (6, 3):
+        raise ValueError(f"angles_deg must have shape [batch, frame, 6, 3], got {a.shape}")
+    if g.shape != a.shape[:3]:
+        raise ValueError(f"grip must have shape {a.shape[:3]} (batch, frame, legs), got {g.shape}")
+    if a.shape[1] < 2:
+        raise ValueError("need at least two frames")
+    if not np.all(np.isfinite(a)):
+        raise ValueError("angles_deg contains NaN or inf")
+    if np.any((g < 0) | (g > 1)):
+        raise ValueError("grip must lie in [0, 1]")
+    import jax
+    import jax.numpy as jnp
+
+    if not jax.config.jax_enable_x64:
+        raise RuntimeError(
+            "the replay runs in float64 (MJX's contact solver is unstable in float32 with the near-zero "
+            "friction of sliding feet): call jax.config.update('jax_enable_x64', True) first"
+        )
+    q = np.deg2rad(np.stack([a[..., 0], a[..., 1] - geometry.ctr_horizontal_deg, a[..., 2]], axis=-1))
+    run = _compiled(geometry, options)
+    q = q.reshape(a.shape[0], a.shape[1], 18)
+    batch = a.shape[0]
+    chunk = options.resolved_chunk(batch, jax.default_backend())
+    parts = []
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=batch, desc=f"replay ({chunk} per call)", unit="scenario")
+    for start in range(0, batch, chunk):
+        idx = np.minimum(np.arange(start, start + chunk), batch - 1)  # pad with the last scenario
+        out = run(jnp.asarray(q[idx]), jnp.asarray(g[idx]))
+        parts.append([np.asarray(v)[: min(chunk, batch - start)] for v in out])
+        if bar is not None:
+            bar.update(min(chunk, batch - start))
+    if bar is not None:
+        bar.close()
+    x, y, z, yaw, pitch, roll, contact, err, ok = (np.concatenate(v) for v in zip(*parts))  # NumPy from here
+    yaw = np.unwrap(yaw, axis=1)
+    return ReplayResult(
+        t_s=np.arange(a.shape[1]) * options.frame_dt_s,
+        x_mm=x,
+        y_mm=y,
+        height_mm=z,
+        heading_deg=np.rad2deg(yaw - yaw[:, :1]),
+        contact=contact,
+        tracking_error_deg=np.rad2deg(err),
+        ok=ok,
+        pitch_deg=np.rad2deg(pitch),
+        roll_deg=np.rad2deg(roll),
+    )
+
+
+__all__ = ["INSTALL_HINT", "ReplayOptions", "ReplayResult", "replay"]

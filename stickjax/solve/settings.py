@@ -1,0 +1,101 @@
+"""Run settings: the one place where the time span, saving, solver, tolerances and step budget
+of a run are declared, with their defaults.
+
+:class:`RunSettings` is embedded in :class:`stickjax.FitOptions` and
+:class:`stickjax.SweepOptions`, and the ``[simulation]`` and ``[solver]`` tables of every job
+file are validated against its fields (:mod:`stickjax.io.schema`), so each default is written
+once, here. :func:`stickjax.simulate` takes the same defaults.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+import diffrax as dfx
+from pydantic import ConfigDict, Field, model_validator
+from pydantic.dataclasses import dataclass
+
+from stickjax.solve.integrators import UnrolledTsit5
+
+#: Solver names accepted in job files (``[solver] name``); ``"auto"`` is :func:`default_solver`
+#: (``diffrax.Tsit5`` on the CPU, :class:`UnrolledTsit5` on GPUs).
+SolverName = Literal["auto", "tsit5", "tsit5_unrolled", "dopri5", "dopri8", "kvaerno3", "kvaerno5"]
+
+SOLVERS: dict[str, type[dfx.AbstractSolver]] = {
+    "tsit5": dfx.Tsit5,
+    "tsit5_unrolled": UnrolledTsit5,
+    "dopri5": dfx.Dopri5,
+    "dopri8": dfx.Dopri8,
+    "kvaerno3": dfx.Kvaerno3,
+    "kvaerno5": dfx.Kvaerno5,
+}
+
+DEFAULT_RTOL = 1e-6
+DEFAULT_ATOL = 1e-6
+DEFAULT_MAX_STEPS = 500_000
+DEFAULT_SAVE_DT_MS = 1.0
+
+#: Strict validation shared by every option object and job-file table: unknown keys are
+#: errors, no silent coercion (a string is not a number, a float is not an int), no NaN.
+STRICT = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, arbitrary_types_allowed=True)
+
+PositiveMs = Annotated[float, Field(gt=0)]
+
+
+@dataclass(frozen=True, config=STRICT)
+class RunSettings:
+    """How one run is integrated (times in ms).
+
+    Attributes:
+        t_end_ms: simulated time.
+        transient_ms: start-up time left out of every measure (``0 <= transient_ms < t_end_ms``).
+        save_dt_ms: spacing of the saved samples.
+        solver: a name from :data:`SolverName` or a diffrax solver object.
+        rtol, atol: tolerances of the adaptive step-size controller.
+        max_steps: step budget; running out is a failed run, not an exception.
+    """
+
+    t_end_ms: PositiveMs = 5000.0
+    transient_ms: Annotated[float, Field(ge=0)] = 2000.0
+    save_dt_ms: PositiveMs = DEFAULT_SAVE_DT_MS
+    solver: SolverName | dfx.AbstractSolver = "auto"
+    rtol: Annotated[float, Field(gt=0)] = DEFAULT_RTOL
+    atol: Annotated[float, Field(gt=0)] = DEFAULT_ATOL
+    max_steps: Annotated[int, Field(ge=1)] = DEFAULT_MAX_STEPS
+
+    @model_validator(mode="after")
+    def _transient_inside_run(self) -> RunSettings:
+        if not self.transient_ms < self.t_end_ms:
+            raise ValueError(f"need transient_ms < t_end_ms, got {self.transient_ms} and {self.t_end_ms}")
+        return self
+
+    @property
+    def solver_name(self) -> str:
+        """The solver as named in summaries (``"auto"`` resolved to the backend's default)."""
+        if isinstance(self.solver, str) and self.solver != "auto":
+            return self.solver
+        return type(self.make_solver()).__name__.lower()
+
+    def make_solver(self) -> dfx.AbstractSolver:
+        """The diffrax solver object."""
+        if isinstance(self.solver, dfx.AbstractSolver):
+            return self.solver
+        if self.solver == "auto":
+            from stickjax.solve.simulate import default_solver
+
+            return default_solver()
+        return SOLVERS[self.solver]()
+
+    def simulate_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of :func:`stickjax.simulate` for this run."""
+        return {
+            "t1_ms": self.t_end_ms,
+            "save_dt_ms": self.save_dt_ms,
+            "solver": self.make_solver(),
+            "rtol": self.rtol,
+            "atol": self.atol,
+            "max_steps": self.max_steps,
+        }
+
+
+__all__ = ["DEFAULT_ATOL", "DEFAULT_MAX_STEPS", "DEFAULT_RTOL", "SOLVERS", "RunSettings", "SolverName"]

@@ -1,0 +1,242 @@
+"""``simulate``: the single entry point to integrating a stickjax system with diffrax."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import diffrax as dfx
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.flatten_util import ravel_pytree
+from jaxtyping import Array, ArrayLike
+
+from stickjax.solve.integrators import UnrolledTsit5
+from stickjax.solve.settings import DEFAULT_ATOL, DEFAULT_MAX_STEPS, DEFAULT_RTOL, DEFAULT_SAVE_DT_MS
+from stickjax.solve.trajectory import Trajectory
+
+# Defaults chosen by benchmarks/solvers.py (see benchmarks/README.md): explicit Tsit5 with a
+# PID controller at rtol = atol = 1e-6 was the fastest at matched accuracy on the FE system.
+# benchmarks/unrolled_tsit5.py: with its stages written out (UnrolledTsit5) it runs 1.8-2.1x
+# faster on a GPU; on the CPU 1.3-1.9x faster but it compiles three times as long, so diffrax's own
+# Tsit5 stays the CPU default (one-off runs and the test suite are compile-bound there).
+DEFAULT_DT0_MS = 0.01
+
+
+def default_solver() -> dfx.AbstractSolver:
+    """The benchmarked default solver, Tsitouras 5(4): ``diffrax.Tsit5`` on the CPU,
+    :class:`stickjax.solve.integrators.UnrolledTsit5` (same method, stages unrolled) elsewhere."""
+    return dfx.Tsit5() if jax.default_backend() == "cpu" else UnrolledTsit5()
+
+
+def default_flat_state() -> bool:
+    """Whether the solver sees one flat state array (True on the CPU) or the named pytree (on
+    GPUs): benchmarks/flat_state.py measured the flat array 1.16x faster on the CPU and 4.1x
+    slower on an H100 at 10 000 lanes."""
+    return jax.default_backend() == "cpu"
+
+
+def _check_times(t0_ms: float, t1_ms: float, save_ts_ms: np.ndarray) -> None:
+    if not (np.isfinite(t0_ms) and np.isfinite(t1_ms)) or t1_ms <= t0_ms:
+        raise ValueError(f"simulate needs finite t0_ms < t1_ms, got t0_ms={t0_ms}, t1_ms={t1_ms}")
+    if save_ts_ms.ndim != 1 or save_ts_ms.size == 0:
+        raise ValueError("save_ts_ms must be a non-empty 1-D array of times in ms")
+    if save_ts_ms[0] < t0_ms or save_ts_ms[-1] > t1_ms or np.any(np.diff(save_ts_ms) < 0):
+        raise ValueError(
+            f"save_ts_ms must be non-decreasing and lie in [t0_ms, t1_ms] = [{t0_ms}, {t1_ms}], "
+            f"got [{save_ts_ms[0]}, {save_ts_ms[-1]}]"
+        )
+
+
+def _strong(tree: Any, dtype: Any) -> Any:
+    """Cast floating array leaves to a strong ``dtype``: a weakly typed leaf (``jnp.asarray(2.0)``)
+    would otherwise trigger a recompile when it replaces a strongly typed one."""
+    return jax.tree.map(lambda x: x.astype(dtype) if eqx.is_inexact_array(x) else x, tree)
+
+
+def _jump_times(commands: Any, t0_ms: float, t1_ms: float) -> Array:
+    """Sorted switch times of all command schedules, to announce to the controller.
+
+    Concrete times are filtered to (t0, t1) and de-duplicated; switch times that are traced
+    (``simulate`` called under ``jit``/``vmap`` with the schedule as an argument) are passed on
+    sorted, since times outside the interval are never reached anyway.
+    """
+    if not hasattr(commands, "jump_times_ms"):
+        return jnp.zeros(0)
+    jumps = commands.jump_times_ms()
+    if jumps.shape[0] == 0:
+        return jnp.zeros(0)
+    try:
+        concrete = np.asarray(jumps)
+    except jax.errors.TracerArrayConversionError:
+        return jnp.sort(jumps)
+    return jnp.asarray(np.unique(concrete[(concrete > t0_ms) & (concrete < t1_ms)]))
+
+
+_TRACES = [0]
+
+
+def trace_count() -> int:
+    """How many times the integration has been traced (compiled) in this process.
+
+    Tests use it to check that new parameter values reuse the compiled solve.
+    """
+    return _TRACES[0]
+
+
+@eqx.filter_jit
+def _solve(
+    model: Any,
+    commands: Any,
+    y0: Any,
+    t0_ms: Array,
+    t1_ms: Array,
+    save_ts_ms: Array,
+    dt0_ms: Array,
+    solver: dfx.AbstractSolver,
+    controller: dfx.AbstractStepSizeController,
+    max_steps: int,
+    progress_meter: dfx.AbstractProgressMeter,
+    adjoint: dfx.AbstractAdjoint,
+    flat: bool,
+) -> dfx.Solution:
+    _TRACES[0] += 1  # Python side effect: runs once per trace, never per call
+    # flat: the solver sees the state as one flat array, so its stage sums, error norm and
+    # saving act on one array instead of one per state leaf (dozens for the leg); on the CPU
+    # this cut the compile time and the time per step, on a GPU under vmap it is slower
+    # (benchmarks/flat_state.py). The model sees named states either way.
+    field, start = model, y0
+    if flat:
+        start, unravel = ravel_pytree(y0)
+
+        def field(t, y, args):
+            return ravel_pytree(model(t, unravel(y), args))[0]
+
+    sol = dfx.diffeqsolve(
+        dfx.ODETerm(field),
+        solver,
+        t0=t0_ms,
+        t1=t1_ms,
+        dt0=dt0_ms,
+        y0=start,
+        args=commands,
+        saveat=dfx.SaveAt(ts=save_ts_ms),
+        stepsize_controller=controller,
+        max_steps=max_steps,
+        progress_meter=progress_meter,
+        adjoint=adjoint,
+        throw=False,
+    )
+    if flat:
+        sol = eqx.tree_at(lambda s: s.ys, sol, jax.vmap(unravel)(sol.ys))
+    return sol
+
+
+def simulate(
+    model: Any,
+    commands: Any,
+    *,
+    t1_ms: float,
+    t0_ms: float = 0.0,
+    y0: Any = None,
+    save_dt_ms: float = DEFAULT_SAVE_DT_MS,
+    save_ts_ms: ArrayLike | None = None,
+    solver: dfx.AbstractSolver | None = None,
+    rtol: float = DEFAULT_RTOL,
+    atol: float = DEFAULT_ATOL,
+    stepsize_controller: dfx.AbstractStepSizeController | None = None,
+    dt0_ms: float = DEFAULT_DT0_MS,
+    max_steps: int = DEFAULT_MAX_STEPS,
+    progress: bool = False,
+    adjoint: dfx.AbstractAdjoint | None = None,
+    flat_state: bool | None = None,
+) -> Trajectory:
+    """Integrate ``model`` (a pure vector field ``(t, y, commands) -> dy``) from t0 to t1.
+
+    Args:
+        model: e.g. :class:`stickjax.FESystem`; its parameters are array leaves, so a new value
+            reuses the compiled solve.
+        commands: command schedules (e.g. :class:`stickjax.FECommands`); their switch times are
+            announced to the step-size controller (``ClipStepSizeController(jump_ts=...)``).
+        t1_ms, t0_ms: end and start time (ms).
+        y0: initial state; defaults to ``model.initial_state()``.
+        save_dt_ms: spacing of saved times (ms) when ``save_ts_ms`` is not given.
+        save_ts_ms: explicit saved times (ms), non-decreasing, inside ``[t0_ms, t1_ms]``.
+        solver: a diffrax solver object; default :func:`default_solver` (Tsitouras 5(4), by
+            benchmark; its stages unrolled on GPUs).
+        rtol, atol: tolerances of the default PID controller (ignored when
+            ``stepsize_controller`` is given).
+        stepsize_controller: any diffrax controller, e.g. ``ConstantStepSize()`` for fixed steps.
+        dt0_ms: initial (or, with ``ConstantStepSize``, fixed) step (ms).
+        max_steps: step budget; running out is reported in ``Trajectory.result``, not raised.
+        progress: show a tqdm progress bar (works under ``jax.grad`` too).
+        adjoint: diffrax adjoint; default ``RecursiveCheckpointAdjoint`` (see docs: avoid
+            ``BacksolveAdjoint`` for this stiff spiking system).
+        flat_state: hand the solver one flat state array (True) or the named state pytree
+            (False); default :func:`default_flat_state` (flat on the CPU only, by benchmark).
+            The results agree to rounding; only the speed differs.
+
+    Returns:
+        A :class:`Trajectory`; check ``trajectory.ok`` (solver success and finite states).
+
+    Raises:
+        ValueError: bad times, tolerances or step budget (before anything is traced).
+    """
+    if solver is None:
+        solver = default_solver()
+    if not isinstance(solver, dfx.AbstractSolver):
+        raise TypeError(f"solver must be a diffrax solver object such as diffrax.Tsit5(), got {solver!r}")
+    if y0 is None:
+        y0 = model.initial_state()
+    if save_ts_ms is None:
+        if not save_dt_ms > 0:
+            raise ValueError(f"save_dt_ms must be > 0, got {save_dt_ms}")
+        save_ts = np.arange(t0_ms, t1_ms + 0.5 * save_dt_ms, save_dt_ms)
+        save_ts = save_ts[save_ts <= t1_ms]
+    else:
+        save_ts = np.asarray(save_ts_ms, dtype=float)
+    _check_times(float(t0_ms), float(t1_ms), save_ts)
+    if max_steps < 1:
+        raise ValueError(f"max_steps must be a positive integer, got {max_steps}")
+    if stepsize_controller is None:
+        if not (rtol > 0 and atol > 0):
+            raise ValueError(f"rtol and atol must be > 0, got rtol={rtol}, atol={atol}")
+        stepsize_controller = dfx.PIDController(rtol=jnp.asarray(rtol), atol=jnp.asarray(atol))
+    jumps = _jump_times(commands, float(t0_ms), float(t1_ms))
+    if jumps.shape[0] and isinstance(stepsize_controller, dfx.AbstractAdaptiveStepSizeController):
+        stepsize_controller = dfx.ClipStepSizeController(stepsize_controller, jump_ts=jumps)
+    meter = dfx.TqdmProgressMeter(refresh_steps=2000) if progress else dfx.NoProgressMeter()
+    if adjoint is None:
+        adjoint = dfx.RecursiveCheckpointAdjoint()
+    float_ = jnp.result_type(float)
+    sol = _solve(
+        _strong(model, float_),
+        _strong(commands, float_),
+        _strong(y0, float_),
+        jnp.asarray(t0_ms, float_),
+        jnp.asarray(t1_ms, float_),
+        jnp.asarray(save_ts, float_),
+        jnp.asarray(dt0_ms, float_),
+        solver,
+        stepsize_controller,
+        int(max_steps),
+        meter,
+        adjoint,
+        default_flat_state() if flat_state is None else bool(flat_state),
+    )
+    return Trajectory(
+        ts_ms=sol.ts,
+        ys=sol.ys,
+        num_steps=sol.stats["num_steps"],
+        num_rejected_steps=sol.stats["num_rejected_steps"],
+        result_code=jnp.asarray(sol.result._value),
+    )
+
+
+def solver_name(solver: dfx.AbstractSolver) -> str:
+    """Lower-case class name of a diffrax solver, as written in summaries."""
+    return type(solver).__name__.lower()
+
+
+__all__ = ["simulate", "default_solver", "default_flat_state", "solver_name"]

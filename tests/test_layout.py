@@ -1,0 +1,108 @@
+"""The package layout: lower layers never import higher ones, and modules stay small.
+
+Every ``import`` of every module is read (function-level imports included), so a lazy import
+cannot hide a dependency on a higher layer.
+"""
+
+import ast
+from pathlib import Path
+
+import pytest
+from conftest import ROOT
+
+PACKAGE = Path(ROOT) / "stickjax"
+
+# What each layer may import of stickjax (besides itself). io is the edge: its errors,
+# recordings and params modules sit low; its schema and job files build the option objects of
+# the layers above and are imported only by app.
+LOW_IO = {"io.errors", "io.recordings"}
+ALLOWED = {
+    "model": set(),
+    "solve": {"model"},
+    "io.errors": set(),
+    "io.recordings": {"io.errors"},
+    "io.params": {"model", "io.errors"},
+    "analysis": {"model", "solve"} | LOW_IO,
+    "fit": {"model", "solve", "analysis"} | LOW_IO,
+    "mjx": {"model", "solve", "analysis"} | LOW_IO,
+    "io.schema": {"model", "solve", "analysis", "fit", "mjx", "io.errors", "io.params"},
+    "io.job_files": {"model", "solve", "analysis", "fit", "mjx", "io.errors", "io.params", "io.schema"},
+    "io": set(),
+    "app": {"", "model", "solve", "analysis", "fit", "mjx", "io"},  # "" = the top-level package
+}
+
+
+def _layer(module: str) -> str:
+    """``stickjax.io.params`` → ``io.params``; ``stickjax.fit.losses`` → ``fit``."""
+    parts = module.split(".")[1:]
+    if not parts:
+        return ""
+    if parts[0] == "io" and len(parts) > 1:
+        return f"io.{parts[1]}"
+    return parts[0]
+
+
+def _imports(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text())
+    found = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("stickjax"):
+            if node.module in ("stickjax", "stickjax.io"):
+                found |= {f"{node.module}.{a.name}" for a in node.names}
+            else:
+                found.add(node.module)
+        elif isinstance(node, ast.Import):
+            found |= {a.name for a in node.names if a.name.startswith("stickjax")}
+    return found
+
+
+def _modules():
+    for path in sorted(PACKAGE.rglob("*.py")):
+        rel = path.relative_to(PACKAGE.parent).with_suffix("")
+        name = ".".join(rel.parts).removesuffix(".__init__")
+        if name != "stickjax":
+            yield name, path
+
+
+@pytest.mark.parametrize("name, path", list(_modules()), ids=lambda x: x if isinstance(x, str) else "")
+def test_lower_layers_never_import_higher_ones(name, path):
+    layer = _layer(name)
+    allowed = ALLOWED[layer] | {layer}
+    for target in _imports(path):
+        t = _layer(target)
+        ok = t in allowed or (t.startswith("io.") and "io" in allowed)
+        assert ok, f"{name} ({layer}) imports {target} ({t}); {layer} may import only {sorted(allowed)}"
+
+
+def test_the_layer_check_catches_an_upward_import(tmp_path):
+    """The check above can fail: a model module importing the fit layer is caught."""
+    bad = tmp_path / "bad.py"
+    bad.write_text("def f():\n    from stickjax.fit.losses import LossWeights\n")
+    targets = {_layer(t) for t in _imports(bad)}
+    assert targets == {"fit"} and not targets <= ALLOWED["model"]
+
+
+def test_every_subpackage_says_what_it_may_import():
+    for init in PACKAGE.glob("*/__init__.py"):
+        doc = ast.get_docstring(ast.parse(init.read_text())) or ""
+        assert "import" in doc.lower(), f"{init.parent.name}/__init__.py does not state its import rule"
+
+
+def test_modules_stay_small():
+    sizes = {str(p.relative_to(PACKAGE)): len(p.read_text().splitlines()) for p in PACKAGE.rglob("*.py")}
+    big = {k: n for k, n in sizes.items() if n > 420}
+    assert not big, f"modules over about 400 lines: {big}"
+
+
+def test_public_names_stay():
+    import stickjax as sj
+
+    names = (
+        "ConfigError Scenario load_params load_scenario RecordedTrial load_trial FECommands FEState FESystem "
+        "Bounded FitOptions FitResult Positive fit targets_from_trial UnrolledTsit5 FTiJoint "
+        "effective_femur_inertia_g_mm2 Schedule simulate SweepOptions SweepResult grid sweep Trajectory "
+        "Leg LegCommands LegState RunSettings"
+    ).split()
+    missing = [n for n in names if not hasattr(sj, n)]
+    assert not missing
+    assert callable(sj.fit) and callable(sj.sweep)
