@@ -35,11 +35,11 @@ jax.config.update("jax_enable_x64", True)
 import equinox as eqx  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-import optax  # noqa: E402
 
 import stickjax as sj  # noqa: E402
 from stickjax.analysis.metrics import fe_metrics  # noqa: E402
 from stickjax.fit import losses  # noqa: E402
+from stickjax.fit.descent import descend  # noqa: E402
 from stickjax.io.params import params_to_toml  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -90,7 +90,8 @@ def run_both(model: sj.FESystem) -> losses.FEGaitMetrics:
     return jax.vmap(one)(g5, g6)
 
 
-def loss_fn(free, model):
+def loss_fn(free, args, static=None):
+    (model,) = args
     m = run_both(apply(model, free))
     terms = {
         "period_fwd": losses.squared_error(m.period_ms[0], 500.0, 10.0),
@@ -105,30 +106,25 @@ def loss_fn(free, model):
 def calibrate(steps: int = 100, lr: float = 0.03, log=print):
     """Run the calibration; returns ``(fitted_model, provenance, record)`` without writing files."""
     model, provenance = sj.load_params(START)
-    free = to_free(model)
-    opt = optax.adam(lr)
-    state = opt.init(free)
-    step = eqx.filter_jit(eqx.filter_value_and_grad(loss_fn, has_aux=True))
-
+    free0 = jax.tree.map(lambda x: jnp.asarray(x)[None], to_free(model))  # one start
     history = []
-    best = (np.inf, free)
     t_start = time.perf_counter()
-    for i in range(steps):
-        (loss, (terms, m)), grads = step(free, model)
-        loss = float(loss)
-        history.append({"step": i, "loss": loss, **{k: float(v) for k, v in terms.items()}})
-        if loss < best[0]:
-            best = (loss, free)
+
+    def on_step(i, loss, aux, good):
+        terms, m = jax.tree.map(lambda x: x[0], aux)
+        history.append({"step": i - 1, "loss": float(loss[0]), **{k: float(v) for k, v in terms.items()}})
         log(
-            f"[{i + 1:3d}/{steps}] loss {loss:9.4f}  period {float(m.period_ms[0]):6.1f} ms  "
+            f"[{i:3d}/{steps}] loss {float(loss[0]):9.4f}  period {float(m.period_ms[0]):6.1f} ms  "
             f"flex fwd {float(m.flexion_fraction[0]):.3f} side {float(m.flexion_fraction[1]):.3f}  "
             f"γ {float(m.fti_min_deg[0]):5.1f}–{float(m.fti_max_deg[0]):5.1f}°  "
             f"({time.perf_counter() - t_start:.0f} s)"
         )
-        updates, state = opt.update(grads, state, free)
-        free = optax.apply_updates(free, updates)
 
-    fitted = apply(model, best[1])
+    # stickjax's one Adam loop, one start, a fixed number of steps (no early stopping)
+    run = descend(loss_fn, free0, (model,), steps=steps, learning_rate=lr, on_step=on_step)
+    if run.failed:
+        raise RuntimeError(f"the calibration failed: {run.failed}")
+    fitted = apply(model, jax.tree.map(lambda x: x[0], run.state["best_free"]))
     today = datetime.date.today().isoformat()
     for key in TRAINED:
         provenance[key] = f"calibrated: studies/calibrate_fe.py {today} (gradient fit to T3/T4, start {START.name})"
@@ -150,12 +146,12 @@ def calibrate(steps: int = 100, lr: float = 0.03, log=print):
             "dt_ms": DT_MS,
             "steps": steps,
             "lr": lr,
-            "optimiser": "optax.adam on unconstrained coordinates (log, or (E_app + 10)/10 for E_app)",
+            "optimiser": "stickjax.fit.descent (optax Adam, one start) on unconstrained coordinates (log, or (E_app + 10)/10 for E_app)",
             "trained": list(TRAINED),
             "solver": "tsit5, rtol = atol = 1e-6",
             "kept": "the parameters of the step with the lowest loss",
         },
-        "best_loss": best[0],
+        "best_loss": float(run.state["best_loss"][0]),
         "start_values": {k: np.asarray(get(model)).tolist() for k, (get, _) in TRAINED.items()},
         "final_values": {k: np.asarray(get(fitted)).tolist() for k, (get, _) in TRAINED.items()},
         "exact_metrics_9s": exact,

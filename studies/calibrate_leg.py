@@ -43,16 +43,15 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import equinox as eqx  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-import optax  # noqa: E402
 
 import stickjax as sj  # noqa: E402
 from stickjax.analysis import leg_measures as stepping
 from stickjax.analysis import observables as ob  # noqa: E402
 from stickjax.analysis.leg_measures import leg_arrays
 from stickjax.fit import losses  # noqa: E402
+from stickjax.fit.descent import descend
 from stickjax.fit.param_paths import Subject, get_values, set_values  # noqa: E402
 from stickjax.io.params import params_to_toml  # noqa: E402
 from stickjax.model.leg import LegCommands, leg_metrics  # noqa: E402
@@ -174,7 +173,8 @@ def _smooth_measures(model: sj.Leg, freeze_ms: jax.Array, y0):
     return alpha0, beta_lo, beta_hi, coord, jnp.all(ok)
 
 
-def loss_fn(free: dict, subject: Subject, freeze_ms: jax.Array, y0, targets: jax.Array):
+def loss_fn(free: dict, args: tuple, static=None):
+    subject, freeze_ms, y0, targets = args
     model = set_values(subject, from_coordinates(free)).model
     alpha0, beta_lo, beta_hi, coord, ok = _smooth_measures(model, freeze_ms, y0)
     terms = {
@@ -220,34 +220,47 @@ def calibrate(steps: int = 50, lr: float = 0.1, log=print):
     model, provenance = sj.load_params(START, "leg")
     subject = Subject(model, LegCommands.forward())
     start_values = get_values(subject, TRAINED)
-    free = to_coordinates(start_values)
-    opt = optax.adam(optax.exponential_decay(lr, 1, LR_DECAY_PER_STEP))
-    state = opt.init(free)
-    step = eqx.filter_jit(eqx.filter_value_and_grad(loss_fn, has_aux=True))
+    free0 = jax.tree.map(lambda x: jnp.asarray(x)[None], to_coordinates(start_values))  # one start
     targets = jnp.asarray([ALPHA0_TARGET_DEG[p] for p in stepping.FREEZE_PHASES])
-
-    history, best = [], (np.inf, free)
+    history: list[dict] = []
+    times: dict = {}
     t_start = time.perf_counter()
-    for i in range(steps):
-        current = set_values(subject, from_coordinates(free)).model
-        times, y0 = command_times(current)
-        freeze_ms = jnp.asarray([times[p] for p in stepping.FREEZE_PHASES])
-        (loss, (terms, alpha0, b_lo, b_hi, coord, ok)), grads = step(free, subject, freeze_ms, y0, targets)
-        loss = float(loss)
-        if not (bool(ok) and np.isfinite(loss)):
-            raise RuntimeError(f"step {i}: the solve failed or the loss is not finite ({loss}); lower --lr")
-        history.append({"step": i, "loss": loss, **{k: float(v) for k, v in terms.items()}, "command_ms": times})
-        if loss < best[0]:
-            best = (loss, free)
+
+    def prepare(free):
+        """The freeze times follow the parameters (exact, not differentiated)."""
+        current = set_values(subject, from_coordinates(jax.tree.map(lambda x: x[0], free))).model
+        times_now, y0 = command_times(current)
+        times.clear()
+        times.update(times_now)
+        return subject, jnp.asarray([times_now[p] for p in stepping.FREEZE_PHASES]), y0, targets
+
+    def on_step(i, loss, aux, good):
+        terms, alpha0, b_lo, b_hi, coord, ok = jax.tree.map(lambda x: x[0], aux)
+        value = float(loss[0])
+        if not (bool(ok) and bool(good[0])):
+            raise RuntimeError(f"step {i - 1}: the solve failed or the loss is not finite ({value}); lower --lr")
+        history.append(
+            {"step": i - 1, "loss": value, **{k: float(v) for k, v in terms.items()}, "command_ms": dict(times)}
+        )
         log(
-            f"[{i + 1:3d}/{steps}] loss {loss:8.3f}  α0 {np.round(np.asarray(alpha0), 1).tolist()}  "
+            f"[{i:3d}/{steps}] loss {value:8.3f}  α0 {np.round(np.asarray(alpha0), 1).tolist()}  "
             f"β {float(b_lo):5.1f}–{float(b_hi):5.1f}°  coord {np.round(np.asarray(coord), 2).tolist()}  "
             f"({time.perf_counter() - t_start:.0f} s)"
         )
-        updates, state = opt.update(grads, state, free)
-        free = optax.apply_updates(free, updates)
 
-    fitted_values = {k: np.asarray(v) for k, v in from_coordinates(best[1]).items()}
+    # stickjax's one Adam loop, one start, a fixed number of steps (no early stopping)
+    run = descend(
+        loss_fn,
+        free0,
+        None,
+        steps=steps,
+        learning_rate=lr,
+        lr_decay=LR_DECAY_PER_STEP,
+        prepare=prepare,
+        on_step=on_step,
+    )
+    best_free = jax.tree.map(lambda x: x[0], run.state["best_free"])
+    fitted_values = {k: np.asarray(v) for k, v in from_coordinates(best_free).items()}
     fitted = set_values(subject, fitted_values).model
     today = datetime.date.today().isoformat()
     for key in TRAINED:
@@ -267,14 +280,14 @@ def calibrate(steps: int = 50, lr: float = 0.1, log=print):
             "steps": steps,
             "lr": lr,
             "lr_decay_per_step": LR_DECAY_PER_STEP,
-            "optimiser": "optax.adam on unconstrained coordinates (Bounded logits, Positive logs)",
+            "optimiser": "stickjax.fit.descent (optax Adam, one start) on unconstrained coordinates (Bounded logits, Positive logs)",
             "trained": TRAINED,
             "coordinates": {k: repr(v) for k, v in COORDINATES.items()},
             "theta_ref_deg": THETA_REF_DEG,
             "solver": "tsit5, rtol = atol = 1e-6",
             "kept": "the parameters of the step with the lowest loss",
         },
-        "best_loss": best[0],
+        "best_loss": float(run.state["best_loss"][0]),
         "start_values": {k: np.asarray(v).tolist() for k, v in start_values.items()},
         "final_values": {k: v.tolist() for k, v in fitted_values.items()},
         "loss_history": history,

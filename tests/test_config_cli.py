@@ -1,6 +1,7 @@
 """Strict config loading and the CLI: every bad input names the problem, nothing is half-written."""
 
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -112,7 +113,7 @@ def test_a_bad_scenario_reports_every_error_at_once(tmp_path, capsys):
     with pytest.raises(sj.ConfigError) as err:
         sj.load_scenario(cfg, sets)
     keys = sorted(line.split(": ")[1] for line in err.value.errors)
-    assert keys == ["bogus", "commands.g_app5_ns", "simulation.t_end_ms", "solver.name", "solver.rtol"], err.value
+    assert keys == ["commands.g_app5_ns", "simulation.bogus", "simulation.t_end_ms", "solver.name", "solver.rtol"], err.value
     assert all(line.startswith(f"{cfg}: ") for line in err.value.errors)
     argv = ["simulate", str(cfg), "--out", str(tmp_path / "out")] + [x for s in sets for x in ("--set", s)]
     assert main(argv) == 2
@@ -141,7 +142,10 @@ def test_cli_simulate_writes_summary_trajectory_and_figure(tmp_path, capsys):
             "simulation.transient_ms=1000",
         ]
     )
-    assert code == 0, capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert code == 0, err
+    # printed rounded to what the values mean; full precision stays in the JSON
+    assert re.search(r"period \d+\.\d ms, flexion fraction \d\.\d{3}, γ \d+\.\d–\d+\.\d°", err), err
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary) >= {"scenario", "config", "stickjax_version", "metrics", "solver", "wall_time_s"}
     assert summary["scenario"] == "fti_forward"

@@ -97,7 +97,10 @@ def test_failed_start_is_masked_and_reported(fe_model):
     target, _ = model_target(fe_model, {"commands.g_app5_ns": 0.22})
     # The normal start needs about 7.8k solver steps, the stiff one about 9.8k (measured).
     opts = F.FitOptions(
-        steps=3, n_starts=2, patience=50, run=sj.RunSettings(t_end_ms=3500.0, transient_ms=1500.0, rtol=1e-5, atol=1e-5, max_steps=8_800)
+        steps=3,
+        n_starts=2,
+        patience=50,
+        run=sj.RunSettings(t_end_ms=3500.0, transient_ms=1500.0, rtol=1e-5, atol=1e-5, max_steps=8_800),
     )
     stiff = {"springs.k_extensor_extension": 2700.0 * 3e3, "springs.k_flexor_flexion": 197.47 * 3e3}
     res = F.fit(fe_model, commands(*FORWARD), target, options=opts, starts=[{}, stiff], progress=False)
@@ -161,6 +164,12 @@ def test_fit_input_errors(fe_model):
     with pytest.raises(ValueError, match="untrained"):
         F.fit(fe_model, cmd, target, trained=["commands.g_app5_ns"], starts=[{"cpg.g_leak_ns": 1.0}], progress=False)
     with pytest.raises(ValueError, match="cannot hold a target period"):
-        F.fit(fe_model, cmd, target, options=F.FitOptions(run=sj.RunSettings(t_end_ms=2000.0, transient_ms=1500.0)), progress=False)
+        F.fit(
+            fe_model,
+            cmd,
+            target,
+            options=F.FitOptions(run=sj.RunSettings(t_end_ms=2000.0, transient_ms=1500.0)),
+            progress=False,
+        )
     with pytest.raises(ValueError, match="steps"):
         F.FitOptions(steps=0)

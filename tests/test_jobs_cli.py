@@ -40,8 +40,16 @@ def test_fit_job_loads_with_typed_objects():
             'bounds = { "cpg.g_leak_ns" = [0, 1], "commands.g_app5_ns"',
             "fit: bounds names ['cpg.g_leak_ns'], which are not in fit.trained",
         ),
-        ('fit_trials = ["Animal12_110415_00_32"]', "fit_trials = []", "data.fit_trials: List should have at least 1 item"),
-        ('"cpg.tau_h_max_ms",\n]', '"cpg.tau_h_max_ms", "springs.nope",\n]', "fit.trained: unknown parameter path 'springs.nope'"),
+        (
+            'fit_trials = ["Animal12_110415_00_32"]',
+            "fit_trials = []",
+            "data.fit_trials: List should have at least 1 item",
+        ),
+        (
+            '"cpg.tau_h_max_ms",\n]',
+            '"cpg.tau_h_max_ms", "springs.nope",\n]',
+            "fit.trained: unknown parameter path 'springs.nope'",
+        ),
         ("steps = 100", "steps = 0", "fit.steps: Input should be greater than or equal to 1"),
         ('name = "tsit5"', 'name = "euler"', "solver.name: Input should be 'auto', 'tsit5'"),
         ("angle_scale_deg = 2.0", "angle_scale_deg = 0.0", "loss: angle_scale_deg must be > 0"),

@@ -25,8 +25,9 @@ ALLOWED = {
     "analysis": {"model", "solve"} | LOW_IO,
     "fit": {"model", "solve", "analysis"} | LOW_IO,
     "mjx": {"model", "solve", "analysis"} | LOW_IO,
+    "io.overrides": {"io.errors"},
     "io.schema": {"model", "solve", "analysis", "fit", "mjx", "io.errors", "io.params"},
-    "io.job_files": {"model", "solve", "analysis", "fit", "mjx", "io.errors", "io.params", "io.schema"},
+    "io.job_files": {"model", "solve", "analysis", "fit", "mjx", "io.errors", "io.params", "io.schema", "io.overrides"},
     "io": set(),
     "app": {"", "model", "solve", "analysis", "fit", "mjx", "io"},  # "" = the top-level package
 }

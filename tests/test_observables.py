@@ -37,7 +37,7 @@ def test_smooth_observables_track_exact_ones(period, share):
     lo, hi = ob.smooth_range_deg(jnp.asarray(x), mask)
     # tolerances: the soft extremes lie within the temperature (0.5°) times a few of the exact ones
     assert float(lo) == pytest.approx(45.0, abs=1.5) and float(hi) == pytest.approx(110.0, abs=1.5)
-    assert float(ob.smooth_flexion_fraction(jnp.asarray(v), mask)) == pytest.approx(share, abs=0.01)
+    assert float(ob.smooth_flexion_time_fraction(jnp.asarray(v), mask)) == pytest.approx(share, abs=0.01)
     assert float(ob.smooth_period_ms(jnp.asarray(x), jnp.asarray(v), mask, 1.0)) == pytest.approx(period, rel=0.05)
 
 

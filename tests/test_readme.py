@@ -42,3 +42,11 @@ def test_readme_leg_example_runs():
     assert result.returncode == 0, result.stderr
     period, lo, hi, retractor = result.stdout.split()
     assert 450 < float(period) < 550 and float(lo) < 35 and float(hi) > 120 and retractor == "True"
+
+
+def test_readme_job_without_the_cli_runs():
+    text = open(os.path.join(ROOT, "README.md")).read()
+    block = re.search(r"A job without the CLI:\n\n```python\n(.*?)```", text, re.S).group(1)
+    result = subprocess.run([sys.executable, "-c", block], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr
+    assert 450 < float(result.stdout.strip()) < 550

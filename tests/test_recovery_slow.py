@@ -38,7 +38,12 @@ def test_fit_recovers_true_parameters_within_5_percent(fe_model):
     trial = d.synthetic_trial(t[keep], np.asarray(tr.fti_deg)[keep], noise_deg=0.5, seed=0)
     target = F.targets_from_trial(trial)
     options = F.FitOptions(
-        steps=80, n_starts=3, run=sj.RunSettings(t_end_ms=4500.0, transient_ms=2000.0), learning_rate=0.03, lr_decay=0.97, patience=30
+        steps=80,
+        n_starts=3,
+        run=sj.RunSettings(t_end_ms=4500.0, transient_ms=2000.0),
+        learning_rate=0.03,
+        lr_decay=0.97,
+        patience=30,
     )
     res = F.fit(fe_model, commands(*FORWARD), target, options=options, trial_labels=[trial.label], progress=False)
     errors = {p: abs(float(np.ravel(res.params[p])[0]) / float(np.ravel(truth[p])[0]) - 1.0) for p in TRUTH_FACTORS}

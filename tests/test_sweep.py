@@ -34,7 +34,7 @@ def test_sweep_matches_single_runs_and_reports_non_oscillating(fe_model):
         g5, g6 = res.samples["commands.g_app5_ns"][i], res.samples["commands.g_app6_ns"][i]
         tr = sj.simulate(fe_model, commands(g5, g6), t1_ms=OPTS["run"].t_end_ms)
         t = np.asarray(tr.ts_ms)
-        k = t >= OPTS["transient_ms"]
+        k = t >= OPTS["run"].transient_ms
         gamma = np.asarray(tr.fti_deg)[k]
         period = ob.step_period_ms(t[k], gamma) if np.ptp(gamma) >= 5.0 else np.nan
         np.testing.assert_allclose(res.metrics["period_ms"][i], period, rtol=1e-9, equal_nan=True)
@@ -54,7 +54,9 @@ def test_diverging_sample_is_masked(fe_model):
         fe_model,
         commands(*FORWARD),
         samples,
-        options=S.SweepOptions(run=sj.RunSettings(t_end_ms=3500.0, transient_ms=1500.0, max_steps=8_800, rtol=1e-5, atol=1e-5)),
+        options=S.SweepOptions(
+            run=sj.RunSettings(t_end_ms=3500.0, transient_ms=1500.0, max_steps=8_800, rtol=1e-5, atol=1e-5)
+        ),
         progress=False,
     )
     assert res.metrics["ok"].tolist() == [True, False] and res.n_failed == 1

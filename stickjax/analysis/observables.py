@@ -4,7 +4,7 @@ Exact (NumPy, on saved samples):
     :func:`cycle_onsets_ms`, :func:`step_period_ms`, :func:`flexion_fraction`,
     :func:`cycle_extrema_deg`, :func:`spike_times_ms`, :func:`burst_onsets_ms`.
 Smooth (JAX, differentiable; tested against the exact ones in ``tests/test_observables.py``):
-    :func:`smooth_flexion_fraction`, :func:`smooth_period_ms`, :func:`smooth_range_deg`.
+    :func:`smooth_flexion_time_fraction`, :func:`smooth_period_ms`, :func:`smooth_range_deg`.
 
 "Flexion" of the FTi joint is the part of the cycle in which γ increases (γ̇ > 0); a cycle
 starts at an upward crossing of γ through the middle of its range.
@@ -101,8 +101,10 @@ def movement_onsets_ms(t_ms: ArrayLike, velocity_deg_s: ArrayLike, min_speed_deg
 # samples with spacing ``dt_ms``.
 
 
-def smooth_flexion_fraction(velocity_deg_s: Array, mask: Array, speed_scale_deg_s: ArrayLike = 5.0) -> Array:
-    """Mean of ``σ(γ̇ / scale)`` over the masked samples: → exact share of γ̇ > 0 as scale → 0."""
+def smooth_flexion_time_fraction(velocity_deg_s: Array, mask: Array, speed_scale_deg_s: ArrayLike = 5.0) -> Array:
+    """Share of all steady time spent flexing (T3): mean of ``σ(γ̇ / scale)`` over the masked
+    samples, → the exact share of γ̇ > 0 as scale → 0. Holds count as time (compare
+    :func:`smooth_flexing_share_of_moving`, which leaves them out)."""
     p = jax.nn.sigmoid(velocity_deg_s / speed_scale_deg_s)
     return jnp.sum(p * mask) / jnp.sum(mask)
 
@@ -172,7 +174,7 @@ def crossing_period_ms(t_ms: Array, angle_deg: Array, mask: Array, min_amplitude
     return jnp.where(oscillating, safe, jnp.nan)
 
 
-def smooth_flexing_fraction(
+def smooth_flexing_share_of_moving(
     velocity_deg_s: Array, mask: Array, hold_speed_deg_s: ArrayLike = 10.0, speed_scale_deg_s: ArrayLike = 2.0
 ) -> Array:
     """Smooth flexing time / moving time (holds excluded): ``Σσ((γ̇ − v)/s) / (Σσ((γ̇ − v)/s) +

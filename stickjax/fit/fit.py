@@ -20,7 +20,6 @@ import json
 import os
 import time
 from collections.abc import Callable, Mapping, Sequence
-from pathlib import Path
 from typing import Annotated, Any
 
 import equinox as eqx
@@ -34,10 +33,11 @@ from pydantic.dataclasses import dataclass
 from stickjax.analysis.steps import phase_average, summarize_steps, trial_steps
 from stickjax.fit import losses as losses
 from stickjax.fit.constraints import Bounded, Constraint, Positive
+from stickjax.fit.descent import Descent, adam, descend
 from stickjax.fit.param_paths import Subject, get_values, set_values
+from stickjax.fit.result import FitResult
 from stickjax.io.recordings import RecordedTrial
 from stickjax.model.fe import FECommands, FESystem
-from stickjax.model.numerics import finite_or_none
 from stickjax.solve.settings import STRICT, RunSettings
 
 #: The parameters a recorded-FTi fit trains by default: both spring-constant sets, the
@@ -95,128 +95,12 @@ class FitOptions:
     weights: losses.LossWeights = dataclasses.field(default_factory=losses.LossWeights)
 
     def optimizer(self) -> optax.GradientTransformation:
-        """Adam with an exponentially decaying learning rate."""
-        return optax.adam(optax.exponential_decay(self.learning_rate, 1, self.lr_decay))
-
-
-@dataclasses.dataclass
-class FitResult:
-    """The outcome of :func:`fit`.
-
-    Attributes:
-        subject: model and commands with the best start's values.
-        trained: the trained paths.
-        best_start: index of the start with the lowest loss.
-        values: per-path best values, shape ``(n_starts, *leaf_shape)``.
-        best_loss: per-start best loss (NaN for a start that never produced a finite loss).
-        loss_history: per step, the loss of every start (None where masked or not finite).
-        failed: start index → reason, for starts that were masked.
-        converged: per start, whether early stopping ended it.
-        steps_run: optimiser steps taken.
-        trials: labels of the target trials.
-        provenance: path → ``fitted: <trials> ...`` for every trained value.
-        wall_time_s: time of this call (a resumed fit counts only the resumed part).
-    """
-
-    subject: Subject
-    trained: list[str]
-    best_start: int
-    values: dict[str, np.ndarray]
-    best_loss: np.ndarray
-    loss_history: list[list[float | None]]
-    failed: dict[int, str]
-    converged: np.ndarray
-    steps_run: int
-    trials: list[str]
-    provenance: dict[str, str]
-    wall_time_s: float
-
-    @property
-    def params(self) -> dict[str, Any]:
-        """Best-start value of every trained path (scalars as floats)."""
-        return {p: _jsonable(_squeeze_command(p, v[self.best_start])) for p, v in self.values.items()}
-
-    def spread(self) -> dict[str, dict[str, Any]]:
-        """Across the starts that did not fail: min, max and relative std of each value."""
-        ok = [i for i in range(self.best_loss.size) if i not in self.failed]
-        out = {}
-        for p, v in self.values.items():
-            v = v.reshape(v.shape[0]) if p.startswith("commands.") and v[0].size == 1 else v
-            sel = v[ok] if ok else v[:0]
-            out[p] = {
-                "min": _jsonable(sel.min(axis=0)) if ok else None,
-                "max": _jsonable(sel.max(axis=0)) if ok else None,
-                "rel_std": _jsonable(sel.std(axis=0) / np.abs(sel.mean(axis=0))) if ok else None,
-            }
-        return out
-
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "params": self.params,
-            "provenance": self.provenance,
-            "trials": self.trials,
-            "best_start": self.best_start,
-            "best_loss": [finite_or_none(x) for x in self.best_loss],
-            "spread_across_starts": self.spread(),
-            "values_per_start": {
-                p: _jsonable(v.reshape(v.shape[0], -1).squeeze(-1) if p.startswith("commands.") else v)
-                for p, v in self.values.items()
-            },
-            "failed_starts": {str(k): v for k, v in self.failed.items()},
-            "converged": self.converged.tolist(),
-            "steps_run": self.steps_run,
-            "loss_history": self.loss_history,
-            "wall_time_s": self.wall_time_s,
-        }
-
-
-def _squeeze_command(path: str, x: np.ndarray) -> np.ndarray:
-    """A constant command's value has shape (1,); report it as a scalar."""
-    return np.asarray(x).reshape(()) if path.startswith("commands.") and np.size(x) == 1 else x
-
-
-def _jsonable(x: np.ndarray) -> Any:
-    x = np.asarray(x)
-    return float(x) if x.ndim == 0 else x.tolist()
+        """Adam with an exponentially decaying learning rate (:func:`stickjax.fit.descent.adam`)."""
+        return adam(self.learning_rate, self.lr_decay)
 
 
 # --------------------------------------------------------------------------------------------
-# The fit.
-
-
-def _fingerprint(trained, options: FitOptions, targets, subject) -> str:
-    payload = {
-        "trained": {k: repr(v) for k, v in trained.items()},
-        # The step budget and checkpoint interval may change between a run and its resumption.
-        "options": repr(dataclasses.replace(options, steps=1, checkpoint_every=1)),
-        "targets": [np.asarray(leaf).round(9).tolist() for t in targets for leaf in jax.tree.leaves(t)],
-        "start": [np.asarray(leaf).round(12).tolist() for leaf in jax.tree.leaves(eqx.filter(subject, eqx.is_array))],
-    }
-    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
-
-
-def _save_checkpoint(path: Path, state: dict[str, Any], meta: dict[str, Any]) -> None:
-    leaves = jax.tree.leaves(state)
-    tmp = path.with_name(path.name + ".tmp")
-    with tmp.open("wb") as fh:
-        np.savez(fh, meta=np.asarray(json.dumps(meta)), **{f"leaf_{i}": np.asarray(x) for i, x in enumerate(leaves)})
-    os.replace(tmp, path)
-
-
-def _load_checkpoint(path: Path, template: dict[str, Any], fingerprint: str) -> tuple[dict[str, Any], dict[str, Any]]:
-    with np.load(path, allow_pickle=False) as z:
-        meta = json.loads(str(z["meta"]))
-        if meta.get("fingerprint") != fingerprint:
-            raise ValueError(
-                f"{path}: checkpoint belongs to a different fit (trained set, options, targets or start "
-                "values differ); remove it or choose another checkpoint path"
-            )
-        leaves, treedef = jax.tree.flatten(template)
-        loaded = [jnp.asarray(z[f"leaf_{i}"]) for i in range(len(leaves))]
-    for a, b in zip(leaves, loaded):
-        if np.shape(a) != np.shape(b):
-            raise ValueError(f"{path}: checkpoint shapes do not match this fit")
-    return jax.tree.unflatten(treedef, loaded), meta
+# The fit, in named steps.
 
 
 @dataclasses.dataclass(frozen=True)
@@ -230,8 +114,9 @@ class _Static:
     n_cycles: int
 
 
-def _loss_one(free: dict[str, jax.Array], subject: Subject, targets: losses.GaitTargets, static: _Static):
+def _loss_one(free: dict[str, jax.Array], args: tuple[Subject, losses.GaitTargets], static: _Static):
     """Loss of one start (free coordinates) against the stacked targets, and its terms."""
+    subject, targets = args
     o = static.options
     s = set_values(subject, {p: c.from_free(free[p]) for p, c in zip(static.paths, static.constraints)})
     traj = s.run(o.run)
@@ -243,40 +128,107 @@ def _loss_one(free: dict[str, jax.Array], subject: Subject, targets: losses.Gait
     return total, terms
 
 
-def _per_start(mask: jax.Array, new: jax.Array, old: jax.Array) -> jax.Array:
-    """``new`` where ``mask`` (one flag per start, leading axis), else ``old``."""
-    return jnp.where(mask.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
+def _trained_constraints(trained: Mapping[str, Constraint] | Sequence[str] | None) -> dict[str, Constraint]:
+    """Path → constraint; a list of paths trains each as :class:`Positive`."""
+    if trained is None:
+        return dict(DEFAULT_TRAINED)
+    out = dict(trained) if isinstance(trained, Mapping) else {p: Positive() for p in trained}
+    if not out:
+        raise ValueError("nothing to train: pass at least one parameter path")
+    return out
 
 
-@eqx.filter_jit
-def _step(state: dict[str, Any], subject: Subject, targets: losses.GaitTargets, static: _Static):
-    """One optimiser step of every start (vmapped), with masking and early-stopping flags."""
-    o = static.options
-    opt = o.optimizer()
-    value_and_grad = jax.vmap(jax.value_and_grad(_loss_one, has_aux=True), in_axes=(0, None, None, None))
-    (loss, terms), grads = value_and_grad(state["free"], subject, targets, static)
-    leaves = jax.tree.leaves(grads)
-    finite_grad = jnp.all(jnp.stack([jnp.all(jnp.isfinite(g), axis=tuple(range(1, g.ndim))) for g in leaves]), axis=0)
-    good = jnp.isfinite(loss) & finite_grad
-    active = good & ~state["failed"] & ~state["converged"]
-    updates, new_opt = jax.vmap(opt.update)(grads, state["opt"], state["free"])
-    new_free = optax.apply_updates(state["free"], updates)
-    best = state["best_loss"]
-    improved = good & (loss < best - o.min_delta * jnp.abs(jnp.where(jnp.isfinite(best), best, 0.0)))
-    better = good & (loss < best)
-    since = jnp.where(improved, 0, state["since_improved"] + 1)
-    failed = state["failed"] | (~good & ~state["converged"])
-    out = {
-        "free": jax.tree.map(lambda n, old: _per_start(active, n, old), new_free, state["free"]),
-        "opt": jax.tree.map(lambda n, old: _per_start(active, n, old), new_opt, state["opt"]),
-        "best_free": jax.tree.map(lambda b, f: _per_start(better, f, b), state["best_free"], state["free"]),
-        "best_loss": jnp.where(better, loss, best),
-        "since_improved": since,
-        "failed": failed,
-        "converged": state["converged"] | ((since >= o.patience) & ~failed),
-        "step": state["step"] + 1,
+def _free_starts(
+    subject: Subject,
+    trained: dict[str, Constraint],
+    options: FitOptions,
+    starts: Sequence[Mapping[str, Any]] | None,
+) -> dict[str, jax.Array]:
+    """The starts in free coordinates, stacked on a leading axis: start 0 is the model, the
+    others jitter it by ``options.start_spread`` (seeded), unless ``starts`` are given."""
+    start_values = get_values(subject, list(trained))
+    for p, c in trained.items():
+        c.check(p, start_values[p])
+    n = options.n_starts if starts is None else len(starts)
+    if n < 1:
+        raise ValueError("fit needs at least one start")
+    rng = np.random.default_rng(options.seed)
+    free_starts = []
+    for i in range(n):
+        vals = (
+            dict(start_values)
+            if starts is None
+            else {**start_values, **{k: np.asarray(v, float) for k, v in starts[i].items()}}
+        )
+        unknown = set(vals) - set(trained)
+        if unknown:
+            raise ValueError(f"start {i} sets untrained parameters: {sorted(unknown)}")
+        z = {}
+        for p, c in trained.items():
+            c.check(p, np.asarray(vals[p]))
+            zi = np.asarray(c.to_free(jnp.asarray(vals[p], float)))
+            if starts is None and i > 0:
+                zi = zi + options.start_spread * rng.standard_normal(zi.shape)
+            z[p] = jnp.asarray(zi)
+        free_starts.append(z)
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *free_starts)
+
+
+def _cycles_in_window(targets: list[losses.GaitTargets], options: FitOptions) -> int:
+    """How many whole periods of the slowest target the fit window holds (30 % headroom)."""
+    longest = max(float(t.period_ms) for t in targets)
+    window = options.run.t_end_ms - options.run.transient_ms
+    n_cycles = int(window // (1.3 * longest))
+    if n_cycles < 1:
+        raise ValueError(
+            f"the fit window t_end_ms − transient_ms = {window:g} ms cannot hold a target period of {longest:g} ms "
+            "with headroom; raise t_end_ms"
+        )
+    return n_cycles
+
+
+def _fingerprint(trained, options: FitOptions, targets, subject) -> str:
+    payload = {
+        "trained": {k: repr(v) for k, v in trained.items()},
+        # The step budget and checkpoint interval may change between a run and its resumption.
+        "options": repr(dataclasses.replace(options, steps=1, checkpoint_every=1)),
+        "targets": [np.asarray(leaf).round(9).tolist() for t in targets for leaf in jax.tree.leaves(t)],
+        "start": [np.asarray(leaf).round(12).tolist() for leaf in jax.tree.leaves(eqx.filter(subject, eqx.is_array))],
     }
-    return out, loss, terms, good
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _result(
+    descent: Descent,
+    subject: Subject,
+    trained: dict[str, Constraint],
+    labels: list[str],
+    wall_time_s: float,
+) -> FitResult:
+    """The best start's values and the record of every start."""
+    state = descent.state
+    best_loss = np.where(np.isfinite(np.asarray(state["best_loss"])), np.asarray(state["best_loss"]), np.nan)
+    if np.all(np.isnan(best_loss)):
+        raise RuntimeError(f"every start failed: {descent.failed}")
+    best_start = int(np.nanargmin(best_loss))
+    paths = list(trained)
+    values = {p: np.asarray(trained[p].from_free(state["best_free"][p])) for p in paths}
+    fitted = set_values(subject, {p: v[best_start] for p, v in values.items()})
+    today = datetime.date.today().isoformat()
+    return FitResult(
+        subject=fitted,
+        trained=paths,
+        best_start=best_start,
+        values=values,
+        best_loss=best_loss,
+        loss_history=descent.history,
+        failed=descent.failed,
+        converged=np.asarray(state["converged"]),
+        steps_run=int(state["step"]),
+        trials=labels,
+        provenance={p: f"fitted: {', '.join(labels)} (stickjax.fit {today})" for p in paths},
+        wall_time_s=wall_time_s,
+    )
 
 
 def fit(
@@ -318,143 +270,42 @@ def fit(
         ValueError: unknown paths, values outside a constraint, a checkpoint of another fit.
     """
     options = options or FitOptions()
-    if trained is None:
-        trained = dict(DEFAULT_TRAINED)
-    elif not isinstance(trained, Mapping):
-        trained = {p: Positive() for p in trained}
-    trained = dict(trained)
-    if not trained:
-        raise ValueError("nothing to train: pass at least one parameter path")
+    trained = _trained_constraints(trained)
     target_list = [targets] if isinstance(targets, losses.GaitTargets) else list(targets)
     if not target_list:
         raise ValueError("fit needs at least one target")
     subject = Subject(model, commands)
-    start_values = get_values(subject, list(trained))
-    for p, c in trained.items():
-        c.check(p, start_values[p])
-
-    # Starts in free coordinates, stacked on a leading axis.
-    n = options.n_starts if starts is None else len(starts)
-    if n < 1:
-        raise ValueError("fit needs at least one start")
-    rng = np.random.default_rng(options.seed)
-    free_starts = []
-    for i in range(n):
-        vals = (
-            dict(start_values)
-            if starts is None
-            else {**start_values, **{k: np.asarray(v, float) for k, v in starts[i].items()}}
-        )
-        unknown = set(vals) - set(trained)
-        if unknown:
-            raise ValueError(f"start {i} sets untrained parameters: {sorted(unknown)}")
-        z = {}
-        for p, c in trained.items():
-            c.check(p, np.asarray(vals[p]))
-            zi = np.asarray(c.to_free(jnp.asarray(vals[p], float)))
-            if starts is None and i > 0:
-                zi = zi + options.start_spread * rng.standard_normal(zi.shape)
-            z[p] = jnp.asarray(zi)
-        free_starts.append(z)
-    free0 = jax.tree.map(lambda *xs: jnp.stack(xs), *free_starts)
-
-    longest = max(float(t.period_ms) for t in target_list)
-    window = options.run.t_end_ms - options.run.transient_ms
-    n_cycles = int(window // (1.3 * longest))
-    if n_cycles < 1:
-        raise ValueError(
-            f"the fit window t_end_ms − transient_ms = {window:g} ms cannot hold a target period of {longest:g} ms "
-            "with headroom; raise t_end_ms"
-        )
-    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *target_list)
+    free0 = _free_starts(subject, trained, options, starts)
     paths = list(trained)
     # Settings that do not enter the step are normalised so that they never force a recompile.
     step_options = dataclasses.replace(options, steps=1, checkpoint_every=1, n_starts=1, seed=0, start_spread=0.0)
-    static = _Static(tuple(paths), tuple(trained[p] for p in paths), step_options, n_cycles)
-    opt = options.optimizer()
-
-    state = {
-        "free": free0,
-        "opt": jax.vmap(opt.init)(free0),
-        "best_free": free0,
-        "best_loss": jnp.full((n,), jnp.inf),
-        "since_improved": jnp.zeros((n,), jnp.int32),
-        "failed": jnp.zeros((n,), bool),
-        "converged": jnp.zeros((n,), bool),
-        "step": jnp.asarray(0, jnp.int32),
-    }
-    fingerprint = _fingerprint(trained, options, target_list, subject)
-    history: list[list[float | None]] = []
-    reasons: dict[int, str] = {}
-    ckpt = Path(checkpoint) if checkpoint is not None else None
-    if ckpt is not None and resume and ckpt.exists():
-        state, meta = _load_checkpoint(ckpt, state, fingerprint)
-        history = meta["history"]
-        reasons = {int(k): v for k, v in meta["failed"].items()}
-        if log:
-            log(f"resumed {ckpt} at step {int(state['step'])}")
-
-    def save():
-        if ckpt is not None:
-            ckpt.parent.mkdir(parents=True, exist_ok=True)
-            _save_checkpoint(ckpt, state, {"fingerprint": fingerprint, "history": history, "failed": reasons})
-
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=options.steps, initial=int(state["step"]), desc="fit", unit="step")
-    t_start = time.perf_counter()
-    while int(state["step"]) < options.steps and not bool(jnp.all(state["failed"] | state["converged"])):
-        was_failed = np.asarray(state["failed"])
-        was_done = np.asarray(state["converged"]) | was_failed
-        state, loss, terms, good = _step(state, subject, stacked, static)
-        loss_np, good_np = np.asarray(loss), np.asarray(good)
-        history.append([None if was_done[i] or not good_np[i] else float(loss_np[i]) for i in range(n)])
-        for i in np.nonzero(np.asarray(state["failed"]) & ~was_failed)[0]:
-            reasons[int(i)] = (
-                f"step {int(state['step'])}: non-finite loss or gradient (solver failure, e.g. step budget "
-                f"max_steps={options.run.max_steps} exhausted, or a diverging run)"
-            )
-        step_i = int(state["step"])
-        best = np.asarray(state["best_loss"])
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix(
-                best=f"{np.nanmin(np.where(np.isfinite(best), best, np.nan)) if np.any(np.isfinite(best)) else float('nan'):.4g}"
-            )
-        if log:
-            parts = " ".join("--" if v is None else f"{v:.4g}" for v in history[-1])
-            log(f"[{step_i}/{options.steps}] loss per start: {parts}")
-        if step_i % options.checkpoint_every == 0:
-            save()
-    if bar is not None:
-        bar.close()
-    save()
-
-    best_loss = np.where(np.isfinite(np.asarray(state["best_loss"])), np.asarray(state["best_loss"]), np.nan)
-    if np.all(np.isnan(best_loss)):
-        raise RuntimeError(f"every start failed: {reasons}")
-    best_start = int(np.nanargmin(best_loss))
-    values = {p: np.asarray(trained[p].from_free(state["best_free"][p])) for p in paths}
-    fitted = set_values(subject, {p: v[best_start] for p, v in values.items()})
-    labels = list(trial_labels) or [f"target {i}" for i in range(len(target_list))]
-    today = datetime.date.today().isoformat()
-    provenance = {p: f"fitted: {', '.join(labels)} (stickjax.fit {today})" for p in paths}
-    return FitResult(
-        subject=fitted,
-        trained=paths,
-        best_start=best_start,
-        values=values,
-        best_loss=best_loss,
-        loss_history=history,
-        failed=reasons,
-        converged=np.asarray(state["converged"]),
-        steps_run=int(state["step"]),
-        trials=labels,
-        provenance=provenance,
-        wall_time_s=time.perf_counter() - t_start,
+    static = _Static(
+        tuple(paths), tuple(trained[p] for p in paths), step_options, _cycles_in_window(target_list, options)
     )
+    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *target_list)
+    t_start = time.perf_counter()
+    descent = descend(
+        _loss_one,
+        free0,
+        (subject, stacked),
+        static,
+        steps=options.steps,
+        learning_rate=options.learning_rate,
+        lr_decay=options.lr_decay,
+        patience=options.patience,
+        min_delta=options.min_delta,
+        checkpoint=checkpoint,
+        checkpoint_every=options.checkpoint_every,
+        fingerprint=_fingerprint(trained, options, target_list, subject),
+        resume=resume,
+        progress=progress,
+        log=log,
+        failure_hint=(
+            f"solver failure, e.g. step budget max_steps={options.run.max_steps} exhausted, or a diverging run"
+        ),
+    )
+    labels = list(trial_labels) or [f"target {i}" for i in range(len(target_list))]
+    return _result(descent, subject, trained, labels, time.perf_counter() - t_start)
 
 
 __all__ = [

@@ -14,8 +14,8 @@ from stickjax.analysis.observables import (
     _upward_midpoint_crossings,
     crossing_period_ms,
     first_rise_ms,
-    smooth_flexing_fraction,
-    smooth_flexion_fraction,
+    smooth_flexing_share_of_moving,
+    smooth_flexion_time_fraction,
     smooth_period_ms,
     smooth_range_deg,
 )
@@ -45,7 +45,7 @@ def smooth_fe_metrics(
     lo, hi = smooth_range_deg(gamma, mask)
     return FEGaitMetrics(
         period_ms=smooth_period_ms(gamma, omega, mask, dt_ms),
-        flexion_fraction=smooth_flexion_fraction(omega, mask, speed_scale_deg_s),
+        flexion_fraction=smooth_flexion_time_fraction(omega, mask, speed_scale_deg_s),
         fti_min_deg=lo,
         fti_max_deg=hi,
     )
@@ -137,7 +137,7 @@ def fit_gait_metrics(
     velocity_window_ms: float = 40.0,
 ) -> FitGaitMetrics:
     """The metrics a fit to recorded data matches: soft γ range, smooth *flexing* fraction
-    (dead band ``hold_speed_deg_s``, :func:`~stickjax.analysis.observables.smooth_flexing_fraction`), and
+    (dead band ``hold_speed_deg_s``, :func:`~stickjax.analysis.observables.smooth_flexing_share_of_moving`), and
     the midpoint-crossing period
     (:func:`~stickjax.analysis.observables.crossing_period_ms`; unlike the total-variation period it stays
     exact when γ overshoots)."""
@@ -155,7 +155,7 @@ def fit_gait_metrics(
     whole = jnp.where(last > first, whole, mask)  # fewer than two crossings: the whole window
     return FitGaitMetrics(
         period_ms=crossing_period_ms(trajectory.ts_ms, gamma, mask),
-        flexing_fraction=smooth_flexing_fraction(velocity, whole * valid, hold_speed_deg_s, speed_scale_deg_s),
+        flexing_fraction=smooth_flexing_share_of_moving(velocity, whole * valid, hold_speed_deg_s, speed_scale_deg_s),
         fti_min_deg=lo,
         fti_max_deg=hi,
     )

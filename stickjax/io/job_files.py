@@ -24,13 +24,13 @@ from stickjax.fit.fit import FitOptions
 from stickjax.fit.param_paths import Subject, get_values
 from stickjax.fit.sweep import SweepOptions
 from stickjax.io.errors import ConfigError
+from stickjax.io.overrides import apply_overrides
 from stickjax.io.params import load_params, read_toml
 from stickjax.io.schema import (
     FitFile,
     ReplayFile,
     ScenarioFile,
     SweepFile,
-    apply_overrides,
     messages,
     run_settings,
     validate_file,

@@ -1,0 +1,222 @@
+"""The one gradient-descent loop of stickjax: Adam over several starts at once.
+
+:func:`descend` minimises ``loss_fn(free, args, static) -> (loss, aux)`` from a stack of starts
+(leading axis = start) with optax Adam, in one ``vmap``-ed, jit-compiled step:
+
+* a start whose loss or gradient is not finite is masked — its parameters stay at its best
+  step — and reported;
+* each start keeps its best iterate; it stops (converges) when its best loss has not improved
+  by ``min_delta`` (relative) for ``patience`` steps;
+* the state can be checkpointed every ``checkpoint_every`` steps and resumed.
+
+:func:`stickjax.fit` and both calibration studies (``studies/calibrate_fe.py``,
+``studies/calibrate_leg.py``) run through it. ``loss_fn`` should be a module-level function
+and ``static`` hashable, so that a second descent with the same settings and shapes reuses the
+compiled step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+
+def adam(learning_rate: float, lr_decay: float = 1.0) -> optax.GradientTransformation:
+    """Adam with the learning rate × ``lr_decay`` per step (1 = constant)."""
+    return optax.adam(optax.exponential_decay(learning_rate, 1, lr_decay))
+
+
+@dataclasses.dataclass(frozen=True)
+class _Rule:
+    """What fixes the compiled step besides shapes: the loss, its static settings, the optimiser."""
+
+    loss_fn: Callable[..., Any]
+    static: Any
+    learning_rate: float
+    lr_decay: float
+    min_delta: float
+    patience: int
+
+
+@dataclasses.dataclass
+class Descent:
+    """The end of a descent: the final ``state`` (``best_free``, ``best_loss``, ``failed``,
+    ``converged``, ``step`` …), the per-step loss of every start (None where masked) and the
+    reason each failed start was masked."""
+
+    state: dict[str, Any]
+    history: list[list[float | None]]
+    failed: dict[int, str]
+
+
+def _per_start(mask: jax.Array, new: jax.Array, old: jax.Array) -> jax.Array:
+    """``new`` where ``mask`` (one flag per start, leading axis), else ``old``."""
+    return jnp.where(mask.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
+
+
+@eqx.filter_jit
+def _step(state: dict[str, Any], args: Any, rule: _Rule):
+    """One optimiser step of every start (vmapped), with masking and early-stopping flags."""
+    opt = adam(rule.learning_rate, rule.lr_decay)
+    value_and_grad = jax.vmap(jax.value_and_grad(rule.loss_fn, has_aux=True), in_axes=(0, None, None))
+    (loss, aux), grads = value_and_grad(state["free"], args, rule.static)
+    leaves = jax.tree.leaves(grads)
+    finite_grad = jnp.all(jnp.stack([jnp.all(jnp.isfinite(g), axis=tuple(range(1, g.ndim))) for g in leaves]), axis=0)
+    good = jnp.isfinite(loss) & finite_grad
+    active = good & ~state["failed"] & ~state["converged"]
+    updates, new_opt = jax.vmap(opt.update)(grads, state["opt"], state["free"])
+    new_free = optax.apply_updates(state["free"], updates)
+    best = state["best_loss"]
+    improved = good & (loss < best - rule.min_delta * jnp.abs(jnp.where(jnp.isfinite(best), best, 0.0)))
+    better = good & (loss < best)
+    since = jnp.where(improved, 0, state["since_improved"] + 1)
+    failed = state["failed"] | (~good & ~state["converged"])
+    out = {
+        "free": jax.tree.map(lambda n, old: _per_start(active, n, old), new_free, state["free"]),
+        "opt": jax.tree.map(lambda n, old: _per_start(active, n, old), new_opt, state["opt"]),
+        "best_free": jax.tree.map(lambda b, f: _per_start(better, f, b), state["best_free"], state["free"]),
+        "best_loss": jnp.where(better, loss, best),
+        "since_improved": since,
+        "failed": failed,
+        "converged": state["converged"] | ((since >= rule.patience) & ~failed),
+        "step": state["step"] + 1,
+    }
+    return out, loss, aux, good
+
+
+def save_checkpoint(path: Path, state: dict[str, Any], meta: dict[str, Any]) -> None:
+    """The state's leaves and ``meta`` (JSON) in one ``.npz``, replaced atomically."""
+    leaves = jax.tree.leaves(state)
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("wb") as fh:
+        np.savez(fh, meta=np.asarray(json.dumps(meta)), **{f"leaf_{i}": np.asarray(x) for i, x in enumerate(leaves)})
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: Path, template: dict[str, Any], fingerprint: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    """A checkpoint written by :func:`save_checkpoint` for the descent named ``fingerprint``."""
+    with np.load(path, allow_pickle=False) as z:
+        meta = json.loads(str(z["meta"]))
+        if meta.get("fingerprint") != fingerprint:
+            raise ValueError(
+                f"{path}: checkpoint belongs to a different fit (trained set, options, targets or start "
+                "values differ); remove it or choose another checkpoint path"
+            )
+        leaves, treedef = jax.tree.flatten(template)
+        loaded = [jnp.asarray(z[f"leaf_{i}"]) for i in range(len(leaves))]
+    for a, b in zip(leaves, loaded):
+        if np.shape(a) != np.shape(b):
+            raise ValueError(f"{path}: checkpoint shapes do not match this fit")
+    return jax.tree.unflatten(treedef, loaded), meta
+
+
+def descend(
+    loss_fn: Callable[..., Any],
+    free0: dict[str, jax.Array],
+    args: Any,
+    static: Any = None,
+    *,
+    steps: int,
+    learning_rate: float,
+    lr_decay: float = 1.0,
+    patience: int | None = None,
+    min_delta: float = 0.0,
+    prepare: Callable[[dict[str, jax.Array]], Any] | None = None,
+    on_step: Callable[[int, np.ndarray, Any, np.ndarray], None] | None = None,
+    checkpoint: str | os.PathLike | None = None,
+    checkpoint_every: int = 10,
+    fingerprint: str = "",
+    resume: bool = False,
+    progress: bool = False,
+    log: Callable[[str], None] | None = None,
+    failure_hint: str = "a solver failure or a diverging run",
+) -> Descent:
+    """Minimise ``loss_fn`` from the starts ``free0`` (each leaf has a leading start axis).
+
+    Args:
+        loss_fn: ``(free, args, static) -> (loss, aux)`` for one start.
+        args: arrays shared by every start (vmapped with ``in_axes=None``).
+        static: hashable settings of ``loss_fn``.
+        steps, learning_rate, lr_decay: the Adam schedule.
+        patience, min_delta: early stopping per start (``None``: never).
+        prepare: called before each step with the current starts; its return value replaces
+            ``args`` (for inputs that follow the parameters without being differentiated).
+        on_step: called after each step with ``(step, loss per start, aux, good per start)``.
+        checkpoint, checkpoint_every, fingerprint, resume: the checkpoint file, its interval,
+            the name of this descent (a checkpoint of another is refused) and whether to
+            continue an existing checkpoint.
+        progress: a tqdm bar; log: one line per step.
+    """
+    n = int(jax.tree.leaves(free0)[0].shape[0])
+    rule = _Rule(loss_fn, static, float(learning_rate), float(lr_decay), float(min_delta), patience or steps + 1)
+    state = {
+        "free": free0,
+        "opt": jax.vmap(adam(learning_rate, lr_decay).init)(free0),
+        "best_free": free0,
+        "best_loss": jnp.full((n,), jnp.inf),
+        "since_improved": jnp.zeros((n,), jnp.int32),
+        "failed": jnp.zeros((n,), bool),
+        "converged": jnp.zeros((n,), bool),
+        "step": jnp.asarray(0, jnp.int32),
+    }
+    history: list[list[float | None]] = []
+    reasons: dict[int, str] = {}
+    ckpt = Path(checkpoint) if checkpoint is not None else None
+    if ckpt is not None and resume and ckpt.exists():
+        state, meta = load_checkpoint(ckpt, state, fingerprint)
+        history, reasons = meta["history"], {int(k): v for k, v in meta["failed"].items()}
+        if log:
+            log(f"resumed {ckpt} at step {int(state['step'])}")
+
+    def save():
+        if ckpt is not None:
+            ckpt.parent.mkdir(parents=True, exist_ok=True)
+            save_checkpoint(ckpt, state, {"fingerprint": fingerprint, "history": history, "failed": reasons})
+
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=steps, initial=int(state["step"]), desc="fit", unit="step")
+    while int(state["step"]) < steps and not bool(jnp.all(state["failed"] | state["converged"])):
+        was_failed = np.asarray(state["failed"])
+        was_done = np.asarray(state["converged"]) | was_failed
+        if prepare is not None:
+            args = prepare(state["free"])
+        state, loss, aux, good = _step(state, args, rule)
+        loss_np, good_np = np.asarray(loss), np.asarray(good)
+        history.append([None if was_done[i] or not good_np[i] else float(loss_np[i]) for i in range(n)])
+        step_i = int(state["step"])
+        for i in np.nonzero(np.asarray(state["failed"]) & ~was_failed)[0]:
+            reasons[int(i)] = f"step {step_i}: non-finite loss or gradient ({failure_hint})"
+        if on_step is not None:
+            on_step(step_i, loss_np, aux, good_np)
+        if bar is not None:
+            best = np.asarray(state["best_loss"])
+            shown = np.nanmin(np.where(np.isfinite(best), best, np.nan)) if np.any(np.isfinite(best)) else float("nan")
+            bar.update(1)
+            bar.set_postfix(best=f"{shown:.4g}")
+        if log:
+            log(
+                f"[{step_i}/{steps}] loss per start: "
+                + " ".join("--" if v is None else f"{v:.4g}" for v in history[-1])
+            )
+        if step_i % checkpoint_every == 0:
+            save()
+    if bar is not None:
+        bar.close()
+    save()
+    return Descent(state, history, reasons)
+
+
+__all__ = ["Descent", "adam", "descend", "load_checkpoint", "save_checkpoint"]
