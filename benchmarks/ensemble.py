@@ -62,7 +62,7 @@ def _cvode_one(args):
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--n", default="1,8,32")
     ap.add_argument("--chunk", type=int, default=4096)
     ap.add_argument("--tol", type=float, default=1e-6)

@@ -42,7 +42,7 @@ NAMES = [
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--out", default=str(ROOT / "benchmarks/results/gradient_fd_cpu.json"))
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args(argv)

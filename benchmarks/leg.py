@@ -42,7 +42,7 @@ def angles(model, tr) -> np.ndarray:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     p.add_argument("--out", default=str(ROOT / "benchmarks/results/leg_cpu.json"))
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--skip-implicit", action="store_true")

@@ -50,7 +50,7 @@ def scenario(batch: int):
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     p.add_argument("--out", default=str(ROOT / "benchmarks/results/replay_cpu.json"))
     p.add_argument("--batches", default="1,4,16,32,64")
     p.add_argument("--repeats", type=int, default=3)

@@ -298,7 +298,7 @@ def calibrate(steps: int = 50, lr: float = 0.1, log=print):
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--steps", type=int, default=50, help="optimiser steps (default 50)")
     parser.add_argument("--lr", type=float, default=0.1, help="Adam learning rate on the unconstrained coordinates")
     parser.add_argument("--dry-run", action="store_true", help="do not write the parameter file")

@@ -74,7 +74,7 @@ def stance_vs_contact(result, legs) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     p.add_argument("--config", default=str(ROOT / "configs/curve_walking.toml"))
     p.add_argument("--out", default=str(ROOT / "studies/results/t8_body_variants.json"))
     args = p.parse_args(argv)

@@ -11,10 +11,10 @@ from conftest import ROOT
 
 @pytest.mark.slow
 def test_rerunning_calibrate_fe_reproduces_the_stored_parameters():
-    spec = importlib.util.spec_from_file_location("calibrate_fe", os.path.join(ROOT, "fitting", "calibrate_fe.py"))
+    spec = importlib.util.spec_from_file_location("calibrate_fe", os.path.join(ROOT, "studies", "calibrate_fe.py"))
     job = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(job)
-    stored = json.loads(open(os.path.join(ROOT, "fitting", "results", "calibrate_fe.json")).read())
+    stored = json.loads(open(os.path.join(ROOT, "studies", "results", "calibrate_fe.json")).read())
     cfg = stored["resolved_config"]
     _, _, record = job.calibrate(cfg["steps"], cfg["lr"], log=lambda s: None)
     for key, value in stored["final_values"].items():

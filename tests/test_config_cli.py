@@ -113,7 +113,9 @@ def test_a_bad_scenario_reports_every_error_at_once(tmp_path, capsys):
     with pytest.raises(sj.ConfigError) as err:
         sj.load_scenario(cfg, sets)
     keys = sorted(line.split(": ")[1] for line in err.value.errors)
-    assert keys == ["commands.g_app5_ns", "simulation.bogus", "simulation.t_end_ms", "solver.name", "solver.rtol"], err.value
+    assert keys == ["commands.g_app5_ns", "simulation.bogus", "simulation.t_end_ms", "solver.name", "solver.rtol"], (
+        err.value
+    )
     assert all(line.startswith(f"{cfg}: ") for line in err.value.errors)
     argv = ["simulate", str(cfg), "--out", str(tmp_path / "out")] + [x for s in sets for x in ("--set", s)]
     assert main(argv) == 2

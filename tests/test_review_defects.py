@@ -68,7 +68,11 @@ def _six_leg_files(tmp_path, gap: int):
 
     n = 300
     t = np.arange(n) / 200.0
-    cols = {f"{leg}_{j}": base + 10 * np.sin(2 * np.pi * t) for leg in LEGS for j, base in (("ThC", 0.0), ("CTr", 20.0), ("FTi", 100.0))}
+    cols = {
+        f"{leg}_{j}": base + 10 * np.sin(2 * np.pi * t)
+        for leg in LEGS
+        for j, base in (("ThC", 0.0), ("CTr", 20.0), ("FTi", 100.0))
+    }
     cols["LM_FTi"][100 : 100 + gap] = np.nan
 
     def write(name, table):

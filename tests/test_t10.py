@@ -17,7 +17,7 @@ from stickjax.analysis import steps as steps_mod
 from stickjax.app.cli import _model_from_params
 from stickjax.io import recordings as d
 
-FIT = Path(ROOT) / "fitting" / "results" / "fit_fti" / "fit.json"
+FIT = Path(ROOT) / "studies" / "results" / "fit_fti" / "fit.json"
 REAL = d.data_root() / d.DATASET / "csv"
 pytestmark = pytest.mark.skipif(
     not REAL.is_dir(), reason=f"recorded data not found at {REAL} (set STICKJAX_DATA to the data root)"

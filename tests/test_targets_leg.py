@@ -104,7 +104,7 @@ def freeze_runs(leg, forward):
     """The three T7 command times of the forward run, and a run frozen at each."""
     import sys
 
-    sys.path.insert(0, f"{ROOT}/fitting")
+    sys.path.insert(0, f"{ROOT}/studies")
     from calibrate_leg import AFTER_MS
 
     model, _ = leg
