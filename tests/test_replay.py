@@ -302,28 +302,76 @@ def test_stride_path_leaves_out_the_sway_within_each_step():
     )
 
 
+def _check_t8_evaluation(m):
+    """The T8 flags are the restated criteria applied to the reported numbers."""
+    a, s, t8 = m["backward"], m["sideward"], m["T8"]
+    heading = abs(a["heading_change_deg"]) / abs(s["heading_change_deg"])
+    distance = s["stride_path_phase_mean_mm"] / a["stride_path_phase_mean_mm"]
+    assert t8["heading_ratio_backward_over_sideward"] == pytest.approx(heading)
+    assert t8["distance_ratio_sideward_over_backward"] == pytest.approx(distance)
+    assert t8["backward_turns_more_sharply"] == (heading >= 1.5)
+    assert t8["sideward_walks_farther"] == (distance >= 1.5)
+    radius_smaller = a["stride_turn_radius_phase_mean_mm"] < s["stride_turn_radius_phase_mean_mm"]
+    assert t8["backward_radius_smaller"] == radius_smaller
+    assert t8["met"] == (heading >= 1.5 and distance >= 1.5 and radius_smaller)
+    for turn in (a, s):  # the arc length is reported beside the stride path
+        assert turn["path_length_mm"] > 0 and np.isfinite(turn["turn_radius_mm"])
+
+
 @pytest.mark.mjx
-def test_t8_sideward_walks_farther_step_by_step(short_curve_walking):
-    """T8's path criterion, on the distance walked step by step (the stride path): the sideward
-    turn walks farther and the backward one turns nearly on the spot. The arc length of the
-    5 ms path does not show it (the body pivots about each stance foot in turn, and that sway
-    is longest in the backward turn; docs/replay.md)."""
+def test_t8_backward_turn_is_at_least_1_5_times_sharper(short_curve_walking):
+    """T8 (restated), first claim: heading change backward ≥ 1.5 × sideward."""
     _, _, m = short_curve_walking
-    a, b = m["backward"], m["sideward"]
-    assert m["T8"]["sideward_travels_farther"]
-    assert b["stride_path_mm"] > 1.3 * a["stride_path_mm"]
-    assert a["stride_turn_radius_mm"] < 0.5 * b["stride_turn_radius_mm"]
+    _check_t8_evaluation(m)
+    assert m["T8"]["heading_ratio_backward_over_sideward"] >= 1.5
+
+
+@pytest.mark.mjx
+def test_t8_backward_turn_radius_is_smaller(short_curve_walking):
+    """T8 (restated), third claim: a smaller turn radius backward, on the phase-averaged stride
+    path (and on the arc, reported beside it)."""
+    _, _, m = short_curve_walking
+    assert m["T8"]["backward_radius_smaller"]
+    assert m["backward"]["turn_radius_mm"] < m["sideward"]["turn_radius_mm"]
 
 
 @pytest.mark.mjx
 @pytest.mark.xfail(
     strict=True,
-    reason="T8 not met by the reconstructed body: heading ratio about 1.86 (< 2) (docs/replay.md; closing "
-    "note of issue 5)",
+    reason="T8's second claim is not met on the reconstructed body: averaged over sampling phases the "
+    "sideward turn walks 0.63x (short scenario) / 0.81x (full job) the backward one, not >= 1.5x; the "
+    "command-phase stride path had shown the opposite (docs/replay.md). To be re-measured on the body "
+    "of the replay-body issue (T11).",
 )
-def test_t8_heading_ratio(short_curve_walking):
+def test_t8_sideward_turn_walks_at_least_1_5_times_farther(short_curve_walking):
+    """T8 (restated), second claim: walking distance sideward ≥ 1.5 × backward, on the stride
+    path averaged over all sampling phases of the step."""
     _, _, m = short_curve_walking
-    assert m["T8"]["heading_ratio_backward_over_sideward"] >= 2.0
+    assert m["T8"]["distance_ratio_sideward_over_backward"] >= 1.5
+
+
+def test_phase_averaged_stride_path_treats_every_sampling_phase_alike():
+    """A body that moves only in the first half of each step: sampled at the command phase the
+    stride path is exact whatever the phase; averaged over phases it is too, and it does not
+    depend on when the command came."""
+    from stickjax.mjx.curve_walking import turn_metrics
+    from stickjax.mjx.replay import ReplayResult
+
+    period_ms, dt = 500.0, 0.005
+    t = np.arange(0.0, 4.0 + dt / 2, dt)
+    phase = (t * 1000.0 / period_ms) % 1.0
+    steps_done = np.floor(t * 1000.0 / period_ms)
+    x = 5.0 * (steps_done + np.minimum(phase, 0.5) * 2.0)  # 5 mm per step, all in the first half
+    two = lambda v: np.stack([v, v])  # noqa: E731
+    result = ReplayResult(
+        t, two(x), two(np.zeros_like(t)), two(np.ones_like(t)), two(10.0 * t), np.zeros((2, t.size, 6), bool),
+        np.zeros(2), np.ones(2, bool),
+    )  # fmt: skip
+    for on in (500.0, 600.0, 720.0):
+        legs = {"period_ms": period_ms, "commands_ms": {"backward": (on, on + 1500.0), "sideward": (on, on + 1500.0)}}
+        m = turn_metrics(result, legs)["backward"]
+        np.testing.assert_allclose(m["stride_path_phase_mean_mm"], 5.0 * 4, rtol=1e-9)  # four whole steps
+        np.testing.assert_allclose(m["stride_path_mm"], 20.0, rtol=1e-9)
 
 
 @pytest.fixture(scope="module")
@@ -358,21 +406,20 @@ def test_curve_walking_job_through_the_cli(curve_walking_job):
 
 @pytest.mark.slow
 @pytest.mark.mjx
-def test_t8_full_scenario_sideward_walks_farther_step_by_step(curve_walking_job):
-    """T8's path criterion on the full scenario (stride paths; docs/replay.md)."""
+def test_t8_full_scenario_restated(curve_walking_job):
+    """T8 (restated) on the full job: the flags follow the numbers; the heading and radius
+    claims hold; the phase-averaged walking distance is written beside the arc length."""
     m = _summary(curve_walking_job)["metrics"]
-    assert m["T8"]["sideward_travels_farther"]
-    assert m["sideward"]["stride_path_mm"] > 1.3 * m["backward"]["stride_path_mm"]
+    _check_t8_evaluation(m)
+    assert m["T8"]["backward_turns_more_sharply"] and m["T8"]["backward_radius_smaller"]
 
 
 @pytest.mark.slow
 @pytest.mark.mjx
-@pytest.mark.xfail(
-    strict=True, reason="T8 not met by the reconstructed body: heading ratio 1.87 (< 2) (docs/replay.md)"
-)
-def test_t8_full_scenario_heading_ratio(curve_walking_job):
+@pytest.mark.xfail(strict=True, reason="phase-averaged walking distance ratio 0.81 (< 1.5) on the reconstructed body")
+def test_t8_full_scenario_sideward_walks_at_least_1_5_times_farther(curve_walking_job):
     m = _summary(curve_walking_job)["metrics"]
-    assert m["T8"]["heading_ratio_backward_over_sideward"] >= 2.0
+    assert m["T8"]["sideward_walks_farther"]
 
 
 @pytest.mark.mjx

@@ -2,8 +2,10 @@
 ``studies/results/fit_fti``) fitted on one flat trial and evaluated on the other.
 
 The fitted parameters are re-evaluated here against the recordings, so the numbers in
-``fit.json`` are what the code produces. Held-out T10 is *reported*, not asserted: the two flat
-trials differ by more than T10's tolerances themselves (see ``test_recorded_trials_differ``).
+``fit.json`` are what the code produces. The checks on the fitted trial are **in-sample**: that
+trial was seen by the fit, so they test the fit, not a prediction. The held-out trial's errors
+are checked to be those recorded; T10 itself (a held-out prediction from a joint fit) is the
+joint-fitting issue's test.
 """
 
 import json
@@ -13,8 +15,7 @@ import pytest
 from conftest import ROOT
 
 from stickjax.analysis import evaluation as ev
-from stickjax.analysis import steps as steps_mod
-from stickjax.app.cli import _model_from_params
+from stickjax.app.jobs import model_from_params
 from stickjax.io import recordings as d
 
 FIT = Path(ROOT) / "studies" / "results" / "fit_fti" / "fit.json"
@@ -36,8 +37,9 @@ def record():
     return json.loads(FIT.read_text())
 
 
-def test_fit_trial_meets_t10_tolerances(record):
-    model, cmds, _ = _model_from_params(FIT, None, None)
+def test_in_sample_fit_trial_within_t10_tolerances(record):
+    """In-sample: the trial the fit was fitted to, against T10's tolerances."""
+    model, cmds, _ = model_from_params(FIT)
     (label,) = record["fit_trials"]
     m, _ = ev.evaluate_trial(model, cmds, _trial(label))
     assert m["fti_range_error_deg"] <= ev.T10_RANGE_DEG
@@ -48,21 +50,10 @@ def test_fit_trial_meets_t10_tolerances(record):
         assert m[k] == pytest.approx(stored[k], rel=1e-6, abs=1e-9)
 
 
-def test_held_out_errors_are_those_recorded(record):
-    model, cmds, _ = _model_from_params(FIT, None, None)
+def test_held_out_errors_are_those_recorded_in_fit_json(record):
+    model, cmds, _ = model_from_params(FIT)
     for label in record["evaluate_trials"]:
         m, _ = ev.evaluate_trial(model, cmds, _trial(label))
         stored = record["metrics"][f"held out: {label}"]
         for k in ("fti_range_error_deg", "period_error_frac", "flexing_fraction_error"):
             assert m[k] == pytest.approx(stored[k], rel=1e-6, abs=1e-9)
-
-
-def test_recorded_trials_differ_by_more_than_t10(record):
-    """Why held-out T10 cannot be met by a model without a speed input: the recordings of the
-    two flat trials differ from each other by more than the tolerances."""
-    (fit_label,) = record["fit_trials"]
-    a = steps_mod.summarize_steps(steps_mod.trial_steps(_trial(fit_label)))
-    for label in record["evaluate_trials"]:
-        b = steps_mod.summarize_steps(steps_mod.trial_steps(_trial(label)))
-        c = ev.compare(a, b)
-        assert c["period_error_frac"] > ev.T10_PERIOD_FRAC

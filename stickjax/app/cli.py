@@ -225,7 +225,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
         _log(
             f"stickjax: heading change backward {a['heading_change_deg']:.1f}°, sideward "
             f"{b['heading_change_deg']:.1f}° (ratio {t8['heading_ratio_backward_over_sideward']:.2f}); "
-            f"stride path {a['stride_path_mm']:.1f} / {b['stride_path_mm']:.1f} mm, "
+            f"stride path (phase mean) {a['stride_path_phase_mean_mm']:.1f} / {b['stride_path_phase_mean_mm']:.1f} mm "
+            f"(ratio {t8['distance_ratio_sideward_over_backward']:.2f}), "
             f"arc {a['path_length_mm']:.1f} / {b['path_length_mm']:.1f} mm; T8 met: {t8['met']} → {args.out}/summary.json"
         )
     else:

@@ -133,19 +133,33 @@ def _heading_and_path(result: ReplayResult, b: int, frames) -> tuple[float, floa
     return float(h[-1] - h[0]), float(np.sum(np.hypot(np.diff(x), np.diff(y))))
 
 
-def _stride_path_mm(result: ReplayResult, b: int, legs: dict, turn: str) -> float:
+def _stride_path_mm(result: ReplayResult, b: int, legs: dict, turn: str, offset_ms: float = 0.0) -> float:
     """The distance walked step by step over the turn window (mm): the body centre is taken
-    once per period, at the phase of the turn command, and the straight distances between
-    consecutive steps are summed. Unlike the arc length it leaves out the sway within each
-    step (the body pivots about each stance foot in turn), as stride lengths do."""
+    once per period, at the phase of the turn command plus ``offset_ms``, and the straight
+    distances between consecutive steps are summed. Unlike the arc length it leaves out the
+    sway within each step (the body pivots about each stance foot in turn), as stride lengths do."""
     on, off = legs["commands_ms"][turn]
     period = legs["period_ms"]
     t_ms = result.t_s * 1000.0
     n_steps = int(round((off + period - on) / period))
-    ts = np.minimum(on + period * np.arange(n_steps + 1), t_ms[-1])
+    ts = np.minimum(on + offset_ms + period * np.arange(n_steps + 1), t_ms[-1])
     x = np.interp(ts, t_ms, result.x_mm[b])
     y = np.interp(ts, t_ms, result.y_mm[b])
     return float(np.sum(np.hypot(np.diff(x), np.diff(y))))
+
+
+#: "Much" in the paper's three curve-walking claims, as T8 reads it.
+T8_RATIO = 1.5
+
+#: Sampling phases over which the stride path is averaged (T8 as restated 2026-12-16).
+STRIDE_PHASES = 20
+
+
+def _stride_path_phase_mean_mm(result: ReplayResult, b: int, legs: dict, turn: str) -> float:
+    """:func:`_stride_path_mm` averaged over :data:`STRIDE_PHASES` sampling phases spread evenly
+    over one step: sampling only at the command phase favours one turn (T8)."""
+    offsets = legs["period_ms"] * np.arange(STRIDE_PHASES) / STRIDE_PHASES
+    return float(np.mean([_stride_path_mm(result, b, legs, turn, o) for o in offsets]))
 
 
 def _middle_foot_contact(result: ReplayResult, b: int, frames) -> dict:
@@ -169,10 +183,12 @@ def turn_metrics(result: ReplayResult, legs: dict) -> dict:
     the stride path (:func:`_stride_path_mm`, the distance walked step by step) with its
     radius, and the share of frames in which each middle foot and both touch the ground.
 
-    ``T8``: the heading ratio A / B (the paper's "much sharper turn": ≥ 2), and whether B
-    walked farther — by the stride path (``sideward_travels_farther``, the paper's "walking
-    distance ... at the same number of steps") and by the arc length (``sideward_arc_longer``).
-    ``met`` needs the ratio and the stride criterion (docs/replay.md says why not the arc).
+    ``T8`` (MODEL.md §8, restated 2026-12-16, "much" read as ≥ :data:`T8_RATIO`): the heading
+    ratio A / B ≥ 1.5 (``backward_turns_more_sharply``); the walking distance — the stride path
+    averaged over :data:`STRIDE_PHASES` sampling phases — B / A ≥ 1.5
+    (``sideward_walks_farther``); and a smaller turn radius for A on that stride path
+    (``backward_radius_smaller``). ``met`` needs all three. The command-phase stride path and
+    the arc length are reported beside them.
     """
     t_ms = result.t_s * 1000.0
     out = {}
@@ -180,6 +196,7 @@ def turn_metrics(result: ReplayResult, legs: dict) -> dict:
         window = _turn_window(t_ms, legs, turn)
         change, path = _heading_and_path(result, b, window)
         stride = _stride_path_mm(result, b, legs, turn)
+        stride_mean = _stride_path_phase_mean_mm(result, b, legs, turn)
         whole_change, whole_path = _heading_and_path(result, b, slice(None))
         out[turn] = {
             "heading_change_deg": change,
@@ -187,6 +204,8 @@ def turn_metrics(result: ReplayResult, legs: dict) -> dict:
             "turn_radius_mm": _radius(path, change),
             "stride_path_mm": stride,
             "stride_turn_radius_mm": _radius(stride, change),
+            "stride_path_phase_mean_mm": stride_mean,
+            "stride_turn_radius_phase_mean_mm": _radius(stride_mean, change),
             **_middle_foot_contact(result, b, window),
             "whole_run_heading_change_deg": whole_change,
             "whole_run_path_length_mm": whole_path,
@@ -194,14 +213,21 @@ def turn_metrics(result: ReplayResult, legs: dict) -> dict:
             "ok": bool(result.ok[b]),
         }
     a, s = out["backward"], out["sideward"]
+    heading_ratio = abs(a["heading_change_deg"]) / max(abs(s["heading_change_deg"]), 1e-9)
+    distance_ratio = s["stride_path_phase_mean_mm"] / max(a["stride_path_phase_mean_mm"], 1e-9)
     out["T8"] = {
-        "heading_ratio_backward_over_sideward": abs(a["heading_change_deg"]) / max(abs(s["heading_change_deg"]), 1e-9),
+        "heading_ratio_backward_over_sideward": heading_ratio,
+        "distance_ratio_sideward_over_backward": distance_ratio,
+        "backward_turns_more_sharply": heading_ratio >= T8_RATIO,
+        "sideward_walks_farther": distance_ratio >= T8_RATIO,
+        "backward_radius_smaller": a["stride_turn_radius_phase_mean_mm"] < s["stride_turn_radius_phase_mean_mm"],
+        "backward_arc_radius_smaller": a["turn_radius_mm"] < s["turn_radius_mm"],
+        # sampled at the command phase only, and the arc: reported beside the restated criteria
         "sideward_travels_farther": s["stride_path_mm"] > a["stride_path_mm"],
         "sideward_arc_longer": s["path_length_mm"] > a["path_length_mm"],
     }
-    out["T8"]["met"] = bool(
-        out["T8"]["heading_ratio_backward_over_sideward"] >= 2.0 and out["T8"]["sideward_travels_farther"]
-    )
+    t8 = out["T8"]
+    t8["met"] = bool(t8["backward_turns_more_sharply"] and t8["sideward_walks_farther"] and t8["backward_radius_smaller"])
     return out
 
 
