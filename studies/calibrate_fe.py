@@ -173,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
         header = (
             "Isolated flexor-extensor (FE) system: CALIBRATED parameters.\n"
             "Written by studies/calibrate_fe.py from configs/params/fe_initial.toml; do not edit by hand,\n"
-            "rerun the job (make calibrate). Provenance: published / analogue: <source> / calibrated: <job>.\n"
+            "rerun the job (make calibrate). Provenance: the closed vocabulary of docs/model.md (published, derived, analogue, reconstructed, calibrated, fitted, measured, override).\n"
             "Array order: CPG [C5, C6]; interneurons [IN9, IN10, IN11, IN12]; MNs [MN5 flexor, MN6 extensor]."
         )
         OUT_PARAMS.write_text(params_to_toml(fitted, provenance, header))

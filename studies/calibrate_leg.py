@@ -314,7 +314,7 @@ def main(argv: list[str] | None = None) -> int:
         header = (
             "Three-joint middle leg: CALIBRATED parameters.\n"
             "Written by studies/calibrate_leg.py from configs/params/leg_initial.toml; do not edit by hand,\n"
-            "rerun the job (make calibrate-leg). Provenance: published / analogue: <source> / calibrated: <job>.\n"
+            "rerun the job (make calibrate-leg). Provenance: the closed vocabulary of docs/model.md (published, derived, analogue, reconstructed, calibrated, fitted, measured, override).\n"
             "Slot order: see stickjax/model/leg.py."
         )
         OUT_PARAMS.write_text(params_to_toml(fitted, provenance, header))

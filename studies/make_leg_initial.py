@@ -30,7 +30,7 @@ from stickjax.model.synapses import GradedSynapse  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "configs/params/leg_initial.toml"
-START = "calibrated: hand-chosen start for the leg calibration (studies/make_leg_initial.py), not yet calibrated"
+START = "reconstructed: hand-chosen start for the leg calibration (studies/make_leg_initial.py), chosen by hand"
 
 
 def main() -> int:
@@ -68,8 +68,10 @@ def main() -> int:
     for name in ("pr", "ld"):
         for k, v in fe_prov.items():
             prov[f"{name}.{k}"] = f"analogue: FE system value ({v})"
-        prov[f"{name}.joint.inertia_tibia_g_mm2"] = "published"  # I_FT of eq. 3, the joint inertia
-        prov[f"{name}.synapses.fco_to_in12_ns"] = "calibrated: no own-angle pathway in PR/LD (none published)"
+        prov[f"{name}.joint.inertia_tibia_g_mm2"] = (  # I_FT of eq. 3, the joint inertia
+            "derived: eq. 3 I_FT from Table 2 masses and lengths (femur 0.006 g, tibia 0.002 g, 12 mm each)"
+        )
+        prov[f"{name}.synapses.fco_to_in12_ns"] = "reconstructed: no own-angle pathway in PR/LD (none published)"
         for k in (
             "joint.viscosity_b_v_g_per_s",
             "springs.k_extensor_extension",
@@ -77,7 +79,7 @@ def main() -> int:
             "springs.k_extensor_flexion",
             "springs.k_flexor_flexion",
         ):
-            prov[f"{name}.{k}"] = "calibrated: FE value x I_FT/I_T (FTi-form dynamics with the femur inertia), start"
+            prov[f"{name}.{k}"] = "derived: FE value x I_FT/I_T (FTi-form dynamics with the femur inertia), start"
     prov.update({f"fe.{k}": v for k, v in fe_prov.items()})
     switching = SwitchNetwork(
         neurons=Interneuron(f(0.5), f(0.225), f(-60.0)),
@@ -113,8 +115,8 @@ def main() -> int:
         "beta_offset_deg",
     ):
         prov[f"coupling.{field}"] = START
-    prov["coupling.beta_threshold_fe_deg"] = "published"
-    prov["coupling.gate_width_deg"] = "calibrated: smooth stand-in for the paper's threshold (MODEL.md: 1-2 deg)"
+    prov["coupling.beta_threshold_fe_deg"] = "published: Knops et al. 2013 section 2.2 (beta_thrFE)"
+    prov["coupling.gate_width_deg"] = "reconstructed: smooth stand-in for the paper's threshold (MODEL.md: 1-2 deg)"
     prov["coupling.alpha_gain"] = (
         START + " (sign: alpha grows with retraction, the slot convention of stickjax.model.leg)"
     )
@@ -127,7 +129,7 @@ def main() -> int:
     header = (
         "Three-joint middle leg: STARTING values of the calibration job studies/calibrate_leg.py.\n"
         "Written by studies/make_leg_initial.py; do not edit by hand. Slot order: see stickjax/model/leg.py.\n"
-        "Provenance: published / analogue: <source> / calibrated: <job>."
+        "Provenance: the closed vocabulary of docs/model.md (published, derived, analogue, reconstructed, calibrated, fitted, measured, override)."
     )
     OUT.write_text(params_to_toml(leg, prov, header))
     print(f"wrote {OUT.relative_to(ROOT)}")

@@ -20,10 +20,40 @@ def test_every_parameter_has_a_valid_provenance():
     _, prov = sj.load_params(PARAMS)
     assert len(prov) > 60
     kinds = {p.split(":")[0] for p in prov.values()}
-    assert kinds <= {"published", "analogue", "calibrated"}
-    # the published FTi mechanics are marked as such, reconstructed neurons are not
-    assert prov["springs.k_extensor_extension"] == "published"
-    assert prov["cpg.g_nap_ns"] != "published"
+    assert kinds <= {"published", "derived", "analogue", "reconstructed", "calibrated"}
+    # the published FTi mechanics are marked as such, with where; reconstructed neurons are not
+    assert prov["springs.k_extensor_extension"].startswith("published: Knops et al. 2013 Table 1")
+    assert prov["joint.inertia_tibia_g_mm2"].startswith("derived: ")
+    assert not prov["cpg.g_nap_ns"].startswith("published")
+    # every calibrated value names the committed job script that produced it
+    for key, p in prov.items():
+        if p.startswith("calibrated: "):
+            script = p.split()[1]
+            assert script.endswith(".py") and (Path(ROOT) / script).is_file(), (key, p)
+
+
+@pytest.mark.parametrize(
+    "label",
+    [
+        "published",  # where?
+        "calibrated: hand-tuned probe 2026-12-12",  # not a job
+        "calibrated: MODEL.md range",
+        "calibrated: --set override",
+        "guessed: by eye",
+    ],
+)
+def test_provenance_outside_the_closed_vocabulary_is_refused(tmp_path, label):
+    old = (
+        'lever_d_mm = { value = 0.28, provenance = "published: Knops et al. 2013 Table 1 (muscle and lever geometry)" }'
+    )
+    path = _edited_params(tmp_path, old, f'lever_d_mm = {{ value = 0.28, provenance = "{label}" }}')
+    with pytest.raises(sj.ConfigError, match="provenance must be one of"):
+        sj.load_params(path)
+
+
+def test_a_set_override_is_labelled_override():
+    _, prov = sj.load_params(PARAMS, overrides={"cpg.g_leak_ns": [0.3, 0.2]})
+    assert prov["cpg.g_leak_ns"] == "override: --set"
 
 
 def test_params_round_trip_through_toml(tmp_path):
@@ -55,7 +85,11 @@ def _edited_params(tmp_path, old, new):
         ("[cpg]\n", '[cpg]\nbogus_ns = { value = 1.0, provenance = "published" }\n', "unknown key 'cpg.bogus_ns'"),
         ("g_mn_ns = {", "g_mn_nope = {", "unknown key 'synapses.g_mn_nope'"),
         ("[joint]\nlever_d_mm = { value = 0.28", "[joint]\nlever_d_mm = { value = -0.28", "'lever_d_mm' must be > 0"),
-        ('provenance = "published" }\ninertia', 'provenance = "guess" }\ninertia', "provenance must be"),
+        (
+            'provenance = "published: Knops et al. 2013 Table 1 (muscle and lever geometry)" }\ninertia',
+            'provenance = "guess" }\ninertia',
+            "provenance must be",
+        ),
     ],
 )
 def test_bad_parameter_files_name_the_key_and_file(tmp_path, old, new, message):

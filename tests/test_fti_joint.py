@@ -12,11 +12,12 @@ import stickjax as sj
 @pytest.fixture(scope="module")
 def joint_and_springs():
     model, prov = sj.load_params(CALIBRATED)
-    # every FTi mechanics value is the paper's own
+    # every FTi mechanics value is the paper's own (the tibia inertia derived from its Table 2)
     assert all(
-        prov[f"joint.{k}"] == "published"
-        for k in ("lever_d_mm", "inertia_tibia_g_mm2", "viscosity_b_v_g_per_s", "extensor_l0_mm", "flexor_l0_mm")
+        prov[f"joint.{k}"].startswith("published: Knops et al. 2013 Table 1")
+        for k in ("lever_d_mm", "viscosity_b_v_g_per_s", "extensor_l0_mm", "flexor_l0_mm")
     )
+    assert prov["joint.inertia_tibia_g_mm2"].startswith("derived: I_T = m_T l_T^2 / 3")
     return model.joint, model.springs
 
 
@@ -71,3 +72,22 @@ def test_T2_square_wave_settles_at_45_and_110(joint_and_springs):
 def test_effective_femur_inertia_eq3():
     i_ft = sj.effective_femur_inertia_g_mm2(0.006, 12.0, 0.002, 12.0, jnp.pi / 4, 1.92)
     assert float(i_ft) == pytest.approx(0.73103, abs=5e-5)
+
+
+def test_t1_holds_with_either_reading_of_the_rest_pennation():
+    """docs/model.md: the rest pennation derived from h/l0 (used) and the printed Table 1 angles
+    both meet T1; the study's derived reading is the library's eq. 13."""
+    import importlib.util
+
+    from conftest import ROOT
+
+    spec = importlib.util.spec_from_file_location("pennation_t1", f"{ROOT}/studies/pennation_t1.py")
+    study = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(study)
+    model, _ = sj.load_params(CALIBRATED)
+    j = model.joint
+    assert study.spring_ratio(j, 45.0, None) == pytest.approx(float(j.spring_ratio(jnp.deg2rad(45.0))), rel=1e-12)
+    assert study.spring_ratio(j, 110.0, None) == pytest.approx(float(j.spring_ratio(jnp.deg2rad(110.0))), rel=1e-12)
+    for phi0 in (None, study.PRINTED_DEG):
+        assert abs(study.spring_ratio(j, 45.0, phi0) / 0.0136 - 1) < 0.03
+        assert abs(study.spring_ratio(j, 110.0, phi0) / 0.5808 - 1) < 0.03

@@ -23,14 +23,23 @@ def leg():
 def test_leg_parameters_carry_provenance(leg):
     model, prov = leg
     assert len(prov) > 200
-    assert {p.split(":")[0] for p in prov.values()} <= {"published", "analogue", "calibrated"}
-    assert prov["coupling.beta_threshold_fe_deg"] == "published" and float(model.coupling.beta_threshold_fe_deg) == 50.0
-    # PR and LD carry the published femur inertia I_FT (eq. 3); nothing reconstructed is "published"
+    assert {p.split(":")[0] for p in prov.values()} <= {
+        "published",
+        "derived",
+        "analogue",
+        "reconstructed",
+        "calibrated",
+    }
+    assert (
+        prov["coupling.beta_threshold_fe_deg"].startswith("published: ")
+        and float(model.coupling.beta_threshold_fe_deg) == 50.0
+    )
+    # PR and LD carry the femur inertia I_FT derived by eq. 3 from published masses and lengths
     for name in ("pr", "ld"):
-        assert prov[f"{name}.joint.inertia_tibia_g_mm2"] == "published"
+        assert prov[f"{name}.joint.inertia_tibia_g_mm2"].startswith("derived: eq. 3")
         assert float(getattr(model, name).joint.inertia_tibia_g_mm2) == pytest.approx(0.73103, abs=1e-5)
         assert prov[f"{name}.cpg.g_nap_ns"].startswith("analogue: FE system value")
-    assert prov["coupling.beta_threshold_pr_deg"].startswith("calibrated")
+    assert prov["coupling.beta_threshold_pr_deg"].startswith("reconstructed: hand-chosen start")  # leg_initial.toml
 
 
 def test_fe_inside_the_leg_equals_the_isolated_system_without_sensory_input(leg, fe_model):

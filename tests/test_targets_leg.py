@@ -32,7 +32,7 @@ def test_calibrated_leg_says_what_was_calibrated(leg):
     _, prov = leg
     for key in ("coupling.alpha_gain", "coupling.beta_threshold_pr_deg", "pr.springs.rate_per_ms"):
         assert prov[key].startswith("calibrated: studies/calibrate_leg.py"), key
-    assert prov["coupling.beta_threshold_fe_deg"] == "published"
+    assert prov["coupling.beta_threshold_fe_deg"].startswith("published: ")
 
 
 def test_t5_forward_joints_lock_at_one_period(forward):

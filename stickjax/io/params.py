@@ -2,7 +2,10 @@
 
 Parameter files (``configs/params/*.toml``) mirror the module tree of a system: a table per
 sub-module, and for each array field an inline table ``{ value = ..., provenance = "..." }``
-where provenance is ``published``, ``analogue: <source>`` or ``calibrated: <job>``. Unknown,
+where provenance is one label of a closed vocabulary — ``published: <where>``, ``derived:
+<formula>``, ``analogue: <source>``, ``reconstructed: <reason>``, ``calibrated: <job script>``
+(a committed ``.py`` job), ``fitted: <trials>``, ``measured: <file, field>``, ``override: <how>``
+(see docs/model.md). Unknown,
 missing or malformed entries raise :class:`ConfigError` naming the key and the file.
 
 The loader reflects over the equinox module tree of the system (no schema library does), so a
@@ -27,7 +30,9 @@ from stickjax.io.errors import ConfigError
 from stickjax.model.fe import FESystem
 from stickjax.model.leg import Leg
 
-PROVENANCE = re.compile(r"^(published|analogue: .+|calibrated: .+|fitted: .+)$")
+#: The closed provenance vocabulary (docs/model.md): a label, a colon and what it names.
+PROVENANCE_LABELS = ("published", "derived", "analogue", "reconstructed", "calibrated", "fitted", "measured", "override")
+PROVENANCE = re.compile(r"^(published|derived|analogue|reconstructed|fitted|measured|override): \S.*$|^calibrated: \S+\.py\b.*$")
 
 SYSTEMS: dict[str, type[eqx.Module]] = {"fe": FESystem, "leg": Leg}
 
@@ -80,8 +85,9 @@ def _build_module(cls: type[eqx.Module], table: Any, where: str, provenance: dic
         prov = entry["provenance"]
         if not isinstance(prov, str) or not PROVENANCE.match(prov):
             raise ConfigError(
-                f"{where}: '{key}' provenance must be 'published', 'analogue: <source>' or "
-                f"'calibrated: <job>', got {prov!r}"
+                f"{where}: '{key}' provenance must be one of "
+                f"{', '.join(label + ': ...' for label in PROVENANCE_LABELS)} "
+                f"(calibrated: naming the committed .py job that produced it), got {prov!r}"
             )
         try:
             value = np.asarray(entry["value"], dtype=float)
@@ -100,7 +106,7 @@ def load_params(path: str | Path, system: str = "fe", overrides: dict[str, Any] 
         path: the TOML parameter file.
         system: which system class the file describes (``"fe"`` or ``"leg"``).
         overrides: dotted keys (``"cpg.g_leak_ns"``) → new values; provenance becomes
-            ``calibrated: --set override`` so a changed value is never reported as published.
+            ``override: --set`` so a changed value is never reported as published.
 
     Returns:
         ``(model, provenance)`` where provenance maps dotted keys to provenance strings.
@@ -116,7 +122,7 @@ def load_params(path: str | Path, system: str = "fe", overrides: dict[str, Any] 
             node = node[part]
         if parts[-1] not in node or not isinstance(node[parts[-1]], dict) or "value" not in node[parts[-1]]:
             raise ConfigError(f"{path}: unknown key 'params.{key}' in --set")
-        node[parts[-1]] = {"value": value, "provenance": "calibrated: --set override"}
+        node[parts[-1]] = {"value": value, "provenance": "override: --set"}
     provenance: dict[str, str] = {}
     model = _build_module(SYSTEMS[system], data, str(path), provenance, "")
     return model, provenance
