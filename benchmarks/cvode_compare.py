@@ -53,6 +53,7 @@ def main(argv=None) -> int:
 
     import stickjax as sj
     from stickjax.model.leg import LegCommands
+    from stickjax.solve.settings import SOLVERS
 
     leg, _ = sj.load_params(ROOT / "configs/params/leg.toml", "leg")
     commands = LegCommands.forward()
@@ -64,7 +65,7 @@ def main(argv=None) -> int:
     def flat(tr):
         return np.asarray(jax.vmap(lambda y: ravel_pytree(y)[0])(tr.ys))
 
-    ref = sj.simulate(leg, commands, t1_ms=T_END_MS, solver=sj.config.SOLVERS["dopri8"](), rtol=1e-11, atol=1e-11)
+    ref = sj.simulate(leg, commands, t1_ms=T_END_MS, solver=SOLVERS["dopri8"](), rtol=1e-11, atol=1e-11)
     ref_angles = angles_from_flat(leg, flat(ref))
     rows = []
 
@@ -89,7 +90,7 @@ def main(argv=None) -> int:
         ("dopri8", 1e-6),
         ("dopri8", 1e-8),
     ]:
-        solver = sj.config.SOLVERS[name]()
+        solver = SOLVERS[name]()
 
         def go(solver=solver, tol=tol):
             tr = sj.simulate(leg, commands, t1_ms=T_END_MS, solver=solver, rtol=tol, atol=tol)

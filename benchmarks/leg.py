@@ -27,6 +27,7 @@ from solvers import compile_and_time, machine_info, write_json  # noqa: E402
 
 import stickjax as sj  # noqa: E402
 from stickjax.model.leg import LegCommands  # noqa: E402
+from stickjax.solve.settings import SOLVERS
 
 T_END_MS = 9000.0
 
@@ -64,7 +65,7 @@ def main(argv=None) -> int:
         "params": "configs/params/leg.toml (calibrated, studies/calibrate_leg.py)",
     }
     for name, tol in grid:
-        solver = sj.config.SOLVERS[name]()
+        solver = SOLVERS[name]()
         repeats = 1 if name.startswith("kvaerno") else args.repeats
 
         def go(solver=solver, tol=tol):

@@ -28,6 +28,7 @@ import numpy as np  # noqa: E402
 
 import stickjax as sj  # noqa: E402
 from stickjax.analysis import observables as ob  # noqa: E402
+from stickjax.solve.settings import SOLVERS
 
 ROOT = Path(__file__).resolve().parents[1]
 T_END_MS = 9000.0
@@ -126,7 +127,7 @@ def main(argv=None) -> int:
     rows = []
     for name, tols in grid.items():
         for tol in tols:
-            solver = sj.config.SOLVERS[name]()
+            solver = SOLVERS[name]()
             tr, timing = timed_run(model, cmd, solver, tol, 1 if name in implicit else args.repeats)
             gamma = np.asarray(tr.fti_deg)
             row = {

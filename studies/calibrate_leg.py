@@ -49,12 +49,12 @@ import numpy as np  # noqa: E402
 import stickjax as sj  # noqa: E402
 from stickjax.analysis import leg_measures as stepping
 from stickjax.analysis import observables as ob  # noqa: E402
-from stickjax.analysis.leg_measures import leg_arrays
+from stickjax.analysis.leg_measures import leg_arrays, leg_metrics
 from stickjax.fit import losses  # noqa: E402
 from stickjax.fit.descent import descend
 from stickjax.fit.param_paths import Subject, get_values, set_values  # noqa: E402
 from stickjax.io.params import params_to_toml  # noqa: E402
-from stickjax.model.leg import LegCommands, leg_metrics  # noqa: E402
+from stickjax.model.leg import LegCommands
 
 ROOT = Path(__file__).resolve().parents[1]
 START = ROOT / "configs/params/leg_initial.toml"

@@ -41,11 +41,33 @@ def test_t5_forward_joints_lock_at_one_period(forward):
     assert max(periods.values()) - min(periods.values()) <= 0.01 * periods["fti"], periods
 
 
-def test_t5_stance_is_retraction_depression_and_flexion(forward):
+# T5 "stance = retraction + depression + flexion", read at the leg calibration's own floor
+# (studies/calibrate_leg.py COORDINATION_FLOOR = 0.85): each stance muscle set engaged in at
+# least 85 % of stance and in at most 15 % of swing. Measured on configs/params/leg.toml
+# (forward, 2-6 s): in stance 0.834 / 0.828 / 0.862, in swing 0.137 / 0.271 / 0.169.
+_NOT_MET = "T5 not met at the calibration's 0.85 floor by the calibrated leg (measured {})"
+T5_SETS = [
+    pytest.param("retraction", "stance", marks=pytest.mark.xfail(strict=True, reason=_NOT_MET.format(0.834))),
+    pytest.param("depression", "stance", marks=pytest.mark.xfail(strict=True, reason=_NOT_MET.format(0.828))),
+    pytest.param("flexion", "stance"),
+    pytest.param("retraction", "swing"),
+    pytest.param("depression", "swing", marks=pytest.mark.xfail(strict=True, reason=_NOT_MET.format(0.271))),
+    pytest.param("flexion", "swing", marks=pytest.mark.xfail(strict=True, reason=_NOT_MET.format(0.169))),
+]
+
+
+@pytest.mark.parametrize("muscle_set, phase", T5_SETS)
+def test_t5_stance_muscle_sets_engaged_in_stance_only(forward, muscle_set, phase):
     c = stepping.stance_coordination(forward, TRANSIENT_MS)
-    for name in ("retraction", "depression", "flexion"):
-        assert c[f"{name}_set_in_stance"] >= 0.8, (name, c)
-        assert c[f"{name}_set_in_swing"] <= 0.5, (name, c)
+    share = c[f"{muscle_set}_set_in_{phase}"]
+    if phase == "stance":
+        assert share >= 0.85, c
+    else:
+        assert share <= 0.15, c
+
+
+def test_t5_stance_is_retraction_and_flexion_by_the_angles(forward):
+    c = stepping.stance_coordination(forward, TRANSIENT_MS)
     assert c["stance_alpha_rising_fraction"] >= 0.85, c
     assert c["stance_gamma_rising_fraction"] >= 0.9, c
     m = leg_metrics(forward, TRANSIENT_MS)

@@ -31,8 +31,19 @@ from stickjax.model.fe import FESystem
 from stickjax.model.leg import Leg
 
 #: The closed provenance vocabulary (docs/model.md): a label, a colon and what it names.
-PROVENANCE_LABELS = ("published", "derived", "analogue", "reconstructed", "calibrated", "fitted", "measured", "override")
-PROVENANCE = re.compile(r"^(published|derived|analogue|reconstructed|fitted|measured|override): \S.*$|^calibrated: \S+\.py\b.*$")
+PROVENANCE_LABELS = (
+    "published",
+    "derived",
+    "analogue",
+    "reconstructed",
+    "calibrated",
+    "fitted",
+    "measured",
+    "override",
+)
+PROVENANCE = re.compile(
+    r"^(published|derived|analogue|reconstructed|fitted|measured|override): \S.*$|^calibrated: \S+\.py\b.*$"
+)
 
 SYSTEMS: dict[str, type[eqx.Module]] = {"fe": FESystem, "leg": Leg}
 

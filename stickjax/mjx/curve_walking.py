@@ -227,7 +227,9 @@ def turn_metrics(result: ReplayResult, legs: dict) -> dict:
         "sideward_arc_longer": s["path_length_mm"] > a["path_length_mm"],
     }
     t8 = out["T8"]
-    t8["met"] = bool(t8["backward_turns_more_sharply"] and t8["sideward_walks_farther"] and t8["backward_radius_smaller"])
+    t8["met"] = bool(
+        t8["backward_turns_more_sharply"] and t8["sideward_walks_farther"] and t8["backward_radius_smaller"]
+    )
     return out
 
 
