@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.stickjax-installed
 
-.PHONY: demo test test-slow lint bench bench-fit bench-replay calibrate calibrate-leg t8-variants fit replay-recorded clean
+.PHONY: demo test test-slow lint bench bench-fit bench-replay calibrate calibrate-leg t7-phase t8-variants fit replay-recorded clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -51,6 +51,10 @@ bench-fit: $(STAMP)
 
 bench-replay: $(STAMP)
 	$(PY) benchmarks/replay.py --out benchmarks/results/replay_cpu.json
+
+# T7: alpha0 against the sideward command's phase and delay (about 2 minutes).
+t7-phase: $(STAMP)
+	$(PY) studies/t7_alpha0_phase.py
 
 # T8 on body variants of the replay (docs/replay.md; about 3 minutes).
 t8-variants: $(STAMP)

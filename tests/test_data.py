@@ -229,3 +229,14 @@ def test_docs_table_of_recorded_trials_matches_the_code():
         assert s.n_steps == int(n) and round(s.period_ms) == int(period)
         assert f"{s.flexing_fraction:.2f}" == flex and f"{s.stance_fraction:.2f}" == stance
         assert f"{s.fti_min_deg:.1f}" == lo and f"{s.fti_max_deg:.1f}" == hi
+
+
+def test_default_data_root_is_beside_the_repository():
+    """../shared/data relative to the repository, wherever the module sits in the package
+    (the move into stickjax/io once pointed it inside the repository, and every test that
+    needs the data skipped)."""
+    from pathlib import Path
+
+    from conftest import ROOT
+
+    assert d.DEFAULT_ROOT == Path(ROOT).resolve().parent / "shared" / "data"

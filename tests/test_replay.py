@@ -433,8 +433,16 @@ def test_recorded_replay_runs_and_compares(data_root, tmp_path):
     cfg = f"{ROOT}/configs/replay_recorded.toml"
     assert main(["replay", cfg, "--out", str(out), "--data", str(data_root), "--no-figure"]) == 0
     m = json.loads((out / "summary.json").read_text())["metrics"]
-    assert m["ok"] and 0.2 < m["speed_ratio"] < 5.0
-    assert np.isfinite(m["heading_change_error_deg"]) and m["tracking_error_deg"] < 6.0
+    # Today's measured values (the reconstructed body; T11 is not met: the straight walk turns
+    # by +57° and goes at 0.68 of the recorded speed). Tolerances catch a regression, not T11.
+    assert m["ok"]
+    assert m["recorded_heading_change_deg"] == pytest.approx(-3.748, abs=0.01)  # the recording
+    assert m["recorded_mean_speed_mm_s"] == pytest.approx(47.21, abs=0.01)
+    assert m["speed_ratio"] == pytest.approx(0.677, abs=0.02)
+    assert m["sim_heading_change_deg"] == pytest.approx(57.3, abs=2.0)
+    assert m["heading_change_error_deg"] == pytest.approx(61.1, abs=2.0)
+    assert m["heading_error_mean_abs_deg"] == pytest.approx(28.6, abs=2.0)
+    assert m["tracking_error_deg"] == pytest.approx(2.78, abs=0.3)
 
 
 def test_replay_animation_writes_one_gif_frame_per_interval(tmp_path):

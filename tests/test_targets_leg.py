@@ -144,7 +144,9 @@ def freeze_runs(leg, forward):
     "phase, target_deg",
     [("end_of_protractor_burst", 28.0), ("after_retractor_onset", 102.0), ("end_of_retractor_burst", 128.0)],
 )
-def test_t7_sideward_command_freezes_alpha_at_the_target(freeze_runs, phase, target_deg):
+def test_t7_alpha0_calibrated_to_its_target_and_alpha_stationary(freeze_runs, phase, target_deg):
+    """The three α0 values are calibration targets (calibrated to, not predicted); the
+    stationarity within 500 ms and LD/FE stepping on are not in the calibration."""
     t_cmd, a = freeze_runs[phase]
     m = leg_metrics(a, TRANSIENT_MS, t_cmd)
     assert m["thc_stationary_deg"] == pytest.approx(target_deg, abs=5.0), m
@@ -152,6 +154,24 @@ def test_t7_sideward_command_freezes_alpha_at_the_target(freeze_runs, phase, tar
     assert stepping.settle_time_ms(a, t_cmd) <= 500.0
     after = a["t_ms"] > t_cmd + 500.0  # LD and FE keep stepping
     assert np.ptp(a["ctr_deg"][after]) > 30.0 and np.ptp(a["fti_deg"][after]) > 40.0
+
+
+def test_t7_alpha0_phase_study_is_what_the_code_gives(leg):
+    """studies/t7_alpha0_phase.py: at least 12 command times over one PR cycle; one of them,
+    on the steep part of the curve, re-simulated here equals the committed record."""
+    import json
+    import sys
+
+    sys.path.insert(0, f"{ROOT}/studies")
+    from t7_alpha0_phase import alpha0_after_command
+
+    record = json.loads(open(f"{ROOT}/studies/results/t7_alpha0_phase.json").read())
+    assert len(record["curve"]) >= 12
+    assert [d["delay_ms"] for d in record["retractor_onset_delay"]] == [0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0]
+    steep = max(record["curve"], key=lambda r: min(abs(r["alpha0_deg"] - 28.0), abs(r["alpha0_deg"] - 128.0)))
+    model, _ = leg
+    again = alpha0_after_command(model, steep["command_ms"])
+    assert again["alpha0_deg"] == pytest.approx(steep["alpha0_deg"], abs=1e-6)
 
 
 def test_t7_three_command_times_give_three_distinct_angles(freeze_runs):

@@ -231,6 +231,31 @@ def _result(
     )
 
 
+def loss_function(
+    model: FESystem,
+    commands: FECommands,
+    targets: losses.GaitTargets | Sequence[losses.GaitTargets],
+    *,
+    trained: Mapping[str, Constraint] | Sequence[str] | None = None,
+    options: FitOptions | None = None,
+) -> tuple[Callable[[dict[str, jax.Array]], tuple[jax.Array, dict[str, jax.Array]]], dict[str, jax.Array]]:
+    """The loss that :func:`fit` minimises, as a function of the free coordinates of the
+    trained parameters, and the start point (the model's values) in those coordinates.
+
+    ``loss(free) -> (total, terms)``; differentiate it with ``jax.grad(lambda z: loss(z)[0])``.
+    """
+    options = options or FitOptions()
+    trained = _trained_constraints(trained)
+    target_list = [targets] if isinstance(targets, losses.GaitTargets) else list(targets)
+    subject = Subject(model, commands)
+    paths = list(trained)
+    step_options = dataclasses.replace(options, steps=1, checkpoint_every=1, n_starts=1, seed=0, start_spread=0.0)
+    static = _Static(tuple(paths), tuple(trained[p] for p in paths), step_options, _cycles_in_window(target_list, options))
+    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *target_list)
+    free0 = jax.tree.map(lambda x: x[0], _free_starts(subject, trained, dataclasses.replace(options, n_starts=1), None))
+    return (lambda free: _loss_one(free, (subject, stacked), static)), free0
+
+
 def fit(
     model: FESystem,
     commands: FECommands,
@@ -315,5 +340,6 @@ __all__ = [
     "FitResult",
     "Positive",
     "fit",
+    "loss_function",
     "targets_from_trial",
 ]

@@ -34,7 +34,7 @@ import numpy as np
 from stickjax.io.errors import DataError
 
 ENV_VAR = "STICKJAX_DATA"
-DEFAULT_ROOT = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+DEFAULT_ROOT = Path(__file__).resolve().parents[3] / "shared" / "data"  # <repo>/../shared/data
 DATASET = "carausius-durr"
 LEGS = ("LF", "LM", "LH", "RF", "RM", "RH")
 SAMPLE_RATE_HZ = 200.0
