@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.stickjax-installed
 
-.PHONY: demo test test-slow lint bench bench-fit bench-replay calibrate calibrate-leg t7-phase t8-variants fit replay-recorded clean
+.PHONY: demo test test-slow lint bench bench-fit bench-replay calibrate calibrate-leg t7-phase t9b t8-variants fit replay-recorded clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -55,6 +55,10 @@ bench-replay: $(STAMP)
 # T7: alpha0 against the sideward command's phase and delay (about 2 minutes).
 t7-phase: $(STAMP)
 	$(PY) studies/t7_alpha0_phase.py
+
+# T9b: fit-loss gradients on the fit horizon against finite differences (about 3 minutes).
+t9b: $(STAMP)
+	$(PY) studies/t9b_fit_horizon_gradients.py
 
 # T8 on body variants of the replay (docs/replay.md; about 3 minutes).
 t8-variants: $(STAMP)

@@ -10,7 +10,7 @@ For each trained parameter it reports the reverse-mode derivative and central di
 several steps ``h``, both at the job's tolerance and at rtol = atol = 1e-10. The noise floor of
 the differences at a tolerance is their spread over ``h`` (max − min over the steps, relative
 to the derivative): a discrepancy below it cannot be resolved. Writes
-``studies/results/t9b_fit_horizon_gradients.json``. Run: ``make t9b`` (about 15 minutes).
+``studies/results/t9b_fit_horizon_gradients.json``. Run: ``make t9b`` (about 3 minutes on 2 CPU cores).
 """
 
 from __future__ import annotations

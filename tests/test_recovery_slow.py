@@ -1,54 +1,41 @@
-"""Parameter recovery (slow: about 5 min on a 2-core CPU; `make test-slow`).
+"""Parameter recovery with the real fit job (slow: a full fit, `make test-slow`).
 
-Model-generated data with noise: the calibrated FE system with seven parameters moved by
-4-8 % is simulated, resampled at 200 Hz, given 0.5° Gaussian noise and the recordings' 20 Hz
-low-pass, then fitted from the unmoved values. Every fitted value must lie within 5 % of the
-truth.
+The fit job of ``configs/fit_fti.toml`` — its eight trained parameters, bounds, loss, run
+settings and optimiser — is run through :func:`stickjax.app.jobs.run_fit` on its synthetic
+reference (``--synthetic-if-missing``: the calibrated FE system with the trained parameters
+moved, simulated, resampled at 200 Hz, 0.5° noise, the recordings' 20 Hz low-pass). Every
+trained parameter is moved by at least 10 % (``synthetic.truth_factors``), and the fit starts
+from the unmoved values.
 """
 
-import numpy as np
 import pytest
-from conftest import FORWARD, commands
+from conftest import ROOT
 
-import stickjax as sj
-from stickjax.fit import fit as F
-from stickjax.fit import param_paths as paths
-from stickjax.io import recordings as d
+from stickjax.app.jobs import run_fit
+from stickjax.io.job_files import load_fit_job
 
+# Every trained parameter at least 10 % away from the start (the job's own factors are 5-20 %).
 TRUTH_FACTORS = {
-    "springs.k_extensor_extension": 1.08,
-    "springs.k_flexor_extension": 0.93,
-    "springs.k_extensor_flexion": 1.07,
-    "springs.k_flexor_flexion": 0.94,
-    "joint.viscosity_b_v_g_per_s": 1.06,
-    "commands.g_app5_ns": 0.96,
-    "commands.g_app6_ns": 1.05,
+    "springs.k_extensor_extension": 1.12,
+    "springs.k_flexor_extension": 0.89,
+    "springs.k_extensor_flexion": 1.10,
+    "springs.k_flexor_flexion": 0.90,
+    "joint.viscosity_b_v_g_per_s": 1.11,
+    "commands.g_app5_ns": 0.90,
+    "commands.g_app6_ns": 1.10,
+    "cpg.tau_h_max_ms": 1.15,
 }
 
 
 @pytest.mark.slow
-def test_fit_recovers_true_parameters_within_5_percent(fe_model):
-    subject = paths.Subject(fe_model, commands(*FORWARD))
-    start = paths.get_values(subject, list(TRUTH_FACTORS))
-    truth = {p: start[p] * f for p, f in TRUTH_FACTORS.items()}
-    true_subject = paths.set_values(subject, truth)
-    tr = sj.simulate(true_subject.model, true_subject.commands, t1_ms=8000.0)
-    t = np.asarray(tr.ts_ms)
-    keep = t >= 2000.0
-    trial = d.synthetic_trial(t[keep], np.asarray(tr.fti_deg)[keep], noise_deg=0.5, seed=0)
-    target = F.targets_from_trial(trial)
-    options = F.FitOptions(
-        steps=80,
-        n_starts=3,
-        run=sj.RunSettings(t_end_ms=4500.0, transient_ms=2000.0),
-        learning_rate=0.03,
-        lr_decay=0.97,
-        patience=30,
-    )
-    res = F.fit(fe_model, commands(*FORWARD), target, options=options, trial_labels=[trial.label], progress=False)
-    errors = {p: abs(float(np.ravel(res.params[p])[0]) / float(np.ravel(truth[p])[0]) - 1.0) for p in TRUTH_FACTORS}
+def test_the_fit_job_recovers_its_synthetic_truth_from_10_percent_away(tmp_path):
+    factors = ", ".join(f'"{p}" = {f}' for p, f in TRUTH_FACTORS.items())
+    job = load_fit_job(f"{ROOT}/configs/fit_fti.toml", [f"synthetic.truth_factors={{ {factors} }}"])
+    assert set(TRUTH_FACTORS) == set(job.trained)
+    assert min(abs(f - 1.0) for f in TRUTH_FACTORS.values()) >= 0.099
+    record = run_fit(job, data=tmp_path / "no-data", synthetic_if_missing=True, progress=False, log=lambda s: None)
+    rec = record.record
+    assert rec["synthetic"] and not rec["failed_starts"]
+    errors = rec["recovery_error_frac"]
     print("recovery errors:", {p: round(e, 4) for p, e in errors.items()})
-    assert not res.failed
     assert max(errors.values()) < 0.05, errors
-    # and the start really was off by more than that for most parameters
-    assert sum(abs(f - 1.0) > 0.05 for f in TRUTH_FACTORS.values()) >= 5
