@@ -187,6 +187,17 @@ def _cycles_in_window(targets: list[losses.GaitTargets], options: FitOptions) ->
     return n_cycles
 
 
+def _loss_inputs(
+    trained: dict[str, Constraint], options: FitOptions, targets: list[losses.GaitTargets]
+) -> tuple[_Static, losses.GaitTargets]:
+    """The hashable settings of the loss and the targets stacked on a leading axis."""
+    paths = list(trained)
+    # Settings that do not enter the step are normalised so that they never force a recompile.
+    step_options = dataclasses.replace(options, steps=1, checkpoint_every=1, n_starts=1, seed=0, start_spread=0.0)
+    static = _Static(tuple(paths), tuple(trained[p] for p in paths), step_options, _cycles_in_window(targets, options))
+    return static, jax.tree.map(lambda *xs: jnp.stack(xs), *targets)
+
+
 def _fingerprint(trained, options: FitOptions, targets, subject) -> str:
     payload = {
         "trained": {k: repr(v) for k, v in trained.items()},
@@ -248,10 +259,7 @@ def loss_function(
     trained = _trained_constraints(trained)
     target_list = [targets] if isinstance(targets, losses.GaitTargets) else list(targets)
     subject = Subject(model, commands)
-    paths = list(trained)
-    step_options = dataclasses.replace(options, steps=1, checkpoint_every=1, n_starts=1, seed=0, start_spread=0.0)
-    static = _Static(tuple(paths), tuple(trained[p] for p in paths), step_options, _cycles_in_window(target_list, options))
-    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *target_list)
+    static, stacked = _loss_inputs(trained, options, target_list)
     free0 = jax.tree.map(lambda x: x[0], _free_starts(subject, trained, dataclasses.replace(options, n_starts=1), None))
     return (lambda free: _loss_one(free, (subject, stacked), static)), free0
 
@@ -301,13 +309,7 @@ def fit(
         raise ValueError("fit needs at least one target")
     subject = Subject(model, commands)
     free0 = _free_starts(subject, trained, options, starts)
-    paths = list(trained)
-    # Settings that do not enter the step are normalised so that they never force a recompile.
-    step_options = dataclasses.replace(options, steps=1, checkpoint_every=1, n_starts=1, seed=0, start_spread=0.0)
-    static = _Static(
-        tuple(paths), tuple(trained[p] for p in paths), step_options, _cycles_in_window(target_list, options)
-    )
-    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *target_list)
+    static, stacked = _loss_inputs(trained, options, target_list)
     t_start = time.perf_counter()
     descent = descend(
         _loss_one,
