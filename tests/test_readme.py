@@ -15,7 +15,8 @@ def test_readme_quickstart_runs():
     assert result.returncode == 0, result.stderr
     period, flex, lo, hi = map(float, result.stdout.split("\n")[0].split())
     assert 450 < period < 550 and 0.4 < flex < 0.6 and lo < 50 and hi > 105
-    assert result.stdout.split("\n")[1].startswith("published | calibrated: studies/calibrate_fe.py")
+    assert result.stdout.split("\n")[1].startswith("published: Knops et al. 2013 Table 1")
+    assert " | calibrated: studies/calibrate_fe.py" in result.stdout.split("\n")[1]
 
 
 def test_import_does_not_pull_in_matplotlib_or_mujoco():
