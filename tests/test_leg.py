@@ -1,6 +1,7 @@
 """The three-joint leg with its starting parameters (configs/params/leg_initial.toml): structure,
 provenance, FE inside the leg, the switch and the freeze command, gradients. The calibrated
-parameters meet T5-T7 in test_targets_leg.py."""
+parameters are checked against T5-T7 in test_targets_leg.py (T7's three α0 values are
+calibrated to, not predicted)."""
 
 import numpy as np
 import pytest

@@ -1,5 +1,9 @@
 """Targets T5, T6 and T7 (MODEL.md section 8) on the calibrated leg (configs/params/leg.toml,
-written by studies/calibrate_leg.py). Measures: :mod:`stickjax.analysis.leg_measures`."""
+written by studies/calibrate_leg.py). Measures: :mod:`stickjax.analysis.leg_measures`.
+
+Calibrated to, not predicted: T7's three α0 values and T5's stance-muscle coordination (both in
+the calibration's loss). Not in the calibration: the joint periods, flexion after touchdown, T6,
+and T7's stationarity while LD and FE keep stepping."""
 
 import numpy as np
 import pytest
