@@ -303,7 +303,11 @@ def test_stride_path_leaves_out_the_sway_within_each_step():
 
 
 def _check_t8_evaluation(m):
-    """The T8 flags are the restated criteria applied to the reported numbers."""
+    """The T8 flags are the restated criteria applied to the reported numbers, and the metrics
+    are plain JSON (a NumPy bool once broke summary.json)."""
+    import json
+
+    assert json.loads(json.dumps(m)) == m
     a, s, t8 = m["backward"], m["sideward"], m["T8"]
     heading = abs(a["heading_change_deg"]) / abs(s["heading_change_deg"])
     distance = s["stride_path_phase_mean_mm"] / a["stride_path_phase_mean_mm"]

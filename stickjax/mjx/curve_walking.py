@@ -173,7 +173,7 @@ def _middle_foot_contact(result: ReplayResult, b: int, frames) -> dict:
 
 
 def _radius(path_mm: float, change_deg: float) -> float:
-    return path_mm / abs(np.deg2rad(change_deg)) if abs(change_deg) > 1e-6 else float("inf")
+    return float(path_mm / abs(np.deg2rad(change_deg))) if abs(change_deg) > 1e-6 else float("inf")
 
 
 def turn_metrics(result: ReplayResult, legs: dict) -> dict:
@@ -218,13 +218,13 @@ def turn_metrics(result: ReplayResult, legs: dict) -> dict:
     out["T8"] = {
         "heading_ratio_backward_over_sideward": heading_ratio,
         "distance_ratio_sideward_over_backward": distance_ratio,
-        "backward_turns_more_sharply": heading_ratio >= T8_RATIO,
-        "sideward_walks_farther": distance_ratio >= T8_RATIO,
-        "backward_radius_smaller": a["stride_turn_radius_phase_mean_mm"] < s["stride_turn_radius_phase_mean_mm"],
-        "backward_arc_radius_smaller": a["turn_radius_mm"] < s["turn_radius_mm"],
+        "backward_turns_more_sharply": bool(heading_ratio >= T8_RATIO),
+        "sideward_walks_farther": bool(distance_ratio >= T8_RATIO),
+        "backward_radius_smaller": bool(a["stride_turn_radius_phase_mean_mm"] < s["stride_turn_radius_phase_mean_mm"]),
+        "backward_arc_radius_smaller": bool(a["turn_radius_mm"] < s["turn_radius_mm"]),
         # sampled at the command phase only, and the arc: reported beside the restated criteria
-        "sideward_travels_farther": s["stride_path_mm"] > a["stride_path_mm"],
-        "sideward_arc_longer": s["path_length_mm"] > a["path_length_mm"],
+        "sideward_travels_farther": bool(s["stride_path_mm"] > a["stride_path_mm"]),
+        "sideward_arc_longer": bool(s["path_length_mm"] > a["path_length_mm"]),
     }
     t8 = out["T8"]
     t8["met"] = bool(
