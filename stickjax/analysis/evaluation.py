@@ -1,13 +1,13 @@
 """Compare a model's FTi gait with a recorded trial, with the same step definitions for both.
 
 Both traces are cut into flexion-onset-to-flexion-onset steps by
-:func:`stickjax.io.recordings.segment_steps`, and summarised by medians
-(:func:`stickjax.io.recordings.summarize_steps`). The errors are those of target T10 (MODEL.md §8):
+:func:`stickjax.analysis.steps.segment_steps`, and summarised by medians
+(:func:`stickjax.analysis.steps.summarize_steps`). The errors are those of target T10 (MODEL.md §8):
 
 * ``fti_range_error_deg`` = max(|min γ error|, |max γ error|) of the median per-step extremes,
 * ``period_error_frac`` = |model period − recorded period| / recorded period,
 * ``flexing_fraction_error`` = |model − recorded flexing fraction| (flexing time over moving time, see
-  :class:`stickjax.io.recordings.Steps`).
+  :class:`stickjax.analysis.steps.Steps`).
 """
 
 from __future__ import annotations

@@ -179,7 +179,7 @@ def smooth_flexing_share_of_moving(
 ) -> Array:
     """Smooth flexing time / moving time (holds excluded): ``Σσ((γ̇ − v)/s) / (Σσ((γ̇ − v)/s) +
     Σσ((−γ̇ − v)/s))`` with dead band ``v`` and width ``s``; → the exact ratio of
-    :func:`stickjax.io.recordings.segment_steps` as ``s`` → 0."""
+    :func:`stickjax.analysis.steps.segment_steps` as ``s`` → 0."""
     flex = jnp.sum(jax.nn.sigmoid((velocity_deg_s - hold_speed_deg_s) / speed_scale_deg_s) * mask)
     ext = jnp.sum(jax.nn.sigmoid((-velocity_deg_s - hold_speed_deg_s) / speed_scale_deg_s) * mask)
     return flex / jnp.maximum(flex + ext, 1e-9)

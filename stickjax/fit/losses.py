@@ -104,7 +104,7 @@ def waveform_error(cycle_deg: Array, target_deg: Array) -> Array:
 
 
 def savgol_velocity_deg_s(angle_deg: Array, dt_ms: float, window_ms: float) -> tuple[Array, Array]:
-    """dγ/dt (deg/s) by the Savitzky–Golay quadratic of :func:`stickjax.io.recordings.segment_steps`, as
+    """dγ/dt (deg/s) by the Savitzky–Golay quadratic of :func:`stickjax.analysis.steps.segment_steps`, as
     a (differentiable) convolution; returns the velocity and a mask of the samples at least half
     a window from both ends (where the estimate is valid)."""
     from scipy.signal import savgol_coeffs
@@ -163,7 +163,7 @@ def fit_gait_metrics(
 
 class GaitTargets(eqx.Module):
     """What a fit matches: medians over the steps of recorded trials (see
-    :func:`stickjax.io.recordings.summarize_steps`) and their phase-averaged γ cycle, re-phased by
+    :func:`stickjax.analysis.steps.summarize_steps`) and their phase-averaged γ cycle, re-phased by
     :func:`rise_aligned_cycle`."""
 
     period_ms: Array
