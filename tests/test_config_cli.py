@@ -5,6 +5,7 @@ import re
 import shutil
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 from conftest import ROOT
@@ -214,3 +215,27 @@ def test_every_shipped_config_loads():
     for path in paths:
         kind = tomllib.loads(path.read_text()).get("job", "simulate")
         loaders.get(kind, load_scenario)(path)
+
+
+def test_a_file_in_the_old_labels_is_refused_and_migrates(tmp_path):
+    """Parameter files written before the closed vocabulary are refused with the key named;
+    studies/relabel_provenance.py migrates them without touching a value."""
+    import importlib.util
+    import re as regex
+
+    old = regex.sub(r'provenance = "published: [^"]*"', 'provenance = "published"', PARAMS.read_text())
+    old = old.replace('"reconstructed: hand-tuned probe', '"calibrated: hand-tuned probe')
+    path = tmp_path / "old.toml"
+    path.write_text(old)
+    with pytest.raises(sj.ConfigError, match="provenance must be one of"):
+        sj.load_params(path)
+    spec = importlib.util.spec_from_file_location("relabel", f"{ROOT}/studies/relabel_provenance.py")
+    relabel = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(relabel)
+    relabel.relabel_file(str(path))
+    migrated, prov = sj.load_params(path)
+    reference, ref_prov = sj.load_params(PARAMS)
+    assert prov["springs.k_extensor_extension"] == ref_prov["springs.k_extensor_extension"]
+    assert prov["synapses.cpg_to_premotor_ns"].startswith("reconstructed: hand-tuned probe")
+    for a, b in zip(jax.tree.leaves(migrated), jax.tree.leaves(reference)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
