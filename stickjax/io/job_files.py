@@ -139,13 +139,26 @@ def load_scenario(path: str | Path, sets: list[str] | None = None) -> Scenario:
 
 
 @dataclasses.dataclass(frozen=True)
-class FitJob:
-    """A resolved fit job (see ``configs/fit_fti.toml`` for every key, with comments)."""
+class _FEJob:
+    """What fit and sweep jobs share: name, file, the FE parameter file and constant drives."""
 
     name: str
     path: str
     params_path: str
     commands: dict[str, float]
+
+    def load_model(self):
+        """``(model, provenance)`` of the job's parameter file."""
+        return load_params(self.params_path)
+
+    def build_commands(self) -> FECommands:
+        return _constant_commands(self.commands)
+
+
+@dataclasses.dataclass(frozen=True)
+class FitJob(_FEJob):
+    """A resolved fit job (see ``configs/fit_fti.toml`` for every key, with comments)."""
+
     data_root: str | None
     leg: str
     fit_trials: list[str]
@@ -156,13 +169,6 @@ class FitJob:
     options: FitOptions
     synthetic: dict[str, Any]
     resolved: dict[str, Any]
-
-    def load_model(self):
-        """``(model, provenance)`` of the job's parameter file."""
-        return load_params(self.params_path)
-
-    def build_commands(self) -> FECommands:
-        return _constant_commands(self.commands)
 
 
 def load_fit_job(path: str | Path, sets: list[str] | None = None) -> FitJob:
@@ -214,22 +220,12 @@ def load_fit_job(path: str | Path, sets: list[str] | None = None) -> FitJob:
 
 
 @dataclasses.dataclass(frozen=True)
-class SweepJob:
+class SweepJob(_FEJob):
     """A resolved sweep job (see ``configs/sweep_gapp.toml``)."""
 
-    name: str
-    path: str
-    params_path: str
-    commands: dict[str, float]
     axes: dict[str, np.ndarray]
     options: SweepOptions
     resolved: dict[str, Any]
-
-    def load_model(self):
-        return load_params(self.params_path)
-
-    def build_commands(self) -> FECommands:
-        return _constant_commands(self.commands)
 
 
 def load_sweep_job(path: str | Path, sets: list[str] | None = None) -> SweepJob:
