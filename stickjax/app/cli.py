@@ -104,7 +104,6 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 def cmd_fit(args: argparse.Namespace) -> int:
     _x64()
-    from stickjax.app.fit_job import t10_summary
     from stickjax.app.jobs import run_fit
     from stickjax.io.errors import ConfigError, DataError
     from stickjax.io.job_files import load_fit_job
@@ -140,12 +139,12 @@ def cmd_fit(args: argparse.Namespace) -> int:
         f"stickjax: fit done{tag}: best loss {result.best_loss[result.best_start]:.4g} after {result.steps_run} "
         f"steps → {out}/fit.json"
     )
-    worst = t10_summary(record.record)
-    if worst:
+    for name, m in record.record["metrics"].items():
+        met = m.get("t10_met", {})
         _log(
-            f"stickjax: held-out{tag}: γ range error {_fmt(worst['fti_range_error_deg'], 2, '°')}, period error "
-            f"{_fmt(100 * worst['period_error_frac'], 1, ' %')}, flexing fraction error "
-            f"{_fmt(worst['flexing_fraction_error'])}"
+            f"stickjax: {name}{tag}: γ range error {_fmt(m['fti_range_error_deg'], 2, '°')}, flexing fraction error "
+            f"{_fmt(m['flexing_fraction_error'])}, waveform RMSE {_fmt(m['waveform_rmse_deg'], 2, '°')}"
+            + (f"; T10 met: {met['all']}" if "all" in met else "")
         )
     return 0
 

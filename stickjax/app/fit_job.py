@@ -1,20 +1,34 @@
-"""The fit job behind ``stickjax fit`` (:func:`run_fit`, exported by :mod:`stickjax.app.jobs`):
-data, fallback to a synthetic reference, fit, evaluation of every trial."""
+"""The fit job behind ``stickjax fit`` (:func:`run_fit`, :func:`run_cv`) and the held-out
+protocol behind ``stickjax evaluate --refit drive`` (:func:`predict_heldout`).
+
+A fit job is a joint fit (:func:`stickjax.fit.joint.joint_fit`) over the trial-legs of
+``[data] fit``; afterwards every fitted trial-leg is evaluated at its own drive level, and every
+trial-leg of ``[data] evaluate`` is predicted: its drive level alone is refitted to its period,
+and the T10 errors are reported beside the null prediction and the split-half ceiling.
+"""
 
 from __future__ import annotations
 
 import dataclasses
 import datetime
-import math
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from stickjax.analysis.evaluation import evaluate_trial
 from stickjax.app.records import versions, write_json
-from stickjax.fit.fit import FitResult, fit, targets_from_trial
+from stickjax.fit.drive import DriveLine
+from stickjax.fit.heldout import (
+    null_errors,
+    plain,
+    pooled_null,
+    split_half_ceiling,
+    t10_verdict,
+    trial_metrics,
+)
+from stickjax.fit.joint import LEVEL, JointOptions, JointResult, joint_fit, refit_drive
+from stickjax.fit.likelihood import trial_likelihood_data
 from stickjax.fit.param_paths import Subject, get_values, set_values
 from stickjax.io.errors import DataError
 from stickjax.io.job_files import FitJob
@@ -28,45 +42,87 @@ def data_available(root: str | Path | None) -> bool:
     return (data_root(root) / DATASET / "csv").is_dir()
 
 
-def synthetic_reference(job: FitJob, model, commands) -> tuple[list[RecordedTrial], dict[str, Any]]:
-    """Model-generated stand-ins for the job's trials.
+def synthetic_reference(job: FitJob, model) -> tuple[list[RecordedTrial], list[RecordedTrial], dict[str, Any]]:
+    """Model-generated stand-ins for the job's trial-legs.
 
-    The "true" parameters are the start values times ``[synthetic] truth_factors``; two runs of
-    different length (fit and held-out), with Gaussian noise ``noise_deg``, sampled at 200 Hz.
-    Returns the trials and the true values (path → value).
+    The true shared values are the start values × ``[synthetic] truth_factors``; trial-leg ``i``
+    runs at drive level ``levels_ns[i]`` (default evenly spaced in [0, 0.03] nS). Each gets a
+    ``duration_ms`` run with Gaussian noise ``noise_deg``, sampled at 200 Hz and low-passed like
+    the recordings. Held-out entries get levels beyond the fitted ones.
     """
     syn = job.synthetic
-    subject = Subject(model, commands)
-    start = get_values(subject, list(job.trained))
-    truth = {p: start[p] * syn["truth_factors"].get(p, 1.0) for p in job.trained}
+    subject = job.subject(model)
+    shared = [p for p in job.spec.shared]
+    start = get_values(subject, shared)
+    truth = {p: start[p] * syn["truth_factors"].get(p, 1.0) for p in shared}
     true_subject = set_values(subject, truth)
+    n_fit, n_eval = len(job.fit), len(job.evaluate)
+    levels = list(syn["levels_ns"]) or np.linspace(0.0, 0.03, n_fit).tolist()
+    extra = [0.015 + 0.005 * k for k in range(n_eval)]
     transient = job.options.run.transient_ms
-    traj = simulate(true_subject.model, true_subject.commands, t1_ms=transient + 2 * syn["duration_ms"], save_dt_ms=1.0)
-    if not bool(traj.ok):
-        raise RuntimeError("the synthetic reference run failed; change [synthetic] truth_factors")
-    t, g = np.asarray(traj.ts_ms), np.asarray(traj.fti_deg)
-    half = transient + syn["duration_ms"]
-    first = (t >= transient) & (t <= half)
-    second = t >= half
-    trials = [
-        synthetic_trial(t[first], g[first], name="synthetic_fit", noise_deg=syn["noise_deg"], seed=syn["seed"]),
-        synthetic_trial(
-            t[second], g[second], name="synthetic_heldout", noise_deg=syn["noise_deg"], seed=syn["seed"] + 1
-        ),
-    ]
-    return trials, {p: np.asarray(v).tolist() for p, v in truth.items()}
+    trials = []
+    for i, (level, (name, leg)) in enumerate(zip(levels + extra, job.fit + job.evaluate)):
+        s = set_values(true_subject, {LEVEL: level})
+        traj = simulate(s.model, s.effective_commands(), t1_ms=transient + syn["duration_ms"], save_dt_ms=1.0)
+        if not bool(traj.ok):
+            raise RuntimeError(f"the synthetic reference run {i} failed; change [synthetic]")
+        t, g = np.asarray(traj.ts_ms), np.asarray(traj.fti_deg)
+        keep = t >= transient
+        trials.append(
+            synthetic_trial(t[keep], g[keep], name=f"synthetic_{name}_{leg}", noise_deg=syn["noise_deg"], seed=syn["seed"] + i)
+        )
+    truth_record = {p: np.asarray(v).tolist() for p, v in truth.items()} | {"levels_ns": levels}
+    return trials[:n_fit], trials[n_fit:], truth_record
+
+
+def _load(entries: list[tuple[str, str]], root) -> list[RecordedTrial]:
+    out = []
+    for name, leg in entries:
+        try:
+            out.append(load_trial(name, leg, root=root))
+        except DataError as err:
+            raise DataError(f"data: {name}:{leg}: {err}") from err
+    return out
+
+
+def _likelihood_data(trials: list[RecordedTrial], options: JointOptions):
+    return [trial_likelihood_data(t, options.likelihood) for t in trials]
+
+
+def predict_heldout(
+    subject: Subject,
+    level_constraint,
+    trial: RecordedTrial,
+    options: JointOptions,
+    train_waveform_rmse_deg: float,
+    null: dict[str, Any],
+) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """T10 on one held-out trial-leg: refit its drive level **to its period only**, everything
+    else frozen; then its errors, the null's, the split-half ceiling and the verdict."""
+    data = trial_likelihood_data(trial, options.likelihood)
+    level, refit = refit_drive(subject, level_constraint, data, options)
+    s = set_values(subject, {LEVEL: level})
+    metrics, arrays = trial_metrics(s.model, s.effective_commands(), trial, options.likelihood, options.run)
+    metrics.update(null_errors(null, trial, options.likelihood))
+    metrics["train_waveform_rmse_deg"] = train_waveform_rmse_deg
+    metrics["noise_ceiling"] = split_half_ceiling(trial, options.likelihood)
+    metrics["refit"] = refit
+    metrics["drive_ns"] = np.asarray(s.drive.drives_ns()).tolist()  # type: ignore[union-attr]
+    metrics["t10_met"] = t10_verdict(metrics, train_waveform_rmse_deg)
+    arrays["null_cycle_deg"] = np.asarray(null["cycle_deg"])
+    return plain(metrics), arrays
 
 
 @dataclasses.dataclass
 class FitRecord:
-    """A finished fit: ``record`` is ``fit.json``; ``result`` the :class:`~stickjax.FitResult`;
-    ``evaluations`` ``(role, metrics, arrays, trial)`` per fitted and held-out trial;
-    ``provenance`` that of the start parameter file with the fitted values marked
-    ``fitted: <trials>``."""
+    """A finished fit: ``record`` is ``fit.json``; ``result`` the
+    :class:`~stickjax.fit.joint_result.JointResult`; ``evaluations`` ``(role, metrics, arrays,
+    trial)`` per fitted and held-out trial-leg; ``provenance`` that of the start parameter file
+    with the fitted values marked ``fitted: …``."""
 
     job: FitJob
     record: dict[str, Any]
-    result: FitResult
+    result: JointResult
     evaluations: list[tuple[str, dict, dict, RecordedTrial]]
     provenance: dict[str, str]
 
@@ -74,9 +130,9 @@ class FitRecord:
         """``params.fitted.toml``, the figures and ``fit.json`` into ``folder``."""
         rec = self.record
         header = (
-            f"FE parameters fitted by `stickjax fit {self.job.path}` to {', '.join(rec['fit_trials'])}"
-            + (" (SYNTHETIC reference)" if rec["synthetic"] else "")
-            + f".\nCommands (not part of this file): {rec['commands']}"
+            f"FE parameters fitted jointly by `stickjax fit {Path(self.job.path).name}` to "
+            f"{', '.join(rec['fit_trials'])}" + (" (SYNTHETIC reference)" if rec["synthetic"] else "")
+            + ".\nPer-trial drive levels and the drive line are in fit.json (not part of this file)."
         )
         (folder / "params.fitted.toml").write_text(params_to_toml(self.result.subject.model, self.provenance, header))
         if figures:
@@ -96,7 +152,7 @@ def run_fit(
     progress: bool = True,
     log: Callable[[str], None] = print,
 ) -> FitRecord:
-    """Run a fit job.
+    """Run a joint fit job, then evaluate every fitted and held-out trial-leg.
 
     ``data`` overrides the job's data root. When the data set is absent,
     ``synthetic_if_missing`` fits a model-generated reference instead (labelled ``synthetic``
@@ -105,95 +161,117 @@ def run_fit(
     """
     root = data if data is not None else job.data_root
     model, provenance = job.load_model()
-    commands = job.build_commands()
     truth = None
     if data_available(root):
-        fit_trials = [load_trial(n, job.leg, root=root) for n in job.fit_trials]
-        held_out = [load_trial(n, job.leg, root=root) for n in job.evaluate_trials]
-        source = f"recorded: {data_root(root) / DATASET}"
+        fit_trials, held_out = _load(job.fit, root), _load(job.evaluate, root)
+        source = f"recorded: {DATASET}"
     elif synthetic_if_missing:
         log(
             f"stickjax: recorded data not found under {data_root(root)} (set STICKJAX_DATA or --data); "
             "fitting a SYNTHETIC reference generated by the model instead"
         )
-        trials, truth = synthetic_reference(job, model, commands)
-        fit_trials, held_out = trials[:1], trials[1:]
+        fit_trials, held_out, truth = synthetic_reference(job, model)
         source = "synthetic: model-generated reference (no recorded data)"
     else:
         raise DataError(
             f"recorded data not found: {data_root(root) / DATASET / 'csv'} does not exist "
             "(set STICKJAX_DATA, pass --data, or use --synthetic-if-missing)"
         )
-    targets = [targets_from_trial(t, job.n_bins, job.step_threshold_deg) for t in fit_trials]
-    labels = [t.label for t in fit_trials]
-    log(f"stickjax: fitting {len(job.trained)} parameters to {', '.join(labels)} ({job.options.n_starts} starts)")
-    result = fit(
-        model,
-        commands,
-        targets,
-        trained=job.trained,
-        options=job.options,
-        trial_labels=labels,
+    trial_data = _likelihood_data(fit_trials, job.options)  # raises before any fitting
+    for t in held_out:
+        trial_likelihood_data(t, job.options.likelihood)
+    labels = [d.label for d in trial_data]
+    n_free = len(job.spec.shared) + len(job.spec.per_trial) * len(labels)
+    log(f"stickjax: joint fit of {n_free} values to {len(labels)} trial-legs ({job.options.n_starts} starts)")
+    result = joint_fit(
+        job.subject(model),
+        trial_data,
+        job.spec,
+        job.options,
         checkpoint=checkpoint,
         resume=resume,
         progress=progress,
-        log=None if progress else log,  # without a progress bar, one line per step
+        log=None if progress else log,
     )
-    fitted = result.subject
-    provenance = {**provenance, **{p: v for p, v in result.provenance.items() if not p.startswith("commands.")}}
+    provenance = {**provenance, **{p: v for p, v in result.provenance.items() if not p.startswith("drive.")}}
     evaluations = []
-    for role, trials in (("fit", fit_trials), ("held out", held_out)):
-        for trial in trials:
-            metrics, arrays = evaluate_trial(
-                fitted.model,
-                fitted.commands,
-                trial,
-                transient_ms=job.options.run.transient_ms,
-                threshold_deg=job.step_threshold_deg,
-                rtol=job.options.run.rtol,
-                atol=job.options.run.atol,
-            )
-            evaluations.append((role, {"role": role, **metrics}, arrays, trial))
+    lk, run = job.options.likelihood, job.options.run
+    for i, trial in enumerate(fit_trials):
+        s = result.trial_subject(i)
+        metrics, arrays = trial_metrics(s.model, s.effective_commands(), trial, lk, run)
+        evaluations.append(("fit", plain({"role": "fit", **metrics}), arrays, trial))
+    rmse = [m["waveform_rmse_deg"] for _, m, _, _ in evaluations if m["waveform_rmse_deg"] is not None]
+    train_rmse = float(np.mean(rmse)) if rmse else float("nan")
+    null = pooled_null(fit_trials, lk)
+    for trial in held_out:
+        metrics, arrays = predict_heldout(result.subject, job.level_constraint, trial, job.options, train_rmse, null)
+        evaluations.append(("held out", {"role": "held out", **metrics}, arrays, trial))
+    drive = result.subject.drive
     record = {
         "job": job.name,
+        "kind": "joint fit",
         "date": datetime.date.today().isoformat(),
         "data_source": source,
         "synthetic": truth is not None,
         "synthetic_truth": truth,
-        "leg": job.leg,
         "fit_trials": labels,
         "evaluate_trials": [t.label for t in held_out],
         **result.to_json(),
-        "commands": {
-            k: result.params[f"commands.{k}"] if f"commands.{k}" in result.params else v
-            for k, v in job.commands.items()
-        },
         "params_file": "params.fitted.toml",
+        "train_waveform_rmse_deg": train_rmse,
+        "heldout_protocol": {
+            "drive": {
+                "origin_ns": np.asarray(drive.origin_ns).tolist(),  # type: ignore[union-attr]
+                "angle_deg": float(drive.angle_deg),  # type: ignore[union-attr]
+                "offset_ns": float(drive.offset_ns),  # type: ignore[union-attr]
+            },
+            "level_bounds_ns": [job.level_constraint.lower, job.level_constraint.upper],  # type: ignore[union-attr]
+            "run": dataclasses.asdict(job.options.run),
+            "likelihood": dataclasses.asdict(job.options.likelihood),
+            "level_grid": job.options.level_grid,
+            "train_waveform_rmse_deg": train_rmse,
+            "null": null,
+        },
         "metrics": {f"{m['role']}: {m['trial']}": m for _, m, _, _ in evaluations},
-        "config": {"path": job.path, **job.resolved},
+        "config": {"path": Path(job.path).name, **job.resolved},
     }
     if truth is not None:
-        record["recovery_error_frac"] = {p: _rel_err(result.params[p], truth[p]) for p in job.trained}
+        record["recovery_error_frac"] = {
+            p: abs(float(result.shared[p]) - float(truth[p])) / abs(float(truth[p]))
+            for p in job.spec.shared
+            if np.ndim(truth[p]) == 0
+        }
     record["versions"] = versions()
     return FitRecord(job, record, result, evaluations, provenance)
 
 
-def _rel_err(fitted: Any, true: Any) -> Any:
-    f, t = np.asarray(fitted, float), np.asarray(true, float).reshape(np.shape(fitted))
-    e = np.abs(f - t) / np.abs(t)
-    return float(e) if e.ndim == 0 else e.tolist()
+def heldout_subject(record: dict[str, Any], model, options_from: dict[str, Any] | None = None):
+    """``(subject, level constraint, options, train RMSE, null)`` of a joint fit.json."""
+    from stickjax.fit.constraints import Bounded
+    from stickjax.fit.likelihood import LikelihoodSettings
+    from stickjax.solve.settings import RunSettings
+
+    proto = record["heldout_protocol"]
+    d = proto["drive"]
+    subject = Subject(model, DriveLine(d["origin_ns"]).commands(), DriveLine(d["origin_ns"], d["angle_deg"], d["offset_ns"]))
+    run = dict(proto["run"])
+    options = JointOptions(
+        run=RunSettings(**run), likelihood=LikelihoodSettings(**proto["likelihood"]), level_grid=proto["level_grid"]
+    )
+    return subject, Bounded(*proto["level_bounds_ns"]), options, proto["train_waveform_rmse_deg"], proto["null"]
 
 
 def t10_summary(record: dict[str, Any]) -> dict[str, Any]:
-    """Held-out T10 errors of a fit record (None when there is no held-out trial)."""
-    held = [m for m in record["metrics"].values() if m["role"] == "held out"]
-    if not held:
-        return {}
-    worst = {
-        k: max((m[k] for m in held if m[k] is not None), default=math.nan)
-        for k in ("fti_range_error_deg", "period_error_frac", "flexing_fraction_error")
-    }
-    return worst
+    """Per held-out trial-leg: the T10 verdict of a fit record."""
+    return {m["trial"]: m["t10_met"] for m in record["metrics"].values() if m["role"] == "held out"}
 
 
-__all__ = ["FitRecord", "data_available", "run_fit", "synthetic_reference", "t10_summary"]
+__all__ = [
+    "FitRecord",
+    "data_available",
+    "heldout_subject",
+    "predict_heldout",
+    "run_fit",
+    "synthetic_reference",
+    "t10_summary",
+]

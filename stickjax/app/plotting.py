@@ -66,12 +66,13 @@ def fit_figures(
     """The figures of a fit, one PNG each; returns the file names.
 
     * ``gamma_time.png``: model and recorded γ over time, one row per trial;
-    * ``cycle.png``: phase-averaged cycle (mean ± SD over steps), model and recorded;
+    * ``cycle.png``: phase-averaged cycle, model and recorded (mean and the 10–90 % band of
+      the recorded steps), rise-aligned; held-out trial-legs also show the null prediction;
     * ``loss.png``: loss per start over the optimiser steps (log scale).
 
     Args:
-        evaluations: ``(role, metrics, arrays, trial)`` per trial, from
-            :func:`stickjax.analysis.evaluation.evaluate_trial` (``role`` is "fit" or "held out").
+        evaluations: ``(role, metrics, arrays, trial)`` per trial-leg, from
+            :func:`stickjax.fit.heldout.trial_metrics` (``role`` is "fit" or "held out").
     """
     out = Path(out_dir)
     names = []
@@ -106,15 +107,18 @@ def fit_figures(
 
     fig, axes = _subplots(1, n, figsize=(4.2 * n, 3.4), squeeze=False, constrained_layout=True)
     for ax, (role, _, arrays, trial) in zip(axes[0], evaluations):
-        rec, sd = arrays["recorded_cycle_deg"], arrays["recorded_cycle_std_deg"]
+        rec = arrays["recorded_cycle_deg"]
         ph = np.arange(rec.size) / rec.size
-        ax.fill_between(ph, rec - sd, rec + sd, color="0.8", lw=0)
-        ax.plot(ph, rec, color="k", label="recorded (mean ± SD)")
+        ax.fill_between(
+            ph, arrays["recorded_cycle_lo_deg"], arrays["recorded_cycle_hi_deg"], color="0.8", lw=0,
+            label="recorded steps (10–90 %)",
+        )
+        ax.plot(ph, rec, color="k", label="recorded mean")
         if "model_cycle_deg" in arrays:
-            m, msd = arrays["model_cycle_deg"], arrays["model_cycle_std_deg"]
-            ax.fill_between(ph, m - msd, m + msd, color="tab:red", alpha=0.2, lw=0)
-            ax.plot(ph, m, color="tab:red", label="model")
-        ax.set_xlabel("phase (0 = flexion onset)")
+            ax.plot(ph, arrays["model_cycle_deg"], color="tab:red", label="model")
+        if "null_cycle_deg" in arrays:
+            ax.plot(ph, arrays["null_cycle_deg"], color="tab:blue", ls="--", label="null (pooled training)")
+        ax.set_xlabel("phase (0 = mid-rise of γ)")
         ax.set_ylabel("γ (deg)")
         ax.set_title(f"{role}: {trial.label}", fontsize=9)
         ax.legend(fontsize=7)

@@ -74,8 +74,10 @@ def targets_from_trial(trial: RecordedTrial, n_bins: int = 50, threshold_deg: fl
 
 
 @dataclass(frozen=True, config=STRICT)
-class FitOptions:
-    """Settings of :func:`fit`; the run itself (time span, solver, tolerances) is ``run``.
+class DescentOptions:
+    """The descent of a fit (shared by :class:`FitOptions` and
+    :class:`stickjax.fit.joint.JointOptions`); the run itself (time span, solver, tolerances)
+    is ``run``.
 
     ``run.t_end_ms − run.transient_ms`` must hold at least two periods of the slowest target;
     the mean model cycle is folded over as many whole target periods as fit in it (with 30 %
@@ -92,6 +94,12 @@ class FitOptions:
     min_delta: Annotated[float, Field(ge=0)] = 1e-3  # relative improvement of the best loss that resets patience
     checkpoint_every: Annotated[int, Field(ge=1)] = 10
     run: RunSettings = RunSettings()
+
+
+@dataclass(frozen=True, config=STRICT)
+class FitOptions(DescentOptions):
+    """Settings of :func:`fit`: :class:`DescentOptions` and the loss ``weights``."""
+
     weights: losses.LossWeights = dataclasses.field(default_factory=losses.LossWeights)
 
     def optimizer(self) -> optax.GradientTransformation:
@@ -174,7 +182,7 @@ def _free_starts(
     return jax.tree.map(lambda *xs: jnp.stack(xs), *free_starts)
 
 
-def _cycles_in_window(targets: list[losses.GaitTargets], options: FitOptions) -> int:
+def _cycles_in_window(targets: Sequence[losses.GaitTargets], options: DescentOptions) -> int:
     """How many whole periods of the slowest target the fit window holds (30 % headroom)."""
     longest = max(float(t.period_ms) for t in targets)
     window = options.run.t_end_ms - options.run.transient_ms
@@ -338,6 +346,7 @@ def fit(
 __all__ = [
     "DEFAULT_TRAINED",
     "Bounded",
+    "DescentOptions",
     "FitOptions",
     "FitResult",
     "Positive",

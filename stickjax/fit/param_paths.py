@@ -1,8 +1,10 @@
 """Dotted parameter paths into ``(model, commands)``, shared by :func:`stickjax.fit` and
 :func:`stickjax.sweep`.
 
-``commands.g_app5_ns`` addresses a constant command schedule's value; any other path is a key
-of the parameter file, e.g. ``springs.k_extensor_extension`` or ``joint.viscosity_b_v_g_per_s``.
+``commands.g_app5_ns`` addresses a constant command schedule's value; ``drive.level_ns`` (and
+``drive.angle_deg``, ``drive.offset_ns``) a point on the drive line of a joint fit
+(:class:`~stickjax.fit.drive.DriveLine`); any other path is a key of the parameter file, e.g.
+``springs.k_extensor_extension`` or ``joint.viscosity_b_v_g_per_s``.
 """
 
 from __future__ import annotations
@@ -14,22 +16,31 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
+from stickjax.fit.drive import DriveLine
 from stickjax.model.fe import FECommands, FESystem
 from stickjax.model.schedules import Schedule
 from stickjax.solve.settings import RunSettings
 
 
 class Subject(eqx.Module):
-    """What a fit or a sweep changes: the model and its (constant) commands."""
+    """What a fit or a sweep changes: the model and its (constant) commands.
+
+    With a ``drive`` line, the line's point replaces the two drives of ``commands``.
+    """
 
     model: FESystem
     commands: FECommands
+    drive: DriveLine | None = None
+
+    def effective_commands(self) -> FECommands:
+        """The commands a run uses: the drive line's point where there is one."""
+        return self.commands if self.drive is None else self.drive.commands()
 
     def run(self, settings: RunSettings):
         """:func:`stickjax.simulate` of this model and these commands under ``settings``."""
         from stickjax.solve.simulate import simulate
 
-        return simulate(self.model, self.commands, **settings.simulate_kwargs())
+        return simulate(self.model, self.effective_commands(), **settings.simulate_kwargs())
 
 
 def _locate(subject: Subject, path: str):
@@ -39,6 +50,10 @@ def _locate(subject: Subject, path: str):
     parts = path.split(".")
     if parts[0] == "commands":
         obj, parts = subject.commands, parts[1:]
+    elif parts[0] == "drive":
+        if subject.drive is None:
+            raise ValueError(f"'{path}' needs a drive line (a joint fit's subject)")
+        obj, parts = subject.drive, parts[1:]
     for part in parts:
         if not hasattr(obj, part) or part.startswith("_"):
             raise ValueError(f"unknown parameter path '{path}' (no '{part}')")

@@ -20,7 +20,9 @@ import numpy as np
 from pydantic import ValidationError
 
 from stickjax.fit.constraints import Bounded, Constraint, Positive
-from stickjax.fit.fit import FitOptions
+from stickjax.fit.drive import DriveLine
+from stickjax.fit.joint import LEVEL, JointOptions, JointSpec
+from stickjax.fit.likelihood import LikelihoodSettings
 from stickjax.fit.param_paths import Subject, get_values
 from stickjax.fit.sweep import SweepOptions
 from stickjax.io.errors import ConfigError
@@ -157,43 +159,103 @@ class _FEJob:
 
 @dataclasses.dataclass(frozen=True)
 class FitJob(_FEJob):
-    """A resolved fit job (see ``configs/fit_fti.toml`` for every key, with comments)."""
+    """A resolved joint fit job (see ``configs/fit_fti.toml`` for every key, with comments).
+
+    ``fit`` and ``evaluate`` are ``(trial, leg)`` pairs; ``commands`` is the drive line's origin.
+    """
 
     data_root: str | None
-    leg: str
-    fit_trials: list[str]
-    evaluate_trials: list[str]
-    step_threshold_deg: float
-    n_bins: int
-    trained: dict[str, Constraint]
-    options: FitOptions
+    fit: list[tuple[str, str]]
+    evaluate: list[tuple[str, str]]
+    drive: dict[str, Any]  # DriveLine(origin_ns, angle_deg, offset_ns)
+    spec: JointSpec
+    options: JointOptions
     synthetic: dict[str, Any]
     resolved: dict[str, Any]
 
+    def subject(self, model) -> Subject:
+        """The start subject: ``model``, the origin's commands and the drive line."""
+        return Subject(model, self.build_commands(), DriveLine(**self.drive))
+
+    @property
+    def level_constraint(self) -> Constraint:
+        return self.spec.per_trial.get(LEVEL) or _default_constraint(LEVEL, self.drive, self.resolved["drive"])
+
+
+def _split(entry: str) -> tuple[str, str]:
+    name, _, leg = entry.rpartition(":")
+    return name, leg
+
+
+def _default_constraint(path: str, drive: dict[str, Any], drive_table: dict[str, Any]) -> Constraint:
+    """Bounded for the drive line's signed coordinates, Positive for everything else."""
+    if path == LEVEL:
+        return Bounded(*drive_table["level_bounds_ns"])
+    if path == "drive.angle_deg":
+        return Bounded(drive["angle_deg"] - 90.0, drive["angle_deg"] + 90.0)
+    if path == "drive.offset_ns":
+        return Bounded(-0.1, 0.1)
+    return Positive()
+
+
+def _published_without_prior(provenance: dict[str, str], spec: JointSpec, where: str) -> None:
+    free = [p for p in [*spec.shared, *spec.per_trial] if provenance.get(p, "").startswith("published:")]
+    bare = [p for p in free if p not in spec.priors]
+    if bare:
+        raise ConfigError.of(
+            [
+                f"{where}: fit.priors: {p} is published ({provenance[p]}); free it only under a prior "
+                f"(fit.priors = {{ \"{p}\" = 0.3 }}) or leave it fixed"
+                for p in bare
+            ]
+        )
+
 
 def load_fit_job(path: str | Path, sets: list[str] | None = None) -> FitJob:
-    """Load and validate a fit job; ``sets`` are ``key=value`` overrides (dotted keys)."""
+    """Load and validate a joint fit job; ``sets`` are ``key=value`` overrides (dotted keys).
+
+    Raises:
+        ConfigError: every problem of the file: unknown keys or paths, a trial-leg named twice,
+            a per-trial parameter that is also shared, a published value freed without a prior …
+    """
     path, f, param_overrides, _ = _read(path, sets, FitFile)
     where = str(path)
     problems = _Problems(where)
     if param_overrides:
         problems.lines.append(f"{where}: params: a fit job takes no params.* overrides (edit its parameter file)")
-    trained: dict[str, Constraint] = {
-        p: Bounded(f.fit.bounds[p].lower, f.fit.bounds[p].upper) if p in f.fit.bounds else Positive()
-        for p in f.fit.trained
-    }
-    weights = f.loss.weights()
-    run = problems.attempt("simulation", lambda: run_settings(f.simulation, f.solver))
-    fit_keys = {k: v for k, v in f.fit.model_dump().items() if k not in ("trained", "bounds")}
-    options = None
-    if run is not None:
-        options = problems.attempt("fit", lambda: FitOptions(**fit_keys, run=run, weights=weights))
-    commands = f.commands.model_dump()
-    params_path = str((path.parent / f.params).resolve())
-    problems.attempt(
-        "fit.trained",
-        lambda: _check_paths(params_path, _constant_commands(commands), list(trained), "fit.trained", where),
+    drive = {"origin_ns": list(f.drive.origin_ns), "angle_deg": f.drive.angle_deg, "offset_ns": f.drive.offset_ns}
+    table = f.drive.model_dump()
+
+    def constraint(p: str) -> Constraint:
+        if p in f.fit.bounds:
+            return Bounded(f.fit.bounds[p].lower, f.fit.bounds[p].upper)
+        return _default_constraint(p, drive, table)
+
+    spec = JointSpec(
+        shared={p: constraint(p) for p in f.fit.shared},
+        per_trial={p: constraint(p) for p in f.fit.per_trial},
+        priors=dict(f.fit.priors),
     )
+    problems.attempt("fit", spec.check)
+    run = problems.attempt("simulation", lambda: run_settings(f.simulation, f.solver))
+    fit_keys = {k: v for k, v in f.fit.model_dump().items() if k not in ("shared", "per_trial", "priors", "bounds")}
+    likelihood = problems.attempt("likelihood", lambda: LikelihoodSettings(**f.likelihood.model_dump()))
+    options = None
+    if run is not None and likelihood is not None:
+        options = problems.attempt("fit", lambda: JointOptions(**fit_keys, run=run, likelihood=likelihood))
+    commands = {"g_app5_ns": drive["origin_ns"][0], "g_app6_ns": drive["origin_ns"][1]}
+    params_path = str((path.parent / f.params).resolve())
+    paths = [*spec.shared, *spec.per_trial]
+
+    def check_paths():
+        model, provenance = load_params(params_path)
+        try:
+            get_values(Subject(model, _constant_commands(commands), DriveLine(**drive)), paths)
+        except ValueError as err:
+            raise ConfigError(f"{where}: fit: {err}") from err
+        _published_without_prior(provenance, spec, where)
+
+    problems.attempt("fit", check_paths)
     problems.raise_any()
     return FitJob(
         name=f.name or path.stem,
@@ -201,12 +263,10 @@ def load_fit_job(path: str | Path, sets: list[str] | None = None) -> FitJob:
         params_path=params_path,
         commands=commands,
         data_root=f.data.root or None,
-        leg=f.data.leg,
-        fit_trials=list(f.data.fit_trials),
-        evaluate_trials=list(f.data.evaluate_trials),
-        step_threshold_deg=f.data.step_threshold_deg,
-        n_bins=f.loss.n_bins,
-        trained=trained,
+        fit=[_split(e) for e in f.data.fit],
+        evaluate=[_split(e) for e in f.data.evaluate],
+        drive=drive,
+        spec=spec,
         options=options,  # type: ignore[arg-type]
         synthetic=f.synthetic.model_dump(),
         resolved={

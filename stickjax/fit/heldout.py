@@ -1,0 +1,175 @@
+"""Prediction of held-out trial-legs and its yardsticks (target T10, MODEL.md §8).
+
+* :func:`trial_metrics` — a model against one recorded trial-leg, with the exact step
+  segmentation of both (:mod:`stickjax.analysis.evaluation`) and the phase-aligned waveform
+  RMSE (both mean cycles re-phased to their upward midpoint crossing).
+* :func:`pooled_null` — the null prediction: the pooled summary of the training trial-legs
+  (medians over all their steps, and their pooled mean cycle).
+* :func:`split_half_ceiling` — how well a recording predicts itself: its even against its odd
+  steps.
+* :func:`t10_verdict` — T10 as written: range within 5° at both ends, flexing fraction within
+  0.05, waveform RMSE at most 1.5× the fitted trials' own mean, and better than the null on each.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from stickjax.analysis.evaluation import T10_FLEXION, T10_RANGE_DEG, compare, simulate_gait
+from stickjax.analysis.steps import Steps, segment_steps, summarize_steps, trial_steps
+from stickjax.fit.likelihood import LikelihoodSettings, step_cycles
+from stickjax.fit.losses import rise_aligned_cycle
+from stickjax.io.recordings import RecordedTrial
+from stickjax.model.numerics import finite_or_none
+from stickjax.solve.settings import RunSettings
+
+#: T10: the held-out waveform RMSE may be at most this multiple of the fitted trials' mean.
+T10_WAVEFORM_RATIO = 1.5
+
+
+def mean_cycle(t_ms: np.ndarray, gamma_deg: np.ndarray, steps: Steps, n_bins: int) -> np.ndarray:
+    """Rise-aligned mean γ cycle of ``steps`` (deg, ``n_bins`` phases)."""
+    return rise_aligned_cycle(step_cycles(t_ms, gamma_deg, steps, n_bins).mean(axis=0))
+
+
+def waveform_rmse_deg(a: np.ndarray, b: np.ndarray) -> float:
+    """RMS difference (deg) of two rise-aligned cycles on the same phase grid."""
+    return float(np.sqrt(np.mean(np.square(np.asarray(a) - np.asarray(b)))))
+
+
+def _steps(trial: RecordedTrial, settings: LikelihoodSettings) -> Steps:
+    return trial_steps(trial, threshold_deg=settings.step_threshold_deg)
+
+
+def trial_metrics(model, commands, trial: RecordedTrial, settings: LikelihoodSettings, run: RunSettings) -> tuple[dict, dict]:
+    """T10 errors of a model against one recorded trial-leg, and the arrays of its figure.
+
+    The model runs for the transient plus eight recorded periods (at least 7 s).
+    """
+    rec_steps = _steps(trial, settings)
+    rec = summarize_steps(rec_steps)
+    t_end = run.transient_ms + max(7000.0, 8 * rec.period_ms)
+    t, g, mod = simulate_gait(
+        model,
+        commands,
+        transient_ms=run.transient_ms,
+        t_end_ms=t_end,
+        threshold_deg=settings.step_threshold_deg,
+        rtol=run.rtol,
+        atol=run.atol,
+    )
+    metrics = {"trial": trial.label, "synthetic": trial.synthetic, **compare(mod, rec)}
+    rec_cycle = mean_cycle(trial.t_ms, trial.gamma_deg, rec_steps, settings.n_bins)
+    mod_steps = segment_steps(t, g, threshold_deg=settings.step_threshold_deg)
+    arrays: dict[str, np.ndarray] = {"model_t_ms": t, "model_gamma_deg": g, "recorded_cycle_deg": rec_cycle}
+    band = np.stack([rise_aligned_cycle(c) for c in step_cycles(trial.t_ms, trial.gamma_deg, rec_steps, settings.n_bins)])
+    arrays["recorded_cycle_lo_deg"], arrays["recorded_cycle_hi_deg"] = np.percentile(band, [10, 90], axis=0)
+    if len(mod_steps) >= 1:
+        arrays["model_cycle_deg"] = mean_cycle(t, g, mod_steps, settings.n_bins)
+        metrics["waveform_rmse_deg"] = waveform_rmse_deg(arrays["model_cycle_deg"], rec_cycle)
+    else:
+        metrics["waveform_rmse_deg"] = None
+    return metrics, arrays
+
+
+def pooled_null(trials: Sequence[RecordedTrial], settings: LikelihoodSettings) -> dict[str, Any]:
+    """The null prediction: medians over all steps of the training trial-legs, and the mean of
+    all their rise-aligned step cycles."""
+    all_steps = [(_steps(tr, settings), tr) for tr in trials]
+    cat = lambda name: np.concatenate([getattr(s, name) for s, _ in all_steps])  # noqa: E731
+    cycles = np.concatenate([step_cycles(tr.t_ms, tr.gamma_deg, s, settings.n_bins) for s, tr in all_steps])
+    period = cat("end_ms") - cat("start_ms")
+    return {
+        "trials": [tr.label for tr in trials],
+        "n_steps": int(period.size),
+        "period_ms": float(np.median(period)),
+        "flexing_fraction": float(np.nanmedian(cat("flexing_fraction"))),
+        "fti_min_deg": float(np.median(cat("min_deg"))),
+        "fti_max_deg": float(np.median(cat("max_deg"))),
+        "cycle_deg": rise_aligned_cycle(cycles.mean(axis=0)).tolist(),
+    }
+
+
+def null_errors(null: dict[str, Any], trial: RecordedTrial, settings: LikelihoodSettings) -> dict[str, Any]:
+    """The T10 errors of the null prediction on a recorded trial-leg."""
+    steps = _steps(trial, settings)
+    rec = summarize_steps(steps)
+    lo, hi = null["fti_min_deg"] - rec.fti_min_deg, null["fti_max_deg"] - rec.fti_max_deg
+    cycle = mean_cycle(trial.t_ms, trial.gamma_deg, steps, settings.n_bins)
+    return {
+        "null_fti_range_error_deg": max(abs(lo), abs(hi)),
+        "null_fti_min_error_deg": lo,
+        "null_fti_max_error_deg": hi,
+        "null_flexing_fraction_error": abs(null["flexing_fraction"] - rec.flexing_fraction),
+        "null_waveform_rmse_deg": waveform_rmse_deg(np.asarray(null["cycle_deg"]), cycle),
+        "null_period_error_frac": abs(null["period_ms"] - rec.period_ms) / rec.period_ms,
+    }
+
+
+def split_half_ceiling(trial: RecordedTrial, settings: LikelihoodSettings) -> dict[str, Any]:
+    """The recording against itself: the summary and mean cycle of its even steps against
+    those of its odd steps (the best any prediction can be expected to do)."""
+    steps = _steps(trial, settings)
+    idx = np.arange(len(steps))
+    halves = []
+    for sel in (idx % 2 == 0, idx % 2 == 1):
+        med = lambda x: float(np.nanmedian(x[sel]))  # noqa: E731
+        cyc = mean_cycle_of(trial, steps, sel, settings.n_bins)
+        halves.append((med(steps.min_deg), med(steps.max_deg), med(steps.flexing_fraction), cyc))
+    (a_lo, a_hi, a_f, a_c), (b_lo, b_hi, b_f, b_c) = halves
+    return {
+        "n_steps": [int(np.sum(idx % 2 == 0)), int(np.sum(idx % 2 == 1))],
+        "fti_range_error_deg": max(abs(a_lo - b_lo), abs(a_hi - b_hi)),
+        "flexing_fraction_error": abs(a_f - b_f),
+        "waveform_rmse_deg": waveform_rmse_deg(a_c, b_c),
+    }
+
+
+def mean_cycle_of(trial: RecordedTrial, steps: Steps, select: np.ndarray, n_bins: int) -> np.ndarray:
+    """Rise-aligned mean cycle of the selected steps of a recording."""
+    cycles = step_cycles(trial.t_ms, trial.gamma_deg, steps, n_bins)[select]
+    return rise_aligned_cycle(cycles.mean(axis=0))
+
+
+def t10_verdict(metrics: dict[str, Any], train_waveform_rmse_deg: float) -> dict[str, bool]:
+    """Each clause of T10 (MODEL.md §8) on a held-out metrics record with its null errors."""
+    m = metrics
+
+    def le(a, b):
+        return a is not None and b is not None and a <= b
+
+    def lt(a, b):
+        return a is not None and b is not None and a < b
+
+    lo, hi = m.get("fti_min_error_deg"), m.get("fti_max_error_deg")
+    out = {
+        "fti_range_both_ends": lo is not None and hi is not None and abs(lo) <= T10_RANGE_DEG and abs(hi) <= T10_RANGE_DEG,
+        "flexing_fraction": le(m.get("flexing_fraction_error"), T10_FLEXION),
+        "waveform_vs_train": le(m.get("waveform_rmse_deg"), T10_WAVEFORM_RATIO * train_waveform_rmse_deg),
+        "range_better_than_null": lt(m.get("fti_range_error_deg"), m.get("null_fti_range_error_deg")),
+        "flexing_better_than_null": lt(m.get("flexing_fraction_error"), m.get("null_flexing_fraction_error")),
+        "waveform_better_than_null": lt(m.get("waveform_rmse_deg"), m.get("null_waveform_rmse_deg")),
+    }
+    out["all"] = all(out.values())
+    return out
+
+
+def plain(d: dict[str, Any]) -> dict[str, Any]:
+    """Floats of a metrics record as JSON-safe values (NaN → None)."""
+    return {k: finite_or_none(v) if isinstance(v, float) else v for k, v in d.items()}
+
+
+__all__ = [
+    "T10_WAVEFORM_RATIO",
+    "mean_cycle",
+    "null_errors",
+    "plain",
+    "pooled_null",
+    "split_half_ceiling",
+    "t10_verdict",
+    "trial_metrics",
+    "waveform_rmse_deg",
+]

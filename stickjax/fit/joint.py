@@ -1,0 +1,364 @@
+"""Joint fits over several recorded trial-legs, with shared and per-trial parameters (T10).
+
+A joint fit trains two kinds of parameter at once:
+
+* **shared** — one value for every trial-leg: spring constants, viscosity, CPG time constants,
+  and the drive line's direction and base (:class:`~stickjax.fit.drive.DriveLine`);
+* **per trial** — one value per trial-leg: by default the scalar drive level
+  ``drive.level_ns``, which moves (g_app5, g_app6) along the shared line. Any named parameter
+  may be per trial instead.
+
+The loss is the sum over trial-legs of the Gaussian negative log-likelihood of
+:mod:`stickjax.fit.likelihood`, plus a log-normal prior ``½ ((ln x − ln x₀)/σ)²`` for each
+parameter that has one (``x₀`` = the start value, e.g. the published spring constant). Starts ×
+trial-legs run as one batch: the trial-legs are ``vmap``-ed inside each start's loss, the starts
+by :func:`~stickjax.fit.descent.descend`.
+
+Before the descent each trial-leg's drive level is started from a grid of forward runs that
+matches its period (:func:`levels_for_periods`); :func:`refit_drive` does the same, followed by
+a one-parameter descent, for a held-out trial-leg.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import time
+from collections.abc import Callable, Mapping, Sequence
+from typing import Annotated, Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from pydantic import Field
+from pydantic.dataclasses import dataclass
+
+from stickjax.analysis.observables import crossing_period_ms
+from stickjax.fit.constraints import Bounded, Constraint, Positive
+from stickjax.fit.descent import descend
+from stickjax.fit.fit import DescentOptions, _cycles_in_window
+from stickjax.fit.joint_result import JointResult, joint_result
+from stickjax.fit.likelihood import LikelihoodSettings, TrialData, nll_terms
+from stickjax.fit.param_paths import Subject, get_values, set_values
+from stickjax.solve.settings import STRICT
+
+LEVEL = "drive.level_ns"
+
+
+@dataclass(frozen=True, config=STRICT)
+class JointOptions(DescentOptions):
+    """Settings of :func:`joint_fit`: :class:`~stickjax.fit.fit.DescentOptions`, the likelihood
+    data (:class:`~stickjax.fit.likelihood.LikelihoodSettings`) and ``level_grid``, the number of
+    forward runs per drive-level search."""
+
+    likelihood: LikelihoodSettings = LikelihoodSettings()
+    level_grid: Annotated[int, Field(ge=3)] = 12
+
+
+@dataclasses.dataclass(frozen=True)
+class JointSpec:
+    """What a joint fit trains: ``shared`` and ``per_trial`` paths with their constraints, and
+    ``priors`` (path → standard deviation of ``ln x``, log-normal around the start value)."""
+
+    shared: Mapping[str, Constraint]
+    per_trial: Mapping[str, Constraint] = dataclasses.field(default_factory=lambda: {LEVEL: Bounded(-0.15, 0.15)})
+    priors: Mapping[str, float] = dataclasses.field(default_factory=dict)
+
+    def check(self) -> None:
+        """Raise ``ValueError`` naming the entry for an inconsistent spec."""
+        both = sorted(set(self.shared) & set(self.per_trial))
+        if both:
+            raise ValueError(f"{', '.join(both)}: declared both shared and per trial; choose one")
+        if not self.shared and not self.per_trial:
+            raise ValueError("nothing to train: name at least one shared or per-trial parameter")
+        stray = sorted(set(self.priors) - set(self.shared) - set(self.per_trial))
+        if stray:
+            raise ValueError(f"priors name {', '.join(stray)}, which are not trained")
+        bad = sorted(p for p, sd in self.priors.items() if not sd > 0)
+        if bad:
+            raise ValueError(f"prior widths of {', '.join(bad)} must be > 0")
+        commands = sorted(p for p in [*self.shared, *self.per_trial] if p.startswith("commands."))
+        if commands:
+            raise ValueError(f"{', '.join(commands)}: a joint fit sets the drives through the drive line (drive.*)")
+
+
+@dataclasses.dataclass(frozen=True)
+class _Static:
+    shared: tuple[tuple[str, Constraint], ...]
+    per_trial: tuple[tuple[str, Constraint], ...]
+    priors: tuple[tuple[str, float], ...]
+    options: JointOptions
+    n_cycles: int
+
+
+def _values(free: dict[str, jax.Array], pairs) -> dict[str, jax.Array]:
+    return {p: c.from_free(free[p]) for p, c in pairs}
+
+
+def _joint_loss(free: dict[str, jax.Array], args, static: _Static):
+    """Loss of one start: the summed NLL over trial-legs plus the priors; aux = per-trial terms."""
+    subject, targets, noise, centres = args
+    o = static.options
+    shared = _values(free, static.shared)
+    per = _values(free, static.per_trial)
+    base = set_values(subject, shared)
+
+    def one(vals, target, sigma):
+        traj = set_values(base, vals).run(o.run)
+        terms = nll_terms(traj, target, sigma, o.likelihood, o.run.transient_ms, o.run.save_dt_ms, static.n_cycles)
+        return terms, traj.ok
+
+    terms, ok = jax.vmap(one)(per, targets, noise)
+    both = {**shared, **per}
+    prior = sum(
+        (0.5 * jnp.sum(jnp.square((jnp.log(both[p]) - centres[p]) / sd)) for p, sd in static.priors),
+        jnp.zeros(()),
+    )
+    data = sum(jnp.sum(v) for v in terms.values())
+    total = jnp.where(jnp.all(ok), data + prior, jnp.nan)
+    return total, {"terms": terms, "prior": prior}
+
+
+def _stack(data: Sequence[TrialData]):
+    targets = jax.tree.map(lambda *xs: jnp.stack(xs), *[d.targets for d in data])
+    noise = jax.tree.map(lambda *xs: jnp.stack(xs), *[d.noise for d in data])
+    return targets, noise
+
+
+def _static(spec: JointSpec, options: JointOptions, data: Sequence[TrialData]) -> _Static:
+    step_options = dataclasses.replace(options, steps=1, checkpoint_every=1, n_starts=1, seed=0, start_spread=0.0)
+    return _Static(
+        tuple(spec.shared.items()),
+        tuple(spec.per_trial.items()),
+        tuple(spec.priors.items()),
+        step_options,
+        _cycles_in_window([d.targets for d in data], options),
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Drive levels from periods.
+
+
+def _grid_periods(subject: Subject, levels: jax.Array, run) -> jax.Array:
+    def period(level):
+        traj = set_values(subject, {LEVEL: level}).run(run)
+        mask = (traj.ts_ms >= run.transient_ms).astype(traj.ts_ms.dtype)
+        return jnp.where(traj.ok, crossing_period_ms(traj.ts_ms, traj.fti_deg, mask), jnp.nan)
+
+    return eqx.filter_jit(jax.vmap(period))(levels)
+
+
+def pick_level(levels: np.ndarray, periods_ms: np.ndarray, target_ms: float) -> float:
+    """The level whose period matches ``target_ms``: linear interpolation in the grid segment
+    that brackets it nearest to level 0, else the grid level with the closest period."""
+    levels, periods = np.asarray(levels, float), np.asarray(periods_ms, float)
+    ok = np.isfinite(periods)
+    if not np.any(ok):
+        raise RuntimeError("no drive level on the grid gives an oscillation; widen the level bounds")
+    best = None
+    for i in range(levels.size - 1):
+        a, b = periods[i], periods[i + 1]
+        if np.isfinite(a) and np.isfinite(b) and (a - target_ms) * (b - target_ms) <= 0 and a != b:
+            lv = levels[i] + (target_ms - a) / (b - a) * (levels[i + 1] - levels[i])
+            if best is None or abs(lv) < abs(best):
+                best = lv
+    if best is not None:
+        return float(best)
+    return float(levels[ok][np.argmin(np.abs(periods[ok] - target_ms))])
+
+
+def level_grid(constraint: Constraint, n: int) -> np.ndarray:
+    """``n`` levels spread inside the level's constraint (its interval, without the ends)."""
+    if isinstance(constraint, Bounded):
+        span = constraint.upper - constraint.lower
+        return np.linspace(constraint.lower + 0.02 * span, constraint.upper - 0.02 * span, n)
+    raise ValueError(f"{LEVEL} needs a Bounded constraint for the level search")
+
+
+def levels_for_periods(subject: Subject, constraint: Constraint, periods_ms: Sequence[float], options: JointOptions):
+    """Per target period, the drive level whose forward run matches it (a grid of
+    ``options.level_grid`` forward runs, shared by all targets); also returns the grid."""
+    levels = level_grid(constraint, options.level_grid)
+    periods = np.asarray(_grid_periods(subject, jnp.asarray(levels), options.run))
+    return [pick_level(levels, periods, p) for p in periods_ms], (levels, periods)
+
+
+def _period_loss(free, args, static):
+    subject, target, sigma = args
+    constraint, run = static
+    traj = set_values(subject, {LEVEL: constraint.from_free(free[LEVEL])}).run(run)
+    mask = (traj.ts_ms >= run.transient_ms).astype(traj.ts_ms.dtype)
+    p = crossing_period_ms(traj.ts_ms, traj.fti_deg, mask)
+    return jnp.where(traj.ok, 0.5 * jnp.square((p - target) / sigma), jnp.nan), p
+
+
+def refit_drive(
+    subject: Subject,
+    constraint: Constraint,
+    data: TrialData,
+    options: JointOptions,
+    *,
+    steps: int = 25,
+    learning_rate: float = 0.1,
+) -> tuple[float, dict[str, Any]]:
+    """The drive level of a held-out trial-leg, fitted **to its period only**: the grid pick,
+    then a one-parameter descent of ``½((P − P*)/σ_P)²``. Everything else stays frozen.
+
+    Returns the level (nS) and a record (grid, descent, final period).
+    """
+    target, sigma = float(data.targets.period_ms), float(data.noise.period_ms)
+    (lv0,), (levels, periods) = levels_for_periods(subject, constraint, [target], options)
+    z0 = {LEVEL: jnp.asarray([constraint.to_free(jnp.asarray(lv0))])}
+    d = descend(
+        _period_loss,
+        z0,
+        (subject, jnp.asarray(target), jnp.asarray(sigma)),
+        (constraint, options.run),
+        steps=steps,
+        learning_rate=learning_rate,
+        patience=8,
+        min_delta=1e-3,
+    )
+    if bool(d.state["failed"][0]) and not np.isfinite(float(d.state["best_loss"][0])):
+        level = lv0
+    else:
+        level = float(constraint.from_free(d.state["best_free"][LEVEL][0]))
+    return level, {
+        "target_period_ms": target,
+        "period_scale_ms": sigma,
+        "grid_levels_ns": levels.tolist(),
+        "grid_periods_ms": [None if not np.isfinite(p) else float(p) for p in periods],
+        "grid_pick_ns": lv0,
+        "level_ns": level,
+        "descent_steps": int(d.state["step"]),
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# The fit.
+
+
+def _starts(subject: Subject, spec: JointSpec, options: JointOptions, levels0: np.ndarray) -> dict[str, jax.Array]:
+    """Free-coordinate starts: start 0 is the model (levels from the period search), the others
+    jitter it by ``options.start_spread`` (seeded)."""
+    n_trials = levels0.shape[0]
+    values = get_values(subject, [*spec.shared, *spec.per_trial])
+    for p, c in spec.shared.items():
+        c.check(p, values[p])
+    base = {p: np.asarray(c.to_free(jnp.asarray(values[p]))) for p, c in spec.shared.items()}
+    for p, c in spec.per_trial.items():
+        v = levels0 if p == LEVEL else np.broadcast_to(values[p], (n_trials, *np.shape(values[p])))
+        c.check(p, np.asarray(v))
+        base[p] = np.asarray(c.to_free(jnp.asarray(v)))
+    rng = np.random.default_rng(options.seed)
+    starts = [
+        {p: z + (options.start_spread * rng.standard_normal(z.shape) if i else 0.0) for p, z in base.items()}
+        for i in range(options.n_starts)
+    ]
+    return {p: jnp.asarray(np.stack([s[p] for s in starts])) for p in base}
+
+
+def _fingerprint(spec: JointSpec, options: JointOptions, data: Sequence[TrialData], subject: Subject) -> str:
+    payload = {
+        "spec": [repr(sorted(spec.shared.items())), repr(sorted(spec.per_trial.items())), sorted(spec.priors.items())],
+        "options": repr(dataclasses.replace(options, steps=1, checkpoint_every=1)),
+        "trials": [d.label for d in data],
+        "targets": [np.asarray(x).round(9).tolist() for d in data for x in jax.tree.leaves((d.targets, d.noise))],
+        "start": [np.asarray(x).round(12).tolist() for x in jax.tree.leaves(eqx.filter(subject, eqx.is_array))],
+    }
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def check_trials(data: Sequence[TrialData]) -> None:
+    """Raise ``ValueError`` for no trial-legs or one named twice."""
+    if not data:
+        raise ValueError("a joint fit needs at least one trial-leg")
+    labels = [d.label for d in data]
+    twice = sorted({x for x in labels if labels.count(x) > 1})
+    if twice:
+        raise ValueError(f"trial-leg named twice: {', '.join(twice)}")
+
+
+def joint_loss_function(subject: Subject, data: Sequence[TrialData], spec: JointSpec, options: JointOptions):
+    """The loss :func:`joint_fit` minimises, ``loss(free) -> (total, aux)``, and the args it
+    closes over (for tests and studies: gradient checks, CMA-ES baselines)."""
+    spec.check()
+    check_trials(data)
+    targets, noise = _stack(data)
+    centres = {p: jnp.log(jnp.asarray(get_values(subject, [p])[p])) for p in spec.priors}
+    static = _static(spec, options, data)
+    args = (subject, targets, noise, centres)
+    return (lambda free: _joint_loss(free, args, static)), args, static
+
+
+def joint_fit(
+    subject: Subject,
+    data: Sequence[TrialData],
+    spec: JointSpec,
+    options: JointOptions | None = None,
+    *,
+    levels0: Sequence[float] | None = None,
+    checkpoint: str | os.PathLike | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    log: Callable[[str], None] | None = None,
+) -> JointResult:
+    """Fit ``spec`` to the trial-legs ``data`` jointly.
+
+    Args:
+        subject: the start: model, commands and a :class:`~stickjax.fit.drive.DriveLine`.
+        data: one :class:`~stickjax.fit.likelihood.TrialData` per trial-leg.
+        spec: shared and per-trial parameters, priors.
+        options: :class:`JointOptions`.
+        levels0: start drive levels per trial-leg (default: the period search).
+        checkpoint, resume, progress, log: as :func:`stickjax.fit`.
+    """
+    options = options or JointOptions()
+    loss, args, static = joint_loss_function(subject, data, spec, options)
+    t0 = time.perf_counter()
+    if LEVEL in spec.per_trial and levels0 is None:
+        levels0, _ = levels_for_periods(subject, spec.per_trial[LEVEL], [float(d.targets.period_ms) for d in data], options)
+        if log:
+            log("start drive levels (period search): " + ", ".join(f"{x:.4f}" for x in levels0))
+    lv = np.asarray(levels0 if levels0 is not None else np.zeros(len(data)), float)
+    free0 = _starts(subject, spec, options, lv)
+    descent = descend(
+        _joint_loss,
+        free0,
+        args,
+        static,
+        steps=options.steps,
+        learning_rate=options.learning_rate,
+        lr_decay=options.lr_decay,
+        patience=options.patience,
+        min_delta=options.min_delta,
+        checkpoint=checkpoint,
+        checkpoint_every=options.checkpoint_every,
+        fingerprint=_fingerprint(spec, options, data, subject),
+        resume=resume,
+        progress=progress,
+        log=log,
+        failure_hint=f"solver failure (max_steps={options.run.max_steps}) or a diverging run",
+    )
+    best = jax.tree.map(lambda x: x, descent.state["best_free"])
+    return joint_result(descent, subject, spec, data, best, loss, args, time.perf_counter() - t0)
+
+
+__all__ = [
+    "LEVEL",
+    "JointOptions",
+    "JointResult",
+    "JointSpec",
+    "Positive",
+    "check_trials",
+    "joint_fit",
+    "joint_loss_function",
+    "level_grid",
+    "levels_for_periods",
+    "pick_level",
+    "refit_drive",
+]
