@@ -1,10 +1,12 @@
 """T9b: reverse-mode gradients of the fit loss on the fit job's own adaptive horizon against
 central finite differences, with the finite differences' noise floor measured.
 
-The loss is the one ``stickjax fit configs/fit_fti.toml`` minimises
-(:func:`stickjax.fit.fit.loss_function`: 5.5 s simulated, 2 s transient, Tsit5 at
+The loss is the one ``stickjax fit configs/fit_fti.toml`` minimises: the joint negative
+log-likelihood over its four trial-legs plus the priors
+(:func:`stickjax.fit.joint.joint_loss_function`: 6.5 s simulated, 2 s transient, Tsit5 at
 rtol = atol = 1e-6), against the job's synthetic reference (``[synthetic]``, so the study runs
-without the recorded data), at the job's start values, in the free coordinates the fit trains.
+without the recorded data), at the job's start values and the synthetic drive levels, in the
+free coordinates the fit trains.
 
 For each trained parameter it reports the reverse-mode derivative and central differences at
 several steps ``h``, both at the job's tolerance and at rtol = atol = 1e-10. The noise floor of
@@ -29,9 +31,9 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 from jax.flatten_util import ravel_pytree  # noqa: E402
 
-import stickjax as sj  # noqa: E402
 from stickjax.app.fit_job import synthetic_reference  # noqa: E402
-from stickjax.fit.fit import loss_function  # noqa: E402
+from stickjax.fit.joint import _starts, joint_loss_function  # noqa: E402
+from stickjax.fit.likelihood import trial_likelihood_data  # noqa: E402
 from stickjax.io.job_files import load_fit_job  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -43,14 +45,16 @@ def fit_loss(tol: float | None = None):
     at its own tolerance or at ``tol``."""
     job = load_fit_job(ROOT / "configs" / "fit_fti.toml")
     model, _ = job.load_model()
-    commands = job.build_commands()
-    trials, _ = synthetic_reference(job, model, commands)
-    target = sj.targets_from_trial(trials[0], job.n_bins, job.step_threshold_deg)
+    trials, _, truth = synthetic_reference(job, model)
     options = job.options
     if tol is not None:
         run = dataclasses.replace(options.run, rtol=tol, atol=tol, max_steps=2_000_000)
         options = dataclasses.replace(options, run=run)
-    loss, z0 = loss_function(model, commands, [target], trained=job.trained, options=options)
+    data = [trial_likelihood_data(t, options.likelihood) for t in trials]
+    subject = job.subject(model)
+    loss, _, _ = joint_loss_function(subject, data, job.spec, options)
+    one = dataclasses.replace(options, n_starts=1)
+    z0 = {p: v[0] for p, v in _starts(subject, job.spec, one, np.asarray(truth["levels_ns"])).items()}
     flat0, unravel = ravel_pytree(z0)
     value = jax.jit(lambda v: loss(unravel(v))[0])
     grad = jax.jit(jax.grad(lambda v: loss(unravel(v))[0]))

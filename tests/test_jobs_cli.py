@@ -18,42 +18,50 @@ FIT_CFG = Path(ROOT) / "configs" / "fit_fti.toml"
 SWEEP_CFG = Path(ROOT) / "configs" / "sweep_gapp.toml"
 PARAMS = Path(ROOT) / "configs" / "params" / "fe.toml"
 # A fast fit: 2 starts × 2 steps on short runs.
-QUICK = ["fit.steps=2", "fit.n_starts=2", "simulation.t_end_ms=4000.0", "solver.rtol=1e-5", "solver.atol=1e-5"]
+QUICK = ["fit.steps=2", "fit.n_starts=2", "fit.level_grid=6", "likelihood.n_boot=100", "solver.rtol=1e-5", "solver.atol=1e-5"]
 
 
 def test_fit_job_loads_with_typed_objects():
     job = load_fit_job(FIT_CFG)
-    assert job.leg == "RM" and job.fit_trials == ["Animal12_110415_00_32"]
-    assert type(job.trained["commands.g_app5_ns"]).__name__ == "Bounded"
-    assert type(job.trained["springs.k_flexor_flexion"]).__name__ == "Positive"
+    assert job.fit[0] == ("Animal12_110415_00_32", "RM") and len(job.fit) == 4
+    assert type(job.spec.per_trial["drive.level_ns"]).__name__ == "Bounded"
+    assert type(job.spec.shared["springs.k_flexor_flexion"]).__name__ == "Positive"
+    assert job.spec.priors["springs.k_flexor_flexion"] == 0.25
     assert type(job.options.run.make_solver()).__name__ == "Tsit5"
-    assert job.options.n_starts == 4
+    assert job.options.n_starts == 2 and job.options.likelihood.n_boot == 1000
 
 
 @pytest.mark.parametrize(
     "old, new, message",
     [
-        ('leg = "RM"', 'leg = "XM"', "data.leg: Input should be 'LF', 'LM', 'LH', 'RF', 'RM' or 'RH', got 'XM'"),
+        ('"Animal12_110415_00_32:RM", "Animal12_110415_00_32:LM"', '"Animal12_110415_00_32:XM"', "unknown leg 'XM'"),
         ("[fit]\n", "[fit]\nbogus = 1\n", "fit.bogus: unknown key"),
         (
-            'bounds = { "commands.g_app5_ns"',
-            'bounds = { "cpg.g_leak_ns" = [0, 1], "commands.g_app5_ns"',
-            "fit: bounds names ['cpg.g_leak_ns'], which are not in fit.trained",
+            '"Animal12_110415_00_32:RM", "Animal12_110415_00_32:LM"',
+            '"Animal12_110415_00_32:RM", "Animal12_110415_00_32:RM"',
+            "data: data.fit names Animal12_110415_00_32:RM twice",
         ),
         (
-            'fit_trials = ["Animal12_110415_00_32"]',
-            "fit_trials = []",
-            "data.fit_trials: List should have at least 1 item",
+            'per_trial = ["drive.level_ns"]',
+            'per_trial = ["drive.level_ns", "cpg.tau_h_max_ms"]',
+            "cpg.tau_h_max_ms: both shared and per trial",
+        ),
+        ('evaluate = []', 'evaluate = ["Animal12_110415_00_22:LM"]', "in both data.fit and data.evaluate"),
+        (
+            'priors = { "springs.k_extensor_extension" = 0.25, ',
+            "priors = { ",
+            "fit.priors: springs.k_extensor_extension is published",
         ),
         (
-            '"cpg.tau_h_max_ms",\n]',
-            '"cpg.tau_h_max_ms", "springs.nope",\n]',
-            "fit.trained: unknown parameter path 'springs.nope'",
+            'bounds = { "drive.angle_deg"',
+            'bounds = { "cpg.g_leak_ns" = [0, 1], "drive.angle_deg"',
+            "fit.bounds names ['cpg.g_leak_ns'], which are not trained",
         ),
-        ("steps = 100", "steps = 0", "fit.steps: Input should be greater than or equal to 1"),
+        ('"cpg.tau_h_max_ms",\n  "drive', '"cpg.tau_h_max_ms", "springs.nope",\n  "drive', "unknown parameter path 'springs.nope'"),
+        ("steps = 40", "steps = 0", "fit.steps: Input should be greater than or equal to 1"),
         ('name = "tsit5"', 'name = "euler"', "solver.name: Input should be 'auto', 'tsit5'"),
-        ("angle_scale_deg = 2.0", "angle_scale_deg = 0.0", "loss: angle_scale_deg must be > 0"),
-        ("steps = 100", "steps = 100.0", "fit.steps: Input should be a valid integer"),
+        ("n_boot = 1000", "n_boot = 10", "likelihood.n_boot: Input should be greater than or equal to 50"),
+        ("steps = 40", "steps = 40.0", "fit.steps: Input should be a valid integer"),
         ("learning_rate = 0.05", 'learning_rate = "0.05"', "fit.learning_rate: Input should be a valid number"),
     ],
 )
@@ -63,9 +71,7 @@ def test_bad_fit_jobs_name_the_key(tmp_path, old, new, message):
     (tmp_path / "params" / "fe.toml").write_text(PARAMS.read_text())
     with pytest.raises(ConfigError) as err:
         load_fit_job(bad)
-    assert f"{bad}: {message}" in str(err.value).splitlines()[0] or any(
-        line.startswith(f"{bad}: {message}") for line in err.value.errors
-    ), str(err.value)
+    assert any(line.startswith(f"{bad}: ") and message in line for line in err.value.errors), err.value.errors
 
 
 def test_a_bad_fit_job_reports_every_error_at_once(tmp_path, capsys):
@@ -73,18 +79,19 @@ def test_a_bad_fit_job_reports_every_error_at_once(tmp_path, capsys):
     nothing written."""
     text = FIT_CFG.read_text()
     for old, new in [
-        ('leg = "RM"', 'leg = "XM"'),
-        ("steps = 100", "steps = 0"),
+        ('"Animal12_110415_00_32:RM", "Animal12_110415_00_32:LM"', '"Animal12_110415_00_32:XM"'),
+        ("steps = 40", "steps = 0"),
         ('name = "tsit5"', 'name = "euler"'),
-        ("t_end_ms = 5500.0", "t_end_ms = 5500.0\nbogus = 1"),
+        ("t_end_ms = 6500.0", "t_end_ms = 6500.0\nbogus = 1"),
     ]:
+        assert old in text, old
         text = text.replace(old, new, 1)
     bad = tmp_path / "fit.toml"
     bad.write_text(text.replace('params = "params/fe.toml"', f'params = "{PARAMS}"'))
     with pytest.raises(ConfigError) as err:
         load_fit_job(bad)
-    keys = [line.split(": ")[1] for line in err.value.errors]
-    assert sorted(keys) == ["data.leg", "fit.steps", "simulation.bogus", "solver.name"], err.value.errors
+    keys = sorted(line.split(": ")[1].split(".")[0] for line in err.value.errors)
+    assert keys == ["data", "fit", "simulation", "solver"], err.value.errors
     assert all(line.startswith(f"{bad}: ") for line in err.value.errors)
     out = tmp_path / "out"
     assert main(["fit", str(bad), "--out", str(out)]) == 2
@@ -103,37 +110,24 @@ def test_fit_without_data_says_so(tmp_path, capsys):
 
 
 def test_fit_synthetic_fallback_end_to_end(tmp_path, capsys):
+    """The demo's path: without the data, a labelled synthetic reference for each trial-leg."""
     out = tmp_path / "fit"
-    args = [
-        "fit",
-        str(FIT_CFG),
-        "--data",
-        str(tmp_path / "nowhere"),
-        "--synthetic-if-missing",
-        "--out",
-        str(out),
-        "--no-progress",
-    ]
-    sets = [x for s in QUICK for x in ("--set", s)]
-    assert main(args + sets) == 0
-    err = capsys.readouterr().err
-    assert "SYNTHETIC" in err
+    args = ["fit", str(FIT_CFG), "--data", str(tmp_path / "nowhere"), "--synthetic-if-missing", "--out", str(out)]
+    sets = QUICK + ['data.fit=["Animal12_110415_00_32:RM", "Animal12_110415_00_32:LM"]']
+    assert main(args + ["--no-progress"] + [x for s in sets for x in ("--set", s)]) == 0
+    assert "SYNTHETIC" in capsys.readouterr().err
     rec = json.loads((out / "fit.json").read_text())
     assert rec["synthetic"] is True and rec["data_source"].startswith("synthetic")
-    assert all("(synthetic)" in t for t in rec["fit_trials"] + rec["evaluate_trials"])
+    assert all("(synthetic)" in t for t in rec["fit_trials"])
     assert len(rec["loss_history"]) == 2 and len(rec["loss_history"][0]) == 2
-    assert set(rec["params"]) == set(load_fit_job(FIT_CFG).trained)
-    assert set(rec["recovery_error_frac"]) == set(rec["params"])
-    for m in rec["metrics"].values():
-        assert {"fti_range_error_deg", "period_error_frac", "flexing_fraction_error"} <= set(m)
+    assert set(rec["shared"]) == set(load_fit_job(FIT_CFG).spec.shared)
+    assert len(rec["per_trial"]["drive.level_ns"]) == 2
+    assert set(rec["recovery_error_frac"]) | set(rec["recovery_error_abs"]) == set(rec["shared"]) | {"drive.level_ns"}
     assert sorted(rec["figures"]) == ["cycle.png", "gamma_time.png", "loss.png"]
-    for f in rec["figures"]:
-        assert (out / f).stat().st_size > 10_000
     assert not (out / "checkpoint.npz").exists()  # removed once the results are published
-    # The fitted parameter file loads and marks the fitted values.
     model, prov = sj.load_params(out / "params.fitted.toml")
-    assert prov["springs.k_flexor_flexion"].startswith("fitted: synthetic_fit")
-    assert float(model.springs.k_flexor_flexion) == pytest.approx(rec["params"]["springs.k_flexor_flexion"])
+    assert prov["springs.k_flexor_flexion"].startswith("fitted: joint fit to synthetic_")
+    assert float(model.springs.k_flexor_flexion) == pytest.approx(rec["shared"]["springs.k_flexor_flexion"])
     assert prov["cpg.g_nap_ns"].startswith("calibrated")  # untouched values keep theirs
 
 

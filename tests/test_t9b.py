@@ -1,4 +1,4 @@
-"""T9b: reverse-mode gradients of the fit loss on the fit job's own adaptive 5.5 s horizon
+"""T9b: reverse-mode gradients of the joint fit loss on the fit job's own adaptive 6.5 s horizon
 agree with central finite differences (studies/t9b_fit_horizon_gradients.py has every
 parameter at both tolerances; its record is studies/results/t9b_fit_horizon_gradients.json)."""
 
@@ -37,7 +37,7 @@ def test_t9b_mechanics_gradients_at_the_job_tolerance(job_tolerance):
 
 @pytest.mark.slow
 def test_t9b_every_trained_parameter_at_tight_tolerance():
-    """On the same 5.5 s horizon at rtol = atol = 1e-10 every trained parameter, the drives and
+    """On the same 6.5 s horizon at rtol = atol = 1e-10 every trained parameter, the drives and
     the CPG time constant included, agrees to 1e-4 with the smallest steps."""
     value, grad, flat0, names = study.fit_loss(1e-10)
     g = np.asarray(grad(flat0))

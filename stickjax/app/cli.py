@@ -2,7 +2,7 @@
 
 * ``stickjax simulate CONFIG [--set key=value ...] --out DIR``
 * ``stickjax fit CONFIG [--data PATH] [--set ...] --out DIR [--resume] [--synthetic-if-missing]``
-* ``stickjax evaluate PARAMS --data TRIAL_CSV --leg LM --out DIR``
+* ``stickjax evaluate FIT_JSON --data TRIAL_CSV --leg LM --refit drive --out DIR``
 * ``stickjax sweep CONFIG [--set ...] --out DIR``
 * ``stickjax replay CONFIG [--data PATH] [--set ...] --out DIR``
 
@@ -39,6 +39,8 @@ def _publish(tmp: Path, out: Path) -> None:
     """Move every file of ``tmp`` into ``out`` (created if needed), then remove ``tmp``."""
     out.mkdir(parents=True, exist_ok=True)
     for item in tmp.iterdir():
+        if item.is_dir() and (out / item.name).is_dir():
+            shutil.rmtree(out / item.name)  # a folder of an earlier run is replaced whole
         os.replace(item, out / item.name)
     tmp.rmdir()
 
@@ -113,10 +115,19 @@ def cmd_fit(args: argparse.Namespace) -> int:
     except ConfigError as err:
         return _fail(str(err))
     out = Path(args.out)
+    if args.cv:
+        return _run_cv(job, args, out)
     checkpoint = out / "checkpoint.npz"
     if checkpoint.exists() and not args.resume:
         return _fail(f"{checkpoint} exists from an earlier run: pass --resume to continue it, or remove it")
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
+
+    def undo():  # a failed fit leaves no folder behind that it made
+        checkpoint.unlink(missing_ok=True)
+        if created and not any(out.iterdir()):
+            out.rmdir()
+
     try:
         record = run_fit(
             job,
@@ -128,8 +139,10 @@ def cmd_fit(args: argparse.Namespace) -> int:
             log=_log,
         )
     except (DataError, ValueError) as err:
+        undo()
         return _fail(str(err))
     except RuntimeError as err:
+        undo()
         return _fail(str(err), code=1)
     with _staging(out) as tmp:
         record.write(tmp, figures=not args.no_figure)
@@ -149,6 +162,26 @@ def cmd_fit(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_cv(job, args: argparse.Namespace, out: Path) -> int:
+    from stickjax.app.cv_job import run_cv
+    from stickjax.io.errors import DataError
+
+    try:
+        with _staging(out) as tmp:
+            record = run_cv(
+                job, tmp, data=args.data, workers=args.workers, figures=not args.no_figure,
+                progress=not args.no_progress, log=_log,
+            )
+            record.write(tmp, figures=not args.no_figure)
+    except (DataError, ValueError) as err:
+        return _fail(str(err))
+    except RuntimeError as err:
+        return _fail(str(err), code=1)
+    met = sum(bool(r["t10_met"]) for r in record.rows)
+    _log(f"stickjax: cross-validation: T10 met on {met} of {len(record.rows)} held-out trial-legs → {out}/cv.md")
+    return 0
+
+
 def cmd_evaluate(args: argparse.Namespace) -> int:
     _x64()
     from stickjax.app.jobs import run_evaluate
@@ -160,6 +193,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             args.data,
             args.leg,
             data_root=args.data_root,
+            refit=args.refit,
             g_app5=args.g_app5,
             g_app6=args.g_app6,
             transient_ms=args.transient_ms,
@@ -173,8 +207,10 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     m = record.metrics
     _log(
         f"stickjax: {m['trial']}: γ range error {_fmt(m['fti_range_error_deg'], 2, '°')}, period error "
-        f"{_fmt(m['period_error_frac'])}, flexing fraction error {_fmt(m['flexing_fraction_error'])} "
-        f"→ {args.out}/metrics.json"
+        f"{_fmt(m['period_error_frac'])}, flexing fraction error {_fmt(m['flexing_fraction_error'])}"
+        + (f", waveform RMSE {_fmt(m['waveform_rmse_deg'], 2, '°')} (null {_fmt(m['null_waveform_rmse_deg'], 2, '°')})"
+           f"; T10 met: {m['t10_met']['all']}" if "null_waveform_rmse_deg" in m else "")
+        + f" → {args.out}/metrics.json"
     )
     return 0
 
@@ -260,6 +296,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     fit.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz")
     fit.add_argument(
+        "--cv", action="store_true", help="leave-one-trial-out cross-validation over data.fit; writes cv.json/.csv/.md"
+    )
+    fit.add_argument("--workers", type=int, default=1, help="with --cv: folds run in this many processes")
+    fit.add_argument(
         "--synthetic-if-missing",
         action="store_true",
         help="without the recorded data, fit a model-generated reference (labelled synthetic)",
@@ -274,6 +314,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--data-root", default=None, help="data root for trial names (default $STICKJAX_DATA or ../shared/data)"
     )
     ev.add_argument("--leg", default="LM", help="leg prefix: LF LM LH RF RM RH (default LM)")
+    ev.add_argument(
+        "--refit",
+        choices=["drive"],
+        default=None,
+        help="with a joint fit.json: refit only the trial-leg's drive level, to its period (T10 protocol)",
+    )
     ev.add_argument("--g-app5", type=float, default=None, help="override g_app5 (nS); default from fit.json or 0.2095")
     ev.add_argument("--g-app6", type=float, default=None, help="override g_app6 (nS); default from fit.json or 0.1")
     ev.add_argument("--transient-ms", type=float, default=2000.0, help="model transient to skip (ms)")

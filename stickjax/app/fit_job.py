@@ -236,10 +236,14 @@ def run_fit(
         "config": {"path": Path(job.path).name, **job.resolved},
     }
     if truth is not None:
+        signed = [p for p in job.spec.shared if p.startswith("drive.")]
         record["recovery_error_frac"] = {
             p: abs(float(result.shared[p]) - float(truth[p])) / abs(float(truth[p]))
             for p in job.spec.shared
-            if np.ndim(truth[p]) == 0
+            if p not in signed
+        }
+        record["recovery_error_abs"] = {p: abs(float(result.shared[p]) - float(truth[p])) for p in signed} | {
+            "drive.level_ns": [abs(a - b) for a, b in zip(result.per_trial.get(LEVEL, []), truth["levels_ns"])]
         }
     record["versions"] = versions()
     return FitRecord(job, record, result, evaluations, provenance)

@@ -163,18 +163,56 @@ def run_evaluate(
     leg: str = "LM",
     *,
     data_root: str | Path | None = None,
+    refit: str | None = None,
     g_app5: float | None = None,
     g_app6: float | None = None,
     transient_ms: float = 2000.0,
 ) -> EvaluateRecord:
-    """Compare the model of ``params`` (a fit.json or a parameter file) with a recorded trial."""
+    """Compare the model of ``params`` (a fit.json or a parameter file) with a recorded trial.
+
+    With ``refit="drive"`` and a joint fit's ``fit.json``, the held-out protocol of T10 runs
+    (:func:`stickjax.app.fit_job.predict_heldout`): everything shared stays frozen and only the
+    trial-leg's drive level is refitted, to its period.
+    """
     from stickjax.analysis.evaluation import evaluate_trial
+    from stickjax.io.errors import ConfigError
     from stickjax.io.recordings import load_trial
 
-    model, commands, desc = model_from_params(params, g_app5, g_app6)
+    if refit not in (None, "drive"):
+        raise ConfigError(f"--refit: unknown value '{refit}' (only 'drive')")
+    path = Path(params)
+    record = _read_fit_json(path) if path.suffix == ".json" else None
+    joint = record is not None and "heldout_protocol" in record
+    if joint and refit != "drive":
+        raise ConfigError(f"{path}: a joint fit has one drive level per trial-leg; pass --refit drive")
+    if refit == "drive" and not joint:
+        raise ConfigError(f"{path}: --refit drive needs the fit.json of a joint fit (stickjax fit)")
     recorded = load_trial(trial, leg, root=data_root)
+    if joint:
+        from stickjax.app.fit_job import heldout_subject, predict_heldout
+        from stickjax.io.params import load_params
+
+        assert record is not None
+        params_file = path.parent / record["params_file"]
+        model, _ = load_params(params_file)
+        subject, constraint, options, train_rmse, null = heldout_subject(record, model)
+        if recorded.label in record.get("fit_trials", []):
+            raise ConfigError(f"{recorded.label} was fitted by {path}; a held-out prediction needs a trial-leg it never saw")
+        metrics, _ = predict_heldout(subject, constraint, recorded, options, train_rmse, null)
+        desc = {"params_file": str(params_file), "refit": "drive", "fit_trials": record.get("fit_trials", [])}
+        return EvaluateRecord({"params": str(params), **desc, **metrics, "versions": versions()})
+    model, commands, desc = model_from_params(params, g_app5, g_app6)
     metrics, _ = evaluate_trial(model, commands, recorded, transient_ms=transient_ms)
     return EvaluateRecord({"params": str(params), **desc, **metrics, "versions": versions()})
+
+
+def _read_fit_json(path: Path) -> dict[str, Any]:
+    from stickjax.io.errors import ConfigError
+
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise ConfigError(f"{path}: not a stickjax fit.json ({err})") from err
 
 
 # ---------------------------------------------------------------------------------------------

@@ -373,3 +373,37 @@ def replay_animation(
 
     FuncAnimation(fig, draw, frames=frames, blit=False).save(str(path), writer=PillowWriter(fps=fps), dpi=70)
     return int(frames.size)
+
+
+def cv_figure(path: str | Path, rows: list[dict]) -> str:
+    """``cv.png``: per held-out trial-leg, the model's T10 errors beside the null's and the
+    split-half ceiling (range at the worse end, flexing fraction, waveform RMSE)."""
+    panels = (
+        ("γ range error, worse end (°)", "fti_range", 5.0),
+        ("flexing fraction error", "flexing_fraction", 0.05),
+        ("waveform RMSE (°)", "waveform", None),
+    )
+    fig, axes = _subplots(1, 3, figsize=(13, 3.8), constrained_layout=True)
+    x = np.arange(len(rows))
+    labels = [r["held_out"].replace("Animal12_110415_", "") for r in rows]
+    for ax, (title, key, tol) in zip(axes, panels):
+        if key == "fti_range":
+            model = [max(abs(r["fti_min_error_deg"] or np.nan), abs(r["fti_max_error_deg"] or np.nan)) for r in rows]
+        else:
+            model = [r[f"{key}_error" if key != "waveform" else "waveform_rmse_deg"] for r in rows]
+        null = [r[f"null_{key}_error_deg" if key == "fti_range" else (f"null_{key}_error" if key != "waveform" else "null_waveform_rmse_deg")] for r in rows]
+        ceiling = [r[f"ceiling_{key}_error_deg" if key == "fti_range" else (f"ceiling_{key}_error" if key != "waveform" else "ceiling_waveform_rmse_deg")] for r in rows]
+        vals = [np.asarray([np.nan if v is None else v for v in col], float) for col in (model, null, ceiling)]
+        for k, (v, name, color) in enumerate(zip(vals, ("model (refit drive)", "null (pooled training)", "split-half ceiling"), ("tab:red", "tab:blue", "0.6"))):
+            ax.bar(x + (k - 1) * 0.27, v, width=0.27, color=color, label=name)
+        if tol is not None:
+            ax.axhline(tol, color="k", ls=":", lw=1, label="T10 tolerance")
+        if key == "waveform":
+            train = np.asarray([r["train_waveform_rmse_deg"] for r in rows], float)
+            ax.scatter(x, 1.5 * train, marker="_", s=300, color="k", label="1.5 × train RMSE", zorder=3)
+        ax.set_xticks(x, labels, rotation=20, fontsize=8)
+        ax.set_title(title, fontsize=9)
+    axes[0].legend(fontsize=7)
+    axes[2].legend(fontsize=7)
+    fig.savefig(path, dpi=110)
+    return Path(path).name

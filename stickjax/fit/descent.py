@@ -51,12 +51,13 @@ class _Rule:
 @dataclasses.dataclass
 class Descent:
     """The end of a descent: the final ``state`` (``best_free``, ``best_loss``, ``failed``,
-    ``converged``, ``step`` …), the per-step loss of every start (None where masked) and the
-    reason each failed start was masked."""
+    ``converged``, ``step`` …), the per-step loss of every start (None where masked), the
+    reason each failed start was masked, and why the descent stopped."""
 
     state: dict[str, Any]
     history: list[list[float | None]]
     failed: dict[int, str]
+    stopped: str = "steps"  # why it ended: the step budget, convergence, or the wall-time budget
 
 
 def _per_start(mask: jax.Array, new: jax.Array, old: jax.Array) -> jax.Array:
@@ -140,6 +141,7 @@ def descend(
     progress: bool = False,
     log: Callable[[str], None] | None = None,
     failure_hint: str = "a solver failure or a diverging run",
+    max_wall_s: float = 0.0,
 ) -> Descent:
     """Minimise ``loss_fn`` from the starts ``free0`` (each leaf has a leading start axis).
 
@@ -156,7 +158,12 @@ def descend(
             the name of this descent (a checkpoint of another is refused) and whether to
             continue an existing checkpoint.
         progress: a tqdm bar; log: one line per step.
+        max_wall_s: stop after the step during which this much wall time (s) has passed since
+            the call began (0 = no limit); the descent's ``stopped`` says why it ended.
     """
+    import time
+
+    t_begin = time.perf_counter()
     n = int(jax.tree.leaves(free0)[0].shape[0])
     rule = _Rule(loss_fn, static, float(learning_rate), float(lr_decay), float(min_delta), patience or steps + 1)
     state = {
@@ -188,7 +195,11 @@ def descend(
         from tqdm.auto import tqdm
 
         bar = tqdm(total=steps, initial=int(state["step"]), desc="fit", unit="step")
+    stopped = "steps"
     while int(state["step"]) < steps and not bool(jnp.all(state["failed"] | state["converged"])):
+        if max_wall_s and time.perf_counter() - t_begin >= max_wall_s:
+            stopped = f"wall-time budget of {max_wall_s:g} s"
+            break
         was_failed = np.asarray(state["failed"])
         was_done = np.asarray(state["converged"]) | was_failed
         if prepare is not None:
@@ -216,7 +227,9 @@ def descend(
     if bar is not None:
         bar.close()
     save()
-    return Descent(state, history, reasons)
+    if stopped == "steps" and bool(jnp.all(state["failed"] | state["converged"])) and int(state["step"]) < steps:
+        stopped = "every start converged or failed"
+    return Descent(state, history, reasons, stopped)
 
 
 __all__ = ["Descent", "adam", "descend", "load_checkpoint", "save_checkpoint"]

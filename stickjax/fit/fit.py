@@ -93,6 +93,7 @@ class DescentOptions:
     patience: Annotated[int, Field(ge=1)] = 15
     min_delta: Annotated[float, Field(ge=0)] = 1e-3  # relative improvement of the best loss that resets patience
     checkpoint_every: Annotated[int, Field(ge=1)] = 10
+    max_wall_s: Annotated[float, Field(ge=0)] = 0.0  # stop after this much wall time (s); 0 = no limit
     run: RunSettings = RunSettings()
 
 
@@ -201,7 +202,9 @@ def _loss_inputs(
     """The hashable settings of the loss and the targets stacked on a leading axis."""
     paths = list(trained)
     # Settings that do not enter the step are normalised so that they never force a recompile.
-    step_options = dataclasses.replace(options, steps=1, checkpoint_every=1, n_starts=1, seed=0, start_spread=0.0)
+    step_options = dataclasses.replace(
+        options, steps=1, checkpoint_every=1, n_starts=1, seed=0, start_spread=0.0, max_wall_s=0.0
+    )
     static = _Static(tuple(paths), tuple(trained[p] for p in paths), step_options, _cycles_in_window(targets, options))
     return static, jax.tree.map(lambda *xs: jnp.stack(xs), *targets)
 
@@ -210,7 +213,7 @@ def _fingerprint(trained, options: FitOptions, targets, subject) -> str:
     payload = {
         "trained": {k: repr(v) for k, v in trained.items()},
         # The step budget and checkpoint interval may change between a run and its resumption.
-        "options": repr(dataclasses.replace(options, steps=1, checkpoint_every=1)),
+        "options": repr(dataclasses.replace(options, steps=1, checkpoint_every=1, max_wall_s=0.0)),
         "targets": [np.asarray(leaf).round(9).tolist() for t in targets for leaf in jax.tree.leaves(t)],
         "start": [np.asarray(leaf).round(12).tolist() for leaf in jax.tree.leaves(eqx.filter(subject, eqx.is_array))],
     }
@@ -338,6 +341,7 @@ def fit(
         failure_hint=(
             f"solver failure, e.g. step budget max_steps={options.run.max_steps} exhausted, or a diverging run"
         ),
+        max_wall_s=options.max_wall_s,
     )
     labels = list(trial_labels) or [f"target {i}" for i in range(len(target_list))]
     return _result(descent, subject, trained, labels, time.perf_counter() - t_start)

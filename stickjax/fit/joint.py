@@ -100,18 +100,18 @@ def _values(free: dict[str, jax.Array], pairs) -> dict[str, jax.Array]:
 
 def _joint_loss(free: dict[str, jax.Array], args, static: _Static):
     """Loss of one start: the summed NLL over trial-legs plus the priors; aux = per-trial terms."""
-    subject, targets, noise, centres = args
+    subject, targets, noise, n_used, centres = args
     o = static.options
     shared = _values(free, static.shared)
     per = _values(free, static.per_trial)
     base = set_values(subject, shared)
 
-    def one(vals, target, sigma):
+    def one(vals, target, sigma, n):
         traj = set_values(base, vals).run(o.run)
-        terms = nll_terms(traj, target, sigma, o.likelihood, o.run.transient_ms, o.run.save_dt_ms, static.n_cycles)
+        terms = nll_terms(traj, target, sigma, o.likelihood, o.run.transient_ms, o.run.save_dt_ms, static.n_cycles, n)
         return terms, traj.ok
 
-    terms, ok = jax.vmap(one)(per, targets, noise)
+    terms, ok = jax.vmap(one)(per, targets, noise, n_used)
     both = {**shared, **per}
     prior = sum(
         (0.5 * jnp.sum(jnp.square((jnp.log(both[p]) - centres[p]) / sd)) for p, sd in static.priors),
@@ -122,20 +122,26 @@ def _joint_loss(free: dict[str, jax.Array], args, static: _Static):
     return total, {"terms": terms, "prior": prior}
 
 
-def _stack(data: Sequence[TrialData]):
+def _stack(data: Sequence[TrialData], options: JointOptions):
+    """Targets and scales stacked over trial-legs, and how many whole periods of its own each
+    trial-leg's model cycle is folded over (so a trial's loss does not depend on the others)."""
     targets = jax.tree.map(lambda *xs: jnp.stack(xs), *[d.targets for d in data])
     noise = jax.tree.map(lambda *xs: jnp.stack(xs), *[d.noise for d in data])
-    return targets, noise
+    n_used = jnp.asarray([_cycles_in_window([d.targets], options) for d in data])
+    return targets, noise, n_used
 
 
 def _static(spec: JointSpec, options: JointOptions, data: Sequence[TrialData]) -> _Static:
-    step_options = dataclasses.replace(options, steps=1, checkpoint_every=1, n_starts=1, seed=0, start_spread=0.0)
+    """The hashable settings of the loss; ``n_cycles`` is the most periods any trial-leg folds."""
+    step_options = dataclasses.replace(
+        options, steps=1, checkpoint_every=1, n_starts=1, seed=0, start_spread=0.0, max_wall_s=0.0
+    )
     return _Static(
         tuple(spec.shared.items()),
         tuple(spec.per_trial.items()),
         tuple(spec.priors.items()),
         step_options,
-        _cycles_in_window([d.targets for d in data], options),
+        max(_cycles_in_window([d.targets], options) for d in data),
     )
 
 
@@ -265,7 +271,7 @@ def _starts(subject: Subject, spec: JointSpec, options: JointOptions, levels0: n
 def _fingerprint(spec: JointSpec, options: JointOptions, data: Sequence[TrialData], subject: Subject) -> str:
     payload = {
         "spec": [repr(sorted(spec.shared.items())), repr(sorted(spec.per_trial.items())), sorted(spec.priors.items())],
-        "options": repr(dataclasses.replace(options, steps=1, checkpoint_every=1)),
+        "options": repr(dataclasses.replace(options, steps=1, checkpoint_every=1, max_wall_s=0.0)),
         "trials": [d.label for d in data],
         "targets": [np.asarray(x).round(9).tolist() for d in data for x in jax.tree.leaves((d.targets, d.noise))],
         "start": [np.asarray(x).round(12).tolist() for x in jax.tree.leaves(eqx.filter(subject, eqx.is_array))],
@@ -288,10 +294,10 @@ def joint_loss_function(subject: Subject, data: Sequence[TrialData], spec: Joint
     closes over (for tests and studies: gradient checks, CMA-ES baselines)."""
     spec.check()
     check_trials(data)
-    targets, noise = _stack(data)
+    targets, noise, n_used = _stack(data, options)
     centres = {p: jnp.log(jnp.asarray(get_values(subject, [p])[p])) for p in spec.priors}
     static = _static(spec, options, data)
-    args = (subject, targets, noise, centres)
+    args = (subject, targets, noise, n_used, centres)
     return (lambda free: _joint_loss(free, args, static)), args, static
 
 
@@ -343,6 +349,7 @@ def joint_fit(
         progress=progress,
         log=log,
         failure_hint=f"solver failure (max_steps={options.run.max_steps}) or a diverging run",
+        max_wall_s=options.max_wall_s,
     )
     best = jax.tree.map(lambda x: x, descent.state["best_free"])
     return joint_result(descent, subject, spec, data, best, loss, args, time.perf_counter() - t0)

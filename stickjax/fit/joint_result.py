@@ -45,6 +45,7 @@ class JointResult:
     failed: dict[int, str]
     converged: np.ndarray
     steps_run: int
+    stopped: str
     terms: list[dict[str, float]]
     prior_nll: float
     priors: dict[str, dict[str, float]]
@@ -80,6 +81,7 @@ class JointResult:
             "failed_starts": {str(k): v for k, v in self.failed.items()},
             "converged": np.asarray(self.converged).tolist(),
             "steps_run": self.steps_run,
+            "stopped": self.stopped,
             "loss_history": self.loss_history,
             "wall_time_s": self.wall_time_s,
         }
@@ -126,6 +128,7 @@ def joint_result(descent: Descent, subject: Subject, spec, data: list[TrialData]
         failed=descent.failed,
         converged=np.asarray(state["converged"]),
         steps_run=int(state["step"]),
+        stopped=descent.stopped,
         terms=terms,
         prior_nll=float(aux["prior"]),
         priors=priors,

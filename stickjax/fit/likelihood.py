@@ -176,13 +176,15 @@ def nll_terms(
     transient_ms: float,
     dt_ms: float,
     n_cycles: int,
+    n_used: Array | None = None,
 ) -> dict[str, Array]:
-    """Negative log-likelihood terms of one run given one trial-leg (module docstring)."""
+    """Negative log-likelihood terms of one run given one trial-leg (module docstring); the
+    model cycle folds over ``n_used`` of ``n_cycles`` periods."""
     s = settings
     m = fit_gait_metrics(
         trajectory, transient_ms, dt_ms, s.hold_speed_deg_s, s.flexing_speed_scale_deg_s, s.range_temperature_deg
     )
-    cycle = model_cycle_deg(trajectory, transient_ms, m.period_ms, target.cycle_deg.shape[0], n_cycles)
+    cycle = model_cycle_deg(trajectory, transient_ms, m.period_ms, target.cycle_deg.shape[0], n_cycles, n_used)
     z2 = lambda v, t, sd: jnp.square((v - t) / sd)  # noqa: E731
     n_bins = target.cycle_deg.shape[0]
     return {

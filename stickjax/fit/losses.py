@@ -65,8 +65,17 @@ def hinge_below(value: Array, bound: float, scale: float) -> Array:
 # Losses against recorded gait (used by :func:`stickjax.fit`).
 
 
-def model_cycle_deg(trajectory: Trajectory, transient_ms: float, period_ms: Array, n_bins: int, n_cycles: int) -> Array:
-    """Mean γ cycle (deg) on ``n_bins`` phases, folded with ``period_ms``.
+def model_cycle_deg(
+    trajectory: Trajectory,
+    transient_ms: float,
+    period_ms: Array,
+    n_bins: int,
+    n_cycles: int,
+    n_used: Array | None = None,
+) -> Array:
+    """Mean γ cycle (deg) on ``n_bins`` phases, folded with ``period_ms`` over ``n_cycles``
+    cycles (only the first ``n_used`` of them, where given: a batch of trials shares the static
+    ``n_cycles`` while each folds over as many cycles as its own period allows).
 
     Phase 0 is the first upward midpoint crossing of γ after ``transient_ms`` (the mid-point of
     the rise, a sharp event), so the cycle is aligned like :func:`rise_aligned_cycle`.
@@ -79,7 +88,10 @@ def model_cycle_deg(trajectory: Trajectory, transient_ms: float, period_ms: Arra
     phase = jnp.arange(n_bins) / n_bins
     times = t0 + (phase[None, :] + jnp.arange(n_cycles)[:, None]) * period_ms
     cycles = jnp.interp(times.reshape(-1), trajectory.ts_ms, trajectory.fti_deg).reshape(n_cycles, n_bins)
-    return jnp.mean(cycles, axis=0)
+    if n_used is None:
+        return jnp.mean(cycles, axis=0)
+    w = (jnp.arange(n_cycles) < n_used).astype(cycles.dtype)
+    return jnp.sum(w[:, None] * cycles, axis=0) / jnp.sum(w)
 
 
 def rise_aligned_cycle(cycle_deg: np.ndarray) -> np.ndarray:

@@ -1,0 +1,238 @@
+"""Joint fits (T10 machinery): the drive line, the bootstrap likelihood, the joint loss, and
+the CLI protocol — fit, ``evaluate --refit drive``, ``--cv`` — on a model-made data root, so
+that CI (which has no recorded data) runs the recorded-data code paths."""
+
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import FORWARD, ROOT, commands
+
+import stickjax as sj
+from stickjax.app.cli import main
+from stickjax.fit.constraints import Bounded, Positive
+from stickjax.fit.drive import DriveLine, level_of
+from stickjax.fit.joint import JointOptions, JointSpec, _joint_loss, _starts, joint_loss_function, pick_level
+from stickjax.fit.likelihood import LikelihoodSettings, trial_likelihood_data
+from stickjax.fit.param_paths import Subject
+from stickjax.io.errors import DataError
+from stickjax.io.recordings import load_trial, synthetic_trial
+from stickjax.solve.settings import RunSettings
+
+FIT_CFG = Path(ROOT) / "configs" / "fit_fti.toml"
+FAST_RUN = RunSettings(t_end_ms=5000.0, transient_ms=1500.0, rtol=1e-5, atol=1e-5)
+TINY = [
+    "fit.steps=1",
+    "fit.n_starts=1",
+    "fit.level_grid=5",
+    "likelihood.n_boot=100",
+    "solver.rtol=1e-5",
+    "solver.atol=1e-5",
+    "simulation.t_end_ms=5000.0",
+    "simulation.transient_ms=1500.0",
+]
+
+
+def test_drive_line_points_and_levels():
+    line = DriveLine((0.2, 0.1), angle_deg=90.0, offset_ns=0.01, level_ns=0.02)
+    # d = (0, 1), n = (-1, 0): the offset moves g_app5 down, the level moves g_app6 up.
+    assert np.allclose(np.asarray(line.drives_ns()), [0.19, 0.12])
+    assert level_of(DriveLine((0.2, 0.1), angle_deg=0.0), 0.25, 0.1) == pytest.approx(0.05)
+    c = line.commands()
+    assert float(c.g_app5_ns(0.0)) == pytest.approx(0.19) and float(c.g_app6_ns(0.0)) == pytest.approx(0.12)
+
+
+def test_pick_level_interpolates_the_bracket_nearest_zero_and_falls_back():
+    levels = np.asarray([-0.2, -0.1, 0.0, 0.1, 0.2])
+    periods = np.asarray([900.0, 700.0, 500.0, 700.0, np.nan])
+    assert pick_level(levels, periods, 600.0) in (pytest.approx(-0.05), pytest.approx(0.05))
+    assert abs(pick_level(levels, periods, 600.0)) == pytest.approx(0.05)
+    assert pick_level(levels, periods, 800.0) == pytest.approx(-0.15)  # the only bracket
+    assert pick_level(levels, periods, 2000.0) == pytest.approx(-0.2)  # none: the closest period
+    with pytest.raises(RuntimeError, match="no drive level"):
+        pick_level(levels, np.full(5, np.nan), 600.0)
+
+
+@pytest.fixture(scope="module")
+def model_trials(fe_model):
+    """Two model-made trial-legs at two drives (0.5° noise, 20 Hz low-pass like the recordings)."""
+    out = []
+    for i, g5 in enumerate((0.2095, 0.2295)):
+        tr = sj.simulate(fe_model, commands(g5, FORWARD[1]), t1_ms=9000.0, save_dt_ms=1.0)
+        t, g = np.asarray(tr.ts_ms), np.asarray(tr.fti_deg)
+        keep = t >= 1500.0
+        out.append(synthetic_trial(t[keep], g[keep], name=f"model_{i}", noise_deg=0.5, seed=i))
+    return out
+
+
+def test_bootstrap_scales_come_from_the_steps(model_trials):
+    settings = LikelihoodSettings(n_boot=200)
+    d = trial_likelihood_data(model_trials[0], settings)
+    steps = sj.analysis.steps.trial_steps(model_trials[0], threshold_deg=15.0)
+    summary = sj.analysis.steps.summarize_steps(steps)
+    assert float(d.targets.period_ms) == pytest.approx(summary.period_ms)
+    assert float(d.targets.fti_max_deg) == pytest.approx(summary.fti_max_deg)
+    # A regular model gait: the medians are known to a few ms / tenths of a degree.
+    assert 0 < float(d.noise.period_ms) < 20.0 and 0 < float(d.noise.fti_max_deg) < 1.0
+    assert 1.0 <= float(d.noise.waveform_n_eff) <= settings.n_bins
+    # The same trial with ten times the measurement noise has larger angle scales.
+    noisy = synthetic_trial(model_trials[0].t_ms, model_trials[0].gamma_deg, name="noisy", noise_deg=5.0, lowpass_hz=None)
+    assert float(trial_likelihood_data(noisy, settings).noise.fti_min_deg) > float(d.noise.fti_min_deg)
+
+
+def test_a_trial_too_short_for_the_segmentation_is_refused(model_trials):
+    tr = model_trials[0]
+    short = synthetic_trial(tr.t_ms[:200], tr.gamma_deg[:200], name="short")
+    with pytest.raises(DataError, match="too short for the step segmentation"):
+        trial_likelihood_data(short)
+
+
+def test_joint_loss_is_the_sum_over_trials_plus_the_priors(fe_model, model_trials):
+    """One vmapped batch over trial-legs gives the sum of the trial-legs run alone; the prior is
+    ½((ln x − ln x₀)/σ)² exactly; the gradient is finite."""
+    options = JointOptions(run=FAST_RUN, likelihood=LikelihoodSettings(n_boot=100), n_starts=1)
+    data = [trial_likelihood_data(t, options.likelihood) for t in model_trials]
+    subject = Subject(fe_model, commands(*FORWARD), DriveLine(FORWARD, angle_deg=0.0))
+    spec = JointSpec(
+        shared={"springs.k_flexor_flexion": Positive(), "drive.angle_deg": Bounded(-90.0, 90.0)},
+        per_trial={"drive.level_ns": Bounded(-0.1, 0.1)},
+        priors={"springs.k_flexor_flexion": 0.25},
+    )
+    levels = np.asarray([0.0, 0.02])
+    z = {p: v[0] for p, v in _starts(subject, spec, options, levels).items()}
+    z["springs.k_flexor_flexion"] = z["springs.k_flexor_flexion"] + 0.1  # ln x moves by 0.1
+    loss, args, static = joint_loss_function(subject, data, spec, options)
+    step = jax.jit(_joint_loss, static_argnums=2)  # one compile per shape, as the fit has
+    total, aux = step(z, args, static)
+    assert float(aux["prior"]) == pytest.approx(0.5 * (0.1 / 0.25) ** 2, rel=1e-9)
+    alone = []
+    for i in range(2):
+        _, args_i, static_i = joint_loss_function(subject, [data[i]], spec, options)
+        zi = {**z, "drive.level_ns": z["drive.level_ns"][i : i + 1]}
+        alone.append(float(step(zi, args_i, static_i)[0]) - float(aux["prior"]))
+    # Batched and single solves round differently, and an adaptive step can then be accepted in
+    # one and rejected in the other: agreement to the solver's tolerance (1e-5), not to 1e-9.
+    assert float(total) == pytest.approx(sum(alone) + float(aux["prior"]), rel=1e-4)
+    assert float(total) != pytest.approx(np.mean(alone) + float(aux["prior"]), rel=1e-2)  # a sum, not a mean
+    g = jax.grad(lambda q: loss(q)[0])(z)
+    assert all(bool(jnp.all(jnp.isfinite(v))) for v in jax.tree.leaves(g))
+    assert float(jnp.abs(g["drive.level_ns"][1])) > 0
+
+
+def test_a_bad_spec_is_refused():
+    with pytest.raises(ValueError, match="both shared and per trial"):
+        JointSpec(shared={"drive.level_ns": Positive()}).check()
+    with pytest.raises(ValueError, match="drive line"):
+        JointSpec(shared={"commands.g_app5_ns": Positive()}).check()
+    with pytest.raises(ValueError, match="not trained"):
+        JointSpec(shared={"springs.k_flexor_flexion": Positive()}, priors={"joint.viscosity_b_v_g_per_s": 0.2}).check()
+
+
+# ------------------------------------------------------------------------------------------
+# The CLI protocol on a model-made data root.
+
+
+def _write_trial(path: Path, trials: dict[str, np.ndarray]):
+    n = min(g.size for g in trials.values())
+    rows = [",".join(trials)] + [",".join(repr(float(180.0 - trials[k][i])) for k in trials) for i in range(n)]
+    path.write_text("\n".join(rows) + "\n")
+
+
+@pytest.fixture(scope="module")
+def model_root(tmp_path_factory, fe_model):
+    """``carausius-durr/csv`` with two 'flat trials' (LM, RM) made by the model at four drives,
+    and one trial too short to segment."""
+    root = tmp_path_factory.mktemp("data")
+    csv = root / "carausius-durr" / "csv"
+    csv.mkdir(parents=True)
+    line = DriveLine(FORWARD, angle_deg=-45.0)
+    for name, levels in (("Animal12_110415_00_32", (0.0, 0.01)), ("Animal12_110415_00_22", (0.02, 0.03))):
+        legs = {}
+        for leg, level in zip(("LM_FTi", "RM_FTi"), levels):
+            s = Subject(fe_model, commands(*FORWARD), DriveLine(FORWARD, -45.0, 0.0, level))
+            tr = sj.simulate(s.model, s.effective_commands(), t1_ms=8500.0, save_dt_ms=1.0)
+            t = np.asarray(tr.ts_ms)
+            keep = t >= 1500.0
+            legs[leg] = synthetic_trial(t[keep], np.asarray(tr.fti_deg)[keep], noise_deg=0.3).gamma_deg
+        _write_trial(csv / f"{name}.csv", legs)
+    del line
+    tr = sj.simulate(fe_model, commands(*FORWARD), t1_ms=2600.0, save_dt_ms=5.0)
+    g = np.asarray(tr.fti_deg)[-250:]
+    _write_trial(csv / "Animal12_110415_08_99.csv", {"LM_FTi": g, "RM_FTi": g})
+    return root
+
+
+def _sets(extra):
+    return [x for s in TINY + extra for x in ("--set", s)]
+
+
+@pytest.fixture(scope="module")
+def fitted(model_root, tmp_path_factory):
+    out = tmp_path_factory.mktemp("fit") / "fit"
+    sets = _sets(['data.fit=["Animal12_110415_00_32:LM", "Animal12_110415_00_32:RM"]', 'data.evaluate=["Animal12_110415_00_22:RM"]'])
+    assert main(["fit", str(FIT_CFG), "--data", str(model_root), "--out", str(out), "--no-progress"] + sets) == 0
+    return out
+
+
+def test_fit_record_holds_the_t10_protocol(fitted):
+    rec = json.loads((fitted / "fit.json").read_text())
+    assert rec["kind"] == "joint fit" and not rec["synthetic"]
+    assert rec["fit_trials"] == ["Animal12_110415_00_32:LM", "Animal12_110415_00_32:RM"]
+    assert set(rec["likelihood_scales"]) == set(rec["fit_trials"])
+    assert all(s["period_ms"] > 0 and s["waveform_n_eff"] >= 1 for s in rec["likelihood_scales"].values())
+    for p, prior in rec["priors"].items():
+        assert prior["shift_sd"] == pytest.approx((np.log(prior["value"]) - np.log(prior["centre"])) / prior["sd_log"])
+    held = rec["metrics"]["held out: Animal12_110415_00_22:RM"]
+    for key in (
+        "fti_range_error_deg", "fti_min_error_deg", "fti_max_error_deg", "flexing_fraction_error", "waveform_rmse_deg",
+        "period_error_frac", "train_waveform_rmse_deg", "null_fti_range_error_deg", "null_flexing_fraction_error",
+        "null_waveform_rmse_deg",
+    ):
+        assert held[key] is not None, key
+    assert held["noise_ceiling"]["waveform_rmse_deg"] >= 0
+    assert held["refit"]["target_period_ms"] > 0 and set(held["t10_met"]) >= {"all", "waveform_better_than_null"}
+    # Only the drive level was refitted: the held-out prediction uses the fitted line.
+    assert held["train_waveform_rmse_deg"] == pytest.approx(rec["train_waveform_rmse_deg"])
+
+
+def test_evaluate_refit_drive_reproduces_the_fit_jobs_prediction(fitted, model_root, tmp_path):
+    out = tmp_path / "ev"
+    args = ["evaluate", str(fitted / "fit.json"), "--data-root", str(model_root), "--data", "Animal12_110415_00_22"]
+    assert main(args + ["--leg", "RM", "--refit", "drive", "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    stored = json.loads((fitted / "fit.json").read_text())["metrics"]["held out: Animal12_110415_00_22:RM"]
+    for k in ("fti_range_error_deg", "waveform_rmse_deg", "null_waveform_rmse_deg", "flexing_fraction_error"):
+        assert m[k] == pytest.approx(stored[k], rel=1e-6), k
+    # A fitted trial-leg is not a held-out one; a joint fit needs --refit drive.
+    assert main(args[:-1] + ["Animal12_110415_00_32", "--leg", "LM", "--refit", "drive", "--out", str(tmp_path / "x")]) == 2
+    assert main(args + ["--leg", "RM", "--out", str(tmp_path / "y")]) == 2
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+
+
+def test_a_short_trial_and_an_unknown_leg_name_the_entry(model_root, tmp_path, capsys):
+    out = tmp_path / "o"
+    sets = _sets(['data.fit=["Animal12_110415_00_32:LM", "Animal12_110415_08_99:RM"]'])
+    assert main(["fit", str(FIT_CFG), "--data", str(model_root), "--out", str(out), "--no-progress"] + sets) == 2
+    err = capsys.readouterr().err
+    assert "Animal12_110415_08_99:RM" in err and "too short for the step segmentation" in err
+    assert not out.exists()
+    sets = _sets(['data.fit=["Animal12_110415_00_32:QM"]'])
+    assert main(["fit", str(FIT_CFG), "--data", str(model_root), "--out", str(out)] + sets) == 2
+    assert "unknown leg 'QM'" in capsys.readouterr().err and not out.exists()
+
+
+def test_cross_validation_holds_out_each_trial_leg(model_root, tmp_path):
+    out = tmp_path / "cv"
+    sets = _sets(['data.fit=["Animal12_110415_00_32:LM", "Animal12_110415_00_32:RM"]'])
+    assert main(["fit", str(FIT_CFG), "--cv", "--data", str(model_root), "--out", str(out), "--no-progress"] + sets) == 0
+    rec = json.loads((out / "cv.json").read_text())
+    assert [r["held_out"] for r in rec["rows"]] == ["Animal12_110415_00_32:LM", "Animal12_110415_00_32:RM"]
+    for i, row in enumerate(rec["rows"]):
+        fold = json.loads((out / f"fold_{i}" / "fit.json").read_text())
+        assert fold["fit_trials"] == [r["held_out"] for r in rec["rows"] if r is not row]  # never fitted on itself
+        assert fold["evaluate_trials"] == [row["held_out"]]
+    assert (out / "cv.md").read_text().count("| Animal12_110415_00_32") == 2
+    assert (out / "cv.png").stat().st_size > 10_000
