@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.stickjax-installed
 
-.PHONY: demo test test-slow lint bench bench-fit bench-replay calibrate calibrate-leg t7-phase t9b t8-variants fit replay-recorded clean
+.PHONY: demo test test-slow lint bench bench-fit bench-cmaes bench-replay calibrate calibrate-leg t7-phase t9b t8-variants fit cv fit-shape replay-recorded clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -19,11 +19,11 @@ demo: $(STAMP)
 	# The three-joint leg (calibrated against T5-T7): Fig. 6 switch, sideward (Fig. 8 figure).
 	$(VENV)/bin/stickjax simulate configs/leg_switch.toml --out results/leg_switch
 	$(VENV)/bin/stickjax simulate configs/leg_sideward.toml --out results/leg_sideward
-	# A short fit on the recorded flat trials (or, without the data, on a labelled synthetic
-	# reference); `make fit` runs the full job.
+	# A short joint fit on the four recorded flat trial-legs (or, without the data, on a
+	# labelled synthetic reference); `make fit` runs the full job, `make cv` its cross-validation.
 	rm -f results/fit_fti/checkpoint.npz
 	$(VENV)/bin/stickjax fit configs/fit_fti.toml --out results/fit_fti --synthetic-if-missing \
-		--set fit.steps=20 --set fit.n_starts=2
+		--set fit.steps=10
 	$(VENV)/bin/stickjax sweep configs/sweep_gapp.toml --out results/sweep_gapp
 	# Curve walking on the six-legged MJX body (Figs. 9-10, T8): turns A and B in one batch.
 	$(VENV)/bin/stickjax replay configs/curve_walking.toml --out results/curve_walking
@@ -48,6 +48,11 @@ bench: $(STAMP)
 
 bench-fit: $(STAMP)
 	$(PY) benchmarks/fit_sweep.py --out benchmarks/results/fit_sweep_cpu.json
+
+# Gradient fit against CMA-ES (nevergrad) on the joint fit's loss (2 x 4 min); installs nevergrad.
+bench-cmaes: $(STAMP)
+	$(PY) -m pip install --quiet 'nevergrad>=1.0'
+	$(PY) benchmarks/cmaes_vs_gradient.py
 
 bench-replay: $(STAMP)
 	$(PY) benchmarks/replay.py --out benchmarks/results/replay_cpu.json
@@ -76,10 +81,20 @@ calibrate: $(STAMP)
 calibrate-leg: $(STAMP)
 	$(PY) studies/calibrate_leg.py
 
-# The full fit to the recorded data (about 10 min on 2 CPU cores); needs ../shared/data or
-# STICKJAX_DATA. Its record is studies/results/fit_fti (tested by tests/test_t10.py).
+# The joint fit to the four recorded flat trial-legs (under 10 min on 2 CPU cores); needs
+# ../shared/data or STICKJAX_DATA. Its record is studies/results/fit_fti (tests/test_t10.py).
 fit: $(STAMP)
+	rm -f studies/results/fit_fti/checkpoint.npz
 	$(VENV)/bin/stickjax fit configs/fit_fti.toml --out studies/results/fit_fti
+
+# Leave-one-trial-out cross-validation of that fit (T10; four fits, about 30 min on 2 CPU
+# cores, or one fit's time with --workers 4 on 4+ cores). Record: studies/results/cv_fti.
+cv: $(STAMP)
+	$(VENV)/bin/stickjax fit configs/fit_fti.toml --cv --workers $${WORKERS:-1} --out studies/results/cv_fti
+
+# The waveform-shape variant (muscle tau, spring switching rate, CPG tau_h slope freed).
+fit-shape: $(STAMP)
+	$(VENV)/bin/stickjax fit configs/fit_fti_shape.toml --out studies/results/fit_fti_shape
 
 clean:
 	rm -rf results .pytest_cache

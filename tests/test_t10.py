@@ -1,11 +1,10 @@
-"""Target T10 on the recorded data: the committed fit (``make fit`` →
-``studies/results/fit_fti``) fitted on one flat trial and evaluated on the other.
+"""Target T10 on the recorded data: the committed joint fit (``make fit`` →
+``studies/results/fit_fti``) and the committed leave-one-out cross-validation
+(``make cv`` → ``studies/results/cv_fti``).
 
-The fitted parameters are re-evaluated here against the recordings, so the numbers in
-``fit.json`` are what the code produces. The checks on the fitted trial are **in-sample**: that
-trial was seen by the fit, so they test the fit, not a prediction. The held-out trial's errors
-are checked to be those recorded; T10 itself (a held-out prediction from a joint fit) is the
-joint-fitting issue's test.
+The fitted trial-legs are **in-sample** (the fit saw them); only the CV's held-out rows are
+predictions. These tests re-run the code on the recordings and check that the committed numbers
+are what it produces; T10 itself is reported (met or not) in ``docs/fitting.md``.
 """
 
 import json
@@ -14,11 +13,13 @@ from pathlib import Path
 import pytest
 from conftest import ROOT
 
-from stickjax.analysis import evaluation as ev
-from stickjax.app.jobs import model_from_params
+from stickjax.app.fit_job import heldout_subject, predict_heldout
+from stickjax.fit.heldout import trial_metrics
 from stickjax.io import recordings as d
+from stickjax.io.params import load_params
 
 FIT = Path(ROOT) / "studies" / "results" / "fit_fti" / "fit.json"
+CV = Path(ROOT) / "studies" / "results" / "cv_fti" / "cv.json"
 REAL = d.data_root() / d.DATASET / "csv"
 pytestmark = pytest.mark.skipif(
     not REAL.is_dir(), reason=f"recorded data not found at {REAL} (set STICKJAX_DATA to the data root)"
@@ -30,30 +31,36 @@ def _trial(label):
     return d.load_trial(name, leg)
 
 
-@pytest.fixture(scope="module")
-def record():
-    if not FIT.is_file():
-        pytest.skip(f"{FIT} missing: run `make fit`")
-    return json.loads(FIT.read_text())
+def _load(path: Path):
+    if not path.is_file():
+        pytest.skip(f"{path} missing: run `make fit` / `make cv`")
+    return json.loads(path.read_text())
 
 
-def test_in_sample_fit_trial_within_t10_tolerances(record):
-    """In-sample: the trial the fit was fitted to, against T10's tolerances."""
-    model, cmds, _ = model_from_params(FIT)
-    (label,) = record["fit_trials"]
-    m, _ = ev.evaluate_trial(model, cmds, _trial(label))
-    assert m["fti_range_error_deg"] <= ev.T10_RANGE_DEG
-    assert m["period_error_frac"] <= ev.T10_PERIOD_FRAC
-    assert m["flexing_fraction_error"] <= ev.T10_FLEXION
+def test_the_committed_joint_fit_reproduces_its_in_sample_errors():
+    record = _load(FIT)
+    model, _ = load_params(FIT.parent / record["params_file"])
+    subject, _, options, _, _ = heldout_subject(record, model)
+    from stickjax.fit.param_paths import set_values
+
+    label = record["fit_trials"][0]
+    s = set_values(subject, {"drive.level_ns": record["per_trial"]["drive.level_ns"][0]})
+    m, _ = trial_metrics(s.model, s.effective_commands(), _trial(label), options.likelihood, options.run)
     stored = record["metrics"][f"fit: {label}"]
-    for k in ("fti_range_error_deg", "period_error_frac", "flexing_fraction_error"):
-        assert m[k] == pytest.approx(stored[k], rel=1e-6, abs=1e-9)
+    for k in ("fti_range_error_deg", "flexing_fraction_error", "waveform_rmse_deg", "period_error_frac"):
+        assert m[k] == pytest.approx(stored[k], rel=1e-6, abs=1e-9), k
 
 
-def test_held_out_errors_are_those_recorded_in_fit_json(record):
-    model, cmds, _ = model_from_params(FIT)
-    for label in record["evaluate_trials"]:
-        m, _ = ev.evaluate_trial(model, cmds, _trial(label))
-        stored = record["metrics"][f"held out: {label}"]
-        for k in ("fti_range_error_deg", "period_error_frac", "flexing_fraction_error"):
-            assert m[k] == pytest.approx(stored[k], rel=1e-6, abs=1e-9)
+@pytest.mark.slow
+def test_a_committed_cv_prediction_is_what_the_code_predicts():
+    """Fold 0's held-out trial-leg, predicted again from its fold's fit.json (drive refit)."""
+    cv = _load(CV)
+    fold = CV.parent / cv["folds"][0]
+    record = json.loads((fold / "fit.json").read_text())
+    model, _ = load_params(fold / record["params_file"])
+    subject, constraint, options, train, null = heldout_subject(record, model)
+    row = cv["rows"][0]
+    m, _ = predict_heldout(subject, constraint, _trial(row["held_out"]), options, train, null)
+    for k in ("waveform_rmse_deg", "null_waveform_rmse_deg", "flexing_fraction_error"):
+        assert m[k] == pytest.approx(row[k], rel=1e-6, abs=1e-9), k
+    assert m["t10_met"]["all"] == row["t10_met"]
