@@ -59,11 +59,13 @@ def setup(synthetic: bool):
     data = [trial_likelihood_data(t, job.options.likelihood) for t in trials]
     subject = job.subject(model)
     _, args, static = joint_loss_function(subject, data, job.spec, job.options)
-    levels, _ = levels_for_periods(subject, job.spec.per_trial[LEVEL], [float(d.targets.period_ms) for d in data], job.options)
+    levels, _ = levels_for_periods(
+        subject, job.spec.per_trial[LEVEL], [float(d.targets.period_ms) for d in data], job.options
+    )
     return job, subject, data, args, static, np.asarray(levels), source
 
 
-def gradient_arm(job, subject, args, static, levels, budget_s: float):
+def gradient_arm(job, subject, args, static, levels, budget_s: float, learning_rate: float | None = None):
     t0 = time.perf_counter()
     free0 = _starts(subject, job.spec, job.options, levels)
     curve = []
@@ -76,11 +78,27 @@ def gradient_arm(job, subject, args, static, levels, budget_s: float):
         curve.append((time.perf_counter() - t0, best[0]))
 
     o = job.options
+    lr = learning_rate or o.learning_rate
     d = descend(
-        _joint_loss, free0, args, static, steps=100_000, learning_rate=o.learning_rate, lr_decay=o.lr_decay,
-        patience=o.patience, min_delta=o.min_delta, on_step=on_step, max_wall_s=budget_s,
+        _joint_loss,
+        free0,
+        args,
+        static,
+        steps=100_000,
+        learning_rate=lr,
+        lr_decay=o.lr_decay,
+        patience=o.patience,
+        min_delta=o.min_delta,
+        on_step=on_step,
+        max_wall_s=budget_s,
     )
-    return {"curve": curve, "steps": int(d.state["step"]), "n_starts": o.n_starts, "stopped": d.stopped}
+    return {
+        "curve": curve,
+        "steps": int(d.state["step"]),
+        "n_starts": o.n_starts,
+        "learning_rate": lr,
+        "stopped": d.stopped,
+    }
 
 
 def cmaes_arm(job, subject, args, static, levels, budget_s: float, popsize: int, seed: int):
@@ -123,6 +141,8 @@ def main(argv=None) -> int:
     parser.add_argument("--popsize", type=int, default=8, help="CMA-ES population (one vmapped batch)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--synthetic", action="store_true", help="use the job's synthetic reference")
+    parser.add_argument("--learning-rate", type=float, default=None, help="override the job's Adam learning rate")
+    parser.add_argument("--gradient-only", action="store_true", help="run only the gradient arm (print its curve)")
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "cmaes_vs_gradient.json"))
     a = parser.parse_args(argv)
     try:
@@ -131,8 +151,11 @@ def main(argv=None) -> int:
         print("cmaes_vs_gradient: needs nevergrad (pip install nevergrad)", file=sys.stderr)
         return 2
     job, subject, data, args, static, levels, source = setup(a.synthetic)
-    grad = gradient_arm(job, subject, args, static, levels, a.budget_s)
+    grad = gradient_arm(job, subject, args, static, levels, a.budget_s, a.learning_rate)
     print("gradient:", grad["steps"], "steps, best", grad["curve"][-1][1], flush=True)
+    if a.gradient_only:
+        print(json.dumps(grad["curve"]))
+        return 0
     cma = cmaes_arm(job, subject, args, static, levels, a.budget_s, a.popsize, a.seed)
     print("cma-es:", cma["generations"], "generations, best", cma["curve"][-1][1], flush=True)
     cma_final = cma["curve"][-1][1]
@@ -146,7 +169,14 @@ def main(argv=None) -> int:
         "loss": "joint NLL + priors of configs/fit_fti.toml",
         "data": source,
         "trials": [d.label for d in data],
-        "n_free": int(ravel_pytree({p: v[0] for p, v in _starts(subject, job.spec, dataclasses.replace(job.options, n_starts=1), levels).items()})[0].size),
+        "n_free": int(
+            ravel_pytree(
+                {
+                    p: v[0]
+                    for p, v in _starts(subject, job.spec, dataclasses.replace(job.options, n_starts=1), levels).items()
+                }
+            )[0].size
+        ),
         "budget_s_each": a.budget_s,
         "gradient": grad,
         "cmaes": cma,
@@ -165,7 +195,10 @@ def main(argv=None) -> int:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.4, 4), constrained_layout=True)
-    for name, arm, color in (("stickjax gradients (Adam)", grad, "tab:red"), (f"CMA-ES (nevergrad, pop {a.popsize})", cma, "tab:blue")):
+    for name, arm, color in (
+        ("stickjax gradients (Adam)", grad, "tab:red"),
+        (f"CMA-ES (nevergrad, pop {a.popsize})", cma, "tab:blue"),
+    ):
         t, b = np.asarray(arm["curve"]).T
         ax.plot(t, b, color=color, label=name)
     ax.axhline(cma_final, color="tab:blue", ls=":", lw=1)
@@ -175,7 +208,19 @@ def main(argv=None) -> int:
     ax.set_title(f"same joint loss, {record['n_free']} free values, {source} data", fontsize=9)
     ax.legend(fontsize=8)
     fig.savefig(out.with_suffix(".png"), dpi=110)
-    print(json.dumps({k: record[k] for k in ("final_best", "cmaes_time_to_its_final_s", "gradient_time_to_cmaes_final_s", "speedup_to_cmaes_final")}))
+    print(
+        json.dumps(
+            {
+                k: record[k]
+                for k in (
+                    "final_best",
+                    "cmaes_time_to_its_final_s",
+                    "gradient_time_to_cmaes_final_s",
+                    "speedup_to_cmaes_final",
+                )
+            }
+        )
+    )
     return 0
 
 

@@ -18,7 +18,14 @@ FIT_CFG = Path(ROOT) / "configs" / "fit_fti.toml"
 SWEEP_CFG = Path(ROOT) / "configs" / "sweep_gapp.toml"
 PARAMS = Path(ROOT) / "configs" / "params" / "fe.toml"
 # A fast fit: 2 starts × 2 steps on short runs.
-QUICK = ["fit.steps=2", "fit.n_starts=2", "fit.level_grid=6", "likelihood.n_boot=100", "solver.rtol=1e-5", "solver.atol=1e-5"]
+QUICK = [
+    "fit.steps=2",
+    "fit.n_starts=2",
+    "fit.level_grid=6",
+    "likelihood.n_boot=100",
+    "solver.rtol=1e-5",
+    "solver.atol=1e-5",
+]
 
 
 def test_fit_job_loads_with_typed_objects():
@@ -46,7 +53,7 @@ def test_fit_job_loads_with_typed_objects():
             'per_trial = ["drive.level_ns", "cpg.tau_h_max_ms"]',
             "cpg.tau_h_max_ms: both shared and per trial",
         ),
-        ('evaluate = []', 'evaluate = ["Animal12_110415_00_22:LM"]', "in both data.fit and data.evaluate"),
+        ("evaluate = []", 'evaluate = ["Animal12_110415_00_22:LM"]', "in both data.fit and data.evaluate"),
         (
             'priors = { "springs.k_extensor_extension" = 0.25, ',
             "priors = { ",
@@ -57,12 +64,16 @@ def test_fit_job_loads_with_typed_objects():
             'bounds = { "cpg.g_leak_ns" = [0, 1], "drive.angle_deg"',
             "fit.bounds names ['cpg.g_leak_ns'], which are not trained",
         ),
-        ('"cpg.tau_h_max_ms",\n  "drive', '"cpg.tau_h_max_ms", "springs.nope",\n  "drive', "unknown parameter path 'springs.nope'"),
+        (
+            '"cpg.tau_h_max_ms",\n  "drive',
+            '"cpg.tau_h_max_ms", "springs.nope",\n  "drive',
+            "unknown parameter path 'springs.nope'",
+        ),
         ("steps = 40", "steps = 0", "fit.steps: Input should be greater than or equal to 1"),
         ('name = "tsit5"', 'name = "euler"', "solver.name: Input should be 'auto', 'tsit5'"),
         ("n_boot = 1000", "n_boot = 10", "likelihood.n_boot: Input should be greater than or equal to 50"),
         ("steps = 40", "steps = 40.0", "fit.steps: Input should be a valid integer"),
-        ("learning_rate = 0.05", 'learning_rate = "0.05"', "fit.learning_rate: Input should be a valid number"),
+        ("learning_rate = 0.2 ", 'learning_rate = "0.2" ', "fit.learning_rate: Input should be a valid number"),
     ],
 )
 def test_bad_fit_jobs_name_the_key(tmp_path, old, new, message):

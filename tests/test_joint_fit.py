@@ -19,7 +19,7 @@ from stickjax.fit.joint import JointOptions, JointSpec, _joint_loss, _starts, jo
 from stickjax.fit.likelihood import LikelihoodSettings, trial_likelihood_data
 from stickjax.fit.param_paths import Subject
 from stickjax.io.errors import DataError
-from stickjax.io.recordings import load_trial, synthetic_trial
+from stickjax.io.recordings import synthetic_trial
 from stickjax.solve.settings import RunSettings
 
 FIT_CFG = Path(ROOT) / "configs" / "fit_fti.toml"
@@ -79,7 +79,9 @@ def test_bootstrap_scales_come_from_the_steps(model_trials):
     assert 0 < float(d.noise.period_ms) < 20.0 and 0 < float(d.noise.fti_max_deg) < 1.0
     assert 1.0 <= float(d.noise.waveform_n_eff) <= settings.n_bins
     # The same trial with ten times the measurement noise has larger angle scales.
-    noisy = synthetic_trial(model_trials[0].t_ms, model_trials[0].gamma_deg, name="noisy", noise_deg=5.0, lowpass_hz=None)
+    noisy = synthetic_trial(
+        model_trials[0].t_ms, model_trials[0].gamma_deg, name="noisy", noise_deg=5.0, lowpass_hz=None
+    )
     assert float(trial_likelihood_data(noisy, settings).noise.fti_min_deg) > float(d.noise.fti_min_deg)
 
 
@@ -172,7 +174,12 @@ def _sets(extra):
 @pytest.fixture(scope="module")
 def fitted(model_root, tmp_path_factory):
     out = tmp_path_factory.mktemp("fit") / "fit"
-    sets = _sets(['data.fit=["Animal12_110415_00_32:LM", "Animal12_110415_00_32:RM"]', 'data.evaluate=["Animal12_110415_00_22:RM"]'])
+    sets = _sets(
+        [
+            'data.fit=["Animal12_110415_00_32:LM", "Animal12_110415_00_32:RM"]',
+            'data.evaluate=["Animal12_110415_00_22:RM"]',
+        ]
+    )
     assert main(["fit", str(FIT_CFG), "--data", str(model_root), "--out", str(out), "--no-progress"] + sets) == 0
     return out
 
@@ -183,12 +190,19 @@ def test_fit_record_holds_the_t10_protocol(fitted):
     assert rec["fit_trials"] == ["Animal12_110415_00_32:LM", "Animal12_110415_00_32:RM"]
     assert set(rec["likelihood_scales"]) == set(rec["fit_trials"])
     assert all(s["period_ms"] > 0 and s["waveform_n_eff"] >= 1 for s in rec["likelihood_scales"].values())
-    for p, prior in rec["priors"].items():
+    for prior in rec["priors"].values():
         assert prior["shift_sd"] == pytest.approx((np.log(prior["value"]) - np.log(prior["centre"])) / prior["sd_log"])
     held = rec["metrics"]["held out: Animal12_110415_00_22:RM"]
     for key in (
-        "fti_range_error_deg", "fti_min_error_deg", "fti_max_error_deg", "flexing_fraction_error", "waveform_rmse_deg",
-        "period_error_frac", "train_waveform_rmse_deg", "null_fti_range_error_deg", "null_flexing_fraction_error",
+        "fti_range_error_deg",
+        "fti_min_error_deg",
+        "fti_max_error_deg",
+        "flexing_fraction_error",
+        "waveform_rmse_deg",
+        "period_error_frac",
+        "train_waveform_rmse_deg",
+        "null_fti_range_error_deg",
+        "null_flexing_fraction_error",
         "null_waveform_rmse_deg",
     ):
         assert held[key] is not None, key
@@ -207,7 +221,10 @@ def test_evaluate_refit_drive_reproduces_the_fit_jobs_prediction(fitted, model_r
     for k in ("fti_range_error_deg", "waveform_rmse_deg", "null_waveform_rmse_deg", "flexing_fraction_error"):
         assert m[k] == pytest.approx(stored[k], rel=1e-6), k
     # A fitted trial-leg is not a held-out one; a joint fit needs --refit drive.
-    assert main(args[:-1] + ["Animal12_110415_00_32", "--leg", "LM", "--refit", "drive", "--out", str(tmp_path / "x")]) == 2
+    assert (
+        main(args[:-1] + ["Animal12_110415_00_32", "--leg", "LM", "--refit", "drive", "--out", str(tmp_path / "x")])
+        == 2
+    )
     assert main(args + ["--leg", "RM", "--out", str(tmp_path / "y")]) == 2
     assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
 
@@ -227,7 +244,9 @@ def test_a_short_trial_and_an_unknown_leg_name_the_entry(model_root, tmp_path, c
 def test_cross_validation_holds_out_each_trial_leg(model_root, tmp_path):
     out = tmp_path / "cv"
     sets = _sets(['data.fit=["Animal12_110415_00_32:LM", "Animal12_110415_00_32:RM"]'])
-    assert main(["fit", str(FIT_CFG), "--cv", "--data", str(model_root), "--out", str(out), "--no-progress"] + sets) == 0
+    assert (
+        main(["fit", str(FIT_CFG), "--cv", "--data", str(model_root), "--out", str(out), "--no-progress"] + sets) == 0
+    )
     rec = json.loads((out / "cv.json").read_text())
     assert [r["held_out"] for r in rec["rows"]] == ["Animal12_110415_00_32:LM", "Animal12_110415_00_32:RM"]
     for i, row in enumerate(rec["rows"]):

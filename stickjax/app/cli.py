@@ -169,8 +169,13 @@ def _run_cv(job, args: argparse.Namespace, out: Path) -> int:
     try:
         with _staging(out) as tmp:
             record = run_cv(
-                job, tmp, data=args.data, workers=args.workers, figures=not args.no_figure,
-                progress=not args.no_progress, log=_log,
+                job,
+                tmp,
+                data=args.data,
+                workers=args.workers,
+                figures=not args.no_figure,
+                progress=not args.no_progress,
+                log=_log,
             )
             record.write(tmp, figures=not args.no_figure)
     except (DataError, ValueError) as err:
@@ -208,8 +213,12 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     _log(
         f"stickjax: {m['trial']}: γ range error {_fmt(m['fti_range_error_deg'], 2, '°')}, period error "
         f"{_fmt(m['period_error_frac'])}, flexing fraction error {_fmt(m['flexing_fraction_error'])}"
-        + (f", waveform RMSE {_fmt(m['waveform_rmse_deg'], 2, '°')} (null {_fmt(m['null_waveform_rmse_deg'], 2, '°')})"
-           f"; T10 met: {m['t10_met']['all']}" if "null_waveform_rmse_deg" in m else "")
+        + (
+            f", waveform RMSE {_fmt(m['waveform_rmse_deg'], 2, '°')} (null {_fmt(m['null_waveform_rmse_deg'], 2, '°')})"
+            f"; T10 met: {m['t10_met']['all']}"
+            if "null_waveform_rmse_deg" in m
+            else ""
+        )
         + f" → {args.out}/metrics.json"
     )
     return 0

@@ -107,7 +107,9 @@ def _fold(job: FitJob, i: int, folder: Path, data, progress: bool, figures: bool
     _x64()
     held = job.fit[i]
     rest = [e for e in job.fit if e != held]
-    fold = run_fit(dataclasses.replace(job, fit=rest, evaluate=[held]), data=data, progress=progress, log=lambda s: None)
+    fold = run_fit(
+        dataclasses.replace(job, fit=rest, evaluate=[held]), data=data, progress=progress, log=lambda s: None
+    )
     sub = folder / f"fold_{i}"
     sub.mkdir(parents=True, exist_ok=True)
     fold.write(sub, figures=figures)

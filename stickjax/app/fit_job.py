@@ -69,7 +69,9 @@ def synthetic_reference(job: FitJob, model) -> tuple[list[RecordedTrial], list[R
         t, g = np.asarray(traj.ts_ms), np.asarray(traj.fti_deg)
         keep = t >= transient
         trials.append(
-            synthetic_trial(t[keep], g[keep], name=f"synthetic_{name}_{leg}", noise_deg=syn["noise_deg"], seed=syn["seed"] + i)
+            synthetic_trial(
+                t[keep], g[keep], name=f"synthetic_{name}_{leg}", noise_deg=syn["noise_deg"], seed=syn["seed"] + i
+            )
         )
     truth_record = {p: np.asarray(v).tolist() for p, v in truth.items()} | {"levels_ns": levels}
     return trials[:n_fit], trials[n_fit:], truth_record
@@ -131,7 +133,8 @@ class FitRecord:
         rec = self.record
         header = (
             f"FE parameters fitted jointly by `stickjax fit {Path(self.job.path).name}` to "
-            f"{', '.join(rec['fit_trials'])}" + (" (SYNTHETIC reference)" if rec["synthetic"] else "")
+            f"{', '.join(rec['fit_trials'])}"
+            + (" (SYNTHETIC reference)" if rec["synthetic"] else "")
             + ".\nPer-trial drive levels and the drive line are in fit.json (not part of this file)."
         )
         (folder / "params.fitted.toml").write_text(params_to_toml(self.result.subject.model, self.provenance, header))
@@ -257,7 +260,9 @@ def heldout_subject(record: dict[str, Any], model, options_from: dict[str, Any] 
 
     proto = record["heldout_protocol"]
     d = proto["drive"]
-    subject = Subject(model, DriveLine(d["origin_ns"]).commands(), DriveLine(d["origin_ns"], d["angle_deg"], d["offset_ns"]))
+    subject = Subject(
+        model, DriveLine(d["origin_ns"]).commands(), DriveLine(d["origin_ns"], d["angle_deg"], d["offset_ns"])
+    )
     run = dict(proto["run"])
     options = JointOptions(
         run=RunSettings(**run), likelihood=LikelihoodSettings(**proto["likelihood"]), level_grid=proto["level_grid"]

@@ -197,7 +197,9 @@ def run_evaluate(
         model, _ = load_params(params_file)
         subject, constraint, options, train_rmse, null = heldout_subject(record, model)
         if recorded.label in record.get("fit_trials", []):
-            raise ConfigError(f"{recorded.label} was fitted by {path}; a held-out prediction needs a trial-leg it never saw")
+            raise ConfigError(
+                f"{recorded.label} was fitted by {path}; a held-out prediction needs a trial-leg it never saw"
+            )
         metrics, _ = predict_heldout(subject, constraint, recorded, options, train_rmse, null)
         desc = {"params_file": str(params_file), "refit": "drive", "fit_trials": record.get("fit_trials", [])}
         return EvaluateRecord({"params": str(params), **desc, **metrics, "versions": versions()})

@@ -110,7 +110,11 @@ def fit_figures(
         rec = arrays["recorded_cycle_deg"]
         ph = np.arange(rec.size) / rec.size
         ax.fill_between(
-            ph, arrays["recorded_cycle_lo_deg"], arrays["recorded_cycle_hi_deg"], color="0.8", lw=0,
+            ph,
+            arrays["recorded_cycle_lo_deg"],
+            arrays["recorded_cycle_hi_deg"],
+            color="0.8",
+            lw=0,
             label="recorded steps (10–90 %)",
         )
         ax.plot(ph, rec, color="k", label="recorded mean")
@@ -391,10 +395,30 @@ def cv_figure(path: str | Path, rows: list[dict]) -> str:
             model = [max(abs(r["fti_min_error_deg"] or np.nan), abs(r["fti_max_error_deg"] or np.nan)) for r in rows]
         else:
             model = [r[f"{key}_error" if key != "waveform" else "waveform_rmse_deg"] for r in rows]
-        null = [r[f"null_{key}_error_deg" if key == "fti_range" else (f"null_{key}_error" if key != "waveform" else "null_waveform_rmse_deg")] for r in rows]
-        ceiling = [r[f"ceiling_{key}_error_deg" if key == "fti_range" else (f"ceiling_{key}_error" if key != "waveform" else "ceiling_waveform_rmse_deg")] for r in rows]
+        null = [
+            r[
+                f"null_{key}_error_deg"
+                if key == "fti_range"
+                else (f"null_{key}_error" if key != "waveform" else "null_waveform_rmse_deg")
+            ]
+            for r in rows
+        ]
+        ceiling = [
+            r[
+                f"ceiling_{key}_error_deg"
+                if key == "fti_range"
+                else (f"ceiling_{key}_error" if key != "waveform" else "ceiling_waveform_rmse_deg")
+            ]
+            for r in rows
+        ]
         vals = [np.asarray([np.nan if v is None else v for v in col], float) for col in (model, null, ceiling)]
-        for k, (v, name, color) in enumerate(zip(vals, ("model (refit drive)", "null (pooled training)", "split-half ceiling"), ("tab:red", "tab:blue", "0.6"))):
+        for k, (v, name, color) in enumerate(
+            zip(
+                vals,
+                ("model (refit drive)", "null (pooled training)", "split-half ceiling"),
+                ("tab:red", "tab:blue", "0.6"),
+            )
+        ):
             ax.bar(x + (k - 1) * 0.27, v, width=0.27, color=color, label=name)
         if tol is not None:
             ax.axhline(tol, color="k", ls=":", lw=1, label="T10 tolerance")

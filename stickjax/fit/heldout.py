@@ -44,7 +44,9 @@ def _steps(trial: RecordedTrial, settings: LikelihoodSettings) -> Steps:
     return trial_steps(trial, threshold_deg=settings.step_threshold_deg)
 
 
-def trial_metrics(model, commands, trial: RecordedTrial, settings: LikelihoodSettings, run: RunSettings) -> tuple[dict, dict]:
+def trial_metrics(
+    model, commands, trial: RecordedTrial, settings: LikelihoodSettings, run: RunSettings
+) -> tuple[dict, dict]:
     """T10 errors of a model against one recorded trial-leg, and the arrays of its figure.
 
     The model runs for the transient plus eight recorded periods (at least 7 s).
@@ -65,7 +67,9 @@ def trial_metrics(model, commands, trial: RecordedTrial, settings: LikelihoodSet
     rec_cycle = mean_cycle(trial.t_ms, trial.gamma_deg, rec_steps, settings.n_bins)
     mod_steps = segment_steps(t, g, threshold_deg=settings.step_threshold_deg)
     arrays: dict[str, np.ndarray] = {"model_t_ms": t, "model_gamma_deg": g, "recorded_cycle_deg": rec_cycle}
-    band = np.stack([rise_aligned_cycle(c) for c in step_cycles(trial.t_ms, trial.gamma_deg, rec_steps, settings.n_bins)])
+    band = np.stack(
+        [rise_aligned_cycle(c) for c in step_cycles(trial.t_ms, trial.gamma_deg, rec_steps, settings.n_bins)]
+    )
     arrays["recorded_cycle_lo_deg"], arrays["recorded_cycle_hi_deg"] = np.percentile(band, [10, 90], axis=0)
     if len(mod_steps) >= 1:
         arrays["model_cycle_deg"] = mean_cycle(t, g, mod_steps, settings.n_bins)
@@ -116,9 +120,8 @@ def split_half_ceiling(trial: RecordedTrial, settings: LikelihoodSettings) -> di
     idx = np.arange(len(steps))
     halves = []
     for sel in (idx % 2 == 0, idx % 2 == 1):
-        med = lambda x: float(np.nanmedian(x[sel]))  # noqa: E731
-        cyc = mean_cycle_of(trial, steps, sel, settings.n_bins)
-        halves.append((med(steps.min_deg), med(steps.max_deg), med(steps.flexing_fraction), cyc))
+        lo, hi, flex = (float(np.nanmedian(x[sel])) for x in (steps.min_deg, steps.max_deg, steps.flexing_fraction))
+        halves.append((lo, hi, flex, mean_cycle_of(trial, steps, sel, settings.n_bins)))
     (a_lo, a_hi, a_f, a_c), (b_lo, b_hi, b_f, b_c) = halves
     return {
         "n_steps": [int(np.sum(idx % 2 == 0)), int(np.sum(idx % 2 == 1))],
@@ -146,7 +149,10 @@ def t10_verdict(metrics: dict[str, Any], train_waveform_rmse_deg: float) -> dict
 
     lo, hi = m.get("fti_min_error_deg"), m.get("fti_max_error_deg")
     out = {
-        "fti_range_both_ends": lo is not None and hi is not None and abs(lo) <= T10_RANGE_DEG and abs(hi) <= T10_RANGE_DEG,
+        "fti_range_both_ends": lo is not None
+        and hi is not None
+        and abs(lo) <= T10_RANGE_DEG
+        and abs(hi) <= T10_RANGE_DEG,
         "flexing_fraction": le(m.get("flexing_fraction_error"), T10_FLEXION),
         "waveform_vs_train": le(m.get("waveform_rmse_deg"), T10_WAVEFORM_RATIO * train_waveform_rmse_deg),
         "range_better_than_null": lt(m.get("fti_range_error_deg"), m.get("null_fti_range_error_deg")),

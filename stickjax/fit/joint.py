@@ -327,7 +327,9 @@ def joint_fit(
     loss, args, static = joint_loss_function(subject, data, spec, options)
     t0 = time.perf_counter()
     if LEVEL in spec.per_trial and levels0 is None:
-        levels0, _ = levels_for_periods(subject, spec.per_trial[LEVEL], [float(d.targets.period_ms) for d in data], options)
+        levels0, _ = levels_for_periods(
+            subject, spec.per_trial[LEVEL], [float(d.targets.period_ms) for d in data], options
+        )
         if log:
             log("start drive levels (period search): " + ", ".join(f"{x:.4f}" for x in levels0))
     lv = np.asarray(levels0 if levels0 is not None else np.zeros(len(data)), float)

@@ -92,7 +92,9 @@ def _plain(x: np.ndarray) -> Any:
     return float(x) if x.ndim == 0 else x.tolist()
 
 
-def joint_result(descent: Descent, subject: Subject, spec, data: list[TrialData] | Any, best_free, loss, args, wall: float):
+def joint_result(
+    descent: Descent, subject: Subject, spec, data: list[TrialData] | Any, best_free, loss, args, wall: float
+):
     """Assemble a :class:`JointResult` (evaluates the loss once more at the best start)."""
     state = descent.state
     best_loss = np.asarray(state["best_loss"], float)

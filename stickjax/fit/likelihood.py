@@ -150,7 +150,9 @@ def trial_likelihood_data(trial: RecordedTrial, settings: LikelihoodSettings | N
         corr = np.nan_to_num(np.corrcoef(cy, rowvar=False))
     n_eff = s.n_bins**2 / float(np.sum(corr**2))
     period_floor = trial.dt_ms / np.sqrt(12.0)  # a period is known to one frame
-    floors = np.asarray([period_floor, SCALE_FLOOR["flexing_fraction"], SCALE_FLOOR["fti_min_deg"], SCALE_FLOOR["fti_max_deg"]])
+    floors = np.asarray(
+        [period_floor, SCALE_FLOOR["flexing_fraction"], SCALE_FLOOR["fti_min_deg"], SCALE_FLOOR["fti_max_deg"]]
+    )
     names = ("period_ms", "flexing_fraction", "fti_min_deg", "fti_max_deg")
     floored = [k for k, v, f in zip(names, sc, floors) if not v >= f]
     if np.any(~(cycle_sd >= SCALE_FLOOR["cycle_deg"])):
@@ -189,7 +191,10 @@ def nll_terms(
     n_bins = target.cycle_deg.shape[0]
     return {
         "angle_range": 0.5
-        * (z2(m.fti_min_deg, target.fti_min_deg, noise.fti_min_deg) + z2(m.fti_max_deg, target.fti_max_deg, noise.fti_max_deg)),
+        * (
+            z2(m.fti_min_deg, target.fti_min_deg, noise.fti_min_deg)
+            + z2(m.fti_max_deg, target.fti_max_deg, noise.fti_max_deg)
+        ),
         "period": 0.5 * z2(m.period_ms, target.period_ms, noise.period_ms),
         "flexing_fraction": 0.5 * z2(m.flexing_fraction, target.flexing_fraction, noise.flexing_fraction),
         "waveform": 0.5 * (noise.waveform_n_eff / n_bins) * jnp.sum(z2(cycle, target.cycle_deg, noise.cycle_deg)),

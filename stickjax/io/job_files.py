@@ -205,7 +205,7 @@ def _published_without_prior(provenance: dict[str, str], spec: JointSpec, where:
         raise ConfigError.of(
             [
                 f"{where}: fit.priors: {p} is published ({provenance[p]}); free it only under a prior "
-                f"(fit.priors = {{ \"{p}\" = 0.3 }}) or leave it fixed"
+                f'(fit.priors = {{ "{p}" = 0.3 }}) or leave it fixed'
                 for p in bare
             ]
         )

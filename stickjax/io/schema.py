@@ -232,7 +232,9 @@ class DataTable(BaseModel):
                 raise ValueError(f"data.{key} names {', '.join(_twice(values))} twice")
         seen = sorted(set(self.fit) & set(self.evaluate))
         if seen:
-            raise ValueError(f"{', '.join(seen)}: in both data.fit and data.evaluate (a held-out trial is never fitted)")
+            raise ValueError(
+                f"{', '.join(seen)}: in both data.fit and data.evaluate (a held-out trial is never fitted)"
+            )
         return self
 
 
