@@ -124,7 +124,12 @@ def test_fit_synthetic_fallback_end_to_end(tmp_path, capsys):
     """The demo's path: without the data, a labelled synthetic reference for each trial-leg."""
     out = tmp_path / "fit"
     args = ["fit", str(FIT_CFG), "--data", str(tmp_path / "nowhere"), "--synthetic-if-missing", "--out", str(out)]
-    sets = QUICK + ['data.fit=["Animal12_110415_00_32:RM", "Animal12_110415_00_32:LM"]']
+    sets = QUICK + [
+        'data.fit=["Animal12_110415_00_32:RM", "Animal12_110415_00_32:LM"]',
+        "simulation.t_end_ms=5000.0",
+        "simulation.transient_ms=1500.0",
+        "synthetic.duration_ms=4500.0",
+    ]
     assert main(args + ["--no-progress"] + [x for s in sets for x in ("--set", s)]) == 0
     assert "SYNTHETIC" in capsys.readouterr().err
     rec = json.loads((out / "fit.json").read_text())

@@ -241,6 +241,7 @@ def test_a_short_trial_and_an_unknown_leg_name_the_entry(model_root, tmp_path, c
     assert "unknown leg 'QM'" in capsys.readouterr().err and not out.exists()
 
 
+@pytest.mark.slow  # two more fits (about a minute); the held-out protocol itself is tested above
 def test_cross_validation_holds_out_each_trial_leg(model_root, tmp_path):
     out = tmp_path / "cv"
     sets = _sets(['data.fit=["Animal12_110415_00_32:LM", "Animal12_110415_00_32:RM"]'])

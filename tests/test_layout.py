@@ -27,7 +27,19 @@ ALLOWED = {
     "mjx": {"model", "solve", "analysis"} | LOW_IO,
     "io.overrides": {"io.errors"},
     "io.schema": {"model", "solve", "analysis", "fit", "mjx", "io.errors", "io.params"},
-    "io.job_files": {"model", "solve", "analysis", "fit", "mjx", "io.errors", "io.params", "io.schema", "io.overrides"},
+    "io.fit_schema": {"fit", "io.schema"},
+    "io.job_files": {
+        "model",
+        "solve",
+        "analysis",
+        "fit",
+        "mjx",
+        "io.errors",
+        "io.params",
+        "io.schema",
+        "io.fit_schema",
+        "io.overrides",
+    },
     "io": set(),
     "app": {"", "model", "solve", "analysis", "fit", "mjx", "io"},  # "" = the top-level package
 }

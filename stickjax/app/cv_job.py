@@ -71,7 +71,7 @@ class CVRecord:
             "versions": versions(),
         }
         if figures:
-            from stickjax.app.plotting import cv_figure
+            from stickjax.app.fit_plots import cv_figure
 
             record["figures"] = [cv_figure(folder / "cv.png", self.rows)]
         write_json(folder / "cv.json", record)

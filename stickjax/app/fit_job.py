@@ -139,7 +139,7 @@ class FitRecord:
         )
         (folder / "params.fitted.toml").write_text(params_to_toml(self.result.subject.model, self.provenance, header))
         if figures:
-            from stickjax.app.plotting import fit_figures
+            from stickjax.app.fit_plots import fit_figures
 
             rec["figures"] = fit_figures(folder, self.evaluations, self.result.loss_history, self.result.best_start)
         write_json(folder / "fit.json", rec)

@@ -26,10 +26,10 @@ from stickjax.fit.likelihood import LikelihoodSettings
 from stickjax.fit.param_paths import Subject, get_values
 from stickjax.fit.sweep import SweepOptions
 from stickjax.io.errors import ConfigError
+from stickjax.io.fit_schema import FitFile
 from stickjax.io.overrides import apply_overrides
 from stickjax.io.params import load_params, read_toml
 from stickjax.io.schema import (
-    FitFile,
     ReplayFile,
     ScenarioFile,
     SweepFile,
@@ -41,6 +41,15 @@ from stickjax.model.fe import FECommands
 from stickjax.model.leg import LegCommands
 from stickjax.model.schedules import Schedule
 from stickjax.solve.settings import RunSettings
+
+#: Job kind (the file's ``job`` key) → its file model.
+FILES = {
+    "scenario": ScenarioFile,
+    "fit": FitFile,
+    "sweep": SweepFile,
+    "curve_walking": ReplayFile,
+    "recorded": ReplayFile,
+}
 
 
 class _Problems:

@@ -1,0 +1,155 @@
+"""Figures of the fit jobs: a fit's traces, cycles and loss (:func:`fit_figures`) and the
+cross-validation summary (:func:`cv_figure`). matplotlib is imported lazily (through
+:func:`stickjax.app.plotting._subplots`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from stickjax.app.plotting import _subplots
+
+
+def fit_figures(
+    out_dir: str | Path,
+    evaluations: list[tuple[str, dict, dict[str, np.ndarray], object]],
+    loss_history: list[list[float | None]],
+    best_start: int,
+) -> list[str]:
+    """The figures of a fit, one PNG each; returns the file names.
+
+    * ``gamma_time.png``: model and recorded γ over time, one row per trial;
+    * ``cycle.png``: phase-averaged cycle, model and recorded (mean and the 10–90 % band of
+      the recorded steps), rise-aligned; held-out trial-legs also show the null prediction;
+    * ``loss.png``: loss per start over the optimiser steps (log scale).
+
+    Args:
+        evaluations: ``(role, metrics, arrays, trial)`` per trial-leg, from
+            :func:`stickjax.fit.heldout.trial_metrics` (``role`` is "fit" or "held out").
+    """
+    out = Path(out_dir)
+    names = []
+
+    n = len(evaluations)
+    fig, axes = _subplots(n, 1, figsize=(9, 2.6 * n), squeeze=False, constrained_layout=True)
+    for ax, (role, metrics, arrays, trial) in zip(axes[:, 0], evaluations):
+        t_rec = trial.t_ms / 1000.0
+        ax.plot(t_rec, trial.gamma_deg, color="k", lw=0.9, label=f"recorded {trial.label}")
+        if trial.stance is not None:
+            ax.fill_between(
+                t_rec, 0, 1, where=trial.stance, color="0.85", transform=ax.get_xaxis_transform(), lw=0, label="stance"
+            )
+        tm = arrays["model_t_ms"]
+        tm = (tm - tm[0]) / 1000.0
+        show = tm <= t_rec[-1]
+        ax.plot(
+            tm[show], arrays["model_gamma_deg"][show], color="tab:red", lw=0.9, label="model (steady state, own phase)"
+        )
+        ax.set_ylabel("γ (deg)")
+        err = metrics.get("fti_range_error_deg")
+        per = metrics.get("period_error_frac")
+        ax.set_title(
+            f"{role}: {trial.label} — range error {err if err is None else round(err, 1)}°, "
+            f"period error {per if per is None else round(100 * per, 1)} %",
+            fontsize=9,
+        )
+        ax.legend(loc="upper right", fontsize=7, ncol=3)
+    axes[-1, 0].set_xlabel("time (s)")
+    fig.savefig(out / "gamma_time.png", dpi=110)
+    names.append("gamma_time.png")
+
+    fig, axes = _subplots(1, n, figsize=(4.2 * n, 3.4), squeeze=False, constrained_layout=True)
+    for ax, (role, _, arrays, trial) in zip(axes[0], evaluations):
+        rec = arrays["recorded_cycle_deg"]
+        ph = np.arange(rec.size) / rec.size
+        ax.fill_between(
+            ph,
+            arrays["recorded_cycle_lo_deg"],
+            arrays["recorded_cycle_hi_deg"],
+            color="0.8",
+            lw=0,
+            label="recorded steps (10–90 %)",
+        )
+        ax.plot(ph, rec, color="k", label="recorded mean")
+        if "model_cycle_deg" in arrays:
+            ax.plot(ph, arrays["model_cycle_deg"], color="tab:red", label="model")
+        if "null_cycle_deg" in arrays:
+            ax.plot(ph, arrays["null_cycle_deg"], color="tab:blue", ls="--", label="null (pooled training)")
+        ax.set_xlabel("phase (0 = mid-rise of γ)")
+        ax.set_ylabel("γ (deg)")
+        ax.set_title(f"{role}: {trial.label}", fontsize=9)
+        ax.legend(fontsize=7)
+    fig.savefig(out / "cycle.png", dpi=110)
+    names.append("cycle.png")
+
+    fig, ax = _subplots(figsize=(6, 3.6), constrained_layout=True)
+    hist = np.asarray([[np.nan if v is None else v for v in row] for row in loss_history], float)
+    for i in range(hist.shape[1] if hist.ndim == 2 else 0):
+        ax.plot(
+            np.arange(1, hist.shape[0] + 1),
+            hist[:, i],
+            lw=1.6 if i == best_start else 0.8,
+            label=f"start {i}" + (" (best)" if i == best_start else ""),
+        )
+    ax.set_yscale("log")
+    ax.set_xlabel("optimiser step")
+    ax.set_ylabel("loss")
+    ax.legend(fontsize=7)
+    fig.savefig(out / "loss.png", dpi=110)
+    names.append("loss.png")
+    return names
+
+
+def cv_figure(path: str | Path, rows: list[dict]) -> str:
+    """``cv.png``: per held-out trial-leg, the model's T10 errors beside the null's and the
+    split-half ceiling (range at the worse end, flexing fraction, waveform RMSE)."""
+    panels = (
+        ("γ range error, worse end (°)", "fti_range", 5.0),
+        ("flexing fraction error", "flexing_fraction", 0.05),
+        ("waveform RMSE (°)", "waveform", None),
+    )
+    fig, axes = _subplots(1, 3, figsize=(13, 3.8), constrained_layout=True)
+    x = np.arange(len(rows))
+    labels = [r["held_out"].replace("Animal12_110415_", "") for r in rows]
+    for ax, (title, key, tol) in zip(axes, panels):
+        if key == "fti_range":
+            model = [max(abs(r["fti_min_error_deg"] or np.nan), abs(r["fti_max_error_deg"] or np.nan)) for r in rows]
+        else:
+            model = [r[f"{key}_error" if key != "waveform" else "waveform_rmse_deg"] for r in rows]
+        null = [
+            r[
+                f"null_{key}_error_deg"
+                if key == "fti_range"
+                else (f"null_{key}_error" if key != "waveform" else "null_waveform_rmse_deg")
+            ]
+            for r in rows
+        ]
+        ceiling = [
+            r[
+                f"ceiling_{key}_error_deg"
+                if key == "fti_range"
+                else (f"ceiling_{key}_error" if key != "waveform" else "ceiling_waveform_rmse_deg")
+            ]
+            for r in rows
+        ]
+        vals = [np.asarray([np.nan if v is None else v for v in col], float) for col in (model, null, ceiling)]
+        for k, (v, name, color) in enumerate(
+            zip(
+                vals,
+                ("model (refit drive)", "null (pooled training)", "split-half ceiling"),
+                ("tab:red", "tab:blue", "0.6"),
+            )
+        ):
+            ax.bar(x + (k - 1) * 0.27, v, width=0.27, color=color, label=name)
+        if tol is not None:
+            ax.axhline(tol, color="k", ls=":", lw=1, label="T10 tolerance")
+        if key == "waveform":
+            train = np.asarray([r["train_waveform_rmse_deg"] for r in rows], float)
+            ax.scatter(x, 1.5 * train, marker="_", s=300, color="k", label="1.5 × train RMSE", zorder=3)
+        ax.set_xticks(x, labels, rotation=20, fontsize=8)
+        ax.set_title(title, fontsize=9)
+    axes[0].legend(fontsize=7)
+    axes[2].legend(fontsize=7)
+    fig.savefig(path, dpi=110)
+    return Path(path).name
