@@ -96,6 +96,11 @@ class DescentOptions:
     max_wall_s: Annotated[float, Field(ge=0)] = 0.0  # stop after this much wall time (s); 0 = no limit
     run: RunSettings = RunSettings()
 
+    def descend_kwargs(self) -> dict[str, Any]:
+        """The keyword arguments of :func:`~stickjax.fit.descent.descend` these options set."""
+        names = ("steps", "learning_rate", "lr_decay", "patience", "min_delta", "checkpoint_every", "max_wall_s")
+        return {k: getattr(self, k) for k in names}
+
 
 @dataclass(frozen=True, config=STRICT)
 class FitOptions(DescentOptions):
@@ -327,13 +332,8 @@ def fit(
         free0,
         (subject, stacked),
         static,
-        steps=options.steps,
-        learning_rate=options.learning_rate,
-        lr_decay=options.lr_decay,
-        patience=options.patience,
-        min_delta=options.min_delta,
+        **options.descend_kwargs(),
         checkpoint=checkpoint,
-        checkpoint_every=options.checkpoint_every,
         fingerprint=_fingerprint(trained, options, target_list, subject),
         resume=resume,
         progress=progress,
@@ -341,7 +341,6 @@ def fit(
         failure_hint=(
             f"solver failure, e.g. step budget max_steps={options.run.max_steps} exhausted, or a diverging run"
         ),
-        max_wall_s=options.max_wall_s,
     )
     labels = list(trial_labels) or [f"target {i}" for i in range(len(target_list))]
     return _result(descent, subject, trained, labels, time.perf_counter() - t_start)

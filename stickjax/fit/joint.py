@@ -339,22 +339,15 @@ def joint_fit(
         free0,
         args,
         static,
-        steps=options.steps,
-        learning_rate=options.learning_rate,
-        lr_decay=options.lr_decay,
-        patience=options.patience,
-        min_delta=options.min_delta,
+        **options.descend_kwargs(),
         checkpoint=checkpoint,
-        checkpoint_every=options.checkpoint_every,
         fingerprint=_fingerprint(spec, options, data, subject),
         resume=resume,
         progress=progress,
         log=log,
         failure_hint=f"solver failure (max_steps={options.run.max_steps}) or a diverging run",
-        max_wall_s=options.max_wall_s,
     )
-    best = jax.tree.map(lambda x: x, descent.state["best_free"])
-    return joint_result(descent, subject, spec, data, best, loss, args, time.perf_counter() - t0)
+    return joint_result(descent, subject, spec, data, descent.state["best_free"], loss, args, time.perf_counter() - t0)
 
 
 __all__ = [
