@@ -59,6 +59,15 @@ class Descent:
     failed: dict[int, str]
     stopped: str = "steps"  # why it ended: the step budget, convergence, or the wall-time budget
 
+    def best(self) -> tuple[np.ndarray, int]:
+        """Each start's best loss (NaN where it never had a finite one) and the best start;
+        ``RuntimeError`` when every start failed."""
+        loss = np.asarray(self.state["best_loss"], float)
+        loss = np.where(np.isfinite(loss), loss, np.nan)
+        if np.all(np.isnan(loss)):
+            raise RuntimeError(f"every start failed: {self.failed}")
+        return loss, int(np.nanargmin(loss))
+
 
 def _per_start(mask: jax.Array, new: jax.Array, old: jax.Array) -> jax.Array:
     """``new`` where ``mask`` (one flag per start, leading axis), else ``old``."""

@@ -234,10 +234,7 @@ def _result(
 ) -> FitResult:
     """The best start's values and the record of every start."""
     state = descent.state
-    best_loss = np.where(np.isfinite(np.asarray(state["best_loss"])), np.asarray(state["best_loss"]), np.nan)
-    if np.all(np.isnan(best_loss)):
-        raise RuntimeError(f"every start failed: {descent.failed}")
-    best_start = int(np.nanargmin(best_loss))
+    best_loss, best_start = descent.best()
     paths = list(trained)
     values = {p: np.asarray(trained[p].from_free(state["best_free"][p])) for p in paths}
     fitted = set_values(subject, {p: v[best_start] for p, v in values.items()})

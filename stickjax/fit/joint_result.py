@@ -97,11 +97,7 @@ def joint_result(
 ):
     """Assemble a :class:`JointResult` (evaluates the loss once more at the best start)."""
     state = descent.state
-    best_loss = np.asarray(state["best_loss"], float)
-    best_loss = np.where(np.isfinite(best_loss), best_loss, np.nan)
-    if np.all(np.isnan(best_loss)):
-        raise RuntimeError(f"every start failed: {descent.failed}")
-    b = int(np.nanargmin(best_loss))
+    best_loss, b = descent.best()
     shared_all = {p: np.asarray(c.from_free(best_free[p])) for p, c in spec.shared.items()}
     per_all = {p: np.asarray(c.from_free(best_free[p])) for p, c in spec.per_trial.items()}
     fitted = set_values(subject, {p: v[b] for p, v in shared_all.items()})
