@@ -173,3 +173,23 @@ def test_fit_input_errors(fe_model):
         )
     with pytest.raises(ValueError, match="steps"):
         F.FitOptions(steps=0)
+
+
+def test_a_non_finite_step_backtracks_with_half_the_step():
+    """A step into the region where the loss is NaN goes back to the best iterate and retries
+    with half the step; without retries the start is masked at once."""
+    from stickjax.fit.descent import descend
+
+    def loss_fn(free, args, static):
+        x = free["x"][0]
+        return (x - 2.0) ** 2 + jnp.log(1.5 - x), None  # NaN for x > 1.5, minimum at its edge
+
+    x0 = {"x": jnp.asarray([[1.0]])}
+    run = descend(loss_fn, x0, None, steps=12, learning_rate=0.8)
+    assert not run.failed and int(run.state["backtracks"][0]) >= 1
+    assert float(run.state["step_scale"][0]) < 1.0
+    assert 1.0 < float(run.state["best_free"]["x"][0, 0]) < 1.5
+    assert np.isfinite(float(run.state["best_loss"][0]))
+    strict = descend(loss_fn, x0, None, steps=12, learning_rate=0.8, max_backtracks=0)
+    assert list(strict.failed) == [0] and "step 2" in strict.failed[0]
+    assert float(strict.state["best_free"]["x"][0, 0]) == 1.0

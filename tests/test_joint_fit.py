@@ -241,6 +241,27 @@ def test_a_short_trial_and_an_unknown_leg_name_the_entry(model_root, tmp_path, c
     assert "unknown leg 'QM'" in capsys.readouterr().err and not out.exists()
 
 
+def test_start_from_an_earlier_fit_keeps_the_priors_on_the_parameter_file(fitted, model_root, tmp_path, capsys):
+    """``--start-from`` starts the shared values from an earlier record (after one step the best
+    iterate is the start), the priors stay centred on the parameter file; a record that is not
+    a joint fit is refused before any compute, naming the file."""
+    earlier = json.loads((fitted / "fit.json").read_text())
+    base = ["fit", str(FIT_CFG), "--data", str(model_root), "--no-progress", "--no-figure"]
+    sets = _sets(['data.fit=["Animal12_110415_00_32:LM"]'])
+    bad = tmp_path / "bad.json"
+    bad.write_text("{}")
+    assert main(base + ["--out", str(tmp_path / "b"), "--start-from", str(bad)] + sets) == 2
+    assert "bad.json: not a joint fit record" in capsys.readouterr().err and not (tmp_path / "b").exists()
+    out = tmp_path / "w"
+    assert main(base + ["--out", str(out), "--start-from", str(fitted / "fit.json")] + sets) == 0
+    rec = json.loads((out / "fit.json").read_text())
+    assert rec["started_from"]["shared"] == earlier["shared"]
+    for p, v in earlier["shared"].items():
+        assert rec["shared"][p] == pytest.approx(v, rel=1e-9, abs=1e-12), p
+    for p, prior in rec["priors"].items():
+        assert prior["centre"] == pytest.approx(earlier["priors"][p]["centre"], rel=1e-12)
+
+
 @pytest.mark.slow  # two more fits (about a minute); the held-out protocol itself is tested above
 def test_cross_validation_holds_out_each_trial_leg(model_root, tmp_path):
     out = tmp_path / "cv"

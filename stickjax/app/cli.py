@@ -116,6 +116,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
         return _fail(str(err))
     out = Path(args.out)
     if args.cv:
+        if args.start_from:
+            return _fail("--start-from applies to a fit, not to --cv (each fold starts from the parameter file)")
         return _run_cv(job, args, out)
     checkpoint = out / "checkpoint.npz"
     if checkpoint.exists() and not args.resume:
@@ -135,6 +137,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
             synthetic_if_missing=args.synthetic_if_missing,
             checkpoint=checkpoint,
             resume=args.resume,
+            start_from=args.start_from,
             progress=not args.no_progress,
             log=_log,
         )
@@ -304,6 +307,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--data", default=None, help="data root (default: config data.root, $STICKJAX_DATA, ../shared/data)"
     )
     fit.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz")
+    fit.add_argument(
+        "--start-from",
+        default=None,
+        metavar="FIT_JSON",
+        help="start the shared values from an earlier fit.json (priors stay on the parameter file)",
+    )
     fit.add_argument(
         "--cv", action="store_true", help="leave-one-trial-out cross-validation over data.fit; writes cv.json/.csv/.md"
     )

@@ -152,6 +152,7 @@ def run_fit(
     synthetic_if_missing: bool = False,
     checkpoint: str | Path | None = None,
     resume: bool = False,
+    start_from: str | Path | None = None,
     progress: bool = True,
     log: Callable[[str], None] = print,
 ) -> FitRecord:
@@ -160,9 +161,12 @@ def run_fit(
     ``data`` overrides the job's data root. When the data set is absent,
     ``synthetic_if_missing`` fits a model-generated reference instead (labelled ``synthetic``
     everywhere); otherwise :class:`~stickjax.io.errors.DataError` is raised. ``checkpoint`` and
-    ``resume`` are those of :func:`stickjax.fit`.
+    ``resume`` are those of :func:`stickjax.fit`. ``start_from`` names an earlier ``fit.json``
+    whose shared values start this fit (those this job shares); the priors stay centred on the
+    parameter file.
     """
     root = data if data is not None else job.data_root
+    start = start_values(start_from, job) if start_from is not None else None
     model, provenance = job.load_model()
     truth = None
     if data_available(root):
@@ -191,6 +195,7 @@ def run_fit(
         trial_data,
         job.spec,
         job.options,
+        start=start,
         checkpoint=checkpoint,
         resume=resume,
         progress=progress,
@@ -219,6 +224,7 @@ def run_fit(
         "synthetic_truth": truth,
         "fit_trials": labels,
         "evaluate_trials": [t.label for t in held_out],
+        "started_from": None if start is None else {"fit_json": Path(start_from).name, "shared": start},  # type: ignore[arg-type]
         **result.to_json(),
         "params_file": "params.fitted.toml",
         "train_waveform_rmse_deg": train_rmse,
@@ -250,6 +256,23 @@ def run_fit(
         }
     record["versions"] = versions()
     return FitRecord(job, record, result, evaluations, provenance)
+
+
+def start_values(path: str | Path, job: FitJob) -> dict[str, Any]:
+    """The shared values of an earlier joint ``fit.json`` that ``job`` also shares;
+    :class:`~stickjax.io.errors.ConfigError` naming the file when it holds none."""
+    import json
+
+    from stickjax.io.errors import ConfigError
+
+    try:
+        shared = json.loads(Path(path).read_text())["shared"]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise ConfigError(f"{path}: not a joint fit record with shared values ({err})") from err
+    start = {p: v for p, v in shared.items() if p in job.spec.shared}
+    if not start:
+        raise ConfigError(f"{path}: shares none of this job's shared parameters")
+    return start
 
 
 def heldout_subject(record: dict[str, Any], model, options_from: dict[str, Any] | None = None):

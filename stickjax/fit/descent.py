@@ -3,8 +3,10 @@
 :func:`descend` minimises ``loss_fn(free, args, static) -> (loss, aux)`` from a stack of starts
 (leading axis = start) with optax Adam, in one ``vmap``-ed, jit-compiled step:
 
-* a start whose loss or gradient is not finite is masked — its parameters stay at its best
-  step — and reported;
+* a start whose loss or gradient is not finite goes back to its best iterate and retries with
+  half the step (up to ``max_backtracks`` times in a row); a start that cannot (it never had a
+  finite loss, or it ran out of retries) is masked — its parameters stay at its best step — and
+  reported;
 * each start keeps its best iterate; it stops (converges) when its best loss has not improved
   by ``min_delta`` (relative) for ``patience`` steps;
 * the state can be checkpointed every ``checkpoint_every`` steps and resumed.
@@ -46,6 +48,7 @@ class _Rule:
     lr_decay: float
     min_delta: float
     patience: int
+    max_backtracks: int = 3
 
 
 @dataclasses.dataclass
@@ -85,15 +88,24 @@ def _step(state: dict[str, Any], args: Any, rule: _Rule):
     good = jnp.isfinite(loss) & finite_grad
     active = good & ~state["failed"] & ~state["converged"]
     updates, new_opt = jax.vmap(opt.update)(grads, state["opt"], state["free"])
+    scale = state["step_scale"]
+    updates = jax.tree.map(lambda u: u * scale.reshape((-1,) + (1,) * (u.ndim - 1)), updates)
     new_free = optax.apply_updates(state["free"], updates)
     best = state["best_loss"]
     improved = good & (loss < best - rule.min_delta * jnp.abs(jnp.where(jnp.isfinite(best), best, 0.0)))
     better = good & (loss < best)
     since = jnp.where(improved, 0, state["since_improved"] + 1)
-    failed = state["failed"] | (~good & ~state["converged"])
+    bad = ~good & ~state["failed"] & ~state["converged"]
+    # Back to the best iterate with half the step, where there is one and retries are left.
+    retry = bad & jnp.isfinite(best) & (state["bad_in_a_row"] < rule.max_backtracks)
+    failed = state["failed"] | (bad & ~retry)
+    back = jax.tree.map(lambda b, f: _per_start(retry, b, f), state["best_free"], state["free"])
     out = {
-        "free": jax.tree.map(lambda n, old: _per_start(active, n, old), new_free, state["free"]),
+        "free": jax.tree.map(lambda n, old: _per_start(active, n, old), new_free, back),
         "opt": jax.tree.map(lambda n, old: _per_start(active, n, old), new_opt, state["opt"]),
+        "step_scale": jnp.where(retry, 0.5 * state["step_scale"], state["step_scale"]),
+        "bad_in_a_row": jnp.where(retry, state["bad_in_a_row"] + 1, jnp.where(good, 0, state["bad_in_a_row"])),
+        "backtracks": state["backtracks"] + retry.astype(jnp.int32),
         "best_free": jax.tree.map(lambda b, f: _per_start(better, f, b), state["best_free"], state["free"]),
         "best_loss": jnp.where(better, loss, best),
         "since_improved": since,
@@ -151,6 +163,7 @@ def descend(
     log: Callable[[str], None] | None = None,
     failure_hint: str = "a solver failure or a diverging run",
     max_wall_s: float = 0.0,
+    max_backtracks: int = 3,
 ) -> Descent:
     """Minimise ``loss_fn`` from the starts ``free0`` (each leaf has a leading start axis).
 
@@ -169,12 +182,17 @@ def descend(
         progress: a tqdm bar; log: one line per step.
         max_wall_s: stop after the step during which this much wall time (s) has passed since
             the call began (0 = no limit); the descent's ``stopped`` says why it ended.
+        max_backtracks: how many non-finite steps in a row a start may retry from its best
+            iterate, each with half the previous step, before it is masked (0 = mask at once);
+            ``state["backtracks"]`` counts each start's retries.
     """
     import time
 
     t_begin = time.perf_counter()
     n = int(jax.tree.leaves(free0)[0].shape[0])
-    rule = _Rule(loss_fn, static, float(learning_rate), float(lr_decay), float(min_delta), patience or steps + 1)
+    rule = _Rule(
+        loss_fn, static, float(learning_rate), float(lr_decay), float(min_delta), patience or steps + 1, max_backtracks
+    )
     state = {
         "free": free0,
         "opt": jax.vmap(adam(learning_rate, lr_decay).init)(free0),
@@ -184,6 +202,9 @@ def descend(
         "failed": jnp.zeros((n,), bool),
         "converged": jnp.zeros((n,), bool),
         "step": jnp.asarray(0, jnp.int32),
+        "step_scale": jnp.ones((n,)),
+        "bad_in_a_row": jnp.zeros((n,), jnp.int32),
+        "backtracks": jnp.zeros((n,), jnp.int32),
     }
     history: list[list[float | None]] = []
     reasons: dict[int, str] = {}
@@ -219,6 +240,9 @@ def descend(
         step_i = int(state["step"])
         for i in np.nonzero(np.asarray(state["failed"]) & ~was_failed)[0]:
             reasons[int(i)] = f"step {step_i}: non-finite loss or gradient ({failure_hint})"
+        if log:
+            for i in np.nonzero(~good_np & ~was_done & ~np.asarray(state["failed"]))[0]:
+                log(f"[{step_i}/{steps}] start {i}: non-finite step ({failure_hint}); back to its best, half the step")
         if on_step is not None:
             on_step(step_i, loss_np, aux, good_np)
         if bar is not None:

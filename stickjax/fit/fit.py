@@ -94,11 +94,21 @@ class DescentOptions:
     min_delta: Annotated[float, Field(ge=0)] = 1e-3  # relative improvement of the best loss that resets patience
     checkpoint_every: Annotated[int, Field(ge=1)] = 10
     max_wall_s: Annotated[float, Field(ge=0)] = 0.0  # stop after this much wall time (s); 0 = no limit
+    max_backtracks: Annotated[int, Field(ge=0)] = 3  # non-finite steps in a row retried at half the step
     run: RunSettings = RunSettings()
 
     def descend_kwargs(self) -> dict[str, Any]:
         """The keyword arguments of :func:`~stickjax.fit.descent.descend` these options set."""
-        names = ("steps", "learning_rate", "lr_decay", "patience", "min_delta", "checkpoint_every", "max_wall_s")
+        names = (
+            "steps",
+            "learning_rate",
+            "lr_decay",
+            "patience",
+            "min_delta",
+            "checkpoint_every",
+            "max_wall_s",
+            "max_backtracks",
+        )
         return {k: getattr(self, k) for k in names}
 
 
@@ -208,7 +218,7 @@ def _loss_inputs(
     paths = list(trained)
     # Settings that do not enter the step are normalised so that they never force a recompile.
     step_options = dataclasses.replace(
-        options, steps=1, checkpoint_every=1, n_starts=1, seed=0, start_spread=0.0, max_wall_s=0.0
+        options, steps=1, checkpoint_every=1, n_starts=1, seed=0, start_spread=0.0, max_wall_s=0.0, max_backtracks=0
     )
     static = _Static(tuple(paths), tuple(trained[p] for p in paths), step_options, _cycles_in_window(targets, options))
     return static, jax.tree.map(lambda *xs: jnp.stack(xs), *targets)

@@ -134,7 +134,7 @@ def _stack(data: Sequence[TrialData], options: JointOptions):
 def _static(spec: JointSpec, options: JointOptions, data: Sequence[TrialData]) -> _Static:
     """The hashable settings of the loss; ``n_cycles`` is the most periods any trial-leg folds."""
     step_options = dataclasses.replace(
-        options, steps=1, checkpoint_every=1, n_starts=1, seed=0, start_spread=0.0, max_wall_s=0.0
+        options, steps=1, checkpoint_every=1, n_starts=1, seed=0, start_spread=0.0, max_wall_s=0.0, max_backtracks=0
     )
     return _Static(
         tuple(spec.shared.items()),
@@ -268,13 +268,19 @@ def _starts(subject: Subject, spec: JointSpec, options: JointOptions, levels0: n
     return {p: jnp.asarray(np.stack([s[p] for s in starts])) for p in base}
 
 
-def _fingerprint(spec: JointSpec, options: JointOptions, data: Sequence[TrialData], subject: Subject) -> str:
+def _fingerprint(
+    spec: JointSpec, options: JointOptions, data: Sequence[TrialData], subject: Subject, begin: Subject
+) -> str:
     payload = {
         "spec": [repr(sorted(spec.shared.items())), repr(sorted(spec.per_trial.items())), sorted(spec.priors.items())],
         "options": repr(dataclasses.replace(options, steps=1, checkpoint_every=1, max_wall_s=0.0)),
         "trials": [d.label for d in data],
         "targets": [np.asarray(x).round(9).tolist() for d in data for x in jax.tree.leaves((d.targets, d.noise))],
-        "start": [np.asarray(x).round(12).tolist() for x in jax.tree.leaves(eqx.filter(subject, eqx.is_array))],
+        "start": [
+            np.asarray(x).round(12).tolist()
+            for s in (subject, begin)
+            for x in jax.tree.leaves(eqx.filter(s, eqx.is_array))
+        ],
     }
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
@@ -308,6 +314,7 @@ def joint_fit(
     options: JointOptions | None = None,
     *,
     levels0: Sequence[float] | None = None,
+    start: Mapping[str, Any] | None = None,
     checkpoint: str | os.PathLike | None = None,
     resume: bool = False,
     progress: bool = True,
@@ -321,19 +328,25 @@ def joint_fit(
         spec: shared and per-trial parameters, priors.
         options: :class:`JointOptions`.
         levels0: start drive levels per trial-leg (default: the period search).
+        start: start values of shared parameters (e.g. an earlier fit's), replacing the
+            subject's; the priors stay centred on the subject's values.
         checkpoint, resume, progress, log: as :func:`stickjax.fit`.
     """
     options = options or JointOptions()
     loss, args, static = joint_loss_function(subject, data, spec, options)
     t0 = time.perf_counter()
+    stray = sorted(set(start or {}) - set(spec.shared))
+    if stray:
+        raise ValueError(f"start values for {', '.join(stray)}, which are not shared trained parameters")
+    begin = set_values(subject, dict(start)) if start else subject
     if LEVEL in spec.per_trial and levels0 is None:
         levels0, _ = levels_for_periods(
-            subject, spec.per_trial[LEVEL], [float(d.targets.period_ms) for d in data], options
+            begin, spec.per_trial[LEVEL], [float(d.targets.period_ms) for d in data], options
         )
         if log:
             log("start drive levels (period search): " + ", ".join(f"{x:.4f}" for x in levels0))
     lv = np.asarray(levels0 if levels0 is not None else np.zeros(len(data)), float)
-    free0 = _starts(subject, spec, options, lv)
+    free0 = _starts(begin, spec, options, lv)
     descent = descend(
         _joint_loss,
         free0,
@@ -341,13 +354,14 @@ def joint_fit(
         static,
         **options.descend_kwargs(),
         checkpoint=checkpoint,
-        fingerprint=_fingerprint(spec, options, data, subject),
+        fingerprint=_fingerprint(spec, options, data, subject, begin),
         resume=resume,
         progress=progress,
         log=log,
         failure_hint=f"solver failure (max_steps={options.run.max_steps}) or a diverging run",
     )
-    return joint_result(descent, subject, spec, data, descent.state["best_free"], loss, args, time.perf_counter() - t0)
+    wall = time.perf_counter() - t0
+    return joint_result(descent, subject, spec, data, descent.state["best_free"], loss, args, wall)
 
 
 __all__ = [

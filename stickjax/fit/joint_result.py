@@ -26,6 +26,8 @@ class JointResult:
         shared: path → best value; ``per_trial``: path → best value per trial-leg.
         shared_per_start, per_trial_per_start: every start's best values.
         best_start, best_loss, loss_history, failed, converged, steps_run: as :class:`~stickjax.FitResult`.
+        stopped: why the descent ended; backtracks: per start, the non-finite steps it retried
+            from its best iterate with half the step.
         terms: per trial-leg, the NLL terms at the best start; ``prior_nll`` the priors' part.
         priors: path → ``{centre, sd_log, value, shift_sd}`` (``shift_sd`` = (ln x − ln x₀)/σ).
         scales: per trial-leg, the bootstrap scales of its targets.
@@ -46,6 +48,7 @@ class JointResult:
     converged: np.ndarray
     steps_run: int
     stopped: str
+    backtracks: list[int]
     terms: list[dict[str, float]]
     prior_nll: float
     priors: dict[str, dict[str, float]]
@@ -82,6 +85,7 @@ class JointResult:
             "converged": np.asarray(self.converged).tolist(),
             "steps_run": self.steps_run,
             "stopped": self.stopped,
+            "backtracks_per_start": self.backtracks,
             "loss_history": self.loss_history,
             "wall_time_s": self.wall_time_s,
         }
@@ -93,7 +97,14 @@ def _plain(x: np.ndarray) -> Any:
 
 
 def joint_result(
-    descent: Descent, subject: Subject, spec, data: list[TrialData] | Any, best_free, loss, args, wall: float
+    descent: Descent,
+    subject: Subject,
+    spec,
+    data: list[TrialData] | Any,
+    best_free,
+    loss,
+    args,
+    wall: float,
 ):
     """Assemble a :class:`JointResult` (evaluates the loss once more at the best start)."""
     state = descent.state
@@ -127,6 +138,7 @@ def joint_result(
         converged=np.asarray(state["converged"]),
         steps_run=int(state["step"]),
         stopped=descent.stopped,
+        backtracks=np.asarray(state["backtracks"]).tolist(),
         terms=terms,
         prior_nll=float(aux["prior"]),
         priors=priors,
