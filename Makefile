@@ -14,19 +14,18 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/stickjax simulate configs/fti_forward.toml --out results/fti_forward
-	$(VENV)/bin/stickjax simulate configs/fti_sideward.toml --out results/fti_sideward
+	$(VENV)/bin/stickjax simulate configs/fti_forward.toml --out results/fti_forward --overwrite
+	$(VENV)/bin/stickjax simulate configs/fti_sideward.toml --out results/fti_sideward --overwrite
 	# The three-joint leg (calibrated against T5-T7): Fig. 6 switch, sideward (Fig. 8 figure).
-	$(VENV)/bin/stickjax simulate configs/leg_switch.toml --out results/leg_switch
-	$(VENV)/bin/stickjax simulate configs/leg_sideward.toml --out results/leg_sideward
+	$(VENV)/bin/stickjax simulate configs/leg_switch.toml --out results/leg_switch --overwrite
+	$(VENV)/bin/stickjax simulate configs/leg_sideward.toml --out results/leg_sideward --overwrite
 	# A short joint fit on the four recorded flat trial-legs (or, without the data, on a
 	# labelled synthetic reference); `make fit` runs the full job, `make cv` its cross-validation.
-	rm -f results/fit_fti/checkpoint.npz
-	$(VENV)/bin/stickjax fit configs/fit_fti.toml --out results/fit_fti --synthetic-if-missing \
+	$(VENV)/bin/stickjax fit configs/fit_fti.toml --out results/fit_fti --overwrite --synthetic-if-missing \
 		--set fit.steps=10
-	$(VENV)/bin/stickjax sweep configs/sweep_gapp.toml --out results/sweep_gapp
+	$(VENV)/bin/stickjax sweep configs/sweep_gapp.toml --out results/sweep_gapp --overwrite
 	# Curve walking on the six-legged MJX body (Figs. 9-10, T8): turns A and B in one batch.
-	$(VENV)/bin/stickjax replay configs/curve_walking.toml --out results/curve_walking
+	$(VENV)/bin/stickjax replay configs/curve_walking.toml --out results/curve_walking --overwrite
 
 test: $(STAMP)
 	$(PY) -m pytest -q
@@ -84,17 +83,16 @@ calibrate-leg: $(STAMP)
 # The joint fit to the four recorded flat trial-legs (under 10 min on 2 CPU cores); needs
 # ../shared/data or STICKJAX_DATA. Its record is studies/results/fit_fti (tests/test_t10.py).
 fit: $(STAMP)
-	rm -f studies/results/fit_fti/checkpoint.npz
-	$(VENV)/bin/stickjax fit configs/fit_fti.toml --out studies/results/fit_fti
+	$(VENV)/bin/stickjax fit configs/fit_fti.toml --out studies/results/fit_fti --overwrite
 
 # Leave-one-trial-out cross-validation of that fit (T10; four fits, about 30 min on 2 CPU
 # cores, or one fit's time with --workers 4 on 4+ cores). Record: studies/results/cv_fti.
 cv: $(STAMP)
-	$(VENV)/bin/stickjax fit configs/fit_fti.toml --cv --workers $${WORKERS:-1} --out studies/results/cv_fti
+	$(VENV)/bin/stickjax fit configs/fit_fti.toml --cv --workers $${WORKERS:-1} --out studies/results/cv_fti --overwrite
 
 # The waveform-shape variant (muscle tau, spring switching rate, CPG tau_h slope freed).
 fit-shape: $(STAMP)
-	$(VENV)/bin/stickjax fit configs/fit_fti_shape.toml --out studies/results/fit_fti_shape
+	$(VENV)/bin/stickjax fit configs/fit_fti_shape.toml --out studies/results/fit_fti_shape --overwrite
 
 clean:
 	rm -rf results .pytest_cache

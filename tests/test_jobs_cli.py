@@ -140,7 +140,7 @@ def test_fit_synthetic_fallback_end_to_end(tmp_path, capsys):
     assert len(rec["per_trial"]["drive.level_ns"]) == 2
     assert set(rec["recovery_error_frac"]) | set(rec["recovery_error_abs"]) == set(rec["shared"]) | {"drive.level_ns"}
     assert sorted(rec["figures"]) == ["cycle.png", "gamma_time.png", "loss.png"]
-    assert not (out / "checkpoint.npz").exists()  # removed once the results are published
+    assert not (out / "checkpoint.npz").exists() and not (tmp_path / ".fit.checkpoint.npz").exists()  # removed once published
     model, prov = sj.load_params(out / "params.fitted.toml")
     assert prov["springs.k_flexor_flexion"].startswith("fitted: joint fit to synthetic_")
     assert float(model.springs.k_flexor_flexion) == pytest.approx(rec["shared"]["springs.k_flexor_flexion"])
@@ -149,8 +149,7 @@ def test_fit_synthetic_fallback_end_to_end(tmp_path, capsys):
 
 def test_fit_refuses_to_overwrite_a_checkpoint(tmp_path, capsys):
     out = tmp_path / "fit"
-    out.mkdir()
-    (out / "checkpoint.npz").write_bytes(b"x")
+    (tmp_path / ".fit.checkpoint.npz").write_bytes(b"x")
     assert main(["fit", str(FIT_CFG), "--synthetic-if-missing", "--out", str(out)]) == 2
     assert "--resume" in capsys.readouterr().err
 
@@ -176,11 +175,14 @@ def test_evaluate_cli(tmp_path, fe_model):
     assert m["t10_met"] == {"fti_range": True, "period": True, "flexing_fraction": True}
     # Other drives: a measurable difference.
     assert (
-        main(["evaluate", str(PARAMS), "--data", str(csv), "--leg", "RM", "--g-app6", "0.14", "--out", str(out)]) == 0
+        main(
+            ["evaluate", str(PARAMS), "--data", str(csv), "--leg", "RM", "--g-app6", "0.14", "--out", str(out), "--overwrite"]
+        )
+        == 0
     )
     m2 = json.loads((out / "metrics.json").read_text())
     assert m2["flexing_fraction_error"] > 0.05
-    assert main(["evaluate", str(PARAMS), "--data", str(csv), "--leg", "LM", "--out", str(out)]) == 2
+    assert main(["evaluate", str(PARAMS), "--data", str(csv), "--leg", "LM", "--out", str(out), "--overwrite"]) == 2
 
 
 def test_sweep_cli(tmp_path):

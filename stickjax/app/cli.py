@@ -11,6 +11,10 @@ missing file, unknown keys, a negative conductance, NaN, an unknown solver) exit
 and every problem of the file, one ``file: dotted.key: message`` line each; a failed run exits
 with status 1. Results are written into a temporary folder and moved into ``DIR`` only when
 complete, so nothing is ever half-written.
+
+``DIR`` is checked before any compute: a folder that exists and is not empty is refused unless
+``--overwrite`` is given, and one that cannot be written is refused. A fit's checkpoint lives
+beside ``DIR`` (``.DIR.checkpoint.npz``), so a killed fit leaves no partial ``DIR`` behind.
 """
 
 from __future__ import annotations
@@ -36,13 +40,19 @@ def _fail(message: str, code: int = 2) -> int:
 
 
 def _publish(tmp: Path, out: Path) -> None:
-    """Move every file of ``tmp`` into ``out`` (created if needed), then remove ``tmp``."""
-    out.mkdir(parents=True, exist_ok=True)
-    for item in tmp.iterdir():
-        if item.is_dir() and (out / item.name).is_dir():
-            shutil.rmtree(out / item.name)  # a folder of an earlier run is replaced whole
-        os.replace(item, out / item.name)
-    tmp.rmdir()
+    """Put the complete folder ``tmp`` in the place of ``out``: an earlier ``out`` (allowed
+    only with ``--overwrite``) is moved aside first and deleted after, so ``out`` is always
+    either the old results or the new ones, whole."""
+    mask = os.umask(0)
+    os.umask(mask)
+    os.chmod(tmp, 0o777 & ~mask)  # mkdtemp made it private; a result folder is an ordinary one
+    old = None
+    if out.exists():
+        old = out.with_name(f".{out.name}.old-{os.getpid()}")
+        os.replace(out, old)
+    os.replace(tmp, out)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
 
 
 @contextlib.contextmanager
@@ -57,6 +67,29 @@ def _staging(out: Path):
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def checkpoint_path(out: Path) -> Path:
+    """Where a fit into ``out`` keeps its checkpoint: beside it, hidden, never inside."""
+    return out.parent / f".{out.name}.checkpoint.npz"
+
+
+def check_out(out: Path, overwrite: bool) -> str | None:
+    """Why results cannot go to ``out`` (None when they can): a file in its place, a folder
+    that is not empty (without ``overwrite``), or no write permission where it would go."""
+    if out.exists() and not out.is_dir():
+        return f"--out {out}: exists and is not a folder"
+    if out.is_dir() and any(out.iterdir()) and not overwrite:
+        return f"--out {out}: exists and is not empty; pass --overwrite to replace its results, or choose another folder"
+    anchor = out if out.is_dir() else next((p for p in out.parents if p.exists()), Path("."))
+    if not anchor.is_dir() or not os.access(anchor, os.W_OK | os.X_OK):
+        return f"--out {out}: cannot write under {anchor} (permission denied)"
+    try:
+        probe = tempfile.mkdtemp(prefix=".stickjax-write-test-", dir=anchor)
+    except OSError as err:
+        return f"--out {out}: cannot write under {anchor} ({err.strerror or err})"
+    os.rmdir(probe)
+    return None
 
 
 def _x64() -> None:
@@ -119,16 +152,21 @@ def cmd_fit(args: argparse.Namespace) -> int:
         if args.start_from:
             return _fail("--start-from applies to a fit, not to --cv (each fold starts from the parameter file)")
         return _run_cv(job, args, out)
-    checkpoint = out / "checkpoint.npz"
+    checkpoint = checkpoint_path(out)
     if checkpoint.exists() and not args.resume:
         return _fail(f"{checkpoint} exists from an earlier run: pass --resume to continue it, or remove it")
-    created = not out.exists()
-    out.mkdir(parents=True, exist_ok=True)
+    had_checkpoint = checkpoint.exists()
+    if had_checkpoint:
+        from stickjax.fit.descent import check_checkpoint
 
-    def undo():  # a failed fit leaves no folder behind that it made
-        checkpoint.unlink(missing_ok=True)
-        if created and not any(out.iterdir()):
-            out.rmdir()
+        try:
+            check_checkpoint(checkpoint)
+        except ValueError as err:
+            return _fail(str(err))
+
+    def undo():  # a failed fit leaves no checkpoint behind that it made (a resumed one keeps its own)
+        if not had_checkpoint:
+            checkpoint.unlink(missing_ok=True)
 
     try:
         record = run_fit(
@@ -291,6 +329,7 @@ def build_parser() -> argparse.ArgumentParser:
     def common(p, set_help: str):
         p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=set_help)
         p.add_argument("--out", required=True, help="output folder")
+        p.add_argument("--overwrite", action="store_true", help="replace the results in a non-empty --out folder")
         p.add_argument("--no-progress", action="store_true", help="no progress bar")
         p.add_argument("--no-figure", action="store_true", help="skip the PNG figures")
 
@@ -306,7 +345,7 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument(
         "--data", default=None, help="data root (default: config data.root, $STICKJAX_DATA, ../shared/data)"
     )
-    fit.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz")
+    fit.add_argument("--resume", action="store_true", help="continue from the checkpoint beside OUT (.OUT.checkpoint.npz)")
     fit.add_argument(
         "--start-from",
         default=None,
@@ -342,6 +381,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--g-app6", type=float, default=None, help="override g_app6 (nS); default from fit.json or 0.1")
     ev.add_argument("--transient-ms", type=float, default=2000.0, help="model transient to skip (ms)")
     ev.add_argument("--out", required=True, help="output folder")
+    ev.add_argument("--overwrite", action="store_true", help="replace the results in a non-empty --out folder")
     ev.set_defaults(func=cmd_evaluate)
 
     sw = sub.add_parser(
@@ -365,7 +405,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return args.func(args)
+    problem = check_out(Path(args.out), args.overwrite)
+    if problem:
+        return _fail(problem)
+    try:
+        return args.func(args)
+    except OSError as err:  # e.g. a full disk while writing: the staging folder is already gone
+        where = f" ({err.filename})" if getattr(err, "filename", None) else ""
+        return _fail(f"could not write the results{where}: {err.strerror or err}; nothing was written to {args.out}", code=1)
 
 
 if __name__ == "__main__":

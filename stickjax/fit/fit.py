@@ -198,6 +198,18 @@ def _free_starts(
     return jax.tree.map(lambda *xs: jnp.stack(xs), *free_starts)
 
 
+def require_float64(what: str) -> None:
+    """``RuntimeError`` unless JAX runs in float64: a fit's likelihood scales (about 1° on γ
+    ranges near 100°, periods to 20 ms in 6 s runs) and its reverse-mode gradients through
+    thousands of adaptive steps lose their meaning in float32."""
+    if not jax.config.jax_enable_x64:
+        raise RuntimeError(
+            f"{what} needs float64 (JAX is in float32): the loss's scales and the adjoint's sums over "
+            "thousands of solver steps are below float32's resolution. Call "
+            "jax.config.update('jax_enable_x64', True) before creating any array (the CLI does)."
+        )
+
+
 def _cycles_in_window(targets: Sequence[losses.GaitTargets], options: DescentOptions) -> int:
     """How many whole periods of the slowest target the fit window holds (30 % headroom)."""
     longest = max(float(t.period_ms) for t in targets)
@@ -278,6 +290,7 @@ def loss_function(
 
     ``loss(free) -> (total, terms)``; differentiate it with ``jax.grad(lambda z: loss(z)[0])``.
     """
+    require_float64("stickjax.fit")
     options = options or FitOptions()
     trained = _trained_constraints(trained)
     target_list = [targets] if isinstance(targets, losses.GaitTargets) else list(targets)
@@ -325,6 +338,7 @@ def fit(
     Raises:
         ValueError: unknown paths, values outside a constraint, a checkpoint of another fit.
     """
+    require_float64("stickjax.fit")
     options = options or FitOptions()
     trained = _trained_constraints(trained)
     target_list = [targets] if isinstance(targets, losses.GaitTargets) else list(targets)

@@ -39,7 +39,7 @@ from pydantic.dataclasses import dataclass
 from stickjax.analysis.observables import crossing_period_ms
 from stickjax.fit.constraints import Bounded, Constraint, Positive
 from stickjax.fit.descent import descend
-from stickjax.fit.fit import DescentOptions, _cycles_in_window
+from stickjax.fit.fit import DescentOptions, _cycles_in_window, require_float64
 from stickjax.fit.joint_result import JointResult, joint_result
 from stickjax.fit.likelihood import LikelihoodSettings, TrialData, nll_terms
 from stickjax.fit.param_paths import Subject, get_values, set_values
@@ -332,6 +332,7 @@ def joint_fit(
             subject's; the priors stay centred on the subject's values.
         checkpoint, resume, progress, log: as :func:`stickjax.fit`.
     """
+    require_float64("joint_fit")
     options = options or JointOptions()
     loss, args, static = joint_loss_function(subject, data, spec, options)
     t0 = time.perf_counter()

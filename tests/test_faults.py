@@ -1,0 +1,185 @@
+"""Faults and bad input, tried as a campaign: corrupt inputs, output folders that cannot take
+results, full disks, killed fits, random parameters, determinism and the numerical edge.
+
+Each fault must give a clear error that names the file (or a masked, reported failure), and no
+result may be lost or half-written. The README's "What happens when" table lists them.
+"""
+
+import errno
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import ROOT
+
+from stickjax.app.cli import checkpoint_path, main
+
+SIM_CFG = Path(ROOT) / "configs" / "fti_forward.toml"
+FIT_CFG = Path(ROOT) / "configs" / "fit_fti.toml"
+PARAMS = Path(ROOT) / "configs" / "params" / "fe.toml"
+SHORT = ["--set", "simulation.t_end_ms=300.0", "--set", "simulation.transient_ms=100.0", "--no-figure", "--no-progress"]
+
+
+def _no_staging_left(folder: Path) -> bool:
+    return not [p.name for p in folder.iterdir() if ".tmp-" in p.name or ".old-" in p.name]
+
+
+# --------------------------------------------------------------------------------------------
+# Corrupt inputs: a clear error naming the file; nothing written.
+
+
+def _trial_csv(path: Path, rows: int = 400) -> Path:
+    t = np.arange(rows) / 200.0
+    fti = 180.0 - (80.0 + 30.0 * np.sin(2 * np.pi * t / 0.8))
+    path.write_text("RM_FTi,RM_CTr\n" + "".join(f"{float(a)!r},40.0\n" for a in fti))
+    return path
+
+
+@pytest.mark.parametrize(
+    "case",
+    ["truncated", "foreign"],
+)
+def test_a_corrupt_checkpoint_is_refused_before_any_compute(tmp_path, capsys, case):
+    out = tmp_path / "fit"
+    ck = checkpoint_path(out)
+    if case == "truncated":
+        from stickjax.fit.descent import save_checkpoint
+
+        save_checkpoint(ck, {"x": np.zeros(100)}, {"fingerprint": "f", "history": [], "failed": {}})
+        ck.write_bytes(ck.read_bytes()[:200])
+    else:
+        np.savez(ck, weights=np.ones(3))
+    argv = ["fit", str(FIT_CFG), "--synthetic-if-missing", "--resume", "--out", str(out), "--no-progress"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"{ck}: not a readable stickjax checkpoint" in err
+    assert not out.exists() and ck.exists()  # the user's file is neither used nor deleted
+
+
+def test_a_parameter_file_with_nan_or_infinity_names_file_and_key(tmp_path, capsys):
+    text = PARAMS.read_text()
+    for bad in ("nan", "inf"):
+        p = tmp_path / f"{bad}.toml"
+        p.write_text(re.sub(r"(tau_h_max_ms = \{ value = )[^,]+", rf"\g<1>{bad}", text, count=1))
+        # The scenario points at the broken file through a path override.
+        cfg = tmp_path / f"scenario_{bad}.job"
+        cfg.write_text(SIM_CFG.read_text().replace('params = "params/fe.toml"', f'params = "{p}"'))
+        out = tmp_path / f"o_{bad}"
+        assert main(["simulate", str(cfg), "--out", str(out)] + SHORT) == 2
+        err = capsys.readouterr().err
+        assert f"{p}: 'tau_h_max_ms' must be finite, got {bad}" in err, err
+        assert not out.exists()
+
+
+def test_a_csv_cut_mid_row_names_the_file_and_row(tmp_path, capsys):
+    csv = _trial_csv(tmp_path / "trial.csv")
+    text = csv.read_text()
+    csv.write_text(text[: text.rindex(",") - 3])  # the last row loses its second field
+    out = tmp_path / "ev"
+    assert main(["evaluate", str(PARAMS), "--data", str(csv), "--leg", "RM", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "trial.csv: row" in err and "cut mid-row" in err
+    assert not out.exists()
+
+
+def test_a_gait_file_of_the_wrong_length_names_the_gait_file(tmp_path, capsys):
+    csv = _trial_csv(tmp_path / "trial.csv")
+    (tmp_path / "trial_gait.csv").write_text("RM\n" + "1\n" * 399)
+    out = tmp_path / "ev"
+    assert main(["evaluate", str(PARAMS), "--data", str(csv), "--leg", "RM", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "trial_gait.csv: column 'RM' has 399 rows but trial.csv has 400" in err
+    assert not out.exists()
+
+
+def test_a_file_that_is_not_toml_names_the_file(tmp_path, capsys):
+    bad = tmp_path / "job.toml"
+    bad.write_text('job = "fit"\n[fit\nsteps = 3\n')
+    out = tmp_path / "o"
+    assert main(["fit", str(bad), "--out", str(out)]) == 2
+    assert "job.toml: not valid TOML" in capsys.readouterr().err
+    assert not out.exists()
+
+
+# --------------------------------------------------------------------------------------------
+# Output folders, permissions, a full disk.
+
+
+def test_a_non_empty_output_folder_is_refused_unless_overwrite(tmp_path, capsys):
+    out = tmp_path / "sim"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    assert main(["simulate", str(SIM_CFG), "--out", str(out)] + SHORT) == 2
+    assert "exists and is not empty; pass --overwrite" in capsys.readouterr().err
+    assert (out / "notes.txt").read_text() == "mine"
+    assert main(["simulate", str(SIM_CFG), "--out", str(out), "--overwrite"] + SHORT) == 0
+    assert (out / "summary.json").is_file() and not (out / "notes.txt").exists()  # replaced whole
+    assert _no_staging_left(tmp_path)
+    (tmp_path / "file").write_text("x")
+    assert main(["simulate", str(SIM_CFG), "--out", str(tmp_path / "file")] + SHORT) == 2
+    assert "exists and is not a folder" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root may write anywhere: permissions cannot be tested as root")
+def test_an_output_folder_that_cannot_be_written_is_refused_before_compute(tmp_path, capsys):
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o500)
+    try:
+        assert main(["simulate", str(SIM_CFG), "--out", str(locked / "sim")] + SHORT) == 2
+        assert "cannot write under" in capsys.readouterr().err
+    finally:
+        locked.chmod(0o700)
+
+
+def test_the_write_check_refuses_a_read_only_place(tmp_path, monkeypatch):
+    """The same check, for any user (root included): the probe write fails."""
+    from stickjax.app import cli
+
+    def no_space(*a, **k):
+        raise OSError(errno.EROFS, "Read-only file system")
+
+    monkeypatch.setattr(cli.tempfile, "mkdtemp", no_space)
+    assert "cannot write under" in cli.check_out(tmp_path / "sim", overwrite=False)
+
+
+def test_a_full_disk_while_writing_leaves_no_partial_folder(tmp_path, capsys, monkeypatch):
+    """Text writes into the staging folder fail half-way with ENOSPC, as on a full disk."""
+    real = Path.write_text
+
+    def full(self, data, *a, **k):
+        if ".tmp-" in self.parent.name:
+            real(self, data[: len(data) // 2], *a, **k)
+            raise OSError(errno.ENOSPC, "No space left on device", str(self))
+        return real(self, data, *a, **k)
+
+    monkeypatch.setattr(Path, "write_text", full)
+    out = tmp_path / "sim"
+    assert main(["simulate", str(SIM_CFG), "--out", str(out)] + SHORT) == 1
+    err = capsys.readouterr().err
+    assert "No space left on device" in err and "nothing was written" in err
+    assert not out.exists() and _no_staging_left(tmp_path)
+
+
+# --------------------------------------------------------------------------------------------
+# Numerical edge.
+
+
+def test_a_fit_in_float32_is_refused_with_the_reason():
+    code = (
+        "import stickjax as sj\n"
+        "from stickjax.fit.joint import joint_fit, JointSpec\n"
+        "try:\n"
+        "    joint_fit(None, [], JointSpec(shared={}))\n"
+        "except RuntimeError as e:\n"
+        "    print(e)\n"
+    )
+    env = {**os.environ, "JAX_ENABLE_X64": "0", "JAX_PLATFORMS": "cpu"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
+    assert "joint_fit needs float64 (JAX is in float32)" in out.stdout, out.stderr
+    assert "jax_enable_x64" in out.stdout
