@@ -6,7 +6,6 @@ result may be lost or half-written. The README's "What happens when" table lists
 """
 
 import errno
-import json
 import os
 import re
 import subprocess

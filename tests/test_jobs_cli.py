@@ -140,7 +140,9 @@ def test_fit_synthetic_fallback_end_to_end(tmp_path, capsys):
     assert len(rec["per_trial"]["drive.level_ns"]) == 2
     assert set(rec["recovery_error_frac"]) | set(rec["recovery_error_abs"]) == set(rec["shared"]) | {"drive.level_ns"}
     assert sorted(rec["figures"]) == ["cycle.png", "gamma_time.png", "loss.png"]
-    assert not (out / "checkpoint.npz").exists() and not (tmp_path / ".fit.checkpoint.npz").exists()  # removed once published
+    assert (
+        not (out / "checkpoint.npz").exists() and not (tmp_path / ".fit.checkpoint.npz").exists()
+    )  # removed once published
     model, prov = sj.load_params(out / "params.fitted.toml")
     assert prov["springs.k_flexor_flexion"].startswith("fitted: joint fit to synthetic_")
     assert float(model.springs.k_flexor_flexion) == pytest.approx(rec["shared"]["springs.k_flexor_flexion"])
@@ -176,7 +178,19 @@ def test_evaluate_cli(tmp_path, fe_model):
     # Other drives: a measurable difference.
     assert (
         main(
-            ["evaluate", str(PARAMS), "--data", str(csv), "--leg", "RM", "--g-app6", "0.14", "--out", str(out), "--overwrite"]
+            [
+                "evaluate",
+                str(PARAMS),
+                "--data",
+                str(csv),
+                "--leg",
+                "RM",
+                "--g-app6",
+                "0.14",
+                "--out",
+                str(out),
+                "--overwrite",
+            ]
         )
         == 0
     )

@@ -80,7 +80,9 @@ def check_out(out: Path, overwrite: bool) -> str | None:
     if out.exists() and not out.is_dir():
         return f"--out {out}: exists and is not a folder"
     if out.is_dir() and any(out.iterdir()) and not overwrite:
-        return f"--out {out}: exists and is not empty; pass --overwrite to replace its results, or choose another folder"
+        return (
+            f"--out {out}: exists and is not empty; pass --overwrite to replace its results, or choose another folder"
+        )
     anchor = out if out.is_dir() else next((p for p in out.parents if p.exists()), Path("."))
     if not anchor.is_dir() or not os.access(anchor, os.W_OK | os.X_OK):
         return f"--out {out}: cannot write under {anchor} (permission denied)"
@@ -345,7 +347,9 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument(
         "--data", default=None, help="data root (default: config data.root, $STICKJAX_DATA, ../shared/data)"
     )
-    fit.add_argument("--resume", action="store_true", help="continue from the checkpoint beside OUT (.OUT.checkpoint.npz)")
+    fit.add_argument(
+        "--resume", action="store_true", help="continue from the checkpoint beside OUT (.OUT.checkpoint.npz)"
+    )
     fit.add_argument(
         "--start-from",
         default=None,
@@ -412,7 +416,9 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except OSError as err:  # e.g. a full disk while writing: the staging folder is already gone
         where = f" ({err.filename})" if getattr(err, "filename", None) else ""
-        return _fail(f"could not write the results{where}: {err.strerror or err}; nothing was written to {args.out}", code=1)
+        return _fail(
+            f"could not write the results{where}: {err.strerror or err}; nothing was written to {args.out}", code=1
+        )
 
 
 if __name__ == "__main__":
