@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.stickjax-installed
 
-.PHONY: demo test test-slow lint bench bench-fit bench-cmaes bench-replay calibrate calibrate-leg t7-phase t9b t8-variants fit cv fit-shape replay-recorded clean
+.PHONY: demo test test-slow lint bench bench-fit bench-cmaes bench-replay calibrate calibrate-leg t7-phase t9b t8-variants fit cv fit-shape stairs-vs-flat random-params replay-recorded clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -68,6 +68,10 @@ t9b: $(STAMP)
 t8-variants: $(STAMP)
 	$(PY) studies/t8_body_variants.py
 
+# Fault campaign: 1000 random FE parameter sets through sweep; failure rates and reasons.
+random-params: $(STAMP)
+	$(PY) studies/random_parameters.py
+
 # Replay of a recorded six-leg trial (needs ../shared/data or STICKJAX_DATA).
 replay-recorded: $(STAMP)
 	$(VENV)/bin/stickjax replay configs/replay_recorded.toml --out results/replay_recorded
@@ -93,6 +97,11 @@ cv: $(STAMP)
 # The waveform-shape variant (muscle tau, spring switching rate, CPG tau_h slope freed).
 fit-shape: $(STAMP)
 	$(VENV)/bin/stickjax fit configs/fit_fti_shape.toml --out studies/results/fit_fti_shape --overwrite
+
+# Do the stair trials share the flat trials' mechanics? Compares the committed flat-only,
+# stairs-only and all-trials fit records (a likelihood-ratio statistic; docs/fitting.md).
+stairs-vs-flat: $(STAMP)
+	$(PY) studies/stairs_vs_flat.py
 
 clean:
 	rm -rf results .pytest_cache

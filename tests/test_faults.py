@@ -182,3 +182,47 @@ def test_a_fit_in_float32_is_refused_with_the_reason():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
     assert "joint_fit needs float64 (JAX is in float32)" in out.stdout, out.stderr
     assert "jax_enable_x64" in out.stdout
+
+
+# --------------------------------------------------------------------------------------------
+# Random parameters across the whole sampling ranges: no crash; failures masked with a reason.
+
+
+def test_failure_codes_name_the_reason():
+    import diffrax as dfx
+    import jax.numpy as jnp
+
+    from stickjax.fit.sweep import FAILURES, failure_code
+
+    ok, budget = dfx.RESULTS.successful._value, dfx.RESULTS.max_steps_reached._value
+    other = dfx.RESULTS.internal_error._value
+    codes = [
+        int(failure_code(jnp.asarray(c), jnp.asarray(f)))
+        for c, f in ((ok, True), (budget, True), (ok, False), (other, True))
+    ]
+    assert [FAILURES[c] for c in codes] == ["none", "step budget", "non-finite state", "solver failure"]
+
+
+def test_sixty_four_random_fe_parameter_sets_run_and_every_failure_has_a_reason(fe_model):
+    """64 sets (6 at corners) over every parameter of fe.toml, through ``sweep``: it does not
+    crash; a failed sample has NaN metrics and a reason; a step-budget failure used its whole
+    budget; the failure rates per region are reported. (1000 sets: studies/random_parameters.py.)"""
+    from conftest import FORWARD, commands
+
+    import stickjax as sj
+    from stickjax.fit import sweep as S
+    from stickjax.fit.random_params import failure_by_region, random_samples, sampling_ranges
+
+    samples, coords = random_samples(fe_model, 64, seed=0, corner_fraction=0.1)
+    assert set(samples) == set(sampling_ranges(fe_model)) and len(samples) > 60  # every parameter
+    run = sj.RunSettings(t_end_ms=1000.0, transient_ms=400.0, max_steps=4000)
+    res = S.sweep(fe_model, commands(*FORWARD), samples, options=S.SweepOptions(chunk_size=32, run=run), progress=False)
+    ok, code = res.metrics["ok"], res.metrics["failure"]
+    assert res.n == 64 and np.array_equal(ok, code == 0)
+    assert 0 < res.n_failed < 64  # the campaign reaches both kinds of region
+    assert np.all(np.isnan(res.metrics["period_ms"][~ok]))
+    assert np.all(res.metrics["num_steps"][code == 1] == 4000)
+    assert sum(res.failure_counts().values()) == res.n_failed
+    report = failure_by_region(coords, ~ok, n_corner=6)
+    assert report["failure_rate"] == pytest.approx(res.n_failed / 64)
+    assert len(report["per_parameter"]) == sum(np.asarray(v[0]).size for v in samples.values())

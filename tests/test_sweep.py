@@ -61,6 +61,9 @@ def test_diverging_sample_is_masked(fe_model):
     )
     assert res.metrics["ok"].tolist() == [True, False] and res.n_failed == 1
     assert np.isnan(res.metrics["period_ms"][1]) and np.isfinite(res.metrics["period_ms"][0])
+    # The reason is reported: the stiff sample ran out of its step budget.
+    assert [S.FAILURES[int(c)] for c in res.metrics["failure"]] == ["none", "step budget"]
+    assert res.failure_counts() == {"step budget": 1, "non-finite state": 0, "solver failure": 0}
 
 
 def test_sweep_input_errors(fe_model):

@@ -247,13 +247,22 @@ def run_sweep(job: SweepJob, *, progress: bool = False) -> SweepRecord:
 
     model, _ = job.load_model()
     result = sweep(model, job.build_commands(), grid(job.axes), options=job.options, progress=progress)
+    from stickjax.fit.sweep import FAILURES
+
     failed = [i for i, ok in enumerate(result.metrics["ok"]) if not ok]
     summary = {
         "job": job.name,
         "config": {"path": job.path, **job.resolved},
         "n_samples": result.n,
         "n_failed": result.n_failed,
-        "failed_samples": [{k: float(v[i]) for k, v in result.samples.items()} for i in failed],
+        "failed_samples": [
+            {
+                **{k: np.asarray(v[i]).tolist() for k, v in result.samples.items()},
+                "reason": FAILURES[int(result.metrics["failure"][i])],
+            }
+            for i in failed
+        ],
+        "failures_by_reason": result.failure_counts(),
         "n_oscillating": int(result.metrics["oscillating"].sum()),
         "n_devices": result.n_devices,
         "devices": [str(d) for d in jax.local_devices()],

@@ -28,6 +28,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Annotated, Any
 
+import diffrax as dfx
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -41,7 +42,26 @@ from stickjax.fit.param_paths import Subject, get_values, set_values
 from stickjax.model.fe import FECommands, FESystem
 from stickjax.solve.settings import STRICT, RunSettings
 
-METRICS = ("period_ms", "flexion_fraction", "fti_min_deg", "fti_max_deg", "oscillating", "num_steps", "ok")
+METRICS = (
+    "period_ms",
+    "flexion_fraction",
+    "fti_min_deg",
+    "fti_max_deg",
+    "oscillating",
+    "num_steps",
+    "ok",
+    "failure",
+)
+FAILURES = ("none", "step budget", "non-finite state", "solver failure")  # the ``failure`` codes
+
+
+def failure_code(result_code: jax.Array, finite: jax.Array) -> jax.Array:
+    """Why a run failed, as an index into :data:`FAILURES`: 0 it did not; 1 the step budget
+    (``max_steps``) ran out; 2 the solver finished but a state is not finite; 3 any other solver
+    failure (e.g. a step size that underflowed at a non-finite vector field)."""
+    budget = result_code == dfx.RESULTS.max_steps_reached._value
+    success = result_code == dfx.RESULTS.successful._value
+    return jnp.where(success, jnp.where(finite, 0, 2), jnp.where(budget, 1, 3)).astype(jnp.int32)
 
 
 @dataclass(frozen=True, config=STRICT)
@@ -75,7 +95,7 @@ class SweepResult:
         metrics: ``period_ms`` (mean cycle of γ after the transient, NaN if it does not
             oscillate), ``flexion_fraction`` (share of samples with γ̇ > 0), ``fti_min_deg``,
             ``fti_max_deg``, ``oscillating``, ``num_steps``, ``ok`` (solve succeeded and
-            finite).
+            finite), ``failure`` (why not: an index into :data:`FAILURES`).
         n_devices: devices the chunks were split over.
         wall_time_s: time of the whole sweep including compilation; ``compile_time_s`` is the
             first chunk's extra time (the first chunk traces and compiles).
@@ -95,6 +115,11 @@ class SweepResult:
     @property
     def n_failed(self) -> int:
         return int(np.sum(~self.metrics["ok"]))
+
+    def failure_counts(self) -> dict[str, int]:
+        """Failed samples per reason (:data:`FAILURES`, without "none")."""
+        codes = np.asarray(self.metrics["failure"])
+        return {name: int(np.sum(codes == i)) for i, name in enumerate(FAILURES) if i}
 
     def columns(self) -> dict[str, np.ndarray]:
         """All columns of the table (multi-valued parameters split as ``path[i]``)."""
@@ -156,6 +181,9 @@ def _one_sample(values: dict[str, jax.Array], subject: Subject, options: SweepOp
         "oscillating": ok & osc,
         "num_steps": traj.num_steps,
         "ok": ok,
+        "failure": failure_code(
+            traj.result_code, jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(traj.ys)]))
+        ),
     }
 
 

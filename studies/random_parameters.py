@@ -1,0 +1,77 @@
+"""Random FE parameter sets across the whole sampling ranges of ``configs/params/fe.toml``
+(``stickjax.fit.random_params``), run through ``sweep``: how often, why and where runs fail.
+
+Every failure is masked and reported with its reason (step budget, non-finite state, solver
+failure); the failure rates are given overall, at the corners (every parameter at one end of its
+range) and inside, and per parameter in the low and the high half of its range.
+
+Run: ``make random-params`` (1000 sets; ``--n`` to change). Writes
+``studies/results/random_parameters.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+import stickjax as sj  # noqa: E402
+from stickjax.app.records import versions  # noqa: E402
+from stickjax.fit import sweep as S  # noqa: E402
+from stickjax.fit.random_params import failure_by_region, random_samples  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--n", type=int, default=1000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--t-end-ms", type=float, default=3000.0)
+    ap.add_argument("--max-steps", type=int, default=50_000)
+    ap.add_argument("--chunk", type=int, default=100)
+    ap.add_argument("--out", type=Path, default=ROOT / "studies" / "results" / "random_parameters.json")
+    a = ap.parse_args(argv)
+    model, _ = sj.load_params(ROOT / "configs" / "params" / "fe.toml")
+    commands = sj.FECommands(sj.Schedule.constant(0.2095), sj.Schedule.constant(0.1))
+    corner_fraction = 0.1
+    samples, coords = random_samples(model, a.n, seed=a.seed, corner_fraction=corner_fraction)
+    run = sj.RunSettings(t_end_ms=a.t_end_ms, transient_ms=min(1000.0, a.t_end_ms / 2), max_steps=a.max_steps)
+    t0 = time.perf_counter()
+    res = S.sweep(model, commands, samples, options=S.SweepOptions(chunk_size=a.chunk, run=run), progress=True)
+    wall = time.perf_counter() - t0
+    ok = res.metrics["ok"]
+    record = {
+        "what": "random FE parameter sets over fe.toml's sampling ranges (stickjax.fit.random_params)",
+        "n": a.n,
+        "seed": a.seed,
+        "n_corner": int(round(corner_fraction * a.n)),
+        "run": {"t_end_ms": run.t_end_ms, "transient_ms": run.transient_ms, "max_steps": run.max_steps},
+        "crashed": False,
+        "n_failed": res.n_failed,
+        "failures_by_reason": res.failure_counts(),
+        "n_oscillating": int(np.sum(res.metrics["oscillating"])),
+        **failure_by_region(coords, ~ok, int(round(corner_fraction * a.n))),
+        "wall_time_s": wall,
+        "machine": {"platform": platform.platform(), "processor": platform.processor(), "devices": str(jax.devices())},
+        "versions": versions(),
+    }
+    record["per_parameter"] = record["per_parameter"][:15]  # the 15 most region-dependent
+    a.out.write_text(json.dumps(record, indent=2) + "\n")
+    print(
+        f"{res.n_failed}/{a.n} failed ({record['failures_by_reason']}); corners {record['failure_rate_corners']:.2f}, "
+        f"interior {record['failure_rate_interior']:.2f}; {wall:.0f} s → {a.out}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
