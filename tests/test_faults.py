@@ -6,6 +6,7 @@ result may be lost or half-written. The README's "What happens when" table lists
 """
 
 import errno
+import json
 import os
 import re
 import subprocess
@@ -226,3 +227,169 @@ def test_sixty_four_random_fe_parameter_sets_run_and_every_failure_has_a_reason(
     report = failure_by_region(coords, ~ok, n_corner=6)
     assert report["failure_rate"] == pytest.approx(res.n_failed / 64)
     assert len(report["per_parameter"]) == sum(np.asarray(v[0]).size for v in samples.values())
+
+
+# --------------------------------------------------------------------------------------------
+# Inputs at the numerical edge: a finite vector field and gradient.
+
+
+def _edge_state(y, volts_mv: float, angle_deg: float):
+    import jax
+    import jax.numpy as jnp
+
+    def edge(path, x):
+        name = jax.tree_util.keystr(path)
+        if name.endswith("_mv"):
+            return jnp.full_like(x, volts_mv)
+        if name.endswith("_rad") and "omega" not in name:
+            return jnp.full_like(x, np.deg2rad(angle_deg))
+        return x
+
+    return jax.tree_util.tree_map_with_path(edge, y)
+
+
+@pytest.mark.parametrize("system", ["fe", "leg"])
+def test_start_states_at_the_numerical_edge_give_a_finite_field_and_gradient(system):
+    """Every membrane potential at ±10⁴ mV and every joint angle at −30° or 250°: the vector
+    field, its gradient with respect to the parameters and to the state are finite."""
+    import jax
+    import jax.numpy as jnp
+
+    import stickjax as sj
+
+    const = sj.Schedule.constant
+    if system == "fe":
+        model, _ = sj.load_params(PARAMS)
+        cmd = sj.FECommands(const(0.2095), const(0.1))
+    else:
+        from stickjax.model.leg import LegCommands
+
+        model, _ = sj.load_params(Path(ROOT) / "configs" / "params" / "leg.toml", system="leg")
+        cmd = LegCommands(const(0.3), const(0.0), const(0.0), const(0.2095), const(0.1))
+    y0 = model.initial_state()
+
+    def total(m, y):
+        return sum(jnp.sum(x) for x in jax.tree.leaves(m(0.0, y, cmd)))
+
+    finite = lambda tree: all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(tree))  # noqa: E731
+    for volts in (1e4, -1e4):
+        for angle in (-30.0, 250.0):
+            y = _edge_state(y0, volts, angle)
+            assert finite(model(0.0, y, cmd)), (volts, angle)
+            g_model, g_state = jax.grad(total, argnums=(0, 1))(model, y)
+            assert finite(g_model) and finite(g_state), (volts, angle)
+
+
+# --------------------------------------------------------------------------------------------
+# Determinism.
+
+
+def test_a_sweep_does_not_depend_on_its_chunk_size(fe_model):
+    import stickjax as sj
+    from conftest import FORWARD, commands
+
+    from stickjax.fit import sweep as S
+
+    samples = S.grid({"commands.g_app5_ns": np.linspace(0.18, 0.23, 6), "joint.viscosity_b_v_g_per_s": [10.0, 14.0]})
+    run = sj.RunSettings(t_end_ms=2500.0, transient_ms=1000.0)
+    cols = [
+        S.sweep(fe_model, commands(*FORWARD), samples, options=S.SweepOptions(chunk_size=c, run=run), progress=False)
+        for c in (1, 5, 16)
+    ]
+    assert [r.chunk_size for r in cols] == [8, 8, 16]  # chunk 16 holds all 12 samples, 1 and 5 need two chunks
+    for r in cols[1:]:
+        for k in ("period_ms", "fti_min_deg", "fti_max_deg", "flexion_fraction", "num_steps"):
+            np.testing.assert_allclose(r.metrics[k], cols[0].metrics[k], rtol=1e-12, atol=0, err_msg=k)
+
+
+def _without_times(record):
+    if isinstance(record, dict):
+        return {k: _without_times(v) for k, v in record.items() if "wall" not in k and "time_s" not in k}
+    if isinstance(record, list):
+        return [_without_times(v) for v in record]
+    return record
+
+
+def test_two_runs_of_a_job_give_identical_outputs(tmp_path):
+    """simulate and sweep twice on the CPU: summary.json (wall times aside) and sweep.csv are
+    bitwise identical."""
+    a, b = tmp_path / "a", tmp_path / "b"
+    for out in (a, b):
+        assert main(["simulate", str(SIM_CFG), "--out", str(out / "sim")] + SHORT) == 0
+        sets = ['grid."commands.g_app5_ns"=[0.2, 0.22]', 'grid."commands.g_app6_ns"=[0.1]']
+        sets += ["simulation.t_end_ms=1500.0", "simulation.transient_ms=500.0"]
+        argv = ["sweep", str(Path(ROOT) / "configs" / "sweep_gapp.toml"), "--out", str(out / "sweep"), "--no-figure"]
+        assert main(argv + ["--no-progress"] + [x for s in sets for x in ("--set", s)]) == 0
+    one = json.loads((a / "sim" / "summary.json").read_text())
+    two = json.loads((b / "sim" / "summary.json").read_text())
+    assert _without_times(one) == _without_times(two)
+    assert (a / "sweep" / "sweep.csv").read_bytes() == (b / "sweep" / "sweep.csv").read_bytes()
+
+
+# --------------------------------------------------------------------------------------------
+# A killed fit.
+
+KILL_SETS = [
+    'data.fit=["Animal12_110415_00_32:RM", "Animal12_110415_00_32:LM"]',
+    "fit.steps=6",
+    "fit.n_starts=2",
+    "fit.patience=50",
+    "fit.checkpoint_every=1",
+    "fit.level_grid=5",
+    "likelihood.n_boot=100",
+    "solver.rtol=1e-5",
+    "solver.atol=1e-5",
+    "simulation.t_end_ms=5000.0",
+    "simulation.transient_ms=1500.0",
+    "synthetic.duration_ms=4500.0",
+]
+
+
+def _fit_argv(out: Path, nowhere: Path) -> list[str]:
+    sets = [x for s in KILL_SETS for x in ("--set", s)]
+    return ["fit", str(FIT_CFG), "--data", str(nowhere), "--synthetic-if-missing", "--out", str(out), "--no-figure"] + sets
+
+
+@pytest.mark.slow  # three short fits in subprocesses (about 3 minutes on 2 cores)
+def test_a_fit_killed_after_a_checkpoint_resumes_to_the_uninterrupted_result(tmp_path):
+    """``kill -9`` after the second checkpoint: no partial output folder, and ``--resume``
+    finishes with the uninterrupted fit's values (to 1e-9), losing at most one interval."""
+    import signal
+    import time
+
+    from stickjax.fit.descent import check_checkpoint
+
+    nowhere = tmp_path / "nowhere"
+    whole = tmp_path / "whole"
+    assert main(_fit_argv(whole, nowhere) + ["--no-progress"]) == 0
+    out = tmp_path / "killed"
+    ck = checkpoint_path(out)
+    cmd = [sys.executable, "-m", "stickjax.app.cli"] + _fit_argv(out, nowhere) + ["--no-progress"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 600
+    steps_done = 0
+    while time.monotonic() < deadline and proc.poll() is None:
+        if ck.exists():
+            try:
+                steps_done = len(check_checkpoint(ck)["history"])
+            except ValueError:
+                steps_done = 0  # caught mid-replace: try again
+            if steps_done >= 2:
+                break
+        time.sleep(0.2)
+    assert proc.poll() is None, "the fit ended before it could be killed"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not out.exists()  # absent, never partial
+    assert ck.exists() and steps_done >= 2
+    assert main(_fit_argv(out, nowhere) + ["--resume", "--no-progress"]) == 0
+    assert not ck.exists()
+    a = json.loads((whole / "fit.json").read_text())
+    b = json.loads((out / "fit.json").read_text())
+    for p in a["shared"]:
+        assert b["shared"][p] == pytest.approx(a["shared"][p], rel=1e-9, abs=1e-12), p
+    np.testing.assert_allclose(b["per_trial"]["drive.level_ns"], a["per_trial"]["drive.level_ns"], rtol=1e-9)
+    assert b["best_loss"] == pytest.approx(a["best_loss"], rel=1e-9)
+    assert b["steps_run"] == a["steps_run"] == 6
+    # Determinism: the resumed run's record is the uninterrupted one's, bit for bit (wall times aside).
+    assert _without_times(b) == _without_times(a)

@@ -29,7 +29,7 @@ def test_sweep_matches_single_runs_and_reports_non_oscillating(fe_model):
     res = S.sweep(
         fe_model, commands(*FORWARD), S.grid(AXES), options=S.SweepOptions(chunk_size=4, **OPTS), progress=False
     )
-    assert res.n == 6 and res.n_failed == 0 and res.chunk_size == 4  # two chunks, the last one padded
+    assert res.n == 6 and res.n_failed == 0 and res.chunk_size == S.LANES  # rounded up to whole lanes; two padded
     for i in range(res.n):
         g5, g6 = res.samples["commands.g_app5_ns"][i], res.samples["commands.g_app6_ns"][i]
         tr = sj.simulate(fe_model, commands(g5, g6), t1_ms=OPTS["run"].t_end_ms)

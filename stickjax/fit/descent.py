@@ -100,6 +100,7 @@ def _step(state: dict[str, Any], args: Any, rule: _Rule):
     # Back to the best iterate with half the step, where there is one and retries are left.
     retry = bad & jnp.isfinite(best) & (state["bad_in_a_row"] < rule.max_backtracks)
     failed = state["failed"] | (bad & ~retry)
+    since = jnp.where(retry, state["since_improved"], since)  # a retried step does not use up patience
     back = jax.tree.map(lambda b, f: _per_start(retry, b, f), state["best_free"], state["free"])
     out = {
         "free": jax.tree.map(lambda n, old: _per_start(active, n, old), new_free, back),

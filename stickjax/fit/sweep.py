@@ -52,6 +52,7 @@ METRICS = (
     "ok",
     "failure",
 )
+LANES = 8  # samples per device are padded to a multiple of this (the widest float64 vector)
 FAILURES = ("none", "step budget", "non-finite state", "solver failure")  # the ``failure`` codes
 
 
@@ -225,7 +226,8 @@ def sweep(
         samples: e.g. :func:`grid` output, or any columns of equal length.
         options: :class:`SweepOptions`.
         devices: devices to shard over (default ``jax.local_devices()``); ``chunk_size`` is
-            rounded up to a multiple of their number.
+            rounded up to a multiple of :data:`LANES` × their number (padded rows repeat the
+            last sample and are dropped), so that no result depends on the chunk size.
         progress: tqdm bar over chunks.
 
     Raises:
@@ -250,8 +252,12 @@ def sweep(
 
     devs = list(devices) if devices is not None else jax.local_devices()
     n_dev = len(devs)
-    chunk = int(math.ceil(options.chunk_size / n_dev) * n_dev)
-    chunk = min(chunk, int(math.ceil(n / n_dev) * n_dev))
+    # Whole vector widths per device: a lane's arithmetic then never depends on where it sits in
+    # the batch (XLA's CPU code treats a partial vector differently and rounds differently), so
+    # the result does not depend on the chunk size.
+    unit = n_dev * LANES
+    chunk = int(math.ceil(options.chunk_size / unit) * unit)
+    chunk = min(chunk, int(math.ceil(n / unit) * unit))
     mesh = jax.sharding.Mesh(np.asarray(devs), ("batch",))
 
     static = _ChunkStatic(options, mesh)
