@@ -285,9 +285,9 @@ def test_start_states_at_the_numerical_edge_give_a_finite_field_and_gradient(sys
 
 
 def test_a_sweep_does_not_depend_on_its_chunk_size(fe_model):
-    import stickjax as sj
     from conftest import FORWARD, commands
 
+    import stickjax as sj
     from stickjax.fit import sweep as S
 
     samples = S.grid({"commands.g_app5_ns": np.linspace(0.18, 0.23, 6), "joint.viscosity_b_v_g_per_s": [10.0, 14.0]})
@@ -347,7 +347,16 @@ KILL_SETS = [
 
 def _fit_argv(out: Path, nowhere: Path) -> list[str]:
     sets = [x for s in KILL_SETS for x in ("--set", s)]
-    return ["fit", str(FIT_CFG), "--data", str(nowhere), "--synthetic-if-missing", "--out", str(out), "--no-figure"] + sets
+    return [
+        "fit",
+        str(FIT_CFG),
+        "--data",
+        str(nowhere),
+        "--synthetic-if-missing",
+        "--out",
+        str(out),
+        "--no-figure",
+    ] + sets
 
 
 @pytest.mark.slow  # three short fits in subprocesses (about 3 minutes on 2 cores)
@@ -393,3 +402,24 @@ def test_a_fit_killed_after_a_checkpoint_resumes_to_the_uninterrupted_result(tmp
     assert b["steps_run"] == a["steps_run"] == 6
     # Determinism: the resumed run's record is the uninterrupted one's, bit for bit (wall times aside).
     assert _without_times(b) == _without_times(a)
+
+
+# --------------------------------------------------------------------------------------------
+# Committed records are what the code makes.
+
+
+@pytest.mark.slow  # the whole `make fit` job: about 6 minutes on 2 cores
+def test_make_fit_reproduces_the_committed_fit_record(tmp_path):
+    from stickjax.app.fit_job import data_available
+
+    committed = Path(ROOT) / "studies" / "results" / "fit_fti" / "fit.json"
+    if not data_available(None):
+        pytest.skip("recorded data absent (set STICKJAX_DATA or put ../shared/data beside the repository)")
+    out = tmp_path / "fit_fti"
+    assert main(["fit", str(FIT_CFG), "--out", str(out), "--no-progress", "--no-figure"]) == 0
+    a, b = json.loads(committed.read_text()), json.loads((out / "fit.json").read_text())
+    for p in a["shared"]:
+        assert b["shared"][p] == pytest.approx(a["shared"][p], rel=1e-6), p
+    np.testing.assert_allclose(b["per_trial"]["drive.level_ns"], a["per_trial"]["drive.level_ns"], rtol=1e-6)
+    np.testing.assert_allclose(b["best_loss"], a["best_loss"], rtol=1e-6)
+    assert b["steps_run"] == a["steps_run"]

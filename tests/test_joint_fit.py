@@ -242,12 +242,13 @@ def test_a_short_trial_and_an_unknown_leg_name_the_entry(model_root, tmp_path, c
 
 
 def test_start_from_an_earlier_fit_keeps_the_priors_on_the_parameter_file(fitted, model_root, tmp_path, capsys):
-    """``--start-from`` starts the shared values from an earlier record (after one step the best
-    iterate is the start), the priors stay centred on the parameter file; a record that is not
-    a joint fit is refused before any compute, naming the file."""
+    """``--start-from`` starts the shared values (and, for the same trial-legs, the drive levels)
+    from an earlier record (after one step the best iterate is the start), the priors stay
+    centred on the parameter file; a record that is not a joint fit is refused before any
+    compute, naming the file."""
     earlier = json.loads((fitted / "fit.json").read_text())
     base = ["fit", str(FIT_CFG), "--data", str(model_root), "--no-progress", "--no-figure"]
-    sets = _sets(['data.fit=["Animal12_110415_00_32:LM"]'])
+    sets = _sets(['data.fit=["Animal12_110415_00_32:LM", "Animal12_110415_00_32:RM"]'])
     bad = tmp_path / "bad.json"
     bad.write_text("{}")
     assert main(base + ["--out", str(tmp_path / "b"), "--start-from", str(bad)] + sets) == 2
@@ -258,6 +259,8 @@ def test_start_from_an_earlier_fit_keeps_the_priors_on_the_parameter_file(fitted
     assert rec["started_from"]["shared"] == earlier["shared"]
     for p, v in earlier["shared"].items():
         assert rec["shared"][p] == pytest.approx(v, rel=1e-9, abs=1e-12), p
+    # The same trial-legs: their drive levels start where the earlier fit ended, too.
+    np.testing.assert_allclose(rec["per_trial"]["drive.level_ns"], earlier["per_trial"]["drive.level_ns"], rtol=1e-9)
     for p, prior in rec["priors"].items():
         assert prior["centre"] == pytest.approx(earlier["priors"][p]["centre"], rel=1e-12)
 

@@ -162,11 +162,11 @@ def run_fit(
     ``synthetic_if_missing`` fits a model-generated reference instead (labelled ``synthetic``
     everywhere); otherwise :class:`~stickjax.io.errors.DataError` is raised. ``checkpoint`` and
     ``resume`` are those of :func:`stickjax.fit`. ``start_from`` names an earlier ``fit.json``
-    whose shared values start this fit (those this job shares); the priors stay centred on the
-    parameter file.
+    whose shared values start this fit (those this job shares), and, when it fitted the same
+    trial-legs, its drive levels too; the priors stay centred on the parameter file.
     """
     root = data if data is not None else job.data_root
-    start = start_values(start_from, job) if start_from is not None else None
+    start, start_record = (start_values(start_from, job), _read(start_from)) if start_from is not None else (None, {})
     model, provenance = job.load_model()
     truth = None
     if data_available(root):
@@ -190,12 +190,15 @@ def run_fit(
     labels = [d.label for d in trial_data]
     n_free = len(job.spec.shared) + len(job.spec.per_trial) * len(labels)
     log(f"stickjax: joint fit of {n_free} values to {len(labels)} trial-legs ({job.options.n_starts} starts)")
+    # The same trial-legs as the earlier fit: their drive levels start where it ended, too.
+    same = start_record.get("fit_trials") == labels and LEVEL in start_record.get("per_trial", {})
     result = joint_fit(
         job.subject(model),
         trial_data,
         job.spec,
         job.options,
         start=start,
+        levels0=start_record["per_trial"][LEVEL] if same else None,
         checkpoint=checkpoint,
         resume=resume,
         progress=progress,
@@ -256,6 +259,12 @@ def run_fit(
         }
     record["versions"] = versions()
     return FitRecord(job, record, result, evaluations, provenance)
+
+
+def _read(path: str | Path) -> dict[str, Any]:
+    import json
+
+    return json.loads(Path(path).read_text())
 
 
 def start_values(path: str | Path, job: FitJob) -> dict[str, Any]:
