@@ -68,9 +68,11 @@ t9b: $(STAMP)
 t8-variants: $(STAMP)
 	$(PY) studies/t8_body_variants.py
 
-# Fault campaign: 1000 random FE parameter sets through sweep; failure rates and reasons.
+# Fault campaign: 1000 random FE and 200 random leg parameter sets through sweep; failure
+# rates and reasons (studies/results/random_parameters*.json).
 random-params: $(STAMP)
 	$(PY) studies/random_parameters.py
+	$(PY) studies/random_parameters.py --system leg --n 200 --t-end-ms 2000 --max-steps 40000 --chunk 40
 
 # Replay of a recorded six-leg trial (needs ../shared/data or STICKJAX_DATA).
 replay-recorded: $(STAMP)

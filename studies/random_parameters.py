@@ -1,12 +1,13 @@
-"""Random FE parameter sets across the whole sampling ranges of ``configs/params/fe.toml``
-(``stickjax.fit.random_params``), run through ``sweep``: how often, why and where runs fail.
+"""Random parameter sets across the whole sampling ranges of ``configs/params/fe.toml`` (or,
+with ``--system leg``, ``leg.toml``; ``stickjax.fit.random_params``), run through ``sweep``: how
+often, why and where runs fail.
 
 Every failure is masked and reported with its reason (step budget, non-finite state, solver
 failure); the failure rates are given overall, at the corners (every parameter at one end of its
 range) and inside, and per parameter in the low and the high half of its range.
 
-Run: ``make random-params`` (1000 sets; ``--n`` to change). Writes
-``studies/results/random_parameters.json``.
+Run: ``make random-params`` (1000 FE sets and 200 leg sets). Writes
+``studies/results/random_parameters.json`` (``random_parameters_leg.json``).
 """
 
 from __future__ import annotations
@@ -33,15 +34,25 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--system", choices=["fe", "leg"], default="fe")
     ap.add_argument("--n", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--t-end-ms", type=float, default=3000.0)
     ap.add_argument("--max-steps", type=int, default=50_000)
     ap.add_argument("--chunk", type=int, default=100)
-    ap.add_argument("--out", type=Path, default=ROOT / "studies" / "results" / "random_parameters.json")
+    ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args(argv)
-    model, _ = sj.load_params(ROOT / "configs" / "params" / "fe.toml")
-    commands = sj.FECommands(sj.Schedule.constant(0.2095), sj.Schedule.constant(0.1))
+    c = sj.Schedule.constant
+    if a.system == "fe":
+        model, _ = sj.load_params(ROOT / "configs" / "params" / "fe.toml")
+        commands = sj.FECommands(c(0.2095), c(0.1))
+    else:
+        from stickjax.model.leg import LegCommands
+
+        model, _ = sj.load_params(ROOT / "configs" / "params" / "leg.toml", system="leg")
+        commands = LegCommands(c(0.3), c(0.0), c(0.0), c(0.2095), c(0.1))  # forward walking
+    name = "random_parameters" if a.system == "fe" else "random_parameters_leg"
+    a.out = a.out or ROOT / "studies" / "results" / f"{name}.json"
     corner_fraction = 0.1
     samples, coords = random_samples(model, a.n, seed=a.seed, corner_fraction=corner_fraction)
     run = sj.RunSettings(t_end_ms=a.t_end_ms, transient_ms=min(1000.0, a.t_end_ms / 2), max_steps=a.max_steps)
@@ -50,7 +61,8 @@ def main(argv: list[str] | None = None) -> int:
     wall = time.perf_counter() - t0
     ok = res.metrics["ok"]
     record = {
-        "what": "random FE parameter sets over fe.toml's sampling ranges (stickjax.fit.random_params)",
+        "what": f"random parameter sets over {a.system}.toml's sampling ranges (stickjax.fit.random_params)",
+        "system": a.system,
         "n": a.n,
         "seed": a.seed,
         "n_corner": int(round(corner_fraction * a.n)),

@@ -423,3 +423,22 @@ def test_make_fit_reproduces_the_committed_fit_record(tmp_path):
     np.testing.assert_allclose(b["per_trial"]["drive.level_ns"], a["per_trial"]["drive.level_ns"], rtol=1e-6)
     np.testing.assert_allclose(b["best_loss"], a["best_loss"], rtol=1e-6)
     assert b["steps_run"] == a["steps_run"]
+
+
+def test_sixteen_random_leg_parameter_sets_run_through_the_sweep():
+    """The leg (216 parameter values) through ``sweep``: no crash; failures have reasons."""
+    import stickjax as sj
+    from stickjax.fit import sweep as S
+    from stickjax.fit.random_params import random_samples
+    from stickjax.model.leg import LegCommands
+
+    model, _ = sj.load_params(Path(ROOT) / "configs" / "params" / "leg.toml", system="leg")
+    c = sj.Schedule.constant
+    samples, _ = random_samples(model, 16, seed=1)
+    run = sj.RunSettings(t_end_ms=600.0, transient_ms=200.0, max_steps=3000)
+    cmd = LegCommands(c(0.3), c(0.0), c(0.0), c(0.2095), c(0.1))
+    res = S.sweep(model, cmd, samples, options=S.SweepOptions(chunk_size=16, run=run), progress=False)
+    assert res.n == 16 and np.array_equal(res.metrics["ok"], res.metrics["failure"] == 0)
+    assert 0 < res.n_failed < 16 and sum(res.failure_counts().values()) == res.n_failed
+    assert np.all(np.isnan(res.metrics["fti_min_deg"][~res.metrics["ok"]]))
+    assert np.all(np.isfinite(res.metrics["fti_min_deg"][res.metrics["ok"]]))

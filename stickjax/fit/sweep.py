@@ -169,8 +169,13 @@ def _gait_scalars(ts_ms, gamma_deg, omega_deg_s, transient_ms: float, min_amplit
 def _one_sample(values: dict[str, jax.Array], subject: Subject, options: SweepOptions) -> dict[str, jax.Array]:
     """Simulate one sample and reduce it to the sweep's metrics (on the device)."""
     traj = set_values(subject, values).run(options.run)
+    fe = traj.ys.fe if hasattr(traj.ys, "fe") else traj.ys  # the leg's FE system, or the FE system
     period, flex, lo, hi, osc = _gait_scalars(
-        traj.ts_ms, traj.fti_deg, traj.fti_velocity_deg_s, options.run.transient_ms, options.min_amplitude_deg
+        traj.ts_ms,
+        jnp.rad2deg(fe.gamma_rad),
+        jnp.rad2deg(fe.omega_rad_s),
+        options.run.transient_ms,
+        options.min_amplitude_deg,
     )
     ok = traj.ok
     nan = jnp.nan
@@ -222,7 +227,9 @@ def sweep(
     """Run every sample (path → values with a leading sample axis) and reduce gait metrics.
 
     Args:
-        model, commands: the base system; each sample replaces the leaves at its paths.
+        model, commands: the base system (the FE system, or the three-joint leg with
+            ``LegCommands``, whose metrics are those of its FTi joint); each sample replaces
+            the leaves at its paths.
         samples: e.g. :func:`grid` output, or any columns of equal length.
         options: :class:`SweepOptions`.
         devices: devices to shard over (default ``jax.local_devices()``); ``chunk_size`` is
