@@ -139,13 +139,13 @@ def test_an_output_folder_that_cannot_be_written_is_refused_before_compute(tmp_p
 
 def test_the_write_check_refuses_a_read_only_place(tmp_path, monkeypatch):
     """The same check, for any user (root included): the probe write fails."""
-    from stickjax.app import cli
+    from stickjax.app import outputs
 
     def no_space(*a, **k):
         raise OSError(errno.EROFS, "Read-only file system")
 
-    monkeypatch.setattr(cli.tempfile, "mkdtemp", no_space)
-    assert "cannot write under" in cli.check_out(tmp_path / "sim", overwrite=False)
+    monkeypatch.setattr(outputs.tempfile, "mkdtemp", no_space)
+    assert "cannot write under" in outputs.check_out(tmp_path / "sim", overwrite=False)
 
 
 def test_a_full_disk_while_writing_leaves_no_partial_folder(tmp_path, capsys, monkeypatch):

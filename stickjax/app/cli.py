@@ -20,12 +20,10 @@ beside ``DIR`` (``.DIR.checkpoint.npz``), so a killed fit leaves no partial ``DI
 from __future__ import annotations
 
 import argparse
-import contextlib
-import os
-import shutil
 import sys
-import tempfile
 from pathlib import Path
+
+from stickjax.app.outputs import staging, check_out, checkpoint_path
 
 
 def _log(message: str) -> None:
@@ -37,61 +35,6 @@ def _fail(message: str, code: int = 2) -> int:
     head = "stickjax: error: " if len(lines) == 1 else f"stickjax: error: {len(lines)} problems\n  "
     print(head + "\n  ".join(lines), file=sys.stderr)
     return code
-
-
-def _publish(tmp: Path, out: Path) -> None:
-    """Put the complete folder ``tmp`` in the place of ``out``: an earlier ``out`` (allowed
-    only with ``--overwrite``) is moved aside first and deleted after, so ``out`` is always
-    either the old results or the new ones, whole."""
-    mask = os.umask(0)
-    os.umask(mask)
-    os.chmod(tmp, 0o777 & ~mask)  # mkdtemp made it private; a result folder is an ordinary one
-    old = None
-    if out.exists():
-        old = out.with_name(f".{out.name}.old-{os.getpid()}")
-        os.replace(out, old)
-    os.replace(tmp, out)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
-
-
-@contextlib.contextmanager
-def _staging(out: Path):
-    """A temporary folder next to ``out`` whose files are moved into ``out`` on success and
-    deleted on failure, so a result folder is never half-written."""
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    try:
-        yield tmp
-        _publish(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-
-
-def checkpoint_path(out: Path) -> Path:
-    """Where a fit into ``out`` keeps its checkpoint: beside it, hidden, never inside."""
-    return out.parent / f".{out.name}.checkpoint.npz"
-
-
-def check_out(out: Path, overwrite: bool) -> str | None:
-    """Why results cannot go to ``out`` (None when they can): a file in its place, a folder
-    that is not empty (without ``overwrite``), or no write permission where it would go."""
-    if out.exists() and not out.is_dir():
-        return f"--out {out}: exists and is not a folder"
-    if out.is_dir() and any(out.iterdir()) and not overwrite:
-        return (
-            f"--out {out}: exists and is not empty; pass --overwrite to replace its results, or choose another folder"
-        )
-    anchor = out if out.is_dir() else next((p for p in out.parents if p.exists()), Path("."))
-    if not anchor.is_dir() or not os.access(anchor, os.W_OK | os.X_OK):
-        return f"--out {out}: cannot write under {anchor} (permission denied)"
-    try:
-        probe = tempfile.mkdtemp(prefix=".stickjax-write-test-", dir=anchor)
-    except OSError as err:
-        return f"--out {out}: cannot write under {anchor} ({err.strerror or err})"
-    os.rmdir(probe)
-    return None
 
 
 def _x64() -> None:
@@ -128,7 +71,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             code=1,
         )
     out = Path(args.out)
-    with _staging(out) as tmp:
+    with staging(out) as tmp:
         record.write(tmp, figures=not args.no_figure)
     m = record.summary["metrics"]
     _log(
@@ -187,7 +130,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
     except RuntimeError as err:
         undo()
         return _fail(str(err), code=1)
-    with _staging(out) as tmp:
+    with staging(out) as tmp:
         record.write(tmp, figures=not args.no_figure)
     checkpoint.unlink(missing_ok=True)
     result, tag = record.result, " [SYNTHETIC]" if record.record["synthetic"] else ""
@@ -210,7 +153,7 @@ def _run_cv(job, args: argparse.Namespace, out: Path) -> int:
     from stickjax.io.errors import DataError
 
     try:
-        with _staging(out) as tmp:
+        with staging(out) as tmp:
             record = run_cv(
                 job,
                 tmp,
@@ -250,7 +193,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         return _fail(str(err))
     except RuntimeError as err:
         return _fail(str(err), code=1)
-    with _staging(Path(args.out)) as tmp:
+    with staging(Path(args.out)) as tmp:
         record.write(tmp)
     m = record.metrics
     _log(
@@ -284,7 +227,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         n *= len(axis)
     _log(f"stickjax: sweep {job.name}: {n} simulations on {jax.local_device_count()} device(s)")
     record = run_sweep(job, progress=not args.no_progress)
-    with _staging(Path(args.out)) as tmp:
+    with staging(Path(args.out)) as tmp:
         record.write(tmp, figures=not args.no_figure)
     result = record.result
     if result.n_failed:
@@ -304,7 +247,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         record = run_replay(job, data=args.data, log=_log)
     except (ConfigError, DataError, ImportError) as err:
         return _fail(str(err))
-    with _staging(Path(args.out)) as tmp:
+    with staging(Path(args.out)) as tmp:
         record.write(tmp, figures=not args.no_figure, log=_log)
     m = record.summary["metrics"]
     if job.kind == "curve_walking":

@@ -227,7 +227,7 @@ def run_fit(
         "synthetic_truth": truth,
         "fit_trials": labels,
         "evaluate_trials": [t.label for t in held_out],
-        "started_from": None if start is None else {"fit_json": Path(start_from).name, "shared": start},  # type: ignore[arg-type]
+        "started_from": None if start is None else {"fit_json": _shown(start_from), "shared": start},  # type: ignore[arg-type]
         **result.to_json(),
         "params_file": "params.fitted.toml",
         "train_waveform_rmse_deg": train_rmse,
@@ -259,6 +259,13 @@ def run_fit(
         }
     record["versions"] = versions()
     return FitRecord(job, record, result, evaluations, provenance)
+
+
+def _shown(path: str | Path | None) -> str:
+    """A path as a record shows it: as given when relative, else its last two parts (no
+    machine's absolute paths in a record)."""
+    p = Path(str(path))
+    return str(p) if not p.is_absolute() else str(Path(*p.parts[-2:]))
 
 
 def _read(path: str | Path) -> dict[str, Any]:
