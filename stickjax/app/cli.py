@@ -23,7 +23,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from stickjax.app.outputs import staging, check_out, checkpoint_path
+from stickjax.app.outputs import check_out, checkpoint_path, staging
 
 
 def _log(message: str) -> None:
