@@ -122,21 +122,12 @@ def figure(rec: dict, path: Path) -> None:
         f"D = 2ΔNLL = {rec['lr_statistic_data']:.1f} (df {rec['df']}, χ²₀.₉₅ = {rec['chi2_95_threshold']:.1f})",
         fontsize=9,
     )
-    shared = rec["shared_parameters"]
-    ratios = {
-        k: [
-            rec["shared_side_by_side"][p][k] / rec["shared_side_by_side"][p]["flat"]
-            if p.startswith(("springs", "joint", "cpg"))
-            else np.nan
-            for p in shared
-        ]
-        for k in ("stairs", "all")
-    }
+    shared = [p for p in rec["shared_parameters"] if p.startswith(("springs", "joint", "cpg"))]  # the mechanics
     y = np.arange(len(shared))
     for k, m in (("stairs", "o"), ("all", "s")):
-        ax2.plot(ratios[k], y, m, label=f"{k} / flat")
+        ratio = [rec["shared_side_by_side"][p][k] / rec["shared_side_by_side"][p]["flat"] for p in shared]
+        ax2.plot(ratio, y, m, label=f"{k} / flat")
     ax2.axvline(1.0, color="0.5", lw=0.8)
-    ax2.set_xscale("log")
     ax2.set_yticks(y, [p.split(".")[-1] for p in shared], fontsize=7)
     ax2.set_xlabel("shared value relative to the flat-only fit")
     ax2.legend(fontsize=8)

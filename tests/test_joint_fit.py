@@ -280,3 +280,25 @@ def test_cross_validation_holds_out_each_trial_leg(model_root, tmp_path):
         assert fold["evaluate_trials"] == [row["held_out"]]
     assert (out / "cv.md").read_text().count("| Animal12_110415_00_32") == 2
     assert (out / "cv.png").stat().st_size > 10_000
+
+
+def test_the_stairs_vs_flat_record_is_what_its_three_fit_records_give():
+    """``studies/results/stairs_vs_flat.json`` recomputed from the committed flat-only,
+    stairs-only and all-trials fit records; D checked by hand from the per-trial NLL terms."""
+    import sys
+
+    results = Path(ROOT) / "studies" / "results"
+    sys.path.insert(0, str(Path(ROOT) / "studies"))
+    from stairs_vs_flat import compare
+
+    recs = [json.loads((results / n / "fit.json").read_text()) for n in ("fit_fti", "fit_fti_stairs", "fit_fti_all")]
+    committed = json.loads((results / "stairs_vs_flat.json").read_text())
+    again = compare(*recs)
+    for k in ("lr_statistic_data", "lr_statistic_penalised", "df", "p_value_data"):
+        assert again[k] == pytest.approx(committed[k], rel=1e-12), k
+    for c, row in committed["per_condition"].items():
+        assert again["per_condition"][c] == pytest.approx(row, rel=1e-12), c
+    nll = [sum(sum(t.values()) for t in r["nll_terms_per_trial"].values()) for r in recs]
+    assert committed["lr_statistic_data"] == pytest.approx(2 * (nll[2] - nll[0] - nll[1]), rel=1e-12)
+    assert set(recs[2]["fit_trials"]) == set(recs[0]["fit_trials"]) | set(recs[1]["fit_trials"])
+    assert not set(recs[0]["fit_trials"]) & set(recs[1]["fit_trials"])
