@@ -115,7 +115,7 @@ def read_columns(path: Path) -> tuple[list[str], list[list[str]]]:
     if not body:
         raise DataError(f"{path}: no data rows after the header")
     for i, row in enumerate(body):
-        if len(row) != len(header):
+        if row and len(row) != len(header):  # (an empty line in a one-column file is a missing value)
             cut = " (the file looks cut mid-row)" if i == len(body) - 1 and len(row) < len(header) else ""
             raise DataError(f"{path}: row {i + 2} has {len(row)} fields, the header has {len(header)}{cut}")
     return header, body
