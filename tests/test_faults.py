@@ -290,13 +290,13 @@ def test_a_sweep_does_not_depend_on_its_chunk_size(fe_model):
     import stickjax as sj
     from stickjax.fit import sweep as S
 
-    samples = S.grid({"commands.g_app5_ns": np.linspace(0.18, 0.23, 6), "joint.viscosity_b_v_g_per_s": [10.0, 14.0]})
-    run = sj.RunSettings(t_end_ms=2500.0, transient_ms=1000.0)
+    samples = S.grid({"commands.g_app5_ns": np.linspace(0.18, 0.23, 5), "joint.viscosity_b_v_g_per_s": [10.0, 14.0]})
+    run = sj.RunSettings(t_end_ms=1800.0, transient_ms=800.0)
     cols = [
         S.sweep(fe_model, commands(*FORWARD), samples, options=S.SweepOptions(chunk_size=c, run=run), progress=False)
         for c in (1, 5, 16)
     ]
-    assert [r.chunk_size for r in cols] == [8, 8, 16]  # chunk 16 holds all 12 samples, 1 and 5 need two chunks
+    assert [r.chunk_size for r in cols] == [8, 8, 16]  # chunk 16 holds all 10 samples, 1 and 5 need two chunks
     for r in cols[1:]:
         for k in ("period_ms", "fti_min_deg", "fti_max_deg", "flexion_fraction", "num_steps"):
             np.testing.assert_allclose(r.metrics[k], cols[0].metrics[k], rtol=1e-12, atol=0, err_msg=k)

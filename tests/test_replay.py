@@ -210,6 +210,7 @@ def test_a_diverging_scenario_is_masked_and_reported():
 
 
 @pytest.mark.mjx
+@pytest.mark.slow  # about a minute; masking in the default suite: test_a_diverging_scenario_is_masked_and_reported
 def test_a_scenario_whose_hinges_were_not_followed_is_failed():
     pytest.importorskip("mujoco.mjx")
     from stickjax.mjx.replay import ReplayOptions, replay
