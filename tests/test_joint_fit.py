@@ -302,3 +302,22 @@ def test_the_stairs_vs_flat_record_is_what_its_three_fit_records_give():
     assert committed["lr_statistic_data"] == pytest.approx(2 * (nll[2] - nll[0] - nll[1]), rel=1e-12)
     assert set(recs[2]["fit_trials"]) == set(recs[0]["fit_trials"]) | set(recs[1]["fit_trials"])
     assert not set(recs[0]["fit_trials"]) & set(recs[1]["fit_trials"])
+
+
+def test_batched_evaluation_runs_give_the_single_runs_metrics(fe_model, model_trials):
+    """On a GPU the fit job evaluates its trial-legs in one batch (``evaluation_runs``): the
+    metrics equal those of one run per trial-leg to the solver's tolerance (rtol 1e-5 here)."""
+    from stickjax.fit.heldout import evaluation_runs, evaluation_t_end_ms, trial_metrics
+
+    settings, run = LikelihoodSettings(n_boot=50), FAST_RUN
+    cmds = [DriveLine(FORWARD, -45.0, 0.0, lv).commands() for lv in (0.0, 0.02)]
+    gaits = evaluation_runs(fe_model, cmds, model_trials, settings, run)
+    for c, trial, gait in zip(cmds, model_trials, gaits):
+        one, _ = trial_metrics(fe_model, c, trial, settings, run)
+        both, _ = trial_metrics(fe_model, c, trial, settings, run, gait=gait)
+        for k in ("fti_range_error_deg", "flexing_fraction_error", "waveform_rmse_deg", "period_error_frac"):
+            assert both[k] == pytest.approx(one[k], rel=1e-3, abs=1e-3), k
+        t = gait[0]
+        assert t[0] == pytest.approx(run.transient_ms) and t[-1] == pytest.approx(
+            evaluation_t_end_ms(trial, settings, run)
+        )

@@ -15,11 +15,13 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import jax
 import numpy as np
 
 from stickjax.app.records import versions, write_json
 from stickjax.fit.drive import DriveLine
 from stickjax.fit.heldout import (
+    evaluation_runs,
     null_errors,
     plain,
     pooled_null,
@@ -207,9 +209,15 @@ def run_fit(
     provenance = {**provenance, **{p: v for p, v in result.provenance.items() if not p.startswith("drive.")}}
     evaluations = []
     lk, run = job.options.likelihood, job.options.run
-    for i, trial in enumerate(fit_trials):
-        s = result.trial_subject(i)
-        metrics, arrays = trial_metrics(s.model, s.effective_commands(), trial, lk, run)
+    subjects = [result.trial_subject(i) for i in range(len(fit_trials))]
+    # On an accelerator one run at a time is slow (22 trial-legs took minutes on an H200): run
+    # them as one batch there. On the CPU one run each, as the committed records were made
+    # (the batch agrees to the solver's tolerance, not bit for bit).
+    gaits: list[Any] = [None] * len(subjects)
+    if jax.default_backend() != "cpu":
+        gaits = evaluation_runs(result.subject.model, [s.effective_commands() for s in subjects], fit_trials, lk, run)
+    for s, trial, gait in zip(subjects, fit_trials, gaits):
+        metrics, arrays = trial_metrics(s.model, s.effective_commands(), trial, lk, run, gait=gait)
         evaluations.append(("fit", plain({"role": "fit", **metrics}), arrays, trial))
     rmse = [m["waveform_rmse_deg"] for _, m, _, _ in evaluations if m["waveform_rmse_deg"] is not None]
     train_rmse = float(np.mean(rmse)) if rmse else float("nan")

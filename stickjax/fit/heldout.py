@@ -2,7 +2,9 @@
 
 * :func:`trial_metrics` — a model against one recorded trial-leg, with the exact step
   segmentation of both (:mod:`stickjax.analysis.evaluation`) and the phase-aligned waveform
-  RMSE (both mean cycles re-phased to their upward midpoint crossing).
+  RMSE (both mean cycles re-phased to their upward midpoint crossing);
+  :func:`evaluation_runs` makes the runs of many trial-legs in one batch (one model, one set of
+  commands per trial-leg), for :func:`trial_metrics`' ``gait=``.
 * :func:`pooled_null` — the null prediction: the pooled summary of the training trial-legs
   (medians over all their steps, and their pooled mean cycle).
 * :func:`split_half_ceiling` — how well a recording predicts itself: its even against its odd
@@ -44,25 +46,74 @@ def _steps(trial: RecordedTrial, settings: LikelihoodSettings) -> Steps:
     return trial_steps(trial, threshold_deg=settings.step_threshold_deg)
 
 
+def evaluation_t_end_ms(trial: RecordedTrial, settings: LikelihoodSettings, run: RunSettings) -> float:
+    """How long a trial-leg's evaluation run is: the transient plus eight recorded periods (at
+    least 7 s)."""
+    return run.transient_ms + max(7000.0, 8 * summarize_steps(_steps(trial, settings)).period_ms)
+
+
+def evaluation_runs(
+    model, commands: Sequence[Any], trials: Sequence[RecordedTrial], settings: LikelihoodSettings, run: RunSettings
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The evaluation runs of many trial-legs as one ``vmap`` over their commands (one run at a
+    time is slow on a GPU): per trial-leg ``(t_ms, γ_deg)`` from the transient to its own
+    :func:`evaluation_t_end_ms`. ``RuntimeError`` naming the trial-leg when a run fails."""
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+
+    from stickjax.solve.simulate import simulate
+
+    ends = [evaluation_t_end_ms(tr, settings, run) for tr in trials]
+    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *commands)
+
+    @eqx.filter_jit
+    def batch(cmds):
+        def one(c):
+            traj = simulate(model, c, t1_ms=max(ends), rtol=run.rtol, atol=run.atol)
+            return traj.ts_ms, traj.fti_deg, traj.ok
+
+        return jax.vmap(one)(cmds)
+
+    ts, gs, ok = (np.asarray(x) for x in batch(stacked))
+    out = []
+    for i, (tr, end) in enumerate(zip(trials, ends)):
+        if not ok[i]:
+            raise RuntimeError(f"{tr.label}: the evaluation run failed")
+        keep = (ts[i] >= run.transient_ms) & (ts[i] <= end)
+        out.append((ts[i][keep], gs[i][keep]))
+    return out
+
+
 def trial_metrics(
-    model, commands, trial: RecordedTrial, settings: LikelihoodSettings, run: RunSettings
+    model,
+    commands,
+    trial: RecordedTrial,
+    settings: LikelihoodSettings,
+    run: RunSettings,
+    *,
+    gait: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[dict, dict]:
     """T10 errors of a model against one recorded trial-leg, and the arrays of its figure.
 
-    The model runs for the transient plus eight recorded periods (at least 7 s).
+    The model runs for :func:`evaluation_t_end_ms`; ``gait`` = ``(t_ms, γ_deg)`` after the
+    transient, made already (:func:`evaluation_runs`), skips that run.
     """
     rec_steps = _steps(trial, settings)
     rec = summarize_steps(rec_steps)
-    t_end = run.transient_ms + max(7000.0, 8 * rec.period_ms)
-    t, g, mod = simulate_gait(
-        model,
-        commands,
-        transient_ms=run.transient_ms,
-        t_end_ms=t_end,
-        threshold_deg=settings.step_threshold_deg,
-        rtol=run.rtol,
-        atol=run.atol,
-    )
+    if gait is None:
+        t, g, mod = simulate_gait(
+            model,
+            commands,
+            transient_ms=run.transient_ms,
+            t_end_ms=evaluation_t_end_ms(trial, settings, run),
+            threshold_deg=settings.step_threshold_deg,
+            rtol=run.rtol,
+            atol=run.atol,
+        )
+    else:
+        t, g = gait
+        mod = summarize_steps(segment_steps(t, g, threshold_deg=settings.step_threshold_deg))
     metrics = {"trial": trial.label, "synthetic": trial.synthetic, **compare(mod, rec)}
     rec_cycle = mean_cycle(trial.t_ms, trial.gamma_deg, rec_steps, settings.n_bins)
     mod_steps = segment_steps(t, g, threshold_deg=settings.step_threshold_deg)
