@@ -3,10 +3,12 @@
 :func:`descend` minimises ``loss_fn(free, args, static) -> (loss, aux)`` from a stack of starts
 (leading axis = start) with optax Adam, in one ``vmap``-ed, jit-compiled step:
 
-* a start whose loss or gradient is not finite goes back to its best iterate and retries with
-  half the step (up to ``max_backtracks`` times in a row); a start that cannot (it never had a
-  finite loss, or it ran out of retries) is masked — its parameters stay at its best step — and
-  reported;
+* a start whose loss or gradient is not finite goes back to its best iterate and halves its
+  step for the rest of the descent; a start that cannot (it never had a finite loss, or
+  ``max_backtracks`` steps in a row were non-finite) is masked — its parameters stay at its best
+  step — and reported. The step after a retry re-evaluates the best iterate, which is finite, so
+  a start facing a wall keeps halving its step, and stops by its patience (a retried step does
+  not count towards it, the re-evaluation does);
 * each start keeps its best iterate; it stops (converges) when its best loss has not improved
   by ``min_delta`` (relative) for ``patience`` steps;
 * the state can be checkpointed every ``checkpoint_every`` steps and resumed.
@@ -207,7 +209,8 @@ def descend(
         max_wall_s: stop after the step during which this much wall time (s) has passed since
             the call began (0 = no limit); the descent's ``stopped`` says why it ended.
         max_backtracks: how many non-finite steps in a row a start may retry from its best
-            iterate, each with half the previous step, before it is masked (0 = mask at once);
+            iterate, each with half the previous step, before it is masked (0 = mask at once;
+            see the module docstring for why a wall ends by patience instead);
             ``state["backtracks"]`` counts each start's retries.
     """
     import time
