@@ -135,7 +135,7 @@ def figure(rec: dict, path: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n")[0])
     ap.add_argument("--flat", type=Path, default=RESULTS / "fit_fti")
     ap.add_argument("--stairs", type=Path, default=RESULTS / "fit_fti_stairs")
     ap.add_argument("--all", type=Path, default=RESULTS / "fit_fti_all")

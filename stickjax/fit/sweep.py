@@ -39,7 +39,6 @@ from pydantic.dataclasses import dataclass
 
 from stickjax.analysis.observables import crossing_period_ms
 from stickjax.fit.param_paths import Subject, get_values, set_values
-from stickjax.model.fe import FECommands, FESystem
 from stickjax.solve.settings import STRICT, RunSettings
 
 METRICS = (
@@ -216,8 +215,8 @@ def _run_chunk(batch: dict[str, jax.Array], subject: Subject, static: _ChunkStat
 
 
 def sweep(
-    model: FESystem,
-    commands: FECommands,
+    model: eqx.Module,
+    commands: eqx.Module,
     samples: Mapping[str, Any],
     *,
     options: SweepOptions | None = None,
