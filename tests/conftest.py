@@ -13,6 +13,15 @@ import stickjax as sj  # noqa: E402
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CALIBRATED = os.path.join(ROOT, "configs", "params", "fe.toml")
 FORWARD = (0.2095, 0.1000)  # published drives (nS), Knops et al. 2013 section 3.1
+# `--set` overrides that make a fit job small enough for a test (5 s runs, loose tolerances).
+SMALL_FIT = [
+    "fit.level_grid=5",
+    "likelihood.n_boot=100",
+    "solver.rtol=1e-5",
+    "solver.atol=1e-5",
+    "simulation.t_end_ms=5000.0",
+    "simulation.transient_ms=1500.0",
+]
 SIDEWARD = (0.1895, 0.1200)
 
 

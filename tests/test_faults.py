@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import ROOT
+from conftest import ROOT, SMALL_FIT
 
 from stickjax.app.cli import checkpoint_path, main
 
@@ -335,13 +335,8 @@ KILL_SETS = [
     "fit.n_starts=2",
     "fit.patience=50",
     "fit.checkpoint_every=1",
-    "fit.level_grid=5",
-    "likelihood.n_boot=100",
-    "solver.rtol=1e-5",
-    "solver.atol=1e-5",
-    "simulation.t_end_ms=5000.0",
-    "simulation.transient_ms=1500.0",
     "synthetic.duration_ms=4500.0",
+    *SMALL_FIT,
 ]
 
 

@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import FORWARD, ROOT, commands
+from conftest import FORWARD, ROOT, SMALL_FIT, commands
 
 import stickjax as sj
 from stickjax.app.cli import main
@@ -24,16 +24,7 @@ from stickjax.solve.settings import RunSettings
 
 FIT_CFG = Path(ROOT) / "configs" / "fit_fti.toml"
 FAST_RUN = RunSettings(t_end_ms=5000.0, transient_ms=1500.0, rtol=1e-5, atol=1e-5)
-TINY = [
-    "fit.steps=1",
-    "fit.n_starts=1",
-    "fit.level_grid=5",
-    "likelihood.n_boot=100",
-    "solver.rtol=1e-5",
-    "solver.atol=1e-5",
-    "simulation.t_end_ms=5000.0",
-    "simulation.transient_ms=1500.0",
-]
+TINY = ["fit.steps=1", "fit.n_starts=1", *SMALL_FIT]
 
 
 def test_drive_line_points_and_levels():
