@@ -168,7 +168,7 @@ def run_fit(
     trial-legs, its drive levels too; the priors stay centred on the parameter file.
     """
     root = data if data is not None else job.data_root
-    start, start_record = (start_values(start_from, job), _read(start_from)) if start_from is not None else (None, {})
+    start, start_record = start_values(start_from, job) if start_from is not None else (None, {})
     model, provenance = job.load_model()
     truth = None
     if data_available(root):
@@ -276,27 +276,22 @@ def _shown(path: str | Path | None) -> str:
     return str(p) if not p.is_absolute() else str(Path(*p.parts[-2:]))
 
 
-def _read(path: str | Path) -> dict[str, Any]:
-    import json
-
-    return json.loads(Path(path).read_text())
-
-
-def start_values(path: str | Path, job: FitJob) -> dict[str, Any]:
-    """The shared values of an earlier joint ``fit.json`` that ``job`` also shares;
-    :class:`~stickjax.io.errors.ConfigError` naming the file when it holds none."""
+def start_values(path: str | Path, job: FitJob) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The shared values of an earlier joint ``fit.json`` that ``job`` also shares, and the
+    record itself; :class:`~stickjax.io.errors.ConfigError` naming the file when it holds none."""
     import json
 
     from stickjax.io.errors import ConfigError
 
     try:
-        shared = json.loads(Path(path).read_text())["shared"]
+        record = json.loads(Path(path).read_text())
+        shared = record["shared"]
     except (OSError, ValueError, KeyError, TypeError) as err:
         raise ConfigError(f"{path}: not a joint fit record with shared values ({err})") from err
     start = {p: v for p, v in shared.items() if p in job.spec.shared}
     if not start:
         raise ConfigError(f"{path}: shares none of this job's shared parameters")
-    return start
+    return start, record
 
 
 def heldout_subject(record: dict[str, Any], model, options_from: dict[str, Any] | None = None):

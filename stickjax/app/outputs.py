@@ -60,9 +60,8 @@ def check_out(out: Path, overwrite: bool) -> str | None:
         return (
             f"--out {out}: exists and is not empty; pass --overwrite to replace its results, or choose another folder"
         )
-    anchor = out if out.is_dir() else next((p for p in out.parents if p.exists()), Path("."))
-    if not anchor.is_dir() or not os.access(anchor, os.W_OK | os.X_OK):
-        return f"--out {out}: cannot write under {anchor} (permission denied)"
+    # Results are staged beside ``out`` and renamed into its place: its parent must take them.
+    anchor = next((p for p in (out.parent, *out.parent.parents) if p.exists()), Path("."))
     try:
         probe = tempfile.mkdtemp(prefix=".stickjax-write-test-", dir=anchor)
     except OSError as err:

@@ -129,6 +129,15 @@ def save_checkpoint(path: Path, state: dict[str, Any], meta: dict[str, Any]) -> 
     os.replace(tmp, path)
 
 
+def _unreadable(path: Path, err: BaseException) -> ValueError:
+    return ValueError(
+        f"{path}: not a readable stickjax checkpoint (truncated, or another file): {err}; remove it to start afresh"
+    )
+
+
+_READ_ERRORS = (OSError, EOFError, KeyError, ValueError, zipfile.BadZipFile)
+
+
 def check_checkpoint(path: Path) -> dict[str, Any]:
     """The metadata of a checkpoint file, or ``ValueError`` naming it when it is not a readable
     stickjax checkpoint (checked before a resumed fit computes anything)."""
@@ -137,31 +146,25 @@ def check_checkpoint(path: Path) -> dict[str, Any]:
             meta = json.loads(str(z["meta"]))
         if not isinstance(meta, dict) or "fingerprint" not in meta:
             raise ValueError("no fingerprint in its metadata")
-    except (OSError, EOFError, KeyError, ValueError, zipfile.BadZipFile) as err:
-        raise ValueError(
-            f"{path}: not a readable stickjax checkpoint (truncated, or another file): {err}; remove it to start afresh"
-        ) from err
+    except _READ_ERRORS as err:
+        raise _unreadable(path, err) from err
     return meta
 
 
 def load_checkpoint(path: Path, template: dict[str, Any], fingerprint: str) -> tuple[dict[str, Any], dict[str, Any]]:
     """A checkpoint written by :func:`save_checkpoint` for the descent named ``fingerprint``."""
+    meta = check_checkpoint(path)
+    if meta["fingerprint"] != fingerprint:
+        raise ValueError(
+            f"{path}: checkpoint belongs to a different fit (trained set, options, targets or start "
+            "values differ); remove it or choose another checkpoint path"
+        )
     leaves, treedef = jax.tree.flatten(template)
     try:
         with np.load(path, allow_pickle=False) as z:
-            meta = json.loads(str(z["meta"]))
-            if meta.get("fingerprint") != fingerprint:
-                raise ValueError(
-                    f"{path}: checkpoint belongs to a different fit (trained set, options, targets or start "
-                    "values differ); remove it or choose another checkpoint path"
-                )
             loaded = [jnp.asarray(z[f"leaf_{i}"]) for i in range(len(leaves))]
-    except (OSError, EOFError, KeyError, ValueError, zipfile.BadZipFile) as err:
-        if "different fit" in str(err):
-            raise
-        raise ValueError(
-            f"{path}: not a readable stickjax checkpoint (truncated, or another file): {err}; remove it to start afresh"
-        ) from err
+    except _READ_ERRORS as err:
+        raise _unreadable(path, err) from err
     for a, b in zip(leaves, loaded):
         if np.shape(a) != np.shape(b):
             raise ValueError(f"{path}: checkpoint shapes do not match this fit")

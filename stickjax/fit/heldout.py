@@ -46,10 +46,14 @@ def _steps(trial: RecordedTrial, settings: LikelihoodSettings) -> Steps:
     return trial_steps(trial, threshold_deg=settings.step_threshold_deg)
 
 
+def _t_end_ms(period_ms: float, run: RunSettings) -> float:
+    return run.transient_ms + max(7000.0, 8 * period_ms)
+
+
 def evaluation_t_end_ms(trial: RecordedTrial, settings: LikelihoodSettings, run: RunSettings) -> float:
     """How long a trial-leg's evaluation run is: the transient plus eight recorded periods (at
     least 7 s)."""
-    return run.transient_ms + max(7000.0, 8 * summarize_steps(_steps(trial, settings)).period_ms)
+    return _t_end_ms(summarize_steps(_steps(trial, settings)).period_ms, run)
 
 
 def evaluation_runs(
@@ -106,7 +110,7 @@ def trial_metrics(
             model,
             commands,
             transient_ms=run.transient_ms,
-            t_end_ms=evaluation_t_end_ms(trial, settings, run),
+            t_end_ms=_t_end_ms(rec.period_ms, run),
             threshold_deg=settings.step_threshold_deg,
             rtol=run.rtol,
             atol=run.atol,

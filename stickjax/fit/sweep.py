@@ -186,9 +186,7 @@ def _one_sample(values: dict[str, jax.Array], subject: Subject, options: SweepOp
         "oscillating": ok & osc,
         "num_steps": traj.num_steps,
         "ok": ok,
-        "failure": failure_code(
-            traj.result_code, jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(traj.ys)]))
-        ),
+        "failure": failure_code(traj.result_code, traj.finite),
     }
 
 

@@ -29,10 +29,14 @@ class Trajectory(eqx.Module):
     result_code: Array
 
     @property
+    def finite(self) -> Array:
+        """True where every saved state is finite."""
+        return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(self.ys)]))
+
+    @property
     def ok(self) -> Array:
         """True where the solver succeeded and every saved state is finite."""
-        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(self.ys)]))
-        return (self.result_code == dfx.RESULTS.successful._value) & finite
+        return (self.result_code == dfx.RESULTS.successful._value) & self.finite
 
     # FTi joint (γ): degrees and deg/s, the units of the paper's figures.
     @property
