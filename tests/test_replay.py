@@ -253,6 +253,7 @@ def test_t8_backward_inner_leg_turns_more_sharply_than_sideward(short_curve_walk
 
 
 @pytest.mark.mjx
+@pytest.mark.slow  # about 45 s on 2 cores; the decomposition study of docs/replay.md
 def test_single_leg_contributions_separate_the_two_middle_legs():
     """The decomposition behind docs/replay.md: with the outer leg frozen, the backward inner
     leg still turns the body left, the sideward one less (it pulls the body sideways; the

@@ -23,7 +23,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from stickjax.app.outputs import check_out, checkpoint_path, staging
+from stickjax.app.cluster import add_arguments as add_cluster_arguments
+from stickjax.app.outputs import check_out, checkpoint_path, chunks_path, staging
 
 
 def _log(message: str) -> None:
@@ -35,6 +36,35 @@ def _fail(message: str, code: int = 2) -> int:
     head = "stickjax: error: " if len(lines) == 1 else f"stickjax: error: {len(lines)} problems\n  "
     print(head + "\n  ".join(lines), file=sys.stderr)
     return code
+
+
+def _cluster(args: argparse.Namespace) -> int | None:
+    """Join the cluster the flags or the environment name (sweep and fit); an exit status when
+    that fails, else None. Called after the job file and the output folder are checked, so that
+    bad input fails in every process before any of them waits for the others."""
+    from stickjax.app.cluster import join, settings_from
+
+    try:
+        settings = settings_from(args)
+    except ValueError as err:
+        return _fail(str(err))
+    if settings is None:
+        return None
+    try:
+        join(settings)
+    except Exception as err:  # a coordinator that never answers, a port in use …
+        return _fail(f"could not join the cluster ({settings.coordinator or 'from SLURM'}): {err}", code=1)
+    import jax
+
+    _log(f"stickjax: process {jax.process_index()} of {jax.process_count()} joined the cluster")
+    return None
+
+
+def _is_writer() -> bool:
+    """Whether this process writes the outputs (process 0; the only one without a cluster)."""
+    import jax
+
+    return jax.process_index() == 0
 
 
 def _x64() -> None:
@@ -88,6 +118,12 @@ def cmd_fit(args: argparse.Namespace) -> int:
     from stickjax.io.errors import ConfigError, DataError
     from stickjax.io.job_files import load_fit_job
 
+    if args.cv and (args.local_processes or args.distributed or args.coordinator):
+        return _fail("--cv runs its folds in --workers processes of its own; it does not join a cluster")
+    if not args.local_processes:  # join before anything touches a device (JAX requires it)
+        failed = _cluster(args)
+        if failed is not None:
+            return failed
     try:
         job = load_fit_job(args.config, args.set)
     except ConfigError as err:
@@ -97,21 +133,28 @@ def cmd_fit(args: argparse.Namespace) -> int:
         if args.start_from:
             return _fail("--start-from applies to a fit, not to --cv (each fold starts from the parameter file)")
         return _run_cv(job, args, out)
+    if args.local_processes:
+        from stickjax.app.cluster import child_argv, launch_local
+
+        return launch_local(child_argv(args.argv), args.local_processes, _log)
+    from stickjax.fit.processes import per_process_path
+
     checkpoint = checkpoint_path(out)
-    if checkpoint.exists() and not args.resume:
-        return _fail(f"{checkpoint} exists from an earlier run: pass --resume to continue it, or remove it")
-    had_checkpoint = checkpoint.exists()
+    mine = per_process_path(checkpoint)  # one checkpoint file per process
+    if mine.exists() and not args.resume:
+        return _fail(f"{mine} exists from an earlier run: pass --resume to continue it, or remove it")
+    had_checkpoint = mine.exists()
     if had_checkpoint:
         from stickjax.fit.descent import check_checkpoint
 
         try:
-            check_checkpoint(checkpoint)
+            check_checkpoint(mine)
         except ValueError as err:
             return _fail(str(err))
 
     def undo():  # a failed fit leaves no checkpoint behind that it made (a resumed one keeps its own)
         if not had_checkpoint:
-            checkpoint.unlink(missing_ok=True)
+            mine.unlink(missing_ok=True)
 
     try:
         record = run_fit(
@@ -130,9 +173,12 @@ def cmd_fit(args: argparse.Namespace) -> int:
     except RuntimeError as err:
         undo()
         return _fail(str(err), code=1)
-    with staging(out) as tmp:
-        record.write(tmp, figures=not args.no_figure)
-    checkpoint.unlink(missing_ok=True)
+    if _is_writer():
+        with staging(out) as tmp:
+            record.write(tmp, figures=not args.no_figure)
+    mine.unlink(missing_ok=True)
+    if not _is_writer():
+        return 0
     result, tag = record.result, " [SYNTHETIC]" if record.record["synthetic"] else ""
     _log(
         f"stickjax: fit done{tag}: best loss {result.best_loss[result.best_start]:.4g} after {result.steps_run} "
@@ -218,17 +264,43 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from stickjax.io.errors import ConfigError
     from stickjax.io.job_files import load_sweep_job
 
+    if not args.local_processes:  # join before anything touches a device (JAX requires it)
+        failed = _cluster(args)
+        if failed is not None:
+            return failed
     try:
         job = load_sweep_job(args.config, args.set)
     except ConfigError as err:
         return _fail(str(err))
+    out = Path(args.out)
+    store = chunks_path(out)
+    if store.exists() and not args.resume:
+        return _fail(f"{store} holds the finished chunks of an earlier run: pass --resume to continue it, or remove it")
+    if args.local_processes:
+        from stickjax.app.cluster import child_argv, launch_local
+
+        return launch_local(child_argv(args.argv), args.local_processes, _log)
     n = 1
     for axis in job.axes.values():
         n *= len(axis)
-    _log(f"stickjax: sweep {job.name}: {n} simulations on {jax.local_device_count()} device(s)")
-    record = run_sweep(job, progress=not args.no_progress)
-    with staging(Path(args.out)) as tmp:
+    where = f"{jax.local_device_count()} device(s)" + (
+        f" in each of {jax.process_count()} processes" if jax.process_count() > 1 else ""
+    )
+    if _is_writer():
+        _log(f"stickjax: sweep {job.name}: {n} simulations on {where}")
+    try:
+        record = run_sweep(job, progress=not args.no_progress, checkpoint_dir=store, resume=args.resume)
+    except ValueError as err:  # e.g. the chunk store of another sweep
+        return _fail(str(err))
+    if not _is_writer():
+        return 0
+    if record.result.resumed_chunks:
+        _log(f"stickjax: {record.result.resumed_chunks} finished chunks were taken from {store}")
+    with staging(out) as tmp:
         record.write(tmp, figures=not args.no_figure)
+    import shutil
+
+    shutil.rmtree(store, ignore_errors=True)
     result = record.result
     if result.n_failed:
         _log(f"stickjax: {result.n_failed} of {result.n} samples failed (ok = 0 in sweep.csv; listed in sweep.json)")
@@ -309,6 +381,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="without the recorded data, fit a model-generated reference (labelled synthetic)",
     )
     common(fit, "override a job key (fit.steps=20)")
+    add_cluster_arguments(fit)
     fit.set_defaults(func=cmd_fit)
 
     ev = sub.add_parser("evaluate", help="compare a parameter set with a recorded trial; writes metrics.json")
@@ -336,6 +409,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sw.add_argument("config", help="sweep job TOML, e.g. configs/sweep_gapp.toml")
     common(sw, "override a job key (sweep.chunk_size=32)")
+    sw.add_argument(
+        "--resume", action="store_true", help="continue a killed sweep from its finished chunks (kept beside --out)"
+    )
+    add_cluster_arguments(sw)
     sw.set_defaults(func=cmd_sweep)
 
     rp = sub.add_parser(
@@ -351,12 +428,24 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from stickjax.fit.processes import PeerLost
+
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    args.argv = argv
     problem = check_out(Path(args.out), args.overwrite)
     if problem:
         return _fail(problem)
     try:
         return args.func(args)
+    except PeerLost as err:
+        from stickjax.app.cluster import abandon
+
+        kept = ""
+        if args.command == "sweep" and chunks_path(Path(args.out)).exists():
+            kept = f"; the finished chunks are kept in {chunks_path(Path(args.out))}: rerun with --resume"
+        abandon(f"stickjax: error: {err}; nothing was written to {args.out}{kept}", _log)
+        return 1
     except OSError as err:  # e.g. a full disk while writing: the staging folder is already gone
         where = f" ({err.filename})" if getattr(err, "filename", None) else ""
         return _fail(

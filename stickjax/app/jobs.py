@@ -241,12 +241,24 @@ class SweepRecord:
         write_json(folder / "sweep.json", self.summary)
 
 
-def run_sweep(job: SweepJob, *, progress: bool = False) -> SweepRecord:
-    """Run a sweep job's grid, sharded over the local devices."""
+def run_sweep(
+    job: SweepJob, *, progress: bool = False, checkpoint_dir: str | Path | None = None, resume: bool = False
+) -> SweepRecord:
+    """Run a sweep job's grid, sharded over the local devices (and over the processes of a
+    ``jax.distributed`` cluster, when this process is in one). ``checkpoint_dir`` and
+    ``resume``: the chunk store of :func:`stickjax.fit.sweep.sweep`."""
     from stickjax.fit.sweep import grid, sweep
 
     model, _ = job.load_model()
-    result = sweep(model, job.build_commands(), grid(job.axes), options=job.options, progress=progress)
+    result = sweep(
+        model,
+        job.build_commands(),
+        grid(job.axes),
+        options=job.options,
+        progress=progress,
+        checkpoint_dir=checkpoint_dir,
+        resume=resume,
+    )
     from stickjax.fit.sweep import FAILURES
 
     failed = [i for i, ok in enumerate(result.metrics["ok"]) if not ok]
@@ -265,7 +277,9 @@ def run_sweep(job: SweepJob, *, progress: bool = False) -> SweepRecord:
         "failures_by_reason": result.failure_counts(),
         "n_oscillating": int(result.metrics["oscillating"].sum()),
         "n_devices": result.n_devices,
-        "devices": [str(d) for d in jax.local_devices()],
+        "n_processes": result.n_processes,
+        "devices": [str(d) for d in jax.devices()],
+        "resumed_chunks": result.resumed_chunks,
         "chunk_size": result.chunk_size,
         "wall_time_s": result.wall_time_s,
         "compile_time_s": result.compile_time_s,

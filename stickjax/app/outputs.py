@@ -4,7 +4,9 @@
   file in its place, no write permission);
 * :func:`staging` — a temporary folder beside the output whose contents replace it, whole, on
   success, and which is deleted on failure (a full disk included);
-* :func:`checkpoint_path` — where a fit keeps its checkpoint: beside the output, never inside.
+* :func:`checkpoint_path` — where a fit keeps its checkpoint: beside the output, never inside
+  (with several processes, one file each: :func:`stickjax.fit.processes.per_process_path`);
+* :func:`chunks_path` — where a sweep keeps its finished chunks, likewise.
 """
 
 from __future__ import annotations
@@ -51,6 +53,11 @@ def checkpoint_path(out: Path) -> Path:
     return out.parent / f".{out.name}.checkpoint.npz"
 
 
+def chunks_path(out: Path) -> Path:
+    """Where a sweep into ``out`` keeps its finished chunks: beside it, hidden, never inside."""
+    return out.parent / f".{out.name}.chunks"
+
+
 def check_out(out: Path, overwrite: bool) -> str | None:
     """Why results cannot go to ``out`` (None when they can): a file in its place, a folder
     that is not empty (without ``overwrite``), or no write permission where it would go."""
@@ -70,4 +77,4 @@ def check_out(out: Path, overwrite: bool) -> str | None:
     return None
 
 
-__all__ = ["check_out", "checkpoint_path", "staging"]
+__all__ = ["check_out", "checkpoint_path", "chunks_path", "staging"]

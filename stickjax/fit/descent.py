@@ -11,7 +11,10 @@
   not count towards it, the re-evaluation does);
 * each start keeps its best iterate; it stops (converges) when its best loss has not improved
   by ``min_delta`` (relative) for ``patience`` steps;
-* the state can be checkpointed every ``checkpoint_every`` steps and resumed.
+* the state can be checkpointed every ``checkpoint_every`` steps and resumed;
+* under ``jax.distributed`` the starts are shared among the processes (each runs its own,
+  with its own checkpoint file) and gathered at the end (:mod:`stickjax.fit.processes`): the
+  starts are independent, so every start ends as it would in one process.
 
 :func:`stickjax.fit` and both calibration studies (``studies/calibrate_fe.py``,
 ``studies/calibrate_leg.py``) run through it. ``loss_fn`` should be a module-level function
@@ -34,6 +37,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+
+from stickjax.fit import processes
 
 
 def adam(learning_rate: float, lr_decay: float = 1.0) -> optax.GradientTransformation:
@@ -219,7 +224,16 @@ def descend(
     import time
 
     t_begin = time.perf_counter()
-    n = int(jax.tree.leaves(free0)[0].shape[0])
+    n_all = int(jax.tree.leaves(free0)[0].shape[0])
+    first, last = processes.share(n_all, block=processes.LANES)  # this process's starts (all, with one)
+    n = last - first
+    if processes.count() > 1:
+        free0 = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[first:last]), free0)
+        fingerprint = f"{fingerprint}|starts {first}:{last} of {n_all}"
+        if log is not None:
+            inner = log
+            tag = f"process {processes.index()} " + (f"(starts {first}–{last - 1}): " if n else "(no starts): ")
+            log = lambda message: inner(tag + message)  # noqa: E731
     rule = _Rule(
         loss_fn, static, float(learning_rate), float(lr_decay), float(min_delta), patience or steps + 1, max_backtracks
     )
@@ -238,7 +252,7 @@ def descend(
     }
     history: list[list[float | None]] = []
     reasons: dict[int, str] = {}
-    ckpt = Path(checkpoint) if checkpoint is not None else None
+    ckpt = processes.per_process_path(Path(checkpoint)) if checkpoint is not None else None
     if ckpt is not None and resume and ckpt.exists():
         state, meta = load_checkpoint(ckpt, state, fingerprint)
         history, reasons = meta["history"], {int(k): v for k, v in meta["failed"].items()}
@@ -256,7 +270,7 @@ def descend(
 
         bar = tqdm(total=steps, initial=int(state["step"]), desc="fit", unit="step")
     stopped = "steps"
-    while int(state["step"]) < steps and not bool(jnp.all(state["failed"] | state["converged"])):
+    while n and int(state["step"]) < steps and not bool(jnp.all(state["failed"] | state["converged"])):
         if max_wall_s and time.perf_counter() - t_begin >= max_wall_s:
             stopped = f"wall-time budget of {max_wall_s:g} s"
             break
@@ -269,10 +283,12 @@ def descend(
         history.append([None if was_done[i] or not good_np[i] else float(loss_np[i]) for i in range(n)])
         step_i = int(state["step"])
         for i in np.nonzero(np.asarray(state["failed"]) & ~was_failed)[0]:
-            reasons[int(i)] = f"step {step_i}: non-finite loss or gradient ({failure_hint})"
+            reasons[first + int(i)] = f"step {step_i}: non-finite loss or gradient ({failure_hint})"
         if log:
             for i in np.nonzero(~good_np & ~was_done & ~np.asarray(state["failed"]))[0]:
-                log(f"[{step_i}/{steps}] start {i}: non-finite step ({failure_hint}); back to its best, half the step")
+                log(
+                    f"[{step_i}/{steps}] start {first + i}: non-finite step ({failure_hint}); back to its best, half the step"
+                )
         if on_step is not None:
             on_step(step_i, loss_np, aux, good_np)
         if bar is not None:
@@ -292,7 +308,38 @@ def descend(
     save()
     if stopped == "steps" and bool(jnp.all(state["failed"] | state["converged"])) and int(state["step"]) < steps:
         stopped = "every start converged or failed"
+    if processes.count() > 1:
+        return _gathered(Descent(state, history, reasons, stopped), n_all)
     return Descent(state, history, reasons, stopped)
+
+
+def _gathered(local: Descent, n_all: int) -> Descent:
+    """Every process's share of the starts, put back together in start order (on every process)."""
+    shares = [processes.share(n_all, p, block=processes.LANES) for p in range(processes.count())]
+    width = max(b - a for a, b in shares)
+    leaves, treedef = jax.tree.flatten(local.state)
+
+    def padded(x):  # every process sends the same shapes; the rows past its share are dropped
+        x = np.asarray(x)
+        return x if x.ndim == 0 else np.concatenate([x, np.zeros((width - x.shape[0], *x.shape[1:]), x.dtype)])
+
+    parts = processes.gather_arrays({str(i): padded(x) for i, x in enumerate(leaves)}, "the fit's starts")
+    notes = processes.gather_json([local.history, local.failed, local.stopped], "the fit's histories")
+    merged = []
+    for i, leaf in enumerate(leaves):
+        if np.ndim(leaf) == 0:  # the step counter: the longest-running process's
+            merged.append(jnp.asarray(max(np.asarray(part[str(i)]) for part in parts)))
+        else:
+            merged.append(jnp.asarray(np.concatenate([part[str(i)][: b - a] for part, (a, b) in zip(parts, shares)])))
+    length = max(len(h) for h, _, _ in notes)
+    history = [
+        [v for (h, _, _), (a, b) in zip(notes, shares) for v in (h[t] if t < len(h) else [None] * (b - a))]
+        for t in range(length)
+    ]
+    failed = {int(k): v for _, f, _ in notes for k, v in f.items()}
+    ends = [s for (_, _, s), (a, b) in zip(notes, shares) if b > a]
+    stopped = next((s for s in ends if s.startswith("wall")), "steps" if "steps" in ends else ends[0])
+    return Descent(jax.tree.unflatten(treedef, merged), history, dict(sorted(failed.items())), stopped)
 
 
 __all__ = ["Descent", "adam", "check_checkpoint", "descend", "load_checkpoint", "save_checkpoint"]

@@ -9,18 +9,18 @@ Only per-sample scalars leave the devices: the gait metrics are reduced on the d
 A sample whose solve fails or whose state stops being finite is kept in the table with
 ``ok = False`` and NaN metrics, and counted in :attr:`SweepResult.n_failed`.
 
-Several hosts: start every process with :func:`jax.distributed.initialize` (coordinator
-address, process count and id), pass ``devices=jax.devices()`` (all hosts' devices) so the mesh
-spans the hosts, and give each process the same sample table. Each process feeds and computes
-the chunk rows of its own devices, and the metrics are gathered on every process with
-:func:`jax.experimental.multihost_utils.process_allgather` (let only process 0 write files).
-That path is written but untested here (the project has one host); the single-host path is
-tested on 1 and 4 (forced CPU) devices.
+Several processes (hosts or GPUs, under ``jax.distributed``; :mod:`stickjax.app.cluster` starts
+them): the chunks go round-robin to the processes, each runs its own on its local devices, and
+the metrics are gathered on every process after each round; only process 0 writes. A chunk
+store (``checkpoint_dir``) keeps finished chunks, so a killed sweep resumes from them. Tested
+with 1 and 2 local CPU processes and on 1 and 4 forced CPU devices (``tests/test_cluster.py``,
+``tests/test_sweep.py``).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import itertools
 import math
 import time
@@ -38,7 +38,9 @@ from pydantic import Field
 from pydantic.dataclasses import dataclass
 
 from stickjax.analysis.observables import crossing_period_ms
+from stickjax.fit import processes
 from stickjax.fit.param_paths import Subject, get_values, set_values
+from stickjax.fit.sweep_store import ChunkStore
 from stickjax.solve.settings import STRICT, RunSettings
 
 METRICS = (
@@ -51,7 +53,7 @@ METRICS = (
     "ok",
     "failure",
 )
-LANES = 8  # samples per device are padded to a multiple of this (the widest float64 vector)
+LANES = processes.LANES  # samples per device are padded to a multiple of this (the widest float64 vector)
 FAILURES = ("none", "step budget", "non-finite state", "solver failure")  # the ``failure`` codes
 
 
@@ -96,7 +98,9 @@ class SweepResult:
             oscillate), ``flexion_fraction`` (share of samples with γ̇ > 0), ``fti_min_deg``,
             ``fti_max_deg``, ``oscillating``, ``num_steps``, ``ok`` (solve succeeded and
             finite), ``failure`` (why not: an index into :data:`FAILURES`).
-        n_devices: devices the chunks were split over.
+        n_devices: devices the chunks were split over (all processes'); ``n_processes``
+            how many processes ran them; ``resumed_chunks`` how many chunks came from a
+            chunk store instead of being run.
         wall_time_s: time of the whole sweep including compilation; ``compile_time_s`` is the
             first chunk's extra time (the first chunk traces and compiles).
     """
@@ -107,6 +111,8 @@ class SweepResult:
     chunk_size: int
     wall_time_s: float
     compile_time_s: float
+    n_processes: int = 1
+    resumed_chunks: int = 0
 
     @property
     def n(self) -> int:
@@ -220,6 +226,8 @@ def sweep(
     options: SweepOptions | None = None,
     devices: Sequence[Any] | None = None,
     progress: bool = True,
+    checkpoint_dir: str | Path | None = None,
+    resume: bool = False,
 ) -> SweepResult:
     """Run every sample (path → values with a leading sample axis) and reduce gait metrics.
 
@@ -232,10 +240,19 @@ def sweep(
         devices: devices to shard over (default ``jax.local_devices()``); ``chunk_size`` is
             rounded up to a multiple of :data:`LANES` × their number (padded rows repeat the
             last sample and are dropped), so that no result depends on the chunk size.
-        progress: tqdm bar over chunks.
+        progress: tqdm bar over chunks (on process 0).
+        checkpoint_dir: a folder that keeps every finished chunk (:class:`ChunkStore`);
+            with ``resume`` the chunks already there are not run again (a store of another
+            sweep is refused). Without ``resume`` the folder is started afresh.
+
+    Several processes (``jax.distributed``): every process calls ``sweep`` with the same
+    arguments; chunks go round-robin to the processes, each runs its own on its local devices,
+    and after every round all results are gathered on every process
+    (:mod:`stickjax.fit.processes`). Process 0 alone writes the chunk store.
 
     Raises:
-        ValueError: empty or ragged samples, unknown paths.
+        ValueError: empty or ragged samples, unknown paths, a chunk store of another sweep.
+        stickjax.fit.processes.PeerLost: another process stopped mid-sweep.
     """
     options = options or SweepOptions()
     if not samples:
@@ -263,46 +280,111 @@ def sweep(
     chunk = int(math.ceil(options.chunk_size / unit) * unit)
     chunk = min(chunk, int(math.ceil(n / unit) * unit))
     mesh = jax.sharding.Mesh(np.asarray(devs), ("batch",))
-
     static = _ChunkStatic(options, mesh)
     sharding = jax.sharding.NamedSharding(mesh, P("batch"))
+    n_chunks = math.ceil(n / chunk)
+    n_proc, me = processes.count(), processes.index()
+    if n_proc > 1:
+        same = processes.gather_json([n_dev, chunk], "the device counts")
+        if any(x != same[0] for x in same):
+            raise ValueError(
+                f"every process needs the same number of devices (devices, chunk per process: {same}); "
+                "give each process the same devices"
+            )
 
-    out: dict[str, list[np.ndarray]] = {k: [] for k in METRICS}
+    store = None
+    done: dict[int, dict[str, np.ndarray]] = {}
+    if checkpoint_dir is not None:
+        store = ChunkStore(Path(checkpoint_dir), _fingerprint(subject, cols, options, chunk, n))
+        done = _resumed(store, n_chunks, chunk, resume)
+    todo = [c for c in range(n_chunks) if c not in done]
+
     bar = None
-    if progress:
+    if progress and me == 0:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=n, desc=f"sweep ({n_dev} device{'s' * (n_dev > 1)})", unit="sim")
+        where = f"{n_dev} device{'s' * (n_dev > 1)}" + (f" × {n_proc} processes" if n_proc > 1 else "")
+        bar = tqdm(total=n, initial=sum(_rows(c, chunk, n) for c in done), desc=f"sweep ({where})", unit="sim")
     t0 = time.perf_counter()
     first_chunk_s = 0.0
     chunk_times = []
-    for start in range(0, n, chunk):
-        stop = min(start + chunk, n)
-        idx = np.minimum(np.arange(start, start + chunk), n - 1)  # pad by repeating the last sample
-        batch = {k: jax.device_put(jnp.asarray(v[idx], float), sharding) for k, v in cols.items()}
+    for r in range(0, len(todo), n_proc):
+        batch_chunks = todo[r : r + n_proc]  # one chunk per process this round
+        mine = batch_chunks[me] if me < len(batch_chunks) else None
         tc = time.perf_counter()
-        res = _run_chunk(batch, subject, static)
-        if jax.process_count() > 1:  # several hosts: every process gathers all rows
-            from jax.experimental import multihost_utils
-
-            res = multihost_utils.process_allgather(res, tiled=True)
-        res = jax.device_get(res)
+        if mine is None:  # this process has nothing left: it only joins the gather
+            res = {k: np.zeros(chunk, _DTYPES[k]) for k in METRICS}
+        else:
+            idx = np.minimum(np.arange(mine * chunk, (mine + 1) * chunk), n - 1)  # pad: repeat the last sample
+            batch = {k: jax.device_put(jnp.asarray(v[idx], float), sharding) for k, v in cols.items()}
+            res = {k: np.asarray(v, _DTYPES[k]) for k, v in jax.device_get(_run_chunk(batch, subject, static)).items()}
         chunk_times.append(time.perf_counter() - tc)
-        for k in METRICS:
-            out[k].append(np.asarray(res[k])[: stop - start])
-        if bar is not None:
-            bar.update(stop - start)
+        for c, got in zip(batch_chunks, processes.gather_arrays(res, f"sweep chunk {batch_chunks}")):
+            done[c] = got
+            if store is not None and me == 0:
+                store.save(c, got)
+            if bar is not None:
+                bar.update(_rows(c, chunk, n))
     if bar is not None:
         bar.close()
     wall = time.perf_counter() - t0
     if len(chunk_times) > 1:
         first_chunk_s = max(chunk_times[0] - float(np.median(chunk_times[1:])), 0.0)
-    metrics = {k: np.concatenate(v) for k, v in out.items()}
-    metrics["ok"] = metrics["ok"].astype(bool)
-    metrics["oscillating"] = metrics["oscillating"].astype(bool)
+    metrics = {k: np.concatenate([done[c][k][: _rows(c, chunk, n)] for c in range(n_chunks)]) for k in METRICS}
     return SweepResult(
-        samples=cols, metrics=metrics, n_devices=n_dev, chunk_size=chunk, wall_time_s=wall, compile_time_s=first_chunk_s
+        samples=cols,
+        metrics=metrics,
+        n_devices=n_dev * n_proc,
+        chunk_size=chunk,
+        wall_time_s=wall,
+        compile_time_s=first_chunk_s,
+        n_processes=n_proc,
+        resumed_chunks=n_chunks - len(todo),
     )
+
+
+_DTYPES = {
+    k: bool if k in ("ok", "oscillating") else np.int64 if k in ("num_steps", "failure") else np.float64
+    for k in METRICS
+}
+
+
+def _rows(c: int, chunk: int, n: int) -> int:
+    """How many real (not padding) samples chunk ``c`` holds."""
+    return min(chunk, n - c * chunk)
+
+
+def _fingerprint(subject: Subject, cols: Mapping[str, np.ndarray], options: SweepOptions, chunk: int, n: int) -> str:
+    """The name of a sweep: its base system, samples, settings and chunking (a chunk store of
+    another sweep is refused)."""
+    h = hashlib.sha256()
+    h.update(repr((options, chunk, n, sorted(cols))).encode())
+    for v in cols.values():
+        h.update(np.ascontiguousarray(v).tobytes())
+    for leaf in jax.tree.leaves(eqx.filter(subject, eqx.is_array)):
+        h.update(np.ascontiguousarray(np.asarray(leaf)).tobytes())
+    return h.hexdigest()[:16]
+
+
+def _resumed(store: ChunkStore, n_chunks: int, chunk: int, resume: bool) -> dict[int, dict[str, np.ndarray]]:
+    """The finished chunks of an earlier run (process 0 reads them and hands them to all)."""
+    if processes.index() == 0:
+        if resume:
+            found = store.load()
+        else:
+            store.create()
+            found = {}
+    else:
+        found = {}
+    mask = np.zeros(n_chunks, bool)
+    table = {k: np.zeros((n_chunks, chunk), _DTYPES[k]) for k in METRICS}
+    for c, got in found.items():
+        if c < n_chunks:
+            mask[c] = True
+            for k in METRICS:
+                table[k][c] = got[k]
+    shared = processes.from_first({"mask": mask, **table}, "the finished chunks")
+    return {int(c): {k: shared[k][c] for k in METRICS} for c in np.nonzero(shared["mask"])[0]}
 
 
 __all__ = ["METRICS", "SweepOptions", "SweepResult", "grid", "sweep"]
