@@ -221,7 +221,9 @@ FIT_SETS = _sets(
 
 def test_a_multi_start_fit_on_two_processes_gives_one_process_per_start_results(tmp_path):
     """Ten starts: process 0 runs starts 0–7, process 1 starts 8–9 (whole blocks of 8). Every
-    start's loss history, best loss and best values equal one process's exactly."""
+    start's loss history, best loss and best values equal one process's to 1e-6 (on the
+    development machine, bit for bit; docs/fitting.md says why they may differ by rounding,
+    and how that grows over many steps)."""
     nowhere = tmp_path / "nowhere"
     base = ["fit", str(FIT_CFG), "--data", str(nowhere), "--synthetic-if-missing", "--no-figure", "--no-progress"]
     base += FIT_SETS
@@ -237,8 +239,55 @@ def test_a_multi_start_fit_on_two_processes_gives_one_process_per_start_results(
     a = json.loads((one / "fit.json").read_text())
     b = json.loads((two / "fit.json").read_text())
     assert "process 1 (starts 8–9)" in errs[1] and "process 0 (starts 0–7)" in errs[1]
-    for key in ("loss_history", "best_loss", "shared_per_start", "per_trial_per_start", "converged", "best_start"):
-        assert b[key] == a[key], key
+    for key in ("loss_history", "best_loss", "shared_per_start", "per_trial_per_start"):
+        np.testing.assert_allclose(np.asarray(b[key], float), np.asarray(a[key], float), rtol=1e-6, err_msg=key)
+    assert b["converged"] == a["converged"] and b["best_start"] == a["best_start"]
     assert len(b["best_loss"]) == 10 and b["steps_run"] == a["steps_run"] == 2
     leftovers = sorted(p.name for p in tmp_path.iterdir())
     assert leftovers == ["one", "two"]  # the per-process checkpoints are gone
+
+
+@pytest.mark.slow  # three fits of ten starts in subprocesses (about 4 minutes on 2 cores)
+def test_a_fit_whose_process_dies_stops_at_once_and_resumes_per_process(tmp_path):
+    """``kill -9`` of process 1 after its second checkpointed step: process 0 stops at its next
+    step with the clear error, nothing is written, each process's checkpoint stays; ``--resume``
+    on two processes ends with the uninterrupted two-process fit's per-start results, exactly."""
+    from stickjax.app.outputs import checkpoint_path
+    from stickjax.fit.descent import check_checkpoint
+
+    nowhere = tmp_path / "nowhere"
+    sets = [*FIT_SETS, *_sets("fit.steps=5", "fit.checkpoint_every=1", "fit.patience=50")]
+    base = ["fit", str(FIT_CFG), "--data", str(nowhere), "--synthetic-if-missing", "--no-figure", "--no-progress"]
+    base += sets
+    whole, out = tmp_path / "whole", tmp_path / "killed"
+    ref = subprocess.Popen(
+        CLI + base + ["--out", str(whole), "--local-processes", "2"], cwd=ROOT, stderr=subprocess.PIPE, text=True
+    )
+    proc = subprocess.Popen(
+        CLI + base + ["--out", str(out), "--local-processes", "2"], cwd=ROOT, stderr=subprocess.PIPE, text=True
+    )
+    ck1 = checkpoint_path(out).with_name(f".{out.name}.checkpoint.process-1-of-2.npz")
+    deadline, done = time.monotonic() + 600, 0
+    while proc.poll() is None and time.monotonic() < deadline and done < 2:
+        if ck1.exists():
+            try:
+                done = len(check_checkpoint(ck1)["history"])
+            except ValueError:
+                done = 0  # caught mid-replace
+        time.sleep(0.1)
+    assert proc.poll() is None, "the fit ended before it could be killed"
+    victim = [k for k in _children(proc.pid) if _process_id(k) == 1]
+    os.kill(victim[0], signal.SIGKILL)  # a child of the process this test started
+    err = proc.communicate(timeout=600)[1]
+    assert proc.returncode == 1 and "another process of the run has stopped" in err, err
+    assert "gathering step" in err and not out.exists() and ck1.exists()
+    again = subprocess.run(
+        CLI + base + ["--out", str(out), "--local-processes", "2", "--resume"], cwd=ROOT, capture_output=True, text=True
+    )
+    assert again.returncode == 0, again.stderr
+    assert ref.wait(timeout=600) == 0, ref.communicate()[1]
+    a = json.loads((whole / "fit.json").read_text())
+    b = json.loads((out / "fit.json").read_text())
+    for key in ("loss_history", "best_loss", "shared_per_start", "per_trial_per_start", "converged"):
+        assert b[key] == a[key], key
+    assert not list(tmp_path.glob(".killed.checkpoint*"))

@@ -3,7 +3,8 @@
 * ``stickjax simulate CONFIG [--set key=value ...] --out DIR``
 * ``stickjax fit CONFIG [--data PATH] [--set ...] --out DIR [--resume] [--synthetic-if-missing]``
 * ``stickjax evaluate FIT_JSON --data TRIAL_CSV --leg LM --refit drive --out DIR``
-* ``stickjax sweep CONFIG [--set ...] --out DIR``
+* ``stickjax sweep CONFIG [--set ...] --out DIR [--resume] [--local-processes N]``
+* ``stickjax sensitivity CONFIG [--set ...] --out DIR [--check N]``
 * ``stickjax replay CONFIG [--data PATH] [--set ...] --out DIR``
 
 This module only parses the arguments, stages the output folder and prints. Bad input (a
@@ -308,6 +309,38 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sensitivity(args: argparse.Namespace) -> int:
+    _x64()
+    from stickjax.app.sensitivity_job import run_sensitivity
+    from stickjax.io.errors import ConfigError
+    from stickjax.io.job_files import load_scenario
+
+    if args.check < 0:
+        return _fail("--check must be ≥ 0")
+    if not args.tolerance > 0:
+        return _fail("--tolerance must be > 0")
+    try:  # the scenario's own settings, then the gradient's tolerance (unless the scenario's is tighter)
+        scenario = load_scenario(args.config, args.set)
+        t = min(args.tolerance, scenario.run.rtol), min(args.tolerance, scenario.run.atol)
+        scenario = load_scenario(args.config, [*args.set, f"solver.rtol={t[0]!r}", f"solver.atol={t[1]!r}"])
+    except ConfigError as err:
+        return _fail(str(err))
+    _log(f"stickjax: sensitivity of {scenario.name} ({scenario.system}, {Path(scenario.params_path).name})")
+    try:
+        record = run_sensitivity(scenario, check=args.check, log=_log)
+    except RuntimeError as err:
+        return _fail(str(err), code=1)
+    with staging(Path(args.out)) as tmp:
+        record.write(tmp, figures=not args.no_figure)
+    cd = record.summary["central_difference_check"]
+    worst = cd["max_relative_error"]
+    _log(
+        f"stickjax: {record.summary['n_parameters']} parameters; {len(cd['entries'])} entries checked against central "
+        f"differences, largest relative difference {_fmt(worst, 4)} → {args.out}/sensitivity.json"
+    )
+    return 0
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
     _x64()
     from stickjax.app.jobs import run_replay
@@ -414,6 +447,25 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_cluster_arguments(sw)
     sw.set_defaults(func=cmd_sweep)
+
+    se = sub.add_parser(
+        "sensitivity",
+        help="∂(gait metric)/∂ln(parameter) for every parameter of a scenario, by reverse mode; "
+        "writes sensitivity.json, sensitivity.png",
+    )
+    se.add_argument("config", help="scenario TOML, e.g. configs/fti_forward.toml or configs/leg_forward.toml")
+    se.add_argument(
+        "--check", type=int, default=10, help="entries (the largest) checked against central differences (default 10)"
+    )
+    se.add_argument(
+        "--tolerance",
+        type=float,
+        default=1e-8,
+        help="rtol = atol of the runs (default 1e-8; the scenario's, where tighter): at the scenarios' 1e-6 the "
+        "reverse-mode derivative of the solver's discretisation strays from the model's (docs/fitting.md)",
+    )
+    common(se, "override a scenario key (simulation.t_end_ms=6000)")
+    se.set_defaults(func=cmd_sensitivity)
 
     rp = sub.add_parser(
         "replay", help="six-legged MJX replay: curve walking (T8) or recorded kinematics; writes summary.json, figures"

@@ -287,3 +287,27 @@ def replay_animation(
 
     FuncAnimation(fig, draw, frames=frames, blit=False).save(str(path), writer=PillowWriter(fps=fps), dpi=70)
     return int(frames.size)
+
+
+def sensitivity_heatmap(path: str | Path, result, title: str) -> None:
+    """Heat map of ``∂ln m / ∂ln p`` (metrics × parameter values), symmetric colour scale
+    clipped at 2 (a doubling of the parameter doubles the metric's e-folds); blank where the
+    metric is 0 or the gradient is not finite."""
+    from matplotlib.colors import SymLogNorm
+
+    z = np.asarray(result.relative, float)
+    n_par = len(result.parameters)
+    fig, ax = _subplots(1, 1, figsize=(max(8.0, 0.13 * n_par + 3), 0.45 * len(result.metric_names) + 3.2))
+    im = ax.imshow(
+        np.clip(z, -2, 2),
+        aspect="auto",
+        cmap="RdBu_r",
+        norm=SymLogNorm(linthresh=1e-3, vmin=-2, vmax=2),
+        interpolation="nearest",
+    )
+    ax.set_yticks(range(len(result.metric_names)), result.metric_names, fontsize=8)
+    ax.set_xticks(range(n_par), result.parameters, rotation=90, fontsize=5)
+    fig.colorbar(im, ax=ax, label="∂ln metric / ∂ln parameter", shrink=0.8)
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)

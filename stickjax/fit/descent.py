@@ -12,9 +12,13 @@
 * each start keeps its best iterate; it stops (converges) when its best loss has not improved
   by ``min_delta`` (relative) for ``patience`` steps;
 * the state can be checkpointed every ``checkpoint_every`` steps and resumed;
-* under ``jax.distributed`` the starts are shared among the processes (each runs its own,
-  with its own checkpoint file) and gathered at the end (:mod:`stickjax.fit.processes`): the
-  starts are independent, so every start ends as it would in one process.
+* under ``jax.distributed`` the starts are shared among the processes in whole blocks of 8
+  (each runs its own, with its own checkpoint file) and gathered at the end
+  (:mod:`stickjax.fit.processes`). The starts are independent, so every start follows the
+  path it follows in one process, up to rounding: XLA's CPU code rounds a start's reverse pass
+  differently with other starts beside it, and the rough loss can amplify that over many
+  steps (docs/fitting.md). The processes keep step (a two-flag gather per step), so a lost
+  process is noticed within one step and a wall-time budget stops all of them together.
 
 :func:`stickjax.fit` and both calibration studies (``studies/calibrate_fe.py``,
 ``studies/calibrate_leg.py``) run through it. ``loss_fn`` should be a module-level function
@@ -265,15 +269,27 @@ def descend(
             save_checkpoint(ckpt, state, {"fingerprint": fingerprint, "history": history, "failed": reasons})
 
     bar = None
-    if progress:
+    if progress and processes.index() == 0:  # one bar (process 0's starts) for a cluster
         from tqdm.auto import tqdm
 
         bar = tqdm(total=steps, initial=int(state["step"]), desc="fit", unit="step")
     stopped = "steps"
-    while n and int(state["step"]) < steps and not bool(jnp.all(state["failed"] | state["converged"])):
-        if max_wall_s and time.perf_counter() - t_begin >= max_wall_s:
+    while True:
+        going = bool(n) and int(state["step"]) < steps and not bool(jnp.all(state["failed"] | state["converged"]))
+        late = bool(max_wall_s) and time.perf_counter() - t_begin >= max_wall_s
+        if processes.count() > 1:  # in step: a lost process is noticed within one step, and all stop together
+            flags = processes.gather_arrays({"go": np.asarray([going, late])}, f"step {int(state['step']) + 1}")
+            going_anywhere = any(bool(f["go"][0]) for f in flags)
+            late = any(bool(f["go"][1]) for f in flags) and going_anywhere
+            if not going_anywhere or (late and not going):
+                break
+        elif not going:
+            break
+        if late:
             stopped = f"wall-time budget of {max_wall_s:g} s"
             break
+        if not going:
+            continue  # this process's starts are done: it only keeps step with the others
         was_failed = np.asarray(state["failed"])
         was_done = np.asarray(state["converged"]) | was_failed
         if prepare is not None:
