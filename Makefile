@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.stickjax-installed
 
-.PHONY: demo test test-slow lint bench bench-fit bench-cmaes bench-replay calibrate calibrate-leg t7-phase t9b t8-variants fit cv fit-shape stairs-vs-flat random-params replay-recorded clean
+.PHONY: demo test test-slow lint bench bench-fit bench-cmaes bench-replay calibrate calibrate-leg t7-phase t9b t8-variants fit cv fit-shape stairs-vs-flat random-params sensitivity replay-recorded clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -104,6 +104,10 @@ fit-shape: $(STAMP)
 # stairs-only and all-trials fit records (a likelihood-ratio statistic; docs/fitting.md).
 stairs-vs-flat: $(STAMP)
 	$(PY) studies/stairs_vs_flat.py
+
+sensitivity: $(STAMP)
+	$(VENV)/bin/stickjax sensitivity configs/fti_forward.toml --out studies/results/sensitivity_fe --overwrite --no-progress
+	$(VENV)/bin/stickjax sensitivity configs/leg_sideward.toml --out studies/results/sensitivity_leg --overwrite --no-progress
 
 clean:
 	rm -rf results .pytest_cache

@@ -15,6 +15,7 @@ CALIBRATED = os.path.join(ROOT, "configs", "params", "fe.toml")
 FORWARD = (0.2095, 0.1000)  # published drives (nS), Knops et al. 2013 section 3.1
 # `--set` overrides that make a fit job small enough for a test (5 s runs, loose tolerances).
 SMALL_FIT = [
+    "fit.uncertainty=false",  # the Laplace step has its own tests (test_uncertainty, the synthetic end-to-end fit)
     "fit.level_grid=5",
     "likelihood.n_boot=100",
     "solver.rtol=1e-5",

@@ -139,12 +139,23 @@ def test_fit_synthetic_fallback_end_to_end(tmp_path, capsys):
     assert set(rec["shared"]) == set(load_fit_job(FIT_CFG).spec.shared)
     assert len(rec["per_trial"]["drive.level_ns"]) == 2
     assert set(rec["recovery_error_frac"]) | set(rec["recovery_error_abs"]) == set(rec["shared"]) | {"drive.level_ns"}
-    assert sorted(rec["figures"]) == ["cycle.png", "gamma_time.png", "loss.png"]
+    figures = ["cycle.png", "gamma_time.png", "identifiability.png", "loss.png", "posterior.png"]
+    assert sorted(rec["figures"]) == figures and all((out / f).stat().st_size > 10_000 for f in figures)
+    # The Laplace step ([fit] uncertainty = true): every trained value has an SE and an interval
+    # around it, a correlation matrix and a spectrum; the file's comments carry the intervals.
+    unc = rec["uncertainty"]
+    n_values = len(rec["shared"]) + 2
+    assert len(unc["names"]) == n_values and np.asarray(unc["correlation"]).shape == (n_values, n_values)
+    for p, v in rec["shared"].items():
+        lo, hi = unc["values"][p]["interval_90"]
+        assert lo <= v <= hi and unc["values"][p]["se"] > 0, p
+    assert len(unc["identifiability"]["spectrum"]) == n_values and set(unc["published_values"]) == set(rec["priors"])
     assert (
         not (out / "checkpoint.npz").exists() and not (tmp_path / ".fit.checkpoint.npz").exists()
     )  # removed once published
     model, prov = sj.load_params(out / "params.fitted.toml")
     assert prov["springs.k_flexor_flexion"].startswith("fitted: joint fit to synthetic_")
+    assert "90 % interval" in prov["springs.k_flexor_flexion"]
     assert float(model.springs.k_flexor_flexion) == pytest.approx(rec["shared"]["springs.k_flexor_flexion"])
     assert prov["cpg.g_nap_ns"].startswith("calibrated")  # untouched values keep theirs
 

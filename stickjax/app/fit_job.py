@@ -144,6 +144,11 @@ class FitRecord:
             from stickjax.app.fit_plots import fit_figures
 
             rec["figures"] = fit_figures(folder, self.evaluations, self.result.loss_history, self.result.best_start)
+            if rec.get("uncertainty"):
+                from stickjax.app.fit_plots import uncertainty_figures
+
+                centres = {p: float(np.asarray(v["centre"])) for p, v in self.result.priors.items()}
+                rec["figures"] += uncertainty_figures(folder, rec["uncertainty"], self.job.spec.priors, centres)
         write_json(folder / "fit.json", rec)
 
 
@@ -207,6 +212,14 @@ def run_fit(
         log=None if progress else log,
     )
     provenance = {**provenance, **{p: v for p, v in result.provenance.items() if not p.startswith("drive.")}}
+    uncertainty = None
+    if job.options.uncertainty:
+        log("stickjax: Laplace approximation at the optimum (Hessian and Gauss–Newton, forward mode)")
+        uncertainty = fit_uncertainty(job, result, trial_data)
+        for p, u in uncertainty["values"].items():
+            if p in provenance and not p.startswith("drive."):
+                lo, hi = u["interval_90"]
+                provenance[p] += f"; SE {u['se']:.4g}, 90 % interval {lo:.4g}–{hi:.4g} (Laplace)"
     evaluations = []
     lk, run = job.options.likelihood, job.options.run
     subjects = [result.trial_subject(i) for i in range(len(fit_trials))]
@@ -237,6 +250,7 @@ def run_fit(
         "evaluate_trials": [t.label for t in held_out],
         "started_from": None if start is None else {"fit_json": _shown(start_from), "shared": start},  # type: ignore[arg-type]
         **result.to_json(),
+        "uncertainty": uncertainty,
         "params_file": "params.fitted.toml",
         "train_waveform_rmse_deg": train_rmse,
         "heldout_protocol": {
@@ -267,6 +281,30 @@ def run_fit(
         }
     record["versions"] = versions()
     return FitRecord(job, record, result, evaluations, provenance)
+
+
+def fit_uncertainty(job: FitJob, result: JointResult, trial_data) -> dict[str, Any]:
+    """The Laplace record (:func:`stickjax.fit.uncertainty.laplace`) at the best start of a
+    joint fit, with the spread across starts beside each value."""
+    import jax.numpy as jnp
+
+    from stickjax.fit.joint import joint_loss_function, joint_residual_function
+    from stickjax.fit.uncertainty import forward_mode, laplace
+
+    options = forward_mode(job.options)
+    model, _ = job.load_model()
+    start = job.subject(model)  # the priors are centred on the parameter file's values
+    loss, _, _ = joint_loss_function(start, trial_data, job.spec, options)
+    residuals = joint_residual_function(start, trial_data, job.spec, options)
+    constraints = {**job.spec.shared, **job.spec.per_trial}
+    free = {p: c.to_free(jnp.asarray(result.shared[p])) for p, c in job.spec.shared.items()}
+    free |= {p: c.to_free(jnp.asarray(result.per_trial[p])) for p, c in job.spec.per_trial.items()}
+    record = laplace(loss, residuals, free, constraints, result.trials, job.spec.priors)
+    ok = [i for i in range(result.best_loss.size) if i not in result.failed]
+    for p, v in result.shared_per_start.items():
+        if p in record["values"] and ok:
+            record["values"][p]["spread_across_starts"] = [float(np.min(v[ok])), float(np.max(v[ok]))]
+    return record
 
 
 def _shown(path: str | Path | None) -> str:
@@ -320,6 +358,7 @@ def t10_summary(record: dict[str, Any]) -> dict[str, Any]:
 __all__ = [
     "FitRecord",
     "data_available",
+    "fit_uncertainty",
     "heldout_subject",
     "predict_heldout",
     "run_fit",

@@ -153,3 +153,61 @@ def cv_figure(path: str | Path, rows: list[dict]) -> str:
     axes[2].legend(fontsize=7)
     fig.savefig(path, dpi=110)
     return Path(path).name
+
+
+def uncertainty_figures(folder: Path, record: dict, priors: dict[str, float], start: dict[str, float]) -> list[str]:
+    """``identifiability.png`` (the Hessian's spectrum, stiff and sloppy directions named) and
+    ``posterior.png`` (each prior'd value's Laplace interval against its prior, and the pair
+    plots of the three strongest correlations). Returns the file names."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Ellipse
+
+    from stickjax.fit.uncertainty import Z90, strongest_pairs
+
+    spec = record["identifiability"]["spectrum"]
+    lam = np.asarray([d["eigenvalue"] for d in spec])
+    fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
+    ax.semilogy(np.arange(1, lam.size + 1), np.where(lam > 0, lam, np.nan), "o-", color="k")
+    ax.set_xlabel("direction (stiffest first)")
+    ax.set_ylabel("eigenvalue of the Hessian (1/σ² along it)")
+    ax.set_title(f"identifiability ({record['covariance_from']}, free coordinates)", fontsize=9)
+    for k in (0, lam.size - 1):
+        ax.annotate(spec[k]["direction"], (k + 1, lam[k]), fontsize=6, xytext=(5, 5), textcoords="offset points")
+    fig.savefig(folder / "identifiability.png", dpi=120)
+    plt.close(fig)
+
+    pairs = strongest_pairs(record, 3)
+    names = record["names"]
+    fig, axes = plt.subplots(1, 1 + len(pairs), figsize=(4 * (1 + len(pairs)), 4), constrained_layout=True)
+    ax = axes[0]
+    for i, (p, sd) in enumerate(priors.items()):
+        v = record["values"][p]
+        c = np.log(start[p])
+        ax.errorbar(i - 0.1, c, yerr=Z90 * sd, fmt="s", color="0.6", label="prior (90 %)" if i == 0 else None)
+        z = np.log(v["value"])
+        ax.errorbar(i + 0.1, z, yerr=Z90 * v["se_free"], fmt="o", color="k", label="Laplace (90 %)" if i == 0 else None)
+    ax.set_xticks(range(len(priors)), [p.split(".")[-1] for p in priors], rotation=60, fontsize=7)
+    ax.set_ylabel("ln value")
+    ax.legend(fontsize=7)
+    cov_se = {n: record["values"][n]["se_free"] for n in names}
+    corr = np.asarray(record["correlation"])
+    for ax, (a, b, r) in zip(axes[1:], pairs):
+        i, j = names.index(a), names.index(b)
+        sa, sb = cov_se[a], cov_se[b]
+        cov = np.asarray([[sa**2, r * sa * sb], [r * sa * sb, sb**2]])
+        w, vec = np.linalg.eigh(cov)
+        angle = np.degrees(np.arctan2(vec[1, 1], vec[0, 1]))
+        k = np.sqrt(4.605)  # the 90 % contour of a 2-D normal
+        ax.add_patch(Ellipse((0, 0), 2 * k * np.sqrt(w[1]), 2 * k * np.sqrt(w[0]), angle=angle, fill=False))
+        lim = 1.2 * k * max(sa, sb)
+        ax.set_xlim(-lim, lim)
+        ax.set_ylim(-lim, lim)
+        ax.set_xlabel(f"Δ free {a.split('.')[-1]}", fontsize=7)
+        ax.set_ylabel(f"Δ free {b.split('.')[-1]}", fontsize=7)
+        ax.set_title(f"correlation {corr[i, j]:+.2f}", fontsize=8)
+    fig.savefig(folder / "posterior.png", dpi=120)
+    plt.close(fig)
+    return ["identifiability.png", "posterior.png"]

@@ -41,7 +41,7 @@ from stickjax.fit.constraints import Bounded, Constraint, Positive
 from stickjax.fit.descent import descend
 from stickjax.fit.fit import DescentOptions, _cycles_in_window, require_float64
 from stickjax.fit.joint_result import JointResult, joint_result
-from stickjax.fit.likelihood import LikelihoodSettings, TrialData, nll_terms
+from stickjax.fit.likelihood import LikelihoodSettings, TrialData, nll_residuals, nll_terms
 from stickjax.fit.param_paths import Subject, get_values, set_values
 from stickjax.solve.settings import STRICT
 
@@ -52,10 +52,12 @@ LEVEL = "drive.level_ns"
 class JointOptions(DescentOptions):
     """Settings of :func:`joint_fit`: :class:`~stickjax.fit.fit.DescentOptions`, the likelihood
     data (:class:`~stickjax.fit.likelihood.LikelihoodSettings`) and ``level_grid``, the number of
-    forward runs per drive-level search."""
+    forward runs per drive-level search; ``uncertainty`` asks the fit job for intervals, correlations
+    and identifiability at the optimum (:mod:`stickjax.fit.uncertainty`)."""
 
     likelihood: LikelihoodSettings = LikelihoodSettings()
     level_grid: Annotated[int, Field(ge=3)] = 12
+    uncertainty: bool = False  # a Laplace approximation at the optimum (stickjax.fit.uncertainty)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -120,6 +122,26 @@ def _joint_loss(free: dict[str, jax.Array], args, static: _Static):
     data = sum(jnp.sum(v) for v in terms.values())
     total = jnp.where(jnp.all(ok), data + prior, jnp.nan)
     return total, {"terms": terms, "prior": prior}
+
+
+def _joint_residuals(free: dict[str, jax.Array], args, static: _Static) -> jax.Array:
+    """The weighted residuals of :func:`_joint_loss` (every trial-leg's, then the priors'):
+    ``½ Σ r²`` is the loss."""
+    subject, targets, noise, n_used, centres = args
+    o = static.options
+    shared = _values(free, static.shared)
+    per = _values(free, static.per_trial)
+    base = set_values(subject, shared)
+
+    def one(vals, target, sigma, n):
+        traj = set_values(base, vals).run(o.run)
+        r = nll_residuals(traj, target, sigma, o.likelihood, o.run.transient_ms, o.run.save_dt_ms, static.n_cycles, n)
+        return jnp.where(traj.ok, r, jnp.nan)
+
+    data = jax.vmap(one)(per, targets, noise, n_used).reshape(-1)
+    both = {**shared, **per}
+    prior = [jnp.reshape((jnp.log(both[p]) - centres[p]) / sd, -1) for p, sd in static.priors]
+    return jnp.concatenate([data, *prior])
 
 
 def _stack(data: Sequence[TrialData], options: JointOptions):
@@ -307,6 +329,12 @@ def joint_loss_function(subject: Subject, data: Sequence[TrialData], spec: Joint
     return (lambda free: _joint_loss(free, args, static)), args, static
 
 
+def joint_residual_function(subject: Subject, data: Sequence[TrialData], spec: JointSpec, options: JointOptions):
+    """``residuals(free) -> r`` with ``½ Σ r²`` = the loss of :func:`joint_loss_function`."""
+    _, args, static = joint_loss_function(subject, data, spec, options)
+    return lambda free: _joint_residuals(free, args, static)
+
+
 def joint_fit(
     subject: Subject,
     data: Sequence[TrialData],
@@ -374,6 +402,7 @@ __all__ = [
     "check_trials",
     "joint_fit",
     "joint_loss_function",
+    "joint_residual_function",
     "level_grid",
     "levels_for_periods",
     "pick_level",

@@ -201,6 +201,36 @@ def nll_terms(
     }
 
 
+def nll_residuals(
+    trajectory: Trajectory,
+    target: GaitTargets,
+    noise: TargetNoise,
+    settings: LikelihoodSettings,
+    transient_ms: float,
+    dt_ms: float,
+    n_cycles: int,
+    n_used: Array | None = None,
+) -> Array:
+    """The weighted residuals ``r`` of :func:`nll_terms`: ``½ Σ r² = Σ terms``. Their Jacobian
+    gives the Gauss–Newton approximation ``JᵀJ`` of the Hessian (:mod:`stickjax.fit.uncertainty`)."""
+    s = settings
+    m = fit_gait_metrics(
+        trajectory, transient_ms, dt_ms, s.hold_speed_deg_s, s.flexing_speed_scale_deg_s, s.range_temperature_deg
+    )
+    cycle = model_cycle_deg(trajectory, transient_ms, m.period_ms, target.cycle_deg.shape[0], n_cycles, n_used)
+    n_bins = target.cycle_deg.shape[0]
+    scalars = jnp.stack(
+        [
+            (m.fti_min_deg - target.fti_min_deg) / noise.fti_min_deg,
+            (m.fti_max_deg - target.fti_max_deg) / noise.fti_max_deg,
+            (m.period_ms - target.period_ms) / noise.period_ms,
+            (m.flexing_fraction - target.flexing_fraction) / noise.flexing_fraction,
+        ]
+    )
+    waveform = jnp.sqrt(noise.waveform_n_eff / n_bins) * (cycle - target.cycle_deg) / noise.cycle_deg
+    return jnp.concatenate([scalars, waveform])
+
+
 __all__ = [
     "MIN_STEPS",
     "SCALE_FLOOR",
@@ -208,6 +238,7 @@ __all__ = [
     "TargetNoise",
     "TrialData",
     "condition_of",
+    "nll_residuals",
     "nll_terms",
     "step_cycles",
     "trial_likelihood_data",

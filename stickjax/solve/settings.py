@@ -53,6 +53,9 @@ class RunSettings:
         solver: a name from :data:`SolverName` or a diffrax solver object.
         rtol, atol: tolerances of the adaptive step-size controller.
         max_steps: step budget; running out is a failed run, not an exception.
+        adjoint: how the solve is differentiated (a diffrax adjoint; ``None`` = reverse mode
+            by recursive checkpointing). ``diffrax.ForwardMode()`` for forward-mode Jacobians
+            and Hessians (:mod:`stickjax.fit.uncertainty`).
     """
 
     t_end_ms: PositiveMs = 5000.0
@@ -62,6 +65,7 @@ class RunSettings:
     rtol: Annotated[float, Field(gt=0)] = DEFAULT_RTOL
     atol: Annotated[float, Field(gt=0)] = DEFAULT_ATOL
     max_steps: Annotated[int, Field(ge=1)] = DEFAULT_MAX_STEPS
+    adjoint: dfx.AbstractAdjoint | None = None  # None: simulate's default (RecursiveCheckpointAdjoint)
 
     @model_validator(mode="after")
     def _transient_inside_run(self) -> RunSettings:
@@ -95,7 +99,7 @@ class RunSettings:
             "rtol": self.rtol,
             "atol": self.atol,
             "max_steps": self.max_steps,
-        }
+        } | ({"adjoint": self.adjoint} if self.adjoint is not None else {})
 
 
 __all__ = ["DEFAULT_ATOL", "DEFAULT_MAX_STEPS", "DEFAULT_RTOL", "SOLVERS", "RunSettings", "SolverName"]
