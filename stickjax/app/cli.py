@@ -24,61 +24,10 @@ import argparse
 import sys
 from pathlib import Path
 
+from stickjax.app.cli_batch import cmd_sensitivity, cmd_sweep
+from stickjax.app.cli_common import _cluster, _fail, _fmt, _is_writer, _log, _x64
 from stickjax.app.cluster import add_arguments as add_cluster_arguments
 from stickjax.app.outputs import check_out, checkpoint_path, chunks_path, staging
-
-
-def _log(message: str) -> None:
-    print(message, file=sys.stderr, flush=True)
-
-
-def _fail(message: str, code: int = 2) -> int:
-    lines = message.splitlines() or [""]
-    head = "stickjax: error: " if len(lines) == 1 else f"stickjax: error: {len(lines)} problems\n  "
-    print(head + "\n  ".join(lines), file=sys.stderr)
-    return code
-
-
-def _cluster(args: argparse.Namespace) -> int | None:
-    """Join the cluster the flags or the environment name (sweep and fit); an exit status when
-    that fails, else None. Called after the job file and the output folder are checked, so that
-    bad input fails in every process before any of them waits for the others."""
-    from stickjax.app.cluster import join, settings_from
-
-    try:
-        settings = settings_from(args)
-    except ValueError as err:
-        return _fail(str(err))
-    if settings is None:
-        return None
-    try:
-        join(settings)
-    except Exception as err:  # a coordinator that never answers, a port in use …
-        return _fail(f"could not join the cluster ({settings.coordinator or 'from SLURM'}): {err}", code=1)
-    import jax
-
-    _log(f"stickjax: process {jax.process_index()} of {jax.process_count()} joined the cluster")
-    return None
-
-
-def _is_writer() -> bool:
-    """Whether this process writes the outputs (process 0; the only one without a cluster)."""
-    import jax
-
-    return jax.process_index() == 0
-
-
-def _x64() -> None:
-    import jax
-
-    jax.config.update("jax_enable_x64", True)
-
-
-def _fmt(x, digits: int = 3, unit: str = "") -> str:
-    """A measure rounded to what it means (``None`` as "n/a"); full precision stays in JSON."""
-    if x is None:
-        return "n/a"
-    return f"{float(x):.{digits}f}{unit}"
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -253,90 +202,6 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             else ""
         )
         + f" → {args.out}/metrics.json"
-    )
-    return 0
-
-
-def cmd_sweep(args: argparse.Namespace) -> int:
-    _x64()
-    import jax
-
-    from stickjax.app.jobs import run_sweep
-    from stickjax.io.errors import ConfigError
-    from stickjax.io.job_files import load_sweep_job
-
-    if not args.local_processes:  # join before anything touches a device (JAX requires it)
-        failed = _cluster(args)
-        if failed is not None:
-            return failed
-    try:
-        job = load_sweep_job(args.config, args.set)
-    except ConfigError as err:
-        return _fail(str(err))
-    out = Path(args.out)
-    store = chunks_path(out)
-    if store.exists() and not args.resume:
-        return _fail(f"{store} holds the finished chunks of an earlier run: pass --resume to continue it, or remove it")
-    if args.local_processes:
-        from stickjax.app.cluster import child_argv, launch_local
-
-        return launch_local(child_argv(args.argv), args.local_processes, _log)
-    n = 1
-    for axis in job.axes.values():
-        n *= len(axis)
-    where = f"{jax.local_device_count()} device(s)" + (
-        f" in each of {jax.process_count()} processes" if jax.process_count() > 1 else ""
-    )
-    if _is_writer():
-        _log(f"stickjax: sweep {job.name}: {n} simulations on {where}")
-    try:
-        record = run_sweep(job, progress=not args.no_progress, checkpoint_dir=store, resume=args.resume)
-    except ValueError as err:  # e.g. the chunk store of another sweep
-        return _fail(str(err))
-    if not _is_writer():
-        return 0
-    if record.result.resumed_chunks:
-        _log(f"stickjax: {record.result.resumed_chunks} finished chunks were taken from {store}")
-    with staging(out) as tmp:
-        record.write(tmp, figures=not args.no_figure)
-    import shutil
-
-    shutil.rmtree(store, ignore_errors=True)
-    result = record.result
-    if result.n_failed:
-        _log(f"stickjax: {result.n_failed} of {result.n} samples failed (ok = 0 in sweep.csv; listed in sweep.json)")
-    _log(f"stickjax: sweep done in {result.wall_time_s:.1f} s → {args.out}/sweep.csv")
-    return 0
-
-
-def cmd_sensitivity(args: argparse.Namespace) -> int:
-    _x64()
-    from stickjax.app.sensitivity_job import run_sensitivity
-    from stickjax.io.errors import ConfigError
-    from stickjax.io.job_files import load_scenario
-
-    if args.check < 0:
-        return _fail("--check must be ≥ 0")
-    if not args.tolerance > 0:
-        return _fail("--tolerance must be > 0")
-    try:  # the scenario's own settings, then the gradient's tolerance (unless the scenario's is tighter)
-        scenario = load_scenario(args.config, args.set)
-        t = min(args.tolerance, scenario.run.rtol), min(args.tolerance, scenario.run.atol)
-        scenario = load_scenario(args.config, [*args.set, f"solver.rtol={t[0]!r}", f"solver.atol={t[1]!r}"])
-    except ConfigError as err:
-        return _fail(str(err))
-    _log(f"stickjax: sensitivity of {scenario.name} ({scenario.system}, {Path(scenario.params_path).name})")
-    try:
-        record = run_sensitivity(scenario, check=args.check, log=_log)
-    except RuntimeError as err:
-        return _fail(str(err), code=1)
-    with staging(Path(args.out)) as tmp:
-        record.write(tmp, figures=not args.no_figure)
-    cd = record.summary["central_difference_check"]
-    worst = cd["max_relative_error"]
-    _log(
-        f"stickjax: {record.summary['n_parameters']} parameters; {len(cd['entries'])} entries checked against central "
-        f"differences, largest relative difference {_fmt(worst, 4)} → {args.out}/sensitivity.json"
     )
     return 0
 
