@@ -63,9 +63,15 @@ def synthetic_reference(job: FitJob, model) -> tuple[list[RecordedTrial], list[R
     extra = [0.015 + 0.005 * k for k in range(n_eval)]
     transient = job.options.run.transient_ms
     trials = []
+    durations = list(syn.get("durations_ms") or [])
+    if durations and len(durations) != n_fit + n_eval:
+        raise DataError(
+            f"synthetic.durations_ms has {len(durations)} entries; it needs one per trial-leg ({n_fit + n_eval})"
+        )
     for i, (level, (name, leg)) in enumerate(zip(levels + extra, job.fit + job.evaluate)):
         s = set_values(true_subject, {LEVEL: level})
-        traj = simulate(s.model, s.effective_commands(), t1_ms=transient + syn["duration_ms"], save_dt_ms=1.0)
+        length = durations[i] if durations else syn["duration_ms"]
+        traj = simulate(s.model, s.effective_commands(), t1_ms=transient + length, save_dt_ms=1.0)
         if not bool(traj.ok):
             raise RuntimeError(f"the synthetic reference run {i} failed; change [synthetic]")
         t, g = np.asarray(traj.ts_ms), np.asarray(traj.fti_deg)

@@ -169,13 +169,16 @@ def uncertainty_figures(folder: Path, record: dict, priors: dict[str, float], st
 
     spec = record["identifiability"]["spectrum"]
     lam = np.asarray([d["eigenvalue"] for d in spec])
-    fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(9, 5.5))
+    fig.subplots_adjust(bottom=0.28)
     ax.semilogy(np.arange(1, lam.size + 1), np.where(lam > 0, lam, np.nan), "o-", color="k")
     ax.set_xlabel("direction (stiffest first)")
-    ax.set_ylabel("eigenvalue of the Hessian (1/σ² along it)")
-    ax.set_title(f"identifiability ({record['covariance_from']}, free coordinates)", fontsize=9)
-    for k in (0, lam.size - 1):
-        ax.annotate(spec[k]["direction"], (k + 1, lam[k]), fontsize=6, xytext=(5, 5), textcoords="offset points")
+    which = "Hessian" if record["covariance_from"] == "hessian" else "Gauss–Newton matrix"
+    ax.set_ylabel(f"eigenvalue of the {which}\n(1/σ² along the direction)")
+    ax.set_title(f"identifiability: {which} at the optimum, free coordinates", fontsize=9)
+    lines = [f"stiffest {k + 1}: {spec[k]['direction']}" for k in range(min(2, lam.size))]
+    lines += [f"sloppiest {lam.size - k}: {spec[-1 - k]['direction']}" for k in range(min(2, lam.size))]
+    fig.text(0.01, 0.02, "\n".join(lines), fontsize=5.5, family="monospace", va="bottom")
     fig.savefig(folder / "identifiability.png", dpi=120)
     plt.close(fig)
 

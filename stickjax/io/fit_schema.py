@@ -125,13 +125,15 @@ class FitTable(_FitOptionsTable):  # type: ignore[valid-type, misc]
 class SyntheticTable(BaseModel):
     """``[synthetic]``: the model-generated reference used when the data are absent: truth =
     start × ``truth_factors`` (shared paths), one trial per ``data.fit`` entry at the drive
-    levels ``levels_ns`` (default evenly spaced in [0, 0.03] nS)."""
+    levels ``levels_ns`` (default evenly spaced in [0, 0.03] nS), each ``duration_ms`` long (or
+    ``durations_ms[i]``, e.g. the recorded trials' own lengths)."""
 
     model_config = TABLE
     truth_factors: dict[str, Positive] = {}
     levels_ns: list[float] = []
     noise_deg: NonNegative = 0.5
     duration_ms: Positive = 8000.0
+    durations_ms: list[Positive] = []  # one per trial-leg (fit, then evaluate); [] = duration_ms for all
     seed: Annotated[int, Field(ge=0)] = 0
 
 
