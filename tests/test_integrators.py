@@ -2,6 +2,7 @@
 
 import diffrax as dfx
 import jax
+import pytest
 import jax.numpy as jnp
 import numpy as np
 from conftest import FORWARD, commands
@@ -52,6 +53,7 @@ def test_unrolled_tsit5_after_jumps_under_vmap():
         np.testing.assert_allclose(ys_b[k], ys_a[k], rtol=0, atol=1e-12)
 
 
+@pytest.mark.slow  # about 35 s on 2 cores; the two tests above cover the integrator itself
 def test_unrolled_tsit5_on_the_fe_system_and_its_gradient(fe_model):
     ts = jnp.arange(0.0, 300.5, 1.0)
 

@@ -139,6 +139,7 @@ def test_replay_rejects_bad_input():
 
 
 @pytest.mark.mjx
+@pytest.mark.slow  # about 30 s on 2 cores; the masked-scenario test below also runs a batch
 def test_batched_replay_equals_single_and_repeats_exactly(capsys):
     pytest.importorskip("mujoco.mjx")
     from stickjax.mjx.replay import replay
