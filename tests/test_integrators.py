@@ -2,9 +2,9 @@
 
 import diffrax as dfx
 import jax
-import pytest
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from conftest import FORWARD, commands
 
 import stickjax as sj
