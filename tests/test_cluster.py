@@ -239,8 +239,13 @@ def test_a_multi_start_fit_on_two_processes_gives_one_process_per_start_results(
     a = json.loads((one / "fit.json").read_text())
     b = json.loads((two / "fit.json").read_text())
     assert "process 1 (starts 8–9)" in errs[1] and "process 0 (starts 0–7)" in errs[1]
-    for key in ("loss_history", "best_loss", "shared_per_start", "per_trial_per_start"):
-        np.testing.assert_allclose(np.asarray(b[key], float), np.asarray(a[key], float), rtol=1e-6, err_msg=key)
+    close = dict(rtol=1e-6, atol=0.0)
+    np.testing.assert_allclose(np.asarray(b["loss_history"], float), np.asarray(a["loss_history"], float), **close)
+    np.testing.assert_allclose(np.asarray(b["best_loss"], float), np.asarray(a["best_loss"], float), **close)
+    for key in ("shared_per_start", "per_trial_per_start"):
+        assert set(b[key]) == set(a[key]), key
+        for p in a[key]:
+            np.testing.assert_allclose(np.asarray(b[key][p], float), np.asarray(a[key][p], float), err_msg=p, **close)
     assert b["converged"] == a["converged"] and b["best_start"] == a["best_start"]
     assert len(b["best_loss"]) == 10 and b["steps_run"] == a["steps_run"] == 2
     leftovers = sorted(p.name for p in tmp_path.iterdir())
