@@ -143,13 +143,19 @@ def combine(parts: list[Path], out: Path) -> None:
         "coverage_90": coverage,
         "n_intervals": {k: len(v) for k, v in sorted(per.items())},
         "met": {k: 0.75 <= c <= 0.98 for k, c in coverage.items()},
-        "t12_met": bool(done) and all(0.75 <= c <= 0.98 for c in coverage.values()),
+        "t12_measured": len(done) >= 20,  # T12 asks for at least 20 data sets
+        "t12_met": (len(done) >= 20 and all(0.75 <= c <= 0.98 for c in coverage.values())) if len(done) >= 20 else None,
+        "pooled_coverage_90": float(np.mean([c for v in per.values() for c in v])) if per else None,
         "design": __doc__.split("\n\n")[1],
         "datasets": datasets,
         "versions": versions(),
     }
     out.write_text(json.dumps(record, indent=1))
-    print(json.dumps({k: record[k] for k in ("n_datasets", "n_failed", "coverage_90", "t12_met")}, indent=1))
+    print(
+        json.dumps(
+            {k: record[k] for k in ("n_datasets", "n_failed", "coverage_90", "t12_measured", "t12_met")}, indent=1
+        )
+    )
 
 
 def main() -> None:
