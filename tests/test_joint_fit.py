@@ -203,6 +203,7 @@ def test_fit_record_holds_the_t10_protocol(fitted):
     assert held["train_waveform_rmse_deg"] == pytest.approx(rec["train_waveform_rmse_deg"])
 
 
+@pytest.mark.slow  # about 35 s on 2 cores; the T10 protocol's record is checked by the tests above
 def test_evaluate_refit_drive_reproduces_the_fit_jobs_prediction(fitted, model_root, tmp_path):
     out = tmp_path / "ev"
     args = ["evaluate", str(fitted / "fit.json"), "--data-root", str(model_root), "--data", "Animal12_110415_00_22"]

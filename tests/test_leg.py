@@ -129,6 +129,7 @@ def test_freeze_command_holds_alpha_while_ld_and_fe_step(leg, tmp_path):
         assert key in m
 
 
+@pytest.mark.slow  # about 40 s on 2 cores; the leg's sensitivity map checks its gradients too (make sensitivity)
 def test_leg_gradients_match_central_differences(leg):
     """Reverse mode through the whole leg (fixed step, 200 ms) for parameters of each joint
     system, the coupling and the commands, against central differences (1e-4 relative)."""
