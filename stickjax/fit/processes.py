@@ -5,8 +5,9 @@ A sweep or a multi-start fit may run as several processes (one per host or GPU; 
 independent work items (sweep chunks, fit starts) on its own devices; the results are then
 **gathered** so that every process holds all of them, and only process 0 writes files.
 
-With one process every function here is the identity: the same code runs either way, and the
-results do not depend on how many processes ran them (`tests/test_cluster.py` checks this).
+With one process every function here is the identity: the same code runs either way. A sweep's
+table does not depend on how many processes ran it; a fit's per-start results agree up to
+rounding that XLA's CPU code makes batch-dependent (docs/fitting.md; `tests/test_cluster.py`).
 
 Gathers go through :func:`jax.experimental.multihost_utils.process_allgather` as raw bytes, so
 they are exact whatever the dtype and whether or not float64 is enabled. A process that dies
