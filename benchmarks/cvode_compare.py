@@ -93,7 +93,7 @@ def main(argv=None) -> int:
         solver = SOLVERS[name]()
 
         def go(solver=solver, tol=tol):
-            tr = sj.simulate(leg, commands, t1_ms=T_END_MS, solver=solver, rtol=tol, atol=tol)
+            tr = sj.simulate(leg, commands, t1_ms=T_END_MS, solver=solver, rtol=tol, atol=tol, backend="diffrax")
             jax.block_until_ready(tr.ys)
             return tr
 

@@ -62,7 +62,7 @@ def main(argv=None) -> int:
 
     def gamma_jax(theta, tol):
         s = paths.set_values(subject, dict(zip(NAMES, theta)))
-        tr = sj.simulate(s.model, s.commands, t1_ms=T_END_MS, rtol=tol, atol=tol)
+        tr = sj.simulate(s.model, s.commands, t1_ms=T_END_MS, rtol=tol, atol=tol, backend="diffrax")
         return tr.fti_deg
 
     target = np.asarray(gamma_jax(jnp.asarray(theta0 * 1.02), 1e-11))[keep]

@@ -69,7 +69,7 @@ def main(argv=None) -> int:
         repeats = 1 if name.startswith("kvaerno") else args.repeats
 
         def go(solver=solver, tol=tol):
-            tr = sj.simulate(model, cmd, t1_ms=T_END_MS, solver=solver, rtol=tol, atol=tol)
+            tr = sj.simulate(model, cmd, t1_ms=T_END_MS, solver=solver, rtol=tol, atol=tol, backend="diffrax")
             jax.block_until_ready(tr.ys)
             return tr
 

@@ -72,7 +72,7 @@ def compile_and_time(go, repeats: int):
 
 def timed_run(model, cmd, solver, tol, repeats):
     def go():
-        tr = sj.simulate(model, cmd, t1_ms=T_END_MS, solver=solver, rtol=tol, atol=tol)
+        tr = sj.simulate(model, cmd, t1_ms=T_END_MS, solver=solver, rtol=tol, atol=tol, backend="diffrax")
         jax.block_until_ready(tr.ys)
         return tr
 

@@ -37,9 +37,12 @@ SETTLE_MS = 2500.0  # simulated time after the command; α0 is the mean α of it
 DELAYS_MS = (0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0)
 
 
-def alpha0_after_command(model: sj.Leg, t_cmd_ms: float) -> dict[str, float]:
+BACKEND = "diffrax"  # the integrator of the committed record (it predates the lean loop)
+
+
+def alpha0_after_command(model: sj.Leg, t_cmd_ms: float, backend: str = BACKEND) -> dict[str, float]:
     """α0 (mean α over the last 500 ms) and the drift per step after a sideward command."""
-    tr = sj.simulate(model, LegCommands.sideward(t_cmd_ms), t1_ms=t_cmd_ms + SETTLE_MS)
+    tr = sj.simulate(model, LegCommands.sideward(t_cmd_ms), t1_ms=t_cmd_ms + SETTLE_MS, backend=backend)
     if not bool(tr.ok):
         return {"alpha0_deg": float("nan"), "drift_deg_per_step": float("nan"), "ok": False}
     m = lm.leg_metrics(lm.leg_arrays(model, tr), 2000.0, t_cmd_ms)
@@ -58,7 +61,7 @@ def pr_cycle_ms(arrays: dict, after_ms: float) -> tuple[float, float]:
 
 def run(n_phases: int = 16) -> dict:
     model, _ = sj.load_params(ROOT / "configs" / "params" / "leg.toml", "leg")
-    forward = sj.simulate(model, LegCommands.forward(), t1_ms=AFTER_MS + 1200.0)
+    forward = sj.simulate(model, LegCommands.forward(), t1_ms=AFTER_MS + 1200.0, backend=BACKEND)
     arrays = lm.leg_arrays(model, forward)
     start, end = pr_cycle_ms(arrays, AFTER_MS - 600.0)
     named = lm.freeze_times_ms(arrays, AFTER_MS)

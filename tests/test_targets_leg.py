@@ -174,8 +174,10 @@ def test_t7_alpha0_phase_study_is_what_the_code_gives(leg):
     assert [d["delay_ms"] for d in record["retractor_onset_delay"]] == [0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0]
     steep = max(record["curve"], key=lambda r: min(abs(r["alpha0_deg"] - 28.0), abs(r["alpha0_deg"] - 128.0)))
     model, _ = leg
-    again = alpha0_after_command(model, steep["command_ms"])
+    again = alpha0_after_command(model, steep["command_ms"])  # the record's integrator, diffrax
     assert again["alpha0_deg"] == pytest.approx(steep["alpha0_deg"], abs=1e-6)
+    lean = alpha0_after_command(model, steep["command_ms"], backend="lean")  # to the tolerance's error
+    assert lean["alpha0_deg"] == pytest.approx(steep["alpha0_deg"], abs=1e-2)
 
 
 def test_t7_three_command_times_give_three_distinct_angles(freeze_runs):

@@ -143,7 +143,7 @@ def _loss_one(free: dict[str, jax.Array], args: tuple[Subject, losses.GaitTarget
     subject, targets = args
     o = static.options
     s = set_values(subject, {p: c.from_free(free[p]) for p, c in zip(static.paths, static.constraints)})
-    traj = s.run(o.run)
+    traj = s.run(o.run.for_gradients())
     per_target = jax.vmap(
         lambda tg: losses.gait_loss_terms(traj, tg, o.weights, o.run.transient_ms, o.run.save_dt_ms, static.n_cycles)
     )(targets)

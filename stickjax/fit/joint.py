@@ -109,7 +109,7 @@ def _joint_loss(free: dict[str, jax.Array], args, static: _Static):
     base = set_values(subject, shared)
 
     def one(vals, target, sigma, n):
-        traj = set_values(base, vals).run(o.run)
+        traj = set_values(base, vals).run(o.run.for_gradients())
         terms = nll_terms(traj, target, sigma, o.likelihood, o.run.transient_ms, o.run.save_dt_ms, static.n_cycles, n)
         return terms, traj.ok
 
@@ -134,7 +134,7 @@ def _joint_residuals(free: dict[str, jax.Array], args, static: _Static) -> jax.A
     base = set_values(subject, shared)
 
     def one(vals, target, sigma, n):
-        traj = set_values(base, vals).run(o.run)
+        traj = set_values(base, vals).run(o.run.for_gradients())
         r = nll_residuals(traj, target, sigma, o.likelihood, o.run.transient_ms, o.run.save_dt_ms, static.n_cycles, n)
         return jnp.where(traj.ok, r, jnp.nan)
 
@@ -218,7 +218,7 @@ def levels_for_periods(subject: Subject, constraint: Constraint, periods_ms: Seq
 def _period_loss(free, args, static):
     subject, target, sigma = args
     constraint, run = static
-    traj = set_values(subject, {LEVEL: constraint.from_free(free[LEVEL])}).run(run)
+    traj = set_values(subject, {LEVEL: constraint.from_free(free[LEVEL])}).run(run.for_gradients())
     mask = (traj.ts_ms >= run.transient_ms).astype(traj.ts_ms.dtype)
     p = crossing_period_ms(traj.ts_ms, traj.fti_deg, mask)
     return jnp.where(traj.ok, 0.5 * jnp.square((p - target) / sigma), jnp.nan), p

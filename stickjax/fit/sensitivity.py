@@ -55,7 +55,7 @@ def metrics(model: Any, commands: Any, run: RunSettings, freeze: bool = False) -
     """The metric vector (order of :func:`metric_names`) of one run; NaN where the run fails."""
     from stickjax.solve.simulate import simulate
 
-    traj = simulate(model, commands, **run.simulate_kwargs())
+    traj = simulate(model, commands, **run.for_gradients().simulate_kwargs())
     ys, t = traj.ys, traj.ts_ms
     fe = ys.fe if isinstance(model, Leg) else ys
     gamma, omega = jnp.rad2deg(fe.gamma_rad), jnp.rad2deg(fe.omega_rad_s)

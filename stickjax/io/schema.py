@@ -102,7 +102,7 @@ SimulationTable = table_from("SimulationTable", RunSettings, only=SIMULATION_KEY
 SolverTable = table_from(
     "SolverTable",
     RunSettings,
-    only=("solver", "rtol", "atol", "max_steps"),
+    only=("solver", "rtol", "atol", "max_steps", "backend"),
     rename={"solver": "name"},
     narrow={"solver": SolverName},
 )

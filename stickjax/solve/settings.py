@@ -9,6 +9,7 @@ once, here. :func:`stickjax.simulate` takes the same defaults.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Annotated, Any, Literal
 
 import diffrax as dfx
@@ -29,6 +30,11 @@ SOLVERS: dict[str, type[dfx.AbstractSolver]] = {
     "kvaerno3": dfx.Kvaerno3,
     "kvaerno5": dfx.Kvaerno5,
 }
+
+#: Integrators (``simulate(backend=...)``, ``[solver] backend``): ``"auto"`` picks the lean loop
+#: on the CPU for the default method, diffrax elsewhere (:func:`stickjax.solve.simulate.resolve_backend`).
+Backend = Literal["auto", "diffrax", "lean"]
+BACKENDS: tuple[str, ...] = ("auto", "diffrax", "lean")
 
 DEFAULT_RTOL = 1e-6
 DEFAULT_ATOL = 1e-6
@@ -56,6 +62,8 @@ class RunSettings:
         adjoint: how the solve is differentiated (a diffrax adjoint; ``None`` = reverse mode
             by recursive checkpointing). ``diffrax.ForwardMode()`` for forward-mode Jacobians
             and Hessians (:mod:`stickjax.fit.uncertainty`).
+        backend: the integrator (:data:`Backend`): ``"auto"`` (lean on the CPU for the default
+            Tsit5, diffrax otherwise), ``"diffrax"`` or ``"lean"``.
     """
 
     t_end_ms: PositiveMs = 5000.0
@@ -66,6 +74,7 @@ class RunSettings:
     atol: Annotated[float, Field(gt=0)] = DEFAULT_ATOL
     max_steps: Annotated[int, Field(ge=1)] = DEFAULT_MAX_STEPS
     adjoint: dfx.AbstractAdjoint | None = None  # None: simulate's default (RecursiveCheckpointAdjoint)
+    backend: Backend = "auto"
 
     @model_validator(mode="after")
     def _transient_inside_run(self) -> RunSettings:
@@ -90,6 +99,13 @@ class RunSettings:
             return default_solver()
         return SOLVERS[self.solver]()
 
+    def for_gradients(self) -> RunSettings:
+        """These settings for a run that is differentiated: ``"auto"`` becomes diffrax, whose
+        reverse mode the gradient takes anyway (a lean forward run would be extra work)."""
+        if self.backend != "auto":
+            return self
+        return dataclasses.replace(self, backend="diffrax")
+
     def simulate_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of :func:`stickjax.simulate` for this run."""
         return {
@@ -99,7 +115,8 @@ class RunSettings:
             "rtol": self.rtol,
             "atol": self.atol,
             "max_steps": self.max_steps,
+            "backend": self.backend,
         } | ({"adjoint": self.adjoint} if self.adjoint is not None else {})
 
 
-__all__ = ["DEFAULT_ATOL", "DEFAULT_MAX_STEPS", "DEFAULT_RTOL", "SOLVERS", "RunSettings", "SolverName"]
+__all__ = ["BACKENDS", "Backend", "DEFAULT_ATOL", "DEFAULT_MAX_STEPS", "DEFAULT_RTOL", "SOLVERS", "RunSettings", "SolverName"]

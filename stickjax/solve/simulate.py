@@ -13,7 +13,15 @@ from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, ArrayLike
 
 from stickjax.solve.integrators import UnrolledTsit5
-from stickjax.solve.settings import DEFAULT_ATOL, DEFAULT_MAX_STEPS, DEFAULT_RTOL, DEFAULT_SAVE_DT_MS
+from stickjax.solve.lean import lean_loop
+from stickjax.solve.settings import (
+    BACKENDS,
+    DEFAULT_ATOL,
+    DEFAULT_MAX_STEPS,
+    DEFAULT_RTOL,
+    DEFAULT_SAVE_DT_MS,
+    Backend,
+)
 from stickjax.solve.trajectory import Trajectory
 
 # Defaults chosen by benchmarks/solvers.py (see benchmarks/README.md): explicit Tsit5 with a
@@ -35,6 +43,42 @@ def default_flat_state() -> bool:
     GPUs): benchmarks/flat_state.py measured the flat array 1.16x faster on the CPU and 4.1x
     slower on an H100 at 10 000 lanes."""
     return jax.default_backend() == "cpu"
+
+
+def resolve_backend(
+    backend: Backend,
+    *,
+    solver: dfx.AbstractSolver | None = None,
+    stepsize_controller: dfx.AbstractStepSizeController | None = None,
+    adjoint: dfx.AbstractAdjoint | None = None,
+) -> str:
+    """The integrator a run uses: ``"lean"`` (:mod:`stickjax.solve.lean`) or ``"diffrax"``.
+
+    ``"auto"`` is the lean loop on the CPU where it computes what diffrax would (Tsitouras 5(4)
+    with the default PID controller and no special adjoint), else diffrax; the lean loop was
+    measured faster on the CPU (``benchmarks/lean_cpu.py``), and on GPUs the vmapped diffrax
+    solve stays the default. ``"lean"`` asked for with another solver, controller or adjoint
+    is an error rather than a silent change of method.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if backend == "diffrax":
+        return "diffrax"
+    tsit5 = solver is None or type(solver) in (dfx.Tsit5, UnrolledTsit5)
+    reasons = [
+        why
+        for bad, why in (
+            (not tsit5, f"solver {type(solver).__name__} (the lean loop is Tsitouras 5(4) only)"),
+            (stepsize_controller is not None, "a custom stepsize_controller (the lean loop has the default PID)"),
+            (adjoint is not None, f"adjoint {type(adjoint).__name__} (the lean loop is differentiated by diffrax)"),
+        )
+        if bad
+    ]
+    if backend == "lean":
+        if reasons:
+            raise ValueError("backend='lean' cannot run with " + "; ".join(reasons) + "; use backend='diffrax'")
+        return "lean"
+    return "lean" if not reasons and jax.default_backend() == "cpu" else "diffrax"
 
 
 def _check_times(t0_ms: float, t1_ms: float, save_ts_ms: np.ndarray) -> None:
@@ -133,6 +177,69 @@ def _solve(
     return sol
 
 
+class _Progress:
+    """The tqdm bar of the lean run in progress (its loop reports the time every 2000 steps)."""
+
+    bar: Any = None
+
+    @staticmethod
+    def update(t_ms: Any) -> None:
+        if _Progress.bar is not None:
+            _Progress.bar.n = round(float(t_ms), 1)
+            _Progress.bar.refresh()
+
+
+@eqx.filter_custom_vjp
+def _lean_saved(diff: tuple[Any, Any, Any], rest: tuple) -> tuple[Array, Any]:
+    """Flat saved states and step counts of the lean loop. Differentiable in ``diff`` =
+    ``(model, commands, y0)`` by diffrax's reverse mode (see :mod:`stickjax.solve.lean`)."""
+    model, commands, y0 = diff
+    t0, t1, save_ts, jumps, dt0, rtol, atol, max_steps, progress = rest
+    flat0, unravel = ravel_pytree(y0)
+
+    def field(t, y):
+        return ravel_pytree(model(t, unravel(y), commands))[0]
+
+    return lean_loop(field, flat0, t0, t1, save_ts, jumps, dt0, rtol, atol, max_steps, progress)
+
+
+@_lean_saved.def_fwd
+def _lean_saved_fwd(perturbed, diff, rest):
+    del perturbed
+    return _lean_saved.fn(diff, rest), None
+
+
+@_lean_saved.def_bwd
+def _lean_saved_bwd(residuals, grad_obj, perturbed, diff, rest):
+    del residuals, perturbed
+    t0, t1, save_ts, jumps, dt0, rtol, atol, max_steps, _ = rest
+    controller = dfx.PIDController(rtol=rtol, atol=atol)
+    if jumps.shape[0]:
+        controller = dfx.ClipStepSizeController(controller, jump_ts=jumps)
+
+    def flat_ys(d):
+        model, commands, y0 = d
+        sol = _solve(
+            model, commands, y0, t0, t1, save_ts, dt0, dfx.Tsit5(), controller, max_steps,
+            dfx.NoProgressMeter(), dfx.RecursiveCheckpointAdjoint(), True,
+        )  # fmt: skip
+        return jax.vmap(lambda y: ravel_pytree(y)[0])(sol.ys)
+
+    _, vjp = eqx.filter_vjp(flat_ys, diff)
+    cotangent = grad_obj[0]
+    if cotangent is None:
+        return jax.tree.map(lambda _: None, diff)
+    return vjp(cotangent)[0]
+
+
+@eqx.filter_jit
+def _lean_solve(model, commands, y0, rest) -> tuple[Array, Any]:
+    _TRACES[0] += 1
+    saved, stats = _lean_saved((model, commands, y0), rest)
+    _, unravel = ravel_pytree(y0)
+    return jax.vmap(unravel)(saved), stats
+
+
 def simulate(
     model: Any,
     commands: Any,
@@ -151,6 +258,7 @@ def simulate(
     progress: bool = False,
     adjoint: dfx.AbstractAdjoint | None = None,
     flat_state: bool | None = None,
+    backend: Backend = "auto",
 ) -> Trajectory:
     """Integrate ``model`` (a pure vector field ``(t, y, commands) -> dy``) from t0 to t1.
 
@@ -176,6 +284,11 @@ def simulate(
         flat_state: hand the solver one flat state array (True) or the named state pytree
             (False); default :func:`default_flat_state` (flat on the CPU only, by benchmark).
             The results agree to rounding; only the speed differs.
+        backend: ``"diffrax"`` (``diffrax.diffeqsolve``), ``"lean"`` (the same method in one
+            bare loop, :mod:`stickjax.solve.lean`; reverse-mode gradients through it are
+            diffrax's) or ``"auto"`` (:func:`resolve_backend`: lean on the CPU for the default
+            solver and controller, diffrax otherwise). The two agree to the tolerance's own
+            error, not to rounding.
 
     Returns:
         A :class:`Trajectory`; check ``trajectory.ok`` (solver success and finite states).
@@ -183,6 +296,7 @@ def simulate(
     Raises:
         ValueError: bad times, tolerances or step budget (before anything is traced).
     """
+    chosen = resolve_backend(backend, solver=solver, stepsize_controller=stepsize_controller, adjoint=adjoint)
     if solver is None:
         solver = default_solver()
     if not isinstance(solver, dfx.AbstractSolver):
@@ -199,17 +313,21 @@ def simulate(
     _check_times(float(t0_ms), float(t1_ms), save_ts)
     if max_steps < 1:
         raise ValueError(f"max_steps must be a positive integer, got {max_steps}")
-    if stepsize_controller is None:
-        if not (rtol > 0 and atol > 0):
-            raise ValueError(f"rtol and atol must be > 0, got rtol={rtol}, atol={atol}")
-        stepsize_controller = dfx.PIDController(rtol=jnp.asarray(rtol), atol=jnp.asarray(atol))
+    if stepsize_controller is None and not (rtol > 0 and atol > 0):
+        raise ValueError(f"rtol and atol must be > 0, got rtol={rtol}, atol={atol}")
+    float_ = jnp.result_type(float)
     jumps = _jump_times(commands, float(t0_ms), float(t1_ms))
+    if chosen == "lean":
+        return _simulate_lean(
+            model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rtol, atol, max_steps, progress, float_
+        )
+    if stepsize_controller is None:
+        stepsize_controller = dfx.PIDController(rtol=jnp.asarray(rtol), atol=jnp.asarray(atol))
     if jumps.shape[0] and isinstance(stepsize_controller, dfx.AbstractAdaptiveStepSizeController):
         stepsize_controller = dfx.ClipStepSizeController(stepsize_controller, jump_ts=jumps)
     meter = dfx.TqdmProgressMeter(refresh_steps=2000) if progress else dfx.NoProgressMeter()
     if adjoint is None:
         adjoint = dfx.RecursiveCheckpointAdjoint()
-    float_ = jnp.result_type(float)
     sol = _solve(
         _strong(model, float_),
         _strong(commands, float_),
@@ -234,9 +352,39 @@ def simulate(
     )
 
 
+def _simulate_lean(model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rtol, atol, max_steps, progress, float_):
+    """:func:`simulate` through the lean loop (arguments already checked)."""
+    as_float = lambda x: jnp.asarray(x, float_)  # noqa: E731
+    rest = (
+        as_float(t0_ms), as_float(t1_ms), as_float(save_ts), as_float(jumps), as_float(dt0_ms),
+        as_float(rtol), as_float(atol), int(max_steps), _Progress.update if progress else None,
+    )  # fmt: skip
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = _Progress.bar = tqdm(total=float(t1_ms), unit="ms", desc="simulate (lean)")
+    try:
+        ys, stats = _lean_solve(_strong(model, float_), _strong(commands, float_), _strong(y0, float_), rest)
+        if bar is not None:
+            jax.block_until_ready(ys)
+            _Progress.update(t1_ms)
+    finally:
+        if bar is not None:
+            bar.close()
+            _Progress.bar = None
+    return Trajectory(
+        ts_ms=rest[2],
+        ys=ys,
+        num_steps=stats.num_steps,
+        num_rejected_steps=stats.num_rejected_steps,
+        result_code=stats.result_code,
+    )
+
+
 def solver_name(solver: dfx.AbstractSolver) -> str:
     """Lower-case class name of a diffrax solver, as written in summaries."""
     return type(solver).__name__.lower()
 
 
-__all__ = ["simulate", "default_solver", "default_flat_state", "solver_name"]
+__all__ = ["simulate", "default_solver", "default_flat_state", "resolve_backend", "solver_name"]

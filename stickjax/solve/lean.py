@@ -1,0 +1,197 @@
+"""The lean forward integrator: diffrax's Tsitouras 5(4) in one bare ``lax.while_loop``.
+
+``diffrax.diffeqsolve`` carries machinery that a forward run of this model does not use: the
+checkpointed while loop of its reverse-mode adjoint, event handling, a general saving
+subsystem, progress hooks and a controller written for every solver family. On the CPU most of
+a run's time went there, not to the vector field (``../shared/probes``: 2.35 s in diffrax
+against 0.58 s for a bare loop, 9 s of the leg). This module is that bare loop, made a
+drop-in for :func:`stickjax.simulate`:
+
+* **the same method**: diffrax's own Tsit5 tableau, error estimate, first-same-as-last reuse
+  and 5th-order dense interpolant (``diffrax.Tsit5.tableau`` and ``interpolation_cls``, not a
+  second copy);
+* **the same controller** as ``diffrax.PIDController(rtol, atol)`` with its defaults (an
+  I-controller): RMS norm of ``error / (atol + rtol·max(|y0|, |y1|))``, a step kept when the
+  norm is below 1, factor ``0.9·norm^(-1/5)`` clipped to [1, 10] after a kept step and to
+  [0.2, 0.9] after a rejected one;
+* **the schedules' switch times honoured** as ``diffrax.ClipStepSizeController(jump_ts=…)``
+  does: a step ends just before a switch, the next starts just after it, and the vector field
+  is evaluated afresh there (no first-same-as-last across a switch);
+* **the saved grid** filled by the dense interpolant as the steps pass it.
+
+It is forward only in its own right: :func:`lean_solve` is a ``custom_vjp`` whose backward
+pass runs diffrax's reverse mode (:func:`stickjax.solve.simulate._solve` with recursive
+checkpointing), so ``jax.grad`` through a lean run works and returns diffrax's gradient; the
+extra cost is one lean forward run. Forward-mode differentiation (``jax.jvp``,
+``diffrax.ForwardMode``) goes through diffrax. The fits therefore ask for diffrax directly
+(:meth:`stickjax.solve.settings.RunSettings.for_gradients`).
+
+Results agree with diffrax's to the tolerance's own error, not to rounding: the step sequences
+are the same in law but not bit for bit (``tests/test_lean.py``; ``benchmarks/lean_cpu.py``
+measures the speed).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import diffrax as dfx
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array
+
+_TABLEAU = dfx.Tsit5.tableau
+_C = tuple(float(c) for c in _TABLEAU.c)  # stages 2..7
+_A = tuple(tuple(float(a) for a in row) for row in _TABLEAU.a_lower)
+_B_ERROR = tuple(float(b) for b in _TABLEAU.b_error)
+_ERROR_ORDER = 5.0  # min(5, 4) + 1, as diffrax's PIDController takes it for Tsit5
+_SAFETY, _FACTOR_MIN, _FACTOR_MAX = 0.9, 0.2, 10.0  # diffrax.PIDController's defaults
+_INTERPOLATION = dfx.Tsit5.interpolation_cls
+
+#: Result codes, diffrax's (``Trajectory.result_code``).
+SUCCESS = int(dfx.RESULTS.successful._value)
+STEP_BUDGET = int(dfx.RESULTS.max_steps_reached._value)
+STEP_UNDERFLOW = int(dfx.RESULTS.dt_min_reached._value)
+
+
+def _combine(y: Array, h: Array, coeffs: tuple[float, ...], ks: list[Array]) -> Array:
+    """``y + h · Σ_j coeffs[j] · k_j`` (zero coefficients skipped)."""
+    total = None
+    for c, k in zip(coeffs, ks):
+        if c != 0.0:
+            total = c * k if total is None else total + c * k
+    return y if total is None else y + h * total
+
+
+def _dense_weights(theta: Array) -> tuple[Array, ...]:
+    """The seven weights ``b_j(θ)`` of diffrax's Tsit5 dense output at ``θ = (t - t0)/h``.
+
+    Taken from ``diffrax.Tsit5.interpolation_cls`` itself, by evaluating it on seven one-hot
+    stage vectors (one scalar state per weight): no second copy of the coefficients, and the
+    interpolated state is then formed leaf-wise like the stages (a small ``dot`` per saved
+    time was measured to cost more than a whole step on the CPU).
+    """
+    one_hot = tuple(jnp.eye(7, dtype=theta.dtype)[j] for j in range(7))
+    zeros = tuple(jnp.zeros((), theta.dtype) for _ in range(7))
+    interp = _INTERPOLATION(t0=jnp.zeros_like(theta), t1=jnp.ones_like(theta), y0=zeros, y1=zeros, k=one_hot)
+    return tuple(interp.evaluate(theta))
+
+
+def _next_jump(t: Array, jumps: Array) -> Array:
+    """The first switch time after ``t`` (inf when none)."""
+    if jumps.shape[0] == 0:
+        return jnp.asarray(jnp.inf, t.dtype)
+    return jnp.min(jnp.where(jumps > t, jumps, jnp.inf))
+
+
+class LeanStats(eqx.Module):
+    """Step counts of a lean run, as diffrax reports them."""
+
+    num_steps: Array  # accepted + rejected
+    num_rejected_steps: Array
+    result_code: Array
+
+
+class _Stepper(eqx.Module):
+    """One adaptive Tsit5 step with diffrax's PID (I) controller and switch-time clipping."""
+
+    field: Callable[[Array, Array], Array]
+    t1_ms: Array
+    jumps_ms: Array
+    rtol: Array
+    atol: Array
+
+    def __call__(self, c: tuple) -> tuple:
+        t, y, f0, h, n, n_rej, code, dense = c
+        jump = _next_jump(t, self.jumps_ms)
+        t_try = jnp.minimum(t + h, self.t1_ms)
+        at_jump = (t_try >= jump) & (jump < self.t1_ms)
+        t_end = jnp.where(at_jump, jnp.nextafter(jump, -jnp.inf), t_try)
+        dt = t_end - t
+        ks = [f0]
+        for c_i, a_i in zip(_C, _A):
+            y_i = _combine(y, dt, a_i, ks)
+            ks.append(self.field(t + c_i * dt, y_i))
+        y1 = y_i  # Tsit5: the last stage is taken at (t_end, y1), its field the next f0
+        err = _combine(jnp.zeros_like(y), dt, _B_ERROR, ks)
+        y1_scale = jnp.where(jnp.any(jnp.isnan(y1)), y, y1)
+        ratio = err / (self.atol + self.rtol * jnp.maximum(jnp.abs(y), jnp.abs(y1_scale)))
+        norm = jnp.sqrt(jnp.mean(ratio**2))
+        norm = jnp.where(jnp.isfinite(norm), norm, jnp.inf)
+        keep = norm < 1.0
+        raw = jnp.where(norm == 0.0, jnp.inf, _SAFETY * norm ** (-1.0 / _ERROR_ORDER))
+        factor = jnp.clip(raw, jnp.where(keep, 1.0, _FACTOR_MIN), jnp.where(keep, _FACTOR_MAX, _SAFETY))
+        h_next = dt * factor
+        t_new = jnp.where(keep, jnp.where(at_jump, jnp.nextafter(jump, jnp.inf), t_end), t)
+        y_new = jnp.where(keep, y1, y)
+        f_new = jnp.where(keep, ks[-1], f0)
+        if self.jumps_ms.shape[0]:  # across a switch the field changes: evaluate it afresh
+            f_new = jax.lax.cond(keep & at_jump, lambda: self.field(t_new, y_new), lambda: f_new)
+        # the dense output of this step, (t, dt, y, k_1..k_7): the saving reads it only after
+        # the step that passed a saved time, which was kept (see lean_loop)
+        dense = (t, dt, y, tuple(ks))
+        code = jnp.where(~keep & (t + h_next <= t), STEP_UNDERFLOW, code)
+        return (t_new, y_new, f_new, h_next, n + 1, n_rej + (~keep), code, dense)
+
+
+def lean_loop(
+    field: Callable[[Array, Array], Array],
+    y0: Array,
+    t0_ms: Array,
+    t1_ms: Array,
+    save_ts_ms: Array,
+    jumps_ms: Array,
+    dt0_ms: Array,
+    rtol: Array,
+    atol: Array,
+    max_steps: int,
+    progress: Callable[[Array], None] | None = None,
+) -> tuple[Array, LeanStats]:
+    """Integrate the flat system ``dy/dt = field(t, y)`` from ``t0_ms`` to ``t1_ms``.
+
+    Returns the states at ``save_ts_ms`` (shape ``(n_save, n)``; ``inf`` where a failed run
+    never reached them, as diffrax fills them) and the step counts. A run stops early with
+    :data:`STEP_BUDGET` after ``max_steps`` steps (accepted and rejected) and with
+    :data:`STEP_UNDERFLOW` when the step shrinks below the spacing of floating-point times
+    (a non-finite vector field makes every step fail).
+
+    The loop is a ``scan`` over the saved times, each advancing the steps (a ``while_loop``)
+    until they pass its time and then reading the last step's dense output: the saved states
+    leave through the scan's own output, so the loop carries no saved-state buffer (updating
+    one inside the loop was measured to copy it whole on the CPU, at every save).
+    """
+    stepper = _Stepper(field, t1_ms, jumps_ms, rtol, atol)
+    zero = jnp.zeros((), jnp.int32)
+    dense0 = (t0_ms, jnp.zeros_like(t0_ms), y0, tuple(jnp.zeros_like(y0) for _ in range(7)))
+    carry = (t0_ms, y0, field(t0_ms, y0), dt0_ms, zero, zero, zero + SUCCESS, dense0)
+
+    def running(c, until):
+        t, _, _, _, n, _, code, _ = c
+        return (t < until) & (code == SUCCESS) & (n < max_steps)
+
+    def step(c):
+        c = stepper(c)
+        if progress is not None:
+            jax.lax.cond(c[4] % 2000 == 0, lambda: jax.debug.callback(progress, c[0]), lambda: None)
+        return c
+
+    def save(c, s):
+        c = jax.lax.while_loop(lambda c: running(c, s), step, c)
+        t, _, _, _, _, _, code, (t_a, dt_a, y_a, ks) = c
+        theta = jnp.clip(jnp.where(dt_a > 0, (s - t_a) / jnp.where(dt_a > 0, dt_a, 1.0), 1.0), 0.0, 1.0)
+        b = _dense_weights(theta)
+        y_s = y_a + dt_a * sum(b_j * k_j for b_j, k_j in zip(b, ks))
+        reached = (t >= s) & (code == SUCCESS)
+        return c, jnp.where(reached, y_s, jnp.inf)
+
+    # t1 is scanned as a last saved time (its state dropped): one traced loop, not two
+    carry, saved = jax.lax.scan(save, carry, jnp.concatenate([save_ts_ms, t1_ms[None]]))
+    saved = saved[:-1]
+    t, _, _, _, n, n_rej, code, _ = carry
+    code = jnp.where((code == SUCCESS) & (t < t1_ms), STEP_BUDGET, code)
+    return saved, LeanStats(num_steps=n, num_rejected_steps=n_rej, result_code=code)
+
+
+__all__ = ["LeanStats", "lean_loop", "SUCCESS", "STEP_BUDGET", "STEP_UNDERFLOW"]
