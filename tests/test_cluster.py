@@ -219,6 +219,7 @@ FIT_SETS = _sets(
 )
 
 
+@pytest.mark.slow  # three fit processes compiling at once: 82 s on 2 cores, over the default suite's budget
 def test_a_multi_start_fit_on_two_processes_gives_one_process_per_start_results(tmp_path):
     """Ten starts: process 0 runs starts 0–7, process 1 starts 8–9 (whole blocks of 8). Every
     start's loss history, best loss and best values equal one process's to 1e-6 (on the
