@@ -4,7 +4,8 @@
 ``commands.g_app5_ns`` addresses a constant command schedule's value; ``drive.level_ns`` (and
 ``drive.angle_deg``, ``drive.offset_ns``) a point on the drive line of a joint fit
 (:class:`~stickjax.fit.drive.DriveLine`); any other path is a key of the parameter file, e.g.
-``springs.k_extensor_extension`` or ``joint.viscosity_b_v_g_per_s``.
+``springs.k_extensor_extension`` or ``joint.viscosity_b_v_g_per_s`` (for the leg
+``fe.springs.k_extensor_extension``: the leg's parameter file nests the FE system under ``fe``).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import numpy as np
 
 from stickjax.fit.drive import DriveLine
 from stickjax.model.fe import FECommands, FESystem
+from stickjax.model.leg import Leg, LegCommands
 from stickjax.model.schedules import Schedule
 from stickjax.solve.settings import RunSettings
 
@@ -28,13 +30,19 @@ class Subject(eqx.Module):
     With a ``drive`` line, the line's point replaces the two drives of ``commands``.
     """
 
-    model: FESystem
-    commands: FECommands
+    model: FESystem | Leg
+    commands: FECommands | LegCommands
     drive: DriveLine | None = None
 
-    def effective_commands(self) -> FECommands:
-        """The commands a run uses: the drive line's point where there is one."""
-        return self.commands if self.drive is None else self.drive.commands()
+    def effective_commands(self) -> FECommands | LegCommands:
+        """The commands a run uses: the drive line's point where there is one (for the leg, its
+        FE drives inside the leg's other commands)."""
+        if self.drive is None:
+            return self.commands
+        drives = self.drive.commands()
+        if isinstance(self.commands, LegCommands):
+            return eqx.tree_at(lambda c: (c.g_app5_ns, c.g_app6_ns), self.commands, (drives.g_app5_ns, drives.g_app6_ns))
+        return drives
 
     def run(self, settings: RunSettings):
         """:func:`stickjax.simulate` of this model and these commands under ``settings``."""

@@ -142,6 +142,7 @@ class FitFile(_JobFile):
 
     job: Literal["fit"]
     name: str | None = None
+    system: Literal["fe", "leg"] = "fe"  # the FE system, or the three-joint leg stepping forward
     params: str
     data: DataTable
     drive: DriveTable = DriveTable()

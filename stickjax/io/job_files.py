@@ -85,6 +85,13 @@ def _constant_commands(values: dict[str, float]) -> FECommands:
     return FECommands(Schedule.constant(values["g_app5_ns"]), Schedule.constant(values["g_app6_ns"]))
 
 
+def _fit_commands(system: str, values: dict[str, float]) -> FECommands | LegCommands:
+    """A fit's constant commands: the FE drives, inside forward stepping for the leg."""
+    if system == "leg":
+        return LegCommands.forward(values["g_app5_ns"], values["g_app6_ns"])
+    return _constant_commands(values)
+
+
 def _check_paths(params_path: str, commands: FECommands, paths: list[str], key: str, where: str) -> None:
     model, _ = load_params(params_path)
     try:
@@ -181,6 +188,15 @@ class FitJob(_FEJob):
     options: JointOptions
     synthetic: dict[str, Any]
     resolved: dict[str, Any]
+    system: str = "fe"  # "fe" (FE system) or "leg" (three-joint leg, forward stepping)
+
+    def load_model(self):
+        """``(model, provenance)`` of the job's parameter file, for its system."""
+        return load_params(self.params_path, self.system)
+
+    def build_commands(self) -> FECommands | LegCommands:
+        """The origin's drives: FE commands, or the leg's forward stepping with those drives."""
+        return _fit_commands(self.system, self.commands)
 
     def subject(self, model) -> Subject:
         """The start subject: ``model``, the origin's commands and the drive line."""
@@ -257,9 +273,9 @@ def load_fit_job(path: str | Path, sets: list[str] | None = None) -> FitJob:
     paths = [*spec.shared, *spec.per_trial]
 
     def check_paths():
-        model, provenance = load_params(params_path)
+        model, provenance = load_params(params_path, f.system)
         try:
-            get_values(Subject(model, _constant_commands(commands), DriveLine(**drive)), paths)
+            get_values(Subject(model, _fit_commands(f.system, commands), DriveLine(**drive)), paths)
         except ValueError as err:
             raise ConfigError(f"{where}: fit: {err}") from err
         _published_without_prior(provenance, spec, where)
@@ -282,6 +298,7 @@ def load_fit_job(path: str | Path, sets: list[str] | None = None) -> FitJob:
             **f.model_dump(),
             "fit": {**f.fit.model_dump(), "bounds": {p: [b.lower, b.upper] for p, b in f.fit.bounds.items()}},
         },
+        system=f.system,
     )
 
 

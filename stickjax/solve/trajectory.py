@@ -38,46 +38,52 @@ class Trajectory(eqx.Module):
         """True where the solver succeeded and every saved state is finite."""
         return (self.result_code == dfx.RESULTS.successful._value) & self.finite
 
-    # FTi joint (γ): degrees and deg/s, the units of the paper's figures.
+    @property
+    def fe(self) -> eqx.Module:
+        """The FE system's states: ``ys`` itself, or the leg's ``ys.fe`` block."""
+        return self.ys.fe if hasattr(self.ys, "fe") else self.ys
+
+    # FTi joint (γ): degrees and deg/s, the units of the paper's figures (the FE system's, or
+    # the leg's FE block).
     @property
     def fti_deg(self) -> Array:
         """FTi angle γ (deg), 0 = outstretched, grows with flexion."""
-        return jnp.rad2deg(self.ys.gamma_rad)
+        return jnp.rad2deg(self.fe.gamma_rad)
 
     @property
     def fti_velocity_deg_s(self) -> Array:
         """dγ/dt (deg/s)."""
-        return jnp.rad2deg(self.ys.omega_rad_s)
+        return jnp.rad2deg(self.fe.omega_rad_s)
 
     @property
     def c5_v_mv(self) -> Array:
         """CPG neuron C5 (extension half) voltage (mV)."""
-        return self.ys.cpg_v_mv[..., C5]
+        return self.fe.cpg_v_mv[..., C5]
 
     @property
     def c6_v_mv(self) -> Array:
         """CPG neuron C6 (flexion half) voltage (mV)."""
-        return self.ys.cpg_v_mv[..., C6]
+        return self.fe.cpg_v_mv[..., C6]
 
     @property
     def flexor_mn_v_mv(self) -> Array:
         """MN5 (flexor motoneuron) voltage (mV)."""
-        return self.ys.mn_v_mv[..., FLEXOR]
+        return self.fe.mn_v_mv[..., FLEXOR]
 
     @property
     def extensor_mn_v_mv(self) -> Array:
         """MN6 (extensor motoneuron) voltage (mV)."""
-        return self.ys.mn_v_mv[..., EXTENSOR]
+        return self.fe.mn_v_mv[..., EXTENSOR]
 
     @property
     def flexor_activation(self) -> Array:
         """Flexor muscle activation in [0, 1]."""
-        return self.ys.muscle_activation[..., FLEXOR]
+        return self.fe.muscle_activation[..., FLEXOR]
 
     @property
     def extensor_activation(self) -> Array:
         """Extensor muscle activation in [0, 1]."""
-        return self.ys.muscle_activation[..., EXTENSOR]
+        return self.fe.muscle_activation[..., EXTENSOR]
 
     def to_numpy(self) -> dict[str, np.ndarray]:
         """Named arrays for saving (``np.savez``)."""
@@ -91,6 +97,6 @@ class Trajectory(eqx.Module):
             "extensor_mn_v_mv": np.asarray(self.extensor_mn_v_mv),
             "flexor_activation": np.asarray(self.flexor_activation),
             "extensor_activation": np.asarray(self.extensor_activation),
-            "spring_switch": np.asarray(self.ys.spring_switch),
-            "interneuron_v_mv": np.asarray(self.ys.in_v_mv),
+            "spring_switch": np.asarray(self.fe.spring_switch),
+            "interneuron_v_mv": np.asarray(self.fe.in_v_mv),
         }
