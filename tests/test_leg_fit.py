@@ -63,7 +63,7 @@ def test_an_fe_path_without_its_prefix_is_refused_for_the_leg(tmp_path):
 
 
 @pytest.mark.slow  # a 2-step joint fit of the leg on 4 synthetic trial-legs: about 100 s on 2 cores
-def test_the_leg_fit_job_runs_end_to_end(tmp_path):
+def test_the_leg_fit_job_runs_end_to_end_and_its_record_predicts_a_recorded_trial(tmp_path, data_root):
     out = tmp_path / "fit"
     sets = [*SMALL_FIT, "fit.steps=2", "fit.n_starts=1", "synthetic.duration_ms=4500.0"]
     argv = ["fit", str(LEG_FIT), "--data", str(tmp_path / "none"), "--synthetic-if-missing"]
@@ -74,3 +74,10 @@ def test_the_leg_fit_job_runs_end_to_end(tmp_path):
     assert record["best_loss"][0] < record["loss_history"][0][0]  # the descent made progress
     assert "fe.springs.k_extensor_extension" in record["shared"]
     assert np.all(np.isfinite(jnp.asarray(record["per_trial"]["drive.level_ns"])))
+    assert record["heldout_protocol"]["system"] == "leg"
+    # the T10 protocol on a recorded trial-leg (the fit saw only model-made stand-ins)
+    ev = tmp_path / "ev"
+    argv = ["evaluate", str(out / "fit.json"), "--data", "Animal12_110415_00_22", "--leg", "RM"]
+    assert main(argv + ["--data-root", str(data_root), "--refit", "drive", "--out", str(ev)]) == 0
+    metrics = json.loads((ev / "metrics.json").read_text())
+    assert np.isfinite(metrics["waveform_rmse_deg"]) and "t10_met" in metrics

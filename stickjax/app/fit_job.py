@@ -260,6 +260,7 @@ def run_fit(
         "params_file": "params.fitted.toml",
         "train_waveform_rmse_deg": train_rmse,
         "heldout_protocol": {
+            "system": job.system,
             "drive": {
                 "origin_ns": np.asarray(drive.origin_ns).tolist(),  # type: ignore[union-attr]
                 "angle_deg": float(drive.angle_deg),  # type: ignore[union-attr]
@@ -344,11 +345,13 @@ def heldout_subject(record: dict[str, Any], model, options_from: dict[str, Any] 
     from stickjax.fit.likelihood import LikelihoodSettings
     from stickjax.solve.settings import RunSettings
 
+    from stickjax.io.job_files import fit_commands
+
     proto = record["heldout_protocol"]
     d = proto["drive"]
-    subject = Subject(
-        model, DriveLine(d["origin_ns"]).commands(), DriveLine(d["origin_ns"], d["angle_deg"], d["offset_ns"])
-    )
+    origin = {"g_app5_ns": d["origin_ns"][0], "g_app6_ns": d["origin_ns"][1]}
+    commands = fit_commands(proto.get("system", "fe"), origin)  # records before the leg fit: FE
+    subject = Subject(model, commands, DriveLine(d["origin_ns"], d["angle_deg"], d["offset_ns"]))
     run = dict(proto["run"])
     options = JointOptions(
         run=RunSettings(**run), likelihood=LikelihoodSettings(**proto["likelihood"]), level_grid=proto["level_grid"]

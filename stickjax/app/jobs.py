@@ -194,7 +194,7 @@ def run_evaluate(
 
         assert record is not None
         params_file = path.parent / record["params_file"]
-        model, _ = load_params(params_file)
+        model, _ = load_params(params_file, record["heldout_protocol"].get("system", "fe"))
         subject, constraint, options, train_rmse, null = heldout_subject(record, model)
         if recorded.label in record.get("fit_trials", []):
             raise ConfigError(

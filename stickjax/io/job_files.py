@@ -85,7 +85,7 @@ def _constant_commands(values: dict[str, float]) -> FECommands:
     return FECommands(Schedule.constant(values["g_app5_ns"]), Schedule.constant(values["g_app6_ns"]))
 
 
-def _fit_commands(system: str, values: dict[str, float]) -> FECommands | LegCommands:
+def fit_commands(system: str, values: dict[str, float]) -> FECommands | LegCommands:
     """A fit's constant commands: the FE drives, inside forward stepping for the leg."""
     if system == "leg":
         return LegCommands.forward(values["g_app5_ns"], values["g_app6_ns"])
@@ -196,7 +196,7 @@ class FitJob(_FEJob):
 
     def build_commands(self) -> FECommands | LegCommands:
         """The origin's drives: FE commands, or the leg's forward stepping with those drives."""
-        return _fit_commands(self.system, self.commands)
+        return fit_commands(self.system, self.commands)
 
     def subject(self, model) -> Subject:
         """The start subject: ``model``, the origin's commands and the drive line."""
@@ -275,7 +275,7 @@ def load_fit_job(path: str | Path, sets: list[str] | None = None) -> FitJob:
     def check_paths():
         model, provenance = load_params(params_path, f.system)
         try:
-            get_values(Subject(model, _fit_commands(f.system, commands), DriveLine(**drive)), paths)
+            get_values(Subject(model, fit_commands(f.system, commands), DriveLine(**drive)), paths)
         except ValueError as err:
             raise ConfigError(f"{where}: fit: {err}") from err
         _published_without_prior(provenance, spec, where)
