@@ -15,7 +15,15 @@ import stickjax as sj
 from stickjax.app.cli import main
 from stickjax.fit.constraints import Bounded, Positive
 from stickjax.fit.drive import DriveLine, level_of
-from stickjax.fit.joint import JointOptions, JointSpec, _joint_loss, _starts, joint_loss_function, pick_level
+from stickjax.fit.joint import (
+    JointOptions,
+    JointSpec,
+    _joint_loss,
+    _starts,
+    joint_loss_function,
+    joint_residual_function,
+    pick_level,
+)
 from stickjax.fit.likelihood import LikelihoodSettings, trial_likelihood_data
 from stickjax.fit.param_paths import Subject
 from stickjax.io.errors import DataError
@@ -113,6 +121,11 @@ def test_joint_loss_is_the_sum_over_trials_plus_the_priors(fe_model, model_trial
     g = jax.grad(lambda q: loss(q)[0])(z)
     assert all(bool(jnp.all(jnp.isfinite(v))) for v in jax.tree.leaves(g))
     assert float(jnp.abs(g["drive.level_ns"][1])) > 0
+    # the Gauss–Newton residuals of the Laplace step: ½ Σ r² is this loss (another compiled
+    # program, so to the solver's tolerance as above: 3.5e-5 relative when this was written)
+    r = jax.jit(joint_residual_function(subject, data, spec, options))(z)
+    assert float(0.5 * jnp.sum(jnp.square(r))) == pytest.approx(float(total), rel=1e-4)
+    assert r.shape[0] > len(data) + 1  # per-sample residuals, not per-trial totals
 
 
 def test_a_bad_spec_is_refused():

@@ -100,21 +100,30 @@ def _values(free: dict[str, jax.Array], pairs) -> dict[str, jax.Array]:
     return {p: c.from_free(free[p]) for p, c in pairs}
 
 
-def _joint_loss(free: dict[str, jax.Array], args, static: _Static):
-    """Loss of one start: the summed NLL over trial-legs plus the priors; aux = per-trial terms."""
-    subject, targets, noise, n_used, centres = args
+def _per_trial_runs(free: dict[str, jax.Array], args, static: _Static, measure):
+    """Every trial-leg's run at ``free``, reduced by ``measure(traj, target, sigma, n)`` under
+    ``vmap``; also the trained values in the constrained space (the priors' arguments)."""
+    subject, targets, noise, n_used, _ = args
     o = static.options
     shared = _values(free, static.shared)
     per = _values(free, static.per_trial)
     base = set_values(subject, shared)
 
     def one(vals, target, sigma, n):
-        traj = set_values(base, vals).run(o.run.for_gradients())
+        return measure(set_values(base, vals).run(o.run.for_gradients()), target, sigma, n)
+
+    return jax.vmap(one)(per, targets, noise, n_used), {**shared, **per}
+
+
+def _joint_loss(free: dict[str, jax.Array], args, static: _Static):
+    """Loss of one start: the summed NLL over trial-legs plus the priors; aux = per-trial terms."""
+    o, centres = static.options, args[4]
+
+    def measure(traj, target, sigma, n):
         terms = nll_terms(traj, target, sigma, o.likelihood, o.run.transient_ms, o.run.save_dt_ms, static.n_cycles, n)
         return terms, traj.ok
 
-    terms, ok = jax.vmap(one)(per, targets, noise, n_used)
-    both = {**shared, **per}
+    (terms, ok), both = _per_trial_runs(free, args, static, measure)
     prior = sum(
         (0.5 * jnp.sum(jnp.square((jnp.log(both[p]) - centres[p]) / sd)) for p, sd in static.priors),
         jnp.zeros(()),
@@ -127,21 +136,15 @@ def _joint_loss(free: dict[str, jax.Array], args, static: _Static):
 def _joint_residuals(free: dict[str, jax.Array], args, static: _Static) -> jax.Array:
     """The weighted residuals of :func:`_joint_loss` (every trial-leg's, then the priors'):
     ``½ Σ r²`` is the loss."""
-    subject, targets, noise, n_used, centres = args
-    o = static.options
-    shared = _values(free, static.shared)
-    per = _values(free, static.per_trial)
-    base = set_values(subject, shared)
+    o, centres = static.options, args[4]
 
-    def one(vals, target, sigma, n):
-        traj = set_values(base, vals).run(o.run.for_gradients())
+    def measure(traj, target, sigma, n):
         r = nll_residuals(traj, target, sigma, o.likelihood, o.run.transient_ms, o.run.save_dt_ms, static.n_cycles, n)
         return jnp.where(traj.ok, r, jnp.nan)
 
-    data = jax.vmap(one)(per, targets, noise, n_used).reshape(-1)
-    both = {**shared, **per}
+    data, both = _per_trial_runs(free, args, static, measure)
     prior = [jnp.reshape((jnp.log(both[p]) - centres[p]) / sd, -1) for p, sd in static.priors]
-    return jnp.concatenate([data, *prior])
+    return jnp.concatenate([data.reshape(-1), *prior])
 
 
 def _stack(data: Sequence[TrialData], options: JointOptions):
