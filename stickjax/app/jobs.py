@@ -78,6 +78,7 @@ def run_simulate(scenario: Scenario, *, progress: bool = False) -> SimulateRecor
     import stickjax as sj
     from stickjax.analysis.leg_measures import leg_arrays, leg_metrics
     from stickjax.analysis.metrics import fe_metrics
+    from stickjax.solve.simulate import resolve_backend
 
     model, provenance = scenario.load_model()
     run = scenario.run
@@ -102,6 +103,7 @@ def run_simulate(scenario: Scenario, *, progress: bool = False) -> SimulateRecor
         "metrics": metrics,
         "solver": {
             "name": scenario.resolved["solver"]["name"],
+            "backend": resolve_backend(run.backend, solver=run.make_solver(), adjoint=run.adjoint),
             "rtol": run.rtol,
             "atol": run.atol,
             "num_steps": int(traj.num_steps),
