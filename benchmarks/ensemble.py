@@ -93,7 +93,16 @@ def main(argv=None) -> int:
         def one(g):
             c = sj.Schedule.constant
             cmd = LegCommands(c(1.0), c(0.0), c(0.0), c(g), c(0.1))
-            tr = sj.simulate(leg, cmd, t1_ms=T_END_MS, save_ts_ms=save_ts, rtol=args.tol, atol=args.tol, solver=solver, backend="diffrax")
+            tr = sj.simulate(
+                leg,
+                cmd,
+                t1_ms=T_END_MS,
+                save_ts_ms=save_ts,
+                rtol=args.tol,
+                atol=args.tol,
+                solver=solver,
+                backend="diffrax",
+            )
             return tr.ys.fe.gamma_rad, tr.ok, tr.num_steps
 
         return jax.vmap(one)(g5)

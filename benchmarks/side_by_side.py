@@ -33,7 +33,9 @@ def leg_batch_fn(leg, t_end_ms: float, solver, flat_state: bool | None):
 
     def one(g):
         cmd = LegCommands(c(1.0), c(0.0), c(0.0), c(g), c(0.1))
-        tr = sj.simulate(leg, cmd, t1_ms=t_end_ms, save_ts_ms=save, solver=solver, flat_state=flat_state, backend="diffrax")
+        tr = sj.simulate(
+            leg, cmd, t1_ms=t_end_ms, save_ts_ms=save, solver=solver, flat_state=flat_state, backend="diffrax"
+        )
         final = jax.tree_util.tree_map(lambda x: x[-1], tr.ys)
         return ravel_pytree(final)[0], tr.num_steps, tr.ok
 

@@ -149,7 +149,7 @@ def test_backend_choice():
 
 
 def test_job_files_choose_the_backend(tmp_path):
-    from stickjax.io.schema import SolverTable, run_settings, SimulationTable
+    from stickjax.io.schema import SimulationTable, SolverTable, run_settings
 
     assert run_settings(SimulationTable(), SolverTable(backend="diffrax")).backend == "diffrax"
     with pytest.raises(ValueError):

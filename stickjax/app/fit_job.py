@@ -343,9 +343,8 @@ def heldout_subject(record: dict[str, Any], model, options_from: dict[str, Any] 
     """``(subject, level constraint, options, train RMSE, null)`` of a joint fit.json."""
     from stickjax.fit.constraints import Bounded
     from stickjax.fit.likelihood import LikelihoodSettings
-    from stickjax.solve.settings import RunSettings
-
     from stickjax.io.job_files import fit_commands
+    from stickjax.solve.settings import RunSettings
 
     proto = record["heldout_protocol"]
     d = proto["drive"]

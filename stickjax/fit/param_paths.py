@@ -41,7 +41,9 @@ class Subject(eqx.Module):
             return self.commands
         drives = self.drive.commands()
         if isinstance(self.commands, LegCommands):
-            return eqx.tree_at(lambda c: (c.g_app5_ns, c.g_app6_ns), self.commands, (drives.g_app5_ns, drives.g_app6_ns))
+            return eqx.tree_at(
+                lambda c: (c.g_app5_ns, c.g_app6_ns), self.commands, (drives.g_app5_ns, drives.g_app6_ns)
+            )
         return drives
 
     def run(self, settings: RunSettings):

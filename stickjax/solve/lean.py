@@ -33,13 +33,12 @@ measures the speed).
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
 
 import diffrax as dfx
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jaxtyping import Array
 
 _TABLEAU = dfx.Tsit5.tableau

@@ -119,4 +119,13 @@ class RunSettings:
         } | ({"adjoint": self.adjoint} if self.adjoint is not None else {})
 
 
-__all__ = ["BACKENDS", "Backend", "DEFAULT_ATOL", "DEFAULT_MAX_STEPS", "DEFAULT_RTOL", "SOLVERS", "RunSettings", "SolverName"]
+__all__ = [
+    "BACKENDS",
+    "Backend",
+    "DEFAULT_ATOL",
+    "DEFAULT_MAX_STEPS",
+    "DEFAULT_RTOL",
+    "SOLVERS",
+    "RunSettings",
+    "SolverName",
+]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import diffrax as dfx
 import equinox as eqx
 import jax
@@ -39,7 +41,7 @@ class Trajectory(eqx.Module):
         return (self.result_code == dfx.RESULTS.successful._value) & self.finite
 
     @property
-    def fe(self) -> eqx.Module:
+    def fe(self) -> Any:
         """The FE system's states: ``ys`` itself, or the leg's ``ys.fe`` block."""
         return self.ys.fe if hasattr(self.ys, "fe") else self.ys
 
