@@ -34,6 +34,22 @@ T_END_MS = 9000.0
 PAPER_S = 15.0  # the paper's C/CVODE program for this workload
 
 
+def flat_states(traj) -> np.ndarray:
+    """A trajectory's states as one flat array per saved time, ``[time, 59]``."""
+    from jax.flatten_util import ravel_pytree
+
+    return np.asarray(jax.vmap(lambda y: ravel_pytree(y)[0])(traj.ys))
+
+
+def reference_angles(leg, commands) -> tuple[np.ndarray, int]:
+    """α, β, γ (deg) of the reference run (Dopri8 at rtol = atol = 1e-11), and its steps."""
+    import stickjax as sj
+    from stickjax.solve.settings import SOLVERS
+
+    ref = sj.simulate(leg, commands, t1_ms=T_END_MS, solver=SOLVERS["dopri8"](), rtol=1e-11, atol=1e-11)
+    return angles_from_flat(leg, flat_states(ref)), int(ref.num_steps)
+
+
 def angles_from_flat(leg, y: np.ndarray) -> np.ndarray:
     """[3, time] α, β, γ (deg) from flat states ``y[time, 59]``."""
     c = leg.coupling
@@ -62,11 +78,7 @@ def main(argv=None) -> int:
     y0 = np.asarray(ravel_pytree(leg.initial_state())[0])
     ts = np.arange(0.0, T_END_MS + 0.5, 1.0)
 
-    def flat(tr):
-        return np.asarray(jax.vmap(lambda y: ravel_pytree(y)[0])(tr.ys))
-
-    ref = sj.simulate(leg, commands, t1_ms=T_END_MS, solver=SOLVERS["dopri8"](), rtol=1e-11, atol=1e-11)
-    ref_angles = angles_from_flat(leg, flat(ref))
+    ref_angles, ref_steps = reference_angles(leg, commands)
     rows = []
 
     def record(tool, method, tol, seconds, y, extra):
@@ -103,7 +115,7 @@ def main(argv=None) -> int:
             t0 = time.perf_counter()
             tr = go()
             runs.append(time.perf_counter() - t0)
-        record("stickjax", name, tol, float(np.median(runs)), flat(tr), {"steps": int(tr.num_steps)})
+        record("stickjax", name, tol, float(np.median(runs)), flat_states(tr), {"steps": int(tr.num_steps)})
 
     # CVODE (scikit-sundae) on the numba right-hand side
     def f(t, y, yp):
@@ -141,7 +153,7 @@ def main(argv=None) -> int:
         "benchmark": "leg_9s_work_precision",
         "t_end_ms": T_END_MS,
         "params": "configs/params/leg.toml",
-        "reference": {"tool": "stickjax", "method": "dopri8", "tol": 1e-11, "steps": int(ref.num_steps)},
+        "reference": {"tool": "stickjax", "method": "dopri8", "tol": 1e-11, "steps": ref_steps},
         "paper_s": PAPER_S,
         "machine": machine_info(),
         "versions_reference": {k: _version(k) for k in ("scikit-sundae", "scipy", "numba")},

@@ -29,7 +29,7 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from cvode_compare import angles_from_flat  # noqa: E402
+from cvode_compare import angles_from_flat, flat_states, reference_angles  # noqa: E402
 from reference_rhs import pack, rhs  # noqa: E402
 from solvers import _version, machine_info, write_json  # noqa: E402
 
@@ -71,11 +71,7 @@ def main(argv=None) -> int:
     fe_cmd = sj.FECommands(sj.Schedule.constant(0.2095), sj.Schedule.constant(0.1000))
     ts = np.arange(0.0, T_END_MS + 0.5, 1.0)
 
-    def flat(tr):
-        return np.asarray(jax.vmap(lambda y: ravel_pytree(y)[0])(tr.ys))
-
-    ref = sj.simulate(leg, leg_cmd, t1_ms=T_END_MS, solver=SOLVERS["dopri8"](), rtol=1e-11, atol=1e-11)
-    ref_angles = angles_from_flat(leg, flat(ref))
+    ref_angles, _ = reference_angles(leg, leg_cmd)
     rows: list[dict] = []
 
     def record(system, tool, run_s, compile_s, err, extra):
@@ -88,7 +84,7 @@ def main(argv=None) -> int:
         run_s, first, tr = timed(
             lambda b=backend: sj.simulate(leg, leg_cmd, t1_ms=T_END_MS, rtol=TOL, atol=TOL, backend=b), args.repeats
         )
-        err = float(np.max(np.abs(angles_from_flat(leg, flat(tr)) - ref_angles)))
+        err = float(np.max(np.abs(angles_from_flat(leg, flat_states(tr)) - ref_angles)))
         steps = {"steps": int(tr.num_steps), "rejected": int(tr.num_rejected_steps)}
         record("leg", f"stickjax {backend}", run_s, first - run_s, err, steps)
     fe_ref = sj.simulate(fe, fe_cmd, t1_ms=T_END_MS, solver=SOLVERS["dopri8"](), rtol=1e-11, atol=1e-11)

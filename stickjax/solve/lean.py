@@ -45,8 +45,11 @@ _TABLEAU = dfx.Tsit5.tableau
 _C = tuple(float(c) for c in _TABLEAU.c)  # stages 2..7
 _A = tuple(tuple(float(a) for a in row) for row in _TABLEAU.a_lower)
 _B_ERROR = tuple(float(b) for b in _TABLEAU.b_error)
-_ERROR_ORDER = 5.0  # min(5, 4) + 1, as diffrax's PIDController takes it for Tsit5
-_SAFETY, _FACTOR_MIN, _FACTOR_MAX = 0.9, 0.2, 10.0  # diffrax.PIDController's defaults
+# diffrax's own numbers: the error order its controller uses for Tsit5 (min(5, 4) + 1) and the
+# PIDController's default safety factor and step-factor bounds (an I-controller by default)
+_ERROR_ORDER = float(dfx.Tsit5().error_order(dfx.ODETerm(lambda t, y, args: y)))
+_PID = dfx.PIDController(rtol=1.0, atol=1.0)
+_SAFETY, _FACTOR_MIN, _FACTOR_MAX = float(_PID.safety), float(_PID.factormin), float(_PID.factormax)
 _INTERPOLATION = dfx.Tsit5.interpolation_cls
 
 #: Result codes, diffrax's (``Trajectory.result_code``).

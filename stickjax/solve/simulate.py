@@ -118,6 +118,13 @@ def _jump_times(commands: Any, t0_ms: float, t1_ms: float) -> Array:
     return jnp.asarray(np.unique(concrete[(concrete > t0_ms) & (concrete < t1_ms)]))
 
 
+def _announce_jumps(controller: dfx.AbstractStepSizeController, jumps: Array) -> dfx.AbstractStepSizeController:
+    """An adaptive controller told the schedules' switch times (``ClipStepSizeController``)."""
+    if jumps.shape[0] and isinstance(controller, dfx.AbstractAdaptiveStepSizeController):
+        return dfx.ClipStepSizeController(controller, jump_ts=jumps)
+    return controller
+
+
 _TRACES = [0]
 
 
@@ -213,9 +220,7 @@ def _lean_saved_fwd(perturbed, diff, rest):
 def _lean_saved_bwd(residuals, grad_obj, perturbed, diff, rest):
     del residuals, perturbed
     t0, t1, save_ts, jumps, dt0, rtol, atol, max_steps, _ = rest
-    controller = dfx.PIDController(rtol=rtol, atol=atol)
-    if jumps.shape[0]:
-        controller = dfx.ClipStepSizeController(controller, jump_ts=jumps)
+    controller = _announce_jumps(dfx.PIDController(rtol=rtol, atol=atol), jumps)
 
     def flat_ys(d):
         model, commands, y0 = d
@@ -323,8 +328,7 @@ def simulate(
         )
     if stepsize_controller is None:
         stepsize_controller = dfx.PIDController(rtol=jnp.asarray(rtol), atol=jnp.asarray(atol))
-    if jumps.shape[0] and isinstance(stepsize_controller, dfx.AbstractAdaptiveStepSizeController):
-        stepsize_controller = dfx.ClipStepSizeController(stepsize_controller, jump_ts=jumps)
+    stepsize_controller = _announce_jumps(stepsize_controller, jumps)
     meter = dfx.TqdmProgressMeter(refresh_steps=2000) if progress else dfx.NoProgressMeter()
     if adjoint is None:
         adjoint = dfx.RecursiveCheckpointAdjoint()
