@@ -120,6 +120,7 @@ def test_fit_without_data_says_so(tmp_path, capsys):
     assert not (tmp_path / "out" / "fit.json").exists()
 
 
+@pytest.mark.slow  # 66 s; `make demo` runs this path, and the `fitted` fixture of test_joint_fit the CLI fit
 def test_fit_synthetic_fallback_end_to_end(tmp_path, capsys):
     """The demo's path: without the data, a labelled synthetic reference for each trial-leg."""
     out = tmp_path / "fit"
