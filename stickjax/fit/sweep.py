@@ -26,7 +26,7 @@ import math
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import diffrax as dfx
 import equinox as eqx
@@ -66,14 +66,51 @@ def failure_code(result_code: jax.Array, finite: jax.Array) -> jax.Array:
     return jnp.where(success, jnp.where(finite, 0, 2), jnp.where(budget, 1, 3)).astype(jnp.int32)
 
 
+SweepBackend = Literal["auto", "vmap", "kernel"]
+
+
 @dataclass(frozen=True, config=STRICT)
 class SweepOptions:
     """Settings of :func:`sweep`: the run of every sample (``run``), how many samples one
-    compiled chunk holds, and the γ range below which a sample counts as not oscillating."""
+    compiled chunk holds, the γ range below which a sample counts as not oscillating, and how
+    a chunk is integrated (``backend``):
+
+    * ``"vmap"``: :func:`stickjax.simulate` under ``vmap``, sharded over the devices;
+    * ``"kernel"``: one Pallas kernel per chunk in which every lane integrates its own sample
+      (:mod:`stickjax.solve.kernel`; on one device, through interpret mode off the GPU);
+    * ``"auto"``: the kernel on a single GPU for the default solver, else ``vmap``.
+    """
 
     run: RunSettings = RunSettings()
     chunk_size: Annotated[int, Field(ge=1)] = 64
     min_amplitude_deg: Annotated[float, Field(gt=0)] = 5.0
+    backend: SweepBackend = "auto"
+
+
+def resolve_sweep_backend(options: SweepOptions, n_devices: int) -> str:
+    """``"vmap"`` or ``"kernel"`` for these options on ``n_devices`` local devices.
+
+    Raises:
+        ValueError: ``"kernel"`` asked for with several devices, or with another solver than
+            Tsitouras 5(4) (the only method the kernel has).
+    """
+    from stickjax.solve.integrators import UnrolledTsit5
+
+    tsit5 = type(options.run.make_solver()) in (dfx.Tsit5, UnrolledTsit5)
+    if options.backend == "kernel":
+        if not tsit5:
+            raise ValueError(
+                f"sweep backend 'kernel' runs Tsitouras 5(4) only, not solver {options.run.solver!r}; use 'vmap'"
+            )
+        if n_devices != 1:
+            raise ValueError(
+                f"sweep backend 'kernel' runs on one device per process, got {n_devices}; pass devices=[one] "
+                "or start one process per GPU (stickjax.app.cluster)"
+            )
+        return "kernel"
+    if options.backend == "vmap":
+        return "vmap"
+    return "kernel" if tsit5 and n_devices == 1 and jax.default_backend() == "gpu" else "vmap"
 
 
 def grid(axes: Mapping[str, Sequence[float]]) -> dict[str, np.ndarray]:
@@ -205,6 +242,49 @@ class _ChunkStatic:
     mesh: jax.sharding.Mesh
 
 
+def _kernel_chunk(batch: dict[str, jax.Array], subject: Subject, options: SweepOptions) -> dict[str, jax.Array]:
+    """One chunk through the per-lane kernel: every sample a lane; the metrics reduced by
+    :func:`_gait_scalars` from the γ and γ̇ the kernel saved, as on the ``vmap`` path."""
+    from stickjax.solve.kernel import solve_lanes
+
+    run = options.run
+    samples = eqx.filter_vmap(lambda v: set_values(subject, v))(batch)
+    commands = eqx.filter_vmap(lambda s: s.effective_commands())(samples)
+    ts = jnp.asarray(run.save_ts_ms())
+    (gamma, omega), res = solve_lanes(
+        samples.model, commands, t1_ms=run.t_end_ms, save_ts_ms=np.asarray(ts),
+        observe=lambda y: (_fe(y).gamma_rad, _fe(y).omega_rad_s),
+        rtol=run.rtol, atol=run.atol, max_steps=run.max_steps,
+    )  # fmt: skip
+    return _kernel_metrics(ts, gamma, omega, res.final, res.num_steps, res.result_code, options)
+
+
+def _fe(y: Any) -> Any:
+    return y.fe if hasattr(y, "fe") else y
+
+
+@eqx.filter_jit
+def _kernel_metrics(ts, gamma, omega, final, num_steps, result_code, options: SweepOptions):
+    period, flex, lo, hi, osc = jax.vmap(
+        lambda g, w: _gait_scalars(
+            ts, jnp.rad2deg(g), jnp.rad2deg(w), options.run.transient_ms, options.min_amplitude_deg
+        )
+    )(gamma, omega)
+    finite = jnp.all(jnp.isfinite(gamma), 1) & jnp.all(jnp.isfinite(omega), 1) & jnp.all(jnp.isfinite(final), 0)
+    ok = (result_code == dfx.RESULTS.successful._value) & finite
+    nan = jnp.nan
+    return {
+        "period_ms": jnp.where(ok, period, nan),
+        "flexion_fraction": jnp.where(ok, flex, nan),
+        "fti_min_deg": jnp.where(ok, lo, nan),
+        "fti_max_deg": jnp.where(ok, hi, nan),
+        "oscillating": ok & osc,
+        "num_steps": num_steps,
+        "ok": ok,
+        "failure": failure_code(result_code, finite),
+    }
+
+
 @eqx.filter_jit
 def _run_chunk(batch: dict[str, jax.Array], subject: Subject, static: _ChunkStatic) -> dict[str, jax.Array]:
     """One chunk: rows split over the mesh's devices, each device a vmapped solve; the base
@@ -272,6 +352,7 @@ def sweep(
     n = lengths.pop()
 
     devs = list(devices) if devices is not None else jax.local_devices()
+    kernel = resolve_sweep_backend(options, len(devs)) == "kernel"
     n_dev = len(devs)
     # Whole vector widths per device: a lane's arithmetic then never depends on where it sits in
     # the batch (XLA's CPU code treats a partial vector differently and rounds differently), so
@@ -316,8 +397,13 @@ def sweep(
             res = {k: np.zeros(chunk, _DTYPES[k]) for k in METRICS}
         else:
             idx = np.minimum(np.arange(mine * chunk, (mine + 1) * chunk), n - 1)  # pad: repeat the last sample
-            batch = {k: jax.device_put(jnp.asarray(v[idx], float), sharding) for k, v in cols.items()}
-            res = {k: np.asarray(v, _DTYPES[k]) for k, v in jax.device_get(_run_chunk(batch, subject, static)).items()}
+            if kernel:
+                batch = {k: jax.device_put(jnp.asarray(v[idx], float), devs[0]) for k, v in cols.items()}
+                out = _kernel_chunk(batch, subject, options)
+            else:
+                batch = {k: jax.device_put(jnp.asarray(v[idx], float), sharding) for k, v in cols.items()}
+                out = _run_chunk(batch, subject, static)
+            res = {k: np.asarray(v, _DTYPES[k]) for k, v in jax.device_get(out).items()}
         chunk_times.append(time.perf_counter() - tc)
         for c, got in zip(batch_chunks, processes.gather_arrays(res, f"sweep chunk {batch_chunks}")):
             done[c] = got
@@ -387,4 +473,4 @@ def _resumed(store: ChunkStore, n_chunks: int, chunk: int, resume: bool) -> dict
     return {int(c): {k: shared[k][c] for k in METRICS} for c in np.nonzero(shared["mask"])[0]}
 
 
-__all__ = ["METRICS", "SweepOptions", "SweepResult", "grid", "sweep"]
+__all__ = ["METRICS", "SweepBackend", "SweepOptions", "resolve_sweep_backend", "SweepResult", "grid", "sweep"]

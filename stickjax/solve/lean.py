@@ -33,12 +33,15 @@ measures the speed).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
+from typing import Any
 
 import diffrax as dfx
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array
 
 _TABLEAU = dfx.Tsit5.tableau
@@ -58,34 +61,85 @@ STEP_BUDGET = int(dfx.RESULTS.max_steps_reached._value)
 STEP_UNDERFLOW = int(dfx.RESULTS.dt_min_reached._value)
 
 
-def _combine(y: Array, h: Array, coeffs: tuple[float, ...], ks: list[Array]) -> Array:
-    """``y + h · Σ_j coeffs[j] · k_j`` (zero coefficients skipped)."""
-    total = None
-    for c, k in zip(coeffs, ks):
-        if c != 0.0:
-            total = c * k if total is None else total + c * k
-    return y if total is None else y + h * total
+def _combine(y: Any, h: Array, coeffs: tuple[float, ...], ks: list[Any]) -> Any:
+    """``y + h · Σ_j coeffs[j] · k_j`` leaf by leaf (zero coefficients skipped)."""
+    terms = [(c, k) for c, k in zip(coeffs, ks) if c != 0.0]
+    if not terms:
+        return y
+
+    def leaf(y_leaf, *k_leaves):
+        total = terms[0][0] * k_leaves[0]
+        for (c, _), k in zip(terms[1:], k_leaves[1:]):
+            total = total + c * k
+        return y_leaf + h * total
+
+    return jax.tree.map(leaf, y, *[k for _, k in terms])
+
+
+def _interpolant_polynomials() -> np.ndarray:
+    """The coefficients ``C[j, m]`` of diffrax's Tsit5 dense output, ``b_j(θ) = Σ_m C[j, m] θ^m``.
+
+    Read from ``diffrax.Tsit5.interpolation_cls`` itself (no second copy of its numbers): its
+    weights are polynomials of degree 4 in ``θ = (t - t0)/h``, so five evaluations on one-hot
+    stage vectors determine them. Evaluated by Horner's rule below, they work on any shape of
+    ``θ``: one run's scalar or a kernel's lane vector.
+    """
+    thetas = np.linspace(0.0, 1.0, 5)
+    zeros = tuple(np.zeros(()) for _ in range(7))
+    values = np.empty((5, 7))
+    for i, theta in enumerate(thetas):
+        interp = _INTERPOLATION(t0=0.0, t1=1.0, y0=zeros, y1=zeros, k=tuple(np.eye(7)))
+        values[i] = np.asarray(interp.evaluate(theta), float)
+    return np.linalg.solve(np.vander(thetas, 5, increasing=True), values).T
+
+
+_DENSE = _interpolant_polynomials()
 
 
 def _dense_weights(theta: Array) -> tuple[Array, ...]:
-    """The seven weights ``b_j(θ)`` of diffrax's Tsit5 dense output at ``θ = (t - t0)/h``.
+    """The seven weights ``b_j(θ)`` of the Tsit5 dense output (the state at ``t0 + θh`` is
+    ``y0 + h Σ_j b_j k_j``), formed leaf-wise like the stages: a small ``dot`` per saved time
+    was measured to cost more than a whole step on the CPU."""
+    out = []
+    for row in _DENSE:
+        b = float(row[-1]) * theta
+        for c in row[-2:0:-1]:
+            b = (b + float(c)) * theta
+        out.append(b + float(row[0]))
+    return tuple(out)
 
-    Taken from ``diffrax.Tsit5.interpolation_cls`` itself, by evaluating it on seven one-hot
-    stage vectors (one scalar state per weight): no second copy of the coefficients, and the
-    interpolated state is then formed leaf-wise like the stages (a small ``dot`` per saved
-    time was measured to cost more than a whole step on the CPU).
-    """
-    one_hot = tuple(jnp.eye(7, dtype=theta.dtype)[j] for j in range(7))
-    zeros = tuple(jnp.zeros((), theta.dtype) for _ in range(7))
-    interp = _INTERPOLATION(t0=jnp.zeros_like(theta), t1=jnp.ones_like(theta), y0=zeros, y1=zeros, k=one_hot)
-    return tuple(interp.evaluate(theta))
 
-
-def _next_jump(t: Array, jumps: Array) -> Array:
+def _next_jump(t: Array, jumps: tuple[Array, ...]) -> Array:
     """The first switch time after ``t`` (inf when none)."""
-    if jumps.shape[0] == 0:
-        return jnp.asarray(jnp.inf, t.dtype)
-    return jnp.min(jnp.where(jumps > t, jumps, jnp.inf))
+    nxt = jnp.full_like(t, jnp.inf)
+    for jump in jumps:
+        nxt = jnp.minimum(nxt, jnp.where(jump > t, jump, jnp.inf))
+    return nxt
+
+
+class FlatState:
+    """State layout of one run: one flat array (the CPU loop); reductions over all of it."""
+
+    any = staticmethod(jnp.any)
+    mean = staticmethod(jnp.mean)
+
+
+class LaneState:
+    """State layout of a block of runs: a tuple of lane vectors, one per state element (the GPU
+    kernel, :mod:`stickjax.solve.kernel`); reductions over the elements, lane by lane."""
+
+    @staticmethod
+    def any(tree: Any) -> Array:
+        return functools.reduce(jnp.logical_or, jax.tree.leaves(tree))
+
+    @staticmethod
+    def mean(tree: Any) -> Array:
+        leaves = jax.tree.leaves(tree)
+        return functools.reduce(jnp.add, leaves) / len(leaves)
+
+
+def _where(keep: Array, a: Any, b: Any) -> Any:
+    return jax.tree.map(lambda x, y: jnp.where(keep, x, y), a, b)
 
 
 class LeanStats(eqx.Module):
@@ -97,13 +151,19 @@ class LeanStats(eqx.Module):
 
 
 class _Stepper(eqx.Module):
-    """One adaptive Tsit5 step with diffrax's PID (I) controller and switch-time clipping."""
+    """One adaptive Tsit5 step with diffrax's PID (I) controller and switch-time clipping.
 
-    field: Callable[[Array, Array], Array]
+    ``layout`` says how the state is held (:class:`FlatState` or :class:`LaneState`);
+    ``observe`` picks the part of the state the dense output keeps (all of it by default).
+    """
+
+    field: Callable[[Array, Any], Any]
     t1_ms: Array
-    jumps_ms: Array
+    jumps_ms: tuple[Array, ...]
     rtol: Array
     atol: Array
+    layout: type = eqx.field(static=True, default=FlatState)
+    observe: Callable[[Any], Any] = eqx.field(static=True, default=lambda y: y)
 
     def __call__(self, c: tuple) -> tuple:
         t, y, f0, h, n, n_rej, code, dense = c
@@ -117,25 +177,38 @@ class _Stepper(eqx.Module):
             y_i = _combine(y, dt, a_i, ks)
             ks.append(self.field(t + c_i * dt, y_i))
         y1 = y_i  # Tsit5: the last stage is taken at (t_end, y1), its field the next f0
-        err = _combine(jnp.zeros_like(y), dt, _B_ERROR, ks)
-        y1_scale = jnp.where(jnp.any(jnp.isnan(y1)), y, y1)
-        ratio = err / (self.atol + self.rtol * jnp.maximum(jnp.abs(y), jnp.abs(y1_scale)))
-        norm = jnp.sqrt(jnp.mean(ratio**2))
+        err = _combine(jax.tree.map(jnp.zeros_like, y), dt, _B_ERROR, ks)
+        y1_scale = _where(self.layout.any(jax.tree.map(jnp.isnan, y1)), y, y1)
+        ratio = jax.tree.map(
+            lambda e, a, b: (e / (self.atol + self.rtol * jnp.maximum(jnp.abs(a), jnp.abs(b)))) ** 2, err, y, y1_scale
+        )
+        norm = jnp.sqrt(self.layout.mean(ratio))
         norm = jnp.where(jnp.isfinite(norm), norm, jnp.inf)
         keep = norm < 1.0
         raw = jnp.where(norm == 0.0, jnp.inf, _SAFETY * norm ** (-1.0 / _ERROR_ORDER))
         factor = jnp.clip(raw, jnp.where(keep, 1.0, _FACTOR_MIN), jnp.where(keep, _FACTOR_MAX, _SAFETY))
         h_next = dt * factor
         t_new = jnp.where(keep, jnp.where(at_jump, jnp.nextafter(jump, jnp.inf), t_end), t)
-        y_new = jnp.where(keep, y1, y)
-        f_new = jnp.where(keep, ks[-1], f0)
-        if self.jumps_ms.shape[0]:  # across a switch the field changes: evaluate it afresh
-            f_new = jax.lax.cond(keep & at_jump, lambda: self.field(t_new, y_new), lambda: f_new)
-        # the dense output of this step, (t, dt, y, k_1..k_7): the saving reads it only after
-        # the step that passed a saved time, which was kept (see lean_loop)
-        dense = (t, dt, y, tuple(ks))
+        y_new = _where(keep, y1, y)
+        f_new = _where(keep, ks[-1], f0)
+        if self.jumps_ms:  # across a switch the field changes: evaluate it afresh
+            fresh = keep & at_jump
+            f_new = jax.lax.cond(
+                jnp.any(fresh), lambda: _where(fresh, self.field(t_new, y_new), f_new), lambda: f_new
+            )
+        # the dense output of this step, (t, dt, y, k_1..k_7) of the observed part: the saving
+        # reads it only after the step that passed a saved time, which was kept (see lean_loop)
+        dense = (t, dt, self.observe(y), tuple(self.observe(k) for k in ks))
         code = jnp.where(~keep & (t + h_next <= t), STEP_UNDERFLOW, code)
         return (t_new, y_new, f_new, h_next, n + 1, n_rej + (~keep), code, dense)
+
+
+def dense_state(dense: tuple, s: Array) -> Any:
+    """The dense output of a step ``(t_a, dt_a, y_a, ks)`` at time ``s`` (clipped into it)."""
+    t_a, dt_a, y_a, ks = dense
+    theta = jnp.clip(jnp.where(dt_a > 0, (s - t_a) / jnp.where(dt_a > 0, dt_a, 1.0), 1.0), 0.0, 1.0)
+    b = _dense_weights(theta)
+    return jax.tree.map(lambda y, *k: y + dt_a * functools.reduce(jnp.add, [b_j * k_j for b_j, k_j in zip(b, k)]), y_a, *ks)
 
 
 def lean_loop(
@@ -164,7 +237,7 @@ def lean_loop(
     leave through the scan's own output, so the loop carries no saved-state buffer (updating
     one inside the loop was measured to copy it whole on the CPU, at every save).
     """
-    stepper = _Stepper(field, t1_ms, jumps_ms, rtol, atol)
+    stepper = _Stepper(field, t1_ms, tuple(jumps_ms[i] for i in range(jumps_ms.shape[0])), rtol, atol)
     zero = jnp.zeros((), jnp.int32)
     dense0 = (t0_ms, jnp.zeros_like(t0_ms), y0, tuple(jnp.zeros_like(y0) for _ in range(7)))
     carry = (t0_ms, y0, field(t0_ms, y0), dt0_ms, zero, zero, zero + SUCCESS, dense0)
@@ -181,10 +254,8 @@ def lean_loop(
 
     def save(c, s):
         c = jax.lax.while_loop(lambda c: running(c, s), step, c)
-        t, _, _, _, _, _, code, (t_a, dt_a, y_a, ks) = c
-        theta = jnp.clip(jnp.where(dt_a > 0, (s - t_a) / jnp.where(dt_a > 0, dt_a, 1.0), 1.0), 0.0, 1.0)
-        b = _dense_weights(theta)
-        y_s = y_a + dt_a * sum(b_j * k_j for b_j, k_j in zip(b, ks))
+        t, _, _, _, _, _, code, dense = c
+        y_s = dense_state(dense, s)
         reached = (t >= s) & (code == SUCCESS)
         return c, jnp.where(reached, y_s, jnp.inf)
 
@@ -196,4 +267,4 @@ def lean_loop(
     return saved, LeanStats(num_steps=n, num_rejected_steps=n_rej, result_code=code)
 
 
-__all__ = ["LeanStats", "lean_loop", "SUCCESS", "STEP_BUDGET", "STEP_UNDERFLOW"]
+__all__ = ["FlatState", "LaneState", "LeanStats", "dense_state", "lean_loop", "SUCCESS", "STEP_BUDGET", "STEP_UNDERFLOW"]

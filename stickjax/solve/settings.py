@@ -13,6 +13,7 @@ import dataclasses
 from typing import Annotated, Any, Literal
 
 import diffrax as dfx
+import numpy as np
 from pydantic import ConfigDict, Field, model_validator
 from pydantic.dataclasses import dataclass
 
@@ -46,6 +47,12 @@ DEFAULT_SAVE_DT_MS = 1.0
 STRICT = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, arbitrary_types_allowed=True)
 
 PositiveMs = Annotated[float, Field(gt=0)]
+
+
+def save_times_ms(t0_ms: float, t1_ms: float, save_dt_ms: float) -> np.ndarray:
+    """``t0, t0 + dt, …`` up to and including ``t1`` (within half a spacing)."""
+    ts = np.arange(t0_ms, t1_ms + 0.5 * save_dt_ms, save_dt_ms)
+    return ts[ts <= t1_ms]
 
 
 @dataclass(frozen=True, config=STRICT)
@@ -105,6 +112,10 @@ class RunSettings:
         if self.backend != "auto":
             return self
         return dataclasses.replace(self, backend="diffrax")
+
+    def save_ts_ms(self) -> np.ndarray:
+        """The saved times of a run from 0 (what :func:`stickjax.simulate` saves)."""
+        return save_times_ms(0.0, self.t_end_ms, self.save_dt_ms)
 
     def simulate_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of :func:`stickjax.simulate` for this run."""

@@ -21,6 +21,7 @@ from stickjax.solve.settings import (
     DEFAULT_RTOL,
     DEFAULT_SAVE_DT_MS,
     Backend,
+    save_times_ms,
 )
 from stickjax.solve.trajectory import Trajectory
 
@@ -311,8 +312,7 @@ def simulate(
     if save_ts_ms is None:
         if not save_dt_ms > 0:
             raise ValueError(f"save_dt_ms must be > 0, got {save_dt_ms}")
-        save_ts = np.arange(t0_ms, t1_ms + 0.5 * save_dt_ms, save_dt_ms)
-        save_ts = save_ts[save_ts <= t1_ms]
+        save_ts = save_times_ms(t0_ms, t1_ms, save_dt_ms)
     else:
         save_ts = np.asarray(save_ts_ms, dtype=float)
     _check_times(float(t0_ms), float(t1_ms), save_ts)

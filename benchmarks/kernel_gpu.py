@@ -1,0 +1,232 @@
+"""The per-lane Pallas kernel (``SweepOptions(backend="kernel")``) against the ``vmap``-ed diffrax
+sweep, side by side in one run on one GPU (issue 20, items 3-5).
+
+Phases (``--phases``, comma-separated, run in this order):
+
+* ``check``: ``--check-n`` random parameter sets (8 FE values log-uniform in /3..x3 of the
+  calibrated ones: the four springs, b_v, tau_h,max and the two drives) of the FE system and
+  of the leg (the same values of its FE system), each swept by both backends and by diffrax at
+  tolerance 1e-8 (the tolerance's own error); the metric differences and the failure flags.
+* ``speed``: the leg, ``--leg-n`` x 9 s, and the FE system, ``--fe-n`` x 9 s, by both backends
+  (each timed on a second, warm call; the first call's extra time is its compile time); the
+  kernel at each of ``--blocks`` lanes per program; one lane alone (latency).
+* ``cvode``: CVODE Adams (numba right-hand side) in a process pool over all the host's cores,
+  ``--cvode-n`` leg runs of 9 s (``benchmarks/ensemble.py``'s worker).
+
+Run through the device tool: ``python benchmarks/kernel_gpu.py --out $OUT/kernel_gpu.json``.
+The JSON records ``machine.device_kind``, ``leg_10000x9s_wall_s`` and ``speedup_vs_diffrax``
+(the leg at ``--leg-n``, same run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from solvers import machine_info, write_json  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+FE_PATHS = (
+    "springs.k_extensor_extension", "springs.k_flexor_extension", "springs.k_extensor_flexion",
+    "springs.k_flexor_flexion", "joint.viscosity_b_v_g_per_s", "cpg.tau_h_max_ms",
+)  # fmt: skip
+
+
+def _system(name: str):
+    import stickjax as sj
+    from stickjax.model.fe import FECommands
+    from stickjax.model.leg import LegCommands
+
+    if name == "fe":
+        model, _ = sj.load_params(ROOT / "configs/params/fe.toml")
+        return model, FECommands(sj.Schedule.constant(0.2095), sj.Schedule.constant(0.1)), ""
+    model, _ = sj.load_params(ROOT / "configs/params/leg.toml", "leg")
+    return model, LegCommands.forward(), "fe."
+
+
+def _random_samples(name: str, n: int, seed: int = 0) -> dict[str, np.ndarray]:
+    from stickjax.fit.param_paths import Subject, get_values
+
+    model, commands, prefix = _system(name)
+    paths = [prefix + p for p in FE_PATHS] + ["commands.g_app5_ns", "commands.g_app6_ns"]
+    base = get_values(Subject(model, commands), paths)
+    rng = np.random.default_rng(seed)
+    return {
+        p: (np.asarray(base[p], float).reshape(-1)[0] * np.exp(rng.uniform(-np.log(3), np.log(3), n)))
+        for p in paths
+    }
+
+
+def _sweep(name, samples, backend, t_end_ms, transient_ms, chunk, tol=1e-6, block=None):
+    import stickjax.solve.kernel as kernel
+    from stickjax.fit.sweep import SweepOptions, sweep
+    from stickjax.solve.settings import RunSettings
+
+    model, commands, _ = _system(name)
+    if block is not None:
+        kernel.DEFAULT_BLOCK = block
+    run = RunSettings(t_end_ms=t_end_ms, transient_ms=transient_ms, rtol=tol, atol=tol, backend="diffrax")
+    options = SweepOptions(run=run, chunk_size=chunk, backend=backend)
+    t0 = time.perf_counter()
+    res = sweep(model, commands, samples, options=options, progress=False)
+    return res, time.perf_counter() - t0
+
+
+def _compare(a, b) -> dict:
+    """Metric differences of the samples both call ok, and the failure-flag agreement."""
+    both = a.metrics["ok"] & b.metrics["ok"]
+    osc = both & a.metrics["oscillating"] & b.metrics["oscillating"]
+    rel = lambda k, m: float(np.max(np.abs(a.metrics[k][m] / b.metrics[k][m] - 1), initial=0.0))  # noqa: E731
+    ab = lambda k, m: float(np.max(np.abs(a.metrics[k][m] - b.metrics[k][m]), initial=0.0))  # noqa: E731
+    return {
+        "n": int(a.n),
+        "n_ok": [int(a.metrics["ok"].sum()), int(b.metrics["ok"].sum())],
+        "ok_agree": int(np.sum(a.metrics["ok"] == b.metrics["ok"])),
+        "failure_agree": int(np.sum(a.metrics["failure"] == b.metrics["failure"])),
+        "oscillating_agree": int(np.sum(a.metrics["oscillating"] == b.metrics["oscillating"])),
+        "period_max_rel": rel("period_ms", osc),
+        "period_median_rel": float(np.median(np.abs(a.metrics["period_ms"][osc] / b.metrics["period_ms"][osc] - 1)))
+        if osc.any()
+        else None,
+        "flexion_fraction_max_abs": ab("flexion_fraction", osc),
+        "fti_min_deg_max_abs": ab("fti_min_deg", both),
+        "fti_max_deg_max_abs": ab("fti_max_deg", both),
+    }
+
+
+def _check(out, rows, args):
+    for name in ("fe", "leg"):
+        samples = _random_samples(name, args.check_n)
+        runs = {}
+        for label, backend, tol in (("kernel", "kernel", 1e-6), ("vmap", "vmap", 1e-6), ("vmap_tol1e-8", "vmap", 1e-8)):
+            res, wall = _sweep(name, samples, backend, args.check_t_ms, 2000.0, args.check_n, tol=tol)
+            runs[label] = res
+            print(f"check {name} {label}: {wall:.1f} s, failed {res.n_failed}", flush=True)
+        row = {
+            "phase": "check",
+            "system": name,
+            "t_end_ms": args.check_t_ms,
+            "kernel_vs_vmap": _compare(runs["kernel"], runs["vmap"]),
+            "tolerance_error_vmap_vs_tol1e-8": _compare(runs["vmap"], runs["vmap_tol1e-8"]),
+            "kernel_vs_tol1e-8": _compare(runs["kernel"], runs["vmap_tol1e-8"]),
+        }
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+        write_json(args.out, out)
+
+
+def _speed(out, rows, args):
+    for name, n in (("leg", args.leg_n), ("fe", args.fe_n)):
+        if n <= 0:
+            continue
+        g5 = np.linspace(0.19, 0.23, n)
+        samples = {"commands.g_app5_ns": g5}
+        configs = [("vmap", None)] + [("kernel", b) for b in args.blocks]
+        if name == "fe" and not args.fe_vmap:
+            configs = configs[1:]
+        for backend, block in configs:
+            first = _sweep(name, samples, backend, 9000.0, 2000.0, n, block=block)[1]
+            res, wall = _sweep(name, samples, backend, 9000.0, 2000.0, n, block=block)
+            row = {
+                "phase": "speed",
+                "system": name,
+                "backend": backend,
+                "block": block,
+                "n": n,
+                "wall_s": wall,
+                "compile_s": max(first - wall, 0.0),
+                "sims_per_s": n / wall,
+                "n_failed": res.n_failed,
+                "median_steps": float(np.median(res.metrics["num_steps"])),
+            }
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+            write_json(args.out, out)
+        if name == "leg":
+            one = {"commands.g_app5_ns": g5[:1]}
+            _sweep(name, one, "kernel", 9000.0, 2000.0, 1)
+            res, wall = _sweep(name, one, "kernel", 9000.0, 2000.0, 1)
+            rows.append({"phase": "latency", "system": name, "backend": "kernel", "n": 1, "wall_s": wall})
+            print(json.dumps(rows[-1]), flush=True)
+    legs = {r["backend"]: r for r in rows if r.get("phase") == "speed" and r["system"] == "leg" and r["backend"] == "vmap"}
+    kern = [r for r in rows if r.get("phase") == "speed" and r["system"] == "leg" and r["backend"] == "kernel"]
+    if legs and kern:
+        best = min(kern, key=lambda r: r["wall_s"])
+        out["leg_10000x9s_wall_s"] = best["wall_s"]
+        out["leg_n"] = args.leg_n
+        out["best_block"] = best["block"]
+        out["speedup_vs_diffrax"] = legs["vmap"]["wall_s"] / best["wall_s"]
+    write_json(args.out, out)
+
+
+def _cvode(out, rows, args):
+    from multiprocessing import get_context
+
+    from ensemble import _cvode_one
+
+    workers = os.cpu_count() or 1
+    jax.devices()
+    os.environ["JAX_PLATFORMS"] = "cpu"
+    with get_context("spawn").Pool(workers) as pool:
+        pool.map(_cvode_one, [(0.21, 1e-7)] * workers)
+        g5 = np.linspace(0.19, 0.23, args.cvode_n)
+        t0 = time.perf_counter()
+        res = pool.map(_cvode_one, [(float(g), 1e-7) for g in g5])
+        wall = time.perf_counter() - t0
+    row = {
+        "phase": "cvode",
+        "tool": f"CVODE Adams 1e-7 (numba RHS), process pool of {workers}",
+        "n": args.cvode_n,
+        "wall_s": wall,
+        "sims_per_s": args.cvode_n / wall,
+        "n_ok": int(sum(ok for ok, _ in res)),
+    }
+    rows.append(row)
+    print(json.dumps(row), flush=True)
+    kern = [r for r in rows if r.get("phase") == "speed" and r["system"] == "leg" and r["backend"] == "kernel"]
+    if kern:
+        out["speedup_vs_cvode_pool"] = max(r["sims_per_s"] for r in kern) / row["sims_per_s"]
+    write_json(args.out, out)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    ap.add_argument("--phases", default="check,speed,cvode")
+    ap.add_argument("--check-n", type=int, default=1000)
+    ap.add_argument("--check-t-ms", type=float, default=5000.0)
+    ap.add_argument("--leg-n", type=int, default=10000)
+    ap.add_argument("--fe-n", type=int, default=100000)
+    ap.add_argument("--fe-vmap", action="store_true", help="also time the FE sweep through vmap")
+    ap.add_argument("--blocks", default="32,64")
+    ap.add_argument("--cvode-n", type=int, default=64)
+    ap.add_argument("--out", default=str(ROOT / "benchmarks/results/kernel_gpu.json"))
+    args = ap.parse_args(argv)
+    args.blocks = [int(b) for b in args.blocks.split(",") if b]
+    machine = machine_info()
+    try:
+        smi = subprocess.run(["nvidia-smi", "-L"], capture_output=True, text=True, timeout=30).stdout.strip()
+        machine["nvidia_smi"] = smi
+    except (OSError, subprocess.SubprocessError):
+        pass
+    rows: list[dict] = []
+    out = {"benchmark": "kernel_vs_vmap_sweep", "tol": 1e-6, "machine": machine, "rows": rows}
+    for phase in args.phases.split(","):
+        {"check": _check, "speed": _speed, "cvode": _cvode}[phase](out, rows, args)
+    write_json(args.out, out, announce=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,288 @@
+"""One GPU kernel for a whole batch of runs: each lane integrates its own trajectory.
+
+``vmap`` over :func:`stickjax.simulate` turns every adaptive step into dozens of small XLA
+kernels and a loop condition checked on the host (``../shared/probes``: about 600 µs per step
+at 10 000 lanes). This module writes the whole adaptive solve as one Pallas kernel, in the way
+of DiffEqGPU.jl's ``EnsembleGPUKernel``: a program instance owns a block of lanes, and each
+lane carries its own time, step size, step counts and result code through the kernel's own
+loops. Nothing goes back to the host until every lane of the block has finished.
+
+* **The method** is :mod:`stickjax.solve.lean`'s: diffrax's Tsit5 tableau and dense output,
+  the PID (I) controller with diffrax's constants and the same tolerances, rejections, and
+  the schedules' switch times honoured (the very ``_Stepper``, in its lane layout).
+* **The vector field** is the model's own equinox module, replayed one state element per lane
+  vector by :func:`stickjax.solve.lanes.lane_field`.
+* **Saving.** A loop over the saved times advances every lane of the block until it has
+  passed the time (lanes that have wait, masked), then writes the dense output of the
+  *observed* states only (for a sweep, γ and γ̇) as one row of lanes. The metrics are then
+  reduced from those rows by the sweep's own code, so their definitions are the diffrax
+  path's.
+* **Off the GPU** the same kernel runs through Pallas's interpret mode (slow; for tests).
+
+Results agree with diffrax's to the tolerance's own error (the step sequences differ in
+rounding), as the lean loop's do.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.flatten_util import ravel_pytree
+from jaxtyping import Array
+
+from stickjax.solve.lanes import lane_field
+from stickjax.solve.lean import STEP_BUDGET, SUCCESS, LaneState, _Stepper, dense_state
+
+#: Lanes per program instance on a GPU (one thread per lane: 32 × the warps).
+DEFAULT_BLOCK = 32
+
+
+@dataclasses.dataclass(frozen=True)
+class KernelRun:
+    """What fixes one compiled kernel: sizes, the saved times, the settings (all static)."""
+
+    n_state: int
+    n_params: int
+    n_jumps: int
+    observed: tuple[int, ...]  # flat state indices written at the saved times
+    save_ts_ms: tuple[float, ...]
+    t0_ms: float
+    t1_ms: float
+    dt0_ms: float
+    rtol: float
+    atol: float
+    max_steps: int
+    block: int
+    num_warps: int
+    interpret: bool
+
+
+class LaneResult(eqx.Module):
+    """A batch's observed states at the saved times, its final states and step counts.
+
+    Attributes:
+        observed: shape ``(n_observed, n_save, n)``; ``inf`` where a run never got there.
+        final: flat final states, shape ``(n_state, n)``.
+        num_steps, num_rejected_steps, result_code: per run, as diffrax reports them.
+    """
+
+    observed: Array
+    final: Array
+    num_steps: Array
+    num_rejected_steps: Array
+    result_code: Array
+
+
+def _kernel_body(run: KernelRun, field: Callable) -> Callable:
+    """The Pallas kernel of ``run`` for the lane field ``field(t, ys, ps) -> dys``."""
+    S, P, J, B = run.n_state, run.n_params, run.n_jumps, run.block
+    obs = run.observed
+    n_save = len(run.save_ts_ms)
+
+    def kernel(*refs):
+        ts_ref, y0_ref, p_ref = refs[:3]
+        j_ref = refs[3] if J else None
+        outs = refs[4:] if J else refs[3:]
+        obs_refs, (yf_ref, n_ref, rej_ref, code_ref) = outs[: len(obs)], outs[len(obs) :]
+        f64 = y0_ref.dtype
+
+        def lanes(x):
+            return jnp.full((B,), x, f64)
+
+        def vector_field(t, y):
+            return tuple(field(t, list(y), [p_ref[i] for i in range(P)]))
+
+        jumps = tuple(j_ref[i] for i in range(J)) if J else ()
+        stepper = _Stepper(
+            vector_field, lanes(run.t1_ms), jumps, lanes(run.rtol), lanes(run.atol),
+            layout=LaneState, observe=lambda y: tuple(y[i] for i in obs),
+        )  # fmt: skip
+        t0 = lanes(run.t0_ms)
+        y0 = tuple(y0_ref[i] for i in range(S))
+        zero = jnp.zeros((B,), jnp.int32)
+        dense0 = (t0, jnp.zeros_like(t0), tuple(y0[i] for i in obs), tuple(tuple(jnp.zeros_like(t0) for _ in obs) for _ in range(7)))
+        carry = (t0, y0, vector_field(t0, y0), lanes(run.dt0_ms), zero, zero, zero + SUCCESS, dense0)
+
+        def running(c, until):
+            t, _, _, _, n, _, code, _ = c
+            return (t < until) & (code == SUCCESS) & (n < run.max_steps)
+
+        def advance(c, until):
+            def step(c):
+                live = running(c, until)
+                new = stepper(c)
+                return jax.tree.map(lambda a, b: jnp.where(live, a, b), new, c)
+
+            return jax.lax.while_loop(lambda c: jnp.any(running(c, until)), step, c)
+
+        def save(k, c):
+            s = ts_ref[k]
+            c = advance(c, s)
+            t, code, dense = c[0], c[6], c[7]
+            reached = (t >= s) & (code == SUCCESS)
+            for ref, y_s in zip(obs_refs, dense_state(dense, s)):
+                ref[k] = jnp.where(reached, y_s, jnp.inf)
+            return c
+
+        carry = jax.lax.fori_loop(0, n_save, save, carry)
+        t, y, _, _, n, n_rej, code, _ = advance(carry, run.t1_ms)
+        for i in range(S):
+            yf_ref[i] = y[i]
+        n_ref[...] = n
+        rej_ref[...] = n_rej
+        code_ref[...] = jnp.where((code == SUCCESS) & (t < run.t1_ms), STEP_BUDGET, code)
+
+    return kernel
+
+
+def _call(run: KernelRun, field: Callable, y0: Array, params: Array, jumps: Array) -> LaneResult:
+    from jax.experimental import pallas as pl
+
+    n = y0.shape[1]
+    B = run.block
+    n_save = len(run.save_ts_ms)
+    lane_block = lambda rows: pl.BlockSpec((rows, B), lambda i: (0, i))  # noqa: E731
+    in_specs = [pl.BlockSpec((n_save,), lambda i: (0,)), lane_block(run.n_state), lane_block(run.n_params)]
+    args = [jnp.asarray(run.save_ts_ms, y0.dtype), y0, params]
+    if run.n_jumps:
+        in_specs.append(lane_block(run.n_jumps))
+        args.append(jumps)
+    vec = pl.BlockSpec((B,), lambda i: (i,))
+    out_specs = [lane_block(n_save)] * len(run.observed) + [lane_block(run.n_state), vec, vec, vec]
+    out_shape = [jax.ShapeDtypeStruct((n_save, n), y0.dtype)] * len(run.observed) + [
+        jax.ShapeDtypeStruct((run.n_state, n), y0.dtype),
+        *[jax.ShapeDtypeStruct((n,), jnp.int32)] * 3,
+    ]
+    extra: dict[str, Any] = {}
+    if not run.interpret:
+        from jax.experimental.pallas import triton as plgpu
+
+        extra["compiler_params"] = plgpu.CompilerParams(num_warps=run.num_warps, num_stages=1)
+    outs = pl.pallas_call(
+        _kernel_body(run, field),
+        grid=(n // B,),
+        in_specs=in_specs,
+        out_specs=out_specs,
+        out_shape=out_shape,
+        interpret=run.interpret,
+        **extra,
+    )(*args)
+    k = len(run.observed)
+    return LaneResult(
+        observed=jnp.stack(outs[:k]),
+        final=outs[k],
+        num_steps=outs[k + 1],
+        num_rejected_steps=outs[k + 2],
+        result_code=outs[k + 3],
+    )
+
+
+def _sorted_jumps(commands: Any) -> Array:
+    if not hasattr(commands, "jump_times_ms"):
+        return jnp.zeros(0)
+    return jnp.sort(commands.jump_times_ms())
+
+
+def solve_lanes(
+    model: Any,
+    commands: Any,
+    *,
+    t1_ms: float,
+    save_ts_ms: np.ndarray,
+    observe: Callable[[Any], Any] = lambda y: y,
+    t0_ms: float = 0.0,
+    y0: Any = None,
+    rtol: float = 1e-6,
+    atol: float = 1e-6,
+    dt0_ms: float = 0.01,
+    max_steps: int = 500_000,
+    block: int | None = None,
+    num_warps: int | None = None,
+    interpret: bool | None = None,
+) -> tuple[Any, LaneResult]:
+    """Integrate a batch of runs, one per lane, in one kernel.
+
+    Args:
+        model, commands: a system and its commands whose every array leaf has a leading batch
+            axis of the same length ``n`` (``jax.vmap`` of a function that builds them).
+        t1_ms, save_ts_ms, t0_ms, y0, rtol, atol, dt0_ms, max_steps: as
+            :func:`stickjax.simulate` (``y0`` batched like the model; default its
+            ``initial_state``); the PID controller is diffrax's default one.
+        observe: picks the states written at the saved times from a state pytree (e.g.
+            ``lambda y: (y.fe.gamma_rad, y.fe.omega_rad_s)``); every other state is kept only
+            at the end.
+        block: lanes per program instance (default :data:`DEFAULT_BLOCK`); ``n`` is padded to
+            a multiple of it. ``num_warps``: GPU warps per instance (default ``block // 32``).
+        interpret: run through Pallas's interpret mode (default: when not on a GPU).
+
+    Returns:
+        ``(observed, result)``: the observed pytree with leaves of shape ``(n, n_save)``, and
+        the :class:`LaneResult`.
+    """
+    if interpret is None:
+        interpret = jax.default_backend() != "gpu"
+    block = block or (8 if interpret else DEFAULT_BLOCK)
+    float_ = jnp.result_type(float)
+    leaves = jax.tree.leaves(eqx.filter((model, commands), eqx.is_array))
+    n = int(leaves[0].shape[0])
+    if any(x.shape[:1] != (n,) for x in leaves):
+        raise ValueError("solve_lanes needs a leading batch axis of the same length on every array leaf")
+    if y0 is None:
+        y0 = jax.vmap(lambda m: m.initial_state())(model)
+    one = jax.tree.map(lambda x: x[0] if eqx.is_array(x) else x, (model, commands, y0))
+    dyn, static = eqx.partition(one[:2], eqx.is_array)
+    p_one, unravel_p = ravel_pytree(dyn)
+    y_one, unravel_y = ravel_pytree(one[2])
+
+    def field(t, y, p):
+        m, c = eqx.combine(unravel_p(p), static)
+        return ravel_pytree(m(t, unravel_y(y), c))[0]
+
+    index_tree = unravel_y(jnp.arange(y_one.size, dtype=float_))
+    observed = tuple(int(i) for leaf in jax.tree.leaves(observe(index_tree)) for i in np.ravel(np.asarray(leaf)))
+    flat = lambda tree: jax.vmap(lambda x: ravel_pytree(x)[0])(tree)  # noqa: E731
+    params = flat(eqx.filter((model, commands), eqx.is_array)).astype(float_)
+    ys0 = flat(y0).astype(float_)
+    jumps = jax.vmap(_sorted_jumps)(commands).astype(float_)
+    pad = (-n) % block
+    widen = lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]).T if pad else a.T  # noqa: E731
+    save_ts = np.asarray(save_ts_ms, float)
+    run = KernelRun(
+        n_state=int(y_one.size), n_params=int(p_one.size), n_jumps=int(jumps.shape[1]), observed=observed,
+        save_ts_ms=tuple(float(s) for s in save_ts), t0_ms=float(t0_ms), t1_ms=float(t1_ms),
+        dt0_ms=float(dt0_ms), rtol=float(rtol), atol=float(atol), max_steps=int(max_steps),
+        block=int(block), num_warps=int(num_warps or max(block // 32, 1)), interpret=bool(interpret),
+    )  # fmt: skip
+    result = _solve_compiled(run, field, widen(ys0), widen(params), widen(jumps))
+    result = jax.tree.map(lambda a: a[..., :n], result)
+    # the observed leaves, each (n, n_save), in observe's structure
+    picked = observe(index_tree)
+    sizes = [int(np.size(leaf)) for leaf in jax.tree.leaves(picked)]
+    rows = np.cumsum([0, *sizes])
+    obs_leaves = [
+        jnp.moveaxis(result.observed[a:b], -1, 0).reshape((n, *np.shape(leaf), len(save_ts)))
+        for a, b, leaf in zip(rows[:-1], rows[1:], jax.tree.leaves(picked))
+    ]
+    return jax.tree.unflatten(jax.tree.structure(picked), obs_leaves), result
+
+
+_COMPILED: dict[Any, Callable] = {}
+
+
+def _solve_compiled(run: KernelRun, field: Callable, y0: Array, params: Array, jumps: Array) -> LaneResult:
+    """The jitted kernel of ``run`` (one per run settings and field structure)."""
+    key = (run, jax.make_jaxpr(field)(0.0, y0[:, 0], params[:, 0]).jaxpr.pretty_print())
+    fn = _COMPILED.get(key)
+    if fn is None:
+        lanes = lane_field(field, run.n_state, run.n_params, y0.dtype)
+        fn = _COMPILED[key] = jax.jit(lambda y, p, j: _call(run, lanes, y, p, j))
+    return fn(y0, params, jumps)
+
+
+__all__ = ["DEFAULT_BLOCK", "LaneResult", "solve_lanes"]
