@@ -64,8 +64,7 @@ def _random_samples(name: str, n: int, seed: int = 0) -> dict[str, np.ndarray]:
     base = get_values(Subject(model, commands), paths)
     rng = np.random.default_rng(seed)
     return {
-        p: (np.asarray(base[p], float).reshape(-1)[0] * np.exp(rng.uniform(-np.log(3), np.log(3), n)))
-        for p in paths
+        p: (np.asarray(base[p], float).reshape(-1)[0] * np.exp(rng.uniform(-np.log(3), np.log(3), n))) for p in paths
     }
 
 
@@ -160,7 +159,9 @@ def _speed(out, rows, args):
             res, wall = _sweep(name, one, "kernel", 9000.0, 2000.0, 1)
             rows.append({"phase": "latency", "system": name, "backend": "kernel", "n": 1, "wall_s": wall})
             print(json.dumps(rows[-1]), flush=True)
-    legs = {r["backend"]: r for r in rows if r.get("phase") == "speed" and r["system"] == "leg" and r["backend"] == "vmap"}
+    legs = {
+        r["backend"]: r for r in rows if r.get("phase") == "speed" and r["system"] == "leg" and r["backend"] == "vmap"
+    }
     kern = [r for r in rows if r.get("phase") == "speed" and r["system"] == "leg" and r["backend"] == "kernel"]
     if legs and kern:
         best = min(kern, key=lambda r: r["wall_s"])

@@ -123,6 +123,7 @@ def main(argv=None) -> int:
             t0 = time.perf_counter()
             r = CVODE(f, method=method, rtol=TOL, atol=TOL, max_num_steps=10**7).solve(ts, y0)
             runs.append(time.perf_counter() - t0)
+        assert r is not None
         err = float(np.max(np.abs(angles_from_flat(leg, np.asarray(r.y)) - ref_angles)))
         record("leg", f"cvode {method}", float(np.median(runs)), 0.0, err, {"success": bool(r.success)})
 

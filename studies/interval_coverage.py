@@ -146,7 +146,7 @@ def combine(parts: list[Path], out: Path) -> None:
         "t12_measured": len(done) >= 20,  # T12 asks for at least 20 data sets
         "t12_met": (len(done) >= 20 and all(0.75 <= c <= 0.98 for c in coverage.values())) if len(done) >= 20 else None,
         "pooled_coverage_90": float(np.mean([c for v in per.values() for c in v])) if per else None,
-        "design": __doc__.split("\n\n")[1],
+        "design": (__doc__ or "").split("\n\n")[1],
         "datasets": datasets,
         "versions": versions(),
     }
@@ -159,7 +159,7 @@ def combine(parts: list[Path], out: Path) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
     ap.add_argument("--first", type=int, default=0)
     ap.add_argument("--n", type=int, default=20)
     ap.add_argument("--workers", type=int, default=2)

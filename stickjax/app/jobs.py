@@ -278,6 +278,7 @@ def run_sweep(
         ],
         "failures_by_reason": result.failure_counts(),
         "n_oscillating": int(result.metrics["oscillating"].sum()),
+        "backend": result.backend,
         "n_devices": result.n_devices,
         "n_processes": result.n_processes,
         "devices": [str(d) for d in jax.devices()],

@@ -78,7 +78,8 @@ class SweepOptions:
     * ``"vmap"``: :func:`stickjax.simulate` under ``vmap``, sharded over the devices;
     * ``"kernel"``: one Pallas kernel per chunk in which every lane integrates its own sample
       (:mod:`stickjax.solve.kernel`; on one device, through interpret mode off the GPU);
-    * ``"auto"``: the kernel on a single GPU for the default solver, else ``vmap``.
+    * ``"auto"``: ``vmap`` for now. The kernel becomes the default on a single GPU once it has
+      passed its GPU checks (``benchmarks/kernel_gpu.py``); until then it is asked for by name.
     """
 
     run: RunSettings = RunSettings()
@@ -108,9 +109,7 @@ def resolve_sweep_backend(options: SweepOptions, n_devices: int) -> str:
                 "or start one process per GPU (stickjax.app.cluster)"
             )
         return "kernel"
-    if options.backend == "vmap":
-        return "vmap"
-    return "kernel" if tsit5 and n_devices == 1 and jax.default_backend() == "gpu" else "vmap"
+    return "vmap"
 
 
 def grid(axes: Mapping[str, Sequence[float]]) -> dict[str, np.ndarray]:
@@ -140,6 +139,7 @@ class SweepResult:
             chunk store instead of being run.
         wall_time_s: time of the whole sweep including compilation; ``compile_time_s`` is the
             first chunk's extra time (the first chunk traces and compiles).
+        backend: how the chunks ran, ``"vmap"`` or ``"kernel"`` (:class:`SweepOptions`).
     """
 
     samples: dict[str, np.ndarray]
@@ -150,6 +150,7 @@ class SweepResult:
     compile_time_s: float
     n_processes: int = 1
     resumed_chunks: int = 0
+    backend: str = "vmap"
 
     @property
     def n(self) -> int:
@@ -426,6 +427,7 @@ def sweep(
         compile_time_s=first_chunk_s,
         n_processes=n_proc,
         resumed_chunks=n_chunks - len(todo),
+        backend="kernel" if kernel else "vmap",
     )
 
 

@@ -87,8 +87,7 @@ def _kernel_body(run: KernelRun, field: Callable) -> Callable:
 
     def kernel(*refs):
         ts_ref, y0_ref, p_ref = refs[:3]
-        j_ref = refs[3] if J else None
-        outs = refs[4:] if J else refs[3:]
+        j_refs, outs = (refs[3:4], refs[4:]) if J else ((), refs[3:])
         obs_refs, (yf_ref, n_ref, rej_ref, code_ref) = outs[: len(obs)], outs[len(obs) :]
         f64 = y0_ref.dtype
 
@@ -98,7 +97,7 @@ def _kernel_body(run: KernelRun, field: Callable) -> Callable:
         def vector_field(t, y):
             return tuple(field(t, list(y), [p_ref[i] for i in range(P)]))
 
-        jumps = tuple(j_ref[i] for i in range(J)) if J else ()
+        jumps = tuple(j_ref[i] for j_ref in j_refs for i in range(J))
         stepper = _Stepper(
             vector_field, lanes(run.t1_ms), jumps, lanes(run.rtol), lanes(run.atol),
             layout=LaneState, observe=lambda y: tuple(y[i] for i in obs),
@@ -106,7 +105,12 @@ def _kernel_body(run: KernelRun, field: Callable) -> Callable:
         t0 = lanes(run.t0_ms)
         y0 = tuple(y0_ref[i] for i in range(S))
         zero = jnp.zeros((B,), jnp.int32)
-        dense0 = (t0, jnp.zeros_like(t0), tuple(y0[i] for i in obs), tuple(tuple(jnp.zeros_like(t0) for _ in obs) for _ in range(7)))
+        dense0 = (
+            t0,
+            jnp.zeros_like(t0),
+            tuple(y0[i] for i in obs),
+            tuple(tuple(jnp.zeros_like(t0) for _ in obs) for _ in range(7)),
+        )
         carry = (t0, y0, vector_field(t0, y0), lanes(run.dt0_ms), zero, zero, zero + SUCCESS, dense0)
 
         def running(c, until):

@@ -181,15 +181,19 @@ class _Replay:
         sizes, dtype = p["slice_sizes"], avals[0].dtype
         out = np.empty(tuple(sizes), dtype=object)
         for pos in np.ndindex(*sizes):
-            # the element at pos for every admissible start (jax clamps the start into range)
-            def pick(axis, fixed):
-                if axis == x.ndim:
-                    return x[tuple(fixed)]
-                options = [pick(axis + 1, fixed + [k + pos[axis]]) for k in range(x.shape[axis] - sizes[axis] + 1)]
-                return self._choose(starts[axis], options, dtype)
-
-            out[pos] = pick(0, [])
+            out[pos] = self._pick(x, starts, sizes, pos, 0, [], dtype)
         return out
+
+    def _pick(self, x, starts, sizes, pos, axis, fixed, dtype):
+        """The element at ``pos`` of a dynamic slice, over every admissible start of the axes
+        from ``axis`` on (jax clamps a start into range)."""
+        if axis == x.ndim:
+            return x[tuple(fixed)]
+        options = [
+            self._pick(x, starts, sizes, pos, axis + 1, fixed + [k + pos[axis]], dtype)
+            for k in range(x.shape[axis] - sizes[axis] + 1)
+        ]
+        return self._choose(starts[axis], options, dtype)
 
     def _reduce(self, ins, p, avals, op):
         x, axes = ins[0], tuple(p["axes"])

@@ -193,9 +193,7 @@ class _Stepper(eqx.Module):
         f_new = _where(keep, ks[-1], f0)
         if self.jumps_ms:  # across a switch the field changes: evaluate it afresh
             fresh = keep & at_jump
-            f_new = jax.lax.cond(
-                jnp.any(fresh), lambda: _where(fresh, self.field(t_new, y_new), f_new), lambda: f_new
-            )
+            f_new = jax.lax.cond(jnp.any(fresh), lambda: _where(fresh, self.field(t_new, y_new), f_new), lambda: f_new)
         # the dense output of this step, (t, dt, y, k_1..k_7) of the observed part: the saving
         # reads it only after the step that passed a saved time, which was kept (see lean_loop)
         dense = (t, dt, self.observe(y), tuple(self.observe(k) for k in ks))
@@ -208,7 +206,9 @@ def dense_state(dense: tuple, s: Array) -> Any:
     t_a, dt_a, y_a, ks = dense
     theta = jnp.clip(jnp.where(dt_a > 0, (s - t_a) / jnp.where(dt_a > 0, dt_a, 1.0), 1.0), 0.0, 1.0)
     b = _dense_weights(theta)
-    return jax.tree.map(lambda y, *k: y + dt_a * functools.reduce(jnp.add, [b_j * k_j for b_j, k_j in zip(b, k)]), y_a, *ks)
+    return jax.tree.map(
+        lambda y, *k: y + dt_a * functools.reduce(jnp.add, [b_j * k_j for b_j, k_j in zip(b, k)]), y_a, *ks
+    )
 
 
 def lean_loop(
@@ -267,4 +267,13 @@ def lean_loop(
     return saved, LeanStats(num_steps=n, num_rejected_steps=n_rej, result_code=code)
 
 
-__all__ = ["FlatState", "LaneState", "LeanStats", "dense_state", "lean_loop", "SUCCESS", "STEP_BUDGET", "STEP_UNDERFLOW"]
+__all__ = [
+    "FlatState",
+    "LaneState",
+    "LeanStats",
+    "dense_state",
+    "lean_loop",
+    "SUCCESS",
+    "STEP_BUDGET",
+    "STEP_UNDERFLOW",
+]

@@ -1,0 +1,128 @@
+"""The per-lane kernel (:mod:`stickjax.solve.kernel`) on the CPU, through Pallas's interpret mode:
+its replay of the model's vector field, and a short sweep against the ``vmap`` path."""
+
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import FORWARD, ROOT, commands
+from jax.flatten_util import ravel_pytree
+
+import stickjax as sj
+from stickjax.fit.sweep import SweepOptions, resolve_sweep_backend, sweep
+from stickjax.io.job_files import load_sweep_job
+from stickjax.model.leg import LegCommands
+from stickjax.solve.kernel import solve_lanes
+from stickjax.solve.lanes import lane_field
+from stickjax.solve.settings import RunSettings
+
+
+def _flat_field(model, cmds):
+    dyn, static = eqx.partition((model, cmds), eqx.is_array)
+    p0, unravel_p = ravel_pytree(dyn)
+    y0, unravel_y = ravel_pytree(model.initial_state())
+
+    def field(t, y, p):
+        m, c = eqx.combine(unravel_p(p), static)
+        return ravel_pytree(m(t, unravel_y(y), c))[0]
+
+    return field, y0, p0
+
+
+@pytest.mark.parametrize("system", ["fe", "leg"])
+def test_the_lane_replay_is_the_models_own_field(system, fe_model):
+    """Lane by lane, the replayed jaxpr gives what ``vmap`` of the model gives, also where the
+    lanes sit on different sides of a schedule's switch (a lane-dependent index)."""
+    if system == "fe":
+        model = fe_model
+        cmds = sj.FECommands(sj.Schedule([0.2, 0.25], [100.0]), sj.Schedule.constant(0.1))
+    else:
+        model, _ = sj.load_params(Path(ROOT) / "configs/params/leg.toml", "leg")
+        cmds = LegCommands.sideward(300.0, 600.0)
+    field, y0, p0 = _flat_field(model, cmds)
+    lanes = 6
+    ys = y0[:, None] * (1 + 0.05 * jax.random.normal(jax.random.PRNGKey(0), (y0.size, lanes)))
+    ps = p0[:, None] * (1 + 0.01 * jax.random.normal(jax.random.PRNGKey(1), (p0.size, lanes)))
+    ts = jnp.linspace(0.0, 700.0, lanes)  # before, between and after the switches
+    got = jnp.stack(lane_field(field, y0.size, p0.size)(ts, list(ys), list(ps)))
+    want = jax.vmap(field, in_axes=(0, 1, 1), out_axes=1)(ts, ys, ps)
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-12, atol=1e-14)
+
+
+def test_a_field_the_replay_cannot_express_is_refused_by_name():
+    def field(t, y, p):
+        return jnp.sort(y) * p[0]
+
+    with pytest.raises(NotImplementedError, match="'sort'"):
+        lane_field(field, 3, 1)(jnp.zeros(2), [jnp.ones(2)] * 3, [jnp.ones(2)])
+
+
+def test_kernel_sweep_equals_the_vmap_sweep(fe_model):
+    """A short sweep with a failing sample: the same metrics to the tolerance's own error, the
+    same step counts here, and the same failure flag."""
+    run = RunSettings(t_end_ms=1500.0, transient_ms=500.0)
+    k_ff = float(fe_model.springs.k_flexor_flexion)
+    samples = {
+        "commands.g_app5_ns": np.asarray([0.19, 0.2, 0.21, 0.22, 0.23, 0.21]),
+        "springs.k_flexor_flexion": np.asarray([0.8, 0.9, 1.0, 1.1, 1.2, np.nan]) * k_ff,
+    }
+    res = {
+        b: sweep(fe_model, commands(*FORWARD), samples, options=SweepOptions(run=run, chunk_size=8, backend=b),
+                 progress=False)
+        for b in ("vmap", "kernel")
+    }  # fmt: skip
+    a, k = res["vmap"].metrics, res["kernel"].metrics
+    np.testing.assert_array_equal(a["ok"], [True] * 5 + [False])
+    np.testing.assert_array_equal(k["ok"], a["ok"])
+    np.testing.assert_array_equal(k["failure"], a["failure"])
+    np.testing.assert_array_equal(k["oscillating"], a["oscillating"])
+    ok = a["ok"]
+    np.testing.assert_allclose(k["period_ms"][ok], a["period_ms"][ok], rtol=1e-6)
+    np.testing.assert_allclose(k["fti_min_deg"][ok], a["fti_min_deg"][ok], atol=1e-5)
+    np.testing.assert_allclose(k["fti_max_deg"][ok], a["fti_max_deg"][ok], atol=1e-5)
+    np.testing.assert_allclose(k["flexion_fraction"][ok], a["flexion_fraction"][ok], atol=2e-3)
+    assert np.all(np.abs(k["num_steps"][ok] - a["num_steps"][ok]) <= 0.01 * a["num_steps"][ok])
+
+
+def test_solve_lanes_saves_the_observed_states_through_a_switch(fe_model):
+    """Two lanes with a drive switch mid-run: the saved γ is diffrax's to the tolerance."""
+    g5 = jnp.asarray([0.2, 0.22])
+
+    def build(g):
+        return fe_model, sj.FECommands(sj.Schedule([g, g + 0.01], [300.0]), sj.Schedule.constant(0.1))
+
+    models, cmds = jax.vmap(build)(g5)
+    ts = np.arange(0.0, 600.5, 1.0)
+    (gamma,), res = solve_lanes(models, cmds, t1_ms=600.0, save_ts_ms=ts, observe=lambda y: (y.gamma_rad,))
+    assert gamma.shape == (2, ts.size) and res.final.shape == (19, 2)
+    for i in range(2):
+        tr = sj.simulate(*build(g5[i]), t1_ms=600.0, save_ts_ms=ts, backend="diffrax")
+        np.testing.assert_allclose(np.asarray(gamma[i]), np.asarray(tr.ys.gamma_rad), atol=1e-7)
+        assert abs(int(res.num_steps[i]) - int(tr.num_steps)) <= 0.01 * int(tr.num_steps)
+
+
+def test_solve_lanes_needs_one_batch_axis(fe_model):
+    models = jax.tree.map(lambda x: jnp.stack([x, x]) if eqx.is_array(x) else x, fe_model)
+    cmds = jax.vmap(lambda g: commands(g, 0.1))(jnp.asarray([0.2, 0.21, 0.22]))
+    with pytest.raises(ValueError, match="leading batch axis"):
+        solve_lanes(models, cmds, t1_ms=10.0, save_ts_ms=np.asarray([0.0, 10.0]))
+
+
+def test_the_sweep_backend_is_chosen_and_checked():
+    assert resolve_sweep_backend(SweepOptions(), 1) == "vmap"  # until the kernel passes its GPU checks
+    assert resolve_sweep_backend(SweepOptions(backend="kernel"), 1) == "kernel"
+    assert resolve_sweep_backend(SweepOptions(backend="vmap"), 1) == "vmap"
+    with pytest.raises(ValueError, match="one device per process"):
+        resolve_sweep_backend(SweepOptions(backend="kernel"), 2)
+    with pytest.raises(ValueError, match="Tsitouras 5"):
+        resolve_sweep_backend(SweepOptions(run=RunSettings(solver="dopri8"), backend="kernel"), 1)
+
+
+def test_a_sweep_job_names_its_backend(tmp_path):
+    cfg = Path(ROOT) / "configs" / "sweep_gapp.toml"
+    assert load_sweep_job(cfg, ["sweep.backend=kernel"]).options.backend == "kernel"
+    with pytest.raises(Exception, match="backend"):
+        load_sweep_job(cfg, ["sweep.backend=cuda"])
