@@ -33,6 +33,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.flatten_util import ravel_pytree
 from jax.sharding import PartitionSpec as P
 from pydantic import Field
 from pydantic.dataclasses import dataclass
@@ -252,10 +253,13 @@ def _kernel_chunk(batch: dict[str, jax.Array], subject: Subject, options: SweepO
     samples = eqx.filter_vmap(lambda v: set_values(subject, v))(batch)
     commands = eqx.filter_vmap(lambda s: s.effective_commands())(samples)
     ts = jnp.asarray(run.save_ts_ms())
+    # the parameters a sample sets, as flat indices: set them to NaN and see where NaN appears
+    marked = set_values(subject, {k: jnp.full(v.shape[1:], jnp.nan) for k, v in batch.items()})
+    flat, _ = ravel_pytree(eqx.filter((marked.model, marked.effective_commands()), eqx.is_array))
     (gamma, omega), res = solve_lanes(
         samples.model, commands, t1_ms=run.t_end_ms, save_ts_ms=np.asarray(ts),
         observe=lambda y: (_fe(y).gamma_rad, _fe(y).omega_rad_s),
-        rtol=run.rtol, atol=run.atol, max_steps=run.max_steps,
+        rtol=run.rtol, atol=run.atol, max_steps=run.max_steps, varying=np.nonzero(np.isnan(np.asarray(flat)))[0],
     )  # fmt: skip
     return _kernel_metrics(ts, gamma, omega, res.final, res.num_steps, res.result_code, options)
 

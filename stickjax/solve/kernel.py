@@ -49,6 +49,7 @@ class KernelRun:
 
     n_state: int
     n_params: int
+    varying: tuple[int, ...]  # the parameters that differ between runs (the others are passed once)
     n_jumps: int
     observed: tuple[int, ...]  # flat state indices written at the saved times
     save_ts_ms: tuple[float, ...]
@@ -85,17 +86,32 @@ def _kernel_body(run: KernelRun, field: Callable) -> Callable:
     obs = run.observed
     n_save = len(run.save_ts_ms)
 
+    V = len(run.varying)
+    uniform = tuple(i for i in range(P) if i not in set(run.varying))
+
     def kernel(*refs):
-        ts_ref, y0_ref, p_ref = refs[:3]
-        j_refs, outs = (refs[3:4], refs[4:]) if J else ((), refs[3:])
-        obs_refs, (yf_ref, n_ref, rej_ref, code_ref) = outs[: len(obs)], outs[len(obs) :]
+        refs = list(refs)
+        ts_ref, y0_ref = refs.pop(0), refs.pop(0)
+        pv_ref = refs.pop(0) if V else None
+        pu_ref = refs.pop(0) if uniform else None
+        j_refs = [refs.pop(0)] if J else []
+        obs_refs, (yf_ref, n_ref, rej_ref, code_ref) = refs[: len(obs)], refs[len(obs) :]
         f64 = y0_ref.dtype
 
         def lanes(x):
             return jnp.full((B,), x, f64)
 
+        def parameters() -> list:
+            """Each run's own value where they differ (a lane vector), else one scalar."""
+            ps: list = [None] * P
+            for row, i in enumerate(run.varying):
+                ps[i] = pv_ref[row]  # type: ignore[index]
+            for row, i in enumerate(uniform):
+                ps[i] = pu_ref[row]  # type: ignore[index]
+            return ps
+
         def vector_field(t, y):
-            return tuple(field(t, list(y), [p_ref[i] for i in range(P)]))
+            return tuple(field(t, list(y), parameters()))
 
         jumps = tuple(j_ref[i] for j_ref in j_refs for i in range(J))
         stepper = _Stepper(
@@ -152,8 +168,16 @@ def _call(run: KernelRun, field: Callable, y0: Array, params: Array, jumps: Arra
     B = run.block
     n_save = len(run.save_ts_ms)
     lane_block = lambda rows: pl.BlockSpec((rows, B), lambda i: (0, i))  # noqa: E731
-    in_specs = [pl.BlockSpec((n_save,), lambda i: (0,)), lane_block(run.n_state), lane_block(run.n_params)]
-    args = [jnp.asarray(run.save_ts_ms, y0.dtype), y0, params]
+    in_specs = [pl.BlockSpec((n_save,), lambda i: (0,)), lane_block(run.n_state)]
+    args = [jnp.asarray(run.save_ts_ms, y0.dtype), y0]
+    varying = np.asarray(run.varying, int)
+    uniform = np.setdiff1d(np.arange(run.n_params), varying)
+    if varying.size:
+        in_specs.append(lane_block(varying.size))
+        args.append(params[varying])
+    if uniform.size:
+        in_specs.append(pl.BlockSpec((uniform.size,), lambda i: (0,)))
+        args.append(params[uniform, 0])
     if run.n_jumps:
         in_specs.append(lane_block(run.n_jumps))
         args.append(jumps)
@@ -209,6 +233,7 @@ def solve_lanes(
     block: int | None = None,
     num_warps: int | None = None,
     interpret: bool | None = None,
+    varying: Any = None,
 ) -> tuple[Any, LaneResult]:
     """Integrate a batch of runs, one per lane, in one kernel.
 
@@ -224,6 +249,10 @@ def solve_lanes(
         block: lanes per program instance (default :data:`DEFAULT_BLOCK`); ``n`` is padded to
             a multiple of it. ``num_warps``: GPU warps per instance (default ``block // 32``).
         interpret: run through Pallas's interpret mode (default: when not on a GPU).
+        varying: flat indices of the parameters (of ``ravel_pytree`` of the array leaves of
+            ``(model, commands)``) to pass per lane even where this batch's values agree, so
+            that batches of one sweep share one compiled kernel. Parameters that differ are
+            always passed per lane; the others once, as scalars.
 
     Returns:
         ``(observed, result)``: the observed pytree with leaves of shape ``(n, n_save)``, and
@@ -257,8 +286,13 @@ def solve_lanes(
     pad = (-n) % block
     widen = lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]).T if pad else a.T  # noqa: E731
     save_ts = np.asarray(save_ts_ms, float)
+    host = np.asarray(params)
+    differ = np.any(host != host[:1], axis=0)  # NaN differs from itself: a NaN column varies too
+    if varying is not None:
+        differ[np.asarray(list(varying), int)] = True
+    varying = tuple(int(i) for i in np.nonzero(differ)[0])
     run = KernelRun(
-        n_state=int(y_one.size), n_params=int(p_one.size), n_jumps=int(jumps.shape[1]), observed=observed,
+        n_state=int(y_one.size), n_params=int(p_one.size), varying=varying, n_jumps=int(jumps.shape[1]), observed=observed,
         save_ts_ms=tuple(float(s) for s in save_ts), t0_ms=float(t0_ms), t1_ms=float(t1_ms),
         dt0_ms=float(dt0_ms), rtol=float(rtol), atol=float(atol), max_steps=int(max_steps),
         block=int(block), num_warps=int(num_warps or max(block // 32, 1)), interpret=bool(interpret),
