@@ -37,7 +37,7 @@ from jax.flatten_util import ravel_pytree
 from jaxtyping import Array
 
 from stickjax.solve.lanes import lane_field
-from stickjax.solve.lean import STEP_BUDGET, SUCCESS, LaneState, _Stepper, dense_state
+from stickjax.solve.lean import STEP_BUDGET, SUCCESS, LaneState, _Stepper, any_lane, dense_state
 
 #: Lanes per program instance on a GPU (one thread per lane: 32 × the warps).
 DEFAULT_BLOCK = 32
@@ -139,7 +139,7 @@ def _kernel_body(run: KernelRun, field: Callable) -> Callable:
                 new = stepper(c)
                 return jax.tree.map(lambda a, b: jnp.where(live, a, b), new, c)
 
-            return jax.lax.while_loop(lambda c: jnp.any(running(c, until)), step, c)
+            return jax.lax.while_loop(lambda c: any_lane(running(c, until)), step, c)
 
         def save(k, c):
             s = ts_ref[k]

@@ -138,6 +138,12 @@ class LaneState:
         return functools.reduce(jnp.add, leaves) / len(leaves)
 
 
+def any_lane(mask: Array) -> Array:
+    """Whether ``mask`` holds anywhere (a scalar or a lane vector), as a max of integers, which
+    every backend reduces (a boolean ``or`` reduction is not one Triton lowers)."""
+    return jnp.max(mask.astype(jnp.int32)) > 0
+
+
 def _where(keep: Array, a: Any, b: Any) -> Any:
     return jax.tree.map(lambda x, y: jnp.where(keep, x, y), a, b)
 
@@ -193,7 +199,7 @@ class _Stepper(eqx.Module):
         f_new = _where(keep, ks[-1], f0)
         if self.jumps_ms:  # across a switch the field changes: evaluate it afresh
             fresh = keep & at_jump
-            f_new = jax.lax.cond(jnp.any(fresh), lambda: _where(fresh, self.field(t_new, y_new), f_new), lambda: f_new)
+            f_new = jax.lax.cond(any_lane(fresh), lambda: _where(fresh, self.field(t_new, y_new), f_new), lambda: f_new)
         # the dense output of this step, (t, dt, y, k_1..k_7) of the observed part: the saving
         # reads it only after the step that passed a saved time, which was kept (see lean_loop)
         dense = (t, dt, self.observe(y), tuple(self.observe(k) for k in ks))
