@@ -126,3 +126,33 @@ def test_a_sweep_job_names_its_backend(tmp_path):
     assert load_sweep_job(cfg, ["sweep.backend=kernel"]).options.backend == "kernel"
     with pytest.raises(Exception, match="backend"):
         load_sweep_job(cfg, ["sweep.backend=cuda"])
+
+
+def test_the_kernel_lowers_to_triton_for_a_gpu(fe_model, monkeypatch):
+    """Without a GPU, the kernel is lowered for CUDA (Pallas → Triton IR, what fails when a
+    primitive has no Triton lowering); compiling that IR needs the GPU and is not done here."""
+    import dataclasses
+
+    import stickjax.solve.kernel as kernel
+
+    lowered = {}
+
+    def lower_only(run, field, y0, params, jumps):
+        run = dataclasses.replace(run, interpret=False, block=32, num_warps=1)
+        lanes = lane_field(field, run.n_state, run.n_params, y0.dtype)
+        fn = jax.jit(lambda y, p, j: kernel._call(run, lanes, y, p, j))
+        skip = [jax.export.DisabledSafetyCheck.custom_call("__gpu$xla.gpu.triton")]
+        lowered["text"] = jax.export.export(fn, platforms=["cuda"], disabled_checks=skip)(
+            y0, params, jumps
+        ).mlir_module()
+        raise _Lowered
+
+    monkeypatch.setattr(kernel, "_solve_compiled", lower_only)
+    models, cmds = jax.vmap(lambda g: (fe_model, commands(g, 0.1)))(jnp.linspace(0.19, 0.23, 40))
+    with pytest.raises(_Lowered):
+        solve_lanes(models, cmds, t1_ms=50.0, save_ts_ms=np.arange(0.0, 50.5, 1.0), interpret=False, block=32)
+    assert "xla.gpu.triton" in lowered["text"] and "num_warps = 1" in lowered["text"]
+
+
+class _Lowered(Exception):
+    """Raised once the kernel's lowering is in hand (nothing is run)."""
