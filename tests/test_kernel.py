@@ -156,3 +156,34 @@ def test_the_kernel_lowers_to_triton_for_a_gpu(fe_model, monkeypatch):
 
 class _Lowered(Exception):
     """Raised once the kernel's lowering is in hand (nothing is run)."""
+
+
+def test_a_leg_sweep_reports_the_alpha_and_beta_ranges():
+    """The leg's sweep adds the α and β ranges after the transient, those of a plain run."""
+    leg, _ = sj.load_params(Path(ROOT) / "configs/params/leg.toml", "leg")
+    run = RunSettings(t_end_ms=1200.0, transient_ms=400.0)
+    m = sweep(leg, LegCommands.forward(), {"commands.g_app5_ns": np.asarray([0.21])},
+              options=SweepOptions(run=run, backend="vmap"), progress=False).metrics  # fmt: skip
+    cmd = eqx.tree_at(lambda c: c.g_app5_ns, LegCommands.forward(), sj.Schedule.constant(0.21))
+    tr = sj.simulate(leg, cmd, **run.simulate_kwargs())
+    keep = np.asarray(tr.ts_ms) >= 400.0
+    alpha, beta = np.asarray(leg.alpha_deg(tr.ys))[keep], np.asarray(leg.beta_deg(tr.ys))[keep]
+    np.testing.assert_allclose([m["thc_min_deg"][0], m["thc_max_deg"][0]], [alpha.min(), alpha.max()], atol=1e-9)
+    np.testing.assert_allclose([m["ctr_min_deg"][0], m["ctr_max_deg"][0]], [beta.min(), beta.max()], atol=1e-9)
+    assert alpha.max() - alpha.min() > 5.0  # the ThC joint swings
+
+
+@pytest.mark.slow  # 54 s: the interpret-mode compile of the leg's kernel
+def test_a_leg_sweep_by_the_kernel_equals_vmap():
+    """The leg's kernel sweep: its γ, α and β ranges agree with ``vmap``'s."""
+    leg, _ = sj.load_params(Path(ROOT) / "configs/params/leg.toml", "leg")
+    run = RunSettings(t_end_ms=1200.0, transient_ms=400.0)
+    samples = {"commands.g_app5_ns": np.asarray([0.2, 0.215])}
+    res = {
+        b: sweep(leg, LegCommands.forward(), samples, options=SweepOptions(run=run, chunk_size=8, backend=b),
+                 progress=False).metrics
+        for b in ("vmap", "kernel")
+    }  # fmt: skip
+    assert set(res["vmap"]) == set(res["kernel"]) >= {"thc_min_deg", "thc_max_deg", "ctr_min_deg", "ctr_max_deg"}
+    for k in ("thc_min_deg", "thc_max_deg", "ctr_min_deg", "ctr_max_deg", "fti_min_deg", "fti_max_deg"):
+        np.testing.assert_allclose(res["kernel"][k], res["vmap"][k], atol=1e-3)

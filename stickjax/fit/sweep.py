@@ -54,6 +54,8 @@ METRICS = (
     "ok",
     "failure",
 )
+#: The leg's sweeps add the ranges of its ThC (α) and CTr (β) angles.
+LEG_METRICS = (*METRICS, "thc_min_deg", "thc_max_deg", "ctr_min_deg", "ctr_max_deg")
 LANES = processes.LANES  # samples per device are padded to a multiple of this (the widest float64 vector)
 FAILURES = ("none", "step budget", "non-finite state", "solver failure")  # the ``failure`` codes
 
@@ -134,7 +136,9 @@ class SweepResult:
         metrics: ``period_ms`` (mean cycle of γ after the transient, NaN if it does not
             oscillate), ``flexion_fraction`` (share of samples with γ̇ > 0), ``fti_min_deg``,
             ``fti_max_deg``, ``oscillating``, ``num_steps``, ``ok`` (solve succeeded and
-            finite), ``failure`` (why not: an index into :data:`FAILURES`).
+            finite), ``failure`` (why not: an index into :data:`FAILURES`); for the leg also
+            ``thc_min_deg``, ``thc_max_deg``, ``ctr_min_deg``, ``ctr_max_deg`` (the α and β
+            ranges after the transient, :data:`LEG_METRICS`).
         n_devices: devices the chunks were split over (all processes'); ``n_processes``
             how many processes ran them; ``resumed_chunks`` how many chunks came from a
             chunk store instead of being run.
@@ -210,29 +214,66 @@ def _gait_scalars(ts_ms, gamma_deg, omega_deg_s, transient_ms: float, min_amplit
     return period, jnp.where(oscillating, flex, jnp.nan), lo, hi, oscillating
 
 
-def _one_sample(values: dict[str, jax.Array], subject: Subject, options: SweepOptions) -> dict[str, jax.Array]:
-    """Simulate one sample and reduce it to the sweep's metrics (on the device)."""
-    traj = set_values(subject, values).run(options.run)
-    fe = traj.ys.fe if hasattr(traj.ys, "fe") else traj.ys  # the leg's FE system, or the FE system
+def metric_names(model: Any) -> tuple[str, ...]:
+    """The metric columns of a sweep of ``model``: :data:`LEG_METRICS` for the leg, else
+    :data:`METRICS`."""
+    return LEG_METRICS if hasattr(model, "coupling") else METRICS
+
+
+def _sample_metrics(ts_ms, gamma_rad, omega_rad_s, angles_deg, num_steps, result_code, finite, options: SweepOptions):
+    """One sample's metrics from its saved FTi angle and velocity (and, for the leg, its α and
+    β in deg): the same reduction for both backends."""
     period, flex, lo, hi, osc = _gait_scalars(
-        traj.ts_ms,
-        jnp.rad2deg(fe.gamma_rad),
-        jnp.rad2deg(fe.omega_rad_s),
-        options.run.transient_ms,
-        options.min_amplitude_deg,
+        ts_ms, jnp.rad2deg(gamma_rad), jnp.rad2deg(omega_rad_s), options.run.transient_ms, options.min_amplitude_deg
     )
-    ok = traj.ok
+    ok = (result_code == dfx.RESULTS.successful._value) & finite
     nan = jnp.nan
-    return {
+    out = {
         "period_ms": jnp.where(ok, period, nan),
         "flexion_fraction": jnp.where(ok, flex, nan),
         "fti_min_deg": jnp.where(ok, lo, nan),
         "fti_max_deg": jnp.where(ok, hi, nan),
         "oscillating": ok & osc,
-        "num_steps": traj.num_steps,
+        "num_steps": num_steps,
         "ok": ok,
-        "failure": failure_code(traj.result_code, traj.finite),
+        "failure": failure_code(result_code, finite),
     }
+    keep = ts_ms >= options.run.transient_ms
+    for name, angle in zip(("thc", "ctr"), angles_deg):
+        out[f"{name}_min_deg"] = jnp.where(ok, jnp.min(jnp.where(keep, angle, jnp.inf)), nan)
+        out[f"{name}_max_deg"] = jnp.where(ok, jnp.max(jnp.where(keep, angle, -jnp.inf)), nan)
+    return out
+
+
+def _fe(y: Any) -> Any:
+    return y.fe if hasattr(y, "fe") else y
+
+
+def _observed(y: Any) -> tuple:
+    """What a sweep reads of a state: the FTi angle and velocity, and the leg's PR and LD
+    joint angles θ (rad), which its coupling maps to α and β."""
+    legs = (y.pr.gamma_rad, y.ld.gamma_rad) if hasattr(y, "pr") else ()
+    return (_fe(y).gamma_rad, _fe(y).omega_rad_s, *legs)
+
+
+def _angles_deg(model: Any, thetas: tuple) -> tuple:
+    """α and β (deg) of the leg from its PR and LD angles θ (rad); nothing for the FE system."""
+    if not thetas:
+        return ()
+    c = model.coupling
+    return (c.alpha_gain * jnp.rad2deg(thetas[0]) + c.alpha_offset_deg,
+            c.beta_gain * jnp.rad2deg(thetas[1]) + c.beta_offset_deg)  # fmt: skip
+
+
+def _one_sample(values: dict[str, jax.Array], subject: Subject, options: SweepOptions) -> dict[str, jax.Array]:
+    """Simulate one sample and reduce it to the sweep's metrics (on the device)."""
+    sample = set_values(subject, values)
+    traj = sample.run(options.run)
+    gamma, omega, *thetas = _observed(traj.ys)
+    return _sample_metrics(
+        traj.ts_ms, gamma, omega, _angles_deg(sample.model, tuple(thetas)), traj.num_steps, traj.result_code,
+        traj.finite, options,
+    )  # fmt: skip
 
 
 @dataclasses.dataclass(frozen=True)
@@ -245,49 +286,36 @@ class _ChunkStatic:
 
 
 def _kernel_chunk(batch: dict[str, jax.Array], subject: Subject, options: SweepOptions) -> dict[str, jax.Array]:
-    """One chunk through the per-lane kernel: every sample a lane; the metrics reduced by
-    :func:`_gait_scalars` from the γ and γ̇ the kernel saved, as on the ``vmap`` path."""
+    """One chunk through the per-lane kernel: every sample a lane; the metrics reduced from
+    what the kernel saved (the FTi angle and velocity, the leg's α and β) by the same
+    :func:`_sample_metrics` as on the ``vmap`` path."""
     from stickjax.solve.kernel import solve_lanes
 
     run = options.run
     samples = eqx.filter_vmap(lambda v: set_values(subject, v))(batch)
     commands = eqx.filter_vmap(lambda s: s.effective_commands())(samples)
-    ts = jnp.asarray(run.save_ts_ms())
+    ts = run.save_ts_ms()
     # the parameters a sample sets, as flat indices: set them to NaN and see where NaN appears
     marked = set_values(subject, {k: jnp.full(v.shape[1:], jnp.nan) for k, v in batch.items()})
     flat, _ = ravel_pytree(eqx.filter((marked.model, marked.effective_commands()), eqx.is_array))
-    (gamma, omega), res = solve_lanes(
-        samples.model, commands, t1_ms=run.t_end_ms, save_ts_ms=np.asarray(ts),
-        observe=lambda y: (_fe(y).gamma_rad, _fe(y).omega_rad_s),
+    observed, res = solve_lanes(
+        samples.model, commands, t1_ms=run.t_end_ms, save_ts_ms=ts, observe=_observed,
         rtol=run.rtol, atol=run.atol, max_steps=run.max_steps, varying=np.nonzero(np.isnan(np.asarray(flat)))[0],
     )  # fmt: skip
-    return _kernel_metrics(ts, gamma, omega, res.final, res.num_steps, res.result_code, options)
-
-
-def _fe(y: Any) -> Any:
-    return y.fe if hasattr(y, "fe") else y
+    return _kernel_metrics(jnp.asarray(ts), observed, res, samples.model, options)
 
 
 @eqx.filter_jit
-def _kernel_metrics(ts, gamma, omega, final, num_steps, result_code, options: SweepOptions):
-    period, flex, lo, hi, osc = jax.vmap(
-        lambda g, w: _gait_scalars(
-            ts, jnp.rad2deg(g), jnp.rad2deg(w), options.run.transient_ms, options.min_amplitude_deg
-        )
-    )(gamma, omega)
-    finite = jnp.all(jnp.isfinite(gamma), 1) & jnp.all(jnp.isfinite(omega), 1) & jnp.all(jnp.isfinite(final), 0)
-    ok = (result_code == dfx.RESULTS.successful._value) & finite
-    nan = jnp.nan
-    return {
-        "period_ms": jnp.where(ok, period, nan),
-        "flexion_fraction": jnp.where(ok, flex, nan),
-        "fti_min_deg": jnp.where(ok, lo, nan),
-        "fti_max_deg": jnp.where(ok, hi, nan),
-        "oscillating": ok & osc,
-        "num_steps": num_steps,
-        "ok": ok,
-        "failure": failure_code(result_code, finite),
-    }
+def _kernel_metrics(ts, observed, res, models, options: SweepOptions):
+    finite = jnp.all(jnp.isfinite(res.final), 0)
+    for x in observed:
+        finite = finite & jnp.all(jnp.isfinite(x), 1)
+
+    def one(obs, model, num_steps, code, fin):
+        gamma, omega, *thetas = obs
+        return _sample_metrics(ts, gamma, omega, _angles_deg(model, tuple(thetas)), num_steps, code, fin, options)
+
+    return jax.vmap(one)(observed, models, res.num_steps, res.result_code, finite)
 
 
 @eqx.filter_jit
@@ -358,6 +386,7 @@ def sweep(
 
     devs = list(devices) if devices is not None else jax.local_devices()
     kernel = resolve_sweep_backend(options, len(devs)) == "kernel"
+    names = metric_names(model)
     n_dev = len(devs)
     # Whole vector widths per device: a lane's arithmetic then never depends on where it sits in
     # the batch (XLA's CPU code treats a partial vector differently and rounds differently), so
@@ -382,7 +411,7 @@ def sweep(
     done: dict[int, dict[str, np.ndarray]] = {}
     if checkpoint_dir is not None:
         store = ChunkStore(Path(checkpoint_dir), _fingerprint(subject, cols, options, chunk, n))
-        done = _resumed(store, n_chunks, chunk, resume)
+        done = _resumed(store, n_chunks, chunk, resume, names)
     todo = [c for c in range(n_chunks) if c not in done]
 
     bar = None
@@ -399,7 +428,7 @@ def sweep(
         mine = batch_chunks[me] if me < len(batch_chunks) else None
         tc = time.perf_counter()
         if mine is None:  # this process has nothing left: it only joins the gather
-            res = {k: np.zeros(chunk, _DTYPES[k]) for k in METRICS}
+            res = {k: np.zeros(chunk, _dtype(k)) for k in names}
         else:
             idx = np.minimum(np.arange(mine * chunk, (mine + 1) * chunk), n - 1)  # pad: repeat the last sample
             if kernel:
@@ -408,7 +437,7 @@ def sweep(
             else:
                 batch = {k: jax.device_put(jnp.asarray(v[idx], float), sharding) for k, v in cols.items()}
                 out = _run_chunk(batch, subject, static)
-            res = {k: np.asarray(v, _DTYPES[k]) for k, v in jax.device_get(out).items()}
+            res = {k: np.asarray(v, _dtype(k)) for k, v in jax.device_get(out).items()}
         chunk_times.append(time.perf_counter() - tc)
         for c, got in zip(batch_chunks, processes.gather_arrays(res, f"sweep chunk {batch_chunks}")):
             done[c] = got
@@ -421,7 +450,7 @@ def sweep(
     wall = time.perf_counter() - t0
     if len(chunk_times) > 1:
         first_chunk_s = max(chunk_times[0] - float(np.median(chunk_times[1:])), 0.0)
-    metrics = {k: np.concatenate([done[c][k][: _rows(c, chunk, n)] for c in range(n_chunks)]) for k in METRICS}
+    metrics = {k: np.concatenate([done[c][k][: _rows(c, chunk, n)] for c in range(n_chunks)]) for k in names}
     return SweepResult(
         samples=cols,
         metrics=metrics,
@@ -435,10 +464,9 @@ def sweep(
     )
 
 
-_DTYPES = {
-    k: bool if k in ("ok", "oscillating") else np.int64 if k in ("num_steps", "failure") else np.float64
-    for k in METRICS
-}
+def _dtype(name: str) -> Any:
+    """The NumPy type of a metric column."""
+    return bool if name in ("ok", "oscillating") else np.int64 if name in ("num_steps", "failure") else np.float64
 
 
 def _rows(c: int, chunk: int, n: int) -> int:
@@ -458,7 +486,9 @@ def _fingerprint(subject: Subject, cols: Mapping[str, np.ndarray], options: Swee
     return h.hexdigest()[:16]
 
 
-def _resumed(store: ChunkStore, n_chunks: int, chunk: int, resume: bool) -> dict[int, dict[str, np.ndarray]]:
+def _resumed(
+    store: ChunkStore, n_chunks: int, chunk: int, resume: bool, names: tuple[str, ...]
+) -> dict[int, dict[str, np.ndarray]]:
     """The finished chunks of an earlier run (process 0 reads them and hands them to all)."""
     if processes.index() == 0:
         if resume:
@@ -469,14 +499,24 @@ def _resumed(store: ChunkStore, n_chunks: int, chunk: int, resume: bool) -> dict
     else:
         found = {}
     mask = np.zeros(n_chunks, bool)
-    table = {k: np.zeros((n_chunks, chunk), _DTYPES[k]) for k in METRICS}
+    table = {k: np.zeros((n_chunks, chunk), _dtype(k)) for k in names}
     for c, got in found.items():
         if c < n_chunks:
             mask[c] = True
-            for k in METRICS:
+            for k in names:
                 table[k][c] = got[k]
     shared = processes.from_first({"mask": mask, **table}, "the finished chunks")
-    return {int(c): {k: shared[k][c] for k in METRICS} for c in np.nonzero(shared["mask"])[0]}
+    return {int(c): {k: shared[k][c] for k in names} for c in np.nonzero(shared["mask"])[0]}
 
 
-__all__ = ["METRICS", "SweepBackend", "SweepOptions", "resolve_sweep_backend", "SweepResult", "grid", "sweep"]
+__all__ = [
+    "LEG_METRICS",
+    "METRICS",
+    "SweepBackend",
+    "metric_names",
+    "SweepOptions",
+    "resolve_sweep_backend",
+    "SweepResult",
+    "grid",
+    "sweep",
+]
