@@ -237,6 +237,51 @@ def summarize_steps(steps: Steps) -> GaitSummary:
     )
 
 
+def concat_steps(parts: list[Steps]) -> Steps:
+    """The steps of several traces as one :class:`Steps` (for pooled summaries)."""
+    return Steps(*[np.concatenate([getattr(p, f.name) for p in parts]) for f in dataclasses.fields(Steps)])
+
+
+def circular_mean_phase(phases: np.ndarray) -> float:
+    """Mean of phases in cycles (``[0, 1)``, wrapping at 1), NaN where there is none."""
+    p = np.asarray(phases, float)
+    p = p[np.isfinite(p)]
+    if not p.size:
+        return math.nan
+    z = np.mean(np.exp(2j * np.pi * p))
+    return float(np.angle(z) / (2 * np.pi) % 1.0)
+
+
+def phase_difference(a: float, b: float) -> float:
+    """``|a − b|`` on the circle of phases (cycles, at most 0.5)."""
+    d = abs(a - b) % 1.0
+    return min(d, 1.0 - d)
+
+
+def gait_phases(steps: Steps) -> dict[str, float]:
+    """Target T10b's gait phases of a trace with stance flags (NaN without them).
+
+    In the step cycle that starts at touchdown (touchdown = 0):
+
+    * ``flexion_onset_phase``: where the FTi starts to flex (the γ minimum that starts each
+      :class:`Steps` cycle), the circular mean over the steps;
+    * ``extension_onset_phase``: where it starts to extend (the γ maximum);
+    * ``duty_factor``: the share of the cycle in stance, the median over the steps.
+
+    ``touchdown_phase`` is where touchdown falls in a flexion-onset cycle, so flexion onset
+    falls at ``−touchdown_phase`` in a touchdown cycle, and extension onset at
+    ``peak_phase − touchdown_phase``.
+    """
+    td = steps.touchdown_phase
+    duty = steps.stance_fraction[np.isfinite(steps.stance_fraction)]
+    return {
+        "flexion_onset_phase": circular_mean_phase((-td) % 1.0),
+        "extension_onset_phase": circular_mean_phase((steps.peak_phase - td) % 1.0),
+        "duty_factor": float(np.median(duty)) if duty.size else math.nan,
+        "n_steps_with_touchdown": int(np.sum(np.isfinite(td))),
+    }
+
+
 def trial_steps(trial: RecordedTrial, **kwargs) -> Steps:
     """:func:`segment_steps` of a recorded trial (with its stance flags)."""
     return segment_steps(trial.t_ms, trial.gamma_deg, trial.stance, **kwargs)
@@ -260,6 +305,10 @@ def phase_average(
 __all__ = [
     "GaitSummary",
     "Steps",
+    "circular_mean_phase",
+    "concat_steps",
+    "gait_phases",
+    "phase_difference",
     "phase_average",
     "segment_steps",
     "stance_steps",

@@ -27,6 +27,7 @@ from stickjax.fit.heldout import (
     pooled_null,
     split_half_ceiling,
     t10_verdict,
+    t10b_verdict,
     trial_metrics,
 )
 from stickjax.fit.joint import LEVEL, JointOptions, JointResult, joint_fit, refit_drive
@@ -119,6 +120,7 @@ def predict_heldout(
     metrics["refit"] = refit
     metrics["drive_ns"] = np.asarray(s.drive.drives_ns()).tolist()  # type: ignore[union-attr]
     metrics["t10_met"] = t10_verdict(metrics, train_waveform_rmse_deg)
+    metrics["t10b_met"] = t10b_verdict(metrics)
     arrays["null_cycle_deg"] = np.asarray(null["cycle_deg"])
     return plain(metrics), arrays
 

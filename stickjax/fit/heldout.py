@@ -20,8 +20,16 @@ from typing import Any
 
 import numpy as np
 
-from stickjax.analysis.evaluation import T10_FLEXION, T10_RANGE_DEG, compare, simulate_gait
-from stickjax.analysis.steps import Steps, segment_steps, summarize_steps, trial_steps
+from stickjax.analysis.evaluation import T10_FLEXION, T10_RANGE_DEG, compare
+from stickjax.analysis.steps import (
+    Steps,
+    concat_steps,
+    gait_phases,
+    phase_difference,
+    segment_steps,
+    summarize_steps,
+    trial_steps,
+)
 from stickjax.fit.likelihood import LikelihoodSettings, step_cycles
 from stickjax.fit.losses import rise_aligned_cycle
 from stickjax.io.recordings import RecordedTrial
@@ -30,6 +38,17 @@ from stickjax.solve.settings import RunSettings
 
 #: T10: the held-out waveform RMSE may be at most this multiple of the fitted trials' mean.
 T10_WAVEFORM_RATIO = 1.5
+#: T10b: the flexion-onset phase (cycles) and the duty factor must be within these.
+T10B_PHASE = 0.05
+T10B_DUTY = 0.05
+
+
+def model_stance(model, ys) -> np.ndarray | None:
+    """The leg's stance flags (β below β_thrFE, leg down) along a run; ``None`` for the FE
+    system, which has no stance."""
+    if not hasattr(model, "coupling"):
+        return None
+    return np.asarray(model.beta_deg(ys)) < float(model.coupling.beta_threshold_fe_deg)
 
 
 def mean_cycle(t_ms: np.ndarray, gamma_deg: np.ndarray, steps: Steps, n_bins: int) -> np.ndarray:
@@ -60,8 +79,9 @@ def evaluation_runs(
     model, commands: Sequence[Any], trials: Sequence[RecordedTrial], settings: LikelihoodSettings, run: RunSettings
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """The evaluation runs of many trial-legs as one ``vmap`` over their commands (one run at a
-    time is slow on a GPU): per trial-leg ``(t_ms, γ_deg)`` from the transient to its own
-    :func:`evaluation_t_end_ms`. ``RuntimeError`` naming the trial-leg when a run fails."""
+    time is slow on a GPU): per trial-leg ``(t_ms, γ_deg, stance)`` from the transient to its
+    own :func:`evaluation_t_end_ms` (``stance`` is ``None`` for the FE system).
+    ``RuntimeError`` naming the trial-leg when a run fails."""
     import equinox as eqx
     import jax
     import jax.numpy as jnp
@@ -75,18 +95,35 @@ def evaluation_runs(
     def batch(cmds):
         def one(c):
             traj = simulate(model, c, t1_ms=max(ends), rtol=run.rtol, atol=run.atol)
-            return traj.ts_ms, traj.fti_deg, traj.ok
+            beta = model.beta_deg(traj.ys) if hasattr(model, "coupling") else traj.fti_deg
+            return traj.ts_ms, traj.fti_deg, beta, traj.ok
 
         return jax.vmap(one)(cmds)
 
-    ts, gs, ok = (np.asarray(x) for x in batch(stacked))
+    ts, gs, betas, ok = (np.asarray(x) for x in batch(stacked))
     out = []
     for i, (tr, end) in enumerate(zip(trials, ends)):
         if not ok[i]:
             raise RuntimeError(f"{tr.label}: the evaluation run failed")
         keep = (ts[i] >= run.transient_ms) & (ts[i] <= end)
-        out.append((ts[i][keep], gs[i][keep]))
+        stance = None
+        if hasattr(model, "coupling"):
+            stance = betas[i][keep] < float(model.coupling.beta_threshold_fe_deg)
+        out.append((ts[i][keep], gs[i][keep], stance))
     return out
+
+
+def _model_run(model, commands, t_end_ms: float, run: RunSettings) -> tuple[np.ndarray, np.ndarray, Any]:
+    """One evaluation run after the transient: ``(t_ms, γ_deg, stance or None)``."""
+    from stickjax.solve.simulate import simulate
+
+    traj = simulate(model, commands, t1_ms=t_end_ms, rtol=run.rtol, atol=run.atol)
+    if not bool(traj.ok):
+        raise RuntimeError(f"the model run failed (diffrax result code {int(traj.result_code)})")
+    t = np.asarray(traj.ts_ms)
+    keep = t >= run.transient_ms
+    stance = model_stance(model, traj.ys)
+    return t[keep], np.asarray(traj.fti_deg)[keep], None if stance is None else stance[keep]
 
 
 def trial_metrics(
@@ -100,28 +137,27 @@ def trial_metrics(
 ) -> tuple[dict, dict]:
     """T10 errors of a model against one recorded trial-leg, and the arrays of its figure.
 
-    The model runs for :func:`evaluation_t_end_ms`; ``gait`` = ``(t_ms, γ_deg)`` after the
-    transient, made already (:func:`evaluation_runs`), skips that run.
+    The model runs for :func:`evaluation_t_end_ms`; ``gait`` = ``(t_ms, γ_deg[, stance])``
+    after the transient, made already (:func:`evaluation_runs`), skips that run. Where both
+    the model (the leg) and the recording (a gait file) have stance, the T10b errors are added:
+    ``flexion_onset_phase_error`` and ``extension_onset_phase_error`` (cycles, on the circle)
+    and ``duty_factor_error``.
     """
     rec_steps = _steps(trial, settings)
     rec = summarize_steps(rec_steps)
     if gait is None:
-        t, g, mod = simulate_gait(
-            model,
-            commands,
-            transient_ms=run.transient_ms,
-            t_end_ms=_t_end_ms(rec.period_ms, run),
-            threshold_deg=settings.step_threshold_deg,
-            rtol=run.rtol,
-            atol=run.atol,
-        )
-    else:
-        t, g = gait
-        mod = summarize_steps(segment_steps(t, g, threshold_deg=settings.step_threshold_deg))
+        gait = _model_run(model, commands, _t_end_ms(rec.period_ms, run), run)
+    t, g = gait[0], gait[1]
+    stance = gait[2] if len(gait) > 2 else None
+    mod_steps = segment_steps(t, g, stance, threshold_deg=settings.step_threshold_deg)
+    mod = summarize_steps(mod_steps)
     metrics = {"trial": trial.label, "synthetic": trial.synthetic, **compare(mod, rec)}
+    if stance is not None and trial.stance is not None:
+        metrics.update(phase_errors(gait_phases(mod_steps), gait_phases(rec_steps)))
     rec_cycle = mean_cycle(trial.t_ms, trial.gamma_deg, rec_steps, settings.n_bins)
-    mod_steps = segment_steps(t, g, threshold_deg=settings.step_threshold_deg)
     arrays: dict[str, np.ndarray] = {"model_t_ms": t, "model_gamma_deg": g, "recorded_cycle_deg": rec_cycle}
+    if stance is not None:
+        arrays["model_stance"] = np.asarray(stance, np.int8)
     band = np.stack(
         [rise_aligned_cycle(c) for c in step_cycles(trial.t_ms, trial.gamma_deg, rec_steps, settings.n_bins)]
     )
@@ -134,9 +170,27 @@ def trial_metrics(
     return metrics, arrays
 
 
+def phase_errors(model: dict[str, float], recorded: dict[str, float], prefix: str = "") -> dict[str, Any]:
+    """T10b's errors of gait phases (:func:`stickjax.analysis.steps.gait_phases`) against the
+    recorded ones: phases on the circle (cycles), the duty factor as a plain difference."""
+    out: dict[str, Any] = {
+        f"{prefix}flexion_onset_phase_error": phase_difference(
+            model["flexion_onset_phase"], recorded["flexion_onset_phase"]
+        ),
+        f"{prefix}extension_onset_phase_error": phase_difference(
+            model["extension_onset_phase"], recorded["extension_onset_phase"]
+        ),
+        f"{prefix}duty_factor_error": abs(model["duty_factor"] - recorded["duty_factor"]),
+    }
+    if not prefix:
+        out["gait_phases"] = {"model": plain(model), "recorded": plain(recorded)}
+    return out
+
+
 def pooled_null(trials: Sequence[RecordedTrial], settings: LikelihoodSettings) -> dict[str, Any]:
     """The null prediction: medians over all steps of the training trial-legs, and the mean of
-    all their rise-aligned step cycles."""
+    all their rise-aligned step cycles; with stance flags on every one, their pooled gait
+    phases (T10b's null)."""
     all_steps = [(_steps(tr, settings), tr) for tr in trials]
     cat = lambda name: np.concatenate([getattr(s, name) for s, _ in all_steps])  # noqa: E731
     cycles = np.concatenate([step_cycles(tr.t_ms, tr.gamma_deg, s, settings.n_bins) for s, tr in all_steps])
@@ -149,6 +203,11 @@ def pooled_null(trials: Sequence[RecordedTrial], settings: LikelihoodSettings) -
         "fti_min_deg": float(np.median(cat("min_deg"))),
         "fti_max_deg": float(np.median(cat("max_deg"))),
         "cycle_deg": rise_aligned_cycle(cycles.mean(axis=0)).tolist(),
+        **(
+            {"gait_phases": gait_phases(concat_steps([s for s, _ in all_steps]))}
+            if all(tr.stance is not None for tr in trials)
+            else {}
+        ),
     }
 
 
@@ -165,6 +224,11 @@ def null_errors(null: dict[str, Any], trial: RecordedTrial, settings: Likelihood
         "null_flexing_fraction_error": abs(null["flexing_fraction"] - rec.flexing_fraction),
         "null_waveform_rmse_deg": waveform_rmse_deg(np.asarray(null["cycle_deg"]), cycle),
         "null_period_error_frac": abs(null["period_ms"] - rec.period_ms) / rec.period_ms,
+        **(
+            phase_errors(null["gait_phases"], gait_phases(steps), prefix="null_")
+            if "gait_phases" in null and trial.stance is not None
+            else {}
+        ),
     }
 
 
@@ -218,13 +282,39 @@ def t10_verdict(metrics: dict[str, Any], train_waveform_rmse_deg: float) -> dict
     return out
 
 
+def t10b_verdict(metrics: dict[str, Any]) -> dict[str, bool] | None:
+    """Each clause of T10b (MODEL.md §8), or ``None`` where there are no gait phases (the FE
+    system, or a trial-leg without a gait file)."""
+    m = metrics
+    if "flexion_onset_phase_error" not in m or "null_flexion_onset_phase_error" not in m:
+        return None
+
+    def lt(a, b):
+        return a is not None and b is not None and np.isfinite(a) and np.isfinite(b) and a < b
+
+    phase, duty = m["flexion_onset_phase_error"], m["duty_factor_error"]
+    out = {
+        "flexion_onset_phase": bool(np.isfinite(phase) and phase <= T10B_PHASE),
+        "duty_factor": bool(np.isfinite(duty) and duty <= T10B_DUTY),
+        "phase_better_than_null": lt(phase, m["null_flexion_onset_phase_error"]),
+        "duty_better_than_null": lt(duty, m["null_duty_factor_error"]),
+    }
+    out["all"] = all(out.values())
+    return out
+
+
 def plain(d: dict[str, Any]) -> dict[str, Any]:
     """Floats of a metrics record as JSON-safe values (NaN → None)."""
     return {k: finite_or_none(v) if isinstance(v, float) else v for k, v in d.items()}
 
 
 __all__ = [
+    "T10B_DUTY",
+    "T10B_PHASE",
     "T10_WAVEFORM_RATIO",
+    "model_stance",
+    "phase_errors",
+    "t10b_verdict",
     "mean_cycle",
     "null_errors",
     "plain",

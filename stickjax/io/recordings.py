@@ -253,6 +253,7 @@ def synthetic_trial(
     seed: int = 0,
     sample_rate_hz: float = SAMPLE_RATE_HZ,
     lowpass_hz: float | None = 20.0,
+    stance: np.ndarray | None = None,
 ) -> RecordedTrial:
     """A model-generated stand-in for a recorded trial, labelled ``synthetic`` in every record
     that uses it.
@@ -260,6 +261,8 @@ def synthetic_trial(
     Mirrors the recording pipeline of the Dürr-lab data: resampled at ``sample_rate_hz``,
     Gaussian measurement noise of ``noise_deg``, then a zero-phase 4th-order Butterworth
     low-pass at ``lowpass_hz`` (the recordings were filtered at 20 Hz; None = unfiltered).
+    ``stance``: flags on the samples ``t_ms`` (the leg's stance,
+    :func:`stickjax.fit.heldout.model_stance`), taken at the nearest earlier sample.
     """
     t = np.asarray(t_ms, float)
     dt = 1000.0 / sample_rate_hz
@@ -272,7 +275,10 @@ def synthetic_trial(
 
         b, a = butter(4, lowpass_hz / (0.5 * sample_rate_hz), output="ba")  # type: ignore[misc]
         g = filtfilt(b, a, g)
-    return RecordedTrial(name, "model", ts, g, None, float(sample_rate_hz), ("model-generated",), synthetic=True)
+    flags = None
+    if stance is not None:
+        flags = np.asarray(stance, bool)[np.clip(np.searchsorted(t, ts + t[0], side="right") - 1, 0, t.size - 1)]
+    return RecordedTrial(name, "model", ts, g, flags, float(sample_rate_hz), ("model-generated",), synthetic=True)
 
 
 def load_trials(
