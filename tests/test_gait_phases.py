@@ -77,3 +77,18 @@ def test_heldout_gait_phase_errors_and_their_null(leg_runs):
     # the FE system has no stance: no T10b
     fe_metrics, _ = trial_metrics(leg, cmd, trials[1], settings, RUN, gait=(t, g))
     assert "flexion_onset_phase_error" not in fe_metrics and t10b_verdict(fe_metrics) is None
+
+
+def test_the_cv_table_shows_t10b_where_it_was_measured():
+    from stickjax.app.cv_job import markdown_table
+
+    base = {k: 0.1 for k in ("fti_min_error_deg", "fti_max_error_deg", "null_fti_range_error_deg",
+                             "flexing_fraction_error", "null_flexing_fraction_error", "waveform_rmse_deg",
+                             "train_waveform_rmse_deg", "null_waveform_rmse_deg", "ceiling_waveform_rmse_deg",
+                             "period_error_frac")}  # fmt: skip
+    fe_row = {"held_out": "a:RM", **base, "t10_met": False, "t10b_met": None}
+    assert "T10b" not in markdown_table([fe_row])
+    leg_row = {**fe_row, "flexion_onset_phase_error": 0.031, "null_flexion_onset_phase_error": 0.02,
+               "duty_factor_error": 0.04, "null_duty_factor_error": 0.05, "t10b_met": False}  # fmt: skip
+    table = markdown_table([leg_row])
+    assert "T10b met" in table and "| a:RM | 0.031 | 0.020 | 0.040 | 0.050 | no |" in table

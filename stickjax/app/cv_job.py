@@ -33,6 +33,14 @@ COLUMNS = (
     "period_error_frac",
     "t10_met",
 )
+#: T10b's columns, filled where the model is the leg and the trial-leg has a gait file.
+T10B_COLUMNS = (
+    "flexion_onset_phase_error",
+    "null_flexion_onset_phase_error",
+    "duty_factor_error",
+    "null_duty_factor_error",
+    "t10b_met",
+)
 
 
 def _row(label: str, m: dict[str, Any]) -> dict[str, Any]:
@@ -45,6 +53,9 @@ def _row(label: str, m: dict[str, Any]) -> dict[str, Any]:
         "period_error_frac": m.get("period_error_frac"),
         "t10_met": m["t10_met"]["all"],
         "t10_clauses": m["t10_met"],
+        **{k: m.get(k) for k in T10B_COLUMNS[:-1]},
+        "t10b_met": None if m.get("t10b_met") is None else m["t10b_met"]["all"],
+        "t10b_clauses": m.get("t10b_met"),
     }
 
 
@@ -58,7 +69,7 @@ class CVRecord:
 
     def write(self, folder: Path, figures: bool = True) -> None:
         with (folder / "cv.csv").open("w", newline="") as fh:
-            w = csv.DictWriter(fh, fieldnames=list(COLUMNS), extrasaction="ignore")
+            w = csv.DictWriter(fh, fieldnames=list(COLUMNS) + list(T10B_COLUMNS), extrasaction="ignore")
             w.writeheader()
             w.writerows(self.rows)
         (folder / "cv.md").write_text(markdown_table(self.rows))
@@ -97,6 +108,19 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
         f"{'yes' if r['t10_met'] else 'no'} |\n"
         for r in rows
     )
+    if any(r.get("t10b_met") is not None for r in rows):
+        head_b = (
+            "\n| held out | flexion-onset phase err (cycles) | null | duty factor err | null | T10b met |\n"
+            "|---|---|---|---|---|---|\n"
+        )
+        body_b = "".join(
+            f"| {r['held_out']} | {_f(r.get('flexion_onset_phase_error'), 3)} | "
+            f"{_f(r.get('null_flexion_onset_phase_error'), 3)} | {_f(r.get('duty_factor_error'), 3)} | "
+            f"{_f(r.get('null_duty_factor_error'), 3)} | "
+            f"{'—' if r.get('t10b_met') is None else 'yes' if r['t10b_met'] else 'no'} |\n"
+            for r in rows
+        )
+        return head + body + head_b + body_b
     return head + body
 
 
