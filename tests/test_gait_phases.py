@@ -92,3 +92,13 @@ def test_the_cv_table_shows_t10b_where_it_was_measured():
                "duty_factor_error": 0.04, "null_duty_factor_error": 0.05, "t10b_met": False}  # fmt: skip
     table = markdown_table([leg_row])
     assert "T10b met" in table and "| a:RM | 0.031 | 0.020 | 0.040 | 0.050 | no |" in table
+
+
+def test_a_leg_fits_figures_show_its_stance_and_the_touchdown_cycle(leg_runs, tmp_path):
+    from stickjax.app.fit_plots import fit_figures
+
+    leg, cmd, t, g, stance = leg_runs[0]
+    trial = synthetic_trial(t, g, name="leg_0", stance=stance)
+    metrics, arrays = trial_metrics(leg, cmd, trial, LikelihoodSettings(), RUN, gait=(t, g, stance))
+    names = fit_figures(tmp_path, [("fit", metrics, arrays, trial)], [[1.0], [0.5]], 0)
+    assert "touchdown_cycle.png" in names and (tmp_path / "touchdown_cycle.png").stat().st_size > 10_000

@@ -22,6 +22,8 @@ def fit_figures(
     * ``gamma_time.png``: model and recorded γ over time, one row per trial;
     * ``cycle.png``: phase-averaged cycle, model and recorded (mean and the 10–90 % band of
       the recorded steps), rise-aligned; held-out trial-legs also show the null prediction;
+    * ``touchdown_cycle.png`` (the leg, where the trial-leg has a gait file): the mean cycle
+      from touchdown, model and recorded, with lift-off and flexion onset marked (T10b);
     * ``loss.png``: loss per start over the optimiser steps (log scale).
 
     Args:
@@ -46,6 +48,11 @@ def fit_figures(
         ax.plot(
             tm[show], arrays["model_gamma_deg"][show], color="tab:red", lw=0.9, label="model (steady state, own phase)"
         )
+        if "model_stance" in arrays:  # the leg's stance, a strip along the bottom
+            ax.fill_between(
+                tm[show], 0, 0.06, where=arrays["model_stance"][show].astype(bool), color="tab:red", alpha=0.35,
+                transform=ax.get_xaxis_transform(), lw=0, label="model stance",
+            )  # fmt: skip
         ax.set_ylabel("γ (deg)")
         err = metrics.get("fti_range_error_deg")
         per = metrics.get("period_error_frac")
@@ -83,6 +90,10 @@ def fit_figures(
     fig.savefig(out / "cycle.png", dpi=110)
     names.append("cycle.png")
 
+    staged = [e for e in evaluations if "model_stance" in e[2] and e[3].stance is not None]  # type: ignore[attr-defined]
+    if staged:
+        names.append(_touchdown_cycles(out / "touchdown_cycle.png", staged))
+
     fig, ax = _subplots(figsize=(6, 3.6), constrained_layout=True)
     hist = np.asarray([[np.nan if v is None else v for v in row] for row in loss_history], float)
     for i in range(hist.shape[1] if hist.ndim == 2 else 0):
@@ -99,6 +110,35 @@ def fit_figures(
     fig.savefig(out / "loss.png", dpi=110)
     names.append("loss.png")
     return names
+
+
+def _touchdown_cycles(path: Path, evaluations: list) -> str:
+    """T10b's figure: the mean γ cycle from touchdown (phase 0) to the next, model and
+    recorded, with each one's duty factor (end of stance) and flexion onset marked."""
+    from stickjax.analysis.steps import gait_phases, phase_average, segment_steps, stance_steps
+
+    n = len(evaluations)
+    fig, axes = _subplots(1, n, figsize=(4.2 * n, 3.4), squeeze=False, constrained_layout=True)
+    for ax, (role, _, arrays, trial) in zip(axes[0], evaluations):
+        runs = (
+            ("recorded", "k", trial.t_ms, trial.gamma_deg, trial.stance),
+            ("model", "tab:red", arrays["model_t_ms"], arrays["model_gamma_deg"], arrays["model_stance"].astype(bool)),
+        )
+        for label, color, t, g, stance in runs:
+            steps = stance_steps(t, g, stance)
+            if not len(steps):
+                continue
+            ph, mean, _ = phase_average(t, g, steps)
+            phases = gait_phases(segment_steps(t, g, stance))
+            ax.plot(ph, mean, color=color, label=f"{label} ({len(steps)} steps)")
+            ax.axvline(phases["duty_factor"], color=color, ls=":", lw=1)
+            ax.axvline(phases["flexion_onset_phase"], color=color, ls="--", lw=1)
+        ax.set_xlabel("phase (0 = touchdown; dotted: lift-off, dashed: flexion onset)")
+        ax.set_ylabel("γ (deg)")
+        ax.set_title(f"{role}: {trial.label}", fontsize=9)
+        ax.legend(fontsize=7)
+    fig.savefig(path, dpi=110)
+    return path.name
 
 
 def cv_figure(path: str | Path, rows: list[dict]) -> str:
