@@ -133,7 +133,7 @@ def _touchdown_cycles(path: Path, evaluations: list) -> str:
             ax.plot(ph, mean, color=color, label=f"{label} ({len(steps)} steps)")
             ax.axvline(phases["duty_factor"], color=color, ls=":", lw=1)
             ax.axvline(phases["flexion_onset_phase"], color=color, ls="--", lw=1)
-        ax.set_xlabel("phase (0 = touchdown; dotted: lift-off, dashed: flexion onset)")
+        ax.set_xlabel("phase from touchdown (dotted: lift-off; dashed: flexion onset)", fontsize=8)
         ax.set_ylabel("γ (deg)")
         ax.set_title(f"{role}: {trial.label}", fontsize=9)
         ax.legend(fontsize=7)
