@@ -124,6 +124,21 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
     return head + body
 
 
+def rebuild(job: FitJob, folder: Path, figures: bool = True) -> CVRecord:
+    """The CV record of ``folder`` remade from its folds' ``fit.json`` (after a change of the
+    table's columns, say): nothing is fitted again."""
+    import json
+
+    rows = []
+    for i in range(len(job.fit)):
+        record = json.loads((Path(folder) / f"fold_{i}" / "fit.json").read_text())
+        (m,) = [m for m in record["metrics"].values() if m["role"] == "held out"]
+        rows.append(_row(m["trial"], m))
+    cv = CVRecord(job, rows)
+    cv.write(Path(folder), figures=figures)
+    return cv
+
+
 def _fold(job: FitJob, i: int, folder: Path, data, progress: bool, figures: bool) -> dict[str, Any]:
     """Fit fold ``i`` (trial-leg ``i`` held out), write it to ``folder/fold_i``, return its row."""
     from stickjax.app.cli import _x64
@@ -173,4 +188,4 @@ def run_cv(
     return CVRecord(job, rows)
 
 
-__all__ = ["COLUMNS", "CVRecord", "markdown_table", "run_cv"]
+__all__ = ["COLUMNS", "CVRecord", "T10B_COLUMNS", "markdown_table", "rebuild", "run_cv"]
