@@ -36,7 +36,7 @@ def main(argv=None) -> int:
     import jax.numpy as jnp
 
     import stickjax as sj
-    from stickjax.fit.sweep import _observed
+    from stickjax.fit.sweep_samples import _observed
     from stickjax.model.fe import FECommands
     from stickjax.model.leg import LegCommands
     from stickjax.solve.kernel import solve_lanes

@@ -76,6 +76,7 @@ def _combine(y: Any, h: Array, coeffs: tuple[float, ...], ks: list[Any]) -> Any:
     return jax.tree.map(leaf, y, *[k for _, k in terms])
 
 
+@functools.cache
 def _interpolant_polynomials() -> np.ndarray:
     """The coefficients ``C[j, m]`` of diffrax's Tsit5 dense output, ``b_j(θ) = Σ_m C[j, m] θ^m``.
 
@@ -87,13 +88,14 @@ def _interpolant_polynomials() -> np.ndarray:
     thetas = np.linspace(0.0, 1.0, 5)
     zeros = tuple(np.zeros(()) for _ in range(7))
     values = np.empty((5, 7))
-    for i, theta in enumerate(thetas):
-        interp = _INTERPOLATION(t0=0.0, t1=1.0, y0=zeros, y1=zeros, k=tuple(np.eye(7)))
-        values[i] = np.asarray(interp.evaluate(theta), float)
+    # computed on first use, not at import (an import must not start JAX's backend: a
+    # jax.distributed process initialises after importing stickjax), and eagerly even when
+    # first asked for inside a trace
+    with jax.ensure_compile_time_eval():
+        for i, theta in enumerate(thetas):
+            interp = _INTERPOLATION(t0=0.0, t1=1.0, y0=zeros, y1=zeros, k=tuple(np.eye(7)))
+            values[i] = np.asarray(interp.evaluate(theta), float)
     return np.linalg.solve(np.vander(thetas, 5, increasing=True), values).T
-
-
-_DENSE = _interpolant_polynomials()
 
 
 def _dense_weights(theta: Array) -> tuple[Array, ...]:
@@ -101,7 +103,7 @@ def _dense_weights(theta: Array) -> tuple[Array, ...]:
     ``y0 + h Σ_j b_j k_j``), formed leaf-wise like the stages: a small ``dot`` per saved time
     was measured to cost more than a whole step on the CPU."""
     out = []
-    for row in _DENSE:
+    for row in _interpolant_polynomials():
         b = float(row[-1]) * theta
         for c in row[-2:0:-1]:
             b = (b + float(c)) * theta

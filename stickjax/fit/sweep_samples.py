@@ -1,0 +1,213 @@
+"""What one sample of a sweep is: the options of its run, how it is integrated (the backends),
+and the metrics it is reduced to on the device (:mod:`stickjax.fit.sweep` runs many).
+
+Both backends reduce a sample the same way (:func:`_sample_metrics`): ``vmap`` of
+:func:`stickjax.simulate` (:func:`_one_sample`) and the per-lane kernel
+(:func:`_kernel_chunk`, :mod:`stickjax.solve.kernel`).
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+import diffrax as dfx
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.flatten_util import ravel_pytree
+from pydantic import Field
+from pydantic.dataclasses import dataclass
+
+from stickjax.analysis.observables import crossing_period_ms
+from stickjax.fit.param_paths import Subject, set_values
+from stickjax.solve.settings import STRICT, RunSettings
+
+METRICS = (
+    "period_ms",
+    "flexion_fraction",
+    "fti_min_deg",
+    "fti_max_deg",
+    "oscillating",
+    "num_steps",
+    "ok",
+    "failure",
+)
+#: The leg's sweeps add the ranges of its ThC (α) and CTr (β) angles.
+LEG_METRICS = (*METRICS, "thc_min_deg", "thc_max_deg", "ctr_min_deg", "ctr_max_deg")
+FAILURES = ("none", "step budget", "non-finite state", "solver failure")  # the ``failure`` codes
+
+
+def failure_code(result_code: jax.Array, finite: jax.Array) -> jax.Array:
+    """Why a run failed, as an index into :data:`FAILURES`: 0 it did not; 1 the step budget
+    (``max_steps``) ran out; 2 the solver finished but a state is not finite; 3 any other solver
+    failure (e.g. a step size that underflowed at a non-finite vector field)."""
+    budget = result_code == dfx.RESULTS.max_steps_reached._value
+    success = result_code == dfx.RESULTS.successful._value
+    return jnp.where(success, jnp.where(finite, 0, 2), jnp.where(budget, 1, 3)).astype(jnp.int32)
+
+
+SweepBackend = Literal["auto", "vmap", "kernel"]
+
+
+@dataclass(frozen=True, config=STRICT)
+class SweepOptions:
+    """Settings of :func:`sweep`: the run of every sample (``run``), how many samples one
+    compiled chunk holds, the γ range below which a sample counts as not oscillating, and how
+    a chunk is integrated (``backend``):
+
+    * ``"vmap"``: :func:`stickjax.simulate` under ``vmap``, sharded over the devices;
+    * ``"kernel"``: one Pallas kernel per chunk in which every lane integrates its own sample
+      (:mod:`stickjax.solve.kernel`; on one device, through interpret mode off the GPU);
+    * ``"auto"``: ``vmap`` for now. The kernel becomes the default on a single GPU once it has
+      passed its GPU checks (``benchmarks/kernel_gpu.py``); until then it is asked for by name.
+    """
+
+    run: RunSettings = RunSettings()
+    chunk_size: Annotated[int, Field(ge=1)] = 64
+    min_amplitude_deg: Annotated[float, Field(gt=0)] = 5.0
+    backend: SweepBackend = "auto"
+
+
+def resolve_sweep_backend(options: SweepOptions, n_devices: int) -> str:
+    """``"vmap"`` or ``"kernel"`` for these options on ``n_devices`` local devices.
+
+    Raises:
+        ValueError: ``"kernel"`` asked for with several devices, or with another solver than
+            Tsitouras 5(4) (the only method the kernel has).
+    """
+    from stickjax.solve.integrators import UnrolledTsit5
+
+    tsit5 = type(options.run.make_solver()) in (dfx.Tsit5, UnrolledTsit5)
+    if options.backend == "kernel":
+        if not tsit5:
+            raise ValueError(
+                f"sweep backend 'kernel' runs Tsitouras 5(4) only, not solver {options.run.solver!r}; use 'vmap'"
+            )
+        if n_devices != 1:
+            raise ValueError(
+                f"sweep backend 'kernel' runs on one device per process, got {n_devices}; pass devices=[one] "
+                "or start one process per GPU (stickjax.app.cluster)"
+            )
+        return "kernel"
+    return "vmap"
+
+
+def _gait_scalars(ts_ms, gamma_deg, omega_deg_s, transient_ms: float, min_amplitude_deg: float):
+    """On-device exact metrics of one run: the definitions of
+    :func:`stickjax.analysis.observables.step_period_ms` and :func:`~stickjax.analysis.observables.flexion_fraction`
+    (the latter over the whole window rather than whole cycles)."""
+    keep = ts_ms >= transient_ms
+    lo = jnp.min(jnp.where(keep, gamma_deg, jnp.inf))
+    hi = jnp.max(jnp.where(keep, gamma_deg, -jnp.inf))
+    period = crossing_period_ms(ts_ms, gamma_deg, keep.astype(gamma_deg.dtype), min_amplitude_deg)
+    oscillating = jnp.isfinite(period)
+    flex = jnp.sum(keep & (omega_deg_s > 0)) / jnp.sum(keep)
+    return period, jnp.where(oscillating, flex, jnp.nan), lo, hi, oscillating
+
+
+def metric_names(model: Any) -> tuple[str, ...]:
+    """The metric columns of a sweep of ``model``: :data:`LEG_METRICS` for the leg, else
+    :data:`METRICS`."""
+    return LEG_METRICS if hasattr(model, "coupling") else METRICS
+
+
+def _sample_metrics(ts_ms, gamma_rad, omega_rad_s, angles_deg, num_steps, result_code, finite, options: SweepOptions):
+    """One sample's metrics from its saved FTi angle and velocity (and, for the leg, its α and
+    β in deg): the same reduction for both backends."""
+    period, flex, lo, hi, osc = _gait_scalars(
+        ts_ms, jnp.rad2deg(gamma_rad), jnp.rad2deg(omega_rad_s), options.run.transient_ms, options.min_amplitude_deg
+    )
+    ok = (result_code == dfx.RESULTS.successful._value) & finite
+    nan = jnp.nan
+    out = {
+        "period_ms": jnp.where(ok, period, nan),
+        "flexion_fraction": jnp.where(ok, flex, nan),
+        "fti_min_deg": jnp.where(ok, lo, nan),
+        "fti_max_deg": jnp.where(ok, hi, nan),
+        "oscillating": ok & osc,
+        "num_steps": num_steps,
+        "ok": ok,
+        "failure": failure_code(result_code, finite),
+    }
+    keep = ts_ms >= options.run.transient_ms
+    for name, angle in zip(("thc", "ctr"), angles_deg):
+        out[f"{name}_min_deg"] = jnp.where(ok, jnp.min(jnp.where(keep, angle, jnp.inf)), nan)
+        out[f"{name}_max_deg"] = jnp.where(ok, jnp.max(jnp.where(keep, angle, -jnp.inf)), nan)
+    return out
+
+
+def _fe(y: Any) -> Any:
+    return y.fe if hasattr(y, "fe") else y
+
+
+def _observed(y: Any) -> tuple:
+    """What a sweep reads of a state: the FTi angle and velocity, and the leg's PR and LD
+    joint angles θ (rad), which its coupling maps to α and β."""
+    legs = (y.pr.gamma_rad, y.ld.gamma_rad) if hasattr(y, "pr") else ()
+    return (_fe(y).gamma_rad, _fe(y).omega_rad_s, *legs)
+
+
+def _angles_deg(model: Any, thetas: tuple) -> tuple:
+    """α and β (deg) of the leg from its PR and LD angles θ (rad); nothing for the FE system."""
+    if not thetas:
+        return ()
+    c = model.coupling
+    return (c.alpha_gain * jnp.rad2deg(thetas[0]) + c.alpha_offset_deg,
+            c.beta_gain * jnp.rad2deg(thetas[1]) + c.beta_offset_deg)  # fmt: skip
+
+
+def _one_sample(values: dict[str, jax.Array], subject: Subject, options: SweepOptions) -> dict[str, jax.Array]:
+    """Simulate one sample and reduce it to the sweep's metrics (on the device)."""
+    sample = set_values(subject, values)
+    traj = sample.run(options.run)
+    gamma, omega, *thetas = _observed(traj.ys)
+    return _sample_metrics(
+        traj.ts_ms, gamma, omega, _angles_deg(sample.model, tuple(thetas)), traj.num_steps, traj.result_code,
+        traj.finite, options,
+    )  # fmt: skip
+
+
+def _kernel_chunk(batch: dict[str, jax.Array], subject: Subject, options: SweepOptions) -> dict[str, jax.Array]:
+    """One chunk through the per-lane kernel: every sample a lane; the metrics reduced from
+    what the kernel saved (the FTi angle and velocity, the leg's α and β) by the same
+    :func:`_sample_metrics` as on the ``vmap`` path."""
+    from stickjax.solve.kernel import solve_lanes
+
+    run = options.run
+    samples = eqx.filter_vmap(lambda v: set_values(subject, v))(batch)
+    commands = eqx.filter_vmap(lambda s: s.effective_commands())(samples)
+    ts = run.save_ts_ms()
+    # the parameters a sample sets, as flat indices: set them to NaN and see where NaN appears
+    marked = set_values(subject, {k: jnp.full(v.shape[1:], jnp.nan) for k, v in batch.items()})
+    flat, _ = ravel_pytree(eqx.filter((marked.model, marked.effective_commands()), eqx.is_array))
+    observed, res = solve_lanes(
+        samples.model, commands, t1_ms=run.t_end_ms, save_ts_ms=ts, observe=_observed,
+        rtol=run.rtol, atol=run.atol, max_steps=run.max_steps, varying=np.nonzero(np.isnan(np.asarray(flat)))[0],
+    )  # fmt: skip
+    return _kernel_metrics(jnp.asarray(ts), observed, res, samples.model, options)
+
+
+@eqx.filter_jit
+def _kernel_metrics(ts, observed, res, models, options: SweepOptions):
+    finite = jnp.all(jnp.isfinite(res.final), 0)
+    for x in observed:
+        finite = finite & jnp.all(jnp.isfinite(x), 1)
+
+    def one(obs, model, num_steps, code, fin):
+        gamma, omega, *thetas = obs
+        return _sample_metrics(ts, gamma, omega, _angles_deg(model, tuple(thetas)), num_steps, code, fin, options)
+
+    return jax.vmap(one)(observed, models, res.num_steps, res.result_code, finite)
+
+
+__all__ = [
+    "FAILURES",
+    "LEG_METRICS",
+    "METRICS",
+    "SweepBackend",
+    "SweepOptions",
+    "failure_code",
+    "metric_names",
+    "resolve_sweep_backend",
+]
