@@ -41,16 +41,13 @@ def main(argv=None) -> int:
     from stickjax.model.leg import LegCommands
     from stickjax.solve.kernel import solve_lanes
 
-    if args.system == "leg":
-        model, _ = sj.load_params(ROOT / "configs/params/leg.toml", "leg")
+    leg = args.system == "leg"
+    model, _ = sj.load_params(ROOT / f"configs/params/{args.system}.toml", args.system)
 
-        def build(g):
+    def build(g):
+        if leg:
             return model, eqx.tree_at(lambda c: c.g_app5_ns, LegCommands.forward(), sj.Schedule.constant(g))
-    else:
-        model, _ = sj.load_params(ROOT / "configs/params/fe.toml")
-
-        def build(g):
-            return model, FECommands(sj.Schedule.constant(g), sj.Schedule.constant(0.1))
+        return model, FECommands(sj.Schedule.constant(g), sj.Schedule.constant(0.1))
 
     models, cmds = jax.vmap(build)(jnp.linspace(0.19, 0.23, args.n))
     ts = np.arange(0.0, args.t_ms + 0.5, 1.0)

@@ -133,7 +133,7 @@ def trial_metrics(
     settings: LikelihoodSettings,
     run: RunSettings,
     *,
-    gait: tuple[np.ndarray, np.ndarray] | None = None,
+    gait: tuple | None = None,
 ) -> tuple[dict, dict]:
     """T10 errors of a model against one recorded trial-leg, and the arrays of its figure.
 
