@@ -48,7 +48,11 @@ def model_stance(model, ys) -> np.ndarray | None:
     system, which has no stance."""
     if not hasattr(model, "coupling"):
         return None
-    return np.asarray(model.beta_deg(ys)) < float(model.coupling.beta_threshold_fe_deg)
+    return _leg_down(model, model.beta_deg(ys))
+
+
+def _leg_down(model, beta_deg) -> np.ndarray:
+    return np.asarray(beta_deg) < float(model.coupling.beta_threshold_fe_deg)
 
 
 def mean_cycle(t_ms: np.ndarray, gamma_deg: np.ndarray, steps: Steps, n_bins: int) -> np.ndarray:
@@ -108,7 +112,7 @@ def evaluation_runs(
         keep = (ts[i] >= run.transient_ms) & (ts[i] <= end)
         stance = None
         if hasattr(model, "coupling"):
-            stance = betas[i][keep] < float(model.coupling.beta_threshold_fe_deg)
+            stance = _leg_down(model, betas[i][keep])
         out.append((ts[i][keep], gs[i][keep], stance))
     return out
 

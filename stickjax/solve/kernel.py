@@ -38,6 +38,7 @@ from jaxtyping import Array
 
 from stickjax.solve.lanes import lane_field
 from stickjax.solve.lean import STEP_BUDGET, SUCCESS, LaneState, _Stepper, any_lane, dense_state
+from stickjax.solve.simulate import _jump_times
 
 #: Lanes per program instance on a GPU (one thread per lane: 32 × the warps).
 DEFAULT_BLOCK = 32
@@ -211,12 +212,6 @@ def _call(run: KernelRun, field: Callable, y0: Array, params: Array, jumps: Arra
     )
 
 
-def _sorted_jumps(commands: Any) -> Array:
-    if not hasattr(commands, "jump_times_ms"):
-        return jnp.zeros(0)
-    return jnp.sort(commands.jump_times_ms())
-
-
 def solve_lanes(
     model: Any,
     commands: Any,
@@ -277,12 +272,13 @@ def solve_lanes(
         m, c = eqx.combine(unravel_p(p), static)
         return ravel_pytree(m(t, unravel_y(y), c))[0]
 
-    index_tree = unravel_y(jnp.arange(y_one.size, dtype=float_))
-    observed = tuple(int(i) for leaf in jax.tree.leaves(observe(index_tree)) for i in np.ravel(np.asarray(leaf)))
+    # the observed states' flat indices: observe a state whose every entry is its own index
+    picked = observe(unravel_y(jnp.arange(y_one.size, dtype=float_)))
+    observed = tuple(int(i) for leaf in jax.tree.leaves(picked) for i in np.ravel(np.asarray(leaf)))
     flat = lambda tree: jax.vmap(lambda x: ravel_pytree(x)[0])(tree)  # noqa: E731
     params = flat(eqx.filter((model, commands), eqx.is_array)).astype(float_)
     ys0 = flat(y0).astype(float_)
-    jumps = jax.vmap(_sorted_jumps)(commands).astype(float_)
+    jumps = jax.vmap(lambda c: _jump_times(c, float(t0_ms), float(t1_ms)))(commands).astype(float_)
     pad = (-n) % block
     widen = lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]).T if pad else a.T  # noqa: E731
     save_ts = np.asarray(save_ts_ms, float)
@@ -300,7 +296,6 @@ def solve_lanes(
     result = _solve_compiled(run, field, widen(ys0), widen(params), widen(jumps))
     result = jax.tree.map(lambda a: a[..., :n], result)
     # the observed leaves, each (n, n_save), in observe's structure
-    picked = observe(index_tree)
     sizes = [int(np.size(leaf)) for leaf in jax.tree.leaves(picked)]
     rows = np.cumsum([0, *sizes])
     obs_leaves = [
