@@ -22,6 +22,7 @@ from stickjax.app.records import versions, write_json
 from stickjax.fit.drive import DriveLine
 from stickjax.fit.heldout import (
     evaluation_runs,
+    model_stance,
     null_errors,
     plain,
     pooled_null,
@@ -76,10 +77,16 @@ def synthetic_reference(job: FitJob, model) -> tuple[list[RecordedTrial], list[R
         if not bool(traj.ok):
             raise RuntimeError(f"the synthetic reference run {i} failed; change [synthetic]")
         t, g = np.asarray(traj.ts_ms), np.asarray(traj.fti_deg)
+        stance = model_stance(s.model, traj.ys)  # the leg's stance flags (None for the FE system)
         keep = t >= transient
         trials.append(
             synthetic_trial(
-                t[keep], g[keep], name=f"synthetic_{name}_{leg}", noise_deg=syn["noise_deg"], seed=syn["seed"] + i
+                t[keep],
+                g[keep],
+                name=f"synthetic_{name}_{leg}",
+                noise_deg=syn["noise_deg"],
+                seed=syn["seed"] + i,
+                stance=None if stance is None else stance[keep],
             )
         )
     truth_record = {p: np.asarray(v).tolist() for p, v in truth.items()} | {"levels_ns": levels}

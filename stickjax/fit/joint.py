@@ -40,6 +40,7 @@ from stickjax.analysis.observables import crossing_period_ms
 from stickjax.fit.constraints import Bounded, Constraint, Positive
 from stickjax.fit.descent import descend
 from stickjax.fit.fit import DescentOptions, _cycles_in_window, require_float64
+from stickjax.fit.gait_phase_loss import has_stance, stance_margin_deg
 from stickjax.fit.joint_result import JointResult, joint_result
 from stickjax.fit.likelihood import LikelihoodSettings, TrialData, nll_residuals, nll_terms
 from stickjax.fit.param_paths import Subject, get_values, set_values
@@ -101,26 +102,40 @@ def _values(free: dict[str, jax.Array], pairs) -> dict[str, jax.Array]:
 
 
 def _per_trial_runs(free: dict[str, jax.Array], args, static: _Static, measure):
-    """Every trial-leg's run at ``free``, reduced by ``measure(traj, target, sigma, n)`` under
-    ``vmap``; also the trained values in the constrained space (the priors' arguments)."""
-    subject, targets, noise, n_used, _ = args
+    """Every trial-leg's run at ``free``, reduced by ``measure(traj, target, sigma, n, margin,
+    phases)`` under ``vmap`` (``margin``: the leg's stance margin, ``None`` for the FE system;
+    ``phases``: the recorded gait phases, ``None`` without gait-phase terms); also the trained
+    values in the constrained space (the priors' arguments)."""
+    subject, targets, noise, n_used, _, phases = args
     o = static.options
     shared = _values(free, static.shared)
     per = _values(free, static.per_trial)
     base = set_values(subject, shared)
 
-    def one(vals, target, sigma, n):
-        return measure(set_values(base, vals).run(o.run.for_gradients()), target, sigma, n)
+    def one(vals, target, sigma, n, ph):
+        trial = set_values(base, vals)
+        traj = trial.run(o.run.for_gradients())
+        return measure(traj, target, sigma, n, stance_margin_deg(trial.model, traj), ph)
 
-    return jax.vmap(one)(per, targets, noise, n_used), {**shared, **per}
+    return jax.vmap(one)(per, targets, noise, n_used, phases), {**shared, **per}
+
+
+def _nll_kwargs(static: _Static) -> dict[str, Any]:
+    o = static.options
+    return {
+        "settings": o.likelihood,
+        "transient_ms": o.run.transient_ms,
+        "dt_ms": o.run.save_dt_ms,
+        "n_cycles": static.n_cycles,
+    }
 
 
 def _joint_loss(free: dict[str, jax.Array], args, static: _Static):
     """Loss of one start: the summed NLL over trial-legs plus the priors; aux = per-trial terms."""
-    o, centres = static.options, args[4]
+    centres = args[4]
 
-    def measure(traj, target, sigma, n):
-        terms = nll_terms(traj, target, sigma, o.likelihood, o.run.transient_ms, o.run.save_dt_ms, static.n_cycles, n)
+    def measure(traj, target, sigma, n, margin, phases):
+        terms = nll_terms(traj, target, sigma, **_nll_kwargs(static), n_used=n, stance_margin_deg=margin, phases=phases)
         return terms, traj.ok
 
     (terms, ok), both = _per_trial_runs(free, args, static, measure)
@@ -136,10 +151,10 @@ def _joint_loss(free: dict[str, jax.Array], args, static: _Static):
 def _joint_residuals(free: dict[str, jax.Array], args, static: _Static) -> jax.Array:
     """The weighted residuals of :func:`_joint_loss` (every trial-leg's, then the priors'):
     ``½ Σ r²`` is the loss."""
-    o, centres = static.options, args[4]
+    centres = args[4]
 
-    def measure(traj, target, sigma, n):
-        r = nll_residuals(traj, target, sigma, o.likelihood, o.run.transient_ms, o.run.save_dt_ms, static.n_cycles, n)
+    def measure(traj, target, sigma, n, margin, phases):
+        r = nll_residuals(traj, target, sigma, **_nll_kwargs(static), n_used=n, stance_margin_deg=margin, phases=phases)
         return jnp.where(traj.ok, r, jnp.nan)
 
     data, both = _per_trial_runs(free, args, static, measure)
@@ -148,12 +163,18 @@ def _joint_residuals(free: dict[str, jax.Array], args, static: _Static) -> jax.A
 
 
 def _stack(data: Sequence[TrialData], options: JointOptions):
-    """Targets and scales stacked over trial-legs, and how many whole periods of its own each
-    trial-leg's model cycle is folded over (so a trial's loss does not depend on the others)."""
-    targets = jax.tree.map(lambda *xs: jnp.stack(xs), *[d.targets for d in data])
-    noise = jax.tree.map(lambda *xs: jnp.stack(xs), *[d.noise for d in data])
+    """Targets and scales stacked over trial-legs, how many whole periods of its own each
+    trial-leg's model cycle is folded over (so a trial's loss does not depend on the others),
+    and, with gait-phase terms, the recorded gait phases."""
+    stack = lambda items: jax.tree.map(lambda *xs: jnp.stack(xs), *items)  # noqa: E731
     n_used = jnp.asarray([_cycles_in_window([d.targets], options) for d in data])
-    return targets, noise, n_used
+    phases = None
+    if options.likelihood.gait_phase:
+        missing = [d.label for d in data if d.phases is None]
+        if missing:
+            raise ValueError(f"{', '.join(missing)}: no recorded gait phases (trial data made without gait_phase)")
+        phases = stack([d.phases for d in data])
+    return stack([d.targets for d in data]), stack([d.noise for d in data]), n_used, phases
 
 
 def _static(spec: JointSpec, options: JointOptions, data: Sequence[TrialData]) -> _Static:
@@ -300,7 +321,9 @@ def _fingerprint(
         "spec": [repr(sorted(spec.shared.items())), repr(sorted(spec.per_trial.items())), sorted(spec.priors.items())],
         "options": repr(dataclasses.replace(options, steps=1, checkpoint_every=1, max_wall_s=0.0)),
         "trials": [d.label for d in data],
-        "targets": [np.asarray(x).round(9).tolist() for d in data for x in jax.tree.leaves((d.targets, d.noise))],
+        "targets": [
+            np.asarray(x).round(9).tolist() for d in data for x in jax.tree.leaves((d.targets, d.noise, d.phases))
+        ],
         "start": [
             np.asarray(x).round(12).tolist()
             for s in (subject, begin)
@@ -325,10 +348,12 @@ def joint_loss_function(subject: Subject, data: Sequence[TrialData], spec: Joint
     closes over (for tests and studies: gradient checks, CMA-ES baselines)."""
     spec.check()
     check_trials(data)
-    targets, noise, n_used = _stack(data, options)
+    targets, noise, n_used, phases = _stack(data, options)
+    if options.likelihood.gait_phase and not has_stance(subject.model):
+        raise ValueError("likelihood.gait_phase needs the leg (system = 'leg'): the FE system has no stance")
     centres = {p: jnp.log(jnp.asarray(get_values(subject, [p])[p])) for p in spec.priors}
     static = _static(spec, options, data)
-    args = (subject, targets, noise, n_used, centres)
+    args = (subject, targets, noise, n_used, centres, phases)
     return (lambda free: _joint_loss(free, args, static)), args, static
 
 

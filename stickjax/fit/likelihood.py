@@ -13,6 +13,11 @@ The negative log-likelihood of a run (:func:`nll_terms`, constants dropped) is::
 The cycle's bins are strongly correlated (neighbouring phases move together), so the waveform
 term counts ``n_eff`` independent values, the participation ratio ``n_bins² / ‖R‖²_F`` of the
 bootstrap correlation matrix ``R`` of the bins, rather than ``n_bins``.
+
+With ``gait_phase = true`` (the leg only), two more terms compare the run's gait phases with
+the recorded stance (target T10b, :mod:`stickjax.fit.gait_phase_loss`): ``onset_phase`` (the
+flexion and extension onsets after touchdown) and ``duty_factor``, each in units of its own
+bootstrap scale.
 """
 
 from __future__ import annotations
@@ -28,6 +33,13 @@ from pydantic import Field
 from pydantic.dataclasses import dataclass
 
 from stickjax.analysis.steps import Steps, trial_steps
+from stickjax.fit.gait_phase_loss import (
+    PhaseTargets,
+    phase_residuals,
+    phase_terms,
+    recorded_phase_data,
+    smooth_gait_phases,
+)
 from stickjax.fit.losses import GaitTargets, fit_gait_metrics, model_cycle_deg, rise_aligned_cycle
 from stickjax.io.errors import DataError
 from stickjax.io.recordings import RecordedTrial
@@ -47,7 +59,9 @@ class LikelihoodSettings:
 
     ``hold_speed_deg_s``, ``flexing_speed_scale_deg_s`` and ``range_temperature_deg`` are those
     of :func:`stickjax.fit.losses.fit_gait_metrics`; ``n_boot`` draws of the steps (seeded by
-    ``seed``) give the scales.
+    ``seed``) give the scales. ``gait_phase`` adds the gait-phase terms (the leg against the
+    recorded stance, :mod:`stickjax.fit.gait_phase_loss`), with the stance gate's width
+    ``stance_gate_deg`` (in β) and the onsets' soft arg-min temperature ``onset_temperature_deg``.
     """
 
     n_bins: Annotated[int, Field(ge=8)] = 50
@@ -57,6 +71,9 @@ class LikelihoodSettings:
     hold_speed_deg_s: Annotated[float, Field(ge=0)] = 10.0
     flexing_speed_scale_deg_s: Annotated[float, Field(gt=0)] = 1.0
     range_temperature_deg: Annotated[float, Field(gt=0)] = 0.1
+    gait_phase: bool = False
+    stance_gate_deg: Annotated[float, Field(gt=0)] = 0.5
+    onset_temperature_deg: Annotated[float, Field(gt=0)] = 0.05
 
 
 class TargetNoise(eqx.Module):
@@ -82,11 +99,18 @@ class TrialData:
     n_steps: int
     condition: str
     floored: tuple[str, ...]  # scales raised to SCALE_FLOOR
+    #: recorded gait phases and their scales (``gait_phase = true`` only)
+    phases: tuple[PhaseTargets, PhaseTargets] | None = None
 
     def scales(self) -> dict[str, float | list[float]]:
         """The scales, for the fit record."""
         n = self.noise
+        extra = {}
+        if self.phases is not None:
+            extra = {f"{k}_scale": float(v) for k, v in self.phases[1].as_dict().items()}
+            extra |= {f"recorded_{k}": float(v) for k, v in self.phases[0].as_dict().items()}
         return {
+            **extra,
             "period_ms": float(n.period_ms),
             "flexing_fraction": float(n.flexing_fraction),
             "fti_min_deg": float(n.fti_min_deg),
@@ -129,7 +153,8 @@ def trial_likelihood_data(trial: RecordedTrial, settings: LikelihoodSettings | N
     """Targets of one trial-leg and their bootstrap scales.
 
     Raises:
-        DataError: the trial has fewer than :data:`MIN_STEPS` complete steps.
+        DataError: the trial has fewer than :data:`MIN_STEPS` complete steps, or, with
+            ``gait_phase``, too few steps with a touchdown (no stance flags).
     """
     s = settings or LikelihoodSettings()
     steps = trial_steps(trial, threshold_deg=s.step_threshold_deg)
@@ -167,6 +192,7 @@ def trial_likelihood_data(trial: RecordedTrial, settings: LikelihoodSettings | N
         n_steps=n,
         condition=condition_of(trial.name),
         floored=tuple(floored),
+        phases=recorded_phase_data(trial.label, steps, s.n_boot, s.seed) if s.gait_phase else None,
     )
 
 
@@ -179,9 +205,14 @@ def nll_terms(
     dt_ms: float,
     n_cycles: int,
     n_used: Array | None = None,
+    stance_margin_deg: Array | None = None,
+    phases: tuple[PhaseTargets, PhaseTargets] | None = None,
 ) -> dict[str, Array]:
     """Negative log-likelihood terms of one run given one trial-leg (module docstring); the
-    model cycle folds over ``n_used`` of ``n_cycles`` periods."""
+    model cycle folds over ``n_used`` of ``n_cycles`` periods. With ``settings.gait_phase``,
+    ``stance_margin_deg`` (the leg's ``β_thrFE − β``,
+    :func:`~stickjax.fit.gait_phase_loss.stance_margin_deg`) and ``phases`` (the recorded gait
+    phases and their scales, :attr:`TrialData.phases`) give the gait-phase terms."""
     s = settings
     m = fit_gait_metrics(
         trajectory, transient_ms, dt_ms, s.hold_speed_deg_s, s.flexing_speed_scale_deg_s, s.range_temperature_deg
@@ -189,7 +220,7 @@ def nll_terms(
     cycle = model_cycle_deg(trajectory, transient_ms, m.period_ms, target.cycle_deg.shape[0], n_cycles, n_used)
     z2 = lambda v, t, sd: jnp.square((v - t) / sd)  # noqa: E731
     n_bins = target.cycle_deg.shape[0]
-    return {
+    terms = {
         "angle_range": 0.5
         * (
             z2(m.fti_min_deg, target.fti_min_deg, noise.fti_min_deg)
@@ -199,6 +230,31 @@ def nll_terms(
         "flexing_fraction": 0.5 * z2(m.flexing_fraction, target.flexing_fraction, noise.flexing_fraction),
         "waveform": 0.5 * (noise.waveform_n_eff / n_bins) * jnp.sum(z2(cycle, target.cycle_deg, noise.cycle_deg)),
     }
+    smooth = _smooth_phases(trajectory, s, transient_ms, m, stance_margin_deg, phases)
+    if smooth is not None:
+        terms.update(phase_terms(smooth, *phases))  # type: ignore[misc]
+    return terms
+
+
+def _smooth_phases(trajectory, settings, transient_ms, metrics, stance_margin_deg, phases):
+    """The run's smooth gait phases when the settings ask for them (else ``None``)."""
+    if not settings.gait_phase:
+        return None
+    if stance_margin_deg is None or phases is None:
+        raise ValueError(
+            "likelihood.gait_phase needs the leg's stance (system = 'leg') and recorded gait phases "
+            "(trial data made with gait_phase = true)"
+        )
+    mask = (trajectory.ts_ms >= transient_ms).astype(trajectory.ts_ms.dtype)
+    return smooth_gait_phases(
+        trajectory.ts_ms,
+        trajectory.fti_deg,
+        stance_margin_deg,
+        mask,
+        metrics.period_ms,
+        settings.stance_gate_deg,
+        settings.onset_temperature_deg,
+    )
 
 
 def nll_residuals(
@@ -210,6 +266,8 @@ def nll_residuals(
     dt_ms: float,
     n_cycles: int,
     n_used: Array | None = None,
+    stance_margin_deg: Array | None = None,
+    phases: tuple[PhaseTargets, PhaseTargets] | None = None,
 ) -> Array:
     """The weighted residuals ``r`` of :func:`nll_terms`: ``½ Σ r² = Σ terms``. Their Jacobian
     gives the Gauss–Newton approximation ``JᵀJ`` of the Hessian (:mod:`stickjax.fit.uncertainty`)."""
@@ -228,7 +286,9 @@ def nll_residuals(
         ]
     )
     waveform = jnp.sqrt(noise.waveform_n_eff / n_bins) * (cycle - target.cycle_deg) / noise.cycle_deg
-    return jnp.concatenate([scalars, waveform])
+    smooth = _smooth_phases(trajectory, s, transient_ms, m, stance_margin_deg, phases)
+    extra = [] if smooth is None else [phase_residuals(smooth, *phases)]
+    return jnp.concatenate([scalars, waveform, *extra])
 
 
 __all__ = [

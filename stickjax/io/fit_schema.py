@@ -152,6 +152,8 @@ class FitFile(_JobFile):
 
     @model_validator(mode="after")
     def _synthetic_of_trained(self) -> FitFile:
+        if self.likelihood.gait_phase and self.system != "leg":
+            raise ValueError("likelihood.gait_phase needs system = 'leg': the FE system has no stance")
         stray = sorted(set(self.synthetic.truth_factors) - set(self.fit.shared))
         if stray:
             raise ValueError(f"synthetic.truth_factors names {stray}, which are not in fit.shared")
