@@ -17,8 +17,8 @@ from stickjax.analysis.steps import gait_phases, segment_steps
 from stickjax.fit.gait_phase_loss import phase_terms, recorded_phase_data, smooth_gait_phases, stance_margin_deg
 from stickjax.fit.heldout import model_stance
 from stickjax.fit.joint import JointOptions, JointSpec, joint_loss_function
-from stickjax.fit.param_paths import Subject
 from stickjax.fit.likelihood import LikelihoodSettings, trial_likelihood_data
+from stickjax.fit.param_paths import Subject
 from stickjax.io.errors import ConfigError, DataError
 from stickjax.io.job_files import load_fit_job
 from stickjax.io.recordings import synthetic_trial
