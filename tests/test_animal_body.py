@@ -115,3 +115,21 @@ def test_bad_files_get_errors_that_name_the_file_and_field(mat_path, tmp_path):
     (tmp_path / "junk.mat").write_text("not a mat file")
     with pytest.raises(DataError, match="junk.mat: not a readable MATLAB file"):
         load_animal_body(tmp_path / "junk.mat")
+
+
+def test_csv_angles_split_with_the_median_coxa_levation_stay_close_to_the_full_chain(animal, data_root):
+    """For trials without a .mat (00_22) the chain takes the CSV columns; on 00_32, which has
+    both, the split CTr moves the middle and hind tarsi by well under 0.5 mm RMS."""
+    from stickjax.io import recordings as d
+    from stickjax.mjx.animal_body import angles_from_csv_columns, tarsus_in_body_mm
+
+    body, kin = animal
+    path = d.trial_path(TRIAL, data_root)
+    header, rows = d.read_columns(path)
+    for leg in ("LM", "RM", "LH", "RH"):
+        cols = [d.column(path, header, rows, f"{leg}_{j}") for j in ("ThC", "sup", "CTr", "FTi")]
+        np.testing.assert_allclose(cols[0], kin.angles_deg[leg][:, 0], atol=1e-9)  # the CSV is the .mat's
+        local = tarsus_in_body_mm(body.legs[leg], angles_from_csv_columns(body, leg, *cols))
+        lab = kin.body_position_mm + np.einsum("nij,nj->ni", kin.body_frame, local)
+        rms = np.sqrt(np.mean(np.sum((lab - kin.tarsus_mm[leg]) ** 2, axis=1)))
+        assert 0.0 < rms < 0.5

@@ -88,6 +88,7 @@ class LegMorphology:
     femur_mm: float
     tibia_mm: float
     tarsus_mm: float
+    coxa_levation_deg: float = 0.0  # median of the coxa's y angle (splits a CSV's CTr column)
 
     @property
     def side(self) -> float:
@@ -233,8 +234,16 @@ def load_animal_body(path: str | Path) -> AnimalBody:
             for part in ("cox", "fem", "tib", "tar")
         }
         legs[leg] = LegMorphology(
-            leg, np.median(rel, axis=0), base, lengths["cox"], lengths["fem"], lengths["tib"], lengths["tar"]
+            leg,
+            np.median(rel, axis=0),
+            base,
+            lengths["cox"],
+            lengths["fem"],
+            lengths["tib"],
+            lengths["tar"],
+            float(np.median(kin.angles_deg[leg][:, 2])),
         )
+        prov[f"{leg}.coxa_levation_deg"] = f"measured: {source}, {durr}.cox.angle[:, 2] (median over frames)"
         for part, name in (("cox", "coxa"), ("fem", "femur"), ("tib", "tibia"), ("tar", "tarsus")):
             prov[f"{leg}.{name}_mm"] = f"measured: {source}, {durr}.{part}.LENGTH"
         prov[f"{leg}.coxa_position_mm"] = f"measured: {source}, {durr}.cox.pos in the T3 frame (median over frames)"
@@ -248,6 +257,20 @@ def load_animal_body(path: str | Path) -> AnimalBody:
         f"derived: slope of the coxae's median lab heights along the body ({source}, <leg>.cox.pos)"
     )
     return AnimalBody(source, legs, pitch, prov)
+
+
+def angles_from_csv_columns(body: AnimalBody, leg: str, thc, sup, ctr, fti) -> np.ndarray:
+    """A leg's five chain angles (deg, :data:`ANGLES` order) from a trial's CSV columns
+    ``<leg>_ThC``, ``_sup``, ``_CTr``, ``_FTi``, for trials without a .mat file.
+
+    The CSV's ``CTr`` is the coxa's levation plus the trochanter–femur angle (the data README),
+    so it is split with the body's median coxa levation (:attr:`LegMorphology.coxa_levation_deg`);
+    on 00_32 that split moves the middle and hind tarsi by 0.19–0.28 mm RMS
+    (``tests/test_animal_body.py``).
+    """
+    lev = body.legs[leg].coxa_levation_deg
+    thc, sup, ctr, fti = (np.asarray(x, float) for x in (thc, sup, ctr, fti))
+    return np.stack([thc, sup, np.full_like(thc, lev), ctr - lev, fti], axis=-1)
 
 
 def tarsus_in_body_mm(leg: LegMorphology, angles_deg: np.ndarray) -> np.ndarray:
@@ -290,6 +313,7 @@ __all__ = [
     "AnimalBody",
     "LegMorphology",
     "RecordedKinematics",
+    "angles_from_csv_columns",
     "fk_errors_mm",
     "load_animal_body",
     "read_kinematics",

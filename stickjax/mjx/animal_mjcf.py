@@ -38,6 +38,9 @@ class AnimalModelOptions:
     thorax_radius_mm: float = 1.2  # reconstructed
     timestep_s: float = 0.001
     body_height_mm: float = 10.0  # start height of the T3 origin above the ground (the replay sets it)
+    # friction of a gripping foot and of a sliding one, as stickjax.mjx.body.BodyGeometry (reconstructed)
+    grip_friction: float = 1.5
+    slide_friction: float = 1e-4
 
 
 def _quat(frame: np.ndarray) -> str:
@@ -67,19 +70,32 @@ def recorded_to_hinges_rad(leg: str, angles_deg: np.ndarray) -> np.ndarray:
     return np.stack([side * a[..., 0], side * a[..., 1], a[..., 2], a[..., 3], np.pi - a[..., 4]], axis=-1)
 
 
-def animal_mjcf(body: AnimalBody, options: AnimalModelOptions = AnimalModelOptions()) -> str:
-    """The MJCF text of the recorded animal's body (module docstring)."""
+def animal_mjcf(
+    body: AnimalBody, options: AnimalModelOptions = AnimalModelOptions(), start_frame: np.ndarray | None = None
+) -> str:
+    """The MJCF text of the recorded animal's body (module docstring).
+
+    The thorax starts ``options.body_height_mm`` above the ground with axes ``start_frame``
+    (default level, heading +x); every hinge has a joint equality (named as the hinge) that
+    :func:`stickjax.mjx.replay.replay_hinges` drives, and the feet the contact defaults of
+    :func:`stickjax.mjx.body.mjcf`.
+    """
     o = options
     xs = [leg.coxa_position_mm[0] for leg in body.legs.values()]
     front, back = max(xs) + 2.0, min(xs) - 2.0
+    frame = np.eye(3) if start_frame is None else np.asarray(start_frame, float)
+    dt = o.timestep_s
     parts = [
         f'<mujoco model="stick_insect_{body.source.removesuffix(".mat")}">',
-        f'  <option timestep="{o.timestep_s}" gravity="0 0 -9810" integrator="implicitfast" cone="elliptic"/>',
-        '  <default><geom contype="0" conaffinity="0" condim="3"/></default>',
+        f'  <option timestep="{dt}" gravity="0 0 -9810" integrator="implicitfast" cone="elliptic"/>',
+        f'  <default><geom contype="0" conaffinity="0" condim="3" friction="{o.slide_friction} 0 0" '
+        f'solref="{2 * dt} 1" solimp="0.99 0.999 0.0001"/>',
+        f'    <equality solref="{2 * dt} 1" solimp="0.99 0.999 0.001"/></default>',
         "  <worldbody>",
         '    <light pos="0 0 300" dir="0 0 -1" directional="true"/>',
         '    <geom name="ground" type="plane" size="500 500 1" contype="1" conaffinity="1"/>',
-        f'    <body name="thorax" pos="0 0 {o.body_height_mm}">',
+        f'    <body name="thorax" pos="0 0 {o.body_height_mm}" quat="{_quat(frame)}">',
+        '      <site name="thorax_centre" pos="0 0 0"/>',
         '      <joint name="body_x" type="slide" axis="1 0 0"/>',
         '      <joint name="body_y" type="slide" axis="0 1 0"/>',
         '      <joint name="body_z" type="slide" axis="0 0 1"/>',
@@ -107,12 +123,21 @@ def animal_mjcf(body: AnimalBody, options: AnimalModelOptions = AnimalModelOptio
             f'            <geom name="{name}_foot" type="sphere" pos="{leg.tibia_mm} 0 0" size="{o.foot_radius_mm}" '
             'mass="0.0005" contype="1" conaffinity="0"/>',
             f'            <site name="{name}_tarsus_joint" pos="{leg.tibia_mm} 0 0"/>',
+            f'            <site name="{name}_foot" pos="{leg.tibia_mm} 0 0"/>',
             "          </body>",
             "        </body>",
             "      </body>",
         ]
-    parts += ["    </body>", "  </worldbody>", "</mujoco>"]
+    parts += ["    </body>", "  </worldbody>", "  <equality>"]
+    parts += [f'    <joint name="{n}" joint1="{n}" polycoef="0 0 0 0 0"/>' for n in hinge_names()]
+    parts += ["  </equality>", "</mujoco>"]
     return "\n".join(parts) + "\n"
+
+
+def hinge_names() -> tuple[str, ...]:
+    """The body's leg hinges, legs in :data:`~stickjax.mjx.animal_body.LEGS` order, each in
+    :data:`HINGES` order."""
+    return tuple(f"{leg}_{h}" for leg in LEGS for h in HINGES)
 
 
 def body_pose_to_qpos(position_mm: np.ndarray, frame: np.ndarray, height_mm: float) -> np.ndarray:
@@ -127,4 +152,4 @@ def body_pose_to_qpos(position_mm: np.ndarray, frame: np.ndarray, height_mm: flo
     return np.stack([p[..., 0], p[..., 1], p[..., 2] - height_mm, yaw, pitch, roll], axis=-1)
 
 
-__all__ = ["HINGES", "AnimalModelOptions", "animal_mjcf", "body_pose_to_qpos", "recorded_to_hinges_rad"]
+__all__ = ["HINGES", "AnimalModelOptions", "animal_mjcf", "body_pose_to_qpos", "hinge_names", "recorded_to_hinges_rad"]

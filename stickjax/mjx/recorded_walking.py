@@ -33,7 +33,7 @@ class SixLegTrial:
     stance: np.ndarray
     speed_mm_s: np.ndarray  # [frame], NaN where not recorded
     heading_deg: np.ndarray  # [frame], metathorax yaw
-    raw: dict  # {"ThC": [frame, 6], "CTr": ..., "FTi": ...} as recorded
+    raw: dict  # {"ThC": [frame, 6], "sup": ..., "CTr": ..., "FTi": ...} as recorded
 
 
 def load_six_legs(
@@ -56,7 +56,7 @@ def load_six_legs(
             ],
             axis=1,
         )
-        for joint in ("ThC", "CTr", "FTi")
+        for joint in ("ThC", "sup", "CTr", "FTi")
     }
     n = raw["ThC"].shape[0]
 

@@ -43,6 +43,7 @@ class ReplayOptions:
     max_height_factor: float = 4.0  # a body higher than this × its start height has diverged
     max_tracking_error_deg: float = 15.0  # a hinge that strays farther was not replayed: failed
     chunk_size: int | None = None  # scenarios per compiled call; None: 32 on the CPU, all elsewhere
+    record_feet: bool = False  # return every foot's position per frame (ReplayResult.feet_mm; 144 B/frame/scenario)
 
     def __post_init__(self):
         if not self.timestep_s > 0:
@@ -96,6 +97,7 @@ class ReplayResult:
     ok: np.ndarray
     pitch_deg: np.ndarray | None = None
     roll_deg: np.ndarray | None = None
+    feet_mm: np.ndarray | None = None  # [batch, frame, 6, 3] foot sites, world frame
 
     @property
     def failed(self) -> list[int]:
@@ -117,29 +119,56 @@ class ReplayResult:
 HINGE_NAMES = tuple(f"{leg}_{j}" for leg in LEGS for j in JOINTS)  # joints and their equalities
 
 
-def hinge_qpos_addresses(model) -> np.ndarray:
-    """``qpos`` indices of the 18 leg hinges of an :func:`stickjax.mjx.body.mjcf` model, in
-    :data:`stickjax.mjx.body.LEGS` × :data:`stickjax.mjx.body.JOINTS` order."""
-    return np.asarray([model.jnt_qposadr[model.joint(n).id] for n in HINGE_NAMES])
+@dataclasses.dataclass(frozen=True)
+class ReplayBody:
+    """What the replay needs of a body: its MJCF (a ``thorax`` body on ``body_x/y/z`` slides
+    and ``body_yaw/pitch/roll`` hinges, a ``thorax_centre`` site, a ``<leg>_foot`` geom and site
+    per leg, and one joint equality per hinge named as the hinge), the hinges in input order,
+    the grip and slide friction of the feet and the foot radius (mm)."""
+
+    xml: str
+    hinges: tuple[str, ...]
+    grip_friction: float
+    slide_friction: float
+    foot_radius_mm: float
+
+    @classmethod
+    def of_geometry(cls, geometry: BodyGeometry, timestep_s: float) -> ReplayBody:
+        """The reconstructed three-hinge body of :mod:`stickjax.mjx.body`."""
+        return cls(
+            mjcf(geometry, timestep_s),
+            HINGE_NAMES,
+            geometry.grip_friction,
+            geometry.slide_friction,
+            geometry.foot_radius_mm,
+        )
+
+
+def hinge_qpos_addresses(model, hinges: tuple[str, ...] = HINGE_NAMES) -> np.ndarray:
+    """``qpos`` indices of the leg hinges of a replay model (default: the 18 of an
+    :func:`stickjax.mjx.body.mjcf` model, in :data:`stickjax.mjx.body.LEGS` ×
+    :data:`stickjax.mjx.body.JOINTS` order)."""
+    return np.asarray([model.jnt_qposadr[model.joint(n).id] for n in hinges])
 
 
 @functools.lru_cache(maxsize=8)
-def _compiled(geometry: BodyGeometry, options: ReplayOptions):
+def _compiled(spec: ReplayBody, options: ReplayOptions):
     """MuJoCo model, its MJX copy, the hinge/foot indices and the jitted batched replay."""
     import jax
     import jax.numpy as jnp
 
     mujoco, mjx = _mujoco()
-    model = mujoco.MjModel.from_xml_string(mjcf(geometry, options.timestep_s))
-    qadr = hinge_qpos_addresses(model)
-    eq_ids = np.asarray([model.equality(n).id for n in HINGE_NAMES])
+    model = mujoco.MjModel.from_xml_string(spec.xml)
+    model.opt.timestep = options.timestep_s
+    qadr = hinge_qpos_addresses(model, spec.hinges)
+    eq_ids = np.asarray([model.equality(n).id for n in spec.hinges])
     foot_geoms = np.asarray([model.geom(f"{leg}_foot").id for leg in LEGS])
     foot_sites = np.asarray([model.site(f"{leg}_foot").id for leg in LEGS])
     body = np.asarray([model.jnt_qposadr[model.joint(f"body_{n}").id] for n in ("x", "y", "z", "yaw", "pitch", "roll")])
     centre = model.site("thorax_centre").id
     mx = mjx.put_model(model)
     h0 = float(model.body("thorax").pos[2])
-    radius = geometry.foot_radius_mm
+    radius = spec.foot_radius_mm
     n_sub = int(options.substeps)
 
     def one(angles_rad, grip):
@@ -149,8 +178,8 @@ def _compiled(geometry: BodyGeometry, options: ReplayOptions):
 
         def frame(d, inputs):
             a0, a1, g = inputs
-            slide = geometry.slide_friction
-            fr = friction0.at[foot_geoms, 0].set(slide + g * (geometry.grip_friction - slide))
+            slide = spec.slide_friction
+            fr = friction0.at[foot_geoms, 0].set(slide + g * (spec.grip_friction - slide))
             fr = fr.at[foot_geoms, 1].set(g * 0.005).at[foot_geoms, 2].set(g * 1e-4)
             m = mx.replace(geom_friction=fr)
 
@@ -165,20 +194,22 @@ def _compiled(geometry: BodyGeometry, options: ReplayOptions):
             foot_z = d.site_xpos[foot_sites, 2]
             err = jnp.max(jnp.abs(q[qadr] - a1))
             c = d.site_xpos[centre]
-            return d, (c[0], c[1], c[2], yaw, q[body[4]], q[body[5]], foot_z < radius + 0.05, err)
+            feet = d.site_xpos[foot_sites] if options.record_feet else jnp.zeros((0, 3))
+            return d, (c[0], c[1], c[2], yaw, q[body[4]], q[body[5]], foot_z < radius + 0.05, err, feet)
 
         inputs = (angles_rad[:-1], angles_rad[1:], grip[1:])
-        _, (x, y, z, yaw, pitch, roll, contact, err) = jax.lax.scan(frame, d0, inputs)
+        _, (x, y, z, yaw, pitch, roll, contact, err, feet) = jax.lax.scan(frame, d0, inputs)
         first = lambda v0, v: jnp.concatenate([jnp.reshape(v0, (1,) + v.shape[1:]), v])  # noqa: E731
         c0 = jnp.asarray(model.body("thorax").pos + model.site_pos[centre])  # the centre at the start
         x, y, z, yaw = first(c0[0], x), first(c0[1], y), first(c0[2], z), first(0.0, yaw)
         pitch, roll = first(0.0, pitch), first(0.0, roll)
         contact = first(jnp.zeros(6, bool), contact)
+        feet = jnp.concatenate([feet[:1], feet])  # frame 0: the first step's (the start is not stepped)
         finite = jnp.all(jnp.isfinite(x) & jnp.isfinite(y) & jnp.isfinite(z) & jnp.isfinite(yaw))
         err = jnp.max(err)
         ok = finite & jnp.all(z < options.max_height_factor * h0) & jnp.all(z > 0.0)
         ok = ok & (err < np.deg2rad(options.max_tracking_error_deg))
-        return x, y, z, yaw, pitch, roll, contact, err, ok
+        return x, y, z, yaw, pitch, roll, contact, err, ok, feet
 
     return jax.jit(jax.vmap(one))
 
@@ -218,20 +249,46 @@ def replay(
         raise ValueError("need at least two frames")
     if not np.all(np.isfinite(a)):
         raise ValueError("angles_deg contains NaN or inf")
-    if np.any((g < 0) | (g > 1)):
-        raise ValueError("grip must lie in [0, 1]")
+    q = np.deg2rad(np.stack([a[..., 0], a[..., 1] - geometry.ctr_horizontal_deg, a[..., 2]], axis=-1))
+    q = q.reshape(a.shape[0], a.shape[1], 18)
+    return replay_hinges(q, g, ReplayBody.of_geometry(geometry, options.timestep_s), options, progress)
+
+
+def replay_hinges(
+    hinges_rad: np.ndarray,
+    grip: np.ndarray,
+    body: ReplayBody,
+    options: ReplayOptions = ReplayOptions(),
+    progress: bool = False,
+) -> ReplayResult:
+    """:func:`replay` on any :class:`ReplayBody`: ``hinges_rad`` ``[batch, frame, hinge]`` in
+    ``body.hinges`` order, ``grip`` ``[batch, frame, 6]``.
+
+    Raises:
+        ValueError: wrong shapes or non-finite input (before anything is compiled).
+    """
     import jax
     import jax.numpy as jnp
 
+    q = np.asarray(hinges_rad, float)
+    g = np.asarray(grip, float)
+    if q.ndim != 3 or q.shape[2] != len(body.hinges):
+        raise ValueError(f"hinges_rad must have shape [batch, frame, {len(body.hinges)}], got {q.shape}")
+    if g.shape != q.shape[:2] + (6,):
+        raise ValueError(f"grip must have shape {q.shape[:2] + (6,)} (batch, frame, legs), got {g.shape}")
+    if q.shape[1] < 2:
+        raise ValueError("need at least two frames")
+    if not np.all(np.isfinite(q)):
+        raise ValueError("hinges_rad contains NaN or inf")
+    if np.any((g < 0) | (g > 1)):
+        raise ValueError("grip must lie in [0, 1]")
     if not jax.config.jax_enable_x64:
         raise RuntimeError(
             "the replay runs in float64 (MJX's contact solver is unstable in float32 with the near-zero "
             "friction of sliding feet): call jax.config.update('jax_enable_x64', True) first"
         )
-    q = np.deg2rad(np.stack([a[..., 0], a[..., 1] - geometry.ctr_horizontal_deg, a[..., 2]], axis=-1))
-    run = _compiled(geometry, options)
-    q = q.reshape(a.shape[0], a.shape[1], 18)
-    batch = a.shape[0]
+    run = _compiled(body, options)
+    batch = q.shape[0]
     chunk = options.resolved_chunk(batch, jax.default_backend())
     parts = []
     bar = None
@@ -247,10 +304,10 @@ def replay(
             bar.update(min(chunk, batch - start))
     if bar is not None:
         bar.close()
-    x, y, z, yaw, pitch, roll, contact, err, ok = (np.concatenate(v) for v in zip(*parts))  # NumPy from here
+    x, y, z, yaw, pitch, roll, contact, err, ok, feet = (np.concatenate(v) for v in zip(*parts))  # NumPy from here
     yaw = np.unwrap(yaw, axis=1)
     return ReplayResult(
-        t_s=np.arange(a.shape[1]) * options.frame_dt_s,
+        t_s=np.arange(q.shape[1]) * options.frame_dt_s,
         x_mm=x,
         y_mm=y,
         height_mm=z,
@@ -260,7 +317,8 @@ def replay(
         ok=ok,
         pitch_deg=np.rad2deg(pitch),
         roll_deg=np.rad2deg(roll),
+        feet_mm=feet if options.record_feet else None,
     )
 
 
-__all__ = ["INSTALL_HINT", "ReplayOptions", "ReplayResult", "replay"]
+__all__ = ["INSTALL_HINT", "ReplayBody", "ReplayOptions", "ReplayResult", "replay", "replay_hinges"]

@@ -1,0 +1,114 @@
+"""Replay of a recorded flat trial on the recorded animal's body (target T11, second half).
+
+All six legs follow their five recorded joint angles (protraction, supination, levation, CTr,
+FTi; the CSV columns through :func:`~stickjax.mjx.animal_body.angles_from_csv_columns`) at
+200 Hz, every hinge held by its joint equality; a foot grips (friction
+``AnimalModelOptions.grip_friction``) while the gait file marks it in stance and slides
+otherwise. The body starts level in roll, pitched as the recorded metathorax is on average,
+at the recorded body height; its drag is zero.
+
+:func:`replay_on_animal` returns the body path and :func:`replay_report`: the heading change
+and mean speed against the recorded ones, the mean absolute heading error over time, each
+foot's slip per stance (mm, horizontal) and how often its stance flag agrees with contact.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from stickjax.io.errors import DataError
+from stickjax.mjx.animal_body import LEGS, AnimalBody, RecordedKinematics, angles_from_csv_columns
+from stickjax.mjx.animal_mjcf import AnimalModelOptions, animal_mjcf, hinge_names, recorded_to_hinges_rad
+from stickjax.mjx.recorded_walking import FRAME_DT_S, SixLegTrial, compare_with_recording
+from stickjax.mjx.replay import ReplayBody, ReplayOptions, ReplayResult, replay_hinges
+from stickjax.mjx.body import LEGS as BODY_LEGS
+
+
+@dataclasses.dataclass(frozen=True)
+class Posture:
+    """The recorded body's mean posture (measured on a trial with a .mat file)."""
+
+    pitch_rad: float  # MuJoCo's pitch about y (positive = nose down), median of T3.cs
+    height_mm: float  # T3 origin above the ground: median T3 height − median stance tarsus height + foot radius
+
+
+def posture_of(kin: RecordedKinematics, stance: np.ndarray, foot_radius_mm: float) -> Posture:
+    """The metathorax's median pitch and height above the ground (the ground: the median height
+    of the tarsus joints in stance, where the foot spheres touch it)."""
+    r = kin.body_frame
+    pitch = float(np.median(np.arctan2(-r[:, 2, 0], np.hypot(r[:, 0, 0], r[:, 1, 0]))))
+    z = np.stack([kin.tarsus_mm[leg][:, 2] for leg in LEGS], axis=1)
+    st = np.asarray(stance, bool)
+    if not np.any(st):
+        raise DataError(f"{kin.source}: no stance frames, the ground height is unknown")
+    ground = float(np.median(z[st])) - foot_radius_mm
+    return Posture(pitch, float(np.median(kin.body_position_mm[:, 2])) - ground)
+
+
+def trial_hinges_rad(trial: SixLegTrial, body: AnimalBody) -> np.ndarray:
+    """``[frame, 30]`` hinge angles of a recorded trial (hinge order of
+    :func:`~stickjax.mjx.animal_mjcf.hinge_names`)."""
+    missing = [k for k in ("ThC", "sup", "CTr", "FTi") if k not in trial.raw]
+    if missing:
+        raise DataError(f"{trial.name}: columns {missing} are missing; the animal's body needs all four per leg")
+    cols = []
+    for leg in LEGS:
+        i = BODY_LEGS.index(leg)
+        angles = angles_from_csv_columns(body, leg, *(trial.raw[k][:, i] for k in ("ThC", "sup", "CTr", "FTi")))
+        cols.append(recorded_to_hinges_rad(leg, angles))
+    return np.concatenate(cols, axis=1)
+
+
+def replay_body(
+    body: AnimalBody, posture: Posture, options: AnimalModelOptions = AnimalModelOptions()
+) -> ReplayBody:
+    """The animal's body as a :class:`~stickjax.mjx.replay.ReplayBody`, started in ``posture``."""
+    c, s = np.cos(posture.pitch_rad), np.sin(posture.pitch_rad)
+    frame = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    o = dataclasses.replace(options, body_height_mm=posture.height_mm)
+    return ReplayBody(animal_mjcf(body, o, frame), hinge_names(), o.grip_friction, o.slide_friction, o.foot_radius_mm)
+
+
+def replay_on_animal(
+    trial: SixLegTrial,
+    body: AnimalBody,
+    posture: Posture,
+    options: AnimalModelOptions = AnimalModelOptions(),
+) -> ReplayResult:
+    """Replay ``trial`` on ``body`` (module docstring), 1 ms engine steps, 5 per frame."""
+    run = ReplayOptions(timestep_s=options.timestep_s, substeps=int(round(FRAME_DT_S / options.timestep_s)))
+    run = dataclasses.replace(run, record_feet=True)
+    return replay_hinges(
+        trial_hinges_rad(trial, body)[None], trial.stance[None].astype(float), replay_body(body, posture, options), run
+    )
+
+
+def _bouts(flags: np.ndarray) -> list[tuple[int, int]]:
+    """``(first, last)`` frames of each run of True."""
+    f = np.concatenate([[0], flags.astype(int), [0]])
+    starts, ends = np.flatnonzero(np.diff(f) == 1), np.flatnonzero(np.diff(f) == -1) - 1
+    return list(zip(starts, ends))
+
+
+def replay_report(result: ReplayResult, trial: SixLegTrial) -> dict:
+    """T11's replay numbers (module docstring) of a one-scenario result."""
+    out = compare_with_recording(result, trial)
+    rec_change = out["recorded_heading_change_deg"]
+    out["heading_change_within_10_deg"] = bool(abs(out["sim_heading_change_deg"] - rec_change) <= 10.0)
+    out["speed_within_15_percent"] = bool(abs(out["speed_ratio"] - 1.0) <= 0.15)
+    feet = result.feet_mm
+    if feet is not None:
+        slip, agree = {}, {}
+        for i, leg in enumerate(BODY_LEGS):
+            st = trial.stance[:, i].astype(bool)
+            per = [float(np.hypot(*(feet[0, b, i, :2] - feet[0, a, i, :2]))) for a, b in _bouts(st) if b > a]
+            slip[leg] = {"median_mm_per_stance": float(np.median(per)) if per else None, "n_stances": len(per)}
+            agree[leg] = float(np.mean(result.contact[0, :, i] == st))
+        out["slip"] = slip
+        out["stance_contact_agreement"] = agree
+    return out
+
+
+__all__ = ["Posture", "posture_of", "replay_body", "replay_on_animal", "replay_report", "trial_hinges_rad"]
