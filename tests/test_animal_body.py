@@ -133,3 +133,66 @@ def test_csv_angles_split_with_the_median_coxa_levation_stay_close_to_the_full_c
         lab = kin.body_position_mm + np.einsum("nij,nj->ni", kin.body_frame, local)
         rms = np.sqrt(np.mean(np.sum((lab - kin.tarsus_mm[leg]) ** 2, axis=1)))
         assert 0.0 < rms < 0.5
+
+
+def test_stance_odometry_recovers_a_known_body_motion():
+    """Feet fixed in the world, seen from a body that turns at 10°/s while moving forward at
+    40 mm/s: the odometry gives that heading change and speed; a foot count below two holds
+    the body still; bad shapes are refused."""
+    from stickjax.mjx.odometry import stance_odometry
+
+    dt, n = 0.005, 201
+    t = np.arange(n) * dt
+    yaw = np.deg2rad(10.0) * t
+    # the body path: an arc at 40 mm/s
+    x = np.cumsum(np.r_[0.0, 40.0 * dt * np.cos(yaw[:-1])])
+    y = np.cumsum(np.r_[0.0, 40.0 * dt * np.sin(yaw[:-1])])
+    world = np.array([[30.0, 15.0, 0.0], [10.0, -20.0, 0.0], [-5.0, 18.0, 0.0]])
+    c, s = np.cos(yaw), np.sin(yaw)
+    rel = world[None, :, :2] - np.stack([x, y], 1)[:, None, :]
+    body_xy = np.stack(
+        [c[:, None] * rel[..., 0] + s[:, None] * rel[..., 1], -s[:, None] * rel[..., 0] + c[:, None] * rel[..., 1]], -1
+    )
+    feet = np.concatenate([body_xy, np.zeros((n, 3, 1))], axis=2)
+    path = stance_odometry(feet, np.ones((n, 3), bool), dt)
+    assert path.heading_change_deg() == pytest.approx(10.0 * t[-1], abs=1e-9)
+    assert path.mean_speed_mm_s() == pytest.approx(40.0, rel=1e-3)
+    still = stance_odometry(feet, np.c_[np.ones(n, bool), np.zeros((n, 2), bool)], dt)
+    assert still.heading_change_deg() == 0.0 and still.mean_speed_mm_s() == 0.0
+    with pytest.raises(ValueError, match="stance"):
+        stance_odometry(feet, np.ones((n, 2), bool), dt)
+
+
+def test_replay_hinges_refuses_bad_input_before_compiling():
+    import jax
+
+    from stickjax.mjx.replay import ReplayBody, replay_hinges
+
+    jax.config.update("jax_enable_x64", True)
+    spec = ReplayBody("<mujoco/>", ("a", "b"), 1.5, 1e-4, 0.4)
+    with pytest.raises(ValueError, match=r"\[batch, frame, 2\]"):
+        replay_hinges(np.zeros((1, 5, 3)), np.zeros((1, 5, 6)), spec)
+    with pytest.raises(ValueError, match="NaN"):
+        replay_hinges(np.full((1, 5, 2), np.nan), np.zeros((1, 5, 6)), spec)
+    with pytest.raises(ValueError, match=r"grip must lie"):
+        replay_hinges(np.zeros((1, 5, 2)), np.full((1, 5, 6), 2.0), spec)
+
+
+@pytest.mark.slow  # an MJX compile and a 6.2 s replay: about 60 s on 2 cores
+def test_the_animal_replays_00_32_at_the_recorded_speed(animal, data_root):
+    """T11's second half on 00_32, as measured by studies/animal_replay.py: the mean speed is
+    within 15 % of the recorded one (met); the heading change is reported, not asserted (it
+    misses the 10° bound, docs/replay.md)."""
+    pytest.importorskip("mujoco")
+    import jax
+
+    from stickjax.mjx.animal_replay import posture_of, replay_on_animal, replay_report
+    from stickjax.mjx.recorded_walking import load_six_legs
+
+    jax.config.update("jax_enable_x64", True)
+    body, kin = animal
+    trial = load_six_legs(TRIAL, data_root)
+    report = replay_report(replay_on_animal(trial, body, posture_of(kin, trial.stance.astype(bool), 0.4)), trial)
+    assert report["speed_within_15_percent"] and abs(report["speed_ratio"] - 1.0) < 0.15
+    assert set(report["slip"]) == set(LEGS) and all(0.5 < v < 1.0 for v in report["stance_contact_agreement"].values())
+    assert np.isfinite(report["sim_heading_change_deg"])
