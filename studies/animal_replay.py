@@ -4,6 +4,10 @@ ideal-grip stance odometry of the same kinematics (:mod:`stickjax.mjx.odometry`)
 that no contact model can beat.
 
     python studies/animal_replay.py [--data-root ROOT] [--out studies/results/animal_replay]
+        [--tarsus none rigid:-60 compliant:-60]
+
+Each ``--tarsus`` variant (``none``, or ``rigid``/``compliant`` with the tarsus angle in deg,
+:class:`~stickjax.mjx.animal_mjcf.AnimalModelOptions`) replays both trials.
 
 The body and its posture are measured on 00_32 (the only trial with a .mat file) and used for
 both trials (one animal, one session). Writes ``replay.json`` and ``body_paths.png``.
@@ -25,6 +29,7 @@ import numpy as np  # noqa: E402
 from stickjax.app.records import versions, write_json  # noqa: E402
 from stickjax.io.recordings import DATASET, data_root  # noqa: E402
 from stickjax.mjx.animal_body import LEGS, load_animal_body, read_kinematics, tarsus_in_body_mm  # noqa: E402
+from stickjax.mjx.animal_mjcf import AnimalModelOptions  # noqa: E402
 from stickjax.mjx.animal_replay import posture_of, replay_on_animal, replay_report, trial_hinges_rad  # noqa: E402
 from stickjax.mjx.body import LEGS as BODY_LEGS  # noqa: E402
 from stickjax.mjx.odometry import stance_odometry  # noqa: E402
@@ -60,7 +65,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
     ap.add_argument("--data-root", default=None)
     ap.add_argument("--out", default="studies/results/animal_replay")
+    ap.add_argument("--tarsus", nargs="+", default=["none", "rigid:-60", "compliant:-60"])
     args = ap.parse_args()
+    variants = {}
+    for v in args.tarsus:
+        kind, _, angle = v.partition(":")
+        variants[v] = AnimalModelOptions(tarsus=kind, **({"tarsus_angle_deg": float(angle)} if angle else {}))
     root = data_root(args.data_root)
     mat = root / DATASET / "mat" / f"{BODY_TRIAL}.mat"
     body, kin = load_animal_body(mat), read_kinematics(mat)
@@ -69,25 +79,28 @@ def main() -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rows, paths = [], {}
-    for name in TRIALS:
-        trial = first if name == BODY_TRIAL else load_six_legs(name, root)
+    trials = {name: first if name == BODY_TRIAL else load_six_legs(name, root) for name in TRIALS}
+    for trial in trials.values():
         trial_hinges_rad(trial, body)  # bad columns fail before the engine compiles
-        t0 = time.perf_counter()
-        result = replay_on_animal(trial, body, posture)
-        row = replay_report(result, trial) | {"replay_wall_s_cpu": time.perf_counter() - t0}
-        od = odometry(trial, body)
-        row["odometry"] = {
-            "heading_change_deg": od.heading_change_deg(),
-            "mean_speed_mm_s": od.mean_speed_mm_s(),
-            "speed_ratio": od.mean_speed_mm_s() / row["recorded_mean_speed_mm_s"],
-        }
-        rows.append(row)
-        paths[name] = (result, recorded_path(trial), od)
-        print(
-            f"{name}: heading change {row['sim_heading_change_deg']:.1f}° (recorded {row['recorded_heading_change_deg']:.1f}°, "
-            f"odometry {od.heading_change_deg():.1f}°), speed ratio {row['speed_ratio']:.3f} "
-            f"(odometry {row['odometry']['speed_ratio']:.3f}), mean |heading error| {row['heading_error_mean_abs_deg']:.1f}°"
-        )
+    for variant, options in variants.items():
+        for name, trial in trials.items():
+            t0 = time.perf_counter()
+            result = replay_on_animal(trial, body, posture, options)
+            row = {"tarsus": variant} | replay_report(result, trial) | {"replay_wall_s_cpu": time.perf_counter() - t0}
+            od = odometry(trial, body)
+            row["odometry"] = {
+                "heading_change_deg": od.heading_change_deg(),
+                "mean_speed_mm_s": od.mean_speed_mm_s(),
+                "speed_ratio": od.mean_speed_mm_s() / row["recorded_mean_speed_mm_s"],
+            }
+            rows.append(row)
+            paths.setdefault(name, (recorded_path(trial), od, {}))[2][variant] = result
+            print(
+                f"{variant} {name}: heading change {row['sim_heading_change_deg']:.1f}° "
+                f"(recorded {row['recorded_heading_change_deg']:.1f}°, odometry {od.heading_change_deg():.1f}°), "
+                f"speed ratio {row['speed_ratio']:.3f} (odometry {row['odometry']['speed_ratio']:.3f}), "
+                f"mean |heading error| {row['heading_error_mean_abs_deg']:.1f}°, tracking {row['tracking_error_deg']:.1f}°"
+            )
     record = {
         "study": "animal_replay",
         "date": datetime.date.today().isoformat(),
@@ -96,7 +109,10 @@ def main() -> None:
         f"{np.rad2deg(posture.pitch_rad):.2f}° (MuJoCo sign), height {posture.height_mm:.2f} mm",
         "target": "T11 second half: heading change within 10° of the recorded one and mean speed within 15 %",
         "trials": rows,
-        "met": all(r["heading_change_within_10_deg"] and r["speed_within_15_percent"] for r in rows),
+        "met_per_variant": {
+            v: all(r["heading_change_within_10_deg"] and r["speed_within_15_percent"] for r in rows if r["tarsus"] == v)
+            for v in variants
+        },
     }
     write_json(out / "replay.json", record)
     figure(paths, out / "body_paths.png")
@@ -109,10 +125,11 @@ def figure(paths, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, len(paths), figsize=(6 * len(paths), 4.5))
-    for ax, (name, (res, (rx, ry), od)) in zip(np.atleast_1d(axes), paths.items()):
-        x, y = res.x_mm[0] - res.x_mm[0, 0], res.y_mm[0] - res.y_mm[0, 0]
+    for ax, (name, ((rx, ry), od, results)) in zip(np.atleast_1d(axes), paths.items()):
         ax.plot(rx, ry, "k", lw=2, label="recorded (speed × heading)")
-        ax.plot(x, y, "C3", label="replay on the animal's body")
+        for k, (variant, res) in enumerate(results.items()):
+            x, y = res.x_mm[0] - res.x_mm[0, 0], res.y_mm[0] - res.y_mm[0, 0]
+            ax.plot(x, y, f"C{k + 1}", label=f"replay, tarsus {variant}")
         ax.plot(od.x_mm, od.y_mm, "C0--", lw=1, label="ideal-grip odometry")
         ax.set(title=name, xlabel="x (mm)", ylabel="y (mm)")
         ax.set_aspect("equal", adjustable="datalim")

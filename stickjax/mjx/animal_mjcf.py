@@ -41,6 +41,19 @@ class AnimalModelOptions:
     # friction of a gripping foot and of a sliding one, as stickjax.mjx.body.BodyGeometry (reconstructed)
     grip_friction: float = 1.5
     slide_friction: float = 1e-4
+    # the tarsus (its length measured, the rest reconstructed): "none" puts the foot at the
+    # tibia-tarsus joint; "rigid" adds one segment bent by tarsus_angle_deg about the FTi axis
+    # (negative: against the tibia's flexion, towards the ground ahead of the foot); "compliant"
+    # hangs that segment on a passive hinge with a spring to that angle (NeuroMechFly-like
+    # passive tarsus, one segment instead of its chain)
+    tarsus: str = "none"
+    tarsus_angle_deg: float = -60.0
+    tarsus_stiffness_nmm_per_rad: float = 0.05  # g·mm²/s² per rad (= nN·mm)
+    tarsus_damping: float = 0.002
+
+    def __post_init__(self):
+        if self.tarsus not in ("none", "rigid", "compliant"):
+            raise ValueError(f"tarsus must be 'none', 'rigid' or 'compliant', got {self.tarsus!r}")
 
 
 def _quat(frame: np.ndarray) -> str:
@@ -120,10 +133,8 @@ def animal_mjcf(
             f'          <body name="{name}_tibia" pos="{leg.femur_mm} 0 0">',
             f'            <joint name="{name}_fti" type="hinge" axis="0 1 0"/>',
             f'            <geom type="capsule" fromto="0 0 0 {leg.tibia_mm - o.foot_radius_mm} 0 0" size="0.2" mass="{o.tibia_mass_g}"/>',
-            f'            <geom name="{name}_foot" type="sphere" pos="{leg.tibia_mm} 0 0" size="{o.foot_radius_mm}" '
-            'mass="0.0005" contype="1" conaffinity="0"/>',
             f'            <site name="{name}_tarsus_joint" pos="{leg.tibia_mm} 0 0"/>',
-            f'            <site name="{name}_foot" pos="{leg.tibia_mm} 0 0"/>',
+            *_foot(name, leg, o),
             "          </body>",
             "        </body>",
             "      </body>",
@@ -132,6 +143,32 @@ def animal_mjcf(
     parts += [f'    <joint name="{n}" joint1="{n}" polycoef="0 0 0 0 0"/>' for n in hinge_names()]
     parts += ["  </equality>", "</mujoco>"]
     return "\n".join(parts) + "\n"
+
+
+def _foot(name: str, leg, o: AnimalModelOptions) -> list[str]:
+    """The foot: a sphere at the tibia's end, or at the end of a tarsus segment."""
+    sphere = f'size="{o.foot_radius_mm}" mass="0.0005" contype="1" conaffinity="0"'
+    if o.tarsus == "none":
+        return [
+            f'            <geom name="{name}_foot" type="sphere" pos="{leg.tibia_mm} 0 0" {sphere}/>',
+            f'            <site name="{name}_foot" pos="{leg.tibia_mm} 0 0"/>',
+        ]
+    a = np.deg2rad(o.tarsus_angle_deg)
+    quat = f"{np.cos(a / 2):.9f} 0 {np.sin(a / 2):.9f} 0"
+    joint = (
+        f'              <joint name="{name}_tar" type="hinge" axis="0 1 0" stiffness="{o.tarsus_stiffness_nmm_per_rad}" '
+        f'damping="{o.tarsus_damping}" range="-60 60"/>'
+        if o.tarsus == "compliant"
+        else None
+    )
+    return [
+        f'            <body name="{name}_tarsus" pos="{leg.tibia_mm} 0 0" quat="{quat}">',
+        *([joint] if joint else []),
+        f'              <geom type="capsule" fromto="0 0 0 {leg.tarsus_mm - o.foot_radius_mm} 0 0" size="0.15" mass="0.0003"/>',
+        f'              <geom name="{name}_foot" type="sphere" pos="{leg.tarsus_mm} 0 0" {sphere}/>',
+        f'              <site name="{name}_foot" pos="{leg.tarsus_mm} 0 0"/>',
+        "            </body>",
+    ]
 
 
 def hinge_names() -> tuple[str, ...]:

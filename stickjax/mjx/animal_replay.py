@@ -21,9 +21,9 @@ import numpy as np
 from stickjax.io.errors import DataError
 from stickjax.mjx.animal_body import LEGS, AnimalBody, RecordedKinematics, angles_from_csv_columns
 from stickjax.mjx.animal_mjcf import AnimalModelOptions, animal_mjcf, hinge_names, recorded_to_hinges_rad
+from stickjax.mjx.body import LEGS as BODY_LEGS
 from stickjax.mjx.recorded_walking import FRAME_DT_S, SixLegTrial, compare_with_recording
 from stickjax.mjx.replay import ReplayBody, ReplayOptions, ReplayResult, replay_hinges
-from stickjax.mjx.body import LEGS as BODY_LEGS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,9 +61,7 @@ def trial_hinges_rad(trial: SixLegTrial, body: AnimalBody) -> np.ndarray:
     return np.concatenate(cols, axis=1)
 
 
-def replay_body(
-    body: AnimalBody, posture: Posture, options: AnimalModelOptions = AnimalModelOptions()
-) -> ReplayBody:
+def replay_body(body: AnimalBody, posture: Posture, options: AnimalModelOptions = AnimalModelOptions()) -> ReplayBody:
     """The animal's body as a :class:`~stickjax.mjx.replay.ReplayBody`, started in ``posture``."""
     c, s = np.cos(posture.pitch_rad), np.sin(posture.pitch_rad)
     frame = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
