@@ -89,6 +89,7 @@ class LegMorphology:
     tibia_mm: float
     tarsus_mm: float
     coxa_levation_deg: float = 0.0  # median of the coxa's y angle (splits a CSV's CTr column)
+    median_angles_deg: tuple[float, ...] = (0.0,) * 5  # the five angles' medians over the trial (ANGLES order)
 
     @property
     def side(self) -> float:
@@ -242,7 +243,9 @@ def load_animal_body(path: str | Path) -> AnimalBody:
             lengths["tib"],
             lengths["tar"],
             float(np.median(kin.angles_deg[leg][:, 2])),
+            tuple(float(x) for x in np.median(kin.angles_deg[leg], axis=0)),
         )
+        prov[f"{leg}.median_angles_deg"] = f"measured: {source}, {durr}.cox/fem/tib.angle (medians over frames)"
         prov[f"{leg}.coxa_levation_deg"] = f"measured: {source}, {durr}.cox.angle[:, 2] (median over frames)"
         for part, name in (("cox", "coxa"), ("fem", "femur"), ("tib", "tibia"), ("tar", "tarsus")):
             prov[f"{leg}.{name}_mm"] = f"measured: {source}, {durr}.{part}.LENGTH"

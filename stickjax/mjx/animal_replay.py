@@ -1,4 +1,5 @@
-"""Replay of a recorded flat trial on the recorded animal's body (target T11, second half).
+"""Replay of a recorded flat trial on the recorded animal's body (target T11, second half), and
+curve walking on it (T8 re-measured, :func:`animal_curve_walking`).
 
 All six legs follow their five recorded joint angles (protraction, supination, levation, CTr,
 FTi; the CSV columns through :func:`~stickjax.mjx.animal_body.angles_from_csv_columns`) at
@@ -109,4 +110,77 @@ def replay_report(result: ReplayResult, trial: SixLegTrial) -> dict:
     return out
 
 
-__all__ = ["Posture", "posture_of", "replay_body", "replay_on_animal", "replay_report", "trial_hinges_rad"]
+def curve_walking_body(body: AnimalBody) -> tuple[AnimalBody, dict[str, str]]:
+    """The animal's body with the paper's middle legs: femur and tibia 12 mm (published, Knops
+    et al. 2013 Table 2) in place of the measured 11.4/11.4 and 11.5/11.0 mm; everything else
+    measured. Returns the body and the provenance of the replaced values."""
+    legs = dict(body.legs)
+    prov = {}
+    for leg in ("LM", "RM"):
+        legs[leg] = dataclasses.replace(legs[leg], femur_mm=12.0, tibia_mm=12.0)
+        for part in ("femur_mm", "tibia_mm"):
+            prov[f"{leg}.{part}"] = "published: Knops et al. 2013 Table 2 (12 mm)"
+    return dataclasses.replace(body, legs=legs, provenance={**body.provenance, **prov}), prov
+
+
+def curve_walking_hinges(legs: dict, body: AnimalBody) -> tuple[np.ndarray, np.ndarray]:
+    """``(hinges [2, frame, 30], grip [2, frame, 6])`` for turns A and B of
+    :func:`stickjax.mjx.curve_walking.middle_leg_angles` on the animal's body.
+
+    The middle legs take the model's (α, β, γ) through the recorded conventions (ThC = 90° − α,
+    CTr = β − 40°, FTi = 180° − γ, :func:`stickjax.mjx.body.model_to_recorded`), with the
+    supination held at the leg's recorded median and CTr split at the median coxa levation;
+    they grip. The other four legs hold their recorded median angles and slide, as in the
+    reconstructed body's scenario.
+    """
+    from stickjax.mjx.body import BodyGeometry, model_to_recorded
+    from stickjax.mjx.curve_walking import TURNS
+
+    n = legs["t_ms"].size
+    hinges = np.zeros((len(TURNS), n, 6, 5))
+    grip = np.zeros((len(TURNS), n, 6))
+    for i, leg in enumerate(LEGS):
+        hinges[:, :, i] = recorded_to_hinges_rad(leg, np.asarray(body.legs[leg].median_angles_deg))
+    for b, turn in enumerate(TURNS):
+        for leg, key in (("LM", f"left_{turn}"), ("RM", "right")):
+            a = legs[key]
+            thc, ctr, fti = model_to_recorded(a[:, 0], a[:, 1], a[:, 2], BodyGeometry())
+            sup = np.full(n, body.legs[leg].median_angles_deg[1])
+            angles = angles_from_csv_columns(body, leg, thc, sup, ctr, fti)
+            hinges[b, :, LEGS.index(leg)] = recorded_to_hinges_rad(leg, angles)
+            grip[b, :, LEGS.index(leg)] = 1.0
+    return hinges.reshape(len(TURNS), n, 30), grip
+
+
+def animal_curve_walking(
+    model,
+    body: AnimalBody,
+    posture: Posture,
+    setup=None,
+    options: AnimalModelOptions = AnimalModelOptions(),
+):
+    """Curve walking (:mod:`stickjax.mjx.curve_walking`, T8) on the animal's body with the
+    paper's middle legs (:func:`curve_walking_body`); returns ``(result, legs, metrics)`` with
+    :func:`stickjax.mjx.curve_walking.turn_metrics`."""
+    from stickjax.mjx.curve_walking import CurveWalking, middle_leg_angles, turn_metrics
+
+    setup = setup or CurveWalking()
+    run = ReplayOptions(timestep_s=options.timestep_s, substeps=int(round(FRAME_DT_S / options.timestep_s)))
+    legs = middle_leg_angles(model, setup, run.frame_dt_s * 1000.0)
+    cw_body, _ = curve_walking_body(body)
+    hinges, grip = curve_walking_hinges(legs, cw_body)
+    result = replay_hinges(hinges, grip, replay_body(cw_body, posture, options), run)
+    return result, legs, turn_metrics(result, legs)
+
+
+__all__ = [
+    "animal_curve_walking",
+    "curve_walking_body",
+    "curve_walking_hinges",
+    "Posture",
+    "posture_of",
+    "replay_body",
+    "replay_on_animal",
+    "replay_report",
+    "trial_hinges_rad",
+]
