@@ -196,3 +196,45 @@ def test_the_animal_replays_00_32_at_the_recorded_speed(animal, data_root):
     assert report["speed_within_15_percent"] and abs(report["speed_ratio"] - 1.0) < 0.15
     assert set(report["slip"]) == set(LEGS) and all(0.5 < v < 1.0 for v in report["stance_contact_agreement"].values())
     assert np.isfinite(report["sim_heading_change_deg"])
+
+
+@pytest.mark.parametrize("tarsus", ["rigid", "compliant"])
+def test_a_tarsus_puts_the_foot_at_its_tip(animal, tarsus):
+    """With a tarsus the foot sits one tarsus length from the tibia's end (the recording's
+    tarsus position), and the compliant one has its own passive hinge."""
+    mujoco = pytest.importorskip("mujoco")
+    body, _ = animal
+    options = AnimalModelOptions(tarsus=tarsus)
+    model = mujoco.MjModel.from_xml_string(animal_mjcf(body, options))
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    for leg in LEGS:
+        d = np.linalg.norm(data.site(f"{leg}_foot").xpos - data.site(f"{leg}_tarsus_joint").xpos)
+        assert d == pytest.approx(body.legs[leg].tarsus_mm, abs=1e-9)
+    names = {model.joint(i).name for i in range(model.njnt)}
+    assert ("LM_tar" in names) == (tarsus == "compliant")
+    with pytest.raises(ValueError, match="tarsus must be"):
+        AnimalModelOptions(tarsus="claw")
+
+
+def test_curve_walking_on_the_animal_uses_the_papers_middle_legs_and_drives_only_them(animal):
+    from stickjax.mjx.animal_replay import curve_walking_body, curve_walking_hinges
+
+    body, _ = animal
+    cw, prov = curve_walking_body(body)
+    assert cw.legs["LM"].femur_mm == cw.legs["RM"].tibia_mm == 12.0
+    assert cw.legs["LF"].femur_mm == body.legs["LF"].femur_mm  # the rest stays measured
+    assert prov["LM.femur_mm"].startswith("published") and cw.provenance["RM.tibia_mm"].startswith("published")
+    n = 7
+    step = np.column_stack([np.linspace(60, 110, n), np.linspace(30, 60, n), np.linspace(40, 90, n)])
+    legs = {"t_ms": np.arange(n) * 5.0, "right": step, "left_backward": step[::-1], "left_sideward": step}
+    hinges, grip = curve_walking_hinges(legs, cw)
+    assert hinges.shape == (2, n, 30) and grip.shape == (2, n, 6)
+    q = hinges.reshape(2, n, 6, 5)
+    moving = np.ptp(q, axis=1).max(axis=(0, 2))
+    assert moving[LEGS.index("LM")] > 0.5 and moving[LEGS.index("RM")] > 0.5
+    assert all(moving[LEGS.index(leg)] == 0.0 for leg in ("LF", "LH", "RF", "RH"))
+    assert grip[:, :, [LEGS.index("LM"), LEGS.index("RM")]].min() == 1.0 and grip.sum() == 2 * n * 2
+    # ThC = 90° − α: α = 60° is a protraction of 30°, left legs mirrored (hinge = −protraction)
+    assert np.rad2deg(q[0, 0, LEGS.index("RM"), 0]) == pytest.approx(30.0)
+    assert np.rad2deg(q[0, 0, LEGS.index("LM"), 0]) == pytest.approx(-(90.0 - 110.0))
