@@ -40,7 +40,7 @@ from stickjax.io.job_files import load_fit_job  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
     ap.add_argument("--config", default=str(ROOT / "configs" / "fit_leg.toml"))
     ap.add_argument("--steps", type=int, default=4, help="Adam steps (the first one compiles)")
     ap.add_argument("--starts", type=int, default=1)

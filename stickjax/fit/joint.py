@@ -36,17 +36,15 @@ import numpy as np
 from pydantic import Field
 from pydantic.dataclasses import dataclass
 
-from stickjax.analysis.observables import crossing_period_ms
 from stickjax.fit.constraints import Bounded, Constraint, Positive
 from stickjax.fit.descent import descend
+from stickjax.fit.drive_levels import LEVEL, level_grid, levels_for_periods, pick_level, refit_drive
 from stickjax.fit.fit import DescentOptions, _cycles_in_window, require_float64
 from stickjax.fit.gait_phase_loss import has_stance, stance_margin_deg
 from stickjax.fit.joint_result import JointResult, joint_result
 from stickjax.fit.likelihood import LikelihoodSettings, TrialData, nll_residuals, nll_terms
 from stickjax.fit.param_paths import Subject, get_values, set_values
 from stickjax.solve.settings import STRICT
-
-LEVEL = "drive.level_ns"
 
 
 @dataclass(frozen=True, config=STRICT)
@@ -189,105 +187,6 @@ def _static(spec: JointSpec, options: JointOptions, data: Sequence[TrialData]) -
         step_options,
         max(_cycles_in_window([d.targets], options) for d in data),
     )
-
-
-# --------------------------------------------------------------------------------------------
-# Drive levels from periods.
-
-
-def _grid_periods(subject: Subject, levels: jax.Array, run) -> jax.Array:
-    def period(level):
-        traj = set_values(subject, {LEVEL: level}).run(run)
-        mask = (traj.ts_ms >= run.transient_ms).astype(traj.ts_ms.dtype)
-        return jnp.where(traj.ok, crossing_period_ms(traj.ts_ms, traj.fti_deg, mask), jnp.nan)
-
-    return eqx.filter_jit(jax.vmap(period))(levels)
-
-
-def pick_level(levels: np.ndarray, periods_ms: np.ndarray, target_ms: float) -> float:
-    """The level whose period matches ``target_ms``: linear interpolation in the grid segment
-    that brackets it nearest to level 0, else the grid level with the closest period."""
-    levels, periods = np.asarray(levels, float), np.asarray(periods_ms, float)
-    ok = np.isfinite(periods)
-    if not np.any(ok):
-        raise RuntimeError("no drive level on the grid gives an oscillation; widen the level bounds")
-    best = None
-    for i in range(levels.size - 1):
-        a, b = periods[i], periods[i + 1]
-        if np.isfinite(a) and np.isfinite(b) and (a - target_ms) * (b - target_ms) <= 0 and a != b:
-            lv = levels[i] + (target_ms - a) / (b - a) * (levels[i + 1] - levels[i])
-            if best is None or abs(lv) < abs(best):
-                best = lv
-    if best is not None:
-        return float(best)
-    return float(levels[ok][np.argmin(np.abs(periods[ok] - target_ms))])
-
-
-def level_grid(constraint: Constraint, n: int) -> np.ndarray:
-    """``n`` levels spread inside the level's constraint (its interval, without the ends)."""
-    if isinstance(constraint, Bounded):
-        span = constraint.upper - constraint.lower
-        return np.linspace(constraint.lower + 0.02 * span, constraint.upper - 0.02 * span, n)
-    raise ValueError(f"{LEVEL} needs a Bounded constraint for the level search")
-
-
-def levels_for_periods(subject: Subject, constraint: Constraint, periods_ms: Sequence[float], options: JointOptions):
-    """Per target period, the drive level whose forward run matches it (a grid of
-    ``options.level_grid`` forward runs, shared by all targets); also returns the grid."""
-    levels = level_grid(constraint, options.level_grid)
-    periods = np.asarray(_grid_periods(subject, jnp.asarray(levels), options.run))
-    return [pick_level(levels, periods, p) for p in periods_ms], (levels, periods)
-
-
-def _period_loss(free, args, static):
-    subject, target, sigma = args
-    constraint, run = static
-    traj = set_values(subject, {LEVEL: constraint.from_free(free[LEVEL])}).run(run.for_gradients())
-    mask = (traj.ts_ms >= run.transient_ms).astype(traj.ts_ms.dtype)
-    p = crossing_period_ms(traj.ts_ms, traj.fti_deg, mask)
-    return jnp.where(traj.ok, 0.5 * jnp.square((p - target) / sigma), jnp.nan), p
-
-
-def refit_drive(
-    subject: Subject,
-    constraint: Constraint,
-    data: TrialData,
-    options: JointOptions,
-    *,
-    steps: int = 25,
-    learning_rate: float = 0.1,
-) -> tuple[float, dict[str, Any]]:
-    """The drive level of a held-out trial-leg, fitted **to its period only**: the grid pick,
-    then a one-parameter descent of ``½((P − P*)/σ_P)²``. Everything else stays frozen.
-
-    Returns the level (nS) and a record (grid, descent, final period).
-    """
-    target, sigma = float(data.targets.period_ms), float(data.noise.period_ms)
-    (lv0,), (levels, periods) = levels_for_periods(subject, constraint, [target], options)
-    z0 = {LEVEL: jnp.asarray([constraint.to_free(jnp.asarray(lv0))])}
-    d = descend(
-        _period_loss,
-        z0,
-        (subject, jnp.asarray(target), jnp.asarray(sigma)),
-        (constraint, options.run),
-        steps=steps,
-        learning_rate=learning_rate,
-        patience=8,
-        min_delta=1e-3,
-    )
-    if bool(d.state["failed"][0]) and not np.isfinite(float(d.state["best_loss"][0])):
-        level = lv0
-    else:
-        level = float(constraint.from_free(d.state["best_free"][LEVEL][0]))
-    return level, {
-        "target_period_ms": target,
-        "period_scale_ms": sigma,
-        "grid_levels_ns": levels.tolist(),
-        "grid_periods_ms": [None if not np.isfinite(p) else float(p) for p in periods],
-        "grid_pick_ns": lv0,
-        "level_ns": level,
-        "descent_steps": int(d.state["step"]),
-    }
 
 
 # --------------------------------------------------------------------------------------------

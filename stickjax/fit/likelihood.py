@@ -231,8 +231,8 @@ def nll_terms(
         "waveform": 0.5 * (noise.waveform_n_eff / n_bins) * jnp.sum(z2(cycle, target.cycle_deg, noise.cycle_deg)),
     }
     smooth = _smooth_phases(trajectory, s, transient_ms, m, stance_margin_deg, phases)
-    if smooth is not None:
-        terms.update(phase_terms(smooth, *phases))  # type: ignore[misc]
+    if smooth is not None and phases is not None:
+        terms.update(phase_terms(smooth, *phases))
     return terms
 
 
@@ -287,7 +287,7 @@ def nll_residuals(
     )
     waveform = jnp.sqrt(noise.waveform_n_eff / n_bins) * (cycle - target.cycle_deg) / noise.cycle_deg
     smooth = _smooth_phases(trajectory, s, transient_ms, m, stance_margin_deg, phases)
-    extra = [] if smooth is None else [phase_residuals(smooth, *phases)]
+    extra = [] if smooth is None or phases is None else [phase_residuals(smooth, *phases)]
     return jnp.concatenate([scalars, waveform, *extra])
 
 
