@@ -238,3 +238,19 @@ def test_curve_walking_on_the_animal_uses_the_papers_middle_legs_and_drives_only
     # ThC = 90° − α: α = 60° is a protraction of 30°, left legs mirrored (hinge = −protraction)
     assert np.rad2deg(q[0, 0, LEGS.index("RM"), 0]) == pytest.approx(30.0)
     assert np.rad2deg(q[0, 0, LEGS.index("LM"), 0]) == pytest.approx(-(90.0 - 110.0))
+
+
+def test_a_trial_without_supination_columns_is_refused_by_the_animals_body(animal):
+    from stickjax.mjx.animal_replay import trial_hinges_rad
+    from stickjax.mjx.recorded_walking import SixLegTrial
+
+    body, _ = animal
+    n = 4
+    raw = {k: np.zeros((n, 6)) for k in ("ThC", "CTr", "FTi")}
+    trial = SixLegTrial(
+        "t", np.arange(n) * 0.005, np.zeros((n, 6, 3)), np.zeros((n, 6), np.int8), np.zeros(n), np.zeros(n), raw
+    )
+    with pytest.raises(DataError, match=r"t: columns \['sup'\] are missing"):
+        trial_hinges_rad(trial, body)
+    raw["sup"] = np.zeros((n, 6))
+    assert trial_hinges_rad(trial, body).shape == (n, 30)

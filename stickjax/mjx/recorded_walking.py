@@ -33,7 +33,7 @@ class SixLegTrial:
     stance: np.ndarray
     speed_mm_s: np.ndarray  # [frame], NaN where not recorded
     heading_deg: np.ndarray  # [frame], metathorax yaw
-    raw: dict  # {"ThC": [frame, 6], "sup": ..., "CTr": ..., "FTi": ...} as recorded
+    raw: dict  # {"ThC": [frame, 6], "CTr": ..., "FTi": ...} as recorded, with "sup" where the file has it
 
 
 def load_six_legs(
@@ -57,6 +57,7 @@ def load_six_legs(
             axis=1,
         )
         for joint in ("ThC", "sup", "CTr", "FTi")
+        if joint != "sup" or any(f"{leg}_sup" in header for leg in LEGS)  # supination: the animal's body only
     }
     n = raw["ThC"].shape[0]
 
