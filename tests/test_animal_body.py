@@ -254,3 +254,16 @@ def test_a_trial_without_supination_columns_is_refused_by_the_animals_body(anima
         trial_hinges_rad(trial, body)
     raw["sup"] = np.zeros((n, 6))
     assert trial_hinges_rad(trial, body).shape == (n, 30)
+
+
+def test_position_actuators_replace_the_equalities_when_asked(animal):
+    mujoco = pytest.importorskip("mujoco")
+    from stickjax.mjx.animal_mjcf import hinge_names
+
+    body, _ = animal
+    act = mujoco.MjModel.from_xml_string(animal_mjcf(body, AnimalModelOptions(joint_drive="position")))
+    eq = mujoco.MjModel.from_xml_string(animal_mjcf(body))
+    assert (act.nu, act.neq) == (30, 0) and (eq.nu, eq.neq) == (0, 30)
+    assert [act.actuator(i).name for i in range(act.nu)] == list(hinge_names())
+    with pytest.raises(ValueError, match="joint_drive"):
+        AnimalModelOptions(joint_drive="torque")

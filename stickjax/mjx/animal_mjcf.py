@@ -50,8 +50,16 @@ class AnimalModelOptions:
     tarsus_angle_deg: float = -60.0
     tarsus_stiffness_nmm_per_rad: float = 0.05  # g·mm²/s² per rad (= nN·mm)
     tarsus_damping: float = 0.002
+    # how the hinges follow the recorded angles: "equality" (implicit joint constraints, as the
+    # reconstructed body) or "position" (position actuators, gain in g·mm²/s² per rad, damping
+    # in g·mm²/s per rad; reconstructed)
+    joint_drive: str = "equality"
+    actuator_kp: float = 2e5
+    actuator_kv: float = 200.0
 
     def __post_init__(self):
+        if self.joint_drive not in ("equality", "position"):
+            raise ValueError(f"joint_drive must be 'equality' or 'position', got {self.joint_drive!r}")
         if self.tarsus not in ("none", "rigid", "compliant"):
             raise ValueError(f"tarsus must be 'none', 'rigid' or 'compliant', got {self.tarsus!r}")
 
@@ -139,9 +147,19 @@ def animal_mjcf(
             "        </body>",
             "      </body>",
         ]
-    parts += ["    </body>", "  </worldbody>", "  <equality>"]
-    parts += [f'    <joint name="{n}" joint1="{n}" polycoef="0 0 0 0 0"/>' for n in hinge_names()]
-    parts += ["  </equality>", "</mujoco>"]
+    parts += ["    </body>", "  </worldbody>"]
+    if o.joint_drive == "position":
+        parts += ["  <actuator>"]
+        parts += [
+            f'    <position name="{n}" joint="{n}" kp="{o.actuator_kp}" kv="{o.actuator_kv}" ctrllimited="false"/>'
+            for n in hinge_names()
+        ]
+        parts += ["  </actuator>"]
+    else:
+        parts += ["  <equality>"]
+        parts += [f'    <joint name="{n}" joint1="{n}" polycoef="0 0 0 0 0"/>' for n in hinge_names()]
+        parts += ["  </equality>"]
+    parts += ["</mujoco>"]
     return "\n".join(parts) + "\n"
 
 

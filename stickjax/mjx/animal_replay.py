@@ -67,7 +67,14 @@ def replay_body(body: AnimalBody, posture: Posture, options: AnimalModelOptions 
     c, s = np.cos(posture.pitch_rad), np.sin(posture.pitch_rad)
     frame = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
     o = dataclasses.replace(options, body_height_mm=posture.height_mm)
-    return ReplayBody(animal_mjcf(body, o, frame), hinge_names(), o.grip_friction, o.slide_friction, o.foot_radius_mm)
+    return ReplayBody(
+        animal_mjcf(body, o, frame),
+        hinge_names(),
+        o.grip_friction,
+        o.slide_friction,
+        o.foot_radius_mm,
+        actuated=o.joint_drive == "position",
+    )
 
 
 def replay_on_animal(

@@ -131,6 +131,7 @@ class ReplayBody:
     grip_friction: float
     slide_friction: float
     foot_radius_mm: float
+    actuated: bool = False  # hinges driven by position actuators named as the hinges, not equalities
 
     @classmethod
     def of_geometry(cls, geometry: BodyGeometry, timestep_s: float) -> ReplayBody:
@@ -161,7 +162,10 @@ def _compiled(spec: ReplayBody, options: ReplayOptions):
     model = mujoco.MjModel.from_xml_string(spec.xml)
     model.opt.timestep = options.timestep_s
     qadr = hinge_qpos_addresses(model, spec.hinges)
-    eq_ids = np.asarray([model.equality(n).id for n in spec.hinges])
+    if spec.actuated:
+        act_ids = np.asarray([model.actuator(n).id for n in spec.hinges])
+    else:
+        eq_ids = np.asarray([model.equality(n).id for n in spec.hinges])
     foot_geoms = np.asarray([model.geom(f"{leg}_foot").id for leg in LEGS])
     foot_sites = np.asarray([model.site(f"{leg}_foot").id for leg in LEGS])
     body = np.asarray([model.jnt_qposadr[model.joint(f"body_{n}").id] for n in ("x", "y", "z", "yaw", "pitch", "roll")])
@@ -185,6 +189,8 @@ def _compiled(spec: ReplayBody, options: ReplayOptions):
 
             def sub(d, k):
                 target = a0 + (a1 - a0) * (k + 1.0) / n_sub
+                if spec.actuated:
+                    return mjx.step(m, d.replace(ctrl=d.ctrl.at[act_ids].set(target))), None
                 m_k = m.replace(eq_data=m.eq_data.at[eq_ids, 0].set(target))
                 return mjx.step(m_k, d), None
 
