@@ -7,6 +7,11 @@ after its compile; the medians of ``--repeats`` runs are recorded.
 
 Run: ``python benchmarks/replay.py --out benchmarks/results/replay_cpu.json`` (part of
 ``make bench-replay``); on a GPU machine pass ``--batches 1,64,256,1024,4096``.
+
+``--animal-body BODY.json`` times the recorded animal's body instead
+(:class:`stickjax.mjx.animal_body.AnimalBody`, 30 hinges, saved by ``AnimalBody.to_json``; the
+measured numbers travel without the recording): the same middle-leg pattern through the
+recorded conventions, the other legs at their recorded median angles.
 """
 
 from __future__ import annotations
@@ -49,12 +54,33 @@ def scenario(batch: int):
     return angles, grip
 
 
+def animal_scenario(batch: int, body):
+    """The same stepping pattern on the animal's body: ``(hinges [batch, frame, 30], grip)``."""
+    from stickjax.mjx.animal_body import LEGS, angles_from_csv_columns
+    from stickjax.mjx.animal_mjcf import recorded_to_hinges_rad
+    from stickjax.mjx.body import BodyGeometry, model_to_recorded
+
+    angles, grip = scenario(batch)
+    hinges = np.zeros((batch, FRAMES, 6, 5))
+    for i, leg in enumerate(LEGS):
+        if leg in ("LM", "RM"):
+            a = angles[:, :, i]
+            thc, ctr, fti = model_to_recorded(a[..., 0], a[..., 1], a[..., 2], BodyGeometry())
+            sup = np.full_like(thc, body.legs[leg].median_angles_deg[1])
+            hinges[:, :, i] = recorded_to_hinges_rad(leg, angles_from_csv_columns(body, leg, thc, sup, ctr, fti))
+        else:
+            hinges[:, :, i] = recorded_to_hinges_rad(leg, np.asarray(body.legs[leg].median_angles_deg))
+    return hinges.reshape(batch, FRAMES, 30), grip
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     p.add_argument("--out", default=str(ROOT / "benchmarks/results/replay_cpu.json"))
     p.add_argument("--batches", default="1,4,16,32,64")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--cone", choices=("elliptic", "pyramidal"), default="elliptic", help="MuJoCo friction cone")
+    p.add_argument("--animal-body", default=None, help="an AnimalBody.to_json file: time the animal's body")
+    p.add_argument("--tarsus", default="none", help="the animal body's tarsus: none, rigid or compliant")
     args = p.parse_args(argv)
     from stickjax.mjx.body import BodyGeometry
     from stickjax.mjx.replay import ReplayOptions, replay
@@ -71,15 +97,31 @@ def main(argv=None) -> int:
         "versions_mjx": {k: _version(k) for k in ("mujoco", "mujoco-mjx")},
         "rows": rows,
     }
+    run_batch = lambda a, g: replay(a, g, geometry, options)  # noqa: E731
+    make = scenario
+    if args.animal_body:
+        from stickjax.mjx.animal_body import AnimalBody
+        from stickjax.mjx.animal_mjcf import AnimalModelOptions
+        from stickjax.mjx.animal_replay import Posture, replay_body
+        from stickjax.mjx.replay import replay_hinges
+
+        animal = AnimalBody.from_json(json.loads(Path(args.animal_body).read_text()))
+        # the posture measured on 00_32 (studies/animal_replay.py): pitch -0.0955 rad, height 9.3 mm
+        spec = replay_body(animal, Posture(-0.0955, 9.3), AnimalModelOptions(tarsus=args.tarsus))
+        record["body"] = f"animal ({animal.source}, tarsus {args.tarsus}), 30 hinges"
+        run_batch = lambda a, g: replay_hinges(a, g, spec, options)  # noqa: E731
+        make = lambda b: animal_scenario(b, animal)  # noqa: E731
+    else:
+        record["body"] = "reconstructed (stickjax.mjx.body), 18 hinges"
     for batch in [int(b) for b in args.batches.split(",")]:
-        angles, grip = scenario(batch)
+        angles, grip = make(batch)
         t0 = time.perf_counter()
-        r = replay(angles, grip, geometry, options)
+        r = run_batch(angles, grip)
         first = time.perf_counter() - t0
         runs = []
         for _ in range(args.repeats):
             t0 = time.perf_counter()
-            replay(angles, grip, geometry, options)
+            run_batch(angles, grip)
             runs.append(time.perf_counter() - t0)
         run = float(np.median(runs))
         steps = batch * (FRAMES - 1) * options.substeps

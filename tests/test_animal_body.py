@@ -267,3 +267,14 @@ def test_position_actuators_replace_the_equalities_when_asked(animal):
     assert [act.actuator(i).name for i in range(act.nu)] == list(hinge_names())
     with pytest.raises(ValueError, match="joint_drive"):
         AnimalModelOptions(joint_drive="torque")
+
+
+def test_the_body_survives_a_json_round_trip(animal):
+    import json
+
+    from stickjax.mjx.animal_body import AnimalBody
+
+    body, kin = animal
+    again = AnimalBody.from_json(json.loads(json.dumps(body.to_json())))
+    assert again.provenance == body.provenance and again.thorax_pitch_deg == body.thorax_pitch_deg
+    np.testing.assert_array_equal(tarsus_in_lab_mm(again, kin, "RF"), tarsus_in_lab_mm(body, kin, "RF"))

@@ -106,6 +106,31 @@ class AnimalBody:
     thorax_pitch_deg: float  # head up, from the coxae's heights
     provenance: dict[str, str]
 
+    def to_json(self) -> dict:
+        """A plain record of the body (numbers and provenance), for :meth:`from_json`."""
+        legs = {
+            k: {f.name: np.asarray(getattr(v, f.name)).tolist() for f in dataclasses.fields(v)}
+            for k, v in self.legs.items()
+        }
+        return {
+            "source": self.source,
+            "thorax_pitch_deg": self.thorax_pitch_deg,
+            "legs": legs,
+            "provenance": self.provenance,
+        }
+
+    @classmethod
+    def from_json(cls, record: dict) -> AnimalBody:
+        """The body of a :meth:`to_json` record."""
+        legs = {}
+        for k, v in record["legs"].items():
+            v = dict(v)
+            v["coxa_position_mm"] = np.asarray(v["coxa_position_mm"], float)
+            v["base_frame"] = np.asarray(v["base_frame"], float)
+            v["median_angles_deg"] = tuple(v["median_angles_deg"])
+            legs[k] = LegMorphology(**v)
+        return cls(record["source"], legs, float(record["thorax_pitch_deg"]), dict(record["provenance"]))
+
     def segment_lengths_mm(self) -> dict[str, dict[str, float]]:
         """Per leg: coxa, femur, tibia and tarsus lengths (mm)."""
         return {
