@@ -38,6 +38,7 @@ def test_reverse_mode_elasticities_match_central_differences():
     assert len(largest_entries(r, 3)) == 3
 
 
+@pytest.mark.slow  # 37 s; the elasticities' math keeps its default test (the default suite ran 921 s)
 def test_the_sensitivity_job_writes_its_table_and_refuses_a_silent_run(tmp_path):
     out = tmp_path / "s"
     sets = [x for s in ["simulation.t_end_ms=2500.0", "simulation.transient_ms=1000.0"] for x in ("--set", s)]
