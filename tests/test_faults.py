@@ -437,3 +437,7 @@ def test_sixteen_random_leg_parameter_sets_run_through_the_sweep():
     assert 0 < res.n_failed < 16 and sum(res.failure_counts().values()) == res.n_failed
     assert np.all(np.isnan(res.metrics["fti_min_deg"][~res.metrics["ok"]]))
     assert np.all(np.isfinite(res.metrics["fti_min_deg"][res.metrics["ok"]]))
+    # the leg's sweep also reports the α and β ranges (their values against a plain run: a slow test in test_kernel)
+    ok = res.metrics["ok"]
+    for lo, hi in (("thc_min_deg", "thc_max_deg"), ("ctr_min_deg", "ctr_max_deg")):
+        assert np.all(res.metrics[lo][ok] <= res.metrics[hi][ok]) and np.all(np.isnan(res.metrics[lo][~ok]))

@@ -159,7 +159,7 @@ class _Lowered(Exception):
     """Raised once the kernel's lowering is in hand (nothing is run)."""
 
 
-@pytest.mark.slow  # 22 s, most of it the leg kernel's interpret-mode compile (the default suite ran 921 s)
+@pytest.mark.slow  # 22 s, the compile of a leg sweep (test_leg checks the metric names; the default suite ran 921 s)
 def test_a_leg_sweep_reports_the_alpha_and_beta_ranges():
     """The leg's sweep adds the α and β ranges after the transient, those of a plain run."""
     leg, _ = sj.load_params(Path(ROOT) / "configs/params/leg.toml", "leg")
