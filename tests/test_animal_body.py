@@ -278,3 +278,12 @@ def test_the_body_survives_a_json_round_trip(animal):
     again = AnimalBody.from_json(json.loads(json.dumps(body.to_json())))
     assert again.provenance == body.provenance and again.thorax_pitch_deg == body.thorax_pitch_deg
     np.testing.assert_array_equal(tarsus_in_lab_mm(again, kin, "RF"), tarsus_in_lab_mm(body, kin, "RF"))
+
+
+def test_a_trial_without_a_gait_file_is_refused_by_name(data_root):
+    """Grip needs the stance flags: a stair trial (no gait file in the data set) is refused,
+    naming the missing file."""
+    from stickjax.mjx.recorded_walking import load_six_legs
+
+    with pytest.raises(DataError, match=r"Animal12_110415_08_28_gait\.csv: file not found"):
+        load_six_legs("Animal12_110415_08_28", data_root)
