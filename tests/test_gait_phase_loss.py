@@ -50,6 +50,14 @@ def _exact(leg, traj):
     return gait_phases(steps), steps
 
 
+def _own_trial(leg, traj, stance=True):
+    """The run after the transient as a recorded trial-leg, with the leg's stance flags (or none)."""
+    t = np.asarray(traj.ts_ms)
+    keep = t >= TRANSIENT_MS
+    flags = model_stance(leg, traj.ys)[keep] if stance else None
+    return synthetic_trial(t[keep], np.asarray(traj.fti_deg)[keep], name="leg", stance=flags, seed=1)
+
+
 def _circ(a, b):
     d = abs(a - b) % 1.0
     return min(d, 1.0 - d)
@@ -116,11 +124,7 @@ def test_recorded_gait_phases_have_bootstrap_scales_and_need_stance_flags(leg_ru
 
 def test_the_gait_phase_terms_are_small_for_the_run_that_made_the_data_and_grow_when_shifted(leg_run):
     leg, _, traj = leg_run
-    t = np.asarray(traj.ts_ms)
-    keep = t >= TRANSIENT_MS
-    trial = synthetic_trial(
-        t[keep], np.asarray(traj.fti_deg)[keep], name="leg", stance=model_stance(leg, traj.ys)[keep], seed=1
-    )
+    trial = _own_trial(leg, traj)
     data = trial_likelihood_data(trial, LikelihoodSettings(gait_phase=True, n_boot=200))
     assert data.phases is not None and "duty_factor_scale" in data.scales()
     own = phase_terms(_smooth(leg, traj), *data.phases)
@@ -128,18 +132,12 @@ def test_the_gait_phase_terms_are_small_for_the_run_that_made_the_data_and_grow_
     shifted = phase_terms(_smooth(leg, traj, delayed), *data.phases)
     assert float(shifted["onset_phase"]) > 10 * float(own["onset_phase"]) + 1.0
     with pytest.raises(DataError, match="touchdown"):
-        trial_likelihood_data(
-            synthetic_trial(t[keep], np.asarray(traj.fti_deg)[keep], name="x"), LikelihoodSettings(gait_phase=True)
-        )
+        trial_likelihood_data(_own_trial(leg, traj, stance=False), LikelihoodSettings(gait_phase=True))
 
 
 def test_the_joint_loss_of_the_leg_has_gait_phase_terms_and_refuses_the_fe_system(leg_run):
     leg, cmd, traj = leg_run
-    t = np.asarray(traj.ts_ms)
-    keep = t >= TRANSIENT_MS
-    trial = synthetic_trial(
-        t[keep], np.asarray(traj.fti_deg)[keep], name="leg", stance=model_stance(leg, traj.ys)[keep], seed=1
-    )
+    trial = _own_trial(leg, traj)
     settings = LikelihoodSettings(gait_phase=True, n_boot=100)
     options = JointOptions(run=RunSettings(t_end_ms=5000.0, transient_ms=TRANSIENT_MS), likelihood=settings)
     data = [trial_likelihood_data(trial, settings)]
