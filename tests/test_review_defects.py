@@ -165,3 +165,18 @@ def test_cli_prints_values_rounded_to_what_they_mean():
     assert _fmt(0.5234042553191489) == "0.523"
     assert _fmt(None) == "n/a"
     assert re.fullmatch(r"\d+\.\d°", _fmt(46.21, 1, "°"))
+
+
+def test_the_descent_compiles_its_step_once():
+    """The start state's best loss was weak-typed, so the second step's state differed in type
+    from the first's and the step compiled twice (33 s against 18 s per step in the leg fit)."""
+    from stickjax.fit.descent import descend
+
+    traces = []
+
+    def loss_fn(free, args, static):
+        traces.append(1)  # runs once per trace, not per step
+        return jnp.sum((free["x"] - args) ** 2), {}
+
+    descend(loss_fn, {"x": jnp.zeros((2, 3))}, jnp.asarray([1.0, 2.0, 3.0]), steps=4, learning_rate=0.1)
+    assert len(traces) == 1

@@ -245,7 +245,8 @@ def descend(
         "free": free0,
         "opt": jax.vmap(adam(learning_rate, lr_decay).init)(free0),
         "best_free": free0,
-        "best_loss": jnp.full((n,), jnp.inf),
+        # a strong dtype: a weak-typed start would make the second step compile again
+        "best_loss": jnp.full((n,), jnp.inf, dtype=jnp.result_type(float)),
         "since_improved": jnp.zeros((n,), jnp.int32),
         "failed": jnp.zeros((n,), bool),
         "converged": jnp.zeros((n,), bool),
