@@ -15,13 +15,13 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import json
 from pathlib import Path
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import numpy as np  # noqa: E402
 
 import stickjax as sj  # noqa: E402
 from stickjax.app.records import versions, write_json  # noqa: E402
@@ -50,7 +50,7 @@ def main() -> None:
     model, _ = sj.load_params(ROOT / "configs" / "params" / "leg.toml", "leg")
     setup = CurveWalking(forward_steps=3, turn_steps=6, after_steps=2, transient_ms=2000.0)
     straight = Path("studies/results/animal_replay/replay.json")
-    straight_rows = __import__("json").loads(straight.read_text())["trials"] if straight.is_file() else []
+    straight_rows = json.loads(straight.read_text())["trials"] if straight.is_file() else []
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rows, results = {}, {}
@@ -119,5 +119,4 @@ def figure(results, path: Path) -> None:
 
 
 if __name__ == "__main__":
-    np.seterr(all="ignore")
     main()
