@@ -5,6 +5,17 @@ import os
 import jax
 
 jax.config.update("jax_enable_x64", True)
+# One compilation cache on disk for every pytest-xdist worker (and every later run): the workers
+# compile many of the same programs (the FE system's and the leg's solves), and the second
+# worker to need one reads it instead of compiling it again. Set STICKJAX_TEST_JAX_CACHE="" to
+# switch it off.
+_CACHE = os.environ.get(
+    "STICKJAX_TEST_JAX_CACHE", os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".jax_cache")
+)
+if _CACHE:
+    jax.config.update("jax_compilation_cache_dir", _CACHE)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 import pytest  # noqa: E402
 

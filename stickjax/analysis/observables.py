@@ -174,6 +174,30 @@ def crossing_period_ms(t_ms: Array, angle_deg: Array, mask: Array, min_amplitude
     return jnp.where(oscillating, safe, jnp.nan)
 
 
+def period_or_window_ms(t_ms: Array, angle_deg: Array, mask: Array, min_amplitude_deg: ArrayLike = 5.0) -> Array:
+    """:func:`crossing_period_ms` where the angle oscillates, else the masked window's length
+    (ms): finite everywhere, for a loss that must not fall off a cliff where a run stops
+    oscillating.
+
+    A run that does not oscillate within the window has a period at least as long as the
+    window, so the fit's period residual stays finite and points back towards oscillation. The
+    two are blended by a smoothstep in the γ range between ``min_amplitude_deg / 2`` and
+    ``min_amplitude_deg``: above that the value is exactly :func:`crossing_period_ms`; below it,
+    the window. With fewer than two crossings it is the window (the crossing period is then at
+    most the window, so the change there is small).
+    """
+    cross, t_cross, lo, hi = _upward_midpoint_crossings(t_ms, angle_deg, mask)
+    n = jnp.sum(cross)
+    first = jnp.min(jnp.where(cross, t_cross, jnp.inf))
+    last = jnp.max(jnp.where(cross, t_cross, -jnp.inf))
+    keep = mask > 0
+    window = jnp.max(jnp.where(keep, t_ms, -jnp.inf)) - jnp.min(jnp.where(keep, t_ms, jnp.inf))
+    crossing = jnp.where(n >= 2, last - first, window) / jnp.maximum(n - 1, 1)
+    a = jnp.clip(2.0 * (hi - lo) / min_amplitude_deg - 1.0, 0.0, 1.0)  # 0 at half the amplitude, 1 at it
+    w = jnp.where(n >= 2, a * a * (3.0 - 2.0 * a), 0.0)
+    return w * crossing + (1.0 - w) * window
+
+
 def smooth_flexing_share_of_moving(
     velocity_deg_s: Array, mask: Array, hold_speed_deg_s: ArrayLike = 10.0, speed_scale_deg_s: ArrayLike = 2.0
 ) -> Array:

@@ -134,6 +134,14 @@ def cmd_fit(args: argparse.Namespace) -> int:
         f"stickjax: fit done{tag}: best loss {result.best_loss[result.best_start]:.4g} after {result.steps_run} "
         f"steps → {out}/fit.json"
     )
+    lsq = record.record.get("least_squares")
+    if lsq:
+        counts = {f: lsq["exit_flags"].count(f) for f in dict.fromkeys(lsq["exit_flags"])}
+        _log(
+            f"stickjax: least squares: {lsq['starts_converged_fraction']:.0%} of {len(lsq['exit_flags'])} starts "
+            f"converged ({', '.join(f'{n} {f}' for f, n in counts.items())}); the best loss was found by "
+            f"{lsq['best_found_by']} (within {lsq['best_found_within']:g})"
+        )
     for name, m in record.record["metrics"].items():
         met = m.get("t10_met", {})
         _log(

@@ -159,7 +159,11 @@ class FitRecord:
             from stickjax.app.fit_plots import fit_figures
 
             rec["figures"] = fit_figures(folder, self.evaluations, self.result.loss_history, self.result.best_start)
-            if rec.get("uncertainty"):
+            if rec.get("least_squares"):
+                from stickjax.app.fit_plots import waterfall_figure
+
+                rec["figures"].append(waterfall_figure(folder, rec["least_squares"]))
+            if rec.get("uncertainty") and "values" in rec["uncertainty"]:
                 from stickjax.app.fit_plots import uncertainty_figures
 
                 centres = {p: float(np.asarray(v["centre"])) for p, v in self.result.priors.items()}
@@ -230,8 +234,16 @@ def run_fit(
     uncertainty = None
     if job.options.uncertainty:
         log("stickjax: Laplace approximation at the optimum (Hessian and Gauss–Newton, forward mode)")
-        uncertainty = fit_uncertainty(job, result, trial_data)
-        for p, u in uncertainty["values"].items():
+        try:
+            uncertainty = fit_uncertainty(job, result, trial_data, log=log)
+        except RuntimeError as err:  # a flat direction or a non-finite Hessian: the fit itself stands
+            log(f"stickjax: no Laplace intervals: {err}; the fit's record is written without them")
+            uncertainty = {
+                "failed": str(err),
+                "flat_direction": getattr(err, "direction", None),
+                "flat_eigenvalue": getattr(err, "eigenvalue", None),
+            }
+        for p, u in uncertainty.get("values", {}).items():
             if p in provenance and not p.startswith("drive."):
                 lo, hi = u["interval_90"]
                 provenance[p] += f"; SE {u['se']:.4g}, 90 % interval {lo:.4g}–{hi:.4g} (Laplace)"
@@ -299,7 +311,9 @@ def run_fit(
     return FitRecord(job, record, result, evaluations, provenance)
 
 
-def fit_uncertainty(job: FitJob, result: JointResult, trial_data) -> dict[str, Any]:
+def fit_uncertainty(
+    job: FitJob, result: JointResult, trial_data, log: Callable[[str], None] | None = None
+) -> dict[str, Any]:
     """The Laplace record (:func:`stickjax.fit.uncertainty.laplace`) at the best start of a
     joint fit, with the spread across starts beside each value."""
     import jax.numpy as jnp
@@ -315,7 +329,7 @@ def fit_uncertainty(job: FitJob, result: JointResult, trial_data) -> dict[str, A
     constraints = {**job.spec.shared, **job.spec.per_trial}
     free = {p: c.to_free(jnp.asarray(result.shared[p])) for p, c in job.spec.shared.items()}
     free |= {p: c.to_free(jnp.asarray(result.per_trial[p])) for p, c in job.spec.per_trial.items()}
-    record = laplace(loss, residuals, free, constraints, result.trials, job.spec.priors)
+    record = laplace(loss, residuals, free, constraints, result.trials, job.spec.priors, log=log)
     ok = [i for i in range(result.best_loss.size) if i not in result.failed]
     for p, v in result.shared_per_start.items():
         if p in record["values"] and ok:

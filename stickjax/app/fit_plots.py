@@ -112,6 +112,31 @@ def fit_figures(
     return names
 
 
+def waterfall_figure(folder: Path, record: dict) -> str:
+    """``waterfall.png``: the least-squares starts' final losses, sorted, converged starts
+    filled and the others open (as Data2Dynamics and pyPESTO draw them)."""
+    loss = np.asarray([np.nan if v is None else v for v in record["final_loss"]], float)
+    flags = np.asarray(record["exit_flags"])
+    order = np.argsort(np.where(np.isfinite(loss), loss, np.inf), kind="stable")
+    fig, ax = _subplots(figsize=(5.5, 3.4), constrained_layout=True)
+    rank = np.arange(1, loss.size + 1)
+    done = flags[order] == "converged"
+    ax.plot(rank, loss[order], color="0.6", lw=0.8)
+    ax.plot(rank[done], loss[order][done], "o", color="C0", label="converged")
+    ax.plot(rank[~done], loss[order][~done], "o", mfc="none", color="C3", label="not converged (budget or non-finite)")
+    if np.any(np.isfinite(loss)) and np.nanmin(loss) > 0:
+        ax.set_yscale("log")
+    ax.set_xlabel("start, by final loss")
+    ax.set_ylabel("final loss (NLL + priors)")
+    ax.set_title(
+        f"{record['best_found_by']} of {loss.size} starts within {record['best_found_within']:g} of the best",
+        fontsize=9,
+    )
+    ax.legend(fontsize=7)
+    fig.savefig(folder / "waterfall.png", dpi=110)
+    return "waterfall.png"
+
+
 def _touchdown_cycles(path: Path, evaluations: list) -> str:
     """T10b's figure: the mean γ cycle from touchdown (phase 0) to the next, model and
     recorded, with each one's duty factor (end of stance) and flexion onset marked."""

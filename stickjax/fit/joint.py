@@ -27,7 +27,7 @@ import json
 import os
 import time
 from collections.abc import Callable, Mapping, Sequence
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import equinox as eqx
 import jax
@@ -42,8 +42,10 @@ from stickjax.fit.drive_levels import LEVEL, level_grid, levels_for_periods, pic
 from stickjax.fit.fit import DescentOptions, _cycles_in_window, require_float64
 from stickjax.fit.gait_phase_loss import has_stance, stance_margin_deg
 from stickjax.fit.joint_result import JointResult, joint_result
+from stickjax.fit.least_squares import least_squares, screen_candidates, screen_starts, solver_record
 from stickjax.fit.likelihood import LikelihoodSettings, TrialData, nll_residuals, nll_terms
 from stickjax.fit.param_paths import Subject, get_values, set_values
+from stickjax.fit.uncertainty import forward_mode
 from stickjax.solve.settings import STRICT
 
 
@@ -57,6 +59,14 @@ class JointOptions(DescentOptions):
     likelihood: LikelihoodSettings = LikelihoodSettings()
     level_grid: Annotated[int, Field(ge=3)] = 12
     uncertainty: bool = False  # a Laplace approximation at the optimum (stickjax.fit.uncertainty)
+    #: "adam": the gradient descent of stickjax.fit.descent (``steps`` Adam steps);
+    #: "lm": Levenberg–Marquardt on the weighted residuals (stickjax.fit.least_squares), from the
+    #: ``n_starts`` best of ``screen_points`` Latin-hypercube starts, ``steps`` = its step budget
+    method: Literal["adam", "lm"] = "adam"
+    screen_points: Annotated[int, Field(ge=0)] = 256  # LM: Latin-hypercube starts screened by their loss
+    screen_factor: Annotated[float, Field(gt=1)] = 2.0  # LM: box x0/f..x0*f of positive values without a prior
+    lm_rtol: Annotated[float, Field(gt=0)] = 1e-6  # LM: Cauchy termination, relative
+    lm_atol: Annotated[float, Field(gt=0)] = 1e-6  # LM: Cauchy termination, absolute
 
 
 @dataclasses.dataclass(frozen=True)
@@ -213,6 +223,38 @@ def _starts(subject: Subject, spec: JointSpec, options: JointOptions, levels0: n
     return {p: jnp.asarray(np.stack([s[p] for s in starts])) for p in base}
 
 
+def _least_squares_descent(begin, spec, options, data, levels0, args, progress, log):
+    """Screen, then Levenberg–Marquardt from the best ``n_starts`` (the module docstring of
+    :mod:`stickjax.fit.least_squares`); the residuals' solves run in forward mode."""
+    static = _static(spec, options, data)
+    if options.screen_points:
+        first = _starts(begin, spec, dataclasses.replace(options, n_starts=1), levels0)
+        constraints = {**spec.shared, **spec.per_trial}
+        candidates = screen_candidates(
+            first, constraints, spec.priors, args[4], options.screen_points, options.screen_factor, options.seed
+        )
+        if log:
+            log(f"screen: {options.screen_points} Latin-hypercube starts and the default start, by their loss")
+        free0, picked, screened = screen_starts(
+            _joint_loss, candidates, args, static, options.n_starts, progress=progress
+        )
+    else:
+        free0, picked, screened = _starts(begin, spec, options, levels0), np.arange(options.n_starts), np.asarray([])
+    fwd = _static(spec, forward_mode(options), data)
+    descent = least_squares(
+        _joint_residuals,
+        free0,
+        args,
+        fwd,
+        max_steps=options.steps,
+        rtol=options.lm_rtol,
+        atol=options.lm_atol,
+        progress=progress,
+        log=log,
+    )
+    return descent, {"picked": picked, "losses": screened}
+
+
 def _fingerprint(
     spec: JointSpec, options: JointOptions, data: Sequence[TrialData], subject: Subject, begin: Subject
 ) -> str:
@@ -302,6 +344,13 @@ def joint_fit(
         if log:
             log("start drive levels (period search): " + ", ".join(f"{x:.4f}" for x in levels0))
     lv = np.asarray(levels0 if levels0 is not None else np.zeros(len(data)), float)
+    if options.method == "lm":
+        descent, screen = _least_squares_descent(begin, spec, options, data, lv, args, progress, log)
+        wall = time.perf_counter() - t0
+        result = joint_result(descent, subject, spec, data, descent.state["best_free"], loss, args, wall)
+        result.solver = solver_record(descent, screen, options.screen_points)
+        result.solver["tolerances"] = {"rtol": options.lm_rtol, "atol": options.lm_atol, "max_steps": options.steps}
+        return result
     free0 = _starts(begin, spec, options, lv)
     descent = descend(
         _joint_loss,

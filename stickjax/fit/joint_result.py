@@ -55,6 +55,8 @@ class JointResult:
     scales: list[dict[str, Any]]
     provenance: dict[str, str]
     wall_time_s: float
+    #: the least-squares fitter's record (exit flags, convergence, the screen); None for Adam
+    solver: dict[str, Any] | None = None
 
     def trial_subject(self, i: int) -> Subject:
         """The fitted subject of trial-leg ``i`` (shared values plus its own)."""
@@ -88,6 +90,8 @@ class JointResult:
             "backtracks_per_start": self.backtracks,
             "loss_history": self.loss_history,
             "wall_time_s": self.wall_time_s,
+            "method": "adam" if self.solver is None else self.solver["method"],
+            "least_squares": self.solver,
         }
 
 

@@ -12,8 +12,8 @@ from jaxtyping import Array
 
 from stickjax.analysis.observables import (
     _upward_midpoint_crossings,
-    crossing_period_ms,
     first_rise_ms,
+    period_or_window_ms,
     smooth_flexing_share_of_moving,
     smooth_flexion_time_fraction,
     smooth_period_ms,
@@ -152,7 +152,8 @@ def fit_gait_metrics(
     (dead band ``hold_speed_deg_s``, :func:`~stickjax.analysis.observables.smooth_flexing_share_of_moving`), and
     the midpoint-crossing period
     (:func:`~stickjax.analysis.observables.crossing_period_ms`; unlike the total-variation period it stays
-    exact when γ overshoots)."""
+    exact when γ overshoots). Where the run stops oscillating the period is the window's length
+    (:func:`~stickjax.analysis.observables.period_or_window_ms`), so the loss stays finite there."""
     mask = (trajectory.ts_ms >= transient_ms).astype(trajectory.ts_ms.dtype)
     gamma = trajectory.fti_deg
     lo, hi = smooth_range_deg(gamma, mask, range_temperature_deg)
@@ -166,7 +167,7 @@ def fit_gait_metrics(
     whole = jax.lax.stop_gradient(((ts >= first) & (ts < last)).astype(ts.dtype))
     whole = jnp.where(last > first, whole, mask)  # fewer than two crossings: the whole window
     return FitGaitMetrics(
-        period_ms=crossing_period_ms(trajectory.ts_ms, gamma, mask),
+        period_ms=period_or_window_ms(trajectory.ts_ms, gamma, mask),
         flexing_fraction=smooth_flexing_share_of_moving(velocity, whole * valid, hold_speed_deg_s, speed_scale_deg_s),
         fti_min_deg=lo,
         fti_max_deg=hi,

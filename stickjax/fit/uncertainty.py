@@ -26,6 +26,7 @@ is one the data do not determine beyond what the prior says.
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -75,6 +76,16 @@ def name_direction(vector: np.ndarray, names: Sequence[str], keep: float = 0.25,
     return " ".join(f"{'+' if v[i] >= 0 else '−'}{abs(v[i]):.2f} {names[i]}" for i in order)
 
 
+class FlatDirectionError(RuntimeError):
+    """Neither the Hessian nor Gauss–Newton is positive definite at the optimum: ``direction``
+    names the flattest direction (:func:`name_direction`), ``eigenvalue`` its curvature."""
+
+    def __init__(self, message: str, direction: str | None = None, eigenvalue: float | None = None):
+        super().__init__(message)
+        self.direction = direction
+        self.eigenvalue = eigenvalue
+
+
 def laplace(
     loss: Callable[[Any], Any],
     residuals: Callable[[Any], jax.Array],
@@ -82,6 +93,7 @@ def laplace(
     constraints: Mapping[str, Any],
     trials: Sequence[str],
     priors: Mapping[str, float] | None = None,
+    log: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     """The Laplace approximation at the free coordinates ``free`` (one start; module docstring).
 
@@ -98,8 +110,13 @@ def laplace(
     z, unravel = ravel_pytree(dict(free))
     names = labels(free, trials)
     f = lambda v: loss(unravel(v))[0]  # noqa: E731
+    say = log or (lambda _: None)
+    t0 = time.perf_counter()
+    say(f"Laplace 1/2: the Hessian of {z.size} free values (forward over forward mode) …")
     hessian = np.asarray(jax.jit(jax.jacfwd(jax.jacfwd(f)))(z))
+    say(f"Laplace 2/2: the residuals' Jacobian (Gauss–Newton) … ({time.perf_counter() - t0:.0f} s so far)")
     jac = np.asarray(jax.jit(jax.jacfwd(lambda v: residuals(unravel(v))))(z))
+    say(f"Laplace: done in {time.perf_counter() - t0:.0f} s")
     gauss_newton = jac.T @ jac
     if not (np.all(np.isfinite(hessian)) and np.all(np.isfinite(gauss_newton))):
         raise RuntimeError("the loss is not twice differentiable at the optimum (a non-finite Hessian)")
@@ -107,7 +124,15 @@ def laplace(
     cov_g, eig_g = _inverse(gauss_newton)
     source = "hessian" if cov_h is not None else "gauss_newton" if cov_g is not None else None
     if source is None:
-        raise RuntimeError("neither the Hessian nor Gauss–Newton is positive definite: some direction is flat")
+        lam, vec = np.linalg.eigh(0.5 * (gauss_newton + gauss_newton.T))
+        short = [_short(n, constraints[n.split("[")[0]]) for n in names]
+        flat = name_direction(vec[:, 0], short)
+        raise FlatDirectionError(
+            f"neither the Hessian nor Gauss–Newton is positive definite: the direction {flat} is flat "
+            f"(Gauss–Newton eigenvalue {lam[0]:.3g})",
+            direction=flat,
+            eigenvalue=float(lam[0]),
+        )
     cov = cov_h if cov_h is not None else cov_g
     assert cov is not None
     se_z = np.sqrt(np.diag(cov))
@@ -207,4 +232,4 @@ def strongest_pairs(record: Mapping[str, Any], n: int = 3) -> list[tuple[str, st
     return sorted(pairs, key=lambda x: -abs(x[2]))[:n]
 
 
-__all__ = ["Z90", "forward_mode", "labels", "laplace", "name_direction", "strongest_pairs"]
+__all__ = ["Z90", "FlatDirectionError", "forward_mode", "labels", "laplace", "name_direction", "strongest_pairs"]

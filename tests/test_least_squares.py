@@ -1,0 +1,160 @@
+"""The least-squares fitter (stickjax.fit.least_squares): exit flags, the screen, the period
+that does not fall off a cliff where a run stops oscillating, and the Laplace step's flat
+direction."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from stickjax.analysis.observables import crossing_period_ms, period_or_window_ms
+from stickjax.fit.constraints import Bounded, Positive
+from stickjax.fit.least_squares import (
+    best_found_by,
+    latin_hypercube_box,
+    least_squares,
+    screen_candidates,
+    screen_starts,
+    solver_record,
+)
+from stickjax.fit.uncertainty import FlatDirectionError, laplace
+
+X = jnp.linspace(0.0, 1.0, 25)
+
+
+def _decay(free, args, static):
+    """Residuals of a two-parameter exponential against data made at a = 2, b = 3."""
+    del static
+    return free["a"] * jnp.exp(-free["b"] * X) - args
+
+
+def _decay_loss(free, args, static):
+    r = _decay(free, args, static)
+    return 0.5 * jnp.sum(jnp.square(r)), None
+
+
+DATA = 2.0 * jnp.exp(-3.0 * X)
+
+
+def test_each_start_ends_with_its_exit_flag():
+    """A start that converges says so, one out of steps says 'step budget', a NaN start says
+    'non-finite' and does not stop the others; the final loss, gradient and steps are reported."""
+    free0 = {"a": jnp.asarray([1.0, 9.0, jnp.nan]), "b": jnp.asarray([1.0, 0.05, 1.0])}
+    wide = least_squares(_decay, free0, DATA, max_steps=60, rtol=1e-10, atol=1e-10)
+    assert wide.state["exit_flags"][0] == "converged"
+    assert wide.state["exit_flags"][2] == "non-finite" and 2 in wide.failed
+    assert np.allclose(np.asarray(wide.state["best_free"]["a"])[0], 2.0, rtol=1e-8)
+    assert np.allclose(np.asarray(wide.state["best_free"]["b"])[0], 3.0, rtol=1e-8)
+    assert wide.state["grad_norm_free"][0] < 1e-8
+    short = least_squares(_decay, free0, DATA, max_steps=2, rtol=1e-12, atol=1e-12)
+    assert short.state["exit_flags"][:2] == ["step budget", "step budget"]
+    assert short.state["steps_per_start"][:2] == [2, 2]
+    record = solver_record(wide, {"picked": [0, 1, 2], "losses": [1.0, 2.0, np.nan]}, points=3)
+    assert record["starts_converged_fraction"] == pytest.approx(sum(f == "converged" for f in record["exit_flags"]) / 3)
+    assert record["screen"]["finite_fraction"] == pytest.approx(2 / 3)
+    # the history holds the loss of every start at every step (None where it is not finite)
+    assert len(wide.history) >= 2 and wide.history[-1][2] is None and wide.history[-1][0] < 1e-12
+
+
+def test_best_found_by_counts_the_starts_near_the_best():
+    assert best_found_by(np.asarray([10.0, 10.05, 10.2, np.nan, 30.0])) == 2
+    assert best_found_by(np.asarray([np.nan])) == 0
+
+
+def test_the_screen_draws_inside_the_boxes_and_keeps_the_lowest_losses():
+    first = {"a": np.asarray([np.log(2.5)]), "b": np.asarray([[0.0, 0.0]])}
+    constraints = {"a": Positive(), "b": Bounded(0.0, 4.0)}
+    cand = screen_candidates(first, constraints, {"a": 0.25}, {"a": np.log(2.0)}, points=64, factor=2.0, seed=1)
+    assert cand["a"].shape == (65,) and cand["b"].shape == (65, 2)
+    assert cand["a"][0] == first["a"][0]  # the default start comes first
+    assert np.all(np.abs(cand["a"][1:] - np.log(2.0)) <= 1.96 * 0.25 + 1e-12)  # the prior's 95 % box
+    b = np.asarray(Bounded(0.0, 4.0).from_free(jnp.asarray(cand["b"][1:])))
+    assert np.all((b >= 0.04 - 1e-9) & (b <= 3.96 + 1e-9))
+    # a Latin hypercube: each of the 64 strata of each coordinate holds exactly one point
+    unit = (latin_hypercube_box(np.zeros(3), np.ones(3), 64, seed=0) * 64).astype(int)
+    assert all(sorted(unit[:, j]) == list(range(64)) for j in range(3))
+    cands = {"a": np.asarray([1.0, 2.0, 9.0, np.nan]), "b": np.asarray([1.0, 3.0, 0.1, 1.0])}
+    starts, picked, loss = screen_starts(_decay_loss, cands, DATA, None, keep=2, chunk=3)
+    assert list(picked) == [1, 0] and np.isnan(loss[3])
+    assert np.allclose(np.asarray(starts["a"]), [2.0, 1.0])
+
+
+def test_the_period_has_no_cliff_where_the_oscillation_dies():
+    """Below the amplitude threshold the crossing period is NaN (a cliff); the fit's period is
+    the window's length there, the crossing period at full amplitude, and continuous between."""
+    t = jnp.arange(0.0, 4000.0, 1.0)
+    mask = jnp.ones_like(t)
+    amps = np.linspace(0.0, 8.0, 161)
+    fit, crossing = [], []
+    for a in amps:
+        g = 60.0 + a * jnp.sin(2 * jnp.pi * t / 700.0)
+        fit.append(float(period_or_window_ms(t, g, mask)))
+        crossing.append(float(crossing_period_ms(t, g, mask)))
+    fit, crossing = np.asarray(fit), np.asarray(crossing)
+    assert np.all(np.isnan(crossing[amps * 2 < 5.0]))  # the old period: NaN below 5° of range
+    assert np.all(np.isfinite(fit))
+    assert np.allclose(fit[amps * 2 >= 5.0], crossing[amps * 2 >= 5.0])
+    assert np.allclose(fit[amps * 2 <= 2.5], 3999.0)
+    assert np.max(np.abs(np.diff(fit))) < 0.1 * (3999.0 - 700.0)  # no jump: the blend is smooth
+    grad = jax.grad(lambda a: period_or_window_ms(t, 60.0 + a * jnp.sin(2 * jnp.pi * t / 700.0), mask))
+    assert all(np.isfinite(float(grad(jnp.asarray(a)))) for a in (0.0, 1.5, 3.0, 6.0))
+
+
+def test_a_flat_direction_is_named_by_the_laplace_step():
+    """A loss that depends on a + b alone: no covariance, and the error names the flat direction."""
+
+    def residuals(free):
+        s = free["x.a"] + free["x.b"]
+        return jnp.stack([s - 1.0, 2.0 * (s - 1.0)])
+
+    def loss(free):
+        return 0.5 * jnp.sum(jnp.square(residuals(free))), None
+
+    free = {"x.a": jnp.asarray(0.3), "x.b": jnp.asarray(0.7)}
+    with pytest.raises(FlatDirectionError, match="flat") as info:
+        laplace(loss, residuals, free, {"x.a": Positive(), "x.b": Positive()}, ["t"])
+    assert "ln a" in info.value.direction and "ln b" in info.value.direction
+    assert "−" in info.value.direction  # a − b is the flat one
+
+
+def test_the_joint_loss_and_its_gradient_stay_finite_where_the_cpg_stops(fe_model):
+    """Scan g_app5 across the FE system's oscillation onset (near 0.118 nS at g_app6 = 0.1):
+    the loss and its gradient are finite on both sides (the crossing period made them NaN below
+    the onset: the cliff), the silent side costs more, and its gradient points towards the
+    oscillation. (The loss still steps up by about 3e6 within 0.001 nS of the onset: the
+    oscillation starts at full amplitude, so the γ range jumps; see docs/fitting.md.)"""
+    import stickjax as sj
+    from conftest import FORWARD, commands
+
+    from stickjax.fit.drive import DriveLine
+    from stickjax.fit.joint import JointOptions, JointSpec, joint_loss_function
+    from stickjax.fit.likelihood import LikelihoodSettings, trial_likelihood_data
+    from stickjax.fit.param_paths import Subject
+    from stickjax.io.recordings import synthetic_trial
+    from stickjax.solve.settings import RunSettings
+
+    tr = sj.simulate(fe_model, commands(*FORWARD), t1_ms=7000.0, save_dt_ms=1.0)
+    t, g = np.asarray(tr.ts_ms), np.asarray(tr.fti_deg)
+    keep = t >= 1500.0
+    trial = synthetic_trial(t[keep], g[keep], name="model_0", noise_deg=0.5, seed=0)
+    options = JointOptions(
+        run=RunSettings(t_end_ms=5000.0, transient_ms=1500.0, rtol=1e-5, atol=1e-5),
+        likelihood=LikelihoodSettings(n_boot=100),
+        n_starts=1,
+    )
+    level = Bounded(-0.15, 0.15)
+    spec = JointSpec(shared={"springs.k_flexor_flexion": Positive()}, per_trial={"drive.level_ns": level})
+    subject = Subject(fe_model, commands(*FORWARD), DriveLine(FORWARD, angle_deg=0.0))  # the level moves g_app5
+    loss, _, _ = joint_loss_function(subject, [trial_likelihood_data(trial, options.likelihood)], spec, options)
+    g5 = np.asarray([0.105, 0.110, 0.115, 0.121, 0.125])
+    z = {
+        "springs.k_flexor_flexion": jnp.full((g5.size,), jnp.log(fe_model.springs.k_flexor_flexion)),
+        "drive.level_ns": level.to_free(jnp.asarray(g5 - FORWARD[0]))[:, None],
+    }
+    value, grad = jax.jit(jax.vmap(jax.value_and_grad(lambda q: loss(q)[0])))(z)
+    value, dlevel = np.asarray(value), np.asarray(grad["drive.level_ns"])[:, 0]
+    assert np.all(np.isfinite(value)) and np.all(np.isfinite(dlevel))
+    assert np.all(np.isfinite(np.asarray(grad["springs.k_flexor_flexion"])))
+    silent, oscillating = value[:3], value[3:]
+    assert silent.min() > oscillating.max()
+    assert np.all(dlevel[:3] < 0)  # a larger g_app5 (towards the oscillation) lowers the loss
