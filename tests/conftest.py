@@ -26,6 +26,9 @@ CALIBRATED = os.path.join(ROOT, "configs", "params", "fe.toml")
 FORWARD = (0.2095, 0.1000)  # published drives (nS), Knops et al. 2013 section 3.1
 # `--set` overrides that make a fit job small enough for a test (5 s runs, loose tolerances).
 SMALL_FIT = [
+    # the job plumbing these tests check does not depend on the optimiser: Adam's one step is
+    # cheaper than a least-squares step (tests/test_least_squares.py and test_joint_fit.py test lm)
+    "fit.method=adam",
     "fit.uncertainty=false",  # the Laplace step has its own tests (test_uncertainty, the synthetic end-to-end fit)
     "fit.level_grid=5",
     "likelihood.n_boot=100",

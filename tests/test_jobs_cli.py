@@ -19,6 +19,7 @@ SWEEP_CFG = Path(ROOT) / "configs" / "sweep_gapp.toml"
 PARAMS = Path(ROOT) / "configs" / "params" / "fe.toml"
 # A fast fit: 2 starts × 2 steps on short runs.
 QUICK = [
+    "fit.method=adam",  # the job's plumbing, not its optimiser (tests/test_least_squares.py)
     "fit.steps=2",
     "fit.n_starts=2",
     "fit.level_grid=6",

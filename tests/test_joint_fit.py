@@ -326,3 +326,42 @@ def test_batched_evaluation_runs_give_the_single_runs_metrics(fe_model, model_tr
         assert t[0] == pytest.approx(run.transient_ms) and t[-1] == pytest.approx(
             evaluation_t_end_ms(trial, settings, run)
         )
+
+
+def test_a_least_squares_fit_records_its_starts_and_survives_a_flat_laplace(model_root, tmp_path, monkeypatch, capsys):
+    """``fit.method = "lm"``: the screen and the LM's exit flags are in fit.json, the CLI
+    prints them, waterfall.png is drawn; and when the Laplace step finds a flat direction the
+    fit's record and parameter file are written all the same, naming that direction."""
+    import stickjax.app.fit_job as fit_job
+    from stickjax.fit.uncertainty import FlatDirectionError
+
+    def flat(*args, **kwargs):
+        raise FlatDirectionError("planted: the direction +0.71 ln a − 0.71 ln b is flat", "+0.71 ln a − 0.71 ln b", 0.0)
+
+    monkeypatch.setattr(fit_job, "fit_uncertainty", flat)
+    out = tmp_path / "fit_lm"
+    sets = _sets(
+        [
+            'data.fit=["Animal12_110415_00_32:LM"]',
+            "data.evaluate=[]",
+            "fit.method=lm",
+            "fit.steps=2",
+            "fit.n_starts=2",
+            "fit.screen_points=6",
+            "fit.uncertainty=true",
+        ]
+    )
+    assert main(["fit", str(FIT_CFG), "--data", str(model_root), "--out", str(out), "--no-progress"] + sets) == 0
+    rec = json.loads((out / "fit.json").read_text())
+    lsq = rec["least_squares"]
+    assert rec["method"] == "lm" and len(lsq["exit_flags"]) == 2
+    assert set(lsq["exit_flags"]) <= {"converged", "step budget", "non-finite"}
+    assert lsq["screen"]["points"] == 6 and len(lsq["screen"]["picked"]) == 2
+    assert lsq["steps_per_start"] and all(k <= 2 for k in lsq["steps_per_start"])
+    assert 0.0 <= lsq["starts_converged_fraction"] <= 1.0 and lsq["best_found_by"] >= 1
+    assert "waterfall.png" in rec["figures"] and (out / "waterfall.png").stat().st_size > 0
+    assert rec["uncertainty"]["flat_direction"] == "+0.71 ln a − 0.71 ln b"
+    assert (out / "params.fitted.toml").exists()
+    assert rec["git_commit"] is None or len(rec["git_commit"]) == 40
+    printed = capsys.readouterr()
+    assert "least squares:" in printed.out + printed.err and "no Laplace intervals" in printed.out + printed.err

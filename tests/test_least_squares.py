@@ -6,9 +6,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import FORWARD, commands
 
+import stickjax as sj
 from stickjax.analysis.observables import crossing_period_ms, period_or_window_ms
 from stickjax.fit.constraints import Bounded, Positive
+from stickjax.fit.drive import DriveLine
+from stickjax.fit.joint import JointOptions, JointSpec, joint_loss_function
 from stickjax.fit.least_squares import (
     best_found_by,
     latin_hypercube_box,
@@ -17,7 +21,11 @@ from stickjax.fit.least_squares import (
     screen_starts,
     solver_record,
 )
+from stickjax.fit.likelihood import LikelihoodSettings, trial_likelihood_data
+from stickjax.fit.param_paths import Subject
 from stickjax.fit.uncertainty import FlatDirectionError, laplace
+from stickjax.io.recordings import synthetic_trial
+from stickjax.solve.settings import RunSettings
 
 X = jnp.linspace(0.0, 1.0, 25)
 
@@ -123,16 +131,6 @@ def test_the_joint_loss_and_its_gradient_stay_finite_where_the_cpg_stops(fe_mode
     the onset: the cliff), the silent side costs more, and its gradient points towards the
     oscillation. (The loss still steps up by about 3e6 within 0.001 nS of the onset: the
     oscillation starts at full amplitude, so the γ range jumps; see docs/fitting.md.)"""
-    import stickjax as sj
-    from conftest import FORWARD, commands
-
-    from stickjax.fit.drive import DriveLine
-    from stickjax.fit.joint import JointOptions, JointSpec, joint_loss_function
-    from stickjax.fit.likelihood import LikelihoodSettings, trial_likelihood_data
-    from stickjax.fit.param_paths import Subject
-    from stickjax.io.recordings import synthetic_trial
-    from stickjax.solve.settings import RunSettings
-
     tr = sj.simulate(fe_model, commands(*FORWARD), t1_ms=7000.0, save_dt_ms=1.0)
     t, g = np.asarray(tr.ts_ms), np.asarray(tr.fti_deg)
     keep = t >= 1500.0
@@ -158,3 +156,60 @@ def test_the_joint_loss_and_its_gradient_stay_finite_where_the_cpg_stops(fe_mode
     silent, oscillating = value[:3], value[3:]
     assert silent.min() > oscillating.max()
     assert np.all(dlevel[:3] < 0)  # a larger g_app5 (towards the oscillation) lowers the loss
+
+
+@pytest.fixture(scope="module")
+def recovery(fe_model):
+    """Two model-made trial-legs at two drive levels (0.5° noise), and a Levenberg–Marquardt fit
+    of the two spring constants (priors σ = 0.25) and the levels, started 30 % away."""
+    from stickjax.fit.joint import joint_fit, joint_residual_function
+    from stickjax.fit.param_paths import get_values, set_values
+    from stickjax.fit.uncertainty import forward_mode
+
+    truth = Subject(fe_model, commands(*FORWARD), DriveLine(FORWARD, angle_deg=-45.0))
+    trials = []
+    for i, lv in enumerate((0.0, 0.02)):
+        s = set_values(truth, {"drive.level_ns": lv})
+        tr = sj.simulate(s.model, s.effective_commands(), t1_ms=7000.0, save_dt_ms=1.0, rtol=1e-8, atol=1e-8)
+        t, g = np.asarray(tr.ts_ms), np.asarray(tr.fti_deg)
+        keep = t >= 1500.0
+        trials.append(synthetic_trial(t[keep], g[keep], name=f"model_{i}", noise_deg=0.5, seed=i))
+    run = RunSettings(t_end_ms=4500.0, transient_ms=1500.0, rtol=1e-8, atol=1e-8)
+    options = JointOptions(
+        run=run,
+        likelihood=LikelihoodSettings(n_boot=100),
+        n_starts=1,
+        steps=15,
+        method="lm",
+        screen_points=0,
+        level_grid=5,
+    )
+    data = [trial_likelihood_data(t, options.likelihood) for t in trials]
+    paths = ("springs.k_flexor_flexion", "springs.k_extensor_extension")
+    true = {p: float(np.asarray(get_values(truth, [p])[p])) for p in paths}
+    start = set_values(truth, {paths[0]: true[paths[0]] * 1.3, paths[1]: true[paths[1]] * 0.7})
+    spec = JointSpec(
+        shared={p: Positive() for p in paths},
+        per_trial={"drive.level_ns": Bounded(-0.08, 0.08)},
+        priors={p: 0.25 for p in paths},
+    )
+    result = joint_fit(start, data, spec, options, progress=False)
+    loss, _, _ = joint_loss_function(start, data, spec, forward_mode(options))
+    residuals = joint_residual_function(start, data, spec, forward_mode(options))
+    free = {p: jnp.log(jnp.asarray(result.shared[p])) for p in paths}
+    free["drive.level_ns"] = Bounded(-0.08, 0.08).to_free(jnp.asarray(result.per_trial["drive.level_ns"]))
+    record = laplace(loss, residuals, free, {**spec.shared, **spec.per_trial}, result.trials, spec.priors)
+    return result, record, true
+
+
+@pytest.mark.slow  # 206 s on the 2-core CPU (15 LM steps and the Laplace step at tolerance 1e-8)
+def test_the_least_squares_fit_recovers_a_synthetic_truth_from_30_percent_away(recovery):
+    """Every shared value ends within 3 Laplace standard errors of the truth, from a start
+    that is more than 3 of them away (a fitter that stopped at its first step would fail)."""
+    result, record, true = recovery
+    assert result.solver is not None and result.steps_run > 1
+    for p, x in true.items():
+        se = record["values"][p]["se"]
+        assert abs(result.shared[p] - x) < 3 * se, (p, result.shared[p], x, se)
+        start = x * (1.3 if "flexor_flexion" in p else 0.7)
+        assert abs(start - x) > 3 * se  # the start itself would fail

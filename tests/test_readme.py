@@ -35,7 +35,8 @@ def test_readme_fitting_and_sweep_example_runs():
     sweep_line, fit_line = result.stdout.strip().split("\n")[-2:]
     assert sweep_line.endswith(" 0")  # no failed samples
     g5, failed = fit_line.split(" ", 1)
-    assert abs(float(g5) - 0.22) < 0.011 and failed == "{}"  # recovered within 5 %
+    assert "sj.Schedule.constant(0.18)" in block  # the fit starts 0.04 nS away from the truth (0.22)
+    assert abs(float(g5) - 0.22) < 0.003 and failed == "{}"  # and ends within 0.003 nS of it
 
 
 def test_readme_leg_example_runs():

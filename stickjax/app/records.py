@@ -11,14 +11,45 @@ from typing import Any
 def versions() -> dict[str, str]:
     """Installed versions of stickjax and the libraries its numbers depend on."""
     out = {}
-    for pkg in ("stickjax", "jax", "jaxlib", "diffrax", "equinox", "optax"):
+    for pkg in ("stickjax", "jax", "jaxlib", "diffrax", "equinox", "optax", "optimistix"):
         try:
             out[pkg] = version(pkg)
         except Exception:  # noqa: BLE001 - a missing distribution is reported, not fatal
             out[pkg] = "unknown"
+    if out["stickjax"] == "unknown":  # imported from a source tree that was not installed
+        import stickjax
+
+        out["stickjax"] = f"{getattr(stickjax, '__version__', 'unknown')} (source tree, not installed)"
     return out
 
 
+def git_state(where: str | Path | None = None) -> dict[str, Any]:
+    """The commit of the checkout that holds stickjax (or ``where``), and whether its tree had
+    uncommitted changes: ``{"git_commit": sha or None, "git_dirty": bool or None}`` (None
+    outside a git checkout, e.g. an installed wheel)."""
+    import subprocess
+
+    cwd = Path(where) if where is not None else Path(__file__).resolve().parents[2]
+    try:
+        sha = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, timeout=10, check=True
+        ).stdout.strip()
+        status = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=cwd,
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout
+    except (OSError, subprocess.SubprocessError):
+        return {"git_commit": None, "git_dirty": None}
+    return {"git_commit": sha or None, "git_dirty": bool(status.strip())}
+
+
 def write_json(path: Path, record: dict[str, Any]) -> None:
-    """``record`` as indented JSON (one trailing newline)."""
+    """``record`` as indented JSON (one trailing newline), with the git commit that made it
+    (:func:`git_state`) where the record does not already name one."""
+    if "git_commit" not in record:
+        record = {**record, **git_state()}
     path.write_text(json.dumps(record, indent=2) + "\n")

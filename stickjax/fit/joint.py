@@ -65,8 +65,10 @@ class JointOptions(DescentOptions):
     method: Literal["adam", "lm"] = "adam"
     screen_points: Annotated[int, Field(ge=0)] = 256  # LM: Latin-hypercube starts screened by their loss
     screen_factor: Annotated[float, Field(gt=1)] = 2.0  # LM: box x0/f..x0*f of positive values without a prior
-    lm_rtol: Annotated[float, Field(gt=0)] = 1e-6  # LM: Cauchy termination, relative
-    lm_atol: Annotated[float, Field(gt=0)] = 1e-6  # LM: Cauchy termination, absolute
+    # LM: Cauchy termination: a step below 0.1 % of the free values and a change below 1e-3
+    # standard errors in every residual (the residuals are in units of their bootstrap scales)
+    lm_rtol: Annotated[float, Field(gt=0)] = 1e-3
+    lm_atol: Annotated[float, Field(gt=0)] = 1e-3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -235,8 +237,10 @@ def _least_squares_descent(begin, spec, options, data, levels0, args, progress, 
         )
         if log:
             log(f"screen: {options.screen_points} Latin-hypercube starts and the default start, by their loss")
+        # one batch on an accelerator (its loops are latency-bound); chunks on the CPU, for the bar
+        chunk = 32 if jax.default_backend() == "cpu" else options.screen_points + 1
         free0, picked, screened = screen_starts(
-            _joint_loss, candidates, args, static, options.n_starts, progress=progress
+            _joint_loss, candidates, args, static, options.n_starts, chunk=chunk, progress=progress
         )
     else:
         free0, picked, screened = _starts(begin, spec, options, levels0), np.arange(options.n_starts), np.asarray([])
