@@ -27,8 +27,11 @@ demo: $(STAMP)
 	# Curve walking on the six-legged MJX body (Figs. 9-10, T8): turns A and B in one batch.
 	$(VENV)/bin/stickjax replay configs/curve_walking.toml --out results/curve_walking --overwrite
 
+# pytest-xdist workers, one per core (-n auto), each test file on one worker (its module
+# fixtures are made once), one JAX compilation cache on disk shared by the workers
+# (tests/conftest.py), and the 15 slowest tests listed at the end.
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n auto --dist loadfile --durations=15
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow

@@ -40,6 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import fit_sweep  # noqa: E402
 
 from stickjax.app.fit_job import _load, data_available, synthetic_reference  # noqa: E402
+from stickjax.app.records import git_state  # noqa: E402
 from stickjax.fit.descent import descend  # noqa: E402
 from stickjax.fit.joint import LEVEL, _joint_loss, _starts, joint_loss_function, levels_for_periods  # noqa: E402
 from stickjax.fit.likelihood import trial_likelihood_data  # noqa: E402
@@ -101,6 +102,35 @@ def gradient_arm(job, subject, args, static, levels, budget_s: float, learning_r
     }
 
 
+def lm_arm(job, subject, data, args, levels, max_steps: int):
+    """The least-squares fitter (``[fit] method = "lm"``) from the same start as the other arms
+    (the job's start, levels from the period search; one start, no screen), its best loss so far
+    against wall time (compilation included) from its per-step times."""
+    from stickjax.fit.joint import _joint_residuals, _static
+    from stickjax.fit.least_squares import least_squares
+    from stickjax.fit.uncertainty import forward_mode
+
+    t0 = time.perf_counter()
+    one = dataclasses.replace(job.options, n_starts=1)
+    free0 = _starts(subject, job.spec, one, levels)
+    static = _static(job.spec, forward_mode(job.options), data)
+    d = least_squares(
+        _joint_residuals, free0, args, static, max_steps=max_steps, rtol=job.options.lm_rtol, atol=job.options.lm_atol
+    )
+    curve, best = [], np.inf
+    for row, t in zip(d.history, d.state["step_wall_s"]):
+        if row[0] is not None:
+            best = min(best, row[0])
+        curve.append((t, best))
+    return {
+        "curve": curve,
+        "steps": d.state["steps_per_start"][0],
+        "exit_flag": d.state["exit_flags"][0],
+        "grad_norm_free": d.state["grad_norm_free"][0],
+        "wall_s": time.perf_counter() - t0,
+    }
+
+
 def cmaes_arm(job, subject, args, static, levels, budget_s: float, popsize: int, seed: int):
     import nevergrad as ng
 
@@ -143,6 +173,8 @@ def main(argv=None) -> int:
     parser.add_argument("--synthetic", action="store_true", help="use the job's synthetic reference")
     parser.add_argument("--learning-rate", type=float, default=None, help="override the job's Adam learning rate")
     parser.add_argument("--gradient-only", action="store_true", help="run only the gradient arm (print its curve)")
+    parser.add_argument("--arms", default="lm,adam,cmaes", help="which arms to run, of lm, adam and cmaes")
+    parser.add_argument("--lm-steps", type=int, default=40, help="the least-squares arm's step budget")
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "cmaes_vs_gradient.json"))
     a = parser.parse_args(argv)
     try:
@@ -150,9 +182,16 @@ def main(argv=None) -> int:
     except ImportError:
         print("cmaes_vs_gradient: needs nevergrad (pip install nevergrad)", file=sys.stderr)
         return 2
+    arms = set(a.arms.split(","))
     job, subject, data, args, static, levels, source = setup(a.synthetic)
-    grad = gradient_arm(job, subject, args, static, levels, a.budget_s, a.learning_rate)
-    print("gradient:", grad["steps"], "steps, best", grad["curve"][-1][1], flush=True)
+    lm = None
+    if "lm" in arms and not a.gradient_only:
+        lm = lm_arm(job, subject, data, args, levels, a.lm_steps)
+        print("lm:", lm["steps"], "steps,", lm["exit_flag"], ", best", lm["curve"][-1][1], flush=True)
+    grad = {"curve": [(0.0, float("inf"))], "steps": 0, "skipped": True}
+    if "adam" in arms or a.gradient_only:
+        grad = gradient_arm(job, subject, args, static, levels, a.budget_s, a.learning_rate)
+        print("gradient:", grad["steps"], "steps, best", grad["curve"][-1][1], flush=True)
     if a.gradient_only:
         print(json.dumps(grad["curve"]))
         return 0
@@ -161,6 +200,7 @@ def main(argv=None) -> int:
     cma_final = cma["curve"][-1][1]
     cma_reached = time_to_reach(cma["curve"], cma_final)
     grad_reached = time_to_reach(grad["curve"], cma_final)
+    lm_reached = None if lm is None else time_to_reach(lm["curve"], cma_final)
     record = {
         "benchmark": "benchmarks/cmaes_vs_gradient.py",
         "date": datetime.date.today().isoformat(),
@@ -178,13 +218,24 @@ def main(argv=None) -> int:
             )[0].size
         ),
         "budget_s_each": a.budget_s,
+        "lm": lm,
         "gradient": grad,
         "cmaes": cma,
-        "final_best": {"gradient": grad["curve"][-1][1], "cmaes": cma_final},
+        "final_best": {
+            "lm": None if lm is None else lm["curve"][-1][1],
+            "gradient": grad["curve"][-1][1],
+            "cmaes": cma_final,
+        },
         "cmaes_time_to_its_final_s": cma_reached,
         "gradient_time_to_cmaes_final_s": grad_reached,
-        "speedup_to_cmaes_final": None if grad_reached is None or cma_reached is None else cma_reached / grad_reached,
-        "goal_5x_met": grad_reached is not None and cma_reached is not None and cma_reached / grad_reached >= 5.0,
+        "adam_speedup_to_cmaes_final": None
+        if grad_reached is None or cma_reached is None
+        else cma_reached / grad_reached,
+        "lm_time_to_cmaes_final_s": lm_reached,
+        # the job's fitter (lm) against CMA-ES: the issue's goal is at least 5x
+        "speedup_to_cmaes_final": None if lm_reached is None or cma_reached is None else cma_reached / lm_reached,
+        "goal_5x_met": lm_reached is not None and cma_reached is not None and cma_reached / lm_reached >= 5.0,
+        **git_state(ROOT),
     }
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -196,9 +247,12 @@ def main(argv=None) -> int:
 
     fig, ax = plt.subplots(figsize=(6.4, 4), constrained_layout=True)
     for name, arm, color in (
-        ("stickjax gradients (Adam)", grad, "tab:red"),
+        ("stickjax least squares (LM, 1 start)", lm, "tab:green"),
+        ("stickjax gradients (Adam)", None if grad.get("skipped") else grad, "tab:red"),
         (f"CMA-ES (nevergrad, pop {a.popsize})", cma, "tab:blue"),
     ):
+        if arm is None:
+            continue
         t, b = np.asarray(arm["curve"]).T
         ax.plot(t, b, color=color, label=name)
     ax.axhline(cma_final, color="tab:blue", ls=":", lw=1)
@@ -216,6 +270,7 @@ def main(argv=None) -> int:
                     "final_best",
                     "cmaes_time_to_its_final_s",
                     "gradient_time_to_cmaes_final_s",
+                    "lm_time_to_cmaes_final_s",
                     "speedup_to_cmaes_final",
                 )
             }

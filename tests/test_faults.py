@@ -81,7 +81,7 @@ def test_a_csv_cut_mid_row_names_the_file_and_row(tmp_path, capsys):
     text = csv.read_text()
     csv.write_text(text[: text.rindex(",") - 3])  # the last row loses its second field
     out = tmp_path / "ev"
-    assert main(["evaluate", str(PARAMS), "--data", str(csv), "--leg", "RM", "--out", str(out)]) == 2
+    assert main(["evaluate", str(PARAMS), "--trial", str(csv), "--leg", "RM", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "trial.csv: row" in err and "cut mid-row" in err
     assert not out.exists()
@@ -91,7 +91,7 @@ def test_a_gait_file_of_the_wrong_length_names_the_gait_file(tmp_path, capsys):
     csv = _trial_csv(tmp_path / "trial.csv")
     (tmp_path / "trial_gait.csv").write_text("RM\n" + "1\n" * 399)
     out = tmp_path / "ev"
-    assert main(["evaluate", str(PARAMS), "--data", str(csv), "--leg", "RM", "--out", str(out)]) == 2
+    assert main(["evaluate", str(PARAMS), "--trial", str(csv), "--leg", "RM", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "trial_gait.csv: column 'RM' has 399 rows but trial.csv has 400" in err
     assert not out.exists()

@@ -181,7 +181,7 @@ def _model_csv(path, model, g5, g6, t_end_ms=7000.0):
 def test_evaluate_cli(tmp_path, fe_model):
     csv = _model_csv(tmp_path / "trial.csv", fe_model, *FORWARD)
     out = tmp_path / "ev"
-    assert main(["evaluate", str(PARAMS), "--data", str(csv), "--leg", "RM", "--out", str(out)]) == 0
+    assert main(["evaluate", str(PARAMS), "--trial", str(csv), "--leg", "RM", "--out", str(out)]) == 0
     m = json.loads((out / "metrics.json").read_text())
     # The same model and drives as the "recording": errors at the sampling resolution.
     assert m["fti_range_error_deg"] < 0.5
@@ -194,7 +194,7 @@ def test_evaluate_cli(tmp_path, fe_model):
             [
                 "evaluate",
                 str(PARAMS),
-                "--data",
+                "--trial",
                 str(csv),
                 "--leg",
                 "RM",
@@ -209,7 +209,7 @@ def test_evaluate_cli(tmp_path, fe_model):
     )
     m2 = json.loads((out / "metrics.json").read_text())
     assert m2["flexing_fraction_error"] > 0.05
-    assert main(["evaluate", str(PARAMS), "--data", str(csv), "--leg", "LM", "--out", str(out), "--overwrite"]) == 2
+    assert main(["evaluate", str(PARAMS), "--trial", str(csv), "--leg", "LM", "--out", str(out), "--overwrite"]) == 2
 
 
 def test_sweep_cli(tmp_path):
@@ -245,3 +245,11 @@ def test_synthetic_trial_is_labelled():
     t = np.arange(0, 3000.0, 1.0)
     tr = d.synthetic_trial(t, 60 + 30 * np.sin(2 * np.pi * t / 500), noise_deg=0.5)
     assert tr.synthetic and "(synthetic)" in tr.label and tr.dt_ms == 5.0
+
+
+def test_evaluate_names_its_trial_with_trial_and_says_so_when_it_is_missing(tmp_path, capsys):
+    """``--data`` is the data root in every job; evaluate's trial is ``--trial``, and a call
+    without one is told so, writing nothing."""
+    out = tmp_path / "ev"
+    assert main(["evaluate", str(PARAMS), "--data", str(tmp_path), "--leg", "RM", "--out", str(out)]) == 2
+    assert "--trial" in capsys.readouterr().err and not out.exists()

@@ -219,7 +219,7 @@ def test_fit_record_holds_the_t10_protocol(fitted):
 @pytest.mark.slow  # about 35 s on 2 cores; the T10 protocol's record is checked by the tests above
 def test_evaluate_refit_drive_reproduces_the_fit_jobs_prediction(fitted, model_root, tmp_path):
     out = tmp_path / "ev"
-    args = ["evaluate", str(fitted / "fit.json"), "--data-root", str(model_root), "--data", "Animal12_110415_00_22"]
+    args = ["evaluate", str(fitted / "fit.json"), "--data", str(model_root), "--trial", "Animal12_110415_00_22"]
     assert main(args + ["--leg", "RM", "--refit", "drive", "--out", str(out)]) == 0
     m = json.loads((out / "metrics.json").read_text())
     stored = json.loads((fitted / "fit.json").read_text())["metrics"]["held out: Animal12_110415_00_22:RM"]

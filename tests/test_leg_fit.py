@@ -77,7 +77,7 @@ def test_the_leg_fit_job_runs_end_to_end_and_its_record_predicts_a_recorded_tria
     assert record["heldout_protocol"]["system"] == "leg"
     # the T10 protocol on a recorded trial-leg (the fit saw only model-made stand-ins)
     ev = tmp_path / "ev"
-    argv = ["evaluate", str(out / "fit.json"), "--data", "Animal12_110415_00_22", "--leg", "RM"]
+    argv = ["evaluate", str(out / "fit.json"), "--trial", "Animal12_110415_00_22", "--leg", "RM"]
     assert main(argv + ["--data-root", str(data_root), "--refit", "drive", "--out", str(ev)]) == 0
     metrics = json.loads((ev / "metrics.json").read_text())
     assert np.isfinite(metrics["waveform_rmse_deg"]) and "t10_met" in metrics

@@ -2,7 +2,7 @@
 
 * ``stickjax simulate CONFIG [--set key=value ...] --out DIR``
 * ``stickjax fit CONFIG [--data PATH] [--set ...] --out DIR [--resume] [--synthetic-if-missing]``
-* ``stickjax evaluate FIT_JSON --data TRIAL_CSV --leg LM --refit drive --out DIR``
+* ``stickjax evaluate FIT_JSON --trial TRIAL_CSV --leg LM --refit drive --out DIR``
 * ``stickjax sweep CONFIG [--set ...] --out DIR [--resume] [--local-processes N]``
 * ``stickjax sensitivity CONFIG [--set ...] --out DIR [--check N]``
 * ``stickjax replay CONFIG [--data PATH] [--set ...] --out DIR``
@@ -25,13 +25,13 @@ import sys
 from pathlib import Path
 
 from stickjax.app.cli_batch import cmd_sensitivity, cmd_sweep
-from stickjax.app.cli_common import _cluster, _fail, _fmt, _is_writer, _log, _x64
+from stickjax.app.cli_common import _cluster, _fail, _fmt, _is_writer, _log, enable_x64
 from stickjax.app.cluster import add_arguments as add_cluster_arguments
 from stickjax.app.outputs import check_out, checkpoint_path, chunks_path, staging
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    _x64()
+    enable_x64()
     from stickjax.app.jobs import run_simulate
     from stickjax.io.errors import ConfigError
     from stickjax.io.job_files import load_scenario
@@ -63,7 +63,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_fit(args: argparse.Namespace) -> int:
-    _x64()
+    enable_x64()
     from stickjax.app.jobs import run_fit
     from stickjax.io.errors import ConfigError, DataError
     from stickjax.io.job_files import load_fit_job
@@ -178,14 +178,19 @@ def _run_cv(job, args: argparse.Namespace, out: Path) -> int:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    _x64()
+    enable_x64()
     from stickjax.app.jobs import run_evaluate
     from stickjax.io.errors import ConfigError, DataError
 
+    if args.trial is None:
+        return _fail(
+            "evaluate: name the trial with --trial TRIAL (a CSV path or a trial name); --data is the data root, "
+            "as in the other jobs (it named the trial before 2026-12-17)"
+        )
     try:
         record = run_evaluate(
             args.params,
-            args.data,
+            args.trial,
             args.leg,
             data_root=args.data_root,
             refit=args.refit,
@@ -215,7 +220,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    _x64()
+    enable_x64()
     from stickjax.app.jobs import run_replay
     from stickjax.io.errors import ConfigError, DataError
     from stickjax.io.job_files import load_replay_job
@@ -292,9 +297,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     ev = sub.add_parser("evaluate", help="compare a parameter set with a recorded trial; writes metrics.json")
     ev.add_argument("params", help="fit.json of a fit, or a parameter TOML file")
-    ev.add_argument("--data", required=True, help="trial CSV path (or a trial name, looked up under --data-root)")
+    ev.add_argument("--trial", default=None, help="trial CSV path, or a trial name looked up under --data")
     ev.add_argument(
-        "--data-root", default=None, help="data root for trial names (default $STICKJAX_DATA or ../shared/data)"
+        "--data",
+        "--data-root",
+        dest="data_root",
+        default=None,
+        help="data root for trial names, as in the other jobs (default $STICKJAX_DATA or ../shared/data)",
     )
     ev.add_argument("--leg", default="LM", help="leg prefix: LF LM LH RF RM RH (default LM)")
     ev.add_argument(

@@ -6,12 +6,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from stickjax.app.cli_common import _cluster, _fail, _fmt, _is_writer, _log, _x64
+from stickjax.app.cli_common import _cluster, _fail, _fmt, _is_writer, _log, enable_x64
 from stickjax.app.outputs import chunks_path, staging
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    _x64()
+    enable_x64()
     import jax
 
     from stickjax.app.jobs import run_sweep
@@ -63,7 +63,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def cmd_sensitivity(args: argparse.Namespace) -> int:
-    _x64()
+    enable_x64()
     from stickjax.app.sensitivity_job import run_sensitivity
     from stickjax.io.errors import ConfigError
     from stickjax.io.job_files import load_scenario

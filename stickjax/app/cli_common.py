@@ -47,7 +47,7 @@ def _is_writer() -> bool:
     return jax.process_index() == 0
 
 
-def _x64() -> None:
+def enable_x64() -> None:
     import jax
 
     jax.config.update("jax_enable_x64", True)

@@ -141,9 +141,9 @@ def rebuild(job: FitJob, folder: Path, figures: bool = True) -> CVRecord:
 
 def _fold(job: FitJob, i: int, folder: Path, data, progress: bool, figures: bool) -> dict[str, Any]:
     """Fit fold ``i`` (trial-leg ``i`` held out), write it to ``folder/fold_i``, return its row."""
-    from stickjax.app.cli import _x64
+    from stickjax.app.cli_common import enable_x64
 
-    _x64()
+    enable_x64()
     held = job.fit[i]
     rest = [e for e in job.fit if e != held]
     fold = run_fit(

@@ -147,12 +147,17 @@ def least_squares(
 
     Returns a :class:`~stickjax.fit.descent.Descent` like Adam's: ``state`` has ``best_free``,
     ``best_loss``, ``failed``, ``converged``, ``step`` and ``backtracks`` (zeros), and also
-    ``exit_flags``, ``steps_per_start`` and ``grad_norm_free`` (the 2-norm of the loss's gradient
-    in free coordinates at each start's end); ``history`` holds, per step, every start's loss at
+    ``exit_flags``, ``steps_per_start``, ``grad_norm_free`` (the 2-norm of the loss's gradient
+    in free coordinates at each start's end) and ``step_wall_s`` (seconds from the call to each
+    history row, compilation included); ``history`` holds, per step, every start's loss at
     its last accepted point (None where not finite), and last the loss where each start ended.
     """
+    import time
+
     n = int(jax.tree.leaves(free0)[0].shape[0])
     history: list[list[float | None]] = []
+    step_wall: list[float] = []  # seconds from the call to each step's report (compilation in the first)
+    t0 = time.perf_counter()
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -166,6 +171,7 @@ def least_squares(
             return
         while len(history) <= k:
             history.append([None] * n)
+            step_wall.append(time.perf_counter() - t0)
         history[k][i] = float(loss) if np.isfinite(loss) else None
         if bar is not None and k + 1 > bar.n:
             bar.update(k + 1 - bar.n)
@@ -206,6 +212,7 @@ def least_squares(
         "exit_flags": flags,
         "steps_per_start": np.asarray(steps).tolist(),
         "grad_norm_free": [float(g) for g in np.asarray(gnorm)],
+        "step_wall_s": [*step_wall, time.perf_counter() - t0],  # one per history row
     }
     converged = sum(f == "converged" for f in flags)
     stopped = "every start converged" if converged == n else f"{converged} of {n} starts converged"
@@ -312,6 +319,7 @@ def solver_record(descent: Descent, screen: Mapping[str, Any], points: int) -> d
         "exit_flags": flags,
         "steps_per_start": st["steps_per_start"],
         "grad_norm_free": st["grad_norm_free"],
+        "step_wall_s": st["step_wall_s"],
         "final_loss": [float(v) if np.isfinite(v) else None for v in final],
         "starts_converged_fraction": sum(f == "converged" for f in flags) / len(flags),
         "best_found_by": best_found_by(final),

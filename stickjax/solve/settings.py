@@ -13,11 +13,19 @@ import dataclasses
 from typing import Annotated, Any, Literal
 
 import diffrax as dfx
+import jax
 import numpy as np
 from pydantic import ConfigDict, Field, model_validator
 from pydantic.dataclasses import dataclass
 
 from stickjax.solve.integrators import UnrolledTsit5
+
+
+def default_solver() -> dfx.AbstractSolver:
+    """The benchmarked default solver, Tsitouras 5(4): ``diffrax.Tsit5`` on the CPU,
+    :class:`stickjax.solve.integrators.UnrolledTsit5` (same method, stages unrolled) elsewhere."""
+    return dfx.Tsit5() if jax.default_backend() == "cpu" else UnrolledTsit5()
+
 
 #: Solver names accepted in job files (``[solver] name``); ``"auto"`` is :func:`default_solver`
 #: (``diffrax.Tsit5`` on the CPU, :class:`UnrolledTsit5` on GPUs).
@@ -101,8 +109,6 @@ class RunSettings:
         if isinstance(self.solver, dfx.AbstractSolver):
             return self.solver
         if self.solver == "auto":
-            from stickjax.solve.simulate import default_solver
-
             return default_solver()
         return SOLVERS[self.solver]()
 
@@ -131,6 +137,7 @@ class RunSettings:
 
 
 __all__ = [
+    "default_solver",
     "BACKENDS",
     "Backend",
     "DEFAULT_ATOL",

@@ -21,6 +21,7 @@ from stickjax.solve.settings import (
     DEFAULT_RTOL,
     DEFAULT_SAVE_DT_MS,
     Backend,
+    default_solver,
     save_times_ms,
 )
 from stickjax.solve.trajectory import Trajectory
@@ -31,12 +32,6 @@ from stickjax.solve.trajectory import Trajectory
 # faster on a GPU; on the CPU 1.3-1.9x faster but it compiles three times as long, so diffrax's own
 # Tsit5 stays the CPU default (one-off runs and the test suite are compile-bound there).
 DEFAULT_DT0_MS = 0.01
-
-
-def default_solver() -> dfx.AbstractSolver:
-    """The benchmarked default solver, Tsitouras 5(4): ``diffrax.Tsit5`` on the CPU,
-    :class:`stickjax.solve.integrators.UnrolledTsit5` (same method, stages unrolled) elsewhere."""
-    return dfx.Tsit5() if jax.default_backend() == "cpu" else UnrolledTsit5()
 
 
 def default_flat_state() -> bool:
