@@ -187,7 +187,8 @@ def test_evaluate_cli(tmp_path, fe_model):
     assert m["fti_range_error_deg"] < 0.5
     assert m["period_error_frac"] < 0.02
     assert m["flexing_fraction_error"] < 0.02
-    assert m["t10_met"] == {"fti_range": True, "period": True, "flexing_fraction": True}
+    assert m["summary_met"] == {"fti_range": True, "period": True, "flexing_fraction": True}
+    assert "t10_met" not in m  # T10's verdict is that of held-out trial-legs (evaluate --refit drive)
     # Other drives: a measurable difference.
     assert (
         main(

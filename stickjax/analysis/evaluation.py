@@ -56,7 +56,11 @@ def _err(a: float, b: float) -> float | None:
 
 
 def compare(model: GaitSummary, recorded: GaitSummary) -> dict[str, Any]:
-    """T10 errors of a model summary against a recorded one, and whether each is met."""
+    """Errors of a model summary against a recorded one, and ``summary_met``: whether each is
+    within T10's bounds (range, flexing fraction) and the period within
+    ``T10_PERIOD_FRAC``. This is the in-sample summary of a run against a trial; the T10
+    verdict itself (held-out trial-legs, with the waveform clauses) is ``t10_met``, written by
+    :func:`stickjax.fit.heldout.t10_verdict`."""
     range_err = None
     e_lo, e_hi = _err(model.fti_min_deg, recorded.fti_min_deg), _err(model.fti_max_deg, recorded.fti_max_deg)
     if e_lo is not None and e_hi is not None:
@@ -70,7 +74,7 @@ def compare(model: GaitSummary, recorded: GaitSummary) -> dict[str, Any]:
         "fti_max_error_deg": None if e_hi is None else model.fti_max_deg - recorded.fti_max_deg,
         "period_error_frac": period_frac,
         "flexing_fraction_error": flex_err,
-        "t10_met": {
+        "summary_met": {
             "fti_range": range_err is not None and range_err <= T10_RANGE_DEG,
             "period": period_frac is not None and period_frac <= T10_PERIOD_FRAC,
             "flexing_fraction": flex_err is not None and flex_err <= T10_FLEXION,
