@@ -182,6 +182,7 @@ def main(argv=None) -> int:
     except ImportError:
         print("cmaes_vs_gradient: needs nevergrad (pip install nevergrad)", file=sys.stderr)
         return 2
+    commit = git_state(ROOT)  # the code that runs, read before the arms (they take minutes)
     arms = set(a.arms.split(","))
     job, subject, data, args, static, levels, source = setup(a.synthetic)
     lm = None
@@ -235,7 +236,7 @@ def main(argv=None) -> int:
         # the job's fitter (lm) against CMA-ES: the goal is at least 5x
         "speedup_to_cmaes_final": None if lm_reached is None or cma_reached is None else cma_reached / lm_reached,
         "goal_5x_met": lm_reached is not None and cma_reached is not None and cma_reached / lm_reached >= 5.0,
-        **git_state(ROOT),
+        **commit,
     }
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)

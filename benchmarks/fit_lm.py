@@ -73,6 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--synthetic", action="store_true", help="fit the synthetic reference when the data are absent")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
+    commit = git_state(ROOT)  # the code that runs: taken before the runs, which are long
     runs = [one_run(Path(args.config), args.set, args.synthetic) for _ in range(args.repeat)]
     out = {
         "benchmark": "fit_lm",
@@ -80,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
         "overrides": ["fit.method=lm", "fit.uncertainty=false", *args.set],
         "machine": machine(),
         "versions": versions(),
-        **git_state(ROOT),
+        **commit,
         "runs": runs,
         "wall_s_median": float(np.median([r["wall_s"] for r in runs])),
     }
