@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.stickjax-installed
 
-.PHONY: demo test test-slow lint bench bench-fit bench-cmaes bench-replay calibrate calibrate-leg t7-phase t9b t8-variants fit cv fit-shape stairs-vs-flat random-params sensitivity replay-recorded clean
+.PHONY: demo test test-slow lint bench bench-fit bench-fit-lm bench-cmaes bench-replay calibrate calibrate-leg t7-phase t9b t8-variants fit cv fit-shape stairs-vs-flat random-params sensitivity replay-recorded clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -52,6 +52,9 @@ bench-fit: $(STAMP)
 	$(PY) benchmarks/fit_sweep.py --out benchmarks/results/fit_sweep_cpu.json
 
 # Gradient fit against CMA-ES (nevergrad) on the joint fit's loss (2 x 4 min); installs nevergrad.
+bench-fit-lm: $(STAMP)
+	$(PY) benchmarks/fit_lm.py --out benchmarks/results/fit_lm_cpu.json
+
 bench-cmaes: $(STAMP)
 	$(PY) -m pip install --quiet 'nevergrad>=1.0'
 	$(PY) benchmarks/cmaes_vs_gradient.py

@@ -189,7 +189,7 @@ def main(argv=None) -> int:
     if "lm" in arms and not a.gradient_only:
         lm = lm_arm(job, subject, data, args, levels, a.lm_steps)
         print("lm:", lm["steps"], "steps,", lm["exit_flag"], ", best", lm["curve"][-1][1], flush=True)
-    grad = {"curve": [(0.0, float("inf"))], "steps": 0, "skipped": True}
+    grad = {"curve": [], "steps": 0, "skipped": True}
     if "adam" in arms or a.gradient_only:
         grad = gradient_arm(job, subject, args, static, levels, a.budget_s, a.learning_rate)
         print("gradient:", grad["steps"], "steps, best", grad["curve"][-1][1], flush=True)
@@ -224,7 +224,7 @@ def main(argv=None) -> int:
         "cmaes": cma,
         "final_best": {
             "lm": None if lm is None else lm["curve"][-1][1],
-            "gradient": grad["curve"][-1][1],
+            "gradient": grad["curve"][-1][1] if grad["curve"] else None,
             "cmaes": cma_final,
         },
         "cmaes_time_to_its_final_s": cma_reached,
