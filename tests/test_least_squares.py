@@ -213,3 +213,14 @@ def test_the_least_squares_fit_recovers_a_synthetic_truth_from_30_percent_away(r
         assert abs(result.shared[p] - x) < 3 * se, (p, result.shared[p], x, se)
         start = x * (1.3 if "flexor_flexion" in p else 0.7)
         assert abs(start - x) > 3 * se  # the start itself would fail
+
+
+def test_resuming_an_adam_checkpoint_with_least_squares_is_refused(tmp_path, fe_model):
+    from stickjax.fit.joint import joint_fit
+
+    ckpt = tmp_path / "ckpt.npz"
+    ckpt.write_bytes(b"an earlier Adam fit's checkpoint")
+    spec = JointSpec(shared={"springs.k_flexor_flexion": Positive()})
+    subject = Subject(fe_model, commands(*FORWARD), DriveLine(FORWARD, angle_deg=0.0))
+    with pytest.raises(ValueError, match="keeps none"):
+        joint_fit(subject, [], spec, JointOptions(method="lm"), checkpoint=ckpt, resume=True)

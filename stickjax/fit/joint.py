@@ -335,6 +335,11 @@ def joint_fit(
     """
     require_float64("joint_fit")
     options = options or JointOptions()
+    if options.method == "lm" and resume and checkpoint is not None and os.path.exists(checkpoint):
+        raise ValueError(
+            f"{checkpoint}: a checkpoint of an Adam fit; method = 'lm' keeps none (it runs in one compiled "
+            "solve): remove the file, or resume with --set fit.method=adam"
+        )
     loss, args, static = joint_loss_function(subject, data, spec, options)
     t0 = time.perf_counter()
     stray = sorted(set(start or {}) - set(spec.shared))
