@@ -36,7 +36,8 @@ def test_fit_job_loads_with_typed_objects():
     assert type(job.spec.shared["springs.k_flexor_flexion"]).__name__ == "Positive"
     assert job.spec.priors["springs.k_flexor_flexion"] == 0.25
     assert type(job.options.run.make_solver()).__name__ == "Tsit5"
-    assert job.options.n_starts == 2 and job.options.likelihood.n_boot == 1000
+    assert job.options.n_starts == 4 and job.options.likelihood.n_boot == 1000
+    assert job.options.method == "lm" and job.options.screen_points == 256
 
 
 @pytest.mark.parametrize(
