@@ -26,7 +26,7 @@ def test_import_does_not_pull_in_matplotlib_or_mujoco():
     assert out.stdout.strip() == "False False", out.stderr
 
 
-@pytest.mark.slow  # 158 s; the sweep and fit it calls are tested in test_sweep.py and test_fit.py
+@pytest.mark.slow  # 181 s; the sweep and fit it calls are tested in test_sweep.py and test_fit.py
 def test_readme_fitting_and_sweep_example_runs():
     text = open(os.path.join(ROOT, "README.md")).read()
     block = re.search(r"## Fitting and sweeps\n\n```python\n(.*?)```", text, re.S).group(1)
