@@ -57,7 +57,7 @@ def test_each_start_ends_with_its_exit_flag():
     short = least_squares(_decay, free0, DATA, max_steps=2, rtol=1e-12, atol=1e-12)
     assert short.state["exit_flags"][:2] == ["step budget", "step budget"]
     assert short.state["steps_per_start"][:2] == [2, 2]
-    record = solver_record(wide, {"picked": [0, 1, 2], "losses": [1.0, 2.0, np.nan]}, points=3)
+    record = solver_record(wide, {"picked": [0, 1, 2], "losses": [1.0, 2.0, np.nan]}, points=3, tolerances={})
     assert record["starts_converged_fraction"] == pytest.approx(sum(f == "converged" for f in record["exit_flags"]) / 3)
     assert record["screen"]["finite_fraction"] == pytest.approx(2 / 3)
     # the history holds the loss of every start at every step (None where it is not finite)

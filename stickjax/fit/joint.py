@@ -357,8 +357,8 @@ def joint_fit(
         descent, screen = _least_squares_descent(begin, spec, options, data, lv, args, progress, log)
         wall = time.perf_counter() - t0
         result = joint_result(descent, subject, spec, data, descent.state["best_free"], loss, args, wall)
-        result.solver = solver_record(descent, screen, options.screen_points)
-        result.solver["tolerances"] = {"rtol": options.lm_rtol, "atol": options.lm_atol, "max_steps": options.steps}
+        tolerances = {"rtol": options.lm_rtol, "atol": options.lm_atol, "max_steps": options.steps}
+        result.solver = solver_record(descent, screen, options.screen_points, tolerances)
         return result
     free0 = _starts(begin, spec, options, lv)
     descent = descend(

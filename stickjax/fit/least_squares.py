@@ -18,6 +18,7 @@ stop the others (``throw=False``).
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -25,7 +26,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.custom_derivatives import SymbolicZero
 from jax.flatten_util import ravel_pytree
 
 from stickjax.fit.descent import Descent
@@ -87,8 +87,7 @@ def _materialised(problem: _Problem) -> Callable[[Any, Any], jax.Array]:
             return r, r
 
         jac, r = jax.jacfwd(both, has_aux=True)(flat)
-        ty = jax.tree.map(lambda t, x: jnp.zeros_like(x) if isinstance(t, SymbolicZero) else t, ty, y)
-        return r, jac @ ravel_pytree(ty)[0]
+        return r, jac @ ravel_pytree(ty)[0]  # custom_jvp hands zero tangents in as arrays
 
     return residuals
 
@@ -152,8 +151,6 @@ def least_squares(
     history row, compilation included); ``history`` holds, per step, every start's loss at
     its last accepted point (None where not finite), and last the loss where each start ended.
     """
-    import time
-
     n = int(jax.tree.leaves(free0)[0].shape[0])
     history: list[list[float | None]] = []
     step_wall: list[float] = []  # seconds from the call to each step's report (compilation in the first)
@@ -305,7 +302,9 @@ def screen_candidates(
     return out
 
 
-def solver_record(descent: Descent, screen: Mapping[str, Any], points: int) -> dict[str, Any]:
+def solver_record(
+    descent: Descent, screen: Mapping[str, Any], points: int, tolerances: Mapping[str, float]
+) -> dict[str, Any]:
     """The least-squares record of a fit (fit.json): exit flags, steps, gradient norms and
     final losses per start, ``starts_converged_fraction``, ``best_found_by`` and the screen."""
     st = descent.state
@@ -324,6 +323,7 @@ def solver_record(descent: Descent, screen: Mapping[str, Any], points: int) -> d
         "starts_converged_fraction": sum(f == "converged" for f in flags) / len(flags),
         "best_found_by": best_found_by(final),
         "best_found_within": 0.1,
+        "tolerances": dict(tolerances),
         "screen": {
             "points": points,
             "kept": len(flags),
