@@ -2,16 +2,27 @@
 
 import os
 
-import jax
-
-jax.config.update("jax_enable_x64", True)
-# One compilation cache on disk for every pytest-xdist worker (and every later run): the workers
-# compile many of the same programs (the FE system's and the leg's solves), and the second
-# worker to need one reads it instead of compiling it again. Set STICKJAX_TEST_JAX_CACHE="" to
-# switch it off.
+# One compilation cache on disk for every pytest-xdist worker, every process a test starts and
+# every later run: the tests compile many of the same programs (the FE system's and the leg's
+# solves, often from closures made anew), and whoever needs one again reads it instead of
+# compiling it. XLA caches no program that calls back to the host, and equinox's run-time checks
+# (``error_if`` inside diffrax) are host callbacks unless EQX_ON_ERROR=nan: with it, a failed
+# check gives NaN instead of raising, which no test relies on (stickjax's own errors are
+# Python-level, and its solves run with ``throw=False``). Set STICKJAX_TEST_JAX_CACHE="" to
+# switch the cache off (and leave EQX_ON_ERROR alone).
 _CACHE = os.environ.get(
     "STICKJAX_TEST_JAX_CACHE", os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".jax_cache")
 )
+if _CACHE:
+    # environment variables, so that the processes the tests start use the same cache
+    os.environ.setdefault("EQX_ON_ERROR", "nan")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE
+    os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.5"
+    os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
+
+import jax  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
 if _CACHE:
     jax.config.update("jax_compilation_cache_dir", _CACHE)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)

@@ -1,6 +1,6 @@
 """Drive levels from periods: the grid of forward runs that starts each trial-leg's drive level
 at its recorded period (:func:`levels_for_periods`), and the held-out refit of one trial-leg's
-level to its period alone (:func:`refit_drive`). Used by :mod:`stickjax.fit.joint`."""
+level to its period alone, by Levenberg–Marquardt (:func:`refit_drive`). Used by :mod:`stickjax.fit.joint`."""
 
 from __future__ import annotations
 
@@ -14,8 +14,9 @@ import numpy as np
 
 from stickjax.analysis.observables import crossing_period_ms
 from stickjax.fit.constraints import Bounded, Constraint
-from stickjax.fit.descent import descend
+from stickjax.fit.least_squares import least_squares
 from stickjax.fit.param_paths import Subject, set_values
+from stickjax.fit.uncertainty import forward_mode
 
 if TYPE_CHECKING:
     from stickjax.fit.joint import JointOptions
@@ -25,13 +26,14 @@ if TYPE_CHECKING:
 LEVEL = "drive.level_ns"
 
 
+@eqx.filter_jit  # module level: one compile per shape and run settings, whichever subject
 def _grid_periods(subject: Subject, levels: jax.Array, run) -> jax.Array:
     def period(level):
         traj = set_values(subject, {LEVEL: level}).run(run)
         mask = (traj.ts_ms >= run.transient_ms).astype(traj.ts_ms.dtype)
         return jnp.where(traj.ok, crossing_period_ms(traj.ts_ms, traj.fti_deg, mask), jnp.nan)
 
-    return eqx.filter_jit(jax.vmap(period))(levels)
+    return jax.vmap(period)(levels)
 
 
 def pick_level(levels: np.ndarray, periods_ms: np.ndarray, target_ms: float) -> float:
@@ -69,13 +71,15 @@ def levels_for_periods(subject: Subject, constraint: Constraint, periods_ms: Seq
     return [pick_level(levels, periods, p) for p in periods_ms], (levels, periods)
 
 
-def _period_loss(free, args, static):
+def _period_residual(free, args, static):
+    """The held-out refit's one residual, ``(P − P*)/σ_P``, as a length-1 vector (NaN where
+    the run failed); its solve is differentiated in forward mode."""
     subject, target, sigma = args
     constraint, run = static
-    traj = set_values(subject, {LEVEL: constraint.from_free(free[LEVEL])}).run(run.for_gradients())
+    traj = set_values(subject, {LEVEL: constraint.from_free(free[LEVEL])}).run(run)
     mask = (traj.ts_ms >= run.transient_ms).astype(traj.ts_ms.dtype)
     p = crossing_period_ms(traj.ts_ms, traj.fti_deg, mask)
-    return jnp.where(traj.ok, 0.5 * jnp.square((p - target) / sigma), jnp.nan), p
+    return jnp.where(traj.ok, (p - target) / sigma, jnp.nan)[None]
 
 
 def refit_drive(
@@ -85,30 +89,29 @@ def refit_drive(
     options: JointOptions,
     *,
     steps: int = 25,
-    learning_rate: float = 0.1,
+    tolerance: float = 1e-4,
 ) -> tuple[float, dict[str, Any]]:
     """The drive level of a held-out trial-leg, fitted **to its period only**: the grid pick,
-    then a one-parameter descent of ``½((P − P*)/σ_P)²``. Everything else stays frozen.
+    then Levenberg–Marquardt on the one residual ``(P − P*)/σ_P`` (forward-mode derivative,
+    at most ``steps`` steps, Cauchy tolerances ``tolerance``). Everything else stays frozen.
 
-    Returns the level (nS) and a record (grid, descent, final period).
+    Returns the level (nS) and a record (grid, steps, exit flag, final period).
     """
     target, sigma = float(data.targets.period_ms), float(data.noise.period_ms)
     (lv0,), (levels, periods) = levels_for_periods(subject, constraint, [target], options)
     z0 = {LEVEL: jnp.asarray([constraint.to_free(jnp.asarray(lv0))])}
-    d = descend(
-        _period_loss,
+    run = forward_mode(options).run.for_gradients()
+    d = least_squares(
+        _period_residual,
         z0,
         (subject, jnp.asarray(target), jnp.asarray(sigma)),
-        (constraint, options.run),
-        steps=steps,
-        learning_rate=learning_rate,
-        patience=8,
-        min_delta=1e-3,
+        (constraint, run),
+        max_steps=steps,
+        rtol=tolerance,
+        atol=tolerance,
     )
-    if bool(d.state["failed"][0]) and not np.isfinite(float(d.state["best_loss"][0])):
-        level = lv0
-    else:
-        level = float(constraint.from_free(d.state["best_free"][LEVEL][0]))
+    flag = d.state["exit_flags"][0]
+    level = lv0 if flag == "non-finite" else float(constraint.from_free(d.state["best_free"][LEVEL][0]))
     return level, {
         "target_period_ms": target,
         "period_scale_ms": sigma,
@@ -116,7 +119,9 @@ def refit_drive(
         "grid_periods_ms": [None if not np.isfinite(p) else float(p) for p in periods],
         "grid_pick_ns": lv0,
         "level_ns": level,
-        "descent_steps": int(d.state["step"]),
+        "method": "lm",
+        "exit_flag": flag,
+        "descent_steps": int(d.state["steps_per_start"][0]),
     }
 
 

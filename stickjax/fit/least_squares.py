@@ -229,6 +229,11 @@ def latin_hypercube_box(lower: np.ndarray, upper: np.ndarray, n: int, seed: int)
     return qmc.scale(unit, lower, upper)
 
 
+@eqx.filter_jit  # module level: one compile per loss, shapes and static, across calls
+def _batched_loss(loss_fn: Callable[..., Any], free: Mapping[str, jax.Array], args: Any, static: Any) -> jax.Array:
+    return jax.vmap(lambda f: loss_fn(f, args, static)[0])(free)
+
+
 def screen_starts(
     loss_fn: Callable[..., Any],
     candidates: Mapping[str, np.ndarray],
@@ -242,7 +247,6 @@ def screen_starts(
     ``vmap``): ``(starts, their indices among the candidates, every candidate's loss)``. A
     candidate whose loss is not finite ranks last."""
     n = int(next(iter(candidates.values())).shape[0])
-    batched = eqx.filter_jit(jax.vmap(lambda f, a: loss_fn(f, a, static)[0], in_axes=(0, None)))
     losses = []
     bar = None
     if progress:
@@ -254,7 +258,7 @@ def screen_starts(
         size = int(next(iter(part.values())).shape[0])
         if size < chunk:  # the same shapes for every chunk: one compile
             part = {p: jnp.concatenate([v, jnp.repeat(v[-1:], chunk - size, axis=0)]) for p, v in part.items()}
-        losses.append(np.asarray(batched(part, args))[:size])
+        losses.append(np.asarray(_batched_loss(loss_fn, part, args, static))[:size])
         if bar is not None:
             bar.update(size)
     if bar is not None:
