@@ -231,8 +231,23 @@ def short_curve_walking():
     import stickjax as sj
     from stickjax.mjx.curve_walking import CurveWalking, run_curve_walking
 
+    from stickjax.solve.simulate import trace_count
+
     model, _ = sj.load_params(f"{ROOT}/configs/params/leg.toml", "leg")
-    return run_curve_walking(model, CurveWalking(forward_steps=1, turn_steps=3, after_steps=1))
+    before = trace_count()
+    out = run_curve_walking(model, CurveWalking(forward_steps=1, turn_steps=3, after_steps=1))
+    _TRACES["curve walking"] = trace_count() - before
+    return out
+
+
+_TRACES: dict[str, int] = {}
+
+
+@pytest.mark.mjx
+def test_the_three_leg_runs_of_curve_walking_share_one_compiled_solve(short_curve_walking):
+    """The forward probe and then the right leg and both turns of the left leg: two compiled
+    solves, not four (their commands have one structure and one set of switch times)."""
+    assert 1 <= _TRACES["curve walking"] <= 2
 
 
 @pytest.mark.mjx
@@ -247,8 +262,8 @@ def test_t8_backward_inner_leg_turns_more_sharply_than_sideward(short_curve_walk
     assert a["heading_change_deg"] > 1.3 * b["heading_change_deg"]
     assert a["turn_radius_mm"] < b["turn_radius_mm"]
     before = result.t_s * 1000.0 < legs["commands_ms"]["backward"][0]
-    # the two left-leg simulations differ before the command only by solver round-off (their
-    # step sequences differ: other switch times), which the contacts amplify a little
+    # the two left-leg simulations step alike before the command (one set of switch times):
+    # the same body path to round-off, which the contacts may amplify a little
     np.testing.assert_allclose(result.x_mm[0, before], result.x_mm[1, before], atol=0.05)
     assert max(a["tracking_error_deg"], b["tracking_error_deg"]) < 6.0
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax.numpy as jnp
 import numpy as np
 
 from stickjax.mjx.body import LEGS, BodyGeometry
@@ -57,6 +58,30 @@ def _leg_commands(kind: str, on_ms: float, off_ms: float, setup: CurveWalking):
     raise ValueError(f"unknown leg command kind '{kind}'")
 
 
+def _one_structure(commands, windows_ms: dict[str, tuple[float, float]]):
+    """``commands`` with every constant channel held over a window too: the SF and SB channels
+    switch at the backward turn's times, the freeze and FE drives at the sideward turn's. The
+    three runs of :func:`middle_leg_angles` then have one pytree structure and one set of
+    announced switch times, so they share one compiled solve (a switch with equal values
+    before and after it changes nothing but where a step ends)."""
+    from stickjax.model.schedules import Schedule
+
+    def held(s: Schedule, window) -> Schedule:
+        if s.times_ms.shape[0]:
+            return s
+        v = s.values[0]
+        return Schedule(jnp.stack([v, v, v]), np.asarray(window, float))
+
+    bw, sw = windows_ms["backward"], windows_ms["sideward"]
+    return type(commands)(
+        held(commands.g_sf_ns, bw),
+        held(commands.g_sb_ns, bw),
+        held(commands.g_freeze_ns, sw),
+        held(commands.g_app5_ns, sw),
+        held(commands.g_app6_ns, sw),
+    )
+
+
 def middle_leg_angles(model, setup: CurveWalking, frame_dt_ms: float) -> dict:
     """Simulated (α, β, γ) of both middle legs for both turns, at the replay's frame times.
 
@@ -92,7 +117,7 @@ def middle_leg_angles(model, setup: CurveWalking, frame_dt_ms: float) -> dict:
     }
 
     def run(kind, on, off, shift_ms=0.0):
-        cmd = _leg_commands(kind, on, off, setup)
+        cmd = _one_structure(_leg_commands(kind, on, off, setup), commands)
         tr = simulate(model, cmd, t1_ms=t_end + shift_ms + 1.0, save_ts_ms=frames + shift_ms)
         if not bool(tr.ok):
             raise RuntimeError(f"the {kind} leg simulation failed (result code {int(tr.result_code)})")
