@@ -136,11 +136,18 @@ def freeze_runs(leg, forward):
     model, _ = leg
     tr = sj.simulate(model, LegCommands.forward(*FORWARD), t1_ms=AFTER_MS + 1200.0)
     times = stepping.freeze_times_ms(leg_arrays(model, tr), AFTER_MS)
+    # Each run is measured up to 2.5 s after its command. They are integrated to the latest of
+    # those ends and cut there: one saved grid, so the three share one compiled solve (the steps
+    # before a cut are the same as in a run that ended there; the last one differs at the
+    # tolerance's level).
+    t_end = max(times.values()) + 2500.0
     runs = {}
     for phase, t_cmd in times.items():
-        tr = sj.simulate(model, LegCommands.sideward(t_cmd), t1_ms=t_cmd + 2500.0)
+        tr = sj.simulate(model, LegCommands.sideward(t_cmd), t1_ms=t_end)
         assert bool(tr.ok)
-        runs[phase] = (t_cmd, leg_arrays(model, tr))
+        a = leg_arrays(model, tr)
+        keep = a["t_ms"] <= t_cmd + 2500.0 + 1e-9
+        runs[phase] = (t_cmd, {k: v[keep] if np.shape(v)[:1] == keep.shape else v for k, v in a.items()})
     return runs
 
 
