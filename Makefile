@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.stickjax-installed
 
-.PHONY: demo test test-slow lint bench bench-fit bench-fit-lm bench-cmaes bench-replay calibrate calibrate-leg t7-phase t9b t8-variants fit cv fit-shape stairs-vs-flat random-params sensitivity replay-recorded clean
+.PHONY: demo test docs test-slow lint bench bench-fit bench-fit-lm bench-cmaes bench-replay calibrate calibrate-leg t7-phase t9b t8-variants fit cv fit-shape stairs-vs-flat random-params sensitivity replay-recorded clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -32,6 +32,16 @@ demo: $(STAMP)
 # (tests/conftest.py), and the 15 slowest tests listed at the end.
 test: $(STAMP)
 	$(PY) -m pytest -q -n auto --dist loadfile --durations=15
+
+# The documentation site (docs/, mkdocs.yml) into site/; installs the docs extra once.
+DOCS_STAMP := $(VENV)/.stickjax-docs-installed
+$(DOCS_STAMP): $(STAMP)
+	$(PY) -m pip install --quiet -e '.[docs]'
+	touch $(DOCS_STAMP)
+
+docs: $(DOCS_STAMP)
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build
+	@echo "stickjax: the documentation site is in site/ (open site/index.html)"
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow
