@@ -103,8 +103,8 @@ def test_every_subpackage_says_what_it_may_import():
 
 def test_modules_stay_small():
     sizes = {str(p.relative_to(PACKAGE)): len(p.read_text().splitlines()) for p in PACKAGE.rglob("*.py")}
-    big = {k: n for k, n in sizes.items() if n > 420}
-    assert not big, f"modules over about 400 lines: {big}"
+    big = {k: n for k, n in sizes.items() if n > 400}  # past 400 lines a module holds two concepts: split it
+    assert not big, f"modules over 400 lines: {big}"
 
 
 def test_public_names_stay():

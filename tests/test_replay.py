@@ -114,7 +114,7 @@ def test_missing_mujoco_gives_an_install_hint(monkeypatch):
 
     monkeypatch.setitem(sys.modules, "mujoco", None)
     with pytest.raises(ImportError, match=r"pip install 'stickjax\[mjx\]'"):
-        rp._mujoco()
+        rp.import_mujoco()
 
 
 def _still(n_frames=60, batch=1):
@@ -230,7 +230,6 @@ def short_curve_walking():
     pytest.importorskip("mujoco.mjx")
     import stickjax as sj
     from stickjax.mjx.curve_walking import CurveWalking, run_curve_walking
-
     from stickjax.solve.simulate import trace_count
 
     model, _ = sj.load_params(f"{ROOT}/configs/params/leg.toml", "leg")

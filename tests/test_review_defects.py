@@ -159,12 +159,12 @@ def test_the_two_flexion_measures_have_names_that_say_the_difference():
 
 
 def test_cli_prints_values_rounded_to_what_they_mean():
-    from stickjax.app.cli import _fmt
+    from stickjax.app.cli import format_value
 
-    assert _fmt(509.2335694759081, 1, " ms") == "509.2 ms"
-    assert _fmt(0.5234042553191489) == "0.523"
-    assert _fmt(None) == "n/a"
-    assert re.fullmatch(r"\d+\.\d°", _fmt(46.21, 1, "°"))
+    assert format_value(509.2335694759081, 1, " ms") == "509.2 ms"
+    assert format_value(0.5234042553191489) == "0.523"
+    assert format_value(None) == "n/a"
+    assert re.fullmatch(r"\d+\.\d°", format_value(46.21, 1, "°"))
 
 
 def test_the_descent_compiles_its_step_once():

@@ -138,7 +138,7 @@ def smooth_period_ms(
     return 2.0 * (hi - lo) * duration_ms / jnp.maximum(travel_deg, 1e-9)
 
 
-def _upward_midpoint_crossings(t_ms: Array, angle_deg: Array, mask: Array):
+def upward_midpoint_crossings(t_ms: Array, angle_deg: Array, mask: Array):
     """(crossing flags, interpolated times, min, max) of the masked samples."""
     keep = mask > 0
     lo = jnp.min(jnp.where(keep, angle_deg, jnp.inf))
@@ -153,7 +153,7 @@ def _upward_midpoint_crossings(t_ms: Array, angle_deg: Array, mask: Array):
 def first_rise_ms(t_ms: Array, angle_deg: Array, mask: Array) -> Array:
     """Time (ms) of the first upward midpoint crossing of the masked samples (differentiable;
     +inf without one)."""
-    cross, t_cross, _, _ = _upward_midpoint_crossings(t_ms, angle_deg, mask)
+    cross, t_cross, _, _ = upward_midpoint_crossings(t_ms, angle_deg, mask)
     return jnp.min(jnp.where(cross, t_cross, jnp.inf))
 
 
@@ -165,7 +165,7 @@ def crossing_period_ms(t_ms: Array, angle_deg: Array, mask: Array, min_amplitude
     NaN when the angle does not oscillate (range below ``min_amplitude_deg`` or fewer than two
     crossings).
     """
-    cross, t_cross, lo, hi = _upward_midpoint_crossings(t_ms, angle_deg, mask)
+    cross, t_cross, lo, hi = upward_midpoint_crossings(t_ms, angle_deg, mask)
     n = jnp.sum(cross)
     first = jnp.min(jnp.where(cross, t_cross, jnp.inf))
     last = jnp.max(jnp.where(cross, t_cross, -jnp.inf))
@@ -186,7 +186,7 @@ def period_or_window_ms(t_ms: Array, angle_deg: Array, mask: Array, min_amplitud
     the window. With fewer than two crossings it is the window (the crossing period is then at
     most the window, so the change there is small).
     """
-    cross, t_cross, lo, hi = _upward_midpoint_crossings(t_ms, angle_deg, mask)
+    cross, t_cross, lo, hi = upward_midpoint_crossings(t_ms, angle_deg, mask)
     n = jnp.sum(cross)
     first = jnp.min(jnp.where(cross, t_cross, jnp.inf))
     last = jnp.max(jnp.where(cross, t_cross, -jnp.inf))

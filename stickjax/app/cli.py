@@ -25,7 +25,7 @@ import sys
 from pathlib import Path
 
 from stickjax.app.cli_batch import cmd_sensitivity, cmd_sweep
-from stickjax.app.cli_common import _cluster, _fail, _fmt, _is_writer, _log, enable_x64
+from stickjax.app.cli_common import enable_x64, fail_job, format_value, is_writer, join_cluster, say
 from stickjax.app.cluster import add_arguments as add_cluster_arguments
 from stickjax.app.outputs import check_out, checkpoint_path, chunks_path, staging
 
@@ -39,13 +39,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     try:
         scenario = load_scenario(args.config, args.set)
     except ConfigError as err:
-        return _fail(str(err))
+        return fail_job(str(err))
     run = scenario.run
-    _log(f"stickjax: simulating {scenario.name}: {run.t_end_ms:.0f} ms with {scenario.resolved['solver']['name']}")
+    say(f"stickjax: simulating {scenario.name}: {run.t_end_ms:.0f} ms with {scenario.resolved['solver']['name']}")
     record = run_simulate(scenario, progress=run.t_end_ms >= 2000.0 and not args.no_progress)
     if not record.ok:
         s = record.summary["solver"]
-        return _fail(
+        return fail_job(
             f"the solver did not finish {scenario.name} (result code {s['result_code']}, {s['num_steps']} steps); "
             "nothing was written. Try tighter tolerances or another solver.",
             code=1,
@@ -54,9 +54,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     with staging(out) as tmp:
         record.write(tmp, figures=not args.no_figure)
     m = record.summary["metrics"]
-    _log(
-        f"stickjax: {scenario.name}: period {_fmt(m['step_period_ms'], 1, ' ms')}, flexion fraction "
-        f"{_fmt(m['fti_flexion_fraction'])}, γ {_fmt(m['fti_min_deg'], 1)}–{_fmt(m['fti_max_deg'], 1, '°')} "
+    say(
+        f"stickjax: {scenario.name}: period {format_value(m['step_period_ms'], 1, ' ms')}, flexion fraction "
+        f"{format_value(m['fti_flexion_fraction'])}, γ {format_value(m['fti_min_deg'], 1)}–{format_value(m['fti_max_deg'], 1, '°')} "
         f"→ {out}/summary.json"
     )
     return 0
@@ -69,30 +69,30 @@ def cmd_fit(args: argparse.Namespace) -> int:
     from stickjax.io.job_files import load_fit_job
 
     if args.cv and (args.local_processes or args.distributed or args.coordinator):
-        return _fail("--cv runs its folds in --workers processes of its own; it does not join a cluster")
+        return fail_job("--cv runs its folds in --workers processes of its own; it does not join a cluster")
     if not args.local_processes:  # join before anything touches a device (JAX requires it)
-        failed = _cluster(args)
+        failed = join_cluster(args)
         if failed is not None:
             return failed
     try:
         job = load_fit_job(args.config, args.set)
     except ConfigError as err:
-        return _fail(str(err))
+        return fail_job(str(err))
     out = Path(args.out)
     if args.cv:
         if args.start_from:
-            return _fail("--start-from applies to a fit, not to --cv (each fold starts from the parameter file)")
+            return fail_job("--start-from applies to a fit, not to --cv (each fold starts from the parameter file)")
         return _run_cv(job, args, out)
     if args.local_processes:
         from stickjax.app.cluster import child_argv, launch_local
 
-        return launch_local(child_argv(args.argv), args.local_processes, _log)
+        return launch_local(child_argv(args.argv), args.local_processes, say)
     from stickjax.fit.processes import per_process_path
 
     checkpoint = checkpoint_path(out)
     mine = per_process_path(checkpoint)  # one checkpoint file per process
     if mine.exists() and not args.resume:
-        return _fail(f"{mine} exists from an earlier run: pass --resume to continue it, or remove it")
+        return fail_job(f"{mine} exists from an earlier run: pass --resume to continue it, or remove it")
     had_checkpoint = mine.exists()
     if had_checkpoint:
         from stickjax.fit.descent import check_checkpoint
@@ -100,7 +100,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
         try:
             check_checkpoint(mine)
         except ValueError as err:
-            return _fail(str(err))
+            return fail_job(str(err))
 
     def undo():  # a failed fit leaves no checkpoint behind that it made (a resumed one keeps its own)
         if not had_checkpoint:
@@ -115,38 +115,38 @@ def cmd_fit(args: argparse.Namespace) -> int:
             resume=args.resume,
             start_from=args.start_from,
             progress=not args.no_progress,
-            log=_log,
+            log=say,
         )
     except (DataError, ValueError) as err:
         undo()
-        return _fail(str(err))
+        return fail_job(str(err))
     except RuntimeError as err:
         undo()
-        return _fail(str(err), code=1)
-    if _is_writer():
+        return fail_job(str(err), code=1)
+    if is_writer():
         with staging(out) as tmp:
             record.write(tmp, figures=not args.no_figure)
     mine.unlink(missing_ok=True)
-    if not _is_writer():
+    if not is_writer():
         return 0
     result, tag = record.result, " [SYNTHETIC]" if record.record["synthetic"] else ""
-    _log(
+    say(
         f"stickjax: fit done{tag}: best loss {result.best_loss[result.best_start]:.4g} after {result.steps_run} "
         f"steps → {out}/fit.json"
     )
     lsq = record.record.get("least_squares")
     if lsq:
         counts = {f: lsq["exit_flags"].count(f) for f in dict.fromkeys(lsq["exit_flags"])}
-        _log(
+        say(
             f"stickjax: least squares: {lsq['starts_converged_fraction']:.0%} of {len(lsq['exit_flags'])} starts "
             f"converged ({', '.join(f'{n} {f}' for f, n in counts.items())}); the best loss was found by "
             f"{lsq['best_found_by']} (within {lsq['best_found_within']:g})"
         )
     for name, m in record.record["metrics"].items():
         met = m.get("t10_met", {})
-        _log(
-            f"stickjax: {name}{tag}: γ range error {_fmt(m['fti_range_error_deg'], 2, '°')}, flexing fraction error "
-            f"{_fmt(m['flexing_fraction_error'])}, waveform RMSE {_fmt(m['waveform_rmse_deg'], 2, '°')}"
+        say(
+            f"stickjax: {name}{tag}: γ range error {format_value(m['fti_range_error_deg'], 2, '°')}, flexing fraction error "
+            f"{format_value(m['flexing_fraction_error'])}, waveform RMSE {format_value(m['waveform_rmse_deg'], 2, '°')}"
             + (f"; T10 met: {met['all']}" if "all" in met else "")
         )
     return 0
@@ -165,15 +165,15 @@ def _run_cv(job, args: argparse.Namespace, out: Path) -> int:
                 workers=args.workers,
                 figures=not args.no_figure,
                 progress=not args.no_progress,
-                log=_log,
+                log=say,
             )
             record.write(tmp, figures=not args.no_figure)
     except (DataError, ValueError) as err:
-        return _fail(str(err))
+        return fail_job(str(err))
     except RuntimeError as err:
-        return _fail(str(err), code=1)
+        return fail_job(str(err), code=1)
     met = sum(bool(r["t10_met"]) for r in record.rows)
-    _log(f"stickjax: cross-validation: T10 met on {met} of {len(record.rows)} held-out trial-legs → {out}/cv.md")
+    say(f"stickjax: cross-validation: T10 met on {met} of {len(record.rows)} held-out trial-legs → {out}/cv.md")
     return 0
 
 
@@ -183,7 +183,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from stickjax.io.errors import ConfigError, DataError
 
     if args.trial is None:
-        return _fail(
+        return fail_job(
             "evaluate: name the trial with --trial TRIAL (a CSV path or a trial name); --data is the data root, "
             "as in the other jobs (it named the trial before 2026-12-17)"
         )
@@ -199,17 +199,17 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             transient_ms=args.transient_ms,
         )
     except (ConfigError, DataError, ValueError) as err:
-        return _fail(str(err))
+        return fail_job(str(err))
     except RuntimeError as err:
-        return _fail(str(err), code=1)
+        return fail_job(str(err), code=1)
     with staging(Path(args.out)) as tmp:
         record.write(tmp)
     m = record.metrics
-    _log(
-        f"stickjax: {m['trial']}: γ range error {_fmt(m['fti_range_error_deg'], 2, '°')}, period error "
-        f"{_fmt(m['period_error_frac'])}, flexing fraction error {_fmt(m['flexing_fraction_error'])}"
+    say(
+        f"stickjax: {m['trial']}: γ range error {format_value(m['fti_range_error_deg'], 2, '°')}, period error "
+        f"{format_value(m['period_error_frac'])}, flexing fraction error {format_value(m['flexing_fraction_error'])}"
         + (
-            f", waveform RMSE {_fmt(m['waveform_rmse_deg'], 2, '°')} (null {_fmt(m['null_waveform_rmse_deg'], 2, '°')})"
+            f", waveform RMSE {format_value(m['waveform_rmse_deg'], 2, '°')} (null {format_value(m['null_waveform_rmse_deg'], 2, '°')})"
             f"; T10 met: {m['t10_met']['all']}"
             if "null_waveform_rmse_deg" in m
             else ""
@@ -227,15 +227,15 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     try:
         job = load_replay_job(args.config, args.set)
-        record = run_replay(job, data=args.data, log=_log)
+        record = run_replay(job, data=args.data, log=say)
     except (ConfigError, DataError, ImportError) as err:
-        return _fail(str(err))
+        return fail_job(str(err))
     with staging(Path(args.out)) as tmp:
-        record.write(tmp, figures=not args.no_figure, log=_log)
+        record.write(tmp, figures=not args.no_figure, log=say)
     m = record.summary["metrics"]
     if job.kind == "curve_walking":
         a, b, t8 = m["backward"], m["sideward"], m["T8"]
-        _log(
+        say(
             f"stickjax: heading change backward {a['heading_change_deg']:.1f}°, sideward "
             f"{b['heading_change_deg']:.1f}° (ratio {t8['heading_ratio_backward_over_sideward']:.2f}); "
             f"stride path (phase mean) {a['stride_path_phase_mean_mm']:.1f} / {b['stride_path_phase_mean_mm']:.1f} mm "
@@ -243,7 +243,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
             f"arc {a['path_length_mm']:.1f} / {b['path_length_mm']:.1f} mm; T8 met: {t8['met']} → {args.out}/summary.json"
         )
     else:
-        _log(
+        say(
             f"stickjax: speed ratio {m['speed_ratio']:.2f}, heading change error {m['heading_change_error_deg']:.1f}° "
             f"→ {args.out}/summary.json"
         )
@@ -369,7 +369,7 @@ def main(argv: list[str] | None = None) -> int:
     args.argv = argv
     problem = check_out(Path(args.out), args.overwrite)
     if problem:
-        return _fail(problem)
+        return fail_job(problem)
     try:
         return args.func(args)
     except PeerLost as err:
@@ -378,11 +378,11 @@ def main(argv: list[str] | None = None) -> int:
         kept = ""
         if args.command == "sweep" and chunks_path(Path(args.out)).exists():
             kept = f"; the finished chunks are kept in {chunks_path(Path(args.out))}: rerun with --resume"
-        abandon(f"stickjax: error: {err}; nothing was written to {args.out}{kept}", _log)
+        abandon(f"stickjax: error: {err}; nothing was written to {args.out}{kept}", say)
         return 1
     except OSError as err:  # e.g. a full disk while writing: the staging folder is already gone
         where = f" ({err.filename})" if getattr(err, "filename", None) else ""
-        return _fail(
+        return fail_job(
             f"could not write the results{where}: {err.strerror or err}; nothing was written to {args.out}", code=1
         )
 

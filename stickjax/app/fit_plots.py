@@ -1,6 +1,6 @@
 """Figures of the fit jobs: a fit's traces, cycles and loss (:func:`fit_figures`) and the
 cross-validation summary (:func:`cv_figure`). matplotlib is imported lazily (through
-:func:`stickjax.app.plotting._subplots`)."""
+:func:`stickjax.app.plotting.figure_axes`)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stickjax.app.plotting import _subplots
+from stickjax.app.plotting import figure_axes
 
 
 def fit_figures(
@@ -34,7 +34,7 @@ def fit_figures(
     names = []
 
     n = len(evaluations)
-    fig, axes = _subplots(n, 1, figsize=(9, 2.6 * n), squeeze=False, constrained_layout=True)
+    fig, axes = figure_axes(n, 1, figsize=(9, 2.6 * n), squeeze=False, constrained_layout=True)
     for ax, (role, metrics, arrays, trial) in zip(axes[:, 0], evaluations):
         t_rec = trial.t_ms / 1000.0
         ax.plot(t_rec, trial.gamma_deg, color="k", lw=0.9, label=f"recorded {trial.label}")
@@ -66,7 +66,7 @@ def fit_figures(
     fig.savefig(out / "gamma_time.png", dpi=110)
     names.append("gamma_time.png")
 
-    fig, axes = _subplots(1, n, figsize=(4.2 * n, 3.4), squeeze=False, constrained_layout=True)
+    fig, axes = figure_axes(1, n, figsize=(4.2 * n, 3.4), squeeze=False, constrained_layout=True)
     for ax, (role, _, arrays, trial) in zip(axes[0], evaluations):
         rec = arrays["recorded_cycle_deg"]
         ph = np.arange(rec.size) / rec.size
@@ -94,7 +94,7 @@ def fit_figures(
     if staged:
         names.append(_touchdown_cycles(out / "touchdown_cycle.png", staged))
 
-    fig, ax = _subplots(figsize=(6, 3.6), constrained_layout=True)
+    fig, ax = figure_axes(figsize=(6, 3.6), constrained_layout=True)
     hist = np.asarray([[np.nan if v is None else v for v in row] for row in loss_history], float)
     for i in range(hist.shape[1] if hist.ndim == 2 else 0):
         ax.plot(
@@ -118,7 +118,7 @@ def waterfall_figure(folder: Path, record: dict) -> str:
     loss = np.asarray([np.nan if v is None else v for v in record["final_loss"]], float)
     flags = np.asarray(record["exit_flags"])
     order = np.argsort(np.where(np.isfinite(loss), loss, np.inf), kind="stable")
-    fig, ax = _subplots(figsize=(5.5, 3.4), constrained_layout=True)
+    fig, ax = figure_axes(figsize=(5.5, 3.4), constrained_layout=True)
     rank = np.arange(1, loss.size + 1)
     done = flags[order] == "converged"
     ax.plot(rank, loss[order], color="0.6", lw=0.8)
@@ -143,7 +143,7 @@ def _touchdown_cycles(path: Path, evaluations: list) -> str:
     from stickjax.analysis.steps import gait_phases, phase_average, segment_steps, stance_steps
 
     n = len(evaluations)
-    fig, axes = _subplots(1, n, figsize=(4.2 * n, 3.4), squeeze=False, constrained_layout=True)
+    fig, axes = figure_axes(1, n, figsize=(4.2 * n, 3.4), squeeze=False, constrained_layout=True)
     for ax, (role, _, arrays, trial) in zip(axes[0], evaluations):
         runs = (
             ("recorded", "k", trial.t_ms, trial.gamma_deg, trial.stance),
@@ -174,7 +174,7 @@ def cv_figure(path: str | Path, rows: list[dict]) -> str:
         ("flexing fraction error", "flexing_fraction", 0.05),
         ("waveform RMSE (°)", "waveform", None),
     )
-    fig, axes = _subplots(1, 3, figsize=(13, 3.8), constrained_layout=True)
+    fig, axes = figure_axes(1, 3, figsize=(13, 3.8), constrained_layout=True)
     x = np.arange(len(rows))
     labels = [r["held_out"].replace("Animal12_110415_", "") for r in rows]
     for ax, (title, key, tol) in zip(axes, panels):

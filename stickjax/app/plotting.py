@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 
-def _subplots(*args, **kwargs):
+def figure_axes(*args, **kwargs):
     """``(figure, axes)`` as ``pyplot.subplots`` returns them, on a free-standing ``Figure``."""
     try:
         from matplotlib.figure import Figure
@@ -38,7 +38,7 @@ def fe_figure(
         window_ms = (max(t[0], t[-1] - 2000.0), t[-1])
     k = (t >= window_ms[0]) & (t <= window_ms[1])
     ts = t[k] / 1000.0
-    fig, axes = _subplots(5, 1, figsize=(8, 9), sharex=True, constrained_layout=True)
+    fig, axes = figure_axes(5, 1, figsize=(8, 9), sharex=True, constrained_layout=True)
     panels = [
         (arrays["fti_deg"], "γ (deg)", "k"),
         (arrays["fti_velocity_deg_s"] / np.rad2deg(1.0), "dγ/dt (rad/s)", "k"),
@@ -63,7 +63,7 @@ def sweep_heatmap(
     """Heatmaps of step period and flexion fraction over a 2-D grid (``x`` slowest); samples
     that do not oscillate or failed are blank."""
     xs, ys = np.unique(x), np.unique(y)
-    fig, axes = _subplots(1, 2, figsize=(10, 4), constrained_layout=True)
+    fig, axes = figure_axes(1, 2, figsize=(10, 4), constrained_layout=True)
     for ax, (key, label) in zip(axes, [("period_ms", "step period (ms)"), ("flexion_fraction", "flexion fraction")]):
         z = np.full((ys.size, xs.size), np.nan)
         for xi, yi, v in zip(x, y, columns[key]):
@@ -84,7 +84,7 @@ def leg_figure(arrays: dict, path: str | Path, title: str, window_ms: tuple[floa
         window_ms = (t[0], t[-1])
     k = (t >= window_ms[0]) & (t <= window_ms[1])
     ts = t[k] / 1000.0
-    fig, axes = _subplots(5, 1, figsize=(9, 9), sharex=True, constrained_layout=True)
+    fig, axes = figure_axes(5, 1, figsize=(9, 9), sharex=True, constrained_layout=True)
     panels = [
         ("thc_deg", "α ThC (deg)"),
         ("ctr_deg", "β CTr (deg)"),
@@ -108,7 +108,7 @@ def freeze_figure(arrays: dict, path: str | Path, title: str, command_ms: float,
     t = arrays["t_ms"]
     k = (t >= command_ms - window_ms) & (t <= command_ms + window_ms)
     ts = t[k] / 1000.0
-    fig, axes = _subplots(5, 1, figsize=(9, 9), sharex=True, constrained_layout=True)
+    fig, axes = figure_axes(5, 1, figsize=(9, 9), sharex=True, constrained_layout=True)
     panels = [
         ([("thc_deg", None, "α")], "α ThC (deg)"),
         ([("pr_premotor_v_mv", 1, "IN1"), ("pr_premotor_v_mv", 0, "IN2")], "premotor IN (mV)"),
@@ -136,7 +136,7 @@ def body_paths_figure(result, labels: list[str], path: str | Path, title: str, s
     with ``step_period_s``, dots mark the body once per step (the stride path)."""
     import numpy as np
 
-    fig, ax = _subplots(figsize=(6.5, 6), constrained_layout=True)
+    fig, ax = figure_axes(figsize=(6.5, 6), constrained_layout=True)
     dt = result.t_s[1] - result.t_s[0]
     every = max(1, int(round(1.0 / dt)))
     for b, label in enumerate(labels):
@@ -240,7 +240,7 @@ def frame_strip_figure(
                 raise
             why = str(err)
     n_b = len(labels)
-    fig, axes = _subplots(n_frames, n_b, figsize=(3.2 * n_b, 2.6 * n_frames), constrained_layout=True, squeeze=False)
+    fig, axes = figure_axes(n_frames, n_b, figsize=(3.2 * n_b, 2.6 * n_frames), constrained_layout=True, squeeze=False)
     for b, label in enumerate(labels):
         for r, f in enumerate(idx):
             ax = axes[r, b]
@@ -275,7 +275,7 @@ def replay_animation(
     step = max(int(round(frame_dt_s / float(result.t_s[1] - result.t_s[0]))), 1)
     frames = np.arange(0, result.t_s.size, step)
     n_b = len(labels)
-    fig, axes = _subplots(1, n_b, figsize=(3.6 * n_b, 3.2), constrained_layout=True, squeeze=False)
+    fig, axes = figure_axes(1, n_b, figsize=(3.6 * n_b, 3.2), constrained_layout=True, squeeze=False)
 
     def draw(f):
         for b, label in enumerate(labels):
@@ -297,7 +297,7 @@ def sensitivity_heatmap(path: str | Path, result, title: str) -> None:
 
     z = np.asarray(result.relative, float)
     n_par = len(result.parameters)
-    fig, ax = _subplots(1, 1, figsize=(max(8.0, 0.13 * n_par + 3), 0.45 * len(result.metric_names) + 3.2))
+    fig, ax = figure_axes(1, 1, figsize=(max(8.0, 0.13 * n_par + 3), 0.45 * len(result.metric_names) + 3.2))
     im = ax.imshow(
         np.clip(z, -2, 2),
         aspect="auto",

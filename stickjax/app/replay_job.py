@@ -73,9 +73,9 @@ def run_replay(
         DataError: the recorded trial is missing or malformed.
     """
     from stickjax.io.params import load_params
-    from stickjax.mjx.replay import _mujoco
+    from stickjax.mjx.replay import import_mujoco
 
-    _mujoco()
+    import_mujoco()
     t0 = time.perf_counter()
     summary: dict[str, Any] = {"job": job.name, "kind": job.kind, "config": {"path": job.path, **job.resolved}}
     legs = trial = None

@@ -210,7 +210,7 @@ def require_float64(what: str) -> None:
         )
 
 
-def _cycles_in_window(targets: Sequence[losses.GaitTargets], options: DescentOptions) -> int:
+def cycles_in_window(targets: Sequence[losses.GaitTargets], options: DescentOptions) -> int:
     """How many whole periods of the slowest target the fit window holds (30 % headroom)."""
     longest = max(float(t.period_ms) for t in targets)
     window = options.run.t_end_ms - options.run.transient_ms
@@ -232,7 +232,7 @@ def _loss_inputs(
     step_options = dataclasses.replace(
         options, steps=1, checkpoint_every=1, n_starts=1, seed=0, start_spread=0.0, max_wall_s=0.0, max_backtracks=0
     )
-    static = _Static(tuple(paths), tuple(trained[p] for p in paths), step_options, _cycles_in_window(targets, options))
+    static = _Static(tuple(paths), tuple(trained[p] for p in paths), step_options, cycles_in_window(targets, options))
     return static, jax.tree.map(lambda *xs: jnp.stack(xs), *targets)
 
 
@@ -377,4 +377,5 @@ __all__ = [
     "fit",
     "loss_function",
     "targets_from_trial",
+    "cycles_in_window",
 ]

@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
 
-from stickjax.analysis.observables import _upward_midpoint_crossings
+from stickjax.analysis.observables import upward_midpoint_crossings
 from stickjax.analysis.steps import Steps, circular_mean_phase
 from stickjax.io.errors import DataError
 
@@ -142,7 +142,7 @@ def smooth_gait_phases(
     t_td = t_ms[:-1] + frac * (t_ms[1:] - t_ms[:-1])
     z_td = _mean_vector(jnp.where(td, t_td, 0.0), td.astype(t_ms.dtype), period_ms)
     # γ cycles between consecutive upward midpoint crossings; only whole ones count.
-    cross, _, _, _ = _upward_midpoint_crossings(t_ms, gamma_deg, mask)
+    cross, _, _, _ = upward_midpoint_crossings(t_ms, gamma_deg, mask)
     segment = jnp.concatenate([jnp.zeros(1, jnp.int32), jnp.cumsum(cross.astype(jnp.int32))])
     n_cross = jnp.sum(cross.astype(jnp.int32))
     ids = jnp.arange(t_ms.shape[0])

@@ -39,7 +39,7 @@ from pydantic.dataclasses import dataclass
 from stickjax.fit.constraints import Bounded, Constraint, Positive
 from stickjax.fit.descent import descend
 from stickjax.fit.drive_levels import LEVEL, level_grid, levels_for_periods, pick_level, refit_drive
-from stickjax.fit.fit import DescentOptions, _cycles_in_window, require_float64
+from stickjax.fit.fit import DescentOptions, cycles_in_window, require_float64
 from stickjax.fit.gait_phase_loss import has_stance, stance_margin_deg
 from stickjax.fit.joint_result import JointResult, joint_result
 from stickjax.fit.least_squares import least_squares, screen_candidates, screen_starts, solver_record
@@ -177,7 +177,7 @@ def _stack(data: Sequence[TrialData], options: JointOptions):
     trial-leg's model cycle is folded over (so a trial's loss does not depend on the others),
     and, with gait-phase terms, the recorded gait phases."""
     stack = lambda items: jax.tree.map(lambda *xs: jnp.stack(xs), *items)  # noqa: E731
-    n_used = jnp.asarray([_cycles_in_window([d.targets], options) for d in data])
+    n_used = jnp.asarray([cycles_in_window([d.targets], options) for d in data])
     phases = None
     if options.likelihood.gait_phase:
         missing = [d.label for d in data if d.phases is None]
@@ -197,7 +197,7 @@ def _static(spec: JointSpec, options: JointOptions, data: Sequence[TrialData]) -
         tuple(spec.per_trial.items()),
         tuple(spec.priors.items()),
         step_options,
-        max(_cycles_in_window([d.targets], options) for d in data),
+        max(cycles_in_window([d.targets], options) for d in data),
     )
 
 

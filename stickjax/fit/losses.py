@@ -11,13 +11,13 @@ import numpy as np
 from jaxtyping import Array
 
 from stickjax.analysis.observables import (
-    _upward_midpoint_crossings,
     first_rise_ms,
     period_or_window_ms,
     smooth_flexing_share_of_moving,
     smooth_flexion_time_fraction,
     smooth_period_ms,
     smooth_range_deg,
+    upward_midpoint_crossings,
 )
 from stickjax.solve.trajectory import Trajectory
 
@@ -160,7 +160,7 @@ def fit_gait_metrics(
     velocity, valid = savgol_velocity_deg_s(gamma, dt_ms, velocity_window_ms)
     # The flexing fraction counts whole cycles only (first to last upward midpoint crossing), as
     # the step segmentation of recorded data does; the window edges carry no gradient.
-    cross, t_cross, _, _ = _upward_midpoint_crossings(trajectory.ts_ms, gamma, mask)
+    cross, t_cross, _, _ = upward_midpoint_crossings(trajectory.ts_ms, gamma, mask)
     first = jnp.min(jnp.where(cross, t_cross, jnp.inf))
     last = jnp.max(jnp.where(cross, t_cross, -jnp.inf))
     ts = trajectory.ts_ms

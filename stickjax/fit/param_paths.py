@@ -53,7 +53,7 @@ class Subject(eqx.Module):
         return simulate(self.model, self.effective_commands(), **settings.simulate_kwargs())
 
 
-def _locate(subject: Subject, path: str):
+def locate(subject: Subject, path: str):
     """The array leaf at a dotted ``path``: ``commands.<name>`` is a command schedule's
     ``values``; any other path is a key of the parameter file (``springs.k_extensor_extension``)."""
     obj: Any = subject.model
@@ -76,8 +76,8 @@ def _locate(subject: Subject, path: str):
 
 
 def _resolve(subject: Subject, path: str):
-    """:func:`_locate`, checking that the leaf is a floating array."""
-    obj = _locate(subject, path)
+    """:func:`locate`, checking that the leaf is a floating array."""
+    obj = locate(subject, path)
     if not eqx.is_inexact_array(obj):
         raise ValueError(f"'{path}' is not an array parameter")
     return obj
@@ -92,7 +92,7 @@ def set_values(subject: Subject, values: Mapping[str, Any]) -> Subject:
     """A copy of ``subject`` with the leaves at the given paths replaced (shapes kept)."""
     paths = list(values)
     leaves = [jnp.broadcast_to(jnp.asarray(values[p], float), _resolve(subject, p).shape) for p in paths]
-    return eqx.tree_at(lambda s: [_locate(s, p) for p in paths], subject, leaves)
+    return eqx.tree_at(lambda s: [locate(s, p) for p in paths], subject, leaves)
 
 
-__all__ = ["Subject", "get_values", "set_values"]
+__all__ = ["Subject", "get_values", "set_values", "locate"]

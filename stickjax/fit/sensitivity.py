@@ -76,9 +76,9 @@ def metrics(model: Any, commands: Any, run: RunSettings, freeze: bool = False) -
 
 
 def _with_values(model: Any, paths: Sequence[str], values: Sequence[jax.Array]) -> Any:
-    from stickjax.fit.param_paths import _locate
+    from stickjax.fit.param_paths import locate
 
-    return eqx.tree_at(lambda m: [_locate(_Shim(m), p) for p in paths], model, list(values))
+    return eqx.tree_at(lambda m: [locate(_Shim(m), p) for p in paths], model, list(values))
 
 
 class _Shim:
@@ -130,9 +130,9 @@ def sensitivities(
 ) -> Sensitivities:
     """Every metric's gradient with respect to every value of the parameters at ``paths``
     (dotted keys of the parameter file), by reverse mode: one VJP per metric."""
-    from stickjax.fit.param_paths import _locate
+    from stickjax.fit.param_paths import locate
 
-    base = [jnp.asarray(_locate(_Shim(model), p), float) for p in paths]
+    base = [jnp.asarray(locate(_Shim(model), p), float) for p in paths]
     names = metric_names(model, freeze)
 
     @jax.jit
@@ -170,11 +170,11 @@ def central_difference_check(
 ) -> list[dict[str, Any]]:
     """Central differences in ln p, ``(m(p·e^h) − m(p·e^−h)) / 2h``, for ``(metric, parameter)``
     entries of ``result``, beside the reverse-mode elasticity."""
-    from stickjax.fit.param_paths import _locate
+    from stickjax.fit.param_paths import locate
 
     paths = sorted({c.split("[")[0] for _, c in entries})
     f = jax.jit(lambda vals: metrics(_with_values(model, paths, vals), commands, run, freeze))
-    base = {p: np.asarray(_locate(_Shim(model), p), float) for p in paths}
+    base = {p: np.asarray(locate(_Shim(model), p), float) for p in paths}
     rows = []
 
     def at(metric: str, path: str, idx: int | None, factor: float) -> float:

@@ -43,10 +43,10 @@ from stickjax.fit.sweep_samples import (
     METRICS,
     SweepBackend,
     SweepOptions,
-    _kernel_chunk,
-    _one_sample,
     failure_code,
+    kernel_chunk,
     metric_names,
+    one_sample,
     resolve_sweep_backend,
 )
 from stickjax.fit.sweep_store import ChunkStore
@@ -155,7 +155,7 @@ def _run_chunk(batch: dict[str, jax.Array], subject: Subject, static: _ChunkStat
     system is replicated."""
 
     def per_device(rows, subj):
-        return jax.vmap(lambda v: _one_sample(v, subj, static.options))(rows)
+        return jax.vmap(lambda v: one_sample(v, subj, static.options))(rows)
 
     return jax.shard_map(
         per_device, mesh=static.mesh, in_specs=(P("batch"), P()), out_specs=P("batch"), check_vma=False
@@ -264,7 +264,7 @@ def sweep(
             idx = np.minimum(np.arange(mine * chunk, (mine + 1) * chunk), n - 1)  # pad: repeat the last sample
             if kernel:
                 batch = {k: jax.device_put(jnp.asarray(v[idx], float), devs[0]) for k, v in cols.items()}
-                out = _kernel_chunk(batch, subject, options)
+                out = kernel_chunk(batch, subject, options)
             else:
                 batch = {k: jax.device_put(jnp.asarray(v[idx], float), sharding) for k, v in cols.items()}
                 out = _run_chunk(batch, subject, static)

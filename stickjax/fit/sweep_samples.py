@@ -2,8 +2,8 @@
 and the metrics it is reduced to on the device (:mod:`stickjax.fit.sweep` runs many).
 
 Both backends reduce a sample the same way (:func:`_sample_metrics`): ``vmap`` of
-:func:`stickjax.simulate` (:func:`_one_sample`) and the per-lane kernel
-(:func:`_kernel_chunk`, :mod:`stickjax.solve.kernel`).
+:func:`stickjax.simulate` (:func:`one_sample`) and the per-lane kernel
+(:func:`kernel_chunk`, :mod:`stickjax.solve.kernel`).
 """
 
 from __future__ import annotations
@@ -157,7 +157,7 @@ def _angles_deg(model: Any, thetas: tuple) -> tuple:
             c.beta_gain * jnp.rad2deg(thetas[1]) + c.beta_offset_deg)  # fmt: skip
 
 
-def _one_sample(values: dict[str, jax.Array], subject: Subject, options: SweepOptions) -> dict[str, jax.Array]:
+def one_sample(values: dict[str, jax.Array], subject: Subject, options: SweepOptions) -> dict[str, jax.Array]:
     """Simulate one sample and reduce it to the sweep's metrics (on the device)."""
     sample = set_values(subject, values)
     traj = sample.run(options.run)
@@ -168,7 +168,7 @@ def _one_sample(values: dict[str, jax.Array], subject: Subject, options: SweepOp
     )  # fmt: skip
 
 
-def _kernel_chunk(batch: dict[str, jax.Array], subject: Subject, options: SweepOptions) -> dict[str, jax.Array]:
+def kernel_chunk(batch: dict[str, jax.Array], subject: Subject, options: SweepOptions) -> dict[str, jax.Array]:
     """One chunk through the per-lane kernel: every sample a lane; the metrics reduced from
     what the kernel saved (the FTi angle and velocity, the leg's α and β) by the same
     :func:`_sample_metrics` as on the ``vmap`` path."""
@@ -210,4 +210,6 @@ __all__ = [
     "failure_code",
     "metric_names",
     "resolve_sweep_backend",
+    "kernel_chunk",
+    "one_sample",
 ]

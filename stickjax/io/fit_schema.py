@@ -10,7 +10,7 @@ from pydantic import BaseModel, BeforeValidator, Field, model_validator
 
 from stickjax.fit.joint import JointOptions
 from stickjax.fit.likelihood import LikelihoodSettings
-from stickjax.io.schema import TABLE, NonNegative, Positive, _JobFile, table_from
+from stickjax.io.schema import TABLE, JobFile, NonNegative, Positive, table_from
 
 _FitOptionsTable = table_from("_FitOptionsTable", JointOptions, skip=("run", "likelihood"))
 LikelihoodTable = table_from("LikelihoodTable", LikelihoodSettings)
@@ -137,7 +137,7 @@ class SyntheticTable(BaseModel):
     seed: Annotated[int, Field(ge=0)] = 0
 
 
-class FitFile(_JobFile):
+class FitFile(JobFile):
     """``configs/fit_*.toml`` (see ``configs/fit_fti.toml`` for every key, with comments)."""
 
     job: Literal["fit"]

@@ -396,13 +396,5 @@ def load_replay_job(path: str | Path, overrides: list[str] | None = None) -> Rep
     )
 
 
-__all__ = [
-    "FitJob",
-    "ReplayJob",
-    "Scenario",
-    "SweepJob",
-    "load_fit_job",
-    "load_replay_job",
-    "load_scenario",
-    "load_sweep_job",
-]
+__all__ = ["FitJob", "ReplayJob", "Scenario", "SweepJob"]
+__all__ += ["load_fit_job", "load_replay_job", "load_scenario", "load_sweep_job"]

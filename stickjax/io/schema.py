@@ -169,13 +169,13 @@ class ConstantCommands(BaseModel):
 # File models
 
 
-class _JobFile(BaseModel):
+class JobFile(BaseModel):
     model_config = TABLE
     simulation: SimulationTable = SimulationTable()  # type: ignore[valid-type]
     solver: SolverTable = SolverTable()  # type: ignore[valid-type]
 
 
-class ScenarioFile(_JobFile):
+class ScenarioFile(JobFile):
     """``configs/fti_*.toml``, ``configs/leg_*.toml``: one simulation of one system."""
 
     scenario: str
@@ -201,7 +201,7 @@ class Linspace(BaseModel):
     num: Annotated[int, Field(ge=1)]
 
 
-class SweepFile(_JobFile):
+class SweepFile(JobFile):
     """``configs/sweep_*.toml``: a grid of parameter or command values."""
 
     job: Literal["sweep"]
@@ -285,11 +285,4 @@ def validate_file(model: type[BaseModel], data: dict[str, Any], where: str) -> A
         raise ConfigError.of(validation_errors(err, where, data)) from None
 
 
-__all__ = [
-    "ReplayFile",
-    "ScenarioFile",
-    "SweepFile",
-    "run_settings",
-    "table_from",
-    "validate_file",
-]
+__all__ = ["ReplayFile", "ScenarioFile", "SweepFile", "run_settings", "table_from", "validate_file", "JobFile"]

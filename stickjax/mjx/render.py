@@ -49,9 +49,9 @@ def _backends(mujoco, width: int, height: int):
 def make_gl_context(model, width: int, height: int):
     """The first OpenGL backend in which MuJoCo can make its rendering context for ``model``:
     ``(gl_context, mjr_context, backend name)``."""
-    from stickjax.mjx.replay import _mujoco
+    from stickjax.mjx.replay import import_mujoco
 
-    mujoco, _ = _mujoco()
+    mujoco, _ = import_mujoco()
     reasons = []
     for name, factory in _backends(mujoco, width, height):
         ctx = None
@@ -74,9 +74,9 @@ def pose_qpos(model, result, angles_deg: np.ndarray, geometry: BodyGeometry, b: 
     """``qpos`` of the MuJoCo body at frame ``f`` of scenario ``b``: the hinges at the
     prescribed ``angles_deg[b, f]``, the thorax rotated by the replay's yaw, pitch and roll and
     translated so that its centre is where the replay recorded it."""
-    from stickjax.mjx.replay import _mujoco, hinge_qpos_addresses
+    from stickjax.mjx.replay import hinge_qpos_addresses, import_mujoco
 
-    mujoco, _ = _mujoco()
+    mujoco, _ = import_mujoco()
     data = mujoco.MjData(model)
     q = data.qpos
     hinges = model_to_joint_rad(angles_deg[b, f, :, 0], angles_deg[b, f, :, 1], angles_deg[b, f, :, 2], geometry)
@@ -108,9 +108,9 @@ def render_frames(
     behind and above the body (the camera follows its centre and heading); returns
     ``(images, backend)``. Raises :class:`RenderUnavailable` where no OpenGL context can be made.
     """
-    from stickjax.mjx.replay import _mujoco
+    from stickjax.mjx.replay import import_mujoco
 
-    mujoco, _ = _mujoco()
+    mujoco, _ = import_mujoco()
     model = mujoco.MjModel.from_xml_string(mjcf(geometry))
     model.vis.global_.offwidth = max(int(model.vis.global_.offwidth), width)
     model.vis.global_.offheight = max(int(model.vis.global_.offheight), height)

@@ -25,7 +25,7 @@ CPU_CHUNK = 32
 INSTALL_HINT = "the MuJoCo replay needs MuJoCo MJX: pip install 'stickjax[mjx]' (mujoco, mujoco-mjx)"
 
 
-def _mujoco():
+def import_mujoco():
     try:
         import mujoco
         from mujoco import mjx
@@ -158,7 +158,7 @@ def _compiled(spec: ReplayBody, options: ReplayOptions):
     import jax
     import jax.numpy as jnp
 
-    mujoco, mjx = _mujoco()
+    mujoco, mjx = import_mujoco()
     model = mujoco.MjModel.from_xml_string(spec.xml)
     model.opt.timestep = options.timestep_s
     qadr = hinge_qpos_addresses(model, spec.hinges)
@@ -327,4 +327,4 @@ def replay_hinges(
     )
 
 
-__all__ = ["INSTALL_HINT", "ReplayBody", "ReplayOptions", "ReplayResult", "replay", "replay_hinges"]
+__all__ = ["INSTALL_HINT", "ReplayBody", "ReplayOptions", "ReplayResult", "replay", "replay_hinges", "import_mujoco"]

@@ -9,7 +9,7 @@ loops. Nothing goes back to the host until every lane of the block has finished.
 
 * **The method** is :mod:`stickjax.solve.lean`'s: diffrax's Tsit5 tableau and dense output,
   the PID (I) controller with diffrax's constants and the same tolerances, rejections, and
-  the schedules' switch times honoured (the very ``_Stepper``, in its lane layout).
+  the schedules' switch times honoured (the very ``Stepper``, in its lane layout).
 * **The vector field** is the model's own equinox module, replayed one state element per lane
   vector by :func:`stickjax.solve.lanes.lane_field`.
 * **Saving.** A loop over the saved times advances every lane of the block until it has
@@ -37,8 +37,8 @@ from jax.flatten_util import ravel_pytree
 from jaxtyping import Array
 
 from stickjax.solve.lanes import lane_field
-from stickjax.solve.lean import STEP_BUDGET, SUCCESS, LaneState, _Stepper, any_lane, dense_state
-from stickjax.solve.simulate import _jump_times
+from stickjax.solve.lean import STEP_BUDGET, SUCCESS, LaneState, Stepper, any_lane, dense_state
+from stickjax.solve.simulate import jump_times
 
 #: Lanes per program instance on a GPU (one thread per lane: 32 × the warps).
 DEFAULT_BLOCK = 32
@@ -115,7 +115,7 @@ def _kernel_body(run: KernelRun, field: Callable) -> Callable:
             return tuple(field(t, list(y), parameters()))
 
         jumps = tuple(j_ref[i] for j_ref in j_refs for i in range(J))
-        stepper = _Stepper(
+        stepper = Stepper(
             vector_field, lanes(run.t1_ms), jumps, lanes(run.rtol), lanes(run.atol),
             layout=LaneState, observe=lambda y: tuple(y[i] for i in obs),
         )  # fmt: skip
@@ -278,7 +278,7 @@ def solve_lanes(
     flat = lambda tree: jax.vmap(lambda x: ravel_pytree(x)[0])(tree)  # noqa: E731
     params = flat(eqx.filter((model, commands), eqx.is_array)).astype(float_)
     ys0 = flat(y0).astype(float_)
-    jumps = jax.vmap(lambda c: _jump_times(c, float(t0_ms), float(t1_ms)))(commands).astype(float_)
+    jumps = jax.vmap(lambda c: jump_times(c, float(t0_ms), float(t1_ms)))(commands).astype(float_)
     pad = (-n) % block
     widen = lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]).T if pad else a.T  # noqa: E731
     save_ts = np.asarray(save_ts_ms, float)

@@ -158,7 +158,7 @@ class LeanStats(eqx.Module):
     result_code: Array
 
 
-class _Stepper(eqx.Module):
+class Stepper(eqx.Module):
     """One adaptive Tsit5 step with diffrax's PID (I) controller and switch-time clipping.
 
     ``layout`` says how the state is held (:class:`FlatState` or :class:`LaneState`);
@@ -245,7 +245,7 @@ def lean_loop(
     leave through the scan's own output, so the loop carries no saved-state buffer (updating
     one inside the loop was measured to copy it whole on the CPU, at every save).
     """
-    stepper = _Stepper(field, t1_ms, tuple(jumps_ms[i] for i in range(jumps_ms.shape[0])), rtol, atol)
+    stepper = Stepper(field, t1_ms, tuple(jumps_ms[i] for i in range(jumps_ms.shape[0])), rtol, atol)
     zero = jnp.zeros((), jnp.int32)
     dense0 = (t0_ms, jnp.zeros_like(t0_ms), y0, tuple(jnp.zeros_like(y0) for _ in range(7)))
     carry = (t0_ms, y0, field(t0_ms, y0), dt0_ms, zero, zero, zero + SUCCESS, dense0)
@@ -284,4 +284,5 @@ __all__ = [
     "SUCCESS",
     "STEP_BUDGET",
     "STEP_UNDERFLOW",
+    "Stepper",
 ]

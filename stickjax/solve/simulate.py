@@ -95,7 +95,7 @@ def _strong(tree: Any, dtype: Any) -> Any:
     return jax.tree.map(lambda x: x.astype(dtype) if eqx.is_inexact_array(x) else x, tree)
 
 
-def _jump_times(commands: Any, t0_ms: float, t1_ms: float) -> Array:
+def jump_times(commands: Any, t0_ms: float, t1_ms: float) -> Array:
     """Sorted switch times of all command schedules, to announce to the controller.
 
     Concrete times are filtered to (t0, t1) and de-duplicated; switch times that are traced
@@ -316,7 +316,7 @@ def simulate(
     if stepsize_controller is None and not (rtol > 0 and atol > 0):
         raise ValueError(f"rtol and atol must be > 0, got rtol={rtol}, atol={atol}")
     float_ = jnp.result_type(float)
-    jumps = _jump_times(commands, float(t0_ms), float(t1_ms))
+    jumps = jump_times(commands, float(t0_ms), float(t1_ms))
     if chosen == "lean":
         return _simulate_lean(
             model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rtol, atol, max_steps, progress, float_
@@ -386,4 +386,4 @@ def solver_name(solver: dfx.AbstractSolver) -> str:
     return type(solver).__name__.lower()
 
 
-__all__ = ["simulate", "default_solver", "default_flat_state", "resolve_backend", "solver_name"]
+__all__ = ["simulate", "default_solver", "default_flat_state", "resolve_backend", "solver_name", "jump_times"]
