@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.stickjax-installed
 
-.PHONY: demo test docs test-slow lint bench bench-fit bench-fit-lm bench-cmaes bench-replay calibrate calibrate-leg t7-phase t9b t8-variants fit cv fit-shape stairs-vs-flat random-params sensitivity replay-recorded clean
+.PHONY: demo test docs records-check test-slow lint bench bench-fit bench-fit-lm bench-cmaes bench-replay calibrate calibrate-leg t7-phase t9b t8-variants fit cv fit-shape stairs-vs-flat random-params sensitivity replay-recorded clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -26,6 +26,8 @@ demo: $(STAMP)
 	$(VENV)/bin/stickjax sweep configs/sweep_gapp.toml --out results/sweep_gapp --overwrite
 	# Curve walking on the six-legged MJX body (Figs. 9-10, T8): turns A and B in one batch.
 	$(VENV)/bin/stickjax replay configs/curve_walking.toml --out results/curve_walking --overwrite
+	@echo "stickjax demo: done. Each job's results (summary.json, fit.json, sweep.csv, ...) are in its folder under results/; the figures:"
+	@find results -name '*.png' | sort | sed 's/^/  /'
 
 # pytest-xdist workers, one per core (-n auto), each test file on one worker (its module
 # fixtures are made once), one JAX compilation cache on disk shared by the workers
@@ -42,6 +44,11 @@ $(DOCS_STAMP): $(STAMP)
 docs: $(DOCS_STAMP)
 	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build
 	@echo "stickjax: the documentation site is in site/ (open site/index.html)"
+
+# Re-derive the committed records' summaries from their inputs; list records that name no
+# commit or are older than the library code (studies/records_check.py).
+records-check: $(STAMP)
+	$(PY) studies/records_check.py
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow

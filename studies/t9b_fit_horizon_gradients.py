@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 import time
 from pathlib import Path
@@ -32,6 +31,7 @@ import numpy as np  # noqa: E402
 from jax.flatten_util import ravel_pytree  # noqa: E402
 
 from stickjax.app.fit_job import synthetic_reference  # noqa: E402
+from stickjax.app.records import git_state, versions, write_json  # noqa: E402
 from stickjax.fit.joint import _starts, joint_loss_function  # noqa: E402
 from stickjax.fit.likelihood import trial_likelihood_data  # noqa: E402
 from stickjax.io.job_files import load_fit_job  # noqa: E402
@@ -112,8 +112,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--params", nargs="*", default=None, help="only parameters whose path contains one of these")
     parser.add_argument("--out", default=str(ROOT / "studies" / "results" / "t9b_fit_horizon_gradients.json"))
     args = parser.parse_args(argv)
-    record = run(args.params)
-    Path(args.out).write_text(json.dumps(record, indent=2) + "\n")
+    commit = git_state(ROOT)  # the code that runs, taken before the run
+    record = {**run(args.params), "versions": versions(), **commit}
+    write_json(Path(args.out), record)
     return 0
 
 

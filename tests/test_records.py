@@ -22,3 +22,38 @@ def test_a_written_record_names_its_commit_and_whether_the_tree_was_dirty(tmp_pa
 def test_versions_name_stickjax_and_the_fitter():
     v = versions()
     assert v["stickjax"] != "unknown" and "optimistix" in v
+
+
+def _records_check():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("records_check", f"{ROOT}/studies/records_check.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_the_committed_summaries_are_what_their_inputs_give():
+    """make records-check: each cross-validation table from its folds' records, the coverage
+    study's coverage from its data sets."""
+    rc = _records_check()
+    checked = [p for p in rc.records() if p.name in rc.CHECKS]
+    assert any(p.name == "cv.json" for p in checked) and any(p.name == "coverage.json" for p in checked)
+    for path in checked:
+        assert rc.CHECKS[path.name](path) == [], path
+
+
+def test_records_check_catches_a_summary_edited_by_hand(tmp_path):
+    import shutil
+
+    rc = _records_check()
+    cv = tmp_path / "cv_fti"
+    shutil.copytree(f"{ROOT}/studies/results/cv_fti", cv)
+    record = json.loads((cv / "cv.json").read_text())
+    record["rows"][1]["t10_met"] = not record["rows"][1]["t10_met"]
+    (cv / "cv.json").write_text(json.dumps(record))
+    assert len(rc.check_cv(cv / "cv.json")) == 1
+    cov = json.loads(open(f"{ROOT}/studies/results/coverage.json").read())
+    cov["pooled_coverage_90"] = 0.9
+    (tmp_path / "coverage.json").write_text(json.dumps(cov))
+    assert any("pooled_coverage_90" in p for p in rc.check_coverage(tmp_path / "coverage.json"))

@@ -109,6 +109,16 @@ def test_import_stickjax_does_not_import_mujoco():
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
 
 
+@pytest.mark.mjx
+def test_importing_mujoco_prints_nothing_about_its_optional_warp_backend():
+    """mujoco-mjx prints "Failed to import warp" twice where the optional ``warp`` is missing;
+    stickjax's import keeps those two lines off the user's screen and passes on anything else."""
+    pytest.importorskip("mujoco")
+    code = "from stickjax.mjx.replay import import_mujoco; import_mujoco(); print('imported')"
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "imported", out.stdout
+
+
 def test_missing_mujoco_gives_an_install_hint(monkeypatch):
     import stickjax.mjx.replay as rp
 

@@ -25,12 +25,28 @@ CPU_CHUNK = 32
 INSTALL_HINT = "the MuJoCo replay needs MuJoCo MJX: pip install 'stickjax[mjx]' (mujoco, mujoco-mjx)"
 
 
+#: What mujoco-mjx prints when it probes its optional Warp backend, which stickjax does not use.
+_WARP_PROBE = ("Failed to import warp:", "Failed to import mujoco_warp:")
+
+
 def import_mujoco():
+    """``(mujoco, mujoco.mjx)``, or ImportError with the install hint. mujoco-mjx prints two
+    lines to stdout at import when the optional ``warp`` package is missing; those two are
+    dropped, anything else it prints is passed on."""
+    import contextlib
+    import io
+
+    printed = io.StringIO()
     try:
-        import mujoco
-        from mujoco import mjx
+        with contextlib.redirect_stdout(printed):
+            import mujoco
+            from mujoco import mjx
     except ImportError as err:  # pragma: no cover - exercised by a test with a fake import
         raise ImportError(INSTALL_HINT) from err
+    finally:
+        for line in printed.getvalue().splitlines():
+            if not line.startswith(_WARP_PROBE):
+                print(line)
     return mujoco, mjx
 
 

@@ -1,0 +1,145 @@
+"""Check the committed records (``make records-check``).
+
+Every JSON record under ``studies/results/`` and ``benchmarks/results/`` is listed with:
+
+* the git commit that made it (``git_commit``), or "names no commit" where it has none;
+* how many commits changed the library (``stickjax/``) after that commit: such a record is
+  older than the code it describes, and a rerun may give other numbers;
+* where it is cheap, its summary numbers re-derived from its inputs, without running anything:
+  a cross-validation's table (``cv.json``) from its folds' fit records, and the coverage study's
+  per-parameter and pooled coverage (``coverage.json``) from its data sets.
+
+Exits 1 when a re-derived number disagrees with the record; old and untraceable records are
+listed, not failed (they are the team's to rerun).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+FOLDERS = ("studies/results", "benchmarks/results")
+
+
+def records(root: Path = ROOT) -> list[Path]:
+    """The committed JSON records, sorted."""
+    return sorted(p for folder in FOLDERS for p in (root / folder).rglob("*.json"))
+
+
+def library_commits_since(commit: str, root: Path = ROOT) -> int | None:
+    """Commits after ``commit`` that changed ``stickjax/`` (None if git does not know it)."""
+    out = subprocess.run(
+        ["git", "rev-list", "--count", f"{commit}..HEAD", "--", "stickjax"],
+        cwd=root,
+        capture_output=True,
+        text=True,
+    )
+    return int(out.stdout.strip()) if out.returncode == 0 else None
+
+
+def _same(a: Any, b: Any, rel: float = 1e-9) -> bool:
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)):
+        return math.isclose(float(a), float(b), rel_tol=rel, abs_tol=1e-12)
+    return a == b
+
+
+def _name(path: Path) -> str:
+    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
+
+
+def check_cv(path: Path) -> list[str]:
+    """Each row of a cross-validation record against its fold's fit record: the held-out
+    metrics and the T10 verdict. Returns the disagreements."""
+    cv = json.loads(path.read_text())
+    name = _name(path)
+    problems = []
+    for i, row in enumerate(cv["rows"]):
+        fold = path.parent / f"fold_{i}" / "fit.json"
+        if not fold.exists():
+            problems.append(f"{name}: row {i}: {fold.name} of fold_{i} is missing")
+            continue
+        metrics = json.loads(fold.read_text())["metrics"][f"held out: {row['held_out']}"]
+        for key in ("waveform_rmse_deg", "fti_min_error_deg", "fti_max_error_deg", "flexing_fraction_error"):
+            if key in row and not _same(row[key], metrics[key]):
+                problems.append(f"{name}: row {i} {key} = {row[key]}, its fold's record has {metrics[key]}")
+        if "t10_met" in row and row["t10_met"] != metrics["t10_met"]["all"]:
+            problems.append(f"{name}: row {i} t10_met = {row['t10_met']}, its fold's record has {metrics['t10_met']}")
+    return problems
+
+
+def coverage_from_datasets(record: dict[str, Any]) -> tuple[dict[str, float], float]:
+    """Per-parameter and pooled coverage of the 90 % intervals over the data sets that ran."""
+    covered: dict[str, list[bool]] = {}
+    for ds in record["datasets"]:
+        if not ds.get("ok"):
+            continue
+        for name, value in ds["values"].items():  # a per-trial value is named "path[trial-leg]"
+            covered.setdefault(name.split("[")[0], []).append(bool(value["covered"]))
+    per = {k: sum(v) / len(v) for k, v in covered.items()}
+    everything = [c for v in covered.values() for c in v]
+    return per, sum(everything) / len(everything)
+
+
+def check_coverage(path: Path) -> list[str]:
+    record = json.loads(path.read_text())
+    name = _name(path)
+    per, pooled = coverage_from_datasets(record)
+    problems = [
+        f"{name}: coverage_90[{k}] = {record['coverage_90'].get(k)}, its data sets give {v}"
+        for k, v in per.items()
+        if not _same(record["coverage_90"].get(k), v)
+    ]
+    if not _same(record["pooled_coverage_90"], pooled):
+        problems.append(f"{name}: pooled_coverage_90 = {record['pooled_coverage_90']}, its data sets give {pooled}")
+    return problems
+
+
+CHECKS = {"cv.json": check_cv, "coverage.json": check_coverage}
+
+
+def main(argv: list[str] | None = None) -> int:
+    del argv
+    failures: list[str] = []
+    untraced, old = [], []
+    for path in records():
+        rel = path.relative_to(ROOT)
+        try:
+            record = json.loads(path.read_text())
+        except json.JSONDecodeError as err:
+            failures.append(f"{rel}: not JSON ({err})")
+            continue
+        commit = record.get("git_commit") if isinstance(record, dict) else None
+        if not commit:
+            untraced.append(str(rel))
+        else:
+            n = library_commits_since(commit)
+            if n is None:
+                old.append(f"{rel}: its commit {commit[:10]} is not in this history")
+            elif n:
+                old.append(f"{rel}: {n} library commits since its commit {commit[:10]}")
+        check = CHECKS.get(path.name)
+        if check is not None:
+            found = check(path)
+            failures += found
+            print(f"re-derived {rel}: {'agrees' if not found else f'{len(found)} disagreements'}")
+    print(f"\n{len(untraced)} records name no commit (made before records carried one):")
+    for r in untraced:
+        print(f"  {r}")
+    print(f"\n{len(old)} records are older than the library code:")
+    for r in old:
+        print(f"  {r}")
+    if failures:
+        print(f"\n{len(failures)} re-derived numbers disagree with their records:", file=sys.stderr)
+        for f in failures:
+            print(f"  {f}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
