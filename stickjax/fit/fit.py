@@ -317,7 +317,8 @@ def fit(
     """Fit the ``trained`` parameters of ``(model, commands)`` to recorded gait ``targets``.
 
     Args:
-        model, commands: the start; commands must be constant schedules where trained.
+        model: the start.
+        commands: the start's commands; constant schedules where trained.
         targets: one :class:`~stickjax.fit.losses.GaitTargets` per trial (see
             :func:`targets_from_trial`); the loss is their mean.
         trained: path → constraint, or a list of paths (all :class:`Positive`); default

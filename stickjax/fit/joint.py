@@ -331,7 +331,10 @@ def joint_fit(
         levels0: start drive levels per trial-leg (default: the period search).
         start: start values of shared parameters (e.g. an earlier fit's), replacing the
             subject's; the priors stay centred on the subject's values.
-        checkpoint, resume, progress, log: as :func:`stickjax.fit`.
+        checkpoint: as :func:`stickjax.fit` (Adam only).
+        resume: as :func:`stickjax.fit` (Adam only).
+        progress: progress bars.
+        log: a callable that takes one line of text per stage.
     """
     require_float64("joint_fit")
     options = options or JointOptions()

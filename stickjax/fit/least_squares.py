@@ -141,8 +141,10 @@ def least_squares(
             solves are differentiable in forward mode (``RunSettings.adjoint =
             diffrax.ForwardMode()``); ``½ Σ r²`` is the loss.
         max_steps: the step budget of each start (a rejected trust-region step counts).
-        rtol, atol: the Cauchy termination tolerances (module docstring).
-        progress: a tqdm bar over the steps of the slowest start; log: a line per start at the end.
+        rtol: the Cauchy termination's relative tolerance (module docstring).
+        atol: its absolute tolerance.
+        progress: a tqdm bar over the steps of the slowest start.
+        log: a line per start at the end.
 
     Returns a :class:`~stickjax.fit.descent.Descent` like Adam's: ``state`` has ``best_free``,
     ``best_loss``, ``failed``, ``converged``, ``step`` and ``backtracks`` (zeros), and also

@@ -176,9 +176,9 @@ def sweep(
     """Run every sample (path → values with a leading sample axis) and reduce gait metrics.
 
     Args:
-        model, commands: the base system (the FE system, or the three-joint leg with
-            ``LegCommands``, whose metrics are those of its FTi joint); each sample replaces
-            the leaves at its paths.
+        model: the base system (the FE system, or the three-joint leg, whose metrics are
+            those of its FTi joint); each sample replaces the leaves at its paths.
+        commands: its command schedules (``FECommands`` or ``LegCommands``).
         samples: e.g. :func:`grid` output, or any columns of equal length.
         options: :class:`SweepOptions`.
         devices: devices to shard over (default ``jax.local_devices()``); ``chunk_size`` is

@@ -268,14 +268,16 @@ def simulate(
             reuses the compiled solve.
         commands: command schedules (e.g. :class:`stickjax.FECommands`); their switch times are
             announced to the step-size controller (``ClipStepSizeController(jump_ts=...)``).
-        t1_ms, t0_ms: end and start time (ms).
+        t1_ms: end time (ms).
+        t0_ms: start time (ms).
         y0: initial state; defaults to ``model.initial_state()``.
         save_dt_ms: spacing of saved times (ms) when ``save_ts_ms`` is not given.
         save_ts_ms: explicit saved times (ms), non-decreasing, inside ``[t0_ms, t1_ms]``.
         solver: a diffrax solver object; default :func:`default_solver` (Tsitouras 5(4), by
             benchmark; its stages unrolled on GPUs).
-        rtol, atol: tolerances of the default PID controller (ignored when
+        rtol: relative tolerance of the default PID controller (ignored when
             ``stepsize_controller`` is given).
+        atol: its absolute tolerance.
         stepsize_controller: any diffrax controller, e.g. ``ConstantStepSize()`` for fixed steps.
         dt0_ms: initial (or, with ``ConstantStepSize``, fixed) step (ms).
         max_steps: step budget; running out is reported in ``Trajectory.result``, not raised.
