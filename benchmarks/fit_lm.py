@@ -66,7 +66,7 @@ def one_run(config: Path, sets: list[str], synthetic: bool) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--config", default=str(ROOT / "configs" / "fit_fti.toml"))
     ap.add_argument("--set", action="append", default=[], help="key=value overrides of the job file")
     ap.add_argument("--repeat", type=int, default=1, help="run the job this many times (compare the values)")

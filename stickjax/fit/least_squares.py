@@ -227,7 +227,8 @@ def latin_hypercube_box(lower: np.ndarray, upper: np.ndarray, n: int, seed: int)
     from scipy.stats import qmc
 
     lower, upper = np.asarray(lower, float), np.asarray(upper, float)
-    unit = qmc.LatinHypercube(d=lower.size, seed=seed).random(n)
+    # seed= (the legacy stream) is kept: rng= draws another design and would change every screen
+    unit = qmc.LatinHypercube(d=lower.size, seed=seed).random(n)  # pyright: ignore[reportCallIssue]
     return qmc.scale(unit, lower, upper)
 
 
