@@ -99,7 +99,7 @@ def _compare(a, b) -> dict:
         "period_median_rel": float(np.median(np.abs(a.metrics["period_ms"][osc] / b.metrics["period_ms"][osc] - 1)))
         if osc.any()
         else None,
-        "flexion_fraction_max_abs": ab("flexion_fraction", osc),
+        "flexion_time_fraction_max_abs": ab("flexion_time_fraction", osc),
         "fti_min_deg_max_abs": ab("fti_min_deg", both),
         "fti_max_deg_max_abs": ab("fti_max_deg", both),
     }

@@ -95,10 +95,10 @@ def loss_fn(free, args, static=None):
     m = run_both(apply(model, free))
     terms = {
         "period_fwd": losses.squared_error(m.period_ms[0], 500.0, 10.0),
-        "flex_fwd": losses.squared_error(m.flexion_fraction[0], 0.50, 0.02),
+        "flex_fwd": losses.squared_error(m.flexion_time_fraction[0], 0.50, 0.02),
         "min_fwd": losses.squared_error(m.fti_min_deg[0], 45.0, 1.5),
         "max_fwd": losses.squared_error(m.fti_max_deg[0], 110.0, 1.5),
-        "flex_side": losses.hinge_below(m.flexion_fraction[1], 0.64, 0.02),
+        "flex_side": losses.hinge_below(m.flexion_time_fraction[1], 0.64, 0.02),
     }
     return sum(terms.values()), (terms, m)
 
@@ -115,7 +115,7 @@ def calibrate(steps: int = 100, lr: float = 0.03, log=print):
         history.append({"step": i - 1, "loss": float(loss[0]), **{k: float(v) for k, v in terms.items()}})
         log(
             f"[{i:3d}/{steps}] loss {float(loss[0]):9.4f}  period {float(m.period_ms[0]):6.1f} ms  "
-            f"flex fwd {float(m.flexion_fraction[0]):.3f} side {float(m.flexion_fraction[1]):.3f}  "
+            f"flex fwd {float(m.flexion_time_fraction[0]):.3f} side {float(m.flexion_time_fraction[1]):.3f}  "
             f"γ {float(m.fti_min_deg[0]):5.1f}–{float(m.fti_max_deg[0]):5.1f}°  "
             f"({time.perf_counter() - t_start:.0f} s)"
         )

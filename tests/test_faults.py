@@ -298,7 +298,7 @@ def test_a_sweep_does_not_depend_on_its_chunk_size(fe_model):
     ]
     assert [r.chunk_size for r in cols] == [8, 8, 16]  # chunk 16 holds all 10 samples, 1 and 5 need two chunks
     for r in cols[1:]:
-        for k in ("period_ms", "fti_min_deg", "fti_max_deg", "flexion_fraction", "num_steps"):
+        for k in ("period_ms", "fti_min_deg", "fti_max_deg", "flexion_time_fraction", "num_steps"):
             np.testing.assert_allclose(r.metrics[k], cols[0].metrics[k], rtol=1e-12, atol=0, err_msg=k)
 
 

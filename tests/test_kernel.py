@@ -83,7 +83,7 @@ def test_kernel_sweep_equals_the_vmap_sweep(fe_model):
     np.testing.assert_allclose(k["period_ms"][ok], a["period_ms"][ok], rtol=1e-6)
     np.testing.assert_allclose(k["fti_min_deg"][ok], a["fti_min_deg"][ok], atol=1e-5)
     np.testing.assert_allclose(k["fti_max_deg"][ok], a["fti_max_deg"][ok], atol=1e-5)
-    np.testing.assert_allclose(k["flexion_fraction"][ok], a["flexion_fraction"][ok], atol=2e-3)
+    np.testing.assert_allclose(k["flexion_time_fraction"][ok], a["flexion_time_fraction"][ok], atol=2e-3)
     assert np.all(np.abs(k["num_steps"][ok] - a["num_steps"][ok]) <= 0.01 * a["num_steps"][ok])
 
 

@@ -55,3 +55,17 @@ def test_burst_onsets_group_spikes():
             v[(t >= start + 20 * k) & (t < start + 20 * k + 1)] = 20.0
     np.testing.assert_allclose(ob.burst_onsets_ms(t, v), [100.0, 600.0], atol=0.2)
     assert ob.spike_times_ms(t, v).size == 10
+
+
+def test_the_flexion_time_fraction_counts_every_masked_sample_and_whole_cycles_are_t3s():
+    """The sweeps' measure: the share of the window's samples with γ̇ > 0, holds counted; the
+    smooth version tends to it; T3's flexion_fraction counts whole cycles only, so a window cut
+    inside a flexion differs."""
+    t, x, v = _trapezoid_wave(500.0, 0.4, n_cycles=4)
+    mask = jnp.asarray(t < 1700.0, float)  # 3 whole cycles and 0.4 of the 4th (all flexing)
+    exact = float(ob.flexion_time_fraction(jnp.asarray(v), mask))
+    assert exact == pytest.approx((3 * 200.0 + 200.0) / 1700.0, abs=2e-3)
+    smooth = float(ob.smooth_flexion_time_fraction(jnp.asarray(v), mask, 1e-3))
+    assert smooth == pytest.approx(exact, abs=1e-9)
+    keep = t < 1700.0
+    assert ob.flexion_fraction(t[keep], x[keep], v[keep]) == pytest.approx(0.4, abs=0.01)

@@ -51,7 +51,7 @@ def test_drawing_a_figure_leaves_the_users_backend_alone():
         axis = np.array([0.1, 0.2, 0.1, 0.2])
         metrics = {
             "period_ms": np.array([500.0, 510, 520, 530]),
-            "flexion_fraction": np.array([0.5, 0.52, 0.54, 0.56]),
+            "flexion_time_fraction": np.array([0.5, 0.52, 0.54, 0.56]),
             "oscillating": np.ones(4, bool),
         }
         sweep_heatmap("/dev/null", axis, np.array([0.1, 0.1, 0.2, 0.2]), metrics, "a", "b")

@@ -91,7 +91,7 @@ cmd = sj.FECommands(sj.Schedule.constant(0.2095), sj.Schedule.constant(0.1))
 axes = json.loads(sys.argv[2])
 res = S.sweep(model, cmd, S.grid(axes), options=S.SweepOptions(chunk_size=4, run=sj.RunSettings(t_end_ms=3500.0, transient_ms=1500.0)), progress=False)
 print(json.dumps({"n_devices": res.n_devices, "jax_devices": jax.local_device_count(),
-                  **{k: [None if v != v else float(v) for v in res.metrics[k]] for k in ("period_ms", "fti_min_deg", "fti_max_deg", "flexion_fraction")}}))
+                  **{k: [None if v != v else float(v) for v in res.metrics[k]] for k in ("period_ms", "fti_min_deg", "fti_max_deg", "flexion_time_fraction")}}))
 """
 
 
@@ -108,5 +108,5 @@ def test_sharded_over_four_forced_cpu_devices_equals_one(fe_model):
         fe_model, commands(*FORWARD), S.grid(AXES), options=S.SweepOptions(chunk_size=4, **OPTS), progress=False
     )
     assert one.n_devices == 1
-    for k in ("period_ms", "fti_min_deg", "fti_max_deg", "flexion_fraction"):
+    for k in ("period_ms", "fti_min_deg", "fti_max_deg", "flexion_time_fraction"):
         np.testing.assert_allclose(np.asarray(four[k], float), one.metrics[k], rtol=1e-6, equal_nan=True)

@@ -101,6 +101,13 @@ def movement_onsets_ms(t_ms: ArrayLike, velocity_deg_s: ArrayLike, min_speed_deg
 # samples with spacing ``dt_ms``.
 
 
+def flexion_time_fraction(velocity_deg_s: Array, mask: Array) -> Array:
+    """Share of all masked samples in which the joint flexes (γ̇ > 0; holds count as time):
+    what the sweeps report, and the limit of :func:`smooth_flexion_time_fraction`. T3's
+    flexion fraction (:func:`flexion_fraction`) counts whole cycles only."""
+    return jnp.sum(mask * (velocity_deg_s > 0)) / jnp.sum(mask)
+
+
 def smooth_flexion_time_fraction(velocity_deg_s: Array, mask: Array, speed_scale_deg_s: ArrayLike = 5.0) -> Array:
     """Share of all steady time spent flexing (T3): mean of ``σ(γ̇ / scale)`` over the masked
     samples, → the exact share of γ̇ > 0 as scale → 0. Holds count as time (compare

@@ -64,7 +64,9 @@ def sweep_heatmap(
     that do not oscillate or failed are blank."""
     xs, ys = np.unique(x), np.unique(y)
     fig, axes = figure_axes(1, 2, figsize=(10, 4), constrained_layout=True)
-    for ax, (key, label) in zip(axes, [("period_ms", "step period (ms)"), ("flexion_fraction", "flexion fraction")]):
+    for ax, (key, label) in zip(
+        axes, [("period_ms", "step period (ms)"), ("flexion_time_fraction", "flexion time fraction")]
+    ):
         z = np.full((ys.size, xs.size), np.nan)
         for xi, yi, v in zip(x, y, columns[key]):
             z[np.searchsorted(ys, yi), np.searchsorted(xs, xi)] = v

@@ -26,7 +26,7 @@ class FEGaitMetrics(eqx.Module):
     """Smooth gait metrics of the FTi joint over the steady window."""
 
     period_ms: Array
-    flexion_fraction: Array
+    flexion_time_fraction: Array
     fti_min_deg: Array
     fti_max_deg: Array
 
@@ -45,7 +45,7 @@ def smooth_fe_metrics(
     lo, hi = smooth_range_deg(gamma, mask)
     return FEGaitMetrics(
         period_ms=smooth_period_ms(gamma, omega, mask, dt_ms),
-        flexion_fraction=smooth_flexion_time_fraction(omega, mask, speed_scale_deg_s),
+        flexion_time_fraction=smooth_flexion_time_fraction(omega, mask, speed_scale_deg_s),
         fti_min_deg=lo,
         fti_max_deg=hi,
     )

@@ -73,7 +73,7 @@ class SweepResult:
     Attributes:
         samples: path → values, shape ``(n, ...)``.
         metrics: ``period_ms`` (mean cycle of γ after the transient, NaN if it does not
-            oscillate), ``flexion_fraction`` (share of samples with γ̇ > 0), ``fti_min_deg``,
+            oscillate), ``flexion_time_fraction`` (share of the samples after the transient with γ̇ > 0, :func:`~stickjax.analysis.observables.flexion_time_fraction`), ``fti_min_deg``,
             ``fti_max_deg``, ``oscillating``, ``num_steps``, ``ok`` (solve succeeded and
             finite), ``failure`` (why not: an index into :data:`FAILURES`); for the leg also
             ``thc_min_deg``, ``thc_max_deg``, ``ctr_min_deg``, ``ctr_max_deg`` (the α and β

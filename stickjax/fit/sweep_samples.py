@@ -19,13 +19,13 @@ from jax.flatten_util import ravel_pytree
 from pydantic import Field
 from pydantic.dataclasses import dataclass
 
-from stickjax.analysis.observables import crossing_period_ms
+from stickjax.analysis.observables import crossing_period_ms, flexion_time_fraction
 from stickjax.fit.param_paths import Subject, set_values
 from stickjax.solve.settings import STRICT, RunSettings
 
 METRICS = (
     "period_ms",
-    "flexion_fraction",
+    "flexion_time_fraction",
     "fti_min_deg",
     "fti_max_deg",
     "oscillating",
@@ -94,15 +94,16 @@ def resolve_sweep_backend(options: SweepOptions, n_devices: int) -> str:
 
 
 def _gait_scalars(ts_ms, gamma_deg, omega_deg_s, transient_ms: float, min_amplitude_deg: float):
-    """On-device exact metrics of one run: the definitions of
-    :func:`stickjax.analysis.observables.step_period_ms` and :func:`~stickjax.analysis.observables.flexion_fraction`
-    (the latter over the whole window rather than whole cycles)."""
+    """On-device exact metrics of one run: the period as
+    :func:`stickjax.analysis.observables.step_period_ms` defines it, and
+    :func:`~stickjax.analysis.observables.flexion_time_fraction` over the window after the
+    transient (T3's :func:`~stickjax.analysis.observables.flexion_fraction` counts whole cycles)."""
     keep = ts_ms >= transient_ms
     lo = jnp.min(jnp.where(keep, gamma_deg, jnp.inf))
     hi = jnp.max(jnp.where(keep, gamma_deg, -jnp.inf))
     period = crossing_period_ms(ts_ms, gamma_deg, keep.astype(gamma_deg.dtype), min_amplitude_deg)
     oscillating = jnp.isfinite(period)
-    flex = jnp.sum(keep & (omega_deg_s > 0)) / jnp.sum(keep)
+    flex = flexion_time_fraction(omega_deg_s, keep.astype(omega_deg_s.dtype))
     return period, jnp.where(oscillating, flex, jnp.nan), lo, hi, oscillating
 
 
@@ -122,7 +123,7 @@ def _sample_metrics(ts_ms, gamma_rad, omega_rad_s, angles_deg, num_steps, result
     nan = jnp.nan
     out = {
         "period_ms": jnp.where(ok, period, nan),
-        "flexion_fraction": jnp.where(ok, flex, nan),
+        "flexion_time_fraction": jnp.where(ok, flex, nan),
         "fti_min_deg": jnp.where(ok, lo, nan),
         "fti_max_deg": jnp.where(ok, hi, nan),
         "oscillating": ok & osc,
