@@ -212,6 +212,9 @@ def test_fit_record_holds_the_t10_protocol(fitted):
         assert held[key] is not None, key
     assert held["noise_ceiling"]["waveform_rmse_deg"] >= 0
     assert held["refit"]["target_period_ms"] > 0 and set(held["t10_met"]) >= {"all", "waveform_better_than_null"}
+    # the refit is least squares on the period alone: it converges onto the recorded period
+    assert held["refit"]["method"] == "lm" and held["refit"]["exit_flag"] == "converged", held["refit"]
+    assert held["period_error_frac"] < 0.01
     # Only the drive level was refitted: the held-out prediction uses the fitted line.
     assert held["train_waveform_rmse_deg"] == pytest.approx(rec["train_waveform_rmse_deg"])
 
