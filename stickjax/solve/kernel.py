@@ -37,7 +37,7 @@ from jax.flatten_util import ravel_pytree
 from jaxtyping import Array
 
 from stickjax.solve.lanes import lane_field
-from stickjax.solve.lean import STEP_BUDGET, SUCCESS, LaneState, Stepper, any_lane, dense_state
+from stickjax.solve.lean import STEP_BUDGET, SUCCESS, LaneState, Stepper, StepState, any_lane, dense_state
 from stickjax.solve.simulate import jump_times
 
 #: Lanes per program instance on a GPU (one thread per lane: 32 × the warps).
@@ -85,7 +85,7 @@ def _kernel_body(run: KernelRun, field: Callable) -> Callable:
     """The Pallas kernel of ``run`` for the lane field ``field(t, ys, ps) -> dys``."""
     S, P, J, B = run.n_state, run.n_params, run.n_jumps, run.block
     obs = run.observed
-    n_save = len(run.save_ts_ms)
+    n_save = len(run.save_ts_ms) + 1  # the saved times, then t1
 
     V = len(run.varying)
     uniform = tuple(i for i in range(P) if i not in set(run.varying))
@@ -119,22 +119,13 @@ def _kernel_body(run: KernelRun, field: Callable) -> Callable:
             vector_field, lanes(run.t1_ms), jumps, lanes(run.rtol), lanes(run.atol),
             layout=LaneState, observe=lambda y: tuple(y[i] for i in obs),
         )  # fmt: skip
-        t0 = lanes(run.t0_ms)
         y0 = tuple(y0_ref[i] for i in range(S))
-        zero = jnp.zeros((B,), jnp.int32)
-        dense0 = (
-            t0,
-            jnp.zeros_like(t0),
-            tuple(y0[i] for i in obs),
-            tuple(tuple(jnp.zeros_like(t0) for _ in obs) for _ in range(7)),
-        )
-        carry = (t0, y0, vector_field(t0, y0), lanes(run.dt0_ms), zero, zero, zero + SUCCESS, dense0)
+        carry = stepper.start(lanes(run.t0_ms), y0, lanes(run.dt0_ms), jnp.zeros((B,), jnp.int32))
 
-        def running(c, until):
-            t, _, _, _, n, _, code, _ = c
-            return (t < until) & (code == SUCCESS) & (n < run.max_steps)
+        def running(c: StepState, until) -> Array:
+            return (c.t < until) & (c.code == SUCCESS) & (c.n < run.max_steps)
 
-        def advance(c, until):
+        def advance(c: StepState, until) -> StepState:
             def step(c):
                 live = running(c, until)
                 new = stepper(c)
@@ -142,17 +133,18 @@ def _kernel_body(run: KernelRun, field: Callable) -> Callable:
 
             return jax.lax.while_loop(lambda c: any_lane(running(c, until)), step, c)
 
-        def save(k, c):
+        def save(k, c: StepState) -> StepState:
             s = ts_ref[k]
             c = advance(c, s)
-            t, code, dense = c[0], c[6], c[7]
-            reached = (t >= s) & (code == SUCCESS)
-            for ref, y_s in zip(obs_refs, dense_state(dense, s)):
+            reached = (c.t >= s) & (c.code == SUCCESS)
+            for ref, y_s in zip(obs_refs, dense_state(c.dense, s)):
                 ref[k] = jnp.where(reached, y_s, jnp.inf)
             return c
 
-        carry = jax.lax.fori_loop(0, n_save, save, carry)
-        t, y, _, _, n, n_rej, code, _ = advance(carry, run.t1_ms)
+        # t1 is the last saved time (its row dropped outside): the steps are traced once, as in
+        # the lean loop, not once for the saved times and again for the run's end
+        c = jax.lax.fori_loop(0, n_save, save, carry)
+        t, y, n, n_rej, code = c.t, c.y, c.n, c.n_rej, c.code
         for i in range(S):
             yf_ref[i] = y[i]
         n_ref[...] = n
@@ -167,10 +159,10 @@ def _call(run: KernelRun, field: Callable, y0: Array, params: Array, jumps: Arra
 
     n = y0.shape[1]
     B = run.block
-    n_save = len(run.save_ts_ms)
+    n_save = len(run.save_ts_ms) + 1  # the saved times, then t1
     lane_block = lambda rows: pl.BlockSpec((rows, B), lambda i: (0, i))  # noqa: E731
     in_specs = [pl.BlockSpec((n_save,), lambda i: (0,)), lane_block(run.n_state)]
-    args = [jnp.asarray(run.save_ts_ms, y0.dtype), y0]
+    args = [jnp.asarray((*run.save_ts_ms, run.t1_ms), y0.dtype), y0]
     varying = np.asarray(run.varying, int)
     uniform = np.setdiff1d(np.arange(run.n_params), varying)
     if varying.size:
@@ -204,7 +196,7 @@ def _call(run: KernelRun, field: Callable, y0: Array, params: Array, jumps: Arra
     )(*args)
     k = len(run.observed)
     return LaneResult(
-        observed=jnp.stack(outs[:k]),
+        observed=jnp.stack(outs[:k])[:, :-1],  # the row at t1 dropped
         final=outs[k],
         num_steps=outs[k + 1],
         num_rejected_steps=outs[k + 2],

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import diffrax as dfx
 import equinox as eqx
@@ -48,6 +48,10 @@ _TABLEAU = dfx.Tsit5.tableau
 _C = tuple(float(c) for c in _TABLEAU.c)  # stages 2..7
 _A = tuple(tuple(float(a) for a in row) for row in _TABLEAU.a_lower)
 _B_ERROR = tuple(float(b) for b in _TABLEAU.b_error)
+# the same tableau as tables for the stage loop: row i + 1 holds stage i's coefficients on
+# k_1..k_7 (zero where a stage does not use k_j), row 0 the re-evaluation of k_1 (stage −1)
+_A_ROWS = np.array([[0.0] * 7] + [list(row) + [0.0] * (7 - len(row)) for row in _A])
+_C_ROWS = np.array([0.0, *_C])
 # diffrax's own numbers: the error order its controller uses for Tsit5 (min(5, 4) + 1) and the
 # PIDController's default safety factor and step-factor bounds (an I-controller by default)
 _ERROR_ORDER = float(dfx.Tsit5().error_order(dfx.ODETerm(lambda t, y, args: y)))
@@ -158,11 +162,38 @@ class LeanStats(eqx.Module):
     result_code: Array
 
 
+class StepState(NamedTuple):
+    """What the step loop carries from one step to the next (a pytree).
+
+    ``f0`` is the field at ``(t, y)``, reused as the next step's first stage (first same as
+    last); where ``stale`` holds (at the start, and after a switch time) it is evaluated afresh
+    by the next step. ``dense`` is the last step's ``(t, dt, y, k_1..k_7)`` of the observed part.
+    """
+
+    t: Array
+    y: Any
+    f0: Any
+    h: Array
+    n: Array  # steps tried (accepted + rejected)
+    n_rej: Array
+    code: Array
+    dense: tuple
+    stale: Array
+
+
 class Stepper(eqx.Module):
     """One adaptive Tsit5 step with diffrax's PID (I) controller and switch-time clipping.
 
     ``layout`` says how the state is held (:class:`FlatState` or :class:`LaneState`);
     ``observe`` picks the part of the state the dense output keeps (all of it by default).
+
+    The stages are a loop around **one** call of the field: the compiled program holds one copy
+    of the vector field, where an unrolled step holds six plus the evaluations at the start
+    and after a switch (compile time grows with that copy count, faster than linearly on the
+    GPU). Stage ``i``'s coefficients are picked by a chain of selects on ``i``, and its field is
+    written into its slot by a select, so the loop body holds only scalar constants and
+    elementwise operations: what Pallas's Triton lowering accepts, and no indexed update on the
+    CPU. A stale first stage is one more turn of the same loop (stage −1, at ``(t, y)``).
     """
 
     field: Callable[[Array, Any], Any]
@@ -173,18 +204,44 @@ class Stepper(eqx.Module):
     layout: type = eqx.field(static=True, default=FlatState)
     observe: Callable[[Any], Any] = eqx.field(static=True, default=lambda y: y)
 
-    def __call__(self, c: tuple) -> tuple:
-        t, y, f0, h, n, n_rej, code, dense = c
+    def start(self, t0: Array, y0: Any, dt0: Array, n0: Array) -> StepState:
+        """The carry before the first step (``n0``: a zero step count of the lanes' shape)."""
+        zeros = jax.tree.map(jnp.zeros_like, y0)
+        obs = self.observe(y0)
+        dense = (t0, jnp.zeros_like(t0), obs, tuple(jax.tree.map(jnp.zeros_like, obs) for _ in range(7)))
+        return StepState(t0, y0, zeros, dt0, n0, n0, n0 + SUCCESS, dense, jnp.ones_like(n0, bool))
+
+    def _stages(self, t: Array, y: Any, f0: Any, dt: Array, stale: Array) -> tuple[list[Any], Any]:
+        def pick(i: Array, values: np.ndarray) -> Array:
+            out = jnp.asarray(values[-1], dt.dtype)
+            for k in range(len(values) - 2, -1, -1):
+                out = jnp.where(i == k, jnp.asarray(values[k], dt.dtype), out)
+            return out
+
+        def stage(i, carry):
+            ks, _ = carry
+            a = [pick(i + 1, _A_ROWS[:, j]) for j in range(7)]  # row 0: stage −1, all zero
+            y_i = jax.tree.map(
+                lambda y_l, *k_l: y_l + dt * functools.reduce(jnp.add, [a_j * k_j for a_j, k_j in zip(a, k_l)]), y, *ks
+            )
+            k_new = self.field(t + pick(i + 1, _C_ROWS) * dt, y_i)
+            slot = [(i + 1 == j) & (stale if j == 0 else True) for j in range(7)]
+            return tuple(_where(w, k_new, k_j) for w, k_j in zip(slot, ks)), y_i
+
+        zeros = jax.tree.map(jnp.zeros_like, f0)
+        first = jnp.where(any_lane(stale), jnp.int32(-1), jnp.int32(0))
+        ks, y1 = jax.lax.fori_loop(first, 6, stage, ((f0,) + (zeros,) * 6, y))
+        return list(ks), y1
+
+    def __call__(self, c: StepState) -> StepState:
+        t, y, h = c.t, c.y, c.h
         jump = _next_jump(t, self.jumps_ms)
         t_try = jnp.minimum(t + h, self.t1_ms)
         at_jump = (t_try >= jump) & (jump < self.t1_ms)
         t_end = jnp.where(at_jump, jnp.nextafter(jump, -jnp.inf), t_try)
         dt = t_end - t
-        ks = [f0]
-        for c_i, a_i in zip(_C, _A):
-            y_i = _combine(y, dt, a_i, ks)
-            ks.append(self.field(t + c_i * dt, y_i))
-        y1 = y_i  # Tsit5: the last stage is taken at (t_end, y1), its field the next f0
+        ks, y1 = self._stages(t, y, c.f0, dt, c.stale)
+        # Tsit5: the last stage is taken at (t_end, y1), its field the next f0
         err = _combine(jax.tree.map(jnp.zeros_like, y), dt, _B_ERROR, ks)
         y1_scale = _where(self.layout.any(jax.tree.map(jnp.isnan, y1)), y, y1)
         ratio = jax.tree.map(
@@ -197,16 +254,23 @@ class Stepper(eqx.Module):
         factor = jnp.clip(raw, jnp.where(keep, 1.0, _FACTOR_MIN), jnp.where(keep, _FACTOR_MAX, _SAFETY))
         h_next = dt * factor
         t_new = jnp.where(keep, jnp.where(at_jump, jnp.nextafter(jump, jnp.inf), t_end), t)
-        y_new = _where(keep, y1, y)
-        f_new = _where(keep, ks[-1], f0)
-        if self.jumps_ms:  # across a switch the field changes: evaluate it afresh
-            fresh = keep & at_jump
-            f_new = jax.lax.cond(any_lane(fresh), lambda: _where(fresh, self.field(t_new, y_new), f_new), lambda: f_new)
+        # across a switch the field changes: the next step evaluates it afresh (stage −1)
+        stale = (keep & at_jump) if self.jumps_ms else jnp.zeros_like(c.stale)
         # the dense output of this step, (t, dt, y, k_1..k_7) of the observed part: the saving
         # reads it only after the step that passed a saved time, which was kept (see lean_loop)
         dense = (t, dt, self.observe(y), tuple(self.observe(k) for k in ks))
-        code = jnp.where(~keep & (t + h_next <= t), STEP_UNDERFLOW, code)
-        return (t_new, y_new, f_new, h_next, n + 1, n_rej + (~keep), code, dense)
+        code = jnp.where(~keep & (t + h_next <= t), STEP_UNDERFLOW, c.code)
+        return StepState(
+            t_new,
+            _where(keep, y1, y),
+            _where(keep, ks[-1], ks[0]),
+            h_next,
+            c.n + 1,
+            c.n_rej + (~keep),
+            code,
+            dense,
+            stale,
+        )
 
 
 def dense_state(dense: tuple, s: Array) -> Any:
@@ -246,33 +310,28 @@ def lean_loop(
     one inside the loop was measured to copy it whole on the CPU, at every save).
     """
     stepper = Stepper(field, t1_ms, tuple(jumps_ms[i] for i in range(jumps_ms.shape[0])), rtol, atol)
-    zero = jnp.zeros((), jnp.int32)
-    dense0 = (t0_ms, jnp.zeros_like(t0_ms), y0, tuple(jnp.zeros_like(y0) for _ in range(7)))
-    carry = (t0_ms, y0, field(t0_ms, y0), dt0_ms, zero, zero, zero + SUCCESS, dense0)
+    carry = stepper.start(t0_ms, y0, dt0_ms, jnp.zeros((), jnp.int32))
 
-    def running(c, until):
-        t, _, _, _, n, _, code, _ = c
-        return (t < until) & (code == SUCCESS) & (n < max_steps)
+    def running(c: StepState, until: Array) -> Array:
+        return (c.t < until) & (c.code == SUCCESS) & (c.n < max_steps)
 
-    def step(c):
+    def step(c: StepState) -> StepState:
         c = stepper(c)
         if progress is not None:
-            jax.lax.cond(c[4] % 2000 == 0, lambda: jax.debug.callback(progress, c[0]), lambda: None)
+            jax.lax.cond(c.n % 2000 == 0, lambda: jax.debug.callback(progress, c.t), lambda: None)
         return c
 
-    def save(c, s):
+    def save(c: StepState, s: Array) -> tuple[StepState, Array]:
         c = jax.lax.while_loop(lambda c: running(c, s), step, c)
-        t, _, _, _, _, _, code, dense = c
-        y_s = dense_state(dense, s)
-        reached = (t >= s) & (code == SUCCESS)
+        y_s = dense_state(c.dense, s)
+        reached = (c.t >= s) & (c.code == SUCCESS)
         return c, jnp.where(reached, y_s, jnp.inf)
 
     # t1 is scanned as a last saved time (its state dropped): one traced loop, not two
     carry, saved = jax.lax.scan(save, carry, jnp.concatenate([save_ts_ms, t1_ms[None]]))
     saved = saved[:-1]
-    t, _, _, _, n, n_rej, code, _ = carry
-    code = jnp.where((code == SUCCESS) & (t < t1_ms), STEP_BUDGET, code)
-    return saved, LeanStats(num_steps=n, num_rejected_steps=n_rej, result_code=code)
+    code = jnp.where((carry.code == SUCCESS) & (carry.t < t1_ms), STEP_BUDGET, carry.code)
+    return saved, LeanStats(num_steps=carry.n, num_rejected_steps=carry.n_rej, result_code=code)
 
 
 __all__ = [
@@ -285,4 +344,5 @@ __all__ = [
     "STEP_BUDGET",
     "STEP_UNDERFLOW",
     "Stepper",
+    "StepState",
 ]
