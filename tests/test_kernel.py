@@ -129,9 +129,9 @@ def test_a_sweep_job_names_its_backend(tmp_path):
         load_sweep_job(cfg, ["sweep.backend=cuda"])
 
 
-def test_the_kernel_lowers_to_triton_for_a_gpu(fe_model, monkeypatch):
-    """Without a GPU, the kernel is lowered for CUDA (Pallas → Triton IR, what fails when a
-    primitive has no Triton lowering); compiling that IR needs the GPU and is not done here."""
+def _lowered_for_cuda(models, cmds, monkeypatch) -> str:
+    """The kernel of a 50 ms batch lowered for CUDA (Pallas → Triton IR), as module text; what
+    fails when a primitive has no Triton lowering. Compiling it needs the GPU, not done here."""
     import dataclasses
 
     import stickjax.solve.kernel as kernel
@@ -149,10 +149,45 @@ def test_the_kernel_lowers_to_triton_for_a_gpu(fe_model, monkeypatch):
         raise _Lowered
 
     monkeypatch.setattr(kernel, "_solve_compiled", lower_only)
-    models, cmds = jax.vmap(lambda g: (fe_model, commands(g, 0.1)))(jnp.linspace(0.19, 0.23, 40))
     with pytest.raises(_Lowered):
         solve_lanes(models, cmds, t1_ms=50.0, save_ts_ms=np.arange(0.0, 50.5, 1.0), interpret=False, block=32)
-    assert "xla.gpu.triton" in lowered["text"] and "num_warps = 1" in lowered["text"]
+    return lowered["text"]
+
+
+def test_the_kernel_lowers_to_triton_for_a_gpu(fe_model, monkeypatch):
+    models, cmds = jax.vmap(lambda g: (fe_model, commands(g, 0.1)))(jnp.linspace(0.19, 0.23, 40))
+    text = _lowered_for_cuda(models, cmds, monkeypatch)
+    assert "xla.gpu.triton" in text and "num_warps = 1" in text
+
+
+# The leg's Triton module, as the kernel was built before its rebuild: 2 271 044 bytes, with the
+# vector field inlined about 15 times (six unrolled stages, the evaluations at the start and
+# after a switch, every step traced twice); it did not compile on an H200 within 580 s.
+LEG_MODULE_BEFORE_BYTES = 2_271_044
+
+
+@pytest.fixture(scope="module")
+def leg_module_bytes():
+    leg, _ = sj.load_params(Path(ROOT) / "configs/params/leg.toml", "leg")
+    models, cmds = jax.vmap(lambda g: (leg, LegCommands.forward()))(jnp.linspace(0.19, 0.23, 32))
+    with pytest.MonkeyPatch.context() as mp:
+        return len(_lowered_for_cuda(models, cmds, mp))
+
+
+def test_the_leg_kernel_holds_one_copy_of_the_field(leg_module_bytes):
+    """One field call per step (a stage loop) and the steps traced once: the leg's module is at
+    most a quarter of the unrolled kernel's (480 540 bytes when this was written)."""
+    assert leg_module_bytes <= LEG_MODULE_BEFORE_BYTES / 4, leg_module_bytes
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="issue 34's goal, 1/8 of the unrolled kernel's module (283 880 bytes): measured 480 540. "
+    "With the field replaced by y·p the module is still 419 424 bytes: the stepper's own "
+    "arithmetic, one operation per state element per lane vector (59 for the leg), is what is left",
+)
+def test_the_leg_kernel_module_is_an_eighth_of_the_unrolled_one(leg_module_bytes):
+    assert leg_module_bytes <= LEG_MODULE_BEFORE_BYTES / 8, leg_module_bytes
 
 
 class _Lowered(Exception):
