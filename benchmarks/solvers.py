@@ -28,7 +28,11 @@ import numpy as np  # noqa: E402
 
 import stickjax as sj  # noqa: E402
 from stickjax.analysis import observables as ob  # noqa: E402
-from stickjax.solve.settings import SOLVERS
+from stickjax.app.records import git_state  # noqa: E402
+from stickjax.solve.settings import SOLVERS  # noqa: E402
+
+# read when a benchmark starts, not when it writes (the tree may change during a long run)
+GIT_AT_START = git_state()
 
 ROOT = Path(__file__).resolve().parents[1]
 T_END_MS = 9000.0
@@ -80,7 +84,10 @@ def timed_run(model, cmd, solver, tol, repeats):
 
 
 def write_json(path, record: dict, announce: bool = False) -> None:
-    """Write a benchmark record (creating the folder); ``announce`` prints where."""
+    """Write a benchmark record (creating the folder) with the git commit the run started at
+    (where the record does not name one already); ``announce`` prints where."""
+    if "git_commit" not in record:
+        record = {**record, **GIT_AT_START}
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     Path(path).write_text(json.dumps(record, indent=2) + "\n")
     if announce:
