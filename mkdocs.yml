@@ -40,4 +40,5 @@ nav:
   - The model: model.md
   - Fitting: fitting.md
   - The six-legged replay: replay.md
+  - How a run is integrated: solvers.md
   - API reference: api.md
