@@ -58,6 +58,12 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     shutil.rmtree(store, ignore_errors=True)
     result = record.result
+    fb = result.fallback
+    if fb and fb["tried"]:
+        say(
+            f"stickjax: the explicit solver gave up on {fb['tried']} samples; {fb['solver']} finished "
+            f"{fb['finished']} of them ({fb['wall_time_s']:.1f} s; the solver column of sweep.csv)"
+        )
     if result.n_failed:
         say(f"stickjax: {result.n_failed} of {result.n} samples failed (ok = 0 in sweep.csv; listed in sweep.json)")
     say(f"stickjax: sweep done in {result.wall_time_s:.1f} s → {args.out}/sweep.csv")

@@ -273,10 +273,13 @@ def run_sweep(
             {
                 **{k: np.asarray(v[i]).tolist() for k, v in result.samples.items()},
                 "reason": FAILURES[int(result.metrics["failure"][i])],
+                "solver": str(result.metrics["solver"][i]),
             }
             for i in failed
         ],
         "failures_by_reason": result.failure_counts(),
+        "finished_by_solver": result.solver_counts(),
+        "stiff_fallback": result.fallback,
         "n_oscillating": int(result.metrics["oscillating"].sum()),
         "backend": result.backend,
         "n_devices": result.n_devices,

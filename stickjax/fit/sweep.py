@@ -41,6 +41,7 @@ from stickjax.fit.sweep_samples import (
     FAILURES,
     LEG_METRICS,
     METRICS,
+    STIFF_RETRIED,
     SweepBackend,
     SweepOptions,
     failure_code,
@@ -84,6 +85,9 @@ class SweepResult:
         wall_time_s: time of the whole sweep including compilation; ``compile_time_s`` is the
             first chunk's extra time (the first chunk traces and compiles).
         backend: how the chunks ran, ``"vmap"`` or ``"kernel"`` (:class:`SweepOptions`).
+        fallback: the stiff fallback's ``solver``, how many samples it ``tried`` and
+            ``finished``, and its ``wall_time_s`` (included in ``wall_time_s``); ``None``
+            when it was off. ``metrics["solver"]`` names the solver of each row's result.
     """
 
     samples: dict[str, np.ndarray]
@@ -95,6 +99,12 @@ class SweepResult:
     n_processes: int = 1
     resumed_chunks: int = 0
     backend: str = "vmap"
+    fallback: dict[str, Any] | None = None
+
+    def solver_counts(self) -> dict[str, int]:
+        """Finished samples per solver (the ``solver`` column where ``ok``)."""
+        names, counts = np.unique(np.asarray(self.metrics["solver"])[self.metrics["ok"]], return_counts=True)
+        return {str(k): int(c) for k, c in zip(names, counts)}
 
     @property
     def n(self) -> int:
@@ -130,9 +140,12 @@ class SweepResult:
             row = []
             for k in names:
                 x = cols[k][i]
-                row.append(
-                    str(int(x)) if cols[k].dtype == bool or np.issubdtype(cols[k].dtype, np.integer) else repr(float(x))
-                )
+                if cols[k].dtype.kind == "U":
+                    row.append(str(x))
+                elif cols[k].dtype == bool or np.issubdtype(cols[k].dtype, np.integer):
+                    row.append(str(int(x)))
+                else:
+                    row.append(repr(float(x)))
             lines.append(",".join(row))
         Path(path).write_text("\n".join(lines) + "\n")
 
@@ -157,6 +170,10 @@ def _run_chunk(batch: dict[str, jax.Array], subject: Subject, static: _ChunkStat
     def per_device(rows, subj):
         return jax.vmap(lambda v: one_sample(v, subj, static.options))(rows)
 
+    if static.mesh.devices.size == 1:
+        # one device: no shard_map, inside which lineax (the implicit solvers' Newton steps)
+        # refuses the field's output (replicated and per-sample values meet in one state)
+        return per_device(batch, subject)
     return jax.shard_map(
         per_device, mesh=static.mesh, in_specs=(P("batch"), P()), out_specs=P("batch"), check_vma=False
     )(batch, subject)
@@ -282,7 +299,8 @@ def sweep(
     if len(chunk_times) > 1:
         first_chunk_s = max(chunk_times[0] - float(np.median(chunk_times[1:])), 0.0)
     metrics = {k: np.concatenate([done[c][k][: _rows(c, chunk, n)] for c in range(n_chunks)]) for k in names}
-    return SweepResult(
+    metrics["solver"] = np.full(n, options.run.solver_name)
+    result = SweepResult(
         samples=cols,
         metrics=metrics,
         n_devices=n_dev * n_proc,
@@ -293,6 +311,34 @@ def sweep(
         resumed_chunks=n_chunks - len(todo),
         backend="kernel" if kernel else "vmap",
     )
+    if options.stiff_fallback:
+        result = _stiff_fallback(result, model, commands, options, devs, progress)
+    return result
+
+
+def _stiff_fallback(
+    result: SweepResult, model: Any, commands: Any, options: SweepOptions, devices: list, progress: bool
+) -> SweepResult:
+    """Run the samples the explicit solver gave up on again with the stiff one (a sweep of
+    those samples alone, on the same devices and processes) and put their rows in the table."""
+    retry = np.isin(result.metrics["failure"], STIFF_RETRIED)
+    result.fallback = {"solver": options.stiff_solver, "tried": int(retry.sum()), "finished": 0, "wall_time_s": 0.0}
+    if not retry.any():
+        return result
+    stiff = options.stiff_options()
+    # on the first local device only: the implicit solvers do not run inside shard_map (_run_chunk)
+    again = sweep(
+        model, commands, {k: v[retry] for k, v in result.samples.items()}, options=stiff, devices=devices[:1],
+        progress=progress,
+    )  # fmt: skip
+    for k, v in again.metrics.items():
+        column = result.metrics[k]
+        if column.dtype.kind == "U" and v.dtype.itemsize > column.dtype.itemsize:
+            column = result.metrics[k] = column.astype(v.dtype)
+        column[retry] = v
+    result.fallback.update(finished=int(again.metrics["ok"].sum()), wall_time_s=again.wall_time_s)
+    result.wall_time_s += again.wall_time_s
+    return result
 
 
 def _dtype(name: str) -> Any:

@@ -8,6 +8,7 @@ Both backends reduce a sample the same way (:func:`_sample_metrics`): ``vmap`` o
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Annotated, Any, Literal
 
 import diffrax as dfx
@@ -61,12 +62,34 @@ class SweepOptions:
       (:mod:`stickjax.solve.kernel`; on one device, through interpret mode off the GPU);
     * ``"auto"``: ``vmap`` for now. The kernel becomes the default on a single GPU once it has
       passed its GPU checks (``benchmarks/kernel_gpu.py``); until then it is asked for by name.
+
+    ``stiff_fallback``: the samples that the explicit solver gives up on (its step budget ran
+    out, or its step size collapsed: failures 1 and 3 of :data:`FAILURES`) are run again, and
+    only those, with the implicit ``stiff_solver`` (diffrax ESDIRK, the same tolerances, its own
+    budget ``stiff_max_steps``; ``None``: the explicit run's), through ``vmap``. The table's
+    ``solver`` column says whose result each row holds.
     """
 
     run: RunSettings = RunSettings()
     chunk_size: Annotated[int, Field(ge=1)] = 64
     min_amplitude_deg: Annotated[float, Field(gt=0)] = 5.0
     backend: SweepBackend = "auto"
+    stiff_fallback: bool = True
+    stiff_solver: Literal["kvaerno3", "kvaerno5"] = "kvaerno5"
+    stiff_max_steps: Annotated[int, Field(ge=1)] | None = None
+
+    def stiff_options(self) -> SweepOptions:
+        """The options of the fallback's sweep: the stiff solver and its budget, through vmap,
+        with no fallback of its own."""
+        run = dataclasses.replace(
+            self.run, solver=self.stiff_solver, max_steps=self.stiff_max_steps or self.run.max_steps
+        )
+        return dataclasses.replace(self, run=run, backend="vmap", stiff_fallback=False)
+
+
+#: The failures a stiff solver is tried on (indices into :data:`FAILURES`): the step budget, and
+#: a step size that collapsed. A non-finite state after a successful solve is divergent dynamics.
+STIFF_RETRIED = (1, 3)
 
 
 def resolve_sweep_backend(options: SweepOptions, n_devices: int) -> str:
@@ -204,6 +227,7 @@ def _kernel_metrics(ts, observed, res, models, options: SweepOptions):
 
 __all__ = [
     "FAILURES",
+    "STIFF_RETRIED",
     "LEG_METRICS",
     "METRICS",
     "SweepBackend",

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 import diffrax as dfx
 import equinox as eqx
@@ -250,7 +250,7 @@ def simulate(
     y0: Any = None,
     save_dt_ms: float = DEFAULT_SAVE_DT_MS,
     save_ts_ms: ArrayLike | None = None,
-    solver: dfx.AbstractSolver | None = None,
+    solver: dfx.AbstractSolver | Literal["auto"] | None = None,
     rtol: float = DEFAULT_RTOL,
     atol: float = DEFAULT_ATOL,
     stepsize_controller: dfx.AbstractStepSizeController | None = None,
@@ -274,7 +274,11 @@ def simulate(
         save_dt_ms: spacing of saved times (ms) when ``save_ts_ms`` is not given.
         save_ts_ms: explicit saved times (ms), non-decreasing, inside ``[t0_ms, t1_ms]``.
         solver: a diffrax solver object; default :func:`default_solver` (Tsitouras 5(4), by
-            benchmark; its stages unrolled on GPUs).
+            benchmark; its stages unrolled on GPUs). ``"auto"``: the default first and, where
+            it gives up (its step budget, or a step size that collapsed), the same run again
+            with the implicit ``diffrax.Kvaerno5`` at the same tolerances and budget; the
+            trajectory's ``solver`` says which one it holds. It decides on the finished run,
+            so it needs concrete values (not under ``jit`` or ``vmap``).
         rtol: relative tolerance of the default PID controller (ignored when
             ``stepsize_controller`` is given).
         atol: its absolute tolerance.
@@ -299,6 +303,14 @@ def simulate(
     Raises:
         ValueError: bad times, tolerances or step budget (before anything is traced).
     """
+    if isinstance(solver, str):
+        if solver != "auto":
+            raise TypeError(f"solver must be a diffrax solver object or 'auto', got {solver!r}")
+        return _simulate_auto(
+            model, commands, t1_ms=t1_ms, t0_ms=t0_ms, y0=y0, save_dt_ms=save_dt_ms, save_ts_ms=save_ts_ms,
+            rtol=rtol, atol=atol, stepsize_controller=stepsize_controller, dt0_ms=dt0_ms, max_steps=max_steps,
+            progress=progress, adjoint=adjoint, flat_state=flat_state, backend=backend,
+        )  # fmt: skip
     chosen = resolve_backend(backend, solver=solver, stepsize_controller=stepsize_controller, adjoint=adjoint)
     if solver is None:
         solver = default_solver()
@@ -350,7 +362,22 @@ def simulate(
         num_steps=sol.stats["num_steps"],
         num_rejected_steps=sol.stats["num_rejected_steps"],
         result_code=jnp.asarray(sol.result._value),
+        solver=solver_name(solver),
     )
+
+
+def _simulate_auto(model: Any, commands: Any, **kwargs: Any) -> Trajectory:
+    """``simulate(solver="auto")``: the explicit default, and Kvaerno5 where it gave up."""
+    first = simulate(model, commands, solver=None, **kwargs)
+    if isinstance(first.result_code, jax.core.Tracer):
+        raise ValueError(
+            "simulate(solver='auto') decides on the finished run and needs concrete values: call it outside "
+            "jit and vmap, or name a solver (sweeps fall back by themselves: SweepOptions.stiff_fallback)"
+        )
+    if int(first.result_code) == dfx.RESULTS.successful._value:
+        return first
+    kwargs["backend"] = "diffrax"
+    return simulate(model, commands, solver=dfx.Kvaerno5(), **kwargs)
 
 
 def _simulate_lean(model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rtol, atol, max_steps, progress, float_):
@@ -380,6 +407,7 @@ def _simulate_lean(model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rt
         num_steps=stats.num_steps,
         num_rejected_steps=stats.num_rejected_steps,
         result_code=stats.result_code,
+        solver="tsit5",
     )
 
 

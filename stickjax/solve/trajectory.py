@@ -22,6 +22,8 @@ class Trajectory(eqx.Module):
         ys: the model's state pytree with a leading time axis.
         num_steps, num_rejected_steps: solver step counts.
         result_code: diffrax result code (0 = success).
+        solver: the solver that made it, as named in summaries (e.g. ``"tsit5"``; with
+            ``simulate(solver="auto")``, ``"kvaerno5"`` where the explicit run gave up).
     """
 
     ts_ms: Array
@@ -29,6 +31,7 @@ class Trajectory(eqx.Module):
     num_steps: Array
     num_rejected_steps: Array
     result_code: Array
+    solver: str = eqx.field(static=True, default="")
 
     @property
     def finite(self) -> Array:
