@@ -1,0 +1,86 @@
+"""The stiff fallback: samples the explicit solver gives up on are run again with Kvaerno5."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import FORWARD, ROOT, commands
+
+import stickjax as sj
+from stickjax.fit import sweep as S
+from stickjax.fit.param_paths import Subject, set_values
+from stickjax.fit.random_params import random_samples
+from stickjax.io.job_files import load_sweep_job
+
+# 2 s with a budget of 8000 steps: the calibrated system needs about 6200 Tsit5 steps, the random
+# set below (a corner of the sampling ranges, of `make random-params`) more than 16 000 a second.
+RUN = sj.RunSettings(t_end_ms=2000.0, transient_ms=500.0, max_steps=8000)
+
+
+@pytest.fixture(scope="module")
+def two_sets(fe_model):
+    """The stiff random set (index 1 of the campaign's seed 0) and the calibrated values."""
+    samples, _ = random_samples(fe_model, 1000, seed=0, corner_fraction=0.1)
+    base = S.get_values(Subject(fe_model, commands(*FORWARD)), list(samples))
+    return {k: np.stack([v[1], np.asarray(base[k]).reshape(v[1].shape)]) for k, v in samples.items()}
+
+
+@pytest.fixture(scope="module")
+def swept(fe_model, two_sets):
+    options = S.SweepOptions(run=RUN, chunk_size=8)
+    with_fallback = S.sweep(fe_model, commands(*FORWARD), two_sets, options=options, progress=False)
+    explicit_only = S.sweep(
+        fe_model, commands(*FORWARD), two_sets, options=S.SweepOptions(run=RUN, chunk_size=8, stiff_fallback=False),
+        progress=False,
+    )  # fmt: skip
+    return with_fallback, explicit_only
+
+
+def test_the_explicit_solver_gives_up_on_the_stiff_set_and_kvaerno5_finishes_it(swept):
+    fb, explicit = swept
+    assert list(explicit.metrics["ok"]) == [False, True]
+    assert S.FAILURES[int(explicit.metrics["failure"][0])] == "step budget"
+    assert list(fb.metrics["ok"]) == [True, True]
+    assert list(fb.metrics["solver"]) == ["kvaerno5", "tsit5"]
+    assert fb.metrics["num_steps"][0] < RUN.max_steps
+    assert fb.fallback == {"solver": "kvaerno5", "tried": 1, "finished": 1, "wall_time_s": fb.fallback["wall_time_s"]}
+    assert fb.solver_counts() == {"kvaerno5": 1, "tsit5": 1}
+    # only the failed sample was run again: the other keeps its explicit result
+    assert np.isfinite(fb.metrics["period_ms"][1])
+    for k in ("period_ms", "fti_min_deg", "fti_max_deg", "num_steps"):
+        assert fb.metrics[k][1] == explicit.metrics[k][1], k
+    assert list(explicit.metrics["solver"]) == ["tsit5", "tsit5"] and explicit.fallback is None
+
+
+def test_the_table_names_the_solver_of_each_row(swept, tmp_path):
+    fb, _ = swept
+    fb.write_csv(tmp_path / "sweep.csv")
+    header, *rows = (tmp_path / "sweep.csv").read_text().splitlines()
+    col = header.split(",").index("solver")
+    assert [r.split(",")[col] for r in rows] == ["kvaerno5", "tsit5"]
+
+
+def test_simulate_auto_falls_back_where_the_explicit_run_gives_up(fe_model, two_sets):
+    subject = Subject(fe_model, commands(*FORWARD))
+    stiff = set_values(subject, {k: jnp.asarray(v[0]) for k, v in two_sets.items()})
+    kw = dict(t1_ms=RUN.t_end_ms, max_steps=RUN.max_steps)
+    explicit = sj.simulate(stiff.model, stiff.effective_commands(), **kw)
+    assert not bool(explicit.ok) and explicit.solver == "tsit5"
+    auto = sj.simulate(stiff.model, stiff.effective_commands(), solver="auto", **kw)
+    assert bool(auto.ok) and auto.solver == "kvaerno5"
+    calm = sj.simulate(fe_model, commands(*FORWARD), solver="auto", **kw)
+    assert bool(calm.ok) and calm.solver == "tsit5"
+    with pytest.raises(ValueError, match="concrete values"):
+        jax.jit(lambda m: sj.simulate(m, commands(*FORWARD), solver="auto", t1_ms=10.0).ys)(fe_model)
+    with pytest.raises(TypeError, match="'auto'"):
+        sj.simulate(fe_model, commands(*FORWARD), solver="kvaerno5", t1_ms=10.0)
+
+
+def test_the_sweep_table_of_a_job_file_switches_the_fallback():
+    cfg = f"{ROOT}/configs/sweep_gapp.toml"
+    assert load_sweep_job(cfg).options.stiff_fallback is True
+    off = load_sweep_job(cfg, ["sweep.stiff_fallback=false", "sweep.stiff_max_steps=2000"]).options
+    assert off.stiff_fallback is False and off.stiff_options().run.max_steps == 2000
+    assert off.stiff_options().run.solver == "kvaerno5" and off.stiff_options().backend == "vmap"
+    with pytest.raises(Exception, match="stiff_solver"):
+        load_sweep_job(cfg, ["sweep.stiff_solver=tsit5"])
