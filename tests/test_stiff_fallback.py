@@ -1,5 +1,6 @@
 """The stiff fallback: samples the explicit solver gives up on are run again with Kvaerno5."""
 
+import diffrax
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -68,6 +69,13 @@ def test_simulate_auto_falls_back_where_the_explicit_run_gives_up(fe_model, two_
     assert not bool(explicit.ok) and explicit.solver == "tsit5"
     auto = sj.simulate(stiff.model, stiff.effective_commands(), solver="auto", **kw)
     assert bool(auto.ok) and auto.solver == "kvaerno5"
+    # against a tight reference (Kvaerno5 at 1e-9; Tsit5 would need far more steps here)
+    tight = sj.simulate(
+        stiff.model, stiff.effective_commands(), solver=diffrax.Kvaerno5(), rtol=1e-9, atol=1e-9, backend="diffrax",
+        t1_ms=RUN.t_end_ms, max_steps=200_000,
+    )  # fmt: skip
+    assert bool(tight.ok)
+    np.testing.assert_allclose(np.asarray(auto.fti_deg), np.asarray(tight.fti_deg), atol=0.05)
     calm = sj.simulate(fe_model, commands(*FORWARD), solver="auto", **kw)
     assert bool(calm.ok) and calm.solver == "tsit5"
     with pytest.raises(ValueError, match="concrete values"):
@@ -84,3 +92,16 @@ def test_the_sweep_table_of_a_job_file_switches_the_fallback():
     assert off.stiff_options().run.solver == "kvaerno5" and off.stiff_options().backend == "vmap"
     with pytest.raises(Exception, match="stiff_solver"):
         load_sweep_job(cfg, ["sweep.stiff_solver=tsit5"])
+
+
+def test_the_kernel_marks_its_failed_lanes_and_the_fallback_reruns_them_through_vmap(fe_model, two_sets):
+    """The per-lane kernel (interpret mode here) reports the stiff lane's step budget like the
+    vmap path, and the fallback reruns that lane alone with Kvaerno5 through vmap."""
+    run = sj.RunSettings(t_end_ms=500.0, transient_ms=100.0, max_steps=2000)
+    res = S.sweep(
+        fe_model, commands(*FORWARD), two_sets, options=S.SweepOptions(run=run, chunk_size=8, backend="kernel"),
+        progress=False,
+    )  # fmt: skip
+    assert res.backend == "kernel"
+    assert res.fallback["tried"] == 1 and res.fallback["finished"] == 1
+    assert list(res.metrics["solver"]) == ["kvaerno5", "tsit5"] and bool(np.all(res.metrics["ok"]))

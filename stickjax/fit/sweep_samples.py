@@ -182,9 +182,14 @@ def _angles_deg(model: Any, thetas: tuple) -> tuple:
 
 
 def one_sample(values: dict[str, jax.Array], subject: Subject, options: SweepOptions) -> dict[str, jax.Array]:
-    """Simulate one sample and reduce it to the sweep's metrics (on the device)."""
+    """Simulate one sample and reduce it to the sweep's metrics (on the device).
+
+    The samples of a sweep run under ``vmap``, where ``backend = "auto"`` means diffrax: the lean
+    loop, the faster one for a single run on the CPU, was measured 1.5-4× slower than diffrax
+    under ``vmap`` (``benchmarks/sweep_backend_cpu.py``)."""
     sample = set_values(subject, values)
-    traj = sample.run(options.run)
+    run = options.run if options.run.backend != "auto" else dataclasses.replace(options.run, backend="diffrax")
+    traj = sample.run(run)
     gamma, omega, *thetas = _observed(traj.ys)
     return _sample_metrics(
         traj.ts_ms, gamma, omega, _angles_deg(sample.model, tuple(thetas)), traj.num_steps, traj.result_code,

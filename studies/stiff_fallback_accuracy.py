@@ -1,0 +1,105 @@
+"""Is the stiff fallback as accurate as the explicit solver? (issue: sweeps that finish, item 4)
+
+On random FE parameter sets that both solvers finish and that oscillate, the period and the γ
+range of Kvaerno5 (the fallback) and of Tsit5 (the explicit default), both at the sweeps'
+tolerance, against Tsit5 at rtol = atol = 1e-9 (the reference). The tolerance's own error is the
+explicit run's distance from the reference; the record gives, per set and metric, the
+distance between the two solvers beside it, and how many sets have the two within it.
+
+Run: ``python studies/stiff_fallback_accuracy.py`` (about 10 minutes on 2 cores). Writes
+``studies/results/stiff_fallback_accuracy.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+import stickjax as sj  # noqa: E402
+from stickjax.app.records import git_state, versions  # noqa: E402
+from stickjax.fit import sweep as S  # noqa: E402
+from stickjax.fit.random_params import random_samples  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+GIT_AT_START = git_state()
+METRICS = ("period_ms", "fti_min_deg", "fti_max_deg")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n")[0])
+    ap.add_argument("--sets", type=int, default=20)
+    ap.add_argument("--draw", type=int, default=600, help="random sets drawn to find --sets that qualify")
+    ap.add_argument("--t-end-ms", type=float, default=2000.0)
+    ap.add_argument("--tol", type=float, default=1e-6)
+    ap.add_argument("--out", type=Path, default=ROOT / "studies" / "results" / "stiff_fallback_accuracy.json")
+    a = ap.parse_args(argv)
+    model, _ = sj.load_params(ROOT / "configs" / "params" / "fe.toml")
+    commands = sj.FECommands(sj.Schedule.constant(0.2095), sj.Schedule.constant(0.1))
+    samples, _ = random_samples(model, a.draw, seed=1, corner_fraction=0.0)
+    run = sj.RunSettings(t_end_ms=a.t_end_ms, transient_ms=a.t_end_ms / 4, rtol=a.tol, atol=a.tol, max_steps=100_000)
+    t0 = time.perf_counter()
+
+    def swept(cols, r):
+        return S.sweep(
+            model, commands, cols, options=S.SweepOptions(run=r, stiff_fallback=False, chunk_size=64), progress=True
+        )
+
+    explicit = swept(samples, run)
+    keep = np.nonzero(explicit.metrics["ok"] & explicit.metrics["oscillating"])[0]
+    cols = {k: v[keep] for k, v in samples.items()}
+    stiff = swept(cols, dataclasses.replace(run, solver="kvaerno5"))
+    both = np.nonzero(stiff.metrics["ok"] & stiff.metrics["oscillating"])[0][: a.sets]
+    cols = {k: v[both] for k, v in cols.items()}
+    ref = swept(cols, dataclasses.replace(run, rtol=1e-9, atol=1e-9, max_steps=1_000_000))
+    rows, within = [], {m: 0 for m in METRICS}
+    for j, i in enumerate(both):
+        row = {"sample": int(keep[i])}
+        for m in METRICS:
+            e, s, r = float(explicit.metrics[m][keep[i]]), float(stiff.metrics[m][i]), float(ref.metrics[m][j])
+            row[m] = {
+                "reference": r,
+                "explicit_error": abs(e - r),
+                "stiff_error": abs(s - r),
+                "stiff_minus_explicit": abs(s - e),
+            }
+            within[m] += int(abs(s - e) <= abs(e - r))
+        rows.append(row)
+    record = {
+        "what": (
+            "Kvaerno5 (the sweeps' stiff fallback) against Tsit5 at the same tolerance, on random FE sets that "
+            "both finish and that oscillate, each against Tsit5 at 1e-9"
+        ),
+        "t_end_ms": a.t_end_ms,
+        "tol": a.tol,
+        "n_drawn": a.draw,
+        "n_explicit_ok_and_oscillating": int(keep.size),
+        "n_stiff_also": int(np.sum(stiff.metrics["ok"] & stiff.metrics["oscillating"])),
+        "n_sets": int(both.size),
+        "sets_with_solvers_within_the_tolerance_error": within,
+        "median_ratio_stiff_to_explicit_error": {
+            m: float(np.median([r[m]["stiff_error"] / max(r[m]["explicit_error"], 1e-300) for r in rows]))
+            for m in METRICS
+        },
+        "max_stiff_minus_explicit": {m: float(max(r[m]["stiff_minus_explicit"] for r in rows)) for m in METRICS},
+        "max_explicit_error": {m: float(max(r[m]["explicit_error"] for r in rows)) for m in METRICS},
+        "rows": rows,
+        "wall_time_s": time.perf_counter() - t0,
+        "versions": versions(),
+        **GIT_AT_START,
+    }
+    a.out.write_text(json.dumps(record, indent=2) + "\n")
+    print(json.dumps({k: v for k, v in record.items() if k != "rows"}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
