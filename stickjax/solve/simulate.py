@@ -295,7 +295,8 @@ def simulate(
             bare loop, :mod:`stickjax.solve.lean`; reverse-mode gradients through it are
             diffrax's) or ``"auto"`` (:func:`resolve_backend`: lean on the CPU for the default
             solver and controller, diffrax otherwise). The two agree to the tolerance's own
-            error, not to rounding.
+            error, not to rounding. Under ``vmap`` pass ``"diffrax"``: the lean loop was
+            measured 4-7× slower there (``benchmarks/sweep_backend_cpu.py``).
 
     Returns:
         A :class:`Trajectory`; check ``trajectory.ok`` (solver success and finite states).
