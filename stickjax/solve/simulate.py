@@ -12,16 +12,15 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, ArrayLike
 
-from stickjax.solve.integrators import UnrolledTsit5
 from stickjax.solve.lean import lean_loop
 from stickjax.solve.settings import (
-    BACKENDS,
     DEFAULT_ATOL,
     DEFAULT_MAX_STEPS,
     DEFAULT_RTOL,
     DEFAULT_SAVE_DT_MS,
     Backend,
     default_solver,
+    resolve_backend,
     save_times_ms,
 )
 from stickjax.solve.trajectory import Trajectory
@@ -39,42 +38,6 @@ def default_flat_state() -> bool:
     GPUs): benchmarks/flat_state.py measured the flat array 1.16x faster on the CPU and 4.1x
     slower on an H100 at 10 000 lanes."""
     return jax.default_backend() == "cpu"
-
-
-def resolve_backend(
-    backend: Backend,
-    *,
-    solver: dfx.AbstractSolver | None = None,
-    stepsize_controller: dfx.AbstractStepSizeController | None = None,
-    adjoint: dfx.AbstractAdjoint | None = None,
-) -> str:
-    """The integrator a run uses: ``"lean"`` (:mod:`stickjax.solve.lean`) or ``"diffrax"``.
-
-    ``"auto"`` is the lean loop on the CPU where it computes what diffrax would (Tsitouras 5(4)
-    with the default PID controller and no special adjoint), else diffrax; the lean loop was
-    measured faster on the CPU (``benchmarks/lean_cpu.py``), and on GPUs the vmapped diffrax
-    solve stays the default. ``"lean"`` asked for with another solver, controller or adjoint
-    is an error rather than a silent change of method.
-    """
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
-    if backend == "diffrax":
-        return "diffrax"
-    tsit5 = solver is None or type(solver) in (dfx.Tsit5, UnrolledTsit5)
-    reasons = [
-        why
-        for bad, why in (
-            (not tsit5, f"solver {type(solver).__name__} (the lean loop is Tsitouras 5(4) only)"),
-            (stepsize_controller is not None, "a custom stepsize_controller (the lean loop has the default PID)"),
-            (adjoint is not None, f"adjoint {type(adjoint).__name__} (the lean loop is differentiated by diffrax)"),
-        )
-        if bad
-    ]
-    if backend == "lean":
-        if reasons:
-            raise ValueError("backend='lean' cannot run with " + "; ".join(reasons) + "; use backend='diffrax'")
-        return "lean"
-    return "lean" if not reasons and jax.default_backend() == "cpu" else "diffrax"
 
 
 def _check_times(t0_ms: float, t1_ms: float, save_ts_ms: np.ndarray) -> None:
