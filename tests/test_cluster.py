@@ -35,9 +35,13 @@ def _sets(*pairs: str) -> list[str]:
     return [x for s in pairs for x in ("--set", s)]
 
 
+SOLVER_CODES = {"tsit5": 0.0, "kvaerno3": 1.0, "kvaerno5": 2.0}  # the solver column, as numbers to compare
+
+
 def _csv(path: Path) -> tuple[list[str], np.ndarray]:
     lines = path.read_text().splitlines()
-    return lines[0].split(","), np.asarray([[float(x) for x in row.split(",")] for row in lines[1:]])
+    cell = lambda x: SOLVER_CODES[x] if x in SOLVER_CODES else float(x)  # noqa: E731
+    return lines[0].split(","), np.asarray([[cell(x) for x in row.split(",")] for row in lines[1:]])
 
 
 # --------------------------------------------------------------------------------------------
