@@ -217,7 +217,13 @@ def test_sixty_four_random_fe_parameter_sets_run_and_every_failure_has_a_reason(
     samples, coords = random_samples(fe_model, 64, seed=0, corner_fraction=0.1)
     assert set(samples) == set(sampling_ranges(fe_model)) and len(samples) > 60  # every parameter
     run = sj.RunSettings(t_end_ms=1000.0, transient_ms=400.0, max_steps=4000)
-    res = S.sweep(fe_model, commands(*FORWARD), samples, options=S.SweepOptions(chunk_size=32, run=run), progress=False)
+    res = S.sweep(
+        fe_model,
+        commands(*FORWARD),
+        samples,
+        options=S.SweepOptions(chunk_size=32, run=run, stiff_fallback=False),
+        progress=False,
+    )
     ok, code = res.metrics["ok"], res.metrics["failure"]
     assert res.n == 64 and np.array_equal(ok, code == 0)
     assert 0 < res.n_failed < 64  # the campaign reaches both kinds of region
@@ -293,7 +299,13 @@ def test_a_sweep_does_not_depend_on_its_chunk_size(fe_model):
     samples = S.grid({"commands.g_app5_ns": np.linspace(0.18, 0.23, 5), "joint.viscosity_b_v_g_per_s": [10.0, 14.0]})
     run = sj.RunSettings(t_end_ms=1800.0, transient_ms=800.0)
     cols = [
-        S.sweep(fe_model, commands(*FORWARD), samples, options=S.SweepOptions(chunk_size=c, run=run), progress=False)
+        S.sweep(
+            fe_model,
+            commands(*FORWARD),
+            samples,
+            options=S.SweepOptions(chunk_size=c, run=run, stiff_fallback=False),
+            progress=False,
+        )
         for c in (1, 5, 16)
     ]
     assert [r.chunk_size for r in cols] == [8, 8, 16]  # chunk 16 holds all 10 samples, 1 and 5 need two chunks
@@ -432,7 +444,9 @@ def test_sixteen_random_leg_parameter_sets_run_through_the_sweep():
     samples, _ = random_samples(model, 16, seed=1)
     run = sj.RunSettings(t_end_ms=600.0, transient_ms=200.0, max_steps=3000)
     cmd = LegCommands(c(0.3), c(0.0), c(0.0), c(0.2095), c(0.1))
-    res = S.sweep(model, cmd, samples, options=S.SweepOptions(chunk_size=16, run=run), progress=False)
+    res = S.sweep(
+        model, cmd, samples, options=S.SweepOptions(chunk_size=16, run=run, stiff_fallback=False), progress=False
+    )
     assert res.n == 16 and np.array_equal(res.metrics["ok"], res.metrics["failure"] == 0)
     assert 0 < res.n_failed < 16 and sum(res.failure_counts().values()) == res.n_failed
     assert np.all(np.isnan(res.metrics["fti_min_deg"][~res.metrics["ok"]]))

@@ -70,8 +70,8 @@ def test_kernel_sweep_equals_the_vmap_sweep(fe_model):
         "springs.k_flexor_flexion": np.asarray([0.8, 0.9, 1.0, 1.1, 1.2, np.nan]) * k_ff,
     }
     res = {
-        b: sweep(fe_model, commands(*FORWARD), samples, options=SweepOptions(run=run, chunk_size=8, backend=b),
-                 progress=False)
+        b: sweep(fe_model, commands(*FORWARD), samples, options=SweepOptions(run=run, chunk_size=8, backend=b,
+                 stiff_fallback=False), progress=False)
         for b in ("vmap", "kernel")
     }  # fmt: skip
     a, k = res["vmap"].metrics, res["kernel"].metrics
@@ -217,8 +217,8 @@ def test_a_leg_sweep_by_the_kernel_equals_vmap():
     run = RunSettings(t_end_ms=1200.0, transient_ms=400.0)
     samples = {"commands.g_app5_ns": np.asarray([0.2, 0.215])}
     res = {
-        b: sweep(leg, LegCommands.forward(), samples, options=SweepOptions(run=run, chunk_size=8, backend=b),
-                 progress=False).metrics
+        b: sweep(leg, LegCommands.forward(), samples, options=SweepOptions(run=run, chunk_size=8, backend=b,
+                 stiff_fallback=False), progress=False).metrics
         for b in ("vmap", "kernel")
     }  # fmt: skip
     assert set(res["vmap"]) == set(res["kernel"]) >= {"thc_min_deg", "thc_max_deg", "ctr_min_deg", "ctr_max_deg"}

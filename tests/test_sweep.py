@@ -55,7 +55,8 @@ def test_diverging_sample_is_masked(fe_model):
         commands(*FORWARD),
         samples,
         options=S.SweepOptions(
-            run=sj.RunSettings(t_end_ms=3500.0, transient_ms=1500.0, max_steps=8_800, rtol=1e-5, atol=1e-5)
+            run=sj.RunSettings(t_end_ms=3500.0, transient_ms=1500.0, max_steps=8_800, rtol=1e-5, atol=1e-5),
+            stiff_fallback=False,  # the explicit solver's failure itself (tests/test_stiff_fallback.py)
         ),
         progress=False,
     )
