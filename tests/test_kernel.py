@@ -62,8 +62,10 @@ def test_a_field_the_replay_cannot_express_is_refused_by_name():
 
 def test_kernel_sweep_equals_the_vmap_sweep(fe_model):
     """A short sweep with a failing sample: the same metrics to the tolerance's own error, the
-    same step counts here, and the same failure flag."""
-    run = RunSettings(t_end_ms=1500.0, transient_ms=500.0)
+    same step counts here, and the same failure flag. The vmap path runs the lean loop, the
+    kernel's own stepper: under diffrax the NaN sample fails on the step budget, not on a
+    collapsed step (a sweep's backend "auto" is diffrax since the stiff fallback)."""
+    run = RunSettings(t_end_ms=1500.0, transient_ms=500.0, backend="lean")
     k_ff = float(fe_model.springs.k_flexor_flexion)
     samples = {
         "commands.g_app5_ns": np.asarray([0.19, 0.2, 0.21, 0.22, 0.23, 0.21]),
