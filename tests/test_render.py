@@ -15,13 +15,13 @@ def walked():
     pytest.importorskip("mujoco.mjx")
     from stickjax.mjx.replay import replay
 
-    n = 80
-    angles = np.zeros((1, n, 6, 3))
+    n, batch = 40, 2  # the shape of tests/test_replay.py's SHARED_SHAPE: one compiled replay
+    angles = np.zeros((batch, n, 6, 3))
     for i, leg in enumerate(LEGS):
         angles[:, :, i] = GEOM.passive_pose_deg[GEOM.pose_index(leg)]
     t = np.arange(n) * 0.005
-    angles[0, :, LEGS.index("LM"), 0] = 90.0 + 30.0 * np.sin(2 * np.pi * t / 0.4)
-    grip = np.zeros((1, n, 6))
+    angles[0, :, LEGS.index("LM"), 0] = 90.0 + 30.0 * np.sin(2 * np.pi * t / 0.4)  # half a swing
+    grip = np.zeros((batch, n, 6))
     grip[0, :, LEGS.index("LM")] = 1.0
     result = replay(angles, grip)
     assert result.ok[0]
@@ -40,7 +40,7 @@ def test_the_rendered_pose_puts_the_thorax_where_the_replay_recorded_it(walked):
     model = mujoco.MjModel.from_xml_string(mjcf(GEOM))
     data = mujoco.MjData(model)
     centre = model.site("thorax_centre").id
-    for f in (0, 40, 79):
+    for f in (0, 20, 39):
         data.qpos[:] = pose_qpos(model, result, angles, GEOM, 0, f)
         mujoco.mj_kinematics(model, data)
         np.testing.assert_allclose(
@@ -58,7 +58,7 @@ def test_render_frames_draws_the_body(walked):
 
     result, angles = walked
     try:
-        images, backend = render_frames(result, angles, GEOM, 0, [0, 79], width=160, height=120)
+        images, backend = render_frames(result, angles, GEOM, 0, [0, 20], width=160, height=120)
     except RenderUnavailable as err:
         pytest.skip(f"no OpenGL context here: {err}")
     assert len(images) == 2 and images[0].shape == (120, 160, 3) and images[0].dtype == np.uint8

@@ -127,6 +127,11 @@ def test_missing_mujoco_gives_an_install_hint(monkeypatch):
         rp.import_mujoco()
 
 
+# (frames, scenarios) of the replays in the default suite that can share one compiled replay
+# (tests/test_render.py too): each other shape compiles the body's step again (about 25 s).
+SHARED_SHAPE = (40, 2)
+
+
 def _still(n_frames=60, batch=1):
     angles = np.zeros((batch, n_frames, 6, 3))
     for i, leg in enumerate(LEGS):
@@ -189,7 +194,7 @@ def test_the_first_frame_is_the_start_pose():
     pytest.importorskip("mujoco.mjx")
     from stickjax.mjx.replay import replay
 
-    angles, grip = _still(20)
+    angles, grip = _still(*SHARED_SHAPE)  # the masked-scenario test's shape: one compiled replay for both
     r = replay(angles, grip)
     x_mid = 0.5 * (GEOM.coxa_x_mm[0] + GEOM.coxa_x_mm[2])
     np.testing.assert_allclose([r.x_mm[0, 0], r.y_mm[0, 0]], [x_mid, 0.0], atol=1e-9)
@@ -212,7 +217,7 @@ def test_a_diverging_scenario_is_masked_and_reported():
     pytest.importorskip("mujoco.mjx")
     from stickjax.mjx.replay import replay
 
-    angles, grip = _still(40, batch=2)
+    angles, grip = _still(*SHARED_SHAPE)
     # scenario 1 slams every femur down through the ground from one frame to the next
     angles[1, 20:, :, 1] = -80.0
     r = replay(angles, grip)
