@@ -177,19 +177,41 @@ def _sets(extra):
 
 @pytest.fixture(scope="module")
 def fitted(model_root, tmp_path_factory):
+    """One least-squares fit job (two screened starts, two steps) on two trial-legs, one held out,
+    whose Laplace step meets a planted flat direction: ``(folder, printed output)``. One job for
+    the T10 protocol, the least-squares record and the flat-Laplace path (each job compiles its
+    own solves: about 40 s each on 2 cores)."""
+    import contextlib
+    import io
+
+    import stickjax.app.fit_job as fit_job
+    from stickjax.fit.uncertainty import FlatDirectionError
+
+    def flat(*args, **kwargs):
+        raise FlatDirectionError("planted: the direction +0.71 ln a − 0.71 ln b is flat", "+0.71 ln a − 0.71 ln b", 0.0)
+
     out = tmp_path_factory.mktemp("fit") / "fit"
     sets = _sets(
         [
             'data.fit=["Animal12_110415_00_32:LM", "Animal12_110415_00_32:RM"]',
             'data.evaluate=["Animal12_110415_00_22:RM"]',
+            "fit.method=lm",
+            "fit.steps=2",
+            "fit.n_starts=2",
+            "fit.screen_points=6",
+            "fit.uncertainty=true",
         ]
     )
-    assert main(["fit", str(FIT_CFG), "--data", str(model_root), "--out", str(out), "--no-progress"] + sets) == 0
-    return out
+    printed = io.StringIO()
+    with pytest.MonkeyPatch.context() as mp, contextlib.redirect_stdout(printed), contextlib.redirect_stderr(printed):
+        mp.setattr(fit_job, "fit_uncertainty", flat)
+        code = main(["fit", str(FIT_CFG), "--data", str(model_root), "--out", str(out), "--no-progress"] + sets)
+    assert code == 0, printed.getvalue()
+    return out, printed.getvalue()
 
 
 def test_fit_record_holds_the_t10_protocol(fitted):
-    rec = json.loads((fitted / "fit.json").read_text())
+    rec = json.loads((fitted[0] / "fit.json").read_text())
     assert rec["kind"] == "joint fit" and not rec["synthetic"]
     assert rec["fit_trials"] == ["Animal12_110415_00_32:LM", "Animal12_110415_00_32:RM"]
     assert set(rec["likelihood_scales"]) == set(rec["fit_trials"])
@@ -222,10 +244,10 @@ def test_fit_record_holds_the_t10_protocol(fitted):
 @pytest.mark.slow  # about 35 s on 2 cores; the T10 protocol's record is checked by the tests above
 def test_evaluate_refit_drive_reproduces_the_fit_jobs_prediction(fitted, model_root, tmp_path):
     out = tmp_path / "ev"
-    args = ["evaluate", str(fitted / "fit.json"), "--data", str(model_root), "--trial", "Animal12_110415_00_22"]
+    args = ["evaluate", str(fitted[0] / "fit.json"), "--data", str(model_root), "--trial", "Animal12_110415_00_22"]
     assert main(args + ["--leg", "RM", "--refit", "drive", "--out", str(out)]) == 0
     m = json.loads((out / "metrics.json").read_text())
-    stored = json.loads((fitted / "fit.json").read_text())["metrics"]["held out: Animal12_110415_00_22:RM"]
+    stored = json.loads((fitted[0] / "fit.json").read_text())["metrics"]["held out: Animal12_110415_00_22:RM"]
     for k in ("fti_range_error_deg", "waveform_rmse_deg", "null_waveform_rmse_deg", "flexing_fraction_error"):
         assert m[k] == pytest.approx(stored[k], rel=1e-6), k
     # A fitted trial-leg is not a held-out one; a joint fit needs --refit drive.
@@ -254,7 +276,7 @@ def test_start_from_an_earlier_fit_keeps_the_priors_on_the_parameter_file(fitted
     from an earlier record (after one step the best iterate is the start), the priors stay
     centred on the parameter file; a record that is not a joint fit is refused before any
     compute, naming the file."""
-    earlier = json.loads((fitted / "fit.json").read_text())
+    earlier = json.loads((fitted[0] / "fit.json").read_text())
     base = ["fit", str(FIT_CFG), "--data", str(model_root), "--no-progress", "--no-figure"]
     sets = _sets(['data.fit=["Animal12_110415_00_32:LM", "Animal12_110415_00_32:RM"]'])
     bad = tmp_path / "bad.json"
@@ -262,7 +284,7 @@ def test_start_from_an_earlier_fit_keeps_the_priors_on_the_parameter_file(fitted
     assert main(base + ["--out", str(tmp_path / "b"), "--start-from", str(bad)] + sets) == 2
     assert "bad.json: not a joint fit record" in capsys.readouterr().err and not (tmp_path / "b").exists()
     out = tmp_path / "w"
-    assert main(base + ["--out", str(out), "--start-from", str(fitted / "fit.json")] + sets) == 0
+    assert main(base + ["--out", str(out), "--start-from", str(fitted[0] / "fit.json")] + sets) == 0
     rec = json.loads((out / "fit.json").read_text())
     assert rec["started_from"]["shared"] == earlier["shared"]
     for p, v in earlier["shared"].items():
@@ -331,30 +353,11 @@ def test_batched_evaluation_runs_give_the_single_runs_metrics(fe_model, model_tr
         )
 
 
-def test_a_least_squares_fit_records_its_starts_and_survives_a_flat_laplace(model_root, tmp_path, monkeypatch, capsys):
+def test_a_least_squares_fit_records_its_starts_and_survives_a_flat_laplace(fitted):
     """``fit.method = "lm"``: the screen and the LM's exit flags are in fit.json, the CLI
     prints them, waterfall.png is drawn; and when the Laplace step finds a flat direction the
     fit's record and parameter file are written all the same, naming that direction."""
-    import stickjax.app.fit_job as fit_job
-    from stickjax.fit.uncertainty import FlatDirectionError
-
-    def flat(*args, **kwargs):
-        raise FlatDirectionError("planted: the direction +0.71 ln a − 0.71 ln b is flat", "+0.71 ln a − 0.71 ln b", 0.0)
-
-    monkeypatch.setattr(fit_job, "fit_uncertainty", flat)
-    out = tmp_path / "fit_lm"
-    sets = _sets(
-        [
-            'data.fit=["Animal12_110415_00_32:LM"]',
-            "data.evaluate=[]",
-            "fit.method=lm",
-            "fit.steps=2",
-            "fit.n_starts=2",
-            "fit.screen_points=6",
-            "fit.uncertainty=true",
-        ]
-    )
-    assert main(["fit", str(FIT_CFG), "--data", str(model_root), "--out", str(out), "--no-progress"] + sets) == 0
+    out, printed = fitted
     rec = json.loads((out / "fit.json").read_text())
     lsq = rec["least_squares"]
     assert rec["method"] == "lm" and len(lsq["exit_flags"]) == 2
@@ -366,5 +369,4 @@ def test_a_least_squares_fit_records_its_starts_and_survives_a_flat_laplace(mode
     assert rec["uncertainty"]["flat_direction"] == "+0.71 ln a − 0.71 ln b"
     assert (out / "params.fitted.toml").exists()
     assert rec["git_commit"] is None or len(rec["git_commit"]) == 40
-    printed = capsys.readouterr()
-    assert "least squares:" in printed.out + printed.err and "no Laplace intervals" in printed.out + printed.err
+    assert "least squares:" in printed and "no Laplace intervals" in printed
