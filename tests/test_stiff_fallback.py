@@ -13,9 +13,10 @@ from stickjax.fit.param_paths import Subject, set_values
 from stickjax.fit.random_params import random_samples
 from stickjax.io.job_files import load_sweep_job
 
-# 2 s with a budget of 8000 steps: the calibrated system needs about 6200 Tsit5 steps, the random
+# 0.5 s with a budget of 2000 steps: the calibrated system needs about 1600 Tsit5 steps, the random
 # set below (a corner of the sampling ranges, of `make random-params`) more than 16 000 a second.
-RUN = sj.RunSettings(t_end_ms=2000.0, transient_ms=500.0, max_steps=8000)
+# One setting for every test here, so that the Kvaerno5 sweep compiles once (about 10 s).
+RUN = sj.RunSettings(t_end_ms=500.0, transient_ms=100.0, max_steps=2000)
 
 
 @pytest.fixture(scope="module")
@@ -47,8 +48,8 @@ def test_the_explicit_solver_gives_up_on_the_stiff_set_and_kvaerno5_finishes_it(
     assert fb.fallback == {"solver": "kvaerno5", "tried": 1, "finished": 1, "wall_time_s": fb.fallback["wall_time_s"]}
     assert fb.solver_counts() == {"kvaerno5": 1, "tsit5": 1}
     # only the failed sample was run again: the other keeps its explicit result
-    assert np.isfinite(fb.metrics["period_ms"][1])
-    for k in ("period_ms", "fti_min_deg", "fti_max_deg", "num_steps"):
+    assert np.isfinite(fb.metrics["fti_min_deg"][1])
+    for k in ("fti_min_deg", "fti_max_deg", "num_steps"):  # no whole cycle in 0.4 s: no period
         assert fb.metrics[k][1] == explicit.metrics[k][1], k
     assert list(explicit.metrics["solver"]) == ["tsit5", "tsit5"] and explicit.fallback is None
 
@@ -97,9 +98,8 @@ def test_the_sweep_table_of_a_job_file_switches_the_fallback():
 def test_the_kernel_marks_its_failed_lanes_and_the_fallback_reruns_them_through_vmap(fe_model, two_sets):
     """The per-lane kernel (interpret mode here) reports the stiff lane's step budget like the
     vmap path, and the fallback reruns that lane alone with Kvaerno5 through vmap."""
-    run = sj.RunSettings(t_end_ms=500.0, transient_ms=100.0, max_steps=2000)
     res = S.sweep(
-        fe_model, commands(*FORWARD), two_sets, options=S.SweepOptions(run=run, chunk_size=8, backend="kernel"),
+        fe_model, commands(*FORWARD), two_sets, options=S.SweepOptions(run=RUN, chunk_size=8, backend="kernel"),
         progress=False,
     )  # fmt: skip
     assert res.backend == "kernel"
