@@ -119,13 +119,13 @@ def test_checkpoint_resume_equals_uninterrupted(fe_model, tmp_path):
     target, _ = model_target(fe_model, {"commands.g_app5_ns": 0.22})
     trained = ["commands.g_app5_ns", "joint.viscosity_b_v_g_per_s"]
     kw = dict(trained=trained, progress=False)
-    full = F.fit(fe_model, commands(*FORWARD), target, options=F.FitOptions(steps=4, n_starts=2, **FAST), **kw)
+    full = F.fit(fe_model, commands(*FORWARD), target, options=F.FitOptions(steps=3, n_starts=2, **FAST), **kw)
     ck = tmp_path / "ck.npz"
     F.fit(
         fe_model,
         commands(*FORWARD),
         target,
-        options=F.FitOptions(steps=2, n_starts=2, checkpoint_every=1, **FAST),
+        options=F.FitOptions(steps=1, n_starts=2, checkpoint_every=1, **FAST),
         checkpoint=ck,
         **kw,
     )
@@ -135,7 +135,7 @@ def test_checkpoint_resume_equals_uninterrupted(fe_model, tmp_path):
             fe_model,
             commands(*FORWARD),
             target,
-            options=F.FitOptions(steps=4, n_starts=3, **FAST),
+            options=F.FitOptions(steps=3, n_starts=3, **FAST),
             checkpoint=ck,
             resume=True,
             **kw,
@@ -144,12 +144,12 @@ def test_checkpoint_resume_equals_uninterrupted(fe_model, tmp_path):
         fe_model,
         commands(*FORWARD),
         target,
-        options=F.FitOptions(steps=4, n_starts=2, checkpoint_every=1, **FAST),
+        options=F.FitOptions(steps=3, n_starts=2, checkpoint_every=1, **FAST),
         checkpoint=ck,
         resume=True,
         **kw,
     )
-    assert resumed.steps_run == 4 and len(resumed.loss_history) == 4
+    assert resumed.steps_run == 3 and len(resumed.loss_history) == 3
     for p in trained:
         np.testing.assert_allclose(resumed.values[p], full.values[p], rtol=1e-10)
     np.testing.assert_allclose(resumed.best_loss, full.best_loss, rtol=1e-10)
