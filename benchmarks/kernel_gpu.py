@@ -69,15 +69,12 @@ def _random_samples(name: str, n: int, seed: int = 0) -> dict[str, np.ndarray]:
 
 
 def _sweep(name, samples, backend, t_end_ms, transient_ms, chunk, tol=1e-6, block=None):
-    import stickjax.solve.kernel as kernel
     from stickjax.fit.sweep import SweepOptions, sweep
     from stickjax.solve.settings import RunSettings
 
     model, commands, _ = _system(name)
-    if block is not None:
-        kernel.DEFAULT_BLOCK = block
     run = RunSettings(t_end_ms=t_end_ms, transient_ms=transient_ms, rtol=tol, atol=tol, backend="diffrax")
-    options = SweepOptions(run=run, chunk_size=chunk, backend=backend)
+    options = SweepOptions(run=run, chunk_size=chunk, backend=backend, kernel_block=block)
     t0 = time.perf_counter()
     res = sweep(model, commands, samples, options=options, progress=False)
     return res, time.perf_counter() - t0

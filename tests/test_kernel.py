@@ -71,11 +71,19 @@ def test_kernel_sweep_equals_the_vmap_sweep(fe_model):
         "commands.g_app5_ns": np.asarray([0.19, 0.2, 0.21, 0.22, 0.23, 0.21]),
         "springs.k_flexor_flexion": np.asarray([0.8, 0.9, 1.0, 1.1, 1.2, np.nan]) * k_ff,
     }
-    res = {
-        b: sweep(fe_model, commands(*FORWARD), samples, options=SweepOptions(run=run, chunk_size=8, backend=b,
-                 stiff_fallback=False), progress=False)
-        for b in ("vmap", "kernel")
-    }  # fmt: skip
+    import stickjax.solve.kernel as kernel
+
+    before = len(kernel._COMPILED)
+    with pytest.warns(RuntimeWarning, match="interpret mode"):  # off the GPU the kernel says it is slow
+        res = {
+            b: sweep(fe_model, commands(*FORWARD), samples, options=SweepOptions(run=run, chunk_size=4, backend=b,
+                     stiff_fallback=False, kernel_block=2), progress=False)
+            for b in ("vmap", "kernel")
+        }  # fmt: skip
+    # two chunks of four, two lanes per program (the options' block; the module's default untouched):
+    # one compiled kernel for both chunks, keyed by the field's structure, not by its values
+    assert len(kernel._COMPILED) == min(before + 1, kernel.CACHE_SIZE) and kernel.DEFAULT_BLOCK == 32
+    assert next(reversed(kernel._COMPILED))[0].block == 2
     a, k = res["vmap"].metrics, res["kernel"].metrics
     np.testing.assert_array_equal(a["ok"], [True] * 5 + [False])
     np.testing.assert_array_equal(k["ok"], a["ok"])
@@ -140,7 +148,7 @@ def _lowered_for_cuda(models, cmds, monkeypatch) -> str:
 
     lowered = {}
 
-    def lower_only(run, field, y0, params, jumps):
+    def lower_only(run, field, y0, params, jumps, structure=None):
         run = dataclasses.replace(run, interpret=False, block=32, num_warps=1)
         lanes = lane_field(field, run.n_state, run.n_params, y0.dtype)
         fn = jax.jit(lambda y, p, j: kernel._call(run, lanes, y, p, j))
@@ -226,3 +234,29 @@ def test_a_leg_sweep_by_the_kernel_equals_vmap():
     assert set(res["vmap"]) == set(res["kernel"]) >= {"thc_min_deg", "thc_max_deg", "ctr_min_deg", "ctr_max_deg"}
     for k in ("thc_min_deg", "thc_max_deg", "ctr_min_deg", "ctr_max_deg", "fti_min_deg", "fti_max_deg"):
         np.testing.assert_allclose(res["kernel"][k], res["vmap"][k], atol=1e-3)
+
+
+def test_the_compiled_kernels_kept_are_bounded_least_recently_used_first(monkeypatch):
+    """The cache of compiled kernels holds at most CACHE_SIZE, dropping the least recently used
+    (the kernel itself replaced by a stand-in: this is the cache's own logic)."""
+    import dataclasses
+
+    import stickjax.solve.kernel as kernel
+
+    monkeypatch.setattr(kernel, "_COMPILED", type(kernel._COMPILED)())
+    monkeypatch.setattr(kernel, "CACHE_SIZE", 2)
+    monkeypatch.setattr(kernel, "_call", lambda run, lanes, y, p, j: y * run.rtol)
+    base = kernel.KernelRun(
+        n_state=1, n_params=1, varying=(), n_jumps=0, observed=(0,), save_ts_ms=(1.0,), t0_ms=0.0, t1_ms=1.0,
+        dt0_ms=0.01, rtol=1.0, atol=1e-6, max_steps=10, block=1, num_warps=1, interpret=True,
+    )  # fmt: skip
+    field = lambda t, y, p: y * p  # noqa: E731
+    y, p, j = jnp.ones((1, 1)), jnp.ones((1, 1)), jnp.zeros((0, 1))
+    runs = [dataclasses.replace(base, rtol=float(r)) for r in (1.0, 2.0, 3.0)]
+    for run in runs[:2]:
+        kernel._solve_compiled(run, field, y, p, j, "fe")
+    kernel._solve_compiled(runs[0], field, y, p, j, "fe")  # used again: the second is now the oldest
+    assert float(kernel._solve_compiled(runs[2], field, y, p, j, "fe")[0, 0]) == 3.0
+    assert [k[0].rtol for k in kernel._COMPILED] == [1.0, 3.0]
+    # a field whose non-array parts cannot be hashed is keyed by its traced program instead
+    assert kernel._structure_key({"unhashable": [1]}, (), ()) is None

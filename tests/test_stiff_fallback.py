@@ -98,10 +98,11 @@ def test_the_sweep_table_of_a_job_file_switches_the_fallback():
 def test_the_kernel_marks_its_failed_lanes_and_the_fallback_reruns_them_through_vmap(fe_model, two_sets):
     """The per-lane kernel (interpret mode here) reports the stiff lane's step budget like the
     vmap path, and the fallback reruns that lane alone with Kvaerno5 through vmap."""
-    res = S.sweep(
-        fe_model, commands(*FORWARD), two_sets, options=S.SweepOptions(run=RUN, chunk_size=8, backend="kernel"),
-        progress=False,
-    )  # fmt: skip
+    with pytest.warns(RuntimeWarning, match="interpret mode"):
+        res = S.sweep(
+            fe_model, commands(*FORWARD), two_sets, options=S.SweepOptions(run=RUN, chunk_size=8, backend="kernel"),
+            progress=False,
+        )  # fmt: skip
     assert res.backend == "kernel"
     assert res.fallback["tried"] == 1 and res.fallback["finished"] == 1
     assert list(res.metrics["solver"]) == ["kvaerno5", "tsit5"] and bool(np.all(res.metrics["ok"]))

@@ -77,6 +77,9 @@ class SweepOptions:
     stiff_fallback: bool = True
     stiff_solver: Literal["kvaerno3", "kvaerno5"] = "kvaerno5"
     stiff_max_steps: Annotated[int, Field(ge=1)] | None = None
+    #: lanes per program instance of the ``"kernel"`` backend (``None``: 32 on a GPU, 8 in
+    #: interpret mode; :func:`stickjax.solve.kernel.solve_lanes`)
+    kernel_block: Annotated[int, Field(ge=1)] | None = None
 
     def stiff_options(self) -> SweepOptions:
         """The options of the fallback's sweep: the stiff solver and its budget, through vmap,
@@ -213,13 +216,16 @@ def kernel_chunk(batch: dict[str, jax.Array], subject: Subject, options: SweepOp
     observed, res = solve_lanes(
         samples.model, commands, t1_ms=run.t_end_ms, save_ts_ms=ts, observe=_observed,
         rtol=run.rtol, atol=run.atol, max_steps=run.max_steps, varying=np.nonzero(np.isnan(np.asarray(flat)))[0],
+        block=options.kernel_block,
     )  # fmt: skip
     return _kernel_metrics(jnp.asarray(ts), observed, res, samples.model, options)
 
 
 @eqx.filter_jit
 def _kernel_metrics(ts, observed, res, models, options: SweepOptions):
-    finite = jnp.all(jnp.isfinite(res.final), 0)
+    # as Trajectory.finite on the vmap path: every state finite wherever it was saved (the kernel
+    # checks all of them at each saved time's step, LaneResult.finite), and the end
+    finite = res.finite & jnp.all(jnp.isfinite(res.final), 0)
     for x in observed:
         finite = finite & jnp.all(jnp.isfinite(x), 1)
 

@@ -26,6 +26,8 @@ rounding), as the lean loop's do.
 from __future__ import annotations
 
 import dataclasses
+import warnings
+from collections import OrderedDict
 from collections.abc import Callable
 from typing import Any
 
@@ -72,6 +74,9 @@ class LaneResult(eqx.Module):
         observed: shape ``(n_observed, n_save, n)``; ``inf`` where a run never got there.
         final: flat final states, shape ``(n_state, n)``.
         num_steps, num_rejected_steps, result_code: per run, as diffrax reports them.
+        finite: per run, whether every state (not only the observed ones) was finite at the
+            step that reached each saved time: the kernel's counterpart of
+            :attr:`stickjax.Trajectory.finite`, which checks every saved state.
     """
 
     observed: Array
@@ -79,6 +84,7 @@ class LaneResult(eqx.Module):
     num_steps: Array
     num_rejected_steps: Array
     result_code: Array
+    finite: Array
 
 
 def _kernel_body(run: KernelRun, field: Callable) -> Callable:
@@ -96,7 +102,7 @@ def _kernel_body(run: KernelRun, field: Callable) -> Callable:
         pv_ref = refs.pop(0) if V else None
         pu_ref = refs.pop(0) if uniform else None
         j_refs = [refs.pop(0)] if J else []
-        obs_refs, (yf_ref, n_ref, rej_ref, code_ref) = refs[: len(obs)], refs[len(obs) :]
+        obs_refs, (yf_ref, n_ref, rej_ref, code_ref, fin_ref) = refs[: len(obs)], refs[len(obs) :]
         f64 = y0_ref.dtype
 
         def lanes(x):
@@ -133,17 +139,21 @@ def _kernel_body(run: KernelRun, field: Callable) -> Callable:
 
             return jax.lax.while_loop(lambda c: any_lane(running(c, until)), step, c)
 
-        def save(k, c: StepState) -> StepState:
+        def save(k, carried):
+            c, finite = carried
             s = ts_ref[k]
             c = advance(c, s)
             reached = (c.t >= s) & (c.code == SUCCESS)
             for ref, y_s in zip(obs_refs, dense_state(c.dense, s)):
                 ref[k] = jnp.where(reached, y_s, jnp.inf)
-            return c
+            for y_i in c.y:  # every state, as the vmap path checks every saved state
+                finite = finite & jnp.isfinite(y_i)
+            return c, finite
 
         # t1 is the last saved time (its row dropped outside): the steps are traced once, as in
         # the lean loop, not once for the saved times and again for the run's end
-        c = jax.lax.fori_loop(0, n_save, save, carry)
+        c, finite = jax.lax.fori_loop(0, n_save, save, (carry, jnp.ones((B,), bool)))
+        fin_ref[...] = finite.astype(jnp.int32)
         t, y, n, n_rej, code = c.t, c.y, c.n, c.n_rej, c.code
         for i in range(S):
             yf_ref[i] = y[i]
@@ -175,10 +185,10 @@ def _call(run: KernelRun, field: Callable, y0: Array, params: Array, jumps: Arra
         in_specs.append(lane_block(run.n_jumps))
         args.append(jumps)
     vec = pl.BlockSpec((B,), lambda i: (i,))
-    out_specs = [lane_block(n_save)] * len(run.observed) + [lane_block(run.n_state), vec, vec, vec]
+    out_specs = [lane_block(n_save)] * len(run.observed) + [lane_block(run.n_state), vec, vec, vec, vec]
     out_shape = [jax.ShapeDtypeStruct((n_save, n), y0.dtype)] * len(run.observed) + [
         jax.ShapeDtypeStruct((run.n_state, n), y0.dtype),
-        *[jax.ShapeDtypeStruct((n,), jnp.int32)] * 3,
+        *[jax.ShapeDtypeStruct((n,), jnp.int32)] * 4,
     ]
     extra: dict[str, Any] = {}
     if not run.interpret:
@@ -201,6 +211,7 @@ def _call(run: KernelRun, field: Callable, y0: Array, params: Array, jumps: Arra
         num_steps=outs[k + 1],
         num_rejected_steps=outs[k + 2],
         result_code=outs[k + 3],
+        finite=outs[k + 4].astype(bool),
     )
 
 
@@ -247,6 +258,14 @@ def solve_lanes(
     """
     if interpret is None:
         interpret = jax.default_backend() != "gpu"
+        if interpret:
+            warnings.warn(
+                f"solve_lanes: no GPU ({jax.default_backend()} backend), so the kernel runs through Pallas's "
+                "interpret mode, which is slow and meant for tests; on a CPU use the vmap backend "
+                "(or pass interpret=True to silence this)",
+                RuntimeWarning,
+                stacklevel=2,
+            )
     block = block or (8 if interpret else DEFAULT_BLOCK)
     float_ = jnp.result_type(float)
     leaves = jax.tree.leaves(eqx.filter((model, commands), eqx.is_array))
@@ -285,7 +304,8 @@ def solve_lanes(
         dt0_ms=float(dt0_ms), rtol=float(rtol), atol=float(atol), max_steps=int(max_steps),
         block=int(block), num_warps=int(num_warps or max(block // 32, 1)), interpret=bool(interpret),
     )  # fmt: skip
-    result = _solve_compiled(run, field, widen(ys0), widen(params), widen(jumps))
+    structure = _structure_key(static, dyn, one[2])
+    result = _solve_compiled(run, field, widen(ys0), widen(params), widen(jumps), structure)
     result = jax.tree.map(lambda a: a[..., :n], result)
     # the observed leaves, each (n, n_save), in observe's structure
     sizes = [int(np.size(leaf)) for leaf in jax.tree.leaves(picked)]
@@ -297,16 +317,42 @@ def solve_lanes(
     return jax.tree.unflatten(jax.tree.structure(picked), obs_leaves), result
 
 
-_COMPILED: dict[Any, Callable] = {}
+#: Compiled kernels kept (least recently used dropped first): one per run settings and field
+#: structure, so a sweep's chunks and repeated sweeps share one.
+CACHE_SIZE = 16
+_COMPILED: OrderedDict[Any, Callable] = OrderedDict()
 
 
-def _solve_compiled(run: KernelRun, field: Callable, y0: Array, params: Array, jumps: Array) -> LaneResult:
-    """The jitted kernel of ``run`` (one per run settings and field structure)."""
-    key = (run, jax.make_jaxpr(field)(0.0, y0[:, 0], params[:, 0]).jaxpr.pretty_print())
+def _structure_key(static: Any, dyn: Any, y: Any) -> Any:
+    """What the lane field depends on besides its inputs: the systems' non-array parts, and the
+    structure, shapes and dtypes of their array leaves and of the state ``y``. ``None`` when a
+    non-array part is unhashable."""
+    leaves = lambda tree: tuple((np.shape(x), jnp.result_type(x).name) for x in jax.tree.leaves(tree))  # noqa: E731
+    key = (static, jax.tree.structure(dyn), leaves(dyn), jax.tree.structure(y), leaves(y))
+    try:
+        hash(key)
+    except TypeError:
+        return None
+    return key
+
+
+def _solve_compiled(
+    run: KernelRun, field: Callable, y0: Array, params: Array, jumps: Array, structure: Any = None
+) -> LaneResult:
+    """The jitted kernel of ``run`` (one per run settings and field structure, the last
+    :data:`CACHE_SIZE` kept). ``structure`` keys the field (:func:`_structure_key`); where it
+    is ``None`` the field's jaxpr is traced to key it."""
+    if structure is None:
+        structure = jax.make_jaxpr(field)(0.0, y0[:, 0], params[:, 0]).jaxpr.pretty_print()
+    key = (run, structure)
     fn = _COMPILED.get(key)
     if fn is None:
         lanes = lane_field(field, run.n_state, run.n_params, y0.dtype)
         fn = _COMPILED[key] = jax.jit(lambda y, p, j: _call(run, lanes, y, p, j))
+        while len(_COMPILED) > CACHE_SIZE:
+            _COMPILED.popitem(last=False)
+    else:
+        _COMPILED.move_to_end(key)
     return fn(y0, params, jumps)
 
 
