@@ -118,7 +118,7 @@ def test_joint_loss_is_the_sum_over_trials_plus_the_priors(fe_model, model_trial
     # one and rejected in the other: agreement to the solver's tolerance (1e-5), not to 1e-9.
     assert float(total) == pytest.approx(sum(alone) + float(aux["prior"]), rel=1e-4)
     assert float(total) != pytest.approx(np.mean(alone) + float(aux["prior"]), rel=1e-2)  # a sum, not a mean
-    g = jax.grad(lambda q: loss(q)[0])(z)
+    g = jax.jit(jax.grad(lambda q: loss(q)[0]))(z)  # one compiled program (unjitted, each inner solve compiles)
     assert all(bool(jnp.all(jnp.isfinite(v))) for v in jax.tree.leaves(g))
     assert float(jnp.abs(g["drive.level_ns"][1])) > 0
     # the Gauss–Newton residuals of the Laplace step: ½ Σ r² is this loss (another compiled
