@@ -278,11 +278,13 @@ def test_start_states_at_the_numerical_edge_give_a_finite_field_and_gradient(sys
         return sum(jnp.sum(x) for x in jax.tree.leaves(m(0.0, y, cmd)))
 
     finite = lambda tree: all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(tree))  # noqa: E731
+    field = jax.jit(lambda m, y: m(0.0, y, cmd))  # compiled once for the four edge states
+    grad = jax.jit(jax.grad(total, argnums=(0, 1)))
     for volts in (1e4, -1e4):
         for angle in (-30.0, 250.0):
             y = _edge_state(y0, volts, angle)
-            assert finite(model(0.0, y, cmd)), (volts, angle)
-            g_model, g_state = jax.grad(total, argnums=(0, 1))(model, y)
+            assert finite(field(model, y)), (volts, angle)
+            g_model, g_state = grad(model, y)
             assert finite(g_model) and finite(g_state), (volts, angle)
 
 
