@@ -186,14 +186,15 @@ def leg_module_bytes():
 
 def test_the_leg_kernel_holds_one_copy_of_the_field(leg_module_bytes):
     """One field call per step (a stage loop) and the steps traced once: the leg's module is at
-    most a quarter of the unrolled kernel's (480 540 bytes when this was written)."""
+    most a quarter of the unrolled kernel's (480 540 bytes when this was written; 501 591 since every
+    state is checked for finiteness at the saved times)."""
     assert leg_module_bytes <= LEG_MODULE_BEFORE_BYTES / 4, leg_module_bytes
 
 
 @pytest.mark.xfail(
     strict=True,
-    reason="issue 34's goal, 1/8 of the unrolled kernel's module (283 880 bytes): measured 480 540. "
-    "With the field replaced by y·p the module is still 419 424 bytes: the stepper's own "
+    reason="issue 34's goal, 1/8 of the unrolled kernel's module (283 880 bytes): measured 501 591 "
+    "(480 540 before every state was checked for finiteness at the saved times). With the field replaced by y·p the module is still 419 424 bytes: the stepper's own "
     "arithmetic, one operation per state element per lane vector (59 for the leg), is what is left",
 )
 def test_the_leg_kernel_module_is_an_eighth_of_the_unrolled_one(leg_module_bytes):
