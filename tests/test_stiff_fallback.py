@@ -29,10 +29,13 @@ def two_sets(fe_model):
 
 @pytest.fixture(scope="module")
 def swept(fe_model, two_sets):
+    """The two sets and a third whose first swept value is NaN, with and without the fallback."""
+    three = {k: np.concatenate([v, v[1:]]) for k, v in two_sets.items()}
+    three[next(iter(three))][2] = np.nan
     options = S.SweepOptions(run=RUN, chunk_size=8)
-    with_fallback = S.sweep(fe_model, commands(*FORWARD), two_sets, options=options, progress=False)
+    with_fallback = S.sweep(fe_model, commands(*FORWARD), three, options=options, progress=False)
     explicit_only = S.sweep(
-        fe_model, commands(*FORWARD), two_sets, options=S.SweepOptions(run=RUN, chunk_size=8, stiff_fallback=False),
+        fe_model, commands(*FORWARD), three, options=S.SweepOptions(run=RUN, chunk_size=8, stiff_fallback=False),
         progress=False,
     )  # fmt: skip
     return with_fallback, explicit_only
@@ -40,18 +43,22 @@ def swept(fe_model, two_sets):
 
 def test_the_explicit_solver_gives_up_on_the_stiff_set_and_kvaerno5_finishes_it(swept):
     fb, explicit = swept
-    assert list(explicit.metrics["ok"]) == [False, True]
+    assert list(explicit.metrics["ok"]) == [False, True, False]
     assert S.FAILURES[int(explicit.metrics["failure"][0])] == "step budget"
-    assert list(fb.metrics["ok"]) == [True, True]
-    assert list(fb.metrics["solver"]) == ["kvaerno5", "tsit5"]
+    assert list(fb.metrics["ok"]) == [True, True, False]
+    assert list(fb.metrics["solver"]) == ["kvaerno5", "tsit5", "tsit5"]
     assert fb.metrics["num_steps"][0] < RUN.max_steps
-    assert fb.fallback == {"solver": "kvaerno5", "tried": 1, "finished": 1, "wall_time_s": fb.fallback["wall_time_s"]}
-    assert fb.solver_counts() == {"kvaerno5": 1, "tsit5": 1}
+    # the NaN set fails too, but its vector field is NaN at the start: no stiff problem, not tried
+    assert fb.fallback == {
+        "solver": "kvaerno5", "tried": 1, "finished": 1, "wall_time_s": fb.fallback["wall_time_s"],
+        "not_tried_non_finite_start": 1,
+    }  # fmt: skip
+    assert fb.solver_counts() == {"kvaerno5": 1, "tsit5": 1}  # finished samples per solver
     # only the failed sample was run again: the other keeps its explicit result
     assert np.isfinite(fb.metrics["fti_min_deg"][1])
     for k in ("fti_min_deg", "fti_max_deg", "num_steps"):  # no whole cycle in 0.4 s: no period
         assert fb.metrics[k][1] == explicit.metrics[k][1], k
-    assert list(explicit.metrics["solver"]) == ["tsit5", "tsit5"] and explicit.fallback is None
+    assert list(explicit.metrics["solver"]) == ["tsit5", "tsit5", "tsit5"] and explicit.fallback is None
 
 
 def test_the_table_names_the_solver_of_each_row(swept, tmp_path):
@@ -59,7 +66,7 @@ def test_the_table_names_the_solver_of_each_row(swept, tmp_path):
     fb.write_csv(tmp_path / "sweep.csv")
     header, *rows = (tmp_path / "sweep.csv").read_text().splitlines()
     col = header.split(",").index("solver")
-    assert [r.split(",")[col] for r in rows] == ["kvaerno5", "tsit5"]
+    assert [r.split(",")[col] for r in rows] == ["kvaerno5", "tsit5", "tsit5"]
 
 
 def test_simulate_auto_falls_back_where_the_explicit_run_gives_up(fe_model, two_sets):

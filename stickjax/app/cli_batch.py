@@ -64,6 +64,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             f"stickjax: the explicit solver gave up on {fb['tried']} samples; {fb['solver']} finished "
             f"{fb['finished']} of them ({fb['wall_time_s']:.1f} s; the solver column of sweep.csv)"
         )
+    if fb and fb.get("not_tried_non_finite_start"):
+        say(
+            f"stickjax: {fb['not_tried_non_finite_start']} failed samples have a vector field that is not finite "
+            "at their start (a NaN or out-of-range parameter): not run again"
+        )
     if result.n_failed:
         say(f"stickjax: {result.n_failed} of {result.n} samples failed (ok = 0 in sweep.csv; listed in sweep.json)")
     say(f"stickjax: sweep done in {result.wall_time_s:.1f} s → {args.out}/sweep.csv")

@@ -36,7 +36,7 @@ import numpy as np
 from jax.sharding import PartitionSpec as P
 
 from stickjax.fit import processes
-from stickjax.fit.param_paths import Subject, get_values
+from stickjax.fit.param_paths import Subject, get_values, set_values
 from stickjax.fit.sweep_result import SweepResult
 from stickjax.fit.sweep_samples import (
     FAILURES,
@@ -236,8 +236,14 @@ def _stiff_fallback(
 ) -> SweepResult:
     """Run the samples the explicit solver gave up on again with the stiff one (a sweep of
     those samples alone, on the same devices and processes) and put their rows in the table."""
-    retry = np.isin(result.metrics["failure"], STIFF_RETRIED)
-    result.fallback = {"solver": options.stiff_solver, "tried": int(retry.sum()), "finished": 0, "wall_time_s": 0.0}
+    failed = np.isin(result.metrics["failure"], STIFF_RETRIED)
+    # a sample whose vector field is not finite at its start (a NaN parameter, say) is no stiff
+    # problem: Kvaerno5 would only spend its whole budget on it
+    retry = failed & _finite_start(model, commands, result.samples, failed)
+    result.fallback = {
+        "solver": options.stiff_solver, "tried": int(retry.sum()), "finished": 0, "wall_time_s": 0.0,
+        "not_tried_non_finite_start": int(np.sum(failed & ~retry)),
+    }  # fmt: skip
     if not retry.any():
         return result
     stiff = options.stiff_options()
@@ -254,6 +260,24 @@ def _stiff_fallback(
     result.fallback.update(finished=int(again.metrics["ok"].sum()), wall_time_s=again.wall_time_s)
     result.wall_time_s += again.wall_time_s
     return result
+
+
+def _finite_start(model: Any, commands: Any, samples: Mapping[str, np.ndarray], which: np.ndarray) -> np.ndarray:
+    """Per sample, whether its vector field is finite at its initial state (checked for the
+    samples in ``which``; the others count as finite)."""
+    out = np.ones(which.shape, bool)
+    if not which.any():
+        return out
+    subject = Subject(model, commands)
+
+    def finite(values):
+        s = set_values(subject, values)
+        dy = s.model(0.0, s.model.initial_state(), s.effective_commands())
+        return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(dy)]))
+
+    picked = {k: jnp.asarray(v[which]) for k, v in samples.items()}
+    out[which] = np.asarray(eqx.filter_jit(jax.vmap(finite))(picked))
+    return out
 
 
 def _dtype(name: str) -> Any:

@@ -31,8 +31,9 @@ class SweepResult:
             first chunk's extra time (the first chunk traces and compiles).
         backend: how the chunks ran, ``"vmap"`` or ``"kernel"`` (:class:`SweepOptions`).
         fallback: the stiff fallback's ``solver``, how many samples it ``tried`` and
-            ``finished``, and its ``wall_time_s`` (included in ``wall_time_s``); ``None``
-            when it was off. ``metrics["solver"]`` names the solver of each row's result.
+            ``finished``, and its ``wall_time_s`` (included in ``wall_time_s``); how many
+            failed samples it did not try because their vector field is not finite at the
+            start (``not_tried_non_finite_start``: a NaN parameter, say); ``None`` when it was off. ``metrics["solver"]`` names the solver of each row's result.
     """
 
     samples: dict[str, np.ndarray]
