@@ -134,11 +134,12 @@ def cmd_fit(args: argparse.Namespace) -> int:
         f"stickjax: fit done{tag}: best loss {result.best_loss[result.best_start]:.4g} after {result.steps_run} "
         f"steps → {out}/fit.json"
     )
-    lsq = record.record.get("least_squares")
+    lsq = record.record.get("least_squares") or record.record.get("cmaes")
     if lsq:
         counts = {f: lsq["exit_flags"].count(f) for f in dict.fromkeys(lsq["exit_flags"])}
+        name = "least squares" if lsq["method"] == "lm" else "CMA-ES"
         say(
-            f"stickjax: least squares: {lsq['starts_converged_fraction']:.0%} of {len(lsq['exit_flags'])} starts "
+            f"stickjax: {name}: {lsq['starts_converged_fraction']:.0%} of {len(lsq['exit_flags'])} starts "
             f"converged ({', '.join(f'{n} {f}' for f, n in counts.items())}); the best loss was found by "
             f"{lsq['best_found_by']} (within {lsq['best_found_within']:g})"
         )

@@ -159,10 +159,11 @@ class FitRecord:
             from stickjax.app.fit_plots import fit_figures
 
             rec["figures"] = fit_figures(folder, self.evaluations, self.result.loss_history, self.result.best_start)
-            if rec.get("least_squares"):
+            starts = rec.get("least_squares") or rec.get("cmaes")
+            if starts:
                 from stickjax.app.fit_plots import waterfall_figure
 
-                rec["figures"].append(waterfall_figure(folder, rec["least_squares"]))
+                rec["figures"].append(waterfall_figure(folder, starts))
             if rec.get("uncertainty") and "values" in rec["uncertainty"]:
                 from stickjax.app.fit_plots import uncertainty_figures
 

@@ -123,7 +123,14 @@ def waterfall_figure(folder: Path, record: dict) -> str:
     done = flags[order] == "converged"
     ax.plot(rank, loss[order], color="0.6", lw=0.8)
     ax.plot(rank[done], loss[order][done], "o", color="C0", label="converged")
-    ax.plot(rank[~done], loss[order][~done], "o", mfc="none", color="C3", label="not converged (budget or non-finite)")
+    ax.plot(
+        rank[~done],
+        loss[order][~done],
+        "o",
+        mfc="none",
+        color="C3",
+        label="not converged (stalled, step budget or non-finite)",
+    )
     if np.any(np.isfinite(loss)) and np.nanmin(loss) > 0:
         ax.set_yscale("log")
     ax.set_xlabel("start, by final loss")

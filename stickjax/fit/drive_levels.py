@@ -19,7 +19,7 @@ from stickjax.fit.param_paths import Subject, set_values
 from stickjax.fit.uncertainty import forward_mode
 
 if TYPE_CHECKING:
-    from stickjax.fit.joint import JointOptions
+    from stickjax.fit.joint_spec import JointOptions
     from stickjax.fit.likelihood import TrialData
 
 #: The per-trial drive level's path.

@@ -27,75 +27,24 @@ import json
 import os
 import time
 from collections.abc import Callable, Mapping, Sequence
-from typing import Annotated, Any, Literal
+from typing import Any
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from pydantic import Field
-from pydantic.dataclasses import dataclass
 
-from stickjax.fit.constraints import Bounded, Constraint, Positive
+from stickjax.fit.constraints import Constraint, Positive
 from stickjax.fit.descent import descend
 from stickjax.fit.drive_levels import LEVEL, level_grid, levels_for_periods, pick_level, refit_drive
-from stickjax.fit.fit import DescentOptions, cycles_in_window, require_float64
+from stickjax.fit.fit import cycles_in_window, require_float64
 from stickjax.fit.gait_phase_loss import has_stance, stance_margin_deg
 from stickjax.fit.joint_result import JointResult, joint_result
+from stickjax.fit.joint_spec import JointOptions, JointSpec
 from stickjax.fit.least_squares import least_squares, screen_candidates, screen_starts, solver_record
-from stickjax.fit.likelihood import LikelihoodSettings, TrialData, nll_residuals, nll_terms
+from stickjax.fit.likelihood import TrialData, nll_residuals, nll_terms
 from stickjax.fit.param_paths import Subject, get_values, set_values
 from stickjax.fit.uncertainty import forward_mode
-from stickjax.solve.settings import STRICT
-
-
-@dataclass(frozen=True, config=STRICT)
-class JointOptions(DescentOptions):
-    """Settings of :func:`joint_fit`: :class:`~stickjax.fit.fit.DescentOptions`, the likelihood
-    data (:class:`~stickjax.fit.likelihood.LikelihoodSettings`) and ``level_grid``, the number of
-    forward runs per drive-level search; ``uncertainty`` asks the fit job for intervals, correlations
-    and identifiability at the optimum (:mod:`stickjax.fit.uncertainty`)."""
-
-    likelihood: LikelihoodSettings = LikelihoodSettings()
-    level_grid: Annotated[int, Field(ge=3)] = 12
-    uncertainty: bool = False  # a Laplace approximation at the optimum (stickjax.fit.uncertainty)
-    #: "adam": the gradient descent of stickjax.fit.descent (``steps`` Adam steps);
-    #: "lm": Levenberg–Marquardt on the weighted residuals (stickjax.fit.least_squares), from the
-    #: ``n_starts`` best of ``screen_points`` Latin-hypercube starts, ``steps`` = its step budget
-    method: Literal["adam", "lm"] = "adam"
-    screen_points: Annotated[int, Field(ge=0)] = 256  # LM: Latin-hypercube starts screened by their loss
-    screen_factor: Annotated[float, Field(gt=1)] = 2.0  # LM: box x0/f..x0*f of positive values without a prior
-    # LM: Cauchy termination: a step below 0.1 % of the free values and a change below 1e-3
-    # standard errors in every residual (the residuals are in units of their bootstrap scales)
-    lm_rtol: Annotated[float, Field(gt=0)] = 1e-3
-    lm_atol: Annotated[float, Field(gt=0)] = 1e-3
-
-
-@dataclasses.dataclass(frozen=True)
-class JointSpec:
-    """What a joint fit trains: ``shared`` and ``per_trial`` paths with their constraints, and
-    ``priors`` (path → standard deviation of ``ln x``, log-normal around the start value)."""
-
-    shared: Mapping[str, Constraint]
-    per_trial: Mapping[str, Constraint] = dataclasses.field(default_factory=lambda: {LEVEL: Bounded(-0.15, 0.15)})
-    priors: Mapping[str, float] = dataclasses.field(default_factory=dict)
-
-    def check(self) -> None:
-        """Raise ``ValueError`` naming the entry for an inconsistent spec."""
-        both = sorted(set(self.shared) & set(self.per_trial))
-        if both:
-            raise ValueError(f"{', '.join(both)}: declared both shared and per trial; choose one")
-        if not self.shared and not self.per_trial:
-            raise ValueError("nothing to train: name at least one shared or per-trial parameter")
-        stray = sorted(set(self.priors) - set(self.shared) - set(self.per_trial))
-        if stray:
-            raise ValueError(f"priors name {', '.join(stray)}, which are not trained")
-        bad = sorted(p for p, sd in self.priors.items() if not sd > 0)
-        if bad:
-            raise ValueError(f"prior widths of {', '.join(bad)} must be > 0")
-        commands = sorted(p for p in [*self.shared, *self.per_trial] if p.startswith("commands."))
-        if commands:
-            raise ValueError(f"{', '.join(commands)}: a joint fit sets the drives through the drive line (drive.*)")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -225,9 +174,9 @@ def _starts(subject: Subject, spec: JointSpec, options: JointOptions, levels0: n
     return {p: jnp.asarray(np.stack([s[p] for s in starts])) for p in base}
 
 
-def _least_squares_descent(begin, spec, options, data, levels0, args, progress, log):
-    """Screen, then Levenberg–Marquardt from the best ``n_starts`` (the module docstring of
-    :mod:`stickjax.fit.least_squares`); the residuals' solves run in forward mode."""
+def _screened_starts(begin, spec, options, data, levels0, args, progress, log):
+    """The best ``n_starts`` of the screen (or, without one, the usual starts): ``(free0,
+    screen record)``."""
     static = _static(spec, options, data)
     if options.screen_points:
         first = _starts(begin, spec, dataclasses.replace(options, n_starts=1), levels0)
@@ -244,6 +193,13 @@ def _least_squares_descent(begin, spec, options, data, levels0, args, progress, 
         )
     else:
         free0, picked, screened = _starts(begin, spec, options, levels0), np.arange(options.n_starts), np.asarray([])
+    return free0, {"picked": picked, "losses": screened}
+
+
+def _least_squares_descent(begin, spec, options, data, levels0, args, progress, log):
+    """Screen, then Levenberg–Marquardt from the best ``n_starts`` (the module docstring of
+    :mod:`stickjax.fit.least_squares`); the residuals' solves run in forward mode."""
+    free0, screen = _screened_starts(begin, spec, options, data, levels0, args, progress, log)
     fwd = _static(spec, forward_mode(options), data)
     descent = least_squares(
         _joint_residuals,
@@ -256,7 +212,20 @@ def _least_squares_descent(begin, spec, options, data, levels0, args, progress, 
         progress=progress,
         log=log,
     )
-    return descent, {"picked": picked, "losses": screened}
+    return descent, screen
+
+
+def _cmaes_descent(begin, spec, options, data, levels0, args, progress, log):
+    """Screen, then CMA-ES from the best ``n_starts`` (:mod:`stickjax.fit.cmaes`)."""
+    from stickjax.fit.cmaes import cmaes
+
+    free0, screen = _screened_starts(begin, spec, options, data, levels0, args, progress, log)
+    descent = cmaes(
+        _joint_loss, free0, args, _static(spec, options, data), generations=options.steps,
+        sigma=options.start_spread, popsize=options.cmaes_popsize, patience=options.patience,
+        min_delta=options.min_delta, seed=options.seed, progress=progress, log=log,
+    )  # fmt: skip
+    return descent, screen
 
 
 def _fingerprint(
@@ -338,11 +307,13 @@ def joint_fit(
     """
     require_float64("joint_fit")
     options = options or JointOptions()
-    if options.method == "lm" and resume and checkpoint is not None and os.path.exists(checkpoint):
+    if options.method != "adam" and resume and checkpoint is not None and os.path.exists(checkpoint):
         raise ValueError(
-            f"{checkpoint}: a checkpoint of an Adam fit; method = 'lm' keeps none (it runs in one compiled "
-            "solve): remove the file, or resume with --set fit.method=adam"
+            f"{checkpoint}: a checkpoint of an Adam fit; method = {options.method!r} keeps none: remove the "
+            "file, or resume with --set fit.method=adam"
         )
+    if options.method == "cmaes" and not options.start_spread > 0:
+        raise ValueError("fit method 'cmaes' takes its step size from start_spread, which must be > 0")
     loss, args, static = joint_loss_function(subject, data, spec, options)
     t0 = time.perf_counter()
     stray = sorted(set(start or {}) - set(spec.shared))
@@ -356,12 +327,22 @@ def joint_fit(
         if log:
             log("start drive levels (period search): " + ", ".join(f"{x:.4f}" for x in levels0))
     lv = np.asarray(levels0 if levels0 is not None else np.zeros(len(data)), float)
-    if options.method == "lm":
-        descent, screen = _least_squares_descent(begin, spec, options, data, lv, args, progress, log)
+    if options.method in ("lm", "cmaes"):
+        run = _least_squares_descent if options.method == "lm" else _cmaes_descent
+        descent, screen = run(begin, spec, options, data, lv, args, progress, log)
         wall = time.perf_counter() - t0
         result = joint_result(descent, subject, spec, data, descent.state["best_free"], loss, args, wall)
-        tolerances = {"rtol": options.lm_rtol, "atol": options.lm_atol, "max_steps": options.steps}
-        result.solver = solver_record(descent, screen, options.screen_points, tolerances)
+        if options.method == "lm":
+            tolerances = {"rtol": options.lm_rtol, "atol": options.lm_atol, "max_steps": options.steps}
+        else:
+            tolerances = {
+                "patience": options.patience,
+                "min_delta": options.min_delta,
+                "max_generations": options.steps,
+            }
+        result.solver = solver_record(descent, screen, options.screen_points, tolerances, options.method)
+        if options.method == "cmaes":
+            result.solver["evaluations"] = descent.state["evaluations"]
         return result
     free0 = _starts(begin, spec, options, lv)
     descent = descend(

@@ -91,7 +91,9 @@ class JointResult:
             "loss_history": self.loss_history,
             "wall_time_s": self.wall_time_s,
             "method": "adam" if self.solver is None else self.solver["method"],
-            "least_squares": self.solver,
+            # the starts' record: "least_squares" of method "lm", "cmaes" of method "cmaes"
+            "least_squares": self.solver if self.solver is not None and self.solver["method"] == "lm" else None,
+            "cmaes": self.solver if self.solver is not None and self.solver["method"] == "cmaes" else None,
         }
 
 

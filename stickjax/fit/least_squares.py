@@ -233,7 +233,9 @@ def latin_hypercube_box(lower: np.ndarray, upper: np.ndarray, n: int, seed: int)
 
 
 @eqx.filter_jit  # module level: one compile per loss, shapes and static, across calls
-def _batched_loss(loss_fn: Callable[..., Any], free: Mapping[str, jax.Array], args: Any, static: Any) -> jax.Array:
+def batched_loss(loss_fn: Callable[..., Any], free: Mapping[str, jax.Array], args: Any, static: Any) -> jax.Array:
+    """The loss at a batch of points (each leaf of ``free`` has a leading point axis), forward
+    runs only: the screen's and CMA-ES's evaluation."""
     return jax.vmap(lambda f: loss_fn(f, args, static)[0])(free)
 
 
@@ -261,7 +263,7 @@ def screen_starts(
         size = int(next(iter(part.values())).shape[0])
         if size < chunk:  # the same shapes for every chunk: one compile
             part = {p: jnp.concatenate([v, jnp.repeat(v[-1:], chunk - size, axis=0)]) for p, v in part.items()}
-        losses.append(np.asarray(_batched_loss(loss_fn, part, args, static))[:size])
+        losses.append(np.asarray(batched_loss(loss_fn, part, args, static))[:size])
         if bar is not None:
             bar.update(size)
     if bar is not None:
@@ -310,10 +312,11 @@ def screen_candidates(
 
 
 def solver_record(
-    descent: Descent, screen: Mapping[str, Any], points: int, tolerances: Mapping[str, float]
+    descent: Descent, screen: Mapping[str, Any], points: int, tolerances: Mapping[str, float], method: str = "lm"
 ) -> dict[str, Any]:
-    """The least-squares record of a fit (fit.json): exit flags, steps, gradient norms and
-    final losses per start, ``starts_converged_fraction``, ``best_found_by`` and the screen."""
+    """The starts' record of a fit by ``method`` ("lm" or "cmaes"; fit.json): exit flags, steps,
+    gradient norms and final losses per start, ``starts_converged_fraction``, ``best_found_by``
+    and the screen."""
     st = descent.state
     flags = st["exit_flags"]
     final = np.asarray(st["best_loss"], float)
@@ -321,7 +324,7 @@ def solver_record(
     picked = np.asarray(screen["picked"], int)
     finite = screened[np.isfinite(screened)]
     return {
-        "method": "lm",
+        "method": method,
         "exit_flags": flags,
         "steps_per_start": st["steps_per_start"],
         "grad_norm_free": st["grad_norm_free"],
@@ -351,6 +354,7 @@ def best_found_by(losses: np.ndarray, within: float = 0.1) -> int:
 
 __all__ = [
     "EXIT_FLAGS",
+    "batched_loss",
     "best_found_by",
     "exit_flag",
     "latin_hypercube_box",
