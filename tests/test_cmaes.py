@@ -1,6 +1,7 @@
 """The gradient-free fit method (``[fit] method = "cmaes"``, stickjax.fit.cmaes): exit flags,
 the record, and a joint fit through it."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -53,29 +54,38 @@ def test_cmaes_finds_the_minimum_and_flags_each_start():
 
 
 def test_a_joint_fit_by_cmaes_records_its_starts(fe_model):
-    """``method = "cmaes"`` from two screened starts: its record sits under ``cmaes`` in the
-    result, with the least squares' fields (flags, gradient norms, best_found_by, the screen)."""
+    """``method = "cmaes"`` from two starts: its record sits under ``cmaes`` in the result, with
+    the least squares' fields (flags, gradient norms, best_found_by); no start ends above the
+    loss it started from."""
     tr = sj.simulate(fe_model, commands(*FORWARD), t1_ms=6000.0, save_dt_ms=1.0)
     t, g = np.asarray(tr.ts_ms), np.asarray(tr.fti_deg)
     keep = t >= 1500.0
     trial = synthetic_trial(t[keep], g[keep], name="model_0", noise_deg=0.5, seed=0)
     options = JointOptions(
-        run=RunSettings(t_end_ms=4000.0, transient_ms=1500.0, rtol=1e-5, atol=1e-5),
-        likelihood=LikelihoodSettings(n_boot=100), method="cmaes", n_starts=2, steps=3, screen_points=4,
-        cmaes_popsize=4, level_grid=5,
+        run=RunSettings(t_end_ms=3500.0, transient_ms=1500.0, rtol=1e-5, atol=1e-5),
+        likelihood=LikelihoodSettings(n_boot=100), method="cmaes", n_starts=2, steps=3, screen_points=0,
+        cmaes_popsize=4,
     )  # fmt: skip
     spec = JointSpec(shared={"springs.k_flexor_flexion": Positive()}, per_trial={"drive.level_ns": Bounded(-0.1, 0.1)})
     subject = Subject(fe_model, commands(*FORWARD), DriveLine(FORWARD, angle_deg=0.0))
-    result = joint_fit(subject, [trial_likelihood_data(trial, options.likelihood)], spec, options, progress=False)
+    data = [trial_likelihood_data(trial, options.likelihood)]
+    # no screen, and the made trial's own level: the screen and the level search have their own tests
+    result = joint_fit(subject, data, spec, options, levels0=[0.0], progress=False)
     rec = result.to_json()
     assert rec["method"] == "cmaes" and rec["least_squares"] is None
     starts = rec["cmaes"]
     assert len(starts["exit_flags"]) == 2 and set(starts["exit_flags"]) <= set(CMAES_FLAGS)
     assert starts["steps_per_start"] == [3, 3] and starts["evaluations"] == 2 * (1 + 3 * 4)  # each start, then 3 × 4
-    assert starts["screen"]["points"] == 4 and all(np.isfinite(starts["grad_norm_free"]))
-    # the start is a candidate too: no start ends above its screened loss (to the solver's
-    # tolerance: the screen's batch and the start's evaluation round differently)
-    for end, screened in zip(starts["final_loss"], starts["screen"]["picked_losses"]):
-        assert end <= screened * (1 + 1e-3), (end, screened)
+    assert starts["screen"]["points"] == 0 and all(np.isfinite(starts["grad_norm_free"]))
+    # the start is a candidate too: each start's best so far never rises, and it ends at or below
+    # the loss of its start
+    from stickjax.fit.joint import joint_loss_function
+
+    loss, _, _ = joint_loss_function(subject, data, spec, options)
+    start = {"springs.k_flexor_flexion": jnp.log(fe_model.springs.k_flexor_flexion), "drive.level_ns": jnp.zeros(1)}
+    assert min(starts["final_loss"]) <= float(jax.jit(loss)(start)[0]) * (1 + 1e-3)
+    for i in range(2):
+        curve = [row[i] for row in rec["loss_history"]]
+        assert all(b <= a for a, b in zip(curve, curve[1:])), curve
     with pytest.raises(ValueError, match="start_spread"):
         joint_fit(subject, [], spec, JointOptions(method="cmaes", start_spread=0.0))

@@ -256,6 +256,11 @@ def solve_lanes(
         ``(observed, result)``: the observed pytree with leaves of shape ``(n, n_save)``, and
         the :class:`LaneResult`.
     """
+    float_ = jnp.result_type(float)
+    leaves = jax.tree.leaves(eqx.filter((model, commands), eqx.is_array))
+    n = int(leaves[0].shape[0])
+    if any(x.shape[:1] != (n,) for x in leaves):
+        raise ValueError("solve_lanes needs a leading batch axis of the same length on every array leaf")
     if interpret is None:
         interpret = jax.default_backend() != "gpu"
         if interpret:
@@ -267,11 +272,6 @@ def solve_lanes(
                 stacklevel=2,
             )
     block = block or (8 if interpret else DEFAULT_BLOCK)
-    float_ = jnp.result_type(float)
-    leaves = jax.tree.leaves(eqx.filter((model, commands), eqx.is_array))
-    n = int(leaves[0].shape[0])
-    if any(x.shape[:1] != (n,) for x in leaves):
-        raise ValueError("solve_lanes needs a leading batch axis of the same length on every array leaf")
     if y0 is None:
         y0 = jax.vmap(lambda m: m.initial_state())(model)
     one = jax.tree.map(lambda x: x[0] if eqx.is_array(x) else x, (model, commands, y0))
