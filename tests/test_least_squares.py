@@ -87,6 +87,27 @@ def test_the_screen_draws_inside_the_boxes_and_keeps_the_lowest_losses():
     assert np.allclose(np.asarray(starts["a"]), [2.0, 1.0])
 
 
+def test_a_screen_smaller_than_a_chunk_is_not_padded_up_to_one(monkeypatch):
+    """Four candidates with the CPU's chunk of 32 run as one batch of four, not of 32."""
+    import importlib
+
+    lsq = importlib.import_module("stickjax.fit.least_squares")  # the module (stickjax.fit exports the function)
+    widths = []
+    real = lsq.batched_loss
+
+    def counting(loss_fn, free, args, static):
+        widths.append(int(next(iter(free.values())).shape[0]))
+        return real(loss_fn, free, args, static)
+
+    monkeypatch.setattr(lsq, "batched_loss", counting)
+    cands = {"a": np.asarray([1.0, 2.0, 9.0, 3.0]), "b": np.asarray([1.0, 3.0, 0.1, 1.0])}
+    _, picked, _ = screen_starts(_decay_loss, cands, DATA, None, keep=1, chunk=32)
+    assert widths == [4] and list(picked) == [1]
+    widths.clear()
+    screen_starts(_decay_loss, {k: np.concatenate([v, v]) for k, v in cands.items()}, DATA, None, keep=1, chunk=3)
+    assert widths == [3, 3, 3]  # the last chunk padded to the chunk's width: one compile
+
+
 def test_the_period_has_no_cliff_where_the_oscillation_dies():
     """Below the amplitude threshold the crossing period is NaN (a cliff); the fit's period is
     the window's length there, the crossing period at full amplitude, and continuous between."""

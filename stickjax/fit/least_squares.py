@@ -252,6 +252,7 @@ def screen_starts(
     ``vmap``): ``(starts, their indices among the candidates, every candidate's loss)``. A
     candidate whose loss is not finite ranks last."""
     n = int(next(iter(candidates.values())).shape[0])
+    chunk = max(1, min(chunk, n))  # a screen smaller than a chunk is not padded up to one
     losses = []
     bar = None
     if progress:
