@@ -62,6 +62,19 @@ def commands(g5: float, g6: float) -> sj.FECommands:
     return sj.FECommands(sj.Schedule.constant(g5), sj.Schedule.constant(g6))
 
 
+def model_trial(model, cmds, t1_ms: float, name: str = "model_0", seed: int = 0, **simulate_kw):
+    """A trial-leg made by the model: its FTi angle after 1.5 s, saved every 1 ms, with 0.5°
+    of noise and the recordings' 20 Hz low-pass (:func:`stickjax.io.recordings.synthetic_trial`)."""
+    import numpy as np
+
+    from stickjax.io.recordings import synthetic_trial
+
+    tr = sj.simulate(model, cmds, t1_ms=t1_ms, save_dt_ms=1.0, **simulate_kw)
+    t, g = np.asarray(tr.ts_ms), np.asarray(tr.fti_deg)
+    keep = t >= 1500.0
+    return synthetic_trial(t[keep], g[keep], name=name, noise_deg=0.5, seed=seed)
+
+
 @pytest.fixture
 def data_root():
     """The recorded-data root; skips the test when the data are absent."""

@@ -5,18 +5,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import FORWARD, commands
+from conftest import FORWARD, commands, model_trial
 
 pytest.importorskip("nevergrad", reason="fit method 'cmaes' needs nevergrad (pip install -e '.[bench]')")
 
-import stickjax as sj  # noqa: E402
 from stickjax.fit.cmaes import CMAES_FLAGS, cmaes  # noqa: E402
 from stickjax.fit.constraints import Bounded, Positive  # noqa: E402
 from stickjax.fit.drive import DriveLine  # noqa: E402
 from stickjax.fit.joint import JointOptions, JointSpec, joint_fit  # noqa: E402
 from stickjax.fit.likelihood import LikelihoodSettings, trial_likelihood_data  # noqa: E402
 from stickjax.fit.param_paths import Subject  # noqa: E402
-from stickjax.io.recordings import synthetic_trial  # noqa: E402
 from stickjax.solve.settings import RunSettings  # noqa: E402
 
 X = jnp.linspace(0.0, 1.0, 25)
@@ -57,10 +55,7 @@ def test_a_joint_fit_by_cmaes_records_its_starts(fe_model):
     """``method = "cmaes"`` from two starts: its record sits under ``cmaes`` in the result, with
     the least squares' fields (flags, gradient norms, best_found_by); no start ends above the
     loss it started from."""
-    tr = sj.simulate(fe_model, commands(*FORWARD), t1_ms=6000.0, save_dt_ms=1.0)
-    t, g = np.asarray(tr.ts_ms), np.asarray(tr.fti_deg)
-    keep = t >= 1500.0
-    trial = synthetic_trial(t[keep], g[keep], name="model_0", noise_deg=0.5, seed=0)
+    trial = model_trial(fe_model, commands(*FORWARD), 6000.0)
     options = JointOptions(
         run=RunSettings(t_end_ms=3500.0, transient_ms=1500.0, rtol=1e-5, atol=1e-5),
         likelihood=LikelihoodSettings(n_boot=100), method="cmaes", n_starts=2, steps=3, screen_points=0,

@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import FORWARD, ROOT, SMALL_FIT, commands
+from conftest import FORWARD, ROOT, SMALL_FIT, commands, model_trial
 
 import stickjax as sj
 from stickjax.app.cli import main
@@ -60,10 +60,7 @@ def model_trials(fe_model):
     """Two model-made trial-legs at two drives (0.5° noise, 20 Hz low-pass like the recordings)."""
     out = []
     for i, g5 in enumerate((0.2095, 0.2295)):
-        tr = sj.simulate(fe_model, commands(g5, FORWARD[1]), t1_ms=9000.0, save_dt_ms=1.0)
-        t, g = np.asarray(tr.ts_ms), np.asarray(tr.fti_deg)
-        keep = t >= 1500.0
-        out.append(synthetic_trial(t[keep], g[keep], name=f"model_{i}", noise_deg=0.5, seed=i))
+        out.append(model_trial(fe_model, commands(g5, FORWARD[1]), 9000.0, f"model_{i}", i))
     return out
 
 

@@ -6,9 +6,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import FORWARD, commands
+from conftest import FORWARD, commands, model_trial
 
-import stickjax as sj
 from stickjax.analysis.observables import crossing_period_ms, period_or_window_ms
 from stickjax.fit.constraints import Bounded, Positive
 from stickjax.fit.drive import DriveLine
@@ -24,7 +23,6 @@ from stickjax.fit.least_squares import (
 from stickjax.fit.likelihood import LikelihoodSettings, trial_likelihood_data
 from stickjax.fit.param_paths import Subject
 from stickjax.fit.uncertainty import FlatDirectionError, laplace
-from stickjax.io.recordings import synthetic_trial
 from stickjax.solve.settings import RunSettings
 
 X = jnp.linspace(0.0, 1.0, 25)
@@ -152,10 +150,7 @@ def test_the_joint_loss_and_its_gradient_stay_finite_where_the_cpg_stops(fe_mode
     the onset: the cliff), the silent side costs more, and its gradient points towards the
     oscillation. (The loss still steps up by about 3e6 within 0.001 nS of the onset: the
     oscillation starts at full amplitude, so the γ range jumps; see docs/fitting.md.)"""
-    tr = sj.simulate(fe_model, commands(*FORWARD), t1_ms=7000.0, save_dt_ms=1.0)
-    t, g = np.asarray(tr.ts_ms), np.asarray(tr.fti_deg)
-    keep = t >= 1500.0
-    trial = synthetic_trial(t[keep], g[keep], name="model_0", noise_deg=0.5, seed=0)
+    trial = model_trial(fe_model, commands(*FORWARD), 7000.0)
     options = JointOptions(
         run=RunSettings(t_end_ms=5000.0, transient_ms=1500.0, rtol=1e-5, atol=1e-5),
         likelihood=LikelihoodSettings(n_boot=100),
@@ -191,10 +186,7 @@ def recovery(fe_model):
     trials = []
     for i, lv in enumerate((0.0, 0.02)):
         s = set_values(truth, {"drive.level_ns": lv})
-        tr = sj.simulate(s.model, s.effective_commands(), t1_ms=7000.0, save_dt_ms=1.0, rtol=1e-8, atol=1e-8)
-        t, g = np.asarray(tr.ts_ms), np.asarray(tr.fti_deg)
-        keep = t >= 1500.0
-        trials.append(synthetic_trial(t[keep], g[keep], name=f"model_{i}", noise_deg=0.5, seed=i))
+        trials.append(model_trial(s.model, s.effective_commands(), 7000.0, f"model_{i}", i, rtol=1e-8, atol=1e-8))
     run = RunSettings(t_end_ms=4500.0, transient_ms=1500.0, rtol=1e-8, atol=1e-8)
     options = JointOptions(
         run=run,
