@@ -94,58 +94,52 @@ def cmaes(
         bar = tqdm(total=n * generations, desc="fit (CMA-ES)", unit="generation")
     best_flat, best_loss, flags, used, curves, evaluations = [], [], [], [], [], 0
     step_wall: list[float] = []
+
+    def losses(xs: np.ndarray) -> np.ndarray:
+        return np.asarray(batched_loss(loss_fn, jax.vmap(unravel)(jnp.asarray(xs)), args, static), float)
+
     try:
         for i in range(n):
             start = np.asarray(ravel_pytree(jax.tree.map(lambda x, i=i: x[i], free0))[0])
-            if not np.all(np.isfinite(start)):  # nothing to search from
-                best_flat.append(start)
-                best_loss.append(np.inf)
-                flags.append("non-finite")
-                used.append(0)
-                curves.append([np.inf])
-                if bar is not None:
-                    bar.update(generations)
-                continue
-            param = ng.p.Array(init=start).set_mutation(sigma=float(sigma))
-            param.random_state.seed(seed + i)
-            opt = ng.optimizers.ParametrizedCMA(popsize=size)(parametrization=param, budget=None)
-            # the start itself is a candidate too: CMA-ES samples around it, never at it
-            # (in a batch of the generations' size, so that one compiled batch serves both)
-            padded = jax.vmap(unravel)(jnp.asarray(np.repeat(start[None], size, axis=0)))
-            best = float(np.asarray(batched_loss(loss_fn, padded, args, static))[0])
-            evaluations += 1
-            best = best if np.isfinite(best) else np.inf
-            best_x, curve, flag = start, [], "step budget"
-            for _ in range(generations):
-                cands = [opt.ask() for _k in range(size)]
-                xs = np.stack([c.value for c in cands])
-                batch = jax.vmap(unravel)(jnp.asarray(xs))
-                values = np.asarray(batched_loss(loss_fn, batch, args, static), float)
-                evaluations += len(cands)
-                for c, v in zip(cands, values):
-                    opt.tell(c, float(v) if np.isfinite(v) else _PENALTY)
-                if np.isfinite(values).any():
-                    k = int(np.nanargmin(np.where(np.isfinite(values), values, np.nan)))
+            curve: list[float] = []
+            best, best_x, flag = np.inf, start, "non-finite"
+            if np.all(np.isfinite(start)):  # else nothing to search from
+                param = ng.p.Array(init=start).set_mutation(sigma=float(sigma))
+                param.random_state.seed(seed + i)
+                opt = ng.optimizers.ParametrizedCMA(popsize=size)(parametrization=param, budget=None)
+                # the start itself is a candidate too: CMA-ES samples around it, never at it (in a
+                # batch of the generations' size, so that one compiled batch serves both)
+                first = losses(np.repeat(start[None], size, axis=0))[0]
+                evaluations += 1
+                best = float(first) if np.isfinite(first) else np.inf
+                flag = "step budget"
+                for _ in range(generations):
+                    cands = [opt.ask() for _k in range(size)]
+                    xs = np.stack([c.value for c in cands])
+                    values = losses(xs)
+                    evaluations += size
+                    for c, v in zip(cands, values):
+                        opt.tell(c, float(v) if np.isfinite(v) else _PENALTY)
+                    k = int(np.argmin(np.where(np.isfinite(values), values, np.inf)))
                     if values[k] < best:
                         best, best_x = float(values[k]), xs[k]
-                curve.append(best)
-                if i == 0:
-                    step_wall.append(time.perf_counter() - t0)
-                if bar is not None:
-                    bar.update(1)
-                    bar.set_postfix(start=i, best=f"{best:.4g}")
-                if len(curve) > patience and np.isfinite(best):
-                    before = curve[-1 - patience]
+                    curve.append(best)
+                    if i == 0:
+                        step_wall.append(time.perf_counter() - t0)
+                    if bar is not None:
+                        bar.update(1)
+                        bar.set_postfix(start=i, best=f"{best:.4g}")
+                    before = curve[-1 - patience] if len(curve) > patience else np.inf
                     if np.isfinite(before) and before - best <= min_delta * abs(before):
                         flag = "stalled"
                         break
-            if not np.isfinite(best):
-                flag = "non-finite"
+                if not np.isfinite(best):
+                    flag = "non-finite"
             best_flat.append(best_x)
             best_loss.append(best)
             flags.append(flag)
             used.append(len(curve))
-            curves.append(curve)
+            curves.append(curve or [np.inf])
             if bar is not None:
                 bar.update(generations - len(curve))
     finally:
@@ -165,7 +159,7 @@ def cmaes(
             log(f"start {i}: {f} after {k} generations, loss {v:.6g}")
     state = {
         "best_free": value,
-        "best_loss": jnp.asarray(np.where(finite, best_loss, np.inf)),
+        "best_loss": jnp.asarray(best_loss),
         "failed": jnp.asarray(~finite),
         "converged": jnp.zeros((n,), bool),
         "step": jnp.asarray(longest),
