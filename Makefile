@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.stickjax-installed
 
-.PHONY: demo test docs records-check test-slow lint bench bench-fit bench-fit-lm bench-cmaes bench-replay calibrate calibrate-leg t7-phase t9b t8-variants fit cv fit-shape stairs-vs-flat random-params sensitivity replay-recorded clean
+.PHONY: demo test docs records-check test-slow lint bench bench-fit bench-fit-lm bench-cmaes bench-replay calibrate calibrate-leg t7-phase t9b t8-variants loss-jumps fit cv fit-shape stairs-vs-flat random-params sensitivity replay-recorded clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -82,6 +82,11 @@ bench-replay: $(STAMP)
 # T7: alpha0 against the sideward command's phase and delay (about 2 minutes).
 t7-phase: $(STAMP)
 	$(PY) studies/t7_alpha0_phase.py
+
+# Issue 32: the fit loss scanned along steepest descent from the LM end point, with the
+# motoneuron spike counts (studies/results/loss_jumps.json and .png; needs the recorded data).
+loss-jumps: $(STAMP)
+	$(PY) studies/loss_jumps.py
 
 # T9b: fit-loss gradients on the fit horizon against finite differences (about 3 minutes).
 t9b: $(STAMP)
