@@ -14,6 +14,7 @@ from stickjax.fit.drive import DriveLine
 from stickjax.fit.joint import JointOptions, JointSpec, joint_loss_function
 from stickjax.fit.least_squares import (
     best_found_by,
+    central_jacobian,
     latin_hypercube_box,
     least_squares,
     screen_candidates,
@@ -60,6 +61,44 @@ def test_each_start_ends_with_its_exit_flag():
     assert record["screen"]["finite_fraction"] == pytest.approx(2 / 3)
     # the history holds the loss of every start at every step (None where it is not finite)
     assert len(wide.history) >= 2 and wide.history[-1][2] is None and wide.history[-1][0] < 1e-12
+
+
+def _sawtooth(free, args, static):
+    """½ Σ r² = ½ (y − 2)² + 0.3 (½ − frac(3y)) + 10: a smooth bowl at y = 2 on a sawtooth that
+    falls inside each tooth and rises 0.3 at each edge, like a loss that steps where a spike
+    count changes. The exact derivative sees the fall (−0.9), not the trend (0)."""
+    del args, static
+    y = free["y"]
+    saw = 0.3 * (0.5 - (3.0 * y - jnp.floor(3.0 * y)))
+    return jnp.stack([y - 2.0, jnp.sqrt(2.0 * (saw + 10.0))])
+
+
+def test_central_differences_match_the_exact_jacobian_on_a_smooth_problem():
+    flat = jnp.asarray([1.7, 2.4])
+    fn = lambda v: _decay({"a": v[0], "b": v[1]}, DATA, None)  # noqa: E731
+    assert np.allclose(central_jacobian(fn, flat, 1e-4), jax.jacfwd(fn)(flat), rtol=1e-6, atol=1e-8)
+    free0 = {"a": jnp.asarray([1.0]), "b": jnp.asarray([1.0])}
+    fit = least_squares(_decay, free0, DATA, max_steps=60, rtol=1e-10, atol=1e-10, jacobian="central", fd_step=1e-4)
+    assert fit.state["exit_flags"] == ["converged"]
+    assert np.allclose(np.asarray(fit.state["best_free"]["a"]), 2.0, rtol=1e-7)
+    assert np.allclose(np.asarray(fit.state["best_free"]["b"]), 3.0, rtol=1e-7)
+    with pytest.raises(ValueError, match="jacobian"):
+        least_squares(_decay, free0, DATA, max_steps=2, jacobian="backward")
+
+
+def test_a_secant_jacobian_sees_the_trend_across_steps_the_exact_one_misses():
+    """On the sawtooth the exact Jacobian follows the teeth's fall and stops at a tooth's edge,
+    y = 7/3; central differences over ± 0.5 (wider than a tooth) find the bowl's bottom, y = 2,
+    at a lower loss and in fewer steps."""
+    free0 = {"y": jnp.asarray([0.0, -3.0])}
+    kw = {"max_steps": 100, "rtol": 1e-6, "atol": 1e-6}
+    exact = least_squares(_sawtooth, free0, None, **kw)
+    secant = least_squares(_sawtooth, free0, None, **kw, jacobian="central", fd_step=0.5)
+    assert np.allclose(np.asarray(exact.state["best_free"]["y"]), 7.0 / 3.0, atol=1e-3)
+    assert np.allclose(np.asarray(secant.state["best_free"]["y"]), 2.0, atol=0.05)
+    assert np.all(np.asarray(secant.state["best_loss"]) < np.asarray(exact.state["best_loss"]) - 0.05)
+    assert max(secant.state["steps_per_start"]) < min(exact.state["steps_per_start"])
+    assert secant.state["exit_flags"] == ["converged", "converged"]
 
 
 def test_best_found_by_counts_the_starts_near_the_best():

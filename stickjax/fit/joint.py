@@ -200,15 +200,18 @@ def _least_squares_descent(begin, spec, options, data, levels0, args, progress, 
     """Screen, then Levenberg–Marquardt from the best ``n_starts`` (the module docstring of
     :mod:`stickjax.fit.least_squares`); the residuals' solves run in forward mode."""
     free0, screen = _screened_starts(begin, spec, options, data, levels0, args, progress, log)
-    fwd = _static(spec, forward_mode(options), data)
+    central = options.lm_jacobian == "central"  # forward runs only: no forward-mode solves
+    static = _static(spec, options if central else forward_mode(options), data)
     descent = least_squares(
         _joint_residuals,
         free0,
         args,
-        fwd,
+        static,
         max_steps=options.steps,
         rtol=options.lm_rtol,
         atol=options.lm_atol,
+        jacobian=options.lm_jacobian,
+        fd_step=options.lm_fd_step,
         progress=progress,
         log=log,
     )
@@ -334,6 +337,9 @@ def joint_fit(
         result = joint_result(descent, subject, spec, data, descent.state["best_free"], loss, args, wall)
         if options.method == "lm":
             tolerances = {"rtol": options.lm_rtol, "atol": options.lm_atol, "max_steps": options.steps}
+            tolerances |= {"jacobian": options.lm_jacobian}
+            if options.lm_jacobian == "central":
+                tolerances["fd_step"] = options.lm_fd_step
         else:
             tolerances = {
                 "patience": options.patience,

@@ -41,6 +41,11 @@ class JointOptions(DescentOptions):
     # standard errors in every residual (the residuals are in units of their bootstrap scales)
     lm_rtol: Annotated[float, Field(gt=0)] = 1e-3
     lm_atol: Annotated[float, Field(gt=0)] = 1e-3
+    # LM: the residuals' Jacobian: "forward" (exact, forward mode through the solve) or
+    # "central" (central differences at ± lm_fd_step in free coordinates: a secant across the
+    # loss's steps where a motoneuron spike count changes, docs/fitting.md)
+    lm_jacobian: Literal["forward", "central"] = "forward"
+    lm_fd_step: Annotated[float, Field(gt=0)] = 1e-2
 
 
 @dataclasses.dataclass(frozen=True)

@@ -13,6 +13,12 @@ criterion: both the step in the free coordinates and the change of the residuals
 ``atol + rtol·|·|`` in the max norm), ``step budget`` (``max_steps`` steps without that), or
 ``non-finite`` (the residuals or the linear solve were not finite). A start that fails does not
 stop the others (``throw=False``).
+
+The Jacobian is exact (``jacobian="forward"``: forward mode through the solve) or a secant
+(``jacobian="central"``: central differences at ``± fd_step`` in each free coordinate, ``2n``
+forward runs batched). A spiking model's loss steps where a spike count changes
+(``docs/fitting.md``), and an exact Jacobian sees only the smooth piece it stands on; a secant
+over a step wider than the steps' spacing sees the trend across them.
 """
 
 from __future__ import annotations
@@ -32,6 +38,8 @@ from stickjax.fit.descent import Descent
 
 #: The exit flags of a least-squares start, by optimistix result.
 EXIT_FLAGS = ("converged", "step budget", "non-finite")
+#: How the residuals' Jacobian is formed (module docstring).
+JACOBIANS = ("forward", "central")
 
 
 def exit_flag(result_index: int) -> str:
@@ -52,6 +60,8 @@ class _Problem:
     rtol: float
     atol: float
     max_steps: int
+    jacobian: str = "forward"
+    fd_step: float = 0.0
 
 
 #: Where the progress of the solve in flight goes (a module-level hook, so that the compiled
@@ -65,7 +75,8 @@ def _report(index, step, loss) -> None:
 
 
 def _materialised(problem: _Problem) -> Callable[[Any, Any], jax.Array]:
-    """The residuals with a custom JVP that materialises the Jacobian by ``jax.jacfwd``.
+    """The residuals with a custom JVP that materialises the Jacobian: by ``jax.jacfwd``, or by
+    central differences (``problem.jacobian``).
 
     optimistix linearises the residuals and transposes the linear map for the normal equations
     and the gradient; a diffrax solve differentiated in forward mode has a JVP but no transpose
@@ -82,14 +93,26 @@ def _materialised(problem: _Problem) -> Callable[[Any, Any], jax.Array]:
         ty, _ = tangents  # the data are not differentiated
         flat, unravel = ravel_pytree(y)
 
-        def both(v):
-            r = problem.residual_fn(unravel(v), a, problem.static)
-            return r, r
+        def at(v):
+            return problem.residual_fn(unravel(v), a, problem.static)
 
-        jac, r = jax.jacfwd(both, has_aux=True)(flat)
+        if problem.jacobian == "central":
+            r = at(flat)
+            jac = central_jacobian(at, flat, problem.fd_step)
+        else:
+            jac, r = jax.jacfwd(lambda v: (at(v), at(v)), has_aux=True)(flat)
         return r, jac @ ravel_pytree(ty)[0]  # custom_jvp hands zero tangents in as arrays
 
     return residuals
+
+
+def central_jacobian(fn: Callable[[jax.Array], jax.Array], x: jax.Array, step: float) -> jax.Array:
+    """``(fn(x + h eⱼ) − fn(x − h eⱼ)) / 2h`` for every coordinate ``j`` of the flat ``x``, shape
+    ``(len(fn(x)), len(x))``: the ``2n`` evaluations run as one batch."""
+    n = x.shape[0]
+    shift = step * jnp.eye(n, dtype=x.dtype)
+    rs = jax.vmap(fn)(jnp.concatenate([x[None] + shift, x[None] - shift]))
+    return ((rs[:n] - rs[n:]) / (2.0 * step)).T
 
 
 def _solve_all(free0: dict[str, jax.Array], args: Any, problem: _Problem):
@@ -131,6 +154,8 @@ def least_squares(
     max_steps: int,
     rtol: float = 1e-6,
     atol: float = 1e-6,
+    jacobian: str = "forward",
+    fd_step: float = 1e-2,
     progress: bool = False,
     log: Callable[[str], None] | None = None,
 ) -> Descent:
@@ -143,13 +168,18 @@ def least_squares(
         max_steps: the step budget of each start (a rejected trust-region step counts).
         rtol: the Cauchy termination's relative tolerance (module docstring).
         atol: its absolute tolerance.
+        jacobian: ``"forward"`` (exact, forward mode: ``residual_fn``'s solves must support
+            it) or ``"central"`` (central differences at ``± fd_step`` in free coordinates,
+            forward runs only).
+        fd_step: the central differences' step in free coordinates.
         progress: a tqdm bar over the steps of the slowest start.
         log: a line per start at the end.
 
     Returns a :class:`~stickjax.fit.descent.Descent` like Adam's: ``state`` has ``best_free``,
     ``best_loss``, ``failed``, ``converged``, ``step`` and ``backtracks`` (zeros), and also
     ``exit_flags``, ``steps_per_start``, ``grad_norm_free`` (the 2-norm of the loss's gradient
-    in free coordinates at each start's end) and ``step_wall_s`` (seconds from the call to each
+    in free coordinates at each start's end, from the Jacobian in use: with ``"central"``
+    it is the secant's) and ``step_wall_s`` (seconds from the call to each
     history row, compilation included); ``history`` holds, per step, every start's loss at
     its last accepted point (None where not finite), and last the loss where each start ended.
     """
@@ -178,7 +208,10 @@ def least_squares(
             if best:
                 bar.set_postfix(best=f"{min(best):.4g}")
 
-    problem = _Problem(residual_fn, static, float(rtol), float(atol), int(max_steps))
+    if jacobian not in JACOBIANS or (jacobian == "central" and not fd_step > 0):
+        raise ValueError(f"jacobian must be one of {JACOBIANS} (central: fd_step > 0), got {jacobian!r}, {fd_step}")
+    step = float(fd_step) if jacobian == "central" else 0.0
+    problem = _Problem(residual_fn, static, float(rtol), float(atol), int(max_steps), jacobian, step)
     _LISTENERS.append(report)
     try:
         value, loss, result, steps, gnorm = _solve_all_jit(free0, args, problem)
@@ -313,7 +346,7 @@ def screen_candidates(
 
 
 def solver_record(
-    descent: Descent, screen: Mapping[str, Any], points: int, tolerances: Mapping[str, float], method: str = "lm"
+    descent: Descent, screen: Mapping[str, Any], points: int, tolerances: Mapping[str, Any], method: str = "lm"
 ) -> dict[str, Any]:
     """The starts' record of a fit by ``method`` ("lm" or "cmaes"; fit.json): exit flags, steps,
     gradient norms and final losses per start, ``starts_converged_fraction``, ``best_found_by``
@@ -355,7 +388,9 @@ def best_found_by(losses: np.ndarray, within: float = 0.1) -> int:
 
 __all__ = [
     "EXIT_FLAGS",
+    "JACOBIANS",
     "batched_loss",
+    "central_jacobian",
     "best_found_by",
     "exit_flag",
     "latin_hypercube_box",
