@@ -202,6 +202,9 @@ def fitted(model_root, tmp_path_factory):
     printed = io.StringIO()
     with pytest.MonkeyPatch.context() as mp, contextlib.redirect_stdout(printed), contextlib.redirect_stderr(printed):
         mp.setattr(fit_job, "fit_uncertainty", flat)
+        # the record names the commit checked out when the job started, not one made meanwhile
+        states = iter([{"git_commit": "at-start", "git_dirty": False}])
+        mp.setattr(fit_job, "git_state", lambda: next(states, {"git_commit": "later", "git_dirty": True}))
         code = main(["fit", str(FIT_CFG), "--data", str(model_root), "--out", str(out), "--no-progress"] + sets)
     assert code == 0, printed.getvalue()
     return out, printed.getvalue()
@@ -210,6 +213,7 @@ def fitted(model_root, tmp_path_factory):
 def test_fit_record_holds_the_t10_protocol(fitted):
     rec = json.loads((fitted[0] / "fit.json").read_text())
     assert rec["kind"] == "joint fit" and not rec["synthetic"]
+    assert (rec["git_commit"], rec["git_dirty"]) == ("at-start", False)
     assert rec["fit_trials"] == ["Animal12_110415_00_32:LM", "Animal12_110415_00_32:RM"]
     assert set(rec["likelihood_scales"]) == set(rec["fit_trials"])
     assert all(s["period_ms"] > 0 and s["waveform_n_eff"] >= 1 for s in rec["likelihood_scales"].values())
@@ -365,5 +369,4 @@ def test_a_least_squares_fit_records_its_starts_and_survives_a_flat_laplace(fitt
     assert "waterfall.png" in rec["figures"] and (out / "waterfall.png").stat().st_size > 0
     assert rec["uncertainty"]["flat_direction"] == "+0.71 ln a − 0.71 ln b"
     assert (out / "params.fitted.toml").exists()
-    assert rec["git_commit"] is None or len(rec["git_commit"]) == 40
     assert "least squares:" in printed and "no Laplace intervals" in printed

@@ -18,7 +18,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from stickjax.app.records import versions, write_json
+from stickjax.app.records import git_state, versions, write_json
 from stickjax.fit.drive import DriveLine
 from stickjax.fit.heldout import (
     evaluation_runs,
@@ -192,6 +192,7 @@ def run_fit(
     whose shared values start this fit (those this job shares), and, when it fitted the same
     trial-legs, its drive levels too; the priors stay centred on the parameter file.
     """
+    commit = git_state()  # the code that runs: a long fit must not name a commit made meanwhile
     root = data if data is not None else job.data_root
     start, start_record = start_values(start_from, job) if start_from is not None else (None, {})
     model, provenance = job.load_model()
@@ -308,7 +309,7 @@ def run_fit(
         record["recovery_error_abs"] = {p: abs(float(result.shared[p]) - float(truth[p])) for p in signed} | {
             "drive.level_ns": [abs(a - b) for a, b in zip(result.per_trial.get(LEVEL, []), truth["levels_ns"])]
         }
-    record["versions"] = versions()
+    record |= {"versions": versions(), **commit}
     return FitRecord(job, record, result, evaluations, provenance)
 
 
