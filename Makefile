@@ -114,7 +114,7 @@ calibrate: $(STAMP)
 calibrate-leg: $(STAMP)
 	$(PY) studies/calibrate_leg.py
 
-# The joint fit to the four recorded flat trial-legs (under 10 min on 2 CPU cores); needs
+# The joint fit to the four recorded flat trial-legs (about 30 min on 2 CPU cores); needs
 # ../shared/data or STICKJAX_DATA. Its record is studies/results/fit_fti (tests/test_t10.py).
 fit: $(STAMP)
 	$(VENV)/bin/stickjax fit configs/fit_fti.toml --out studies/results/fit_fti --overwrite

@@ -417,7 +417,7 @@ def test_a_fit_killed_after_a_checkpoint_resumes_to_the_uninterrupted_result(tmp
 # Committed records are what the code makes.
 
 
-@pytest.mark.slow  # the whole `make fit` job: about 6 minutes on 2 cores
+@pytest.mark.slow  # the whole `make fit` job: about 30 minutes on 2 cores
 def test_make_fit_reproduces_the_committed_fit_record(tmp_path):
     from stickjax.app.fit_job import data_available
 
