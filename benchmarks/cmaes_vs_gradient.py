@@ -5,7 +5,10 @@ the summed negative log-likelihood over the four flat trial-legs plus the priors
 same start (the job's start values, drive levels from the period search), for the same wall-time
 budget, one after the other in one run on this machine:
 
-* **stickjax gradients**: the job's own descent (Adam, the job's starts, learning rate and decay);
+* **least squares** (arm ``lm``): the job's Levenberg–Marquardt with the job's ``lm_jacobian``
+  (central differences in the shipped config), one start, no screen;
+* **stickjax gradients** (arm ``adam``): the job's own descent (Adam, the job's starts, learning
+  rate and decay);
 * **CMA-ES** (``nevergrad.optimizers.ParametrizedCMA``), in the same free coordinates, step size
   0.1 (the job's start spread), each generation's population evaluated as **one** ``vmap``-ed,
   jit-compiled batch of stickjax forward runs.
@@ -113,10 +116,13 @@ def lm_arm(job, subject, data, args, levels, max_steps: int):
     t0 = time.perf_counter()
     one = dataclasses.replace(job.options, n_starts=1)
     free0 = _starts(subject, job.spec, one, levels)
-    static = _static(job.spec, forward_mode(job.options), data)
+    o = job.options
+    central = o.lm_jacobian == "central"  # the job's Jacobian: central differences need no forward mode
+    static = _static(job.spec, o if central else forward_mode(o), data)
     d = least_squares(
-        _joint_residuals, free0, args, static, max_steps=max_steps, rtol=job.options.lm_rtol, atol=job.options.lm_atol
-    )
+        _joint_residuals, free0, args, static, max_steps=max_steps, rtol=o.lm_rtol, atol=o.lm_atol,
+        jacobian=o.lm_jacobian, fd_step=o.lm_fd_step,
+    )  # fmt: skip
     curve, best = [], np.inf
     for row, t in zip(d.history, d.state["step_wall_s"]):
         if row[0] is not None:
@@ -126,6 +132,8 @@ def lm_arm(job, subject, data, args, levels, max_steps: int):
         "curve": curve,
         "steps": d.state["steps_per_start"][0],
         "exit_flag": d.state["exit_flags"][0],
+        "jacobian": o.lm_jacobian,
+        "fd_step": o.lm_fd_step if central else None,
         "grad_norm_free": d.state["grad_norm_free"][0],
         "wall_s": time.perf_counter() - t0,
     }
