@@ -35,6 +35,8 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
+from stickjax.app.records import write_json
+
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "studies" / "results"
 
@@ -147,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
         for k, v in (("flat", a.flat), ("stairs", a.stairs), ("all", a.all))
     }
     figure(rec, a.out.with_suffix(".png"))
-    a.out.write_text(json.dumps(rec, indent=2) + "\n")
+    write_json(a.out, rec)  # with the git commit
     print(
         f"D(data) = {rec['lr_statistic_data']:.1f}, D(penalised) = {rec['lr_statistic_penalised']:.1f}, df {rec['df']}, "
         f"p = {rec['p_value_data']:.3g}; converged: {rec['all_fits_converged']} → {a.out}"
