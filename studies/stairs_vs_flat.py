@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from stickjax.app.records import write_json
+from stickjax.app.records import git_state, write_json
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "studies" / "results"
@@ -143,7 +143,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--all", type=Path, default=RESULTS / "fit_fti_all")
     ap.add_argument("--out", type=Path, default=RESULTS / "stairs_vs_flat.json")
     a = ap.parse_args(argv)
-    rec = compare(_load(a.flat), _load(a.stairs), _load(a.all))
+    commit = git_state(ROOT)  # before the figure is written into the tree
+    rec = compare(_load(a.flat), _load(a.stairs), _load(a.all)) | commit
     rec["records"] = {
         k: str(Path(v).relative_to(ROOT)) if Path(v).is_relative_to(ROOT) else Path(v).name
         for k, v in (("flat", a.flat), ("stairs", a.stairs), ("all", a.all))
