@@ -3,10 +3,9 @@
 A fit whose loss is ``½ Σ r²`` of weighted residuals ``r`` (the Gaussian NLL of
 :mod:`stickjax.fit.likelihood` plus the priors) is solved best as a least-squares problem, as
 Data2Dynamics and pyPESTO do for ODE models: Levenberg–Marquardt steps from the Jacobian of
-``r``, computed in forward mode through the solve (``diffrax.ForwardMode``). This module runs
-optimistix's :class:`~optimistix.LevenbergMarquardt` from a batch of starts at once
-(:func:`least_squares`), after a screen (:func:`screen_starts`) that picks the best starts of a
-Latin-hypercube design by their loss (forward runs only).
+``r``. This module runs optimistix's :class:`~optimistix.LevenbergMarquardt` from a batch of
+starts at once (:func:`least_squares`), after a screen (:func:`screen_starts`) that picks the
+best starts of a Latin-hypercube design by their loss (forward runs only).
 
 Each start ends with an exit flag (:data:`EXIT_FLAGS`): ``converged`` (optimistix's Cauchy
 criterion: both the step in the free coordinates and the change of the residuals fell below
@@ -14,11 +13,11 @@ criterion: both the step in the free coordinates and the change of the residuals
 ``non-finite`` (the residuals or the linear solve were not finite). A start that fails does not
 stop the others (``throw=False``).
 
-The Jacobian is exact (``jacobian="forward"``: forward mode through the solve) or a secant
-(``jacobian="central"``: central differences at ``± fd_step`` in each free coordinate, ``2n``
-forward runs batched). A spiking model's loss steps where a spike count changes
-(``docs/fitting.md``), and an exact Jacobian sees only the smooth piece it stands on; a secant
-over a step wider than the steps' spacing sees the trend across them.
+The Jacobian is exact (``jacobian="forward"``: forward mode through the solve,
+``diffrax.ForwardMode``) or a secant (``jacobian="central"``: central differences at
+``± fd_step`` in each free coordinate, ``2n`` forward runs batched). A spiking model's loss
+steps where a spike count changes (``docs/fitting.md``): an exact Jacobian sees only the smooth
+piece it stands on, a secant over a step wider than the steps' spacing the trend across them.
 """
 
 from __future__ import annotations
