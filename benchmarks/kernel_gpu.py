@@ -130,6 +130,8 @@ def _speed(out, rows, args):
         g5 = np.linspace(0.19, 0.23, n)
         samples = {"commands.g_app5_ns": g5}
         configs = [("vmap", None)] + [("kernel", b) for b in args.blocks]
+        if args.kernel_first:  # its compile time is the unknown: measured first on a short lease
+            configs = configs[1:] + configs[:1]
         if name == "fe" and not args.fe_vmap:
             configs = configs[1:]
         for backend, block in configs:
@@ -208,6 +210,7 @@ def main(argv=None) -> int:
     ap.add_argument("--fe-n", type=int, default=100000)
     ap.add_argument("--fe-vmap", action="store_true", help="also time the FE sweep through vmap")
     ap.add_argument("--blocks", default="32,64")
+    ap.add_argument("--kernel-first", action="store_true", help="time the kernel before vmap (speed phase)")
     ap.add_argument("--cvode-n", type=int, default=64)
     ap.add_argument("--out", default=str(ROOT / "benchmarks/results/kernel_gpu.json"))
     args = ap.parse_args(argv)
