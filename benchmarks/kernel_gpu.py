@@ -133,7 +133,7 @@ def _speed(out, rows, args):
         if args.kernel_first:  # its compile time is the unknown: measured first on a short lease
             configs = configs[1:] + configs[:1]
         if name == "fe" and not args.fe_vmap:
-            configs = configs[1:]
+            configs = [c for c in configs if c[0] != "vmap"]
         for backend, block in configs:
             first = _sweep(name, samples, backend, 9000.0, 2000.0, n, block=block)[1]
             res, wall = _sweep(name, samples, backend, 9000.0, 2000.0, n, block=block)
