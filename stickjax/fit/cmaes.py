@@ -70,7 +70,8 @@ def cmaes(
         generations: each start's budget of generations.
         sigma: CMA-ES's initial step size in the free coordinates.
         popsize: candidates per generation (``None``: nevergrad's default, 4 + ⌊3 ln d⌋).
-        patience, min_delta: the ``stalled`` test (module docstring).
+        patience: generations of the ``stalled`` test (module docstring).
+        min_delta: its relative fall of the best loss.
         seed: the random state of the first start (start ``i`` uses ``seed + i``).
         progress: a tqdm bar over the generations of all starts.
         log: a line per start at the end.
