@@ -109,16 +109,14 @@ def lm_arm(job, subject, data, args, levels, max_steps: int):
     """The least-squares fitter (``[fit] method = "lm"``) from the same start as the other arms
     (the job's start, levels from the period search; one start, no screen), its best loss so far
     against wall time (compilation included) from its per-step times."""
-    from stickjax.fit.joint import _joint_residuals, _static
+    from stickjax.fit.joint import _joint_residuals, least_squares_static
     from stickjax.fit.least_squares import least_squares
-    from stickjax.fit.uncertainty import forward_mode
 
     t0 = time.perf_counter()
     one = dataclasses.replace(job.options, n_starts=1)
     free0 = _starts(subject, job.spec, one, levels)
     o = job.options
-    central = o.lm_jacobian == "central"  # the job's Jacobian: central differences need no forward mode
-    static = _static(job.spec, o if central else forward_mode(o), data)
+    static = least_squares_static(job.spec, o, data)  # the job's Jacobian
     d = least_squares(
         _joint_residuals, free0, args, static, max_steps=max_steps, rtol=o.lm_rtol, atol=o.lm_atol,
         jacobian=o.lm_jacobian, fd_step=o.lm_fd_step,
@@ -133,7 +131,7 @@ def lm_arm(job, subject, data, args, levels, max_steps: int):
         "steps": d.state["steps_per_start"][0],
         "exit_flag": d.state["exit_flags"][0],
         "jacobian": o.lm_jacobian,
-        "fd_step": o.lm_fd_step if central else None,
+        "fd_step": o.lm_fd_step if o.lm_jacobian == "central" else None,
         "grad_norm_free": d.state["grad_norm_free"][0],
         "wall_s": time.perf_counter() - t0,
     }

@@ -72,11 +72,9 @@ def find_jumps(alpha: np.ndarray, loss: np.ndarray, factor: float) -> tuple[list
     return jumps, med / float(np.median(np.diff(alpha))), mad
 
 
-def scan(job, free, direction, alphas, loss_fn, labels):
+def scan(job, subject, free, direction, alphas, loss_fn, labels):
     """Loss, its terms and the diagnostics per trial-leg at ``free + α·direction``."""
     o = job.options
-    model, _ = job.load_model()
-    subject = job.subject(model)
     shared_c, per_c = job.spec.shared, job.spec.per_trial
 
     def diagnostics(f):
@@ -207,7 +205,8 @@ def main(argv: list[str] | None = None) -> int:
     data = [trial_likelihood_data(t, job.options.likelihood) for t in trials]
     labels = [d.label for d in data]
     model, _ = job.load_model()
-    loss_fn, _, _ = joint_loss_function(job.subject(model), data, job.spec, job.options)
+    subject = job.subject(model)
+    loss_fn, _, _ = joint_loss_function(subject, data, job.spec, job.options)
     shared, per_trial = end_point(Path(args.record))
     free = {p: jnp.asarray(c.to_free(jnp.asarray(shared[p]))) for p, c in job.spec.shared.items()}
     free |= {p: jnp.asarray(c.to_free(jnp.asarray(per_trial[p]))) for p, c in job.spec.per_trial.items()}
@@ -217,8 +216,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"loss_jumps: loss {float(loss0):.4f}, gradient norm {gnorm:.1f} at the end point", flush=True)
     fine_alpha = np.linspace(0.0, args.alpha_max, args.points)
     wide_alpha = np.concatenate([[0.0], np.logspace(-6, -1, 11)])
-    fine = scan(job, free, direction, fine_alpha, loss_fn, labels)
-    wide = scan(job, free, direction, wide_alpha, loss_fn, labels)
+    fine = scan(job, subject, free, direction, fine_alpha, loss_fn, labels)
+    wide = scan(job, subject, free, direction, wide_alpha, loss_fn, labels)
     jumps = jump_table(fine, args.jump_factor)
     record = {
         "study": "loss_jumps",

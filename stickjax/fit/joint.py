@@ -196,17 +196,22 @@ def _screened_starts(begin, spec, options, data, levels0, args, progress, log):
     return free0, {"picked": picked, "losses": screened}
 
 
+def least_squares_static(spec: JointSpec, options: JointOptions, data: Sequence[TrialData]) -> _Static:
+    """The residuals' settings for LM: solves in forward mode for the exact Jacobian, plain
+    forward runs for central differences (``options.lm_jacobian``)."""
+    central = options.lm_jacobian == "central"
+    return _static(spec, options if central else forward_mode(options), data)
+
+
 def _least_squares_descent(begin, spec, options, data, levels0, args, progress, log):
     """Screen, then Levenberg–Marquardt from the best ``n_starts`` (the module docstring of
-    :mod:`stickjax.fit.least_squares`); the residuals' solves run in forward mode."""
+    :mod:`stickjax.fit.least_squares`)."""
     free0, screen = _screened_starts(begin, spec, options, data, levels0, args, progress, log)
-    central = options.lm_jacobian == "central"  # forward runs only: no forward-mode solves
-    static = _static(spec, options if central else forward_mode(options), data)
     descent = least_squares(
         _joint_residuals,
         free0,
         args,
-        static,
+        least_squares_static(spec, options, data),
         max_steps=options.steps,
         rtol=options.lm_rtol,
         atol=options.lm_atol,

@@ -88,18 +88,20 @@ def _materialised(problem: _Problem) -> Callable[[Any, Any], jax.Array]:
 
     @residuals.defjvp
     def _jvp(primals, tangents):
-        y, a = primals
-        ty, _ = tangents  # the data are not differentiated
+        (y, a), (ty, _) = primals, tangents  # the data are not differentiated
         flat, unravel = ravel_pytree(y)
 
         def at(v):
             return problem.residual_fn(unravel(v), a, problem.static)
 
+        def both(v):  # the residuals and, as aux, their value: one solve
+            return (r := at(v)), r
+
         if problem.jacobian == "central":
             r = at(flat)
             jac = central_jacobian(at, flat, problem.fd_step)
         else:
-            jac, r = jax.jacfwd(lambda v: (at(v), at(v)), has_aux=True)(flat)
+            jac, r = jax.jacfwd(both, has_aux=True)(flat)
         return r, jac @ ravel_pytree(ty)[0]  # custom_jvp hands zero tangents in as arrays
 
     return residuals
@@ -161,16 +163,14 @@ def least_squares(
     """Levenberg–Marquardt from every start of ``free0`` (each leaf has a leading start axis).
 
     Args:
-        residual_fn: ``(free, args, static) -> r`` for one start, a module-level function whose
-            solves are differentiable in forward mode (``RunSettings.adjoint =
-            diffrax.ForwardMode()``); ``½ Σ r²`` is the loss.
+        residual_fn: ``(free, args, static) -> r`` for one start, a module-level function;
+            ``½ Σ r²`` is the loss.
         max_steps: the step budget of each start (a rejected trust-region step counts).
         rtol: the Cauchy termination's relative tolerance (module docstring).
         atol: its absolute tolerance.
-        jacobian: ``"forward"`` (exact, forward mode: ``residual_fn``'s solves must support
-            it) or ``"central"`` (central differences at ``± fd_step`` in free coordinates,
-            forward runs only).
-        fd_step: the central differences' step in free coordinates.
+        jacobian: ``"forward"`` (exact: ``residual_fn``'s solves must run in forward mode,
+            ``RunSettings.adjoint = diffrax.ForwardMode()``) or ``"central"`` (forward runs).
+        fd_step: the central differences' step ``±`` in free coordinates.
         progress: a tqdm bar over the steps of the slowest start.
         log: a line per start at the end.
 
