@@ -33,6 +33,15 @@ from stickjax.solve.settings import RunSettings
 FIT_CFG = Path(ROOT) / "configs" / "fit_fti.toml"
 FAST_RUN = RunSettings(t_end_ms=5000.0, transient_ms=1500.0, rtol=1e-5, atol=1e-5)
 TINY = ["fit.steps=1", "fit.n_starts=1", *SMALL_FIT]
+# The job tests below check the job's protocol and records, which do not depend on how many
+# values are shared: two (one under a prior) instead of the config's eight. Each least-squares
+# step runs 1 + 2 × (free values) solves per trial-leg, so 4 free values instead of 10 halve it.
+FEW_SHARED = [
+    'fit.shared=["springs.k_extensor_extension", "drive.angle_deg"]',
+    'fit.priors={"springs.k_extensor_extension" = 0.25}',
+    'fit.bounds={"drive.angle_deg" = [-135.0, 45.0]}',
+    'synthetic.truth_factors={"springs.k_extensor_extension" = 1.1}',
+]
 
 
 def test_drive_line_points_and_levels():
@@ -190,6 +199,7 @@ def fitted(model_root, tmp_path_factory):
     out = tmp_path_factory.mktemp("fit") / "fit"
     sets = _sets(
         [
+            *FEW_SHARED,
             'data.fit=["Animal12_110415_00_32:LM", "Animal12_110415_00_32:RM"]',
             'data.evaluate=["Animal12_110415_00_22:RM"]',
             "fit.method=lm",
@@ -279,7 +289,7 @@ def test_start_from_an_earlier_fit_keeps_the_priors_on_the_parameter_file(fitted
     compute, naming the file."""
     earlier = json.loads((fitted[0] / "fit.json").read_text())
     base = ["fit", str(FIT_CFG), "--data", str(model_root), "--no-progress", "--no-figure"]
-    sets = _sets(['data.fit=["Animal12_110415_00_32:LM", "Animal12_110415_00_32:RM"]'])
+    sets = _sets([*FEW_SHARED, 'data.fit=["Animal12_110415_00_32:LM", "Animal12_110415_00_32:RM"]'])
     bad = tmp_path / "bad.json"
     bad.write_text("{}")
     assert main(base + ["--out", str(tmp_path / "b"), "--start-from", str(bad)] + sets) == 2
