@@ -7,7 +7,8 @@ Every JSON record under ``studies/results/`` and ``benchmarks/results/`` is list
   older than the code it describes, and a rerun may give other numbers;
 * where it is cheap, its summary numbers re-derived from its inputs, without running anything:
   a cross-validation's table (``cv.json``) from its folds' fit records, and the coverage study's
-  per-parameter and pooled coverage (``coverage.json``) from its data sets.
+  per-parameter and pooled coverage (``coverage.json``) from its data sets, and the
+  remaining-failures study's classes (``random_parameters*_remaining.json``) from its sets.
 
 Exits 1 when a re-derived number disagrees with the record; old and untraceable records are
 listed, not failed (they are the team's to rerun).
@@ -99,7 +100,34 @@ def check_coverage(path: Path) -> list[str]:
     return problems
 
 
-CHECKS = {"cv.json": check_cv, "coverage.json": check_coverage}
+def check_remaining(path: Path) -> list[str]:
+    """The remaining-failures study (``studies/remaining_failures.py``): its sets are its
+    campaign's remaining failures, each set's class is what its two solvers' ``ok`` give, and
+    the class counts are its sets'."""
+    record = json.loads(path.read_text())
+    name = _name(path)
+    campaign = json.loads((ROOT / record["campaign_record"]).read_text())
+    problems = []
+    if [r["sample"] for r in record["sets"]] != [r["sample"] for r in campaign["remaining_failures"]]:
+        problems.append(f"{name}: its sets are not the remaining failures of {record['campaign_record']}")
+    names = {(True, True): "both", (True, False): "fast, not stiff", (False, True): "stiff", (False, False): "neither"}
+    counts: dict[str, int] = {}
+    for r in record["sets"]:
+        kind = names[(r["ok"]["tsit5"], r["ok"]["kvaerno5"])]
+        counts[kind] = counts.get(kind, 0) + 1
+        if r["class"] != kind:
+            problems.append(f"{name}: set {r['sample']} class = {r['class']!r}, its solvers' ok give {kind!r}")
+    if record["classes"] != counts:
+        problems.append(f"{name}: classes = {record['classes']}, its sets give {counts}")
+    return problems
+
+
+CHECKS = {
+    "cv.json": check_cv,
+    "coverage.json": check_coverage,
+    "random_parameters_remaining.json": check_remaining,
+    "random_parameters_leg_remaining.json": check_remaining,
+}
 
 
 def main(argv: list[str] | None = None) -> int:

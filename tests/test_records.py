@@ -57,3 +57,15 @@ def test_records_check_catches_a_summary_edited_by_hand(tmp_path):
     cov["pooled_coverage_90"] = 0.9
     (tmp_path / "coverage.json").write_text(json.dumps(cov))
     assert any("pooled_coverage_90" in p for p in rc.check_coverage(tmp_path / "coverage.json"))
+
+
+def test_the_remaining_failures_record_is_what_its_sets_give(tmp_path):
+    """studies/remaining_failures.py: each set's class follows from which solver finished it,
+    the counts from the sets; a class edited by hand is caught twice (the set and the counts)."""
+    rc = _records_check()
+    path = rc.ROOT / "studies" / "results" / "random_parameters_remaining.json"
+    assert rc.check_remaining(path) == []
+    record = json.loads(path.read_text())
+    record["sets"][0]["class"] = "stiff" if record["sets"][0]["class"] != "stiff" else "neither"
+    (tmp_path / "random_parameters_remaining.json").write_text(json.dumps(record))
+    assert len(rc.check_remaining(tmp_path / "random_parameters_remaining.json")) == 2
