@@ -61,11 +61,18 @@ def test_records_check_catches_a_summary_edited_by_hand(tmp_path):
 
 def test_the_remaining_failures_record_is_what_its_sets_give(tmp_path):
     """studies/remaining_failures.py: each set's class follows from which solver finished it,
-    the counts from the sets; a class edited by hand is caught twice (the set and the counts)."""
+    the counts from the sets; a class or a count edited by hand is caught."""
     rc = _records_check()
     path = rc.ROOT / "studies" / "results" / "random_parameters_remaining.json"
     assert rc.check_remaining(path) == []
+    edited = tmp_path / "random_parameters_remaining.json"
     record = json.loads(path.read_text())
     record["sets"][0]["class"] = "stiff" if record["sets"][0]["class"] != "stiff" else "neither"
-    (tmp_path / "random_parameters_remaining.json").write_text(json.dumps(record))
-    assert len(rc.check_remaining(tmp_path / "random_parameters_remaining.json")) == 2
+    edited.write_text(json.dumps(record))
+    assert [p.split(": ", 1)[1].split(" class")[0] for p in rc.check_remaining(edited)] == [
+        f"set {record['sets'][0]['sample']}"
+    ]
+    record = json.loads(path.read_text())
+    record["classes"]["neither"] = record["classes"].get("neither", 0) + 1
+    edited.write_text(json.dumps(record))
+    assert any("classes = " in p for p in rc.check_remaining(edited))
