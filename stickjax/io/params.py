@@ -110,7 +110,9 @@ def _build_module(cls: type[eqx.Module], table: Any, where: str, provenance: dic
     return cls(**kwargs)
 
 
-def load_params(path: str | Path, system: str = "fe", overrides: dict[str, Any] | None = None):
+def load_params(
+    path: str | Path, system: str = "fe", overrides: dict[str, Any] | None = None
+) -> tuple[eqx.Module, dict[str, str]]:
     """Load a parameter file into a system module.
 
     Args:
