@@ -100,6 +100,17 @@ def check_coverage(path: Path) -> list[str]:
     return problems
 
 
+def _study(name: str) -> Any:
+    """A study module of this folder, imported by path (``studies/`` is not a package)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, ROOT / "studies" / f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def check_remaining(path: Path) -> list[str]:
     """The remaining-failures study (``studies/remaining_failures.py``): its sets are its
     campaign's remaining failures, each set's class is what its two solvers' ``ok`` give, and
@@ -110,10 +121,10 @@ def check_remaining(path: Path) -> list[str]:
     problems = []
     if [r["sample"] for r in record["sets"]] != [r["sample"] for r in campaign["remaining_failures"]]:
         problems.append(f"{name}: its sets are not the remaining failures of {record['campaign_record']}")
-    names = {(True, True): "both", (True, False): "fast, not stiff", (False, True): "stiff", (False, False): "neither"}
+    classify = _study("remaining_failures").classify  # the study's own rule
     counts: dict[str, int] = {}
     for r in record["sets"]:
-        kind = names[(r["ok"]["tsit5"], r["ok"]["kvaerno5"])]
+        kind = classify(r["ok"]["tsit5"], r["ok"]["kvaerno5"])
         counts[kind] = counts.get(kind, 0) + 1
         if r["class"] != kind:
             problems.append(f"{name}: set {r['sample']} class = {r['class']!r}, its solvers' ok give {kind!r}")

@@ -12,7 +12,7 @@ classifies each set by which solver finishes it:
 * ``both``: both finish at the larger budgets (the one with fewer steps is named);
 * ``neither``: neither finishes at ``factor`` times its budget.
 
-For each set it also counts the motoneurons' spikes (upward crossings of −20 mV on the 1 ms
+For each set it also counts the FE motoneurons' spikes (upward crossings of −20 mV on the 1 ms
 grid) in the run that finished: fast spiking is what costs the steps. The same sets, budgets
 and tolerances as the campaign, the sweep's own code path (``vmap``, no fallback).
 
@@ -40,6 +40,7 @@ from stickjax.app.records import git_state, versions  # noqa: E402
 from stickjax.fit import sweep as S  # noqa: E402
 from stickjax.fit.param_paths import Subject, set_values  # noqa: E402
 from stickjax.fit.random_params import random_samples  # noqa: E402
+from stickjax.solve.settings import SolverName  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 GIT_AT_START = git_state()
@@ -70,7 +71,8 @@ def classify(tsit5_ok: bool, kvaerno5_ok: bool) -> str:
 
 
 def mn_spikes(model, commands, values: dict, run: sj.RunSettings, solver: str) -> list[int]:
-    """The MNs' spikes after the transient in one run of the set with ``solver``."""
+    """The FE system's two MNs' spikes after the transient (the leg's FE block for the leg) in
+    one run of the set with ``solver``."""
     import diffrax as dfx
 
     s = set_values(Subject(model, commands), {k: jnp.asarray(v) for k, v in values.items()})
@@ -97,7 +99,10 @@ def main(argv: list[str] | None = None) -> int:
     samples, _ = random_samples(model, campaign["n"], seed=campaign["seed"], corner_fraction=0.1)
     subset = {k: np.asarray(v)[idx] for k, v in samples.items()}
     c = campaign["run"]
-    budgets = {"tsit5": c["max_steps"] * a.factor, "kvaerno5": campaign_stiff_budget(campaign) * a.factor}
+    budgets: dict[SolverName, int] = {
+        "tsit5": c["max_steps"] * a.factor,
+        "kvaerno5": campaign_stiff_budget(campaign) * a.factor,
+    }
     t0 = time.perf_counter()
     runs, rows = {}, []
     for solver, budget in budgets.items():

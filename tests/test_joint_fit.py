@@ -35,7 +35,7 @@ FAST_RUN = RunSettings(t_end_ms=5000.0, transient_ms=1500.0, rtol=1e-5, atol=1e-
 TINY = ["fit.steps=1", "fit.n_starts=1", *SMALL_FIT]
 # The job tests below check the job's protocol and records, which do not depend on how many
 # values are shared: two (one under a prior) instead of the config's eight. Each least-squares
-# step runs 1 + 2 × (free values) solves per trial-leg, so 4 free values instead of 10 halve it.
+# step runs 1 + 2 × (free values) solves per trial-leg: 9 with 4 free values instead of 21 with 10.
 FEW_SHARED = [
     'fit.shared=["springs.k_extensor_extension", "drive.angle_deg"]',
     'fit.priors={"springs.k_extensor_extension" = 0.25}',

@@ -69,9 +69,8 @@ def test_the_remaining_failures_record_is_what_its_sets_give(tmp_path):
     record = json.loads(path.read_text())
     record["sets"][0]["class"] = "stiff" if record["sets"][0]["class"] != "stiff" else "neither"
     edited.write_text(json.dumps(record))
-    assert [p.split(": ", 1)[1].split(" class")[0] for p in rc.check_remaining(edited)] == [
-        f"set {record['sets'][0]['sample']}"
-    ]
+    problems = rc.check_remaining(edited)
+    assert len(problems) == 1 and f"set {record['sets'][0]['sample']} class = " in problems[0], problems
     record = json.loads(path.read_text())
     record["classes"]["neither"] = record["classes"].get("neither", 0) + 1
     edited.write_text(json.dumps(record))
