@@ -1,4 +1,5 @@
-"""The stiff fallback: samples the explicit solver gives up on are run again with Kvaerno5."""
+"""The stiff fallback: samples the explicit solver gives up on are run again with Kvaerno5, and
+those Kvaerno5 gives up on too with Tsit5 at ten times its budget."""
 
 import diffrax
 import jax
@@ -27,15 +28,22 @@ def two_sets(fe_model):
     return {k: np.stack([v[1], np.asarray(base[k]).reshape(v[1].shape)]) for k, v in samples.items()}
 
 
+#: a fast-spiking random set (index 941 of the campaign, its MNs at 213 Hz): not stiff, so Kvaerno5
+#: cannot finish it in 2000 steps either, but Tsit5 does in about 8400 (studies/remaining_failures.py)
+FAST = 941
+
+
 @pytest.fixture(scope="module")
 def swept(fe_model, two_sets):
-    """The two sets and a third whose first swept value is NaN, with and without the fallback."""
-    three = {k: np.concatenate([v, v[1:]]) for k, v in two_sets.items()}
-    three[next(iter(three))][2] = np.nan
+    """The two sets, a third whose first swept value is NaN and the fast-spiking set, with and
+    without the fallback."""
+    samples, _ = random_samples(fe_model, 1000, seed=0, corner_fraction=0.1)
+    four = {k: np.concatenate([v, v[1:], samples[k][FAST : FAST + 1]]) for k, v in two_sets.items()}
+    four[next(iter(four))][2] = np.nan
     options = S.SweepOptions(run=RUN, chunk_size=8)
-    with_fallback = S.sweep(fe_model, commands(*FORWARD), three, options=options, progress=False)
+    with_fallback = S.sweep(fe_model, commands(*FORWARD), four, options=options, progress=False)
     explicit_only = S.sweep(
-        fe_model, commands(*FORWARD), three, options=S.SweepOptions(run=RUN, chunk_size=8, stiff_fallback=False),
+        fe_model, commands(*FORWARD), four, options=S.SweepOptions(run=RUN, chunk_size=8, stiff_fallback=False),
         progress=False,
     )  # fmt: skip
     return with_fallback, explicit_only
@@ -43,22 +51,28 @@ def swept(fe_model, two_sets):
 
 def test_the_explicit_solver_gives_up_on_the_stiff_set_and_kvaerno5_finishes_it(swept):
     fb, explicit = swept
-    assert list(explicit.metrics["ok"]) == [False, True, False]
-    assert S.FAILURES[int(explicit.metrics["failure"][0])] == "step budget"
-    assert list(fb.metrics["ok"]) == [True, True, False]
-    assert list(fb.metrics["solver"]) == ["kvaerno5", "tsit5", "tsit5"]
+    assert list(explicit.metrics["ok"]) == [False, True, False, False]
+    assert [S.FAILURES[int(i)] for i in explicit.metrics["failure"][[0, 3]]] == ["step budget"] * 2
+    assert list(fb.metrics["ok"]) == [True, True, False, True]
+    assert list(fb.metrics["solver"]) == ["kvaerno5", "tsit5", "tsit5", "tsit5"]
     assert fb.metrics["num_steps"][0] < RUN.max_steps
+    # the fast set: Kvaerno5 gave up on it too, and Tsit5 finished it with more than its budget
+    assert RUN.max_steps < fb.metrics["num_steps"][3] <= 10 * RUN.max_steps
     # the NaN set fails too, but its vector field is NaN at the start: no stiff problem, not tried
     assert fb.fallback == {
-        "solver": "kvaerno5", "tried": 1, "finished": 1, "wall_time_s": fb.fallback["wall_time_s"],
+        "solver": "kvaerno5", "tried": 2, "finished": 1, "wall_time_s": fb.fallback["wall_time_s"],
         "not_tried_non_finite_start": 1,
+        "long_retry": {
+            "solver": "tsit5", "max_steps": 10 * RUN.max_steps, "tried": 1, "finished": 1,
+            "wall_time_s": fb.fallback["long_retry"]["wall_time_s"],
+        },
     }  # fmt: skip
-    assert fb.solver_counts() == {"kvaerno5": 1, "tsit5": 1}  # finished samples per solver
+    assert fb.solver_counts() == {"kvaerno5": 1, "tsit5": 2}  # finished samples per solver
     # only the failed sample was run again: the other keeps its explicit result
     assert np.isfinite(fb.metrics["fti_min_deg"][1])
     for k in ("fti_min_deg", "fti_max_deg", "num_steps"):  # no whole cycle in 0.4 s: no period
         assert fb.metrics[k][1] == explicit.metrics[k][1], k
-    assert list(explicit.metrics["solver"]) == ["tsit5", "tsit5", "tsit5"] and explicit.fallback is None
+    assert list(explicit.metrics["solver"]) == ["tsit5"] * 4 and explicit.fallback is None
 
 
 def test_the_table_names_the_solver_of_each_row(swept, tmp_path):
@@ -66,7 +80,7 @@ def test_the_table_names_the_solver_of_each_row(swept, tmp_path):
     fb.write_csv(tmp_path / "sweep.csv")
     header, *rows = (tmp_path / "sweep.csv").read_text().splitlines()
     col = header.split(",").index("solver")
-    assert [r.split(",")[col] for r in rows] == ["kvaerno5", "tsit5", "tsit5"]
+    assert [r.split(",")[col] for r in rows] == ["kvaerno5", "tsit5", "tsit5", "tsit5"]
 
 
 def test_simulate_auto_falls_back_where_the_explicit_run_gives_up(fe_model, two_sets):
@@ -95,8 +109,15 @@ def test_simulate_auto_falls_back_where_the_explicit_run_gives_up(fe_model, two_
 def test_the_sweep_table_of_a_job_file_switches_the_fallback():
     cfg = f"{ROOT}/configs/sweep_gapp.toml"
     assert load_sweep_job(cfg).options.stiff_fallback is True
+    on = load_sweep_job(cfg).options
+    assert on.long_retry_options().run.max_steps == on.long_retry_factor * on.run.max_steps
     off = load_sweep_job(cfg, ["sweep.stiff_fallback=false", "sweep.stiff_max_steps=2000"]).options
     assert off.stiff_fallback is False and off.stiff_options().run.max_steps == 2000
+    short = load_sweep_job(cfg, ["sweep.long_retry=false"]).options
+    with pytest.raises(ValueError, match="no long explicit pass"):
+        short.long_retry_options()
+    with pytest.raises(Exception, match="long_retry_factor"):
+        load_sweep_job(cfg, ["sweep.long_retry_factor=1"])
     assert off.stiff_options().run.solver == "kvaerno5" and off.stiff_options().backend == "vmap"
     with pytest.raises(Exception, match="stiff_solver"):
         load_sweep_job(cfg, ["sweep.stiff_solver=tsit5"])

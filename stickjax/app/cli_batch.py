@@ -64,6 +64,12 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             f"stickjax: the explicit solver gave up on {fb['tried']} samples; {fb['solver']} finished "
             f"{fb['finished']} of them ({fb['wall_time_s']:.1f} s; the solver column of sweep.csv)"
         )
+    long = (fb or {}).get("long_retry")
+    if long and long["tried"]:
+        say(
+            f"stickjax: {long['solver']} with {long['max_steps']} steps finished {long['finished']} of the "
+            f"{long['tried']} left ({long['wall_time_s']:.1f} s)"
+        )
     if fb and fb.get("not_tried_non_finite_start"):
         say(
             f"stickjax: {fb['not_tried_non_finite_start']} failed samples have a vector field that is not finite "

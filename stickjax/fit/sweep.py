@@ -234,8 +234,9 @@ def sweep(
 def _stiff_fallback(
     result: SweepResult, model: Any, commands: Any, options: SweepOptions, devices: list, progress: bool
 ) -> SweepResult:
-    """Run the samples the explicit solver gave up on again with the stiff one (a sweep of
-    those samples alone, on the same devices and processes) and put their rows in the table."""
+    """Run the samples the explicit solver gave up on again with the stiff one, and those that
+    one gives up on too with the explicit solver at ``long_retry_factor`` times its budget (each
+    a sweep of those samples alone, on the first device), and put their rows in the table."""
     failed = np.isin(result.metrics["failure"], STIFF_RETRIED)
     # a sample whose vector field is not finite at its start (a NaN parameter, say) is no stiff
     # problem: Kvaerno5 would only spend its whole budget on it
@@ -244,22 +245,41 @@ def _stiff_fallback(
         "solver": options.stiff_solver, "tried": int(retry.sum()), "finished": 0, "wall_time_s": 0.0,
         "not_tried_non_finite_start": int(np.sum(failed & ~retry)),
     }  # fmt: skip
-    if not retry.any():
-        return result
-    stiff = options.stiff_options()
+    if options.long_retry:
+        long = options.long_retry_options()
+        result.fallback["long_retry"] = {
+            "solver": long.run.solver_name, "max_steps": long.run.max_steps, "tried": 0, "finished": 0,
+            "wall_time_s": 0.0,
+        }  # fmt: skip
     # on the first local device only: the implicit solvers do not run inside shard_map (_run_chunk)
+    finished, wall = _rerun(result, retry, model, commands, options.stiff_options(), devices[:1], progress)
+    result.fallback.update(finished=finished, wall_time_s=wall)
+    if options.long_retry:
+        retry = retry & np.isin(result.metrics["failure"], STIFF_RETRIED)
+        finished, wall = _rerun(result, retry, model, commands, long, devices[:1], progress)
+        result.fallback["long_retry"].update(tried=int(retry.sum()), finished=finished, wall_time_s=wall)
+    return result
+
+
+def _rerun(
+    result: SweepResult, which: np.ndarray, model: Any, commands: Any, options: SweepOptions, devices: list,
+    progress: bool,
+) -> tuple[int, float]:  # fmt: skip
+    """Sweep the samples ``which`` of ``result`` again with ``options`` and put their rows in its
+    table (and the time in its ``wall_time_s``). Returns how many finished, and the time (s)."""
+    if not which.any():
+        return 0, 0.0
     again = sweep(
-        model, commands, {k: v[retry] for k, v in result.samples.items()}, options=stiff, devices=devices[:1],
+        model, commands, {k: v[which] for k, v in result.samples.items()}, options=options, devices=devices,
         progress=progress,
     )  # fmt: skip
     for k, v in again.metrics.items():
         column = result.metrics[k]
         if column.dtype.kind == "U" and v.dtype.itemsize > column.dtype.itemsize:
             column = result.metrics[k] = column.astype(v.dtype)
-        column[retry] = v
-    result.fallback.update(finished=int(again.metrics["ok"].sum()), wall_time_s=again.wall_time_s)
+        column[which] = v
     result.wall_time_s += again.wall_time_s
-    return result
+    return int(again.metrics["ok"].sum()), again.wall_time_s
 
 
 def _finite_start(model: Any, commands: Any, samples: Mapping[str, np.ndarray], which: np.ndarray) -> np.ndarray:

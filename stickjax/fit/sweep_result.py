@@ -33,7 +33,10 @@ class SweepResult:
         fallback: the stiff fallback's ``solver``, how many samples it ``tried`` and
             ``finished``, and its ``wall_time_s`` (included in ``wall_time_s``); how many
             failed samples it did not try because their vector field is not finite at the
-            start (``not_tried_non_finite_start``: a NaN parameter, say); ``None`` when it was off. ``metrics["solver"]`` names the solver of each row's result.
+            start (``not_tried_non_finite_start``: a NaN parameter, say); under ``long_retry`` the
+            same for the last pass, the explicit solver at ``max_steps`` (a longer budget) on
+            the samples the stiff solver did not finish either; ``None`` when the fallback was
+            off. ``metrics["solver"]`` names the solver of each row's result.
     """
 
     samples: dict[str, np.ndarray]

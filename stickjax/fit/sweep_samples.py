@@ -66,8 +66,12 @@ class SweepOptions:
     ``stiff_fallback``: the samples that the explicit solver gives up on (its step budget ran
     out, or its step size collapsed: failures 1 and 3 of :data:`FAILURES`) are run again, and
     only those, with the implicit ``stiff_solver`` (diffrax ESDIRK, the same tolerances, its own
-    budget ``stiff_max_steps``; ``None``: the explicit run's), through ``vmap``. The table's
-    ``solver`` column says whose result each row holds.
+    budget ``stiff_max_steps``; ``None``: the explicit run's), through ``vmap``. The samples that
+    the stiff solver does not finish either are run once more with the explicit solver at
+    ``long_retry_factor`` times its budget (``long_retry = False``: no such pass): most of them spike fast
+    rather than being stiff, so an explicit method needs more steps, and an implicit one cannot
+    take longer ones (``studies/remaining_failures.py``). The table's ``solver`` column says
+    whose result each row holds (``num_steps`` above ``max_steps`` marks the long pass).
     """
 
     run: RunSettings = RunSettings()
@@ -77,6 +81,8 @@ class SweepOptions:
     stiff_fallback: bool = True
     stiff_solver: Literal["kvaerno3", "kvaerno5"] = "kvaerno5"
     stiff_max_steps: Annotated[int, Field(ge=1)] | None = None
+    long_retry: bool = True
+    long_retry_factor: Annotated[int, Field(ge=2)] = 10
     #: lanes per program instance of the ``"kernel"`` backend (``None``: 32 on a GPU, 8 in
     #: interpret mode; :func:`stickjax.solve.kernel.solve_lanes`)
     kernel_block: Annotated[int, Field(ge=1)] | None = None
@@ -87,6 +93,14 @@ class SweepOptions:
         run = dataclasses.replace(
             self.run, solver=self.stiff_solver, max_steps=self.stiff_max_steps or self.run.max_steps
         )
+        return dataclasses.replace(self, run=run, backend="vmap", stiff_fallback=False)
+
+    def long_retry_options(self) -> SweepOptions:
+        """The options of the last pass: the explicit solver at ``long_retry_factor`` times its
+        step budget, through vmap, with no fallback of its own."""
+        if not self.long_retry:
+            raise ValueError("long_retry is off: the sweep has no long explicit pass")
+        run = dataclasses.replace(self.run, max_steps=self.long_retry_factor * self.run.max_steps)
         return dataclasses.replace(self, run=run, backend="vmap", stiff_fallback=False)
 
 
