@@ -8,7 +8,8 @@ Every JSON record under ``studies/results/`` and ``benchmarks/results/`` is list
 * where it is cheap, its summary numbers re-derived from its inputs, without running anything:
   a cross-validation's table (``cv.json``) from its folds' fit records, and the coverage study's
   per-parameter and pooled coverage (``coverage.json``) from its data sets, and the
-  remaining-failures study's classes (``random_parameters*_remaining.json``) from its sets.
+  remaining-failures study's classes (``random_parameters*_remaining.json``) from its sets
+  (which must hold every remaining failure of its campaign).
 
 Exits 1 when a re-derived number disagrees with the record; old and untraceable records are
 listed, not failed (they are the team's to rerun).
@@ -112,15 +113,19 @@ def _study(name: str) -> Any:
 
 
 def check_remaining(path: Path) -> list[str]:
-    """The remaining-failures study (``studies/remaining_failures.py``): its sets are its
-    campaign's remaining failures, each set's class is what its two solvers' ``ok`` give, and
-    the class counts are its sets'."""
+    """The remaining-failures study (``studies/remaining_failures.py``): every remaining failure
+    of its campaign's committed record is one of its sets (the study was run on that campaign,
+    or on an earlier one with a weaker fallback, which leaves a superset), each set's class is
+    what its two solvers' ``ok`` give, and the class counts are its sets'."""
     record = json.loads(path.read_text())
     name = _name(path)
     campaign = json.loads((ROOT / record["campaign_record"]).read_text())
     problems = []
-    if [r["sample"] for r in record["sets"]] != [r["sample"] for r in campaign["remaining_failures"]]:
-        problems.append(f"{name}: its sets are not the remaining failures of {record['campaign_record']}")
+    unexplained = {r["sample"] for r in campaign["remaining_failures"]} - {r["sample"] for r in record["sets"]}
+    if unexplained:
+        problems.append(
+            f"{name}: remaining failures {sorted(unexplained)} of {record['campaign_record']} are not among its sets"
+        )
     classify = _study("remaining_failures").classify  # the study's own rule
     counts: dict[str, int] = {}
     for r in record["sets"]:

@@ -84,3 +84,45 @@ def data_root():
     if not (root / d.DATASET / "csv").is_dir():
         pytest.skip(f"recorded data not found at {root / d.DATASET} (set STICKJAX_DATA to the data root)")
     return root
+
+
+# ------------------------------------------------------------------------------------------
+# Where a test's time goes: STICKJAX_TEST_PROFILE=<folder> writes, per pytest-xdist worker, the
+# seconds each test (set-up, call and tear-down together) spent tracing, lowering to MLIR and
+# compiling in XLA, from JAX's own monitoring events; the rest is running and Python.
+# `python tests/profile_summary.py <folder>` sums them.
+_PROFILE = os.environ.get("STICKJAX_TEST_PROFILE")
+if _PROFILE:
+    import json
+    import time
+
+    from jax._src import monitoring
+
+    _EVENTS = {
+        "/jax/core/compile/jaxpr_trace_duration": "trace_s",
+        "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s",
+        "/jax/core/compile/backend_compile_duration": "compile_s",
+        "/jax/compilation_cache/cache_retrieval_time_sec": "cache_read_s",
+    }
+    _now: dict[str, float] = {}
+    _rows: dict[str, dict[str, float]] = {}
+
+    def _listen(event: str, duration: float, **_: object) -> None:
+        key = _EVENTS.get(event)
+        if key:
+            _now[key] = _now.get(key, 0.0) + duration
+
+    monitoring.register_event_duration_secs_listener(_listen)
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_protocol(item, nextitem):
+        _now.clear()
+        t0 = time.perf_counter()
+        yield
+        _rows[item.nodeid] = {"wall_s": time.perf_counter() - t0, **_now}
+
+    def pytest_sessionfinish(session):
+        worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
+        os.makedirs(_PROFILE, exist_ok=True)
+        with open(os.path.join(_PROFILE, f"{worker}.json"), "w") as f:
+            json.dump(_rows, f, indent=1)

@@ -61,7 +61,8 @@ def test_records_check_catches_a_summary_edited_by_hand(tmp_path):
 
 def test_the_remaining_failures_record_is_what_its_sets_give(tmp_path):
     """studies/remaining_failures.py: each set's class follows from which solver finished it,
-    the counts from the sets; a class or a count edited by hand is caught."""
+    the counts from the sets; a class or a count edited by hand, or a remaining failure of the
+    campaign that the study left out, is caught."""
     rc = _records_check()
     path = rc.ROOT / "studies" / "results" / "random_parameters_remaining.json"
     assert rc.check_remaining(path) == []
@@ -75,3 +76,10 @@ def test_the_remaining_failures_record_is_what_its_sets_give(tmp_path):
     record["classes"]["neither"] = record["classes"].get("neither", 0) + 1
     edited.write_text(json.dumps(record))
     assert any("classes = " in p for p in rc.check_remaining(edited))
+    # a remaining failure of the campaign that the study never ran is caught
+    record = json.loads(path.read_text())
+    campaign = json.loads((rc.ROOT / record["campaign_record"]).read_text())
+    first = campaign["remaining_failures"][0]["sample"]
+    record["sets"] = [r for r in record["sets"] if r["sample"] != first]
+    edited.write_text(json.dumps(record))
+    assert any(f"remaining failures [{first}]" in p for p in rc.check_remaining(edited))
