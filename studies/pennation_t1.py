@@ -19,6 +19,7 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 
 import stickjax as sj  # noqa: E402
+from stickjax.app.records import write_json  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 PRINTED_DEG = {"extensor": 13.5, "flexor": 12.6}
@@ -64,7 +65,7 @@ def main() -> dict:
     }
     record = {"study": "pennation_t1", "published": PUBLISHED, "readings": rows}
     out = ROOT / "studies" / "results" / "pennation_t1.json"
-    out.write_text(json.dumps(record, indent=2) + "\n")
+    write_json(out, record)  # with the git commit that made it
     print(json.dumps(rows, indent=2))
     return record
 

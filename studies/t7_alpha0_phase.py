@@ -27,6 +27,7 @@ jax.config.update("jax_enable_x64", True)
 
 import stickjax as sj  # noqa: E402
 from stickjax.analysis import leg_measures as lm  # noqa: E402
+from stickjax.app.records import write_json  # noqa: E402
 from stickjax.model.leg import LegCommands  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -139,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
     record = run(args.phases)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "t7_alpha0_phase.json").write_text(json.dumps(record, indent=2) + "\n")
+    write_json(out / "t7_alpha0_phase.json", record)  # with the git commit that made it
     figure(record, out / "t7_alpha0_phase.png")
     print(json.dumps({k: record[k] for k in ("named_command_times", "retractor_onset_delay")}, indent=2))
     return 0
