@@ -22,14 +22,11 @@ a one-parameter descent, for a held-out trial-leg.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 import os
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -40,9 +37,10 @@ from stickjax.fit.drive_levels import LEVEL, level_grid, levels_for_periods, pic
 from stickjax.fit.fit import cycles_in_window, require_float64
 from stickjax.fit.gait_phase_loss import has_stance, stance_margin_deg
 from stickjax.fit.joint_result import JointResult, joint_result
-from stickjax.fit.joint_spec import JointOptions, JointSpec
+from stickjax.fit.joint_spec import JointOptions, JointSpec, joint_fingerprint
 from stickjax.fit.least_squares import least_squares, screen_candidates, screen_starts, solver_record
 from stickjax.fit.likelihood import TrialData, nll_residuals, nll_terms
+from stickjax.fit.measurement import NEUTRAL, legs_of, on_recording_scale, per_trial_measurement
 from stickjax.fit.param_paths import Subject, get_values, set_values
 from stickjax.fit.uncertainty import forward_mode
 
@@ -54,6 +52,7 @@ class _Static:
     priors: tuple[tuple[str, float], ...]
     options: JointOptions
     n_cycles: int
+    per_leg: tuple[tuple[str, Constraint], ...] = ()
 
 
 def _values(free: dict[str, jax.Array], pairs) -> dict[str, jax.Array]:
@@ -64,19 +63,25 @@ def _per_trial_runs(free: dict[str, jax.Array], args, static: _Static, measure):
     """Every trial-leg's run at ``free``, reduced by ``measure(traj, target, sigma, n, margin,
     phases)`` under ``vmap`` (``margin``: the leg's stance margin, ``None`` for the FE system;
     ``phases``: the recorded gait phases, ``None`` without gait-phase terms); also the trained
-    values in the constrained space (the priors' arguments)."""
-    subject, targets, noise, n_used, _, phases = args
+    values in the constrained space (the priors' arguments). With a measurement model (per-leg
+    offset and gain, :mod:`stickjax.fit.measurement`) each trial-leg's targets are compared on
+    its leg's scale."""
+    subject, targets, noise, n_used, _, phases, leg_index = args
     o = static.options
     shared = _values(free, static.shared)
     per = _values(free, static.per_trial)
+    legs = _values(free, static.per_leg)
+    offset, gain = per_trial_measurement(legs, leg_index)
     base = set_values(subject, shared)
 
-    def one(vals, target, sigma, n, ph):
+    def one(vals, target, sigma, n, ph, off, g):
         trial = set_values(base, vals)
         traj = trial.run(o.run.for_gradients())
+        if static.per_leg:
+            target, sigma = on_recording_scale(target, sigma, off, g)
         return measure(traj, target, sigma, n, stance_margin_deg(trial.model, traj), ph)
 
-    return jax.vmap(one)(per, targets, noise, n_used, phases), {**shared, **per}
+    return jax.vmap(one)(per, targets, noise, n_used, phases, offset, gain), {**shared, **per, **legs}
 
 
 def _nll_kwargs(static: _Static) -> dict[str, Any]:
@@ -147,6 +152,7 @@ def _static(spec: JointSpec, options: JointOptions, data: Sequence[TrialData]) -
         tuple(spec.priors.items()),
         step_options,
         max(cycles_in_window([d.targets], options) for d in data),
+        tuple(spec.per_leg.items()),
     )
 
 
@@ -154,9 +160,12 @@ def _static(spec: JointSpec, options: JointOptions, data: Sequence[TrialData]) -
 # The fit.
 
 
-def _starts(subject: Subject, spec: JointSpec, options: JointOptions, levels0: np.ndarray) -> dict[str, jax.Array]:
-    """Free-coordinate starts: start 0 is the model (levels from the period search), the others
-    jitter it by ``options.start_spread`` (seeded)."""
+def _starts(
+    subject: Subject, spec: JointSpec, options: JointOptions, levels0: np.ndarray, n_legs: int = 0
+) -> dict[str, jax.Array]:
+    """Free-coordinate starts: start 0 is the model (levels from the period search; the
+    ``n_legs`` legs' measurement models neutral), the others jitter it by
+    ``options.start_spread`` (seeded)."""
     n_trials = levels0.shape[0]
     values = get_values(subject, [*spec.shared, *spec.per_trial])
     for p, c in spec.shared.items():
@@ -166,6 +175,10 @@ def _starts(subject: Subject, spec: JointSpec, options: JointOptions, levels0: n
         v = levels0 if p == LEVEL else np.broadcast_to(values[p], (n_trials, *np.shape(values[p])))
         c.check(p, np.asarray(v))
         base[p] = np.asarray(c.to_free(jnp.asarray(v)))
+    if spec.per_leg and not n_legs:
+        raise ValueError("per-leg values need the number of legs (n_legs)")
+    for p, c in spec.per_leg.items():
+        base[p] = np.asarray(c.to_free(jnp.full((n_legs,), NEUTRAL[p])))
     rng = np.random.default_rng(options.seed)
     starts = [
         {p: z + (options.start_spread * rng.standard_normal(z.shape) if i else 0.0) for p, z in base.items()}
@@ -179,8 +192,8 @@ def _screened_starts(begin, spec, options, data, levels0, args, progress, log):
     screen record)``."""
     static = _static(spec, options, data)
     if options.screen_points:
-        first = _starts(begin, spec, dataclasses.replace(options, n_starts=1), levels0)
-        constraints = {**spec.shared, **spec.per_trial}
+        first = _starts(begin, spec, dataclasses.replace(options, n_starts=1), levels0, len(legs_of(data)[0]))
+        constraints = {**spec.shared, **spec.per_trial, **spec.per_leg}
         candidates = screen_candidates(
             first, constraints, spec.priors, args[4], options.screen_points, options.screen_factor, options.seed
         )
@@ -192,7 +205,8 @@ def _screened_starts(begin, spec, options, data, levels0, args, progress, log):
             _joint_loss, candidates, args, static, options.n_starts, chunk=chunk, progress=progress
         )
     else:
-        free0, picked, screened = _starts(begin, spec, options, levels0), np.arange(options.n_starts), np.asarray([])
+        free0 = _starts(begin, spec, options, levels0, len(legs_of(data)[0]))
+        picked, screened = np.arange(options.n_starts), np.asarray([])
     return free0, {"picked": picked, "losses": screened}
 
 
@@ -236,25 +250,6 @@ def _cmaes_descent(begin, spec, options, data, levels0, args, progress, log):
     return descent, screen
 
 
-def _fingerprint(
-    spec: JointSpec, options: JointOptions, data: Sequence[TrialData], subject: Subject, begin: Subject
-) -> str:
-    payload = {
-        "spec": [repr(sorted(spec.shared.items())), repr(sorted(spec.per_trial.items())), sorted(spec.priors.items())],
-        "options": repr(dataclasses.replace(options, steps=1, checkpoint_every=1, max_wall_s=0.0)),
-        "trials": [d.label for d in data],
-        "targets": [
-            np.asarray(x).round(9).tolist() for d in data for x in jax.tree.leaves((d.targets, d.noise, d.phases))
-        ],
-        "start": [
-            np.asarray(x).round(12).tolist()
-            for s in (subject, begin)
-            for x in jax.tree.leaves(eqx.filter(s, eqx.is_array))
-        ],
-    }
-    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
-
-
 def check_trials(data: Sequence[TrialData]) -> None:
     """Raise ``ValueError`` for no trial-legs or one named twice."""
     if not data:
@@ -275,7 +270,7 @@ def joint_loss_function(subject: Subject, data: Sequence[TrialData], spec: Joint
         raise ValueError("likelihood.gait_phase needs the leg (system = 'leg'): the FE system has no stance")
     centres = {p: jnp.log(jnp.asarray(get_values(subject, [p])[p])) for p in spec.priors}
     static = _static(spec, options, data)
-    args = (subject, targets, noise, n_used, centres, phases)
+    args = (subject, targets, noise, n_used, centres, phases, jnp.asarray(legs_of(data)[1]))
     return (lambda free: _joint_loss(free, args, static)), args, static
 
 
@@ -355,7 +350,7 @@ def joint_fit(
         if options.method == "cmaes":
             result.solver["evaluations"] = descent.state["evaluations"]
         return result
-    free0 = _starts(begin, spec, options, lv)
+    free0 = _starts(begin, spec, options, lv, len(legs_of(data)[0]))
     descent = descend(
         _joint_loss,
         free0,
@@ -363,7 +358,7 @@ def joint_fit(
         static,
         **options.descend_kwargs(),
         checkpoint=checkpoint,
-        fingerprint=_fingerprint(spec, options, data, subject, begin),
+        fingerprint=joint_fingerprint(spec, options, data, subject, begin),
         resume=resume,
         progress=progress,
         log=log,

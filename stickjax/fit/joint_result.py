@@ -12,6 +12,7 @@ import numpy as np
 
 from stickjax.fit.descent import Descent
 from stickjax.fit.likelihood import TrialData
+from stickjax.fit.measurement import legs_of
 from stickjax.fit.param_paths import Subject, get_values, set_values
 from stickjax.model.numerics import finite_or_none
 
@@ -23,7 +24,8 @@ class JointResult:
     Attributes:
         subject: the start subject with the best start's *shared* values.
         trials: trial-leg labels; ``conditions`` their recorded covariate.
-        shared: path → best value; ``per_trial``: path → best value per trial-leg.
+        shared: path → best value; ``per_trial``: path → best value per trial-leg;
+        ``per_leg``: path → leg → best value (the measurement model, :mod:`stickjax.fit.measurement`).
         shared_per_start, per_trial_per_start: every start's best values.
         best_start, best_loss, loss_history, failed, converged, steps_run: as :class:`~stickjax.FitResult`.
         stopped: why the descent ended; backtracks: per start, the non-finite steps it retried
@@ -57,6 +59,7 @@ class JointResult:
     wall_time_s: float
     #: the least-squares fitter's record (exit flags, convergence, the screen); None for Adam
     solver: dict[str, Any] | None = None
+    per_leg: dict[str, dict[str, float]] = dataclasses.field(default_factory=dict)
 
     def trial_subject(self, i: int) -> Subject:
         """The fitted subject of trial-leg ``i`` (shared values plus its own)."""
@@ -73,6 +76,7 @@ class JointResult:
             "conditions": self.conditions,
             "shared": self.shared,
             "per_trial": self.per_trial,
+            "per_leg": self.per_leg,
             "provenance": self.provenance,
             "best_start": self.best_start,
             "best_loss": [finite_or_none(x) for x in self.best_loss],
@@ -117,6 +121,8 @@ def joint_result(
     best_loss, b = descent.best()
     shared_all = {p: np.asarray(c.from_free(best_free[p])) for p, c in spec.shared.items()}
     per_all = {p: np.asarray(c.from_free(best_free[p])) for p, c in spec.per_trial.items()}
+    legs = legs_of(data)[0] if spec.per_leg else ()
+    per_leg = {p: dict(zip(legs, np.asarray(c.from_free(best_free[p][b])).tolist())) for p, c in spec.per_leg.items()}
     fitted = set_values(subject, {p: v[b] for p, v in shared_all.items()})
     _, aux = jax.jit(loss)(jax.tree.map(lambda x: x[b], best_free))
     terms = [{k: float(v[i]) for k, v in aux["terms"].items()} for i in range(len(data))]
@@ -149,8 +155,9 @@ def joint_result(
         prior_nll=float(aux["prior"]),
         priors=priors,
         scales=[d.scales() for d in data],
-        provenance={p: note for p in [*spec.shared, *spec.per_trial]},
+        provenance={p: note for p in [*spec.shared, *spec.per_trial, *spec.per_leg]},
         wall_time_s=wall,
+        per_leg=per_leg,
     )
 
 

@@ -5,17 +5,25 @@ optimiser, the screen, the likelihood and the runs)."""
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
-from typing import Annotated, Literal
+import hashlib
+import json
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING, Annotated, Literal
 
+import equinox as eqx
+import jax
+import numpy as np
 from pydantic import Field
 from pydantic.dataclasses import dataclass
 
 from stickjax.fit.constraints import Bounded, Constraint
 from stickjax.fit.drive_levels import LEVEL
 from stickjax.fit.fit import DescentOptions
-from stickjax.fit.likelihood import LikelihoodSettings
+from stickjax.fit.likelihood import LikelihoodSettings, TrialData
 from stickjax.solve.settings import STRICT
+
+if TYPE_CHECKING:
+    from stickjax.fit.param_paths import Subject
 
 
 @dataclass(frozen=True, config=STRICT)
@@ -50,15 +58,25 @@ class JointOptions(DescentOptions):
 
 @dataclasses.dataclass(frozen=True)
 class JointSpec:
-    """What a joint fit trains: ``shared`` and ``per_trial`` paths with their constraints, and
-    ``priors`` (path → standard deviation of ``ln x``, log-normal around the start value)."""
+    """What a joint fit trains: ``shared`` and ``per_trial`` paths with their constraints,
+    ``priors`` (path → standard deviation of ``ln x``, log-normal around the start value), and
+    ``per_leg`` values, one per leg (LM, RM) shared by every trial-leg of that leg: the
+    measurement model's offset and gain (:data:`stickjax.fit.measurement.MEASUREMENT`, issue
+    33's variant b; started at no offset and a gain of 1)."""
 
     shared: Mapping[str, Constraint]
     per_trial: Mapping[str, Constraint] = dataclasses.field(default_factory=lambda: {LEVEL: Bounded(-0.15, 0.15)})
     priors: Mapping[str, float] = dataclasses.field(default_factory=dict)
+    per_leg: Mapping[str, Constraint] = dataclasses.field(default_factory=dict)
 
     def check(self) -> None:
         """Raise ``ValueError`` naming the entry for an inconsistent spec."""
+        from stickjax.fit.measurement import check_per_leg
+
+        check_per_leg(self.per_leg)
+        on_legs = sorted(set(self.priors) & set(self.per_leg))
+        if on_legs:
+            raise ValueError(f"priors on the per-leg values {', '.join(on_legs)} are not supported")
         both = sorted(set(self.shared) & set(self.per_trial))
         if both:
             raise ValueError(f"{', '.join(both)}: declared both shared and per trial; choose one")
@@ -75,4 +93,30 @@ class JointSpec:
             raise ValueError(f"{', '.join(commands)}: a joint fit sets the drives through the drive line (drive.*)")
 
 
-__all__ = ["JointOptions", "JointSpec"]
+def joint_fingerprint(
+    spec: JointSpec, options: JointOptions, data: Sequence[TrialData], subject: Subject, begin: Subject
+) -> str:
+    """The name of a joint fit (its spec, options, trial-legs, targets and start): an Adam
+    checkpoint of another fit is refused."""
+    payload = {
+        "spec": [
+            repr(sorted(spec.shared.items())),
+            repr(sorted(spec.per_trial.items())),
+            sorted(spec.priors.items()),
+            repr(sorted(spec.per_leg.items())),
+        ],
+        "options": repr(dataclasses.replace(options, steps=1, checkpoint_every=1, max_wall_s=0.0)),
+        "trials": [d.label for d in data],
+        "targets": [
+            np.asarray(x).round(9).tolist() for d in data for x in jax.tree.leaves((d.targets, d.noise, d.phases))
+        ],
+        "start": [
+            np.asarray(x).round(12).tolist()
+            for s in (subject, begin)
+            for x in jax.tree.leaves(eqx.filter(s, eqx.is_array))
+        ],
+    }
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
+
+
+__all__ = ["JointOptions", "JointSpec", "joint_fingerprint"]
