@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.stickjax-installed
 
-.PHONY: demo test docs records-check test-slow lint bench bench-fit bench-fit-lm bench-cmaes bench-replay calibrate calibrate-leg t7-phase t9b t8-variants loss-jumps fit cv fit-shape stairs-vs-flat random-params remaining-failures sensitivity replay-recorded clean
+.PHONY: demo test docs records-check test-slow lint bench bench-fit bench-fit-lm bench-cmaes bench-replay calibrate calibrate-leg t7-phase t9b t8-variants loss-jumps fit cv fit-shape stairs-vs-flat random-params remaining-failures step-budget sensitivity replay-recorded clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -106,6 +106,10 @@ random-params: $(STAMP)
 remaining-failures: $(STAMP)
 	$(PY) studies/remaining_failures.py
 	$(PY) studies/remaining_failures.py --system leg
+
+# Where the sets random-params leaves failed spend their steps (Tsit5 at the campaign's budget).
+step-budget: $(STAMP)
+	$(PY) studies/step_budget.py
 
 # Replay of a recorded six-leg trial (needs ../shared/data or STICKJAX_DATA).
 replay-recorded: $(STAMP)

@@ -6,12 +6,15 @@ then Kvaerno5, then Tsit5 at 10x its budget). This study reruns each of them onc
 the campaign's own budget and tolerances, saving every step (``SaveAt(steps=True)``), and
 reports how far it got and what held its steps small:
 
-* ``t_reached_ms`` of the run's ``t_end_ms``, and the median step size over the last 1000
-  steps (ms);
-* ``fastest``: the three state components that moved most per step relative to the tolerance,
-  ``|Δy| / (atol + rtol |y|)``, median over the last 1000 steps; for the first of them, how
-  often its per-step change flips sign (``flips_per_ms``: an oscillation at about half that
-  many kHz, or noise from rejected steps);
+* ``t_reached_ms`` of the run's ``t_end_ms`` when the budget ran out, and the median step
+  size over the last 1000 steps (ms);
+* ``fastest_rates``: at the last state reached, the three state components whose rate of
+  change is largest relative to the tolerance, ``|dy/dt| / (atol + rtol |y|)`` per ms (its
+  inverse is the time scale an explicit step has to resolve);
+* ``fastest_moves`` (where steps were saved): the three components that moved most per step
+  relative to the tolerance, median over the last 1000 steps, and for the first of them how
+  often its per-step change flips sign (``flips_per_ms``); ``median_last_step_ms`` is at most
+  the width of the window those steps were made in;
 * ``ranges``: each named state's minimum and maximum over the run, to see a state out of its
   physical range (a membrane potential far beyond the reversal potentials, say);
 * ``finite``: whether every saved state is finite.
@@ -58,45 +61,80 @@ def component_names(state) -> list[str]:
     return names
 
 
+WINDOW_MS = 100.0  # diffrax keeps no step of a solve that ran out of steps: solve in windows
+MIN_WINDOW_MS = 1e-3  # narrowed by 10x down to this where one window alone needs the whole budget
+
+
 def diagnose(model, commands, run: sj.RunSettings) -> dict:
-    """One Tsit5 run saving every step (the module docstring's measures)."""
+    """The run of one set, saving every step (the module docstring's measures).
+
+    diffrax returns no saved step of a solve that ran out of steps, so the run is made in
+    windows of :data:`WINDOW_MS`, each with the whole budget, the next one starting from the
+    state where the last one ended (its first step size chosen anew); a window that alone needs
+    more than the budget is narrowed tenfold (down to :data:`MIN_WINDOW_MS`, where the run
+    ends). The budget runs out at the step where the windows' steps add up to it."""
     y0 = model.initial_state()
     flat0, unravel = ravel_pytree(y0)
 
     def field(t, y, args):
         return ravel_pytree(model(t, unravel(y), args))[0]
 
-    sol = dfx.diffeqsolve(
-        dfx.ODETerm(field), dfx.Tsit5(), t0=0.0, t1=run.t_end_ms, dt0=None, y0=flat0, args=commands,
-        saveat=dfx.SaveAt(steps=True), stepsize_controller=dfx.PIDController(rtol=run.rtol, atol=run.atol),
-        max_steps=run.max_steps, throw=False,
-    )  # fmt: skip
-    ts, ys = np.asarray(sol.ts), np.asarray(sol.ys)
-    keep = np.isfinite(ts)
-    ts, ys = ts[keep], ys[keep]
+    @jax.jit
+    def window(y, t0, t1):
+        sol = dfx.diffeqsolve(
+            dfx.ODETerm(field), dfx.Tsit5(), t0=t0, t1=t1, dt0=None, y0=y, args=commands,
+            saveat=dfx.SaveAt(steps=True), stepsize_controller=dfx.PIDController(rtol=run.rtol, atol=run.atol),
+            max_steps=run.max_steps, throw=False,
+        )  # fmt: skip
+        return sol.ts, sol.ys, sol.result == dfx.RESULTS.successful, sol.stats["num_steps"]
+
+    t_list, y_list, used, t, y, stuck = [np.zeros(1)], [np.asarray(flat0)[None]], 0, 0.0, flat0, False
+    width = WINDOW_MS
+    while t < run.t_end_ms and used < run.max_steps:
+        t1 = min(t + width, run.t_end_ms)
+        ts, ys, ok, n = window(y, t, t1)
+        if not bool(ok):  # this window alone needs more than the whole budget: a narrower one
+            if width <= MIN_WINDOW_MS:
+                stuck = True
+                break
+            width /= 10.0
+            continue
+        keep = np.isfinite(np.asarray(ts))
+        t_list.append(np.asarray(ts)[keep])
+        y_list.append(np.asarray(ys)[keep])
+        used += int(n)
+        t, y = t1, ys[int(np.sum(keep)) - 1]
+    ts, ys = np.concatenate(t_list), np.concatenate(y_list)
+    ts, ys = ts[: run.max_steps + 1], ys[: run.max_steps + 1]  # where the campaign's budget ran out
     names = component_names(y0)
-    tail = slice(max(0, ts.size - LAST - 1), ts.size)
-    t, y = ts[tail], ys[tail]
-    dt = np.diff(t)
-    dy = np.diff(y, axis=0)
-    scale = run.atol + run.rtol * np.abs(y[:-1])
-    moved = np.median(np.abs(dy) / scale, axis=0)
-    order = np.argsort(moved)[::-1][:3]
-    top = dy[:, order[0]]
-    flips = int(np.sum(np.sign(top[1:]) * np.sign(top[:-1]) < 0))
-    ranges = {}
-    for name, lo, hi in zip(names, ys.min(axis=0), ys.max(axis=0)):
-        ranges[name] = [float(lo), float(hi)]
-    return {
-        "result": str(sol.result),
-        "num_steps": int(sol.stats["num_steps"]),
-        "t_reached_ms": float(ts[-1]) if ts.size else 0.0,
-        "median_last_step_ms": float(np.median(dt)) if dt.size else None,
-        "fastest": [{"state": names[i], "moved_per_step_in_tolerances": float(moved[i])} for i in order],
-        "flips_per_ms": flips / float(t[-1] - t[0]) if t.size > 1 and t[-1] > t[0] else None,
+    # the rates at the last state reached, in tolerances per ms: 1/rate is the time scale an
+    # explicit step must resolve
+    rate = np.abs(np.asarray(field(ts[-1], jnp.asarray(ys[-1]), commands))) / (run.atol + run.rtol * np.abs(ys[-1]))
+    by_rate = np.argsort(rate)[::-1][:3]
+    out = {
+        "finished": bool(ts[-1] >= run.t_end_ms),
+        "steps_counted": int(ts.size - 1),
+        "budget_spent_within_min_window": stuck,
+        "t_reached_ms": float(ts[-1]),
+        "fastest_rates": [{"state": names[i], "rate_in_tolerances_per_ms": float(rate[i])} for i in by_rate],
+        "median_last_step_ms": None,
+        "fastest_moves": None,
+        "flips_per_ms": None,
         "finite": bool(np.all(np.isfinite(ys))),
-        "ranges": ranges,
+        "ranges": {n: [float(lo), float(hi)] for n, lo, hi in zip(names, ys.min(axis=0), ys.max(axis=0))},
     }
+    if ts.size > 2:
+        tail = slice(max(0, ts.size - LAST - 1), ts.size)
+        tt, yy = ts[tail], ys[tail]
+        dy = np.diff(yy, axis=0)
+        moved = np.median(np.abs(dy) / (run.atol + run.rtol * np.abs(yy[:-1])), axis=0)
+        order = np.argsort(moved)[::-1][:3]
+        top = dy[:, order[0]]
+        flips = int(np.sum(np.sign(top[1:]) * np.sign(top[:-1]) < 0))
+        out["median_last_step_ms"] = float(np.median(np.diff(tt)))
+        out["fastest_moves"] = [{"state": names[i], "moved_per_step_in_tolerances": float(moved[i])} for i in order]
+        out["flips_per_ms"] = flips / float(tt[-1] - tt[0]) if tt[-1] > tt[0] else None
+    return out
 
 
 def study(system: str) -> dict:
@@ -118,10 +156,11 @@ def study(system: str) -> dict:
         d = diagnose(s.model, s.effective_commands(), run)
         d.pop("ranges") if system == "leg" else None  # the leg has 100+ states: kept for the FE only
         rows.append({"sample": i, "class": classes.get(i), **d, "wall_time_s": time.perf_counter() - t0})
-        top = d["fastest"][0]
+        top = d["fastest_rates"][0]
         print(
-            f"{system} set {i} ({classes.get(i)}): t {d['t_reached_ms']:.1f} of {c['t_end_ms']} ms, last steps "
-            f"{d['median_last_step_ms']:.2e} ms, fastest {top['state']} ({top['moved_per_step_in_tolerances']:.2f})",
+            f"{system} set {i} ({classes.get(i)}): {d['steps_counted']} steps, t {d['t_reached_ms']:.4g} of "
+            f"{c['t_end_ms']} ms, last steps {d['median_last_step_ms']} ms, fastest rate {top['state']} "
+            f"({top['rate_in_tolerances_per_ms']:.3g}/ms)",
             flush=True,
         )
     return {"campaign_record": f"studies/results/{name}.json", "run": c, "sets": rows}
