@@ -207,6 +207,7 @@ def fitted(model_root, tmp_path_factory):
             "fit.n_starts=2",
             "fit.screen_points=6",
             "fit.uncertainty=true",
+            'fit.per_leg=["measurement.offset_deg"]',  # a measurement model: one γ offset per leg
         ]
     )
     printed = io.StringIO()
@@ -250,6 +251,10 @@ def test_fit_record_holds_the_t10_protocol(fitted):
     assert held["period_error_frac"] < 0.01
     # Only the drive level was refitted: the held-out prediction uses the fitted line.
     assert held["train_waveform_rmse_deg"] == pytest.approx(rec["train_waveform_rmse_deg"])
+    # the measurement model: an offset per fitted leg, and the held-out RM is seen through RM's
+    offsets = rec["per_leg"]["measurement.offset_deg"]
+    assert set(offsets) == {"LM", "RM"} and all(-30.0 < v < 30.0 for v in offsets.values())
+    assert held["measurement"] == {"offset_deg": pytest.approx(offsets["RM"], rel=1e-12), "gain": 1.0}
 
 
 @pytest.mark.slow  # about 35 s on 2 cores; the T10 protocol's record is checked by the tests above
@@ -280,6 +285,14 @@ def test_a_short_trial_and_an_unknown_leg_name_the_entry(model_root, tmp_path, c
     sets = _sets(['data.fit=["Animal12_110415_00_32:QM"]'])
     assert main(["fit", str(FIT_CFG), "--data", str(model_root), "--out", str(out)] + sets) == 2
     assert "unknown leg 'QM'" in capsys.readouterr().err and not out.exists()
+    # a measurement model per leg cannot see a held-out leg it never fitted: refused before the fit
+    one_leg = ['data.fit=["Animal12_110415_00_32:LM"]', 'data.evaluate=["Animal12_110415_00_22:RM"]']
+    sets = _sets([*one_leg, 'fit.per_leg=["measurement.offset_deg"]'])
+    assert main(["fit", str(FIT_CFG), "--data", str(model_root), "--out", str(out)] + sets) == 2
+    assert "no trial-leg of its leg is fitted" in capsys.readouterr().err and not out.exists()
+    sets = _sets([*one_leg, 'fit.per_leg=["springs.k_flexor_flexion"]'])
+    assert main(["fit", str(FIT_CFG), "--data", str(model_root), "--out", str(out)] + sets) == 2
+    assert "only the measurement model" in capsys.readouterr().err and not out.exists()
 
 
 def test_start_from_an_earlier_fit_keeps_the_priors_on_the_parameter_file(fitted, model_root, tmp_path, capsys):

@@ -13,7 +13,8 @@ from pathlib import Path
 import pytest
 from conftest import ROOT
 
-from stickjax.app.fit_job import heldout_subject, predict_heldout
+from stickjax.app.fit_job import predict_heldout
+from stickjax.app.heldout_record import heldout_subject
 from stickjax.fit.heldout import trial_metrics
 from stickjax.io import recordings as d
 from stickjax.io.params import load_params

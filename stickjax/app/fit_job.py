@@ -19,7 +19,6 @@ import jax
 import numpy as np
 
 from stickjax.app.records import git_state, versions, write_json
-from stickjax.fit.drive import DriveLine
 from stickjax.fit.heldout import (
     evaluation_runs,
     model_stance,
@@ -33,6 +32,7 @@ from stickjax.fit.heldout import (
 )
 from stickjax.fit.joint import LEVEL, JointOptions, JointResult, joint_fit, refit_drive
 from stickjax.fit.likelihood import trial_likelihood_data
+from stickjax.fit.measurement import leg_measurement, leg_of, legs_of
 from stickjax.fit.param_paths import Subject, get_values, set_values
 from stickjax.io.errors import DataError
 from stickjax.io.job_files import FitJob
@@ -114,13 +114,17 @@ def predict_heldout(
     options: JointOptions,
     train_waveform_rmse_deg: float,
     null: dict[str, Any],
+    measurement: tuple[float, float] | None = None,
 ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """T10 on one held-out trial-leg: refit its drive level **to its period only**, everything
-    else frozen; then its errors, the null's, the split-half ceiling and the verdict."""
+    else frozen; then its errors (on the recording's scale where the fit has a measurement
+    model: its leg's ``(offset_deg, gain)``), the null's, the split-half ceiling and the verdict."""
     data = trial_likelihood_data(trial, options.likelihood)
     level, refit = refit_drive(subject, level_constraint, data, options)
     s = set_values(subject, {LEVEL: level})
-    metrics, arrays = trial_metrics(s.model, s.effective_commands(), trial, options.likelihood, options.run)
+    lk, run = options.likelihood, options.run
+    metrics, arrays = trial_metrics(s.model, s.effective_commands(), trial, lk, run, measurement=measurement)
+    metrics["measurement"] = None if measurement is None else dict(zip(("offset_deg", "gain"), measurement))
     metrics.update(null_errors(null, trial, options.likelihood))
     metrics["train_waveform_rmse_deg"] = train_waveform_rmse_deg
     metrics["noise_ceiling"] = split_half_ceiling(trial, options.likelihood)
@@ -213,10 +217,13 @@ def run_fit(
             "(set STICKJAX_DATA, pass --data, or use --synthetic-if-missing)"
         )
     trial_data = _likelihood_data(fit_trials, job.options)  # raises before any fitting
+    legs = legs_of(trial_data)[0]
     for t in held_out:
         trial_likelihood_data(t, job.options.likelihood)
+        if job.spec.per_leg and leg_of(t.label) not in legs:
+            raise DataError(f"{t.label}: held out, but no trial-leg of its leg is fitted (fit.per_leg is per leg)")
     labels = [d.label for d in trial_data]
-    n_free = len(job.spec.shared) + len(job.spec.per_trial) * len(labels)
+    n_free = len(job.spec.shared) + len(job.spec.per_trial) * len(labels) + len(job.spec.per_leg) * len(legs)
     log(f"stickjax: joint fit of {n_free} values to {len(labels)} trial-legs ({job.options.n_starts} starts)")
     # The same trial-legs as the earlier fit: their drive levels start where it ended, too.
     same = start_record.get("fit_trials") == labels and LEVEL in start_record.get("per_trial", {})
@@ -259,13 +266,16 @@ def run_fit(
     if jax.default_backend() != "cpu":
         gaits = evaluation_runs(result.subject.model, [s.effective_commands() for s in subjects], fit_trials, lk, run)
     for s, trial, gait in zip(subjects, fit_trials, gaits):
-        metrics, arrays = trial_metrics(s.model, s.effective_commands(), trial, lk, run, gait=gait)
+        on_leg = leg_measurement(result.per_leg, trial.label)
+        metrics, arrays = trial_metrics(s.model, s.effective_commands(), trial, lk, run, gait=gait, measurement=on_leg)
         evaluations.append(("fit", plain({"role": "fit", **metrics}), arrays, trial))
     rmse = [m["waveform_rmse_deg"] for _, m, _, _ in evaluations if m["waveform_rmse_deg"] is not None]
     train_rmse = float(np.mean(rmse)) if rmse else float("nan")
     null = pooled_null(fit_trials, lk)
     for trial in held_out:
-        metrics, arrays = predict_heldout(result.subject, job.level_constraint, trial, job.options, train_rmse, null)
+        on_leg = leg_measurement(result.per_leg, trial.label)
+        args = (result.subject, job.level_constraint, trial, job.options, train_rmse, null, on_leg)
+        metrics, arrays = predict_heldout(*args)
         evaluations.append(("held out", {"role": "held out", **metrics}, arrays, trial))
     drive = result.subject.drive
     record = {
@@ -328,9 +338,10 @@ def fit_uncertainty(
     start = job.subject(model)  # the priors are centred on the parameter file's values
     loss, _, _ = joint_loss_function(start, trial_data, job.spec, options)
     residuals = joint_residual_function(start, trial_data, job.spec, options)
-    constraints = {**job.spec.shared, **job.spec.per_trial}
+    constraints = {**job.spec.shared, **job.spec.per_trial, **job.spec.per_leg}
     free = {p: c.to_free(jnp.asarray(result.shared[p])) for p, c in job.spec.shared.items()}
     free |= {p: c.to_free(jnp.asarray(result.per_trial[p])) for p, c in job.spec.per_trial.items()}
+    free |= {p: c.to_free(jnp.asarray(list(result.per_leg[p].values()))) for p, c in job.spec.per_leg.items()}
     record = laplace(loss, residuals, free, constraints, result.trials, job.spec.priors, log=log)
     ok = [i for i in range(result.best_loss.size) if i not in result.failed]
     for p, v in result.shared_per_start.items():
@@ -364,37 +375,11 @@ def start_values(path: str | Path, job: FitJob) -> tuple[dict[str, Any], dict[st
     return start, record
 
 
-def heldout_subject(record: dict[str, Any], model, options_from: dict[str, Any] | None = None):
-    """``(subject, level constraint, options, train RMSE, null)`` of a joint fit.json."""
-    from stickjax.fit.constraints import Bounded
-    from stickjax.fit.likelihood import LikelihoodSettings
-    from stickjax.io.job_files import fit_commands
-    from stickjax.solve.settings import RunSettings
-
-    proto = record["heldout_protocol"]
-    d = proto["drive"]
-    origin = {"g_app5_ns": d["origin_ns"][0], "g_app6_ns": d["origin_ns"][1]}
-    commands = fit_commands(proto.get("system", "fe"), origin)  # records before the leg fit: FE
-    subject = Subject(model, commands, DriveLine(d["origin_ns"], d["angle_deg"], d["offset_ns"]))
-    run = dict(proto["run"])
-    options = JointOptions(
-        run=RunSettings(**run), likelihood=LikelihoodSettings(**proto["likelihood"]), level_grid=proto["level_grid"]
-    )
-    return subject, Bounded(*proto["level_bounds_ns"]), options, proto["train_waveform_rmse_deg"], proto["null"]
-
-
-def t10_summary(record: dict[str, Any]) -> dict[str, Any]:
-    """Per held-out trial-leg: the T10 verdict of a fit record."""
-    return {m["trial"]: m["t10_met"] for m in record["metrics"].values() if m["role"] == "held out"}
-
-
 __all__ = [
     "FitRecord",
     "data_available",
     "fit_uncertainty",
-    "heldout_subject",
     "predict_heldout",
     "run_fit",
     "synthetic_reference",
-    "t10_summary",
 ]

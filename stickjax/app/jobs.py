@@ -191,7 +191,9 @@ def run_evaluate(
         raise ConfigError(f"{path}: --refit drive needs the fit.json of a joint fit (stickjax fit)")
     recorded = load_trial(trial, leg, root=data_root)
     if joint:
-        from stickjax.app.fit_job import heldout_subject, predict_heldout
+        from stickjax.app.fit_job import predict_heldout
+        from stickjax.app.heldout_record import heldout_subject
+        from stickjax.fit.measurement import leg_measurement
         from stickjax.io.params import load_params
 
         assert record is not None
@@ -202,7 +204,11 @@ def run_evaluate(
             raise ConfigError(
                 f"{recorded.label} was fitted by {path}; a held-out prediction needs a trial-leg it never saw"
             )
-        metrics, _ = predict_heldout(subject, constraint, recorded, options, train_rmse, null)
+        try:  # the fit's measurement model (per leg), if it has one
+            on_leg = leg_measurement(record.get("per_leg") or {}, recorded.label)
+        except ValueError as err:
+            raise ConfigError(f"{path}: {err}") from None
+        metrics, _ = predict_heldout(subject, constraint, recorded, options, train_rmse, null, on_leg)
         desc = {"params_file": str(params_file), "refit": "drive", "fit_trials": record.get("fit_trials", [])}
         return EvaluateRecord({"params": str(params), **desc, **metrics, "versions": versions()})
     model, commands, desc = model_from_params(params, g_app5, g_app6)

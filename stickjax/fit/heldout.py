@@ -32,6 +32,7 @@ from stickjax.analysis.steps import (
 )
 from stickjax.fit.likelihood import LikelihoodSettings, step_cycles
 from stickjax.fit.losses import rise_aligned_cycle
+from stickjax.fit.measurement import on_recording_angle
 from stickjax.io.recordings import RecordedTrial
 from stickjax.model.numerics import finite_or_none
 from stickjax.solve.settings import RunSettings
@@ -138,11 +139,14 @@ def trial_metrics(
     run: RunSettings,
     *,
     gait: tuple | None = None,
+    measurement: tuple[float, float] | None = None,
 ) -> tuple[dict, dict]:
     """T10 errors of a model against one recorded trial-leg, and the arrays of its figure.
 
     The model runs for :func:`evaluation_t_end_ms`; ``gait`` = ``(t_ms, γ_deg[, stance])``
-    after the transient, made already (:func:`evaluation_runs`), skips that run. Where both
+    after the transient, made already (:func:`evaluation_runs`), skips that run.
+    ``measurement`` = ``(offset_deg, gain)`` of the trial-leg's leg puts the model's γ on the
+    recording's scale first (:func:`stickjax.fit.measurement.on_recording_angle`). Where both
     the model (the leg) and the recording (a gait file) have stance, the T10b errors are added:
     ``flexion_onset_phase_error`` and ``extension_onset_phase_error`` (cycles, on the circle)
     and ``duty_factor_error``.
@@ -151,7 +155,7 @@ def trial_metrics(
     rec = summarize_steps(rec_steps)
     if gait is None:
         gait = _model_run(model, commands, _t_end_ms(rec.period_ms, run), run)
-    t, g = gait[0], gait[1]
+    t, g = gait[0], on_recording_angle(gait[1], measurement)
     stance = gait[2] if len(gait) > 2 else None
     mod_steps = segment_steps(t, g, stance, threshold_deg=settings.step_threshold_deg)
     mod = summarize_steps(mod_steps)

@@ -102,6 +102,37 @@ def per_trial_measurement(values: Mapping[str, Array], index: Array) -> tuple[Ar
     return offset, gain
 
 
+def leg_measurement(per_leg: Mapping[str, Mapping[str, float]], label: str) -> tuple[float, float] | None:
+    """The (offset_deg, gain) of the leg of trial-leg ``label`` in a fit record's ``per_leg``
+    (``None`` when the fit had no measurement model; the neutral value of a path it left out).
+
+    Raises:
+        ValueError: the fit has a measurement model but fitted no trial-leg of this leg.
+    """
+    if not per_leg:
+        return None
+    leg = leg_of(label)
+    missing = [p for p, legs in per_leg.items() if leg not in legs]
+    if missing:
+        fitted = sorted({k for legs in per_leg.values() for k in legs})
+        raise ValueError(
+            f"{label}: the fit's measurement model has no value for leg {leg} (it fitted legs {', '.join(fitted)})"
+        )
+    return (
+        float(per_leg[OFFSET][leg]) if OFFSET in per_leg else NEUTRAL[OFFSET],
+        float(per_leg[GAIN][leg]) if GAIN in per_leg else NEUTRAL[GAIN],
+    )
+
+
+def on_recording_angle(gamma_deg: np.ndarray, measurement: tuple[float, float] | None) -> np.ndarray:
+    """The model's γ (degrees) on the recording's scale: ``PIVOT + gain (γ − PIVOT) + offset``
+    (unchanged for ``None``)."""
+    if measurement is None:
+        return np.asarray(gamma_deg)
+    offset, gain = measurement
+    return PIVOT_DEG + gain * (np.asarray(gamma_deg) - PIVOT_DEG) + offset
+
+
 __all__ = [
     "GAIN",
     "MEASUREMENT",
@@ -109,8 +140,10 @@ __all__ = [
     "OFFSET",
     "PIVOT_DEG",
     "check_per_leg",
+    "leg_measurement",
     "leg_of",
     "legs_of",
+    "on_recording_angle",
     "on_recording_scale",
     "per_trial_measurement",
 ]

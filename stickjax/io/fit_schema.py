@@ -83,11 +83,14 @@ class DriveTable(BaseModel):
 
 
 class FitTable(_FitOptionsTable):  # type: ignore[valid-type, misc]
-    """``[fit]``: :class:`JointOptions` fields, the shared and per-trial paths, the priors
-    (path → σ of ln x) and the bounds of bounded paths."""
+    """``[fit]``: :class:`JointOptions` fields, the shared, per-trial and per-leg paths, the
+    priors (path → σ of ln x) and the bounds of bounded paths."""
 
     shared: list[str] = []
     per_trial: list[str] = ["drive.level_ns"]
+    #: one value per leg (LM, RM): the measurement model's "measurement.offset_deg" and
+    #: "measurement.gain" (stickjax.fit.measurement; issue 33's variant b)
+    per_leg: list[str] = []
     priors: dict[str, Positive] = {}
     bounds: dict[str, Bounds] = {}
 
@@ -109,7 +112,7 @@ class FitTable(_FitOptionsTable):  # type: ignore[valid-type, misc]
             problems.append(f"{', '.join(both)}: both shared and per trial; choose one")
         if not self.shared and not self.per_trial:
             problems.append("nothing to train: fit.shared and fit.per_trial are both empty")
-        trained = set(self.shared) | set(self.per_trial)
+        trained = set(self.shared) | set(self.per_trial) | set(self.per_leg)
         for key in ("priors", "bounds"):
             stray = sorted(set(getattr(self, key)) - trained)
             if stray:

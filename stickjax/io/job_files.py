@@ -2,11 +2,10 @@
 :func:`load_sweep_job`, :func:`load_replay_job`.
 
 Each loader reads the TOML file, applies ``--set`` overrides, validates it against its schema
-(:mod:`stickjax.io.schema`) and builds the library objects the job runs — the model from its
+(:mod:`stickjax.io.schema`) and builds the library objects the job runs: the model from its
 parameter file, :class:`~stickjax.solve.settings.RunSettings`, :class:`~stickjax.FitOptions`,
-the trained parameters' constraints, the replay body. Every problem found on the way is
-collected, and :class:`~stickjax.io.errors.ConfigError` reports them all, one
-``file: dotted.key: message`` line each.
+the trained values' constraints, the replay body. :class:`~stickjax.io.errors.ConfigError`
+reports every problem found on the way, one ``file: dotted.key: message`` line each.
 """
 
 from __future__ import annotations
@@ -23,6 +22,7 @@ from stickjax.fit.constraints import Bounded, Constraint, Positive
 from stickjax.fit.drive import DriveLine
 from stickjax.fit.joint import LEVEL, JointOptions, JointSpec
 from stickjax.fit.likelihood import LikelihoodSettings
+from stickjax.fit.measurement import MEASUREMENT
 from stickjax.fit.param_paths import Subject, get_values
 from stickjax.fit.sweep import SweepOptions
 from stickjax.io.errors import ConfigError
@@ -100,9 +100,6 @@ def _check_paths(params_path: str, commands: FECommands, paths: list[str], key: 
         raise ConfigError(f"{where}: {key}: {err}") from err
 
 
-# ---------------------------------------------------------------------------------------------
-
-
 @dataclasses.dataclass(frozen=True)
 class Scenario:
     """A resolved scenario: everything needed to run and report one simulation."""
@@ -151,9 +148,6 @@ def load_scenario(path: str | Path, sets: list[str] | None = None) -> Scenario:
     problems.raise_any()
     resolved = {**f.model_dump(), "param_overrides": param_overrides, "commands": commands}
     return Scenario(f.scenario, where, f.system, params_path, param_overrides, commands, run, resolved)
-
-
-# ---------------------------------------------------------------------------------------------
 
 
 @dataclasses.dataclass(frozen=True)
@@ -213,14 +207,14 @@ def _split(entry: str) -> tuple[str, str]:
 
 
 def _default_constraint(path: str, drive: dict[str, Any], drive_table: dict[str, Any]) -> Constraint:
-    """Bounded for the drive line's signed coordinates, Positive for everything else."""
+    """Bounded for the drive line's signed coordinates and the measurement model, else Positive."""
     if path == LEVEL:
         return Bounded(*drive_table["level_bounds_ns"])
     if path == "drive.angle_deg":
         return Bounded(drive["angle_deg"] - 90.0, drive["angle_deg"] + 90.0)
     if path == "drive.offset_ns":
         return Bounded(-0.1, 0.1)
-    return Positive()
+    return MEASUREMENT.get(path, Positive())
 
 
 def _published_without_prior(provenance: dict[str, str], spec: JointSpec, where: str) -> None:
@@ -260,10 +254,11 @@ def load_fit_job(path: str | Path, sets: list[str] | None = None) -> FitJob:
         shared={p: constraint(p) for p in f.fit.shared},
         per_trial={p: constraint(p) for p in f.fit.per_trial},
         priors=dict(f.fit.priors),
+        per_leg={p: constraint(p) for p in f.fit.per_leg},
     )
     problems.attempt("fit", spec.check)
     run = problems.attempt("simulation", lambda: run_settings(f.simulation, f.solver))
-    fit_keys = {k: v for k, v in f.fit.model_dump().items() if k not in ("shared", "per_trial", "priors", "bounds")}
+    fit_keys = f.fit.model_dump(exclude={"shared", "per_trial", "per_leg", "priors", "bounds"})
     likelihood = problems.attempt("likelihood", lambda: LikelihoodSettings(**f.likelihood.model_dump()))
     options = None
     if run is not None and likelihood is not None:
@@ -302,9 +297,6 @@ def load_fit_job(path: str | Path, sets: list[str] | None = None) -> FitJob:
     )
 
 
-# ---------------------------------------------------------------------------------------------
-
-
 @dataclasses.dataclass(frozen=True)
 class SweepJob(_FEJob):
     """A resolved sweep job (see ``configs/sweep_gapp.toml``)."""
@@ -335,9 +327,6 @@ def load_sweep_job(path: str | Path, sets: list[str] | None = None) -> SweepJob:
     problems.raise_any()
     resolved = {**f.model_dump(), "grid": {k: v.tolist() for k, v in axes.items()}}
     return SweepJob(f.name or path.stem, where, params_path, commands, axes, options, resolved)  # type: ignore[arg-type]
-
-
-# ---------------------------------------------------------------------------------------------
 
 
 @dataclasses.dataclass(frozen=True)
