@@ -15,6 +15,7 @@ def test_a_profiled_run_records_each_tests_compile_time_and_the_summary_sums_it(
     )
     (tmp_path / "conftest.py").write_text(Path(ROOT, "tests", "conftest.py").read_text())
     env = {**os.environ, "STICKJAX_TEST_PROFILE": str(tmp_path / "prof"), "STICKJAX_TEST_JAX_CACHE": ""}
+    env.pop("PYTEST_XDIST_WORKER", None)  # the inner run is no worker of this one: its file is main.json
     run = subprocess.run(
         [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(tmp_path / "test_tiny.py")],
         cwd=tmp_path, env=env, capture_output=True, text=True,
