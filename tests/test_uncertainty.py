@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from stickjax.fit.constraints import Bounded, Positive
-from stickjax.fit.uncertainty import Z90, laplace, name_direction
+from stickjax.fit.uncertainty import Z90, labels, laplace, name_direction
 
 A = np.asarray([[4.0, 1.8, 0.0], [1.8, 1.0, 0.0], [0.0, 0.0, 25.0]])  # a strong correlation between a and b
 L_CHOL = np.linalg.cholesky(A).T  # A = Lᵀ L
@@ -69,3 +69,17 @@ def test_a_flat_direction_is_refused():
 def test_directions_are_named_by_their_largest_components():
     assert name_direction(np.asarray([0.7, -0.7, 0.05]), ["ln a", "ln b", "ln c"]) == "+0.70 ln a −0.70 ln b"
     assert name_direction(np.asarray([-0.1, -0.99]), ["x", "y"]) == "+0.99 y"
+
+
+def test_labels_name_a_per_leg_vector_by_its_legs_not_by_the_trials():
+    """Two trial-legs and two legs: the per-leg offset is labelled by leg, not taken for a
+    per-trial value because it has as many entries as there are trial-legs."""
+    free = {"drive.level_ns": np.zeros(2), "measurement.offset_deg": np.zeros(2), "springs.k": np.zeros(())}
+    trials = ["00_32:RM", "00_32:LM"]
+    assert labels(free, trials, {"measurement.offset_deg": ["LM", "RM"]}) == [
+        "drive.level_ns[00_32:RM]", "drive.level_ns[00_32:LM]",
+        "measurement.offset_deg[LM]", "measurement.offset_deg[RM]", "springs.k",
+    ]  # fmt: skip
+    assert labels(free, trials)[2] == "measurement.offset_deg[00_32:RM]"  # why the names are needed
+    with pytest.raises(ValueError, match="2 values, but 1 entry names"):
+        labels(free, trials, {"measurement.offset_deg": ["LM"]})

@@ -342,7 +342,8 @@ def fit_uncertainty(
     free = {p: c.to_free(jnp.asarray(result.shared[p])) for p, c in job.spec.shared.items()}
     free |= {p: c.to_free(jnp.asarray(result.per_trial[p])) for p, c in job.spec.per_trial.items()}
     free |= {p: c.to_free(jnp.asarray(list(result.per_leg[p].values()))) for p, c in job.spec.per_leg.items()}
-    record = laplace(loss, residuals, free, constraints, result.trials, job.spec.priors, log=log)
+    legs = {p: list(result.per_leg[p]) for p in job.spec.per_leg}  # a per-leg value's entries: its legs
+    record = laplace(loss, residuals, free, constraints, result.trials, job.spec.priors, log=log, entries=legs)
     ok = [i for i in range(result.best_loss.size) if i not in result.failed]
     for p, v in result.shared_per_start.items():
         if p in record["values"] and ok:

@@ -44,13 +44,20 @@ def forward_mode(options: Any) -> Any:
     return dataclasses.replace(options, run=dataclasses.replace(options.run, adjoint=dfx.ForwardMode()))
 
 
-def labels(free: Mapping[str, Any], trials: Sequence[str]) -> list[str]:
+def labels(
+    free: Mapping[str, Any], trials: Sequence[str], entries: Mapping[str, Sequence[str]] | None = None
+) -> list[str]:
     """One label per entry of ``ravel_pytree(free)`` (its key order): ``path``, or
+    ``path[name]`` with the names ``entries[path]`` (the legs of a per-leg value, say), or
     ``path[trial]`` for a per-trial value, ``path[i]`` for another vector."""
     out = []
     for p in sorted(free):
         v = np.asarray(free[p])
-        if v.ndim == 0:
+        if entries and p in entries:
+            if len(entries[p]) != v.size:
+                raise ValueError(f"{p}: {v.size} values, but {len(entries[p])} entry names")
+            out += [f"{p}[{n}]" for n in entries[p]]
+        elif v.ndim == 0:
             out.append(p)
         elif v.shape[0] == len(trials) and v.ndim == 1:
             out += [f"{p}[{t}]" for t in trials]
@@ -94,6 +101,7 @@ def laplace(
     trials: Sequence[str],
     priors: Mapping[str, float] | None = None,
     log: Callable[[str], None] | None = None,
+    entries: Mapping[str, Sequence[str]] | None = None,
 ) -> dict[str, Any]:
     """The Laplace approximation at the free coordinates ``free`` (one start; module docstring).
 
@@ -101,6 +109,7 @@ def laplace(
         loss: ``free -> (loss, aux)``; residuals: ``free -> r`` with ``½ Σ r² = loss`` (both
             built with :func:`forward_mode` options).
         constraints: path → constraint of every trained value; priors: path → σ of ``ln x``.
+        entries: path → the names of a vector value's entries (:func:`labels`).
 
     Returns a JSON-able record: per value ``value``, ``se``, ``interval_90``, ``se_free``;
     the ``correlation`` matrix; both matrices' eigenvalues and the covariance's source; the
@@ -108,7 +117,7 @@ def laplace(
     prior σ, posterior σ and data-only σ (all in ``ln x``).
     """
     z, unravel = ravel_pytree(dict(free))
-    names = labels(free, trials)
+    names = labels(free, trials, entries)
     f = lambda v: loss(unravel(v))[0]  # noqa: E731
     say = log or (lambda _: None)
     t0 = time.perf_counter()
