@@ -19,7 +19,7 @@ from stickjax.fit.measurement import (
     PIVOT_DEG,
     leg_of,
     legs_of,
-    on_recording_scale,
+    targets_on_model_scale,
 )
 from stickjax.fit.param_paths import Subject
 from stickjax.solve.settings import RunSettings
@@ -44,11 +44,11 @@ def two_legs(fe_model):
 
 def test_the_targets_move_onto_the_models_scale_and_the_residual_is_the_models(two_legs):
     d = two_legs["RM"]
-    same, noise = on_recording_scale(d.targets, d.noise, jnp.asarray(0.0), jnp.asarray(1.0))
+    same, noise = targets_on_model_scale(d.targets, d.noise, jnp.asarray(0.0), jnp.asarray(1.0))
     for a, b in zip(jax.tree.leaves((same, noise)), jax.tree.leaves((d.targets, d.noise))):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=1e-12)
     o, g = jnp.asarray(4.0), jnp.asarray(1.3)
-    t, n = on_recording_scale(d.targets, d.noise, o, g)
+    t, n = targets_on_model_scale(d.targets, d.noise, o, g)
     # (m − t') / σ' is the model's angle on the recording's scale against the recording
     m = jnp.asarray(70.0)
     direct = (PIVOT_DEG + g * (m - PIVOT_DEG) + o - d.targets.fti_min_deg) / d.noise.fti_min_deg

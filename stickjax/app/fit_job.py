@@ -274,8 +274,9 @@ def run_fit(
     null = pooled_null(fit_trials, lk)
     for trial in held_out:
         on_leg = leg_measurement(result.per_leg, trial.label)
-        args = (result.subject, job.level_constraint, trial, job.options, train_rmse, null, on_leg)
-        metrics, arrays = predict_heldout(*args)
+        metrics, arrays = predict_heldout(
+            result.subject, job.level_constraint, trial, job.options, train_rmse, null, measurement=on_leg
+        )
         evaluations.append(("held out", {"role": "held out", **metrics}, arrays, trial))
     drive = result.subject.drive
     record = {

@@ -40,7 +40,7 @@ from stickjax.fit.joint_result import JointResult, joint_result
 from stickjax.fit.joint_spec import JointOptions, JointSpec, joint_fingerprint
 from stickjax.fit.least_squares import least_squares, screen_candidates, screen_starts, solver_record
 from stickjax.fit.likelihood import TrialData, nll_residuals, nll_terms
-from stickjax.fit.measurement import NEUTRAL, legs_of, on_recording_scale, per_trial_measurement
+from stickjax.fit.measurement import NEUTRAL, legs_of, per_trial_measurement, targets_on_model_scale
 from stickjax.fit.param_paths import Subject, get_values, set_values
 from stickjax.fit.uncertainty import forward_mode
 
@@ -78,7 +78,7 @@ def _per_trial_runs(free: dict[str, jax.Array], args, static: _Static, measure):
         trial = set_values(base, vals)
         traj = trial.run(o.run.for_gradients())
         if static.per_leg:
-            target, sigma = on_recording_scale(target, sigma, off, g)
+            target, sigma = targets_on_model_scale(target, sigma, off, g)
         return measure(traj, target, sigma, n, stance_margin_deg(trial.model, traj), ph)
 
     return jax.vmap(one)(per, targets, noise, n_used, phases, offset, gain), {**shared, **per, **legs}

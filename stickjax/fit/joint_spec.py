@@ -20,6 +20,7 @@ from stickjax.fit.constraints import Bounded, Constraint
 from stickjax.fit.drive_levels import LEVEL
 from stickjax.fit.fit import DescentOptions
 from stickjax.fit.likelihood import LikelihoodSettings, TrialData
+from stickjax.fit.measurement import check_per_leg
 from stickjax.solve.settings import STRICT
 
 if TYPE_CHECKING:
@@ -71,8 +72,6 @@ class JointSpec:
 
     def check(self) -> None:
         """Raise ``ValueError`` naming the entry for an inconsistent spec."""
-        from stickjax.fit.measurement import check_per_leg
-
         check_per_leg(self.per_leg)
         on_legs = sorted(set(self.priors) & set(self.per_leg))
         if on_legs:

@@ -69,7 +69,7 @@ def check_per_leg(per_leg: Mapping[str, Constraint]) -> None:
         )
 
 
-def on_recording_scale(
+def targets_on_model_scale(
     targets: GaitTargets, noise: TargetNoise, offset_deg: Array, gain: Array
 ) -> tuple[GaitTargets, TargetNoise]:
     """One trial-leg's targets and scales mapped onto the model's angle (the module docstring):
@@ -144,6 +144,6 @@ __all__ = [
     "leg_of",
     "legs_of",
     "on_recording_angle",
-    "on_recording_scale",
+    "targets_on_model_scale",
     "per_trial_measurement",
 ]
