@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.stickjax-installed
 
-.PHONY: demo test docs records-check test-slow lint bench bench-fit bench-fit-lm bench-cmaes bench-replay calibrate calibrate-leg t7-phase t9b t8-variants loss-jumps fit cv fit-shape stairs-vs-flat random-params remaining-failures step-budget sensitivity replay-recorded clean
+.PHONY: demo test docs records-check test-slow lint bench bench-fit bench-fit-lm bench-cmaes bench-replay calibrate calibrate-leg t7-phase t9b t8-variants loss-jumps fit cv fit-shape stairs-vs-flat random-params remaining-failures step-budget compare sensitivity replay-recorded clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -132,6 +132,13 @@ fit: $(STAMP)
 # cores, or one fit's time with --workers 4 on 4+ cores). Record: studies/results/cv_fti.
 cv: $(STAMP)
 	$(VENV)/bin/stickjax fit configs/fit_fti.toml --cv --workers $${WORKERS:-1} --out studies/results/cv_fti --overwrite
+
+# Issue 33: the model variants (studies/model_comparison.py VARIANTS) cross-validated on the four
+# flat trial-legs and fitted in sample; the committed table used a cheaper fit per fold (its
+# cv_sets). Record: studies/results/model_comparison/comparison.json and .png.
+compare: $(STAMP)
+	$(PY) studies/model_comparison.py --workers $${WORKERS:-2} \
+		--set fit.n_starts=2 --set fit.screen_points=64 --set fit.steps=25 --set fit.uncertainty=false
 
 # The waveform-shape variant (muscle tau, spring switching rate, CPG tau_h slope freed).
 fit-shape: $(STAMP)
