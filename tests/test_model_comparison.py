@@ -1,0 +1,71 @@
+"""studies/model_comparison.py (issue 33): every variant is a loadable fit job, and a variant's
+entry (k, AIC, BIC, the T10 and T10b fold counts) follows from its fit and CV records."""
+
+import importlib.util
+import json
+import math
+import os
+import sys
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+@pytest.fixture(scope="module")
+def mc():
+    spec = importlib.util.spec_from_file_location("model_comparison", f"{ROOT}/studies/model_comparison.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["model_comparison"] = module  # its dataclass looks its module up
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_every_variant_is_a_valid_fit_job_and_differs_from_the_published_one(mc):
+    from stickjax.fit.measurement import GAIN, OFFSET
+
+    jobs = {n: mc._job(mc.CONFIG, v, ["fit.n_starts=2"]) for n, v in mc.VARIANTS.items()}
+    assert jobs["a_published"].spec.per_leg == {}
+    b = jobs["b_measurement"].spec.per_leg
+    assert set(b) == {OFFSET, GAIN} and (b[OFFSET].lower, b[OFFSET].upper) == (-60.0, 60.0)
+    # the config's own bounds survive the override of fit.bounds
+    assert jobs["b_measurement"].spec.shared["drive.angle_deg"] == jobs["a_published"].spec.shared["drive.angle_deg"]
+    wide = jobs["bd_measurement_wide_drive"].spec.per_trial["drive.level_ns"]
+    assert (wide.lower, wide.upper) == (-0.16, 0.16)
+    assert all(j.options.n_starts == 2 for j in jobs.values())
+
+
+def _records(tmp_path, name):
+    fit = {
+        "shared": {"springs.k_flexor_flexion": 1.0, "cpg.tau_h_max_ms": 700.0},
+        "per_trial": {"drive.level_ns": [0.01, 0.02, 0.03]},
+        "per_leg": {"measurement.offset_deg": {"LM": -5.0, "RM": 3.0}},
+        "config": {"likelihood": {"n_bins": 50}},
+        "fit_trials": ["T:LM", "T:RM", "U:LM"],
+        "best_start": 1,
+        "best_loss": [90.0, 40.0],
+        "nll_terms_per_trial": {"T:LM": {"waveform": 10.0, "period": 2.0}, "T:RM": {"waveform": 5.0}},
+        "least_squares": {"starts_converged_fraction": 0.5},
+        "git_commit": "abc",
+    }
+    row = {"held_out": "T:LM", "t10_met": False, "t10b_met": None, "waveform_rmse_deg": 3.0}
+    rows = [row, {**row, "held_out": "T:RM", "t10_met": True}, {**row, "held_out": "U:LM"}]
+    (tmp_path / name / "fit").mkdir(parents=True)
+    (tmp_path / name / "cv").mkdir(parents=True)
+    (tmp_path / name / "fit" / "fit.json").write_text(json.dumps(fit))
+    (tmp_path / name / "cv" / "cv.json").write_text(json.dumps({"rows": rows, "git_commit": "def"}))
+
+
+def test_a_variants_entry_counts_its_fitted_values_and_folds(mc, tmp_path):
+    _records(tmp_path, "b_measurement")
+    e = mc.entry("b_measurement", tmp_path, ["fit.steps=3"], None)
+    k, n = 2 + 3 + 2, 3 * (50 + 4)  # shared + per trial-leg + per leg; residuals of 3 trial-legs
+    assert (e["n_fitted"], e["n_residuals"]) == (k, n)
+    assert e["in_sample_loss"] == 40.0 and e["in_sample_data_nll"] == 17.0
+    assert e["aic"] == pytest.approx(2 * k + 80.0) and e["bic"] == pytest.approx(k * math.log(n) + 80.0)
+    assert (e["t10_folds_met"], e["n_folds"]) == (1, 3)
+    assert e["t10b_folds_met"] is None  # an FE fit has no gait phases
+    assert e["cv_sets"] == ["fit.steps=3"] and e["in_sample_fitted_with_cv_sets"]
+    assert e["per_leg"]["measurement.offset_deg"]["LM"] == -5.0
+    rows = [{"t10_met": True, "t10b_met": True}, {"t10_met": False, "t10b_met": False}]
+    assert mc.held_out(rows)["t10b_folds_met"] == 1
