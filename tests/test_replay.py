@@ -202,6 +202,31 @@ def test_the_first_frame_is_the_start_pose():
     assert np.max(np.abs(np.diff(r.x_mm[0]))) < 0.05 and np.max(np.abs(np.diff(r.y_mm[0]))) < 0.05
 
 
+@pytest.mark.mjx
+def test_adhesion_pulls_only_gripping_feet_that_touch_the_ground():
+    """A gripping foot on the ground pulled down by 20 mN presses the standing body lower than
+    no pull; a sliding foot is not pulled (the grip flag switches it); a bad value is refused."""
+    pytest.importorskip("mujoco.mjx")
+    from stickjax.mjx.replay import replay
+
+    angles, grip = _still(*SHARED_SHAPE)  # one compiled replay with the tests beside it
+    pulled = replay(angles, grip + 1.0, adhesion_mN=np.array([0.0, 20.0]))
+    assert pulled.ok.all()
+    sink = pulled.height_mm[0, -1] - pulled.height_mm[1, -1]
+    assert sink > 1e-3, sink  # the contacts give under the extra load
+    sliding = replay(angles, grip, adhesion_mN=np.array([0.0, 20.0]))
+    np.testing.assert_array_equal(sliding.height_mm[0], sliding.height_mm[1])
+    default = replay(angles, grip + 1.0)
+    np.testing.assert_array_equal(default.height_mm[0], pulled.height_mm[0])  # off unless asked
+    one = pulled.scenario(1)
+    assert one.x_mm.shape == (1, SHARED_SHAPE[0]) and one.t_s.shape == (SHARED_SHAPE[0],)
+    np.testing.assert_array_equal(one.height_mm[0], pulled.height_mm[1])
+    with pytest.raises(ValueError, match="adhesion_mN"):
+        replay(angles, grip, adhesion_mN=np.array([0.0, -1.0]))
+    with pytest.raises(ValueError, match="grip_friction"):
+        replay(angles, grip, grip_friction=np.array([1.0]))
+
+
 def test_replay_chunk_defaults():
     from stickjax.mjx.replay import CPU_CHUNK, ReplayOptions
 

@@ -41,6 +41,9 @@ class AnimalModelOptions:
     # friction of a gripping foot and of a sliding one, as stickjax.mjx.body.BodyGeometry (reconstructed)
     grip_friction: float = 1.5
     slide_friction: float = 1e-4
+    # the tarsal pads' attachment: a gripping foot that touches the ground is pulled onto it by
+    # this force (mN; reconstructed, 0 = off, as before it existed; stickjax.mjx.replay)
+    adhesion_mN: float = 0.0
     # the tarsus (its length measured, the rest reconstructed): "none" puts the foot at the
     # tibia-tarsus joint; "rigid" adds one segment bent by tarsus_angle_deg about the FTi axis
     # (negative: against the tibia's flexion, towards the ground ahead of the foot); "compliant"

@@ -74,6 +74,7 @@ def replay_body(body: AnimalBody, posture: Posture, options: AnimalModelOptions 
         o.slide_friction,
         o.foot_radius_mm,
         actuated=o.joint_drive == "position",
+        adhesion_mN=o.adhesion_mN,
     )
 
 
@@ -82,12 +83,22 @@ def replay_on_animal(
     body: AnimalBody,
     posture: Posture,
     options: AnimalModelOptions = AnimalModelOptions(),
+    *,
+    grip_friction: np.ndarray | None = None,
+    adhesion_mN: np.ndarray | None = None,
 ) -> ReplayResult:
-    """Replay ``trial`` on ``body`` (module docstring), 1 ms engine steps, 5 per frame."""
+    """Replay ``trial`` on ``body`` (module docstring), 1 ms engine steps, 5 per frame: once
+    with ``options``' grip, or once per entry of ``grip_friction`` and ``adhesion_mN`` (as
+    many of each), all in one batch (:meth:`ReplayResult.scenario` picks one)."""
     run = ReplayOptions(timestep_s=options.timestep_s, substeps=int(round(FRAME_DT_S / options.timestep_s)))
     run = dataclasses.replace(run, record_feet=True)
+    n = 1 if grip_friction is None else len(grip_friction)
+    if (adhesion_mN is None) != (grip_friction is None) or (adhesion_mN is not None and len(adhesion_mN) != n):
+        raise ValueError("give grip_friction and adhesion_mN together, one value of each per scenario")
+    hinges = np.repeat(trial_hinges_rad(trial, body)[None], n, axis=0)
+    stance = np.repeat(trial.stance[None].astype(float), n, axis=0)
     return replay_hinges(
-        trial_hinges_rad(trial, body)[None], trial.stance[None].astype(float), replay_body(body, posture, options), run
+        hinges, stance, replay_body(body, posture, options), run, grip_friction=grip_friction, adhesion_mN=adhesion_mN
     )
 
 

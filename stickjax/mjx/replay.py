@@ -5,8 +5,12 @@ contacts come out. The engine moves only the free body: every hinge is held at i
 angle by a joint equality constraint whose target changes each substep (linear interpolation
 between frames), and :class:`ReplayResult` reports how far the engine let the angles stray.
 Each foot's friction is set per frame (``grip``): a gripping foot has the body's
-``grip_friction``, any other foot slides without friction, as in the paper. Many scenarios run
-at once under ``vmap`` (a ``jit``-ed ``lax.scan`` over frames).
+``grip_friction``, any other foot slides without friction, as in the paper. A gripping foot
+that touches the ground may also be pulled onto it (``adhesion_mN``, the tarsal pads'
+attachment; MJX has no ``adhesion`` actuator, whose body transmission it does not support, so
+the pull is an applied force on the foot's body, switched by the same grip flag). Friction and
+adhesion may differ between the scenarios of one batch, so a sweep over them compiles once.
+Many scenarios run at once under ``vmap`` (a ``jit``-ed ``lax.scan`` over frames).
 
 MuJoCo is optional: ``pip install 'stickjax[mjx]'``. ``import stickjax`` never imports it.
 """
@@ -115,6 +119,11 @@ class ReplayResult:
     roll_deg: np.ndarray | None = None
     feet_mm: np.ndarray | None = None  # [batch, frame, 6, 3] foot sites, world frame
 
+    def scenario(self, i: int) -> ReplayResult:
+        """Scenario ``i`` alone, as a batch of one."""
+        pick = lambda v: None if v is None or np.ndim(v) == 0 else v[i : i + 1]  # noqa: E731
+        return dataclasses.replace(self, **{f.name: pick(getattr(self, f.name)) for f in dataclasses.fields(self)[1:]})
+
     @property
     def failed(self) -> list[int]:
         return [int(i) for i in np.flatnonzero(~self.ok)]
@@ -148,6 +157,7 @@ class ReplayBody:
     slide_friction: float
     foot_radius_mm: float
     actuated: bool = False  # hinges driven by position actuators named as the hinges, not equalities
+    adhesion_mN: float = 0.0  # pull of a gripping foot onto the ground while it touches it (mN)
 
     @classmethod
     def of_geometry(cls, geometry: BodyGeometry, timestep_s: float) -> ReplayBody:
@@ -184,6 +194,7 @@ def _compiled(spec: ReplayBody, options: ReplayOptions):
         eq_ids = np.asarray([model.equality(n).id for n in spec.hinges])
     foot_geoms = np.asarray([model.geom(f"{leg}_foot").id for leg in LEGS])
     foot_sites = np.asarray([model.site(f"{leg}_foot").id for leg in LEGS])
+    foot_bodies = np.asarray(model.geom_bodyid[foot_geoms])
     body = np.asarray([model.jnt_qposadr[model.joint(f"body_{n}").id] for n in ("x", "y", "z", "yaw", "pitch", "roll")])
     centre = model.site("thorax_centre").id
     mx = mjx.put_model(model)
@@ -191,7 +202,15 @@ def _compiled(spec: ReplayBody, options: ReplayOptions):
     radius = spec.foot_radius_mm
     n_sub = int(options.substeps)
 
-    def one(angles_rad, grip):
+    def pull(d, g, adhesion):
+        """``xfrc_applied`` with each gripping foot that touches the ground pulled down by
+        ``adhesion`` (g·mm/s²), applied at the foot (the torque about the body's centre of mass)."""
+        touching = d.site_xpos[foot_sites, 2] < radius + 0.05
+        force = jnp.zeros((6, 3)).at[:, 2].set(-adhesion * g * touching)
+        torque = jnp.cross(d.site_xpos[foot_sites] - d.xipos[foot_bodies], force)
+        return d.xfrc_applied.at[foot_bodies].set(jnp.concatenate([force, torque], axis=1))
+
+    def one(angles_rad, grip, grip_friction, adhesion):
         d0 = mjx.make_data(mx)
         d0 = d0.replace(qpos=d0.qpos.at[qadr].set(angles_rad[0]))
         friction0 = mx.geom_friction
@@ -199,12 +218,13 @@ def _compiled(spec: ReplayBody, options: ReplayOptions):
         def frame(d, inputs):
             a0, a1, g = inputs
             slide = spec.slide_friction
-            fr = friction0.at[foot_geoms, 0].set(slide + g * (spec.grip_friction - slide))
+            fr = friction0.at[foot_geoms, 0].set(slide + g * (grip_friction - slide))
             fr = fr.at[foot_geoms, 1].set(g * 0.005).at[foot_geoms, 2].set(g * 1e-4)
             m = mx.replace(geom_friction=fr)
 
             def sub(d, k):
                 target = a0 + (a1 - a0) * (k + 1.0) / n_sub
+                d = d.replace(xfrc_applied=pull(d, g, adhesion))
                 if spec.actuated:
                     return mjx.step(m, d.replace(ctrl=d.ctrl.at[act_ids].set(target))), None
                 m_k = m.replace(eq_data=m.eq_data.at[eq_ids, 0].set(target))
@@ -242,6 +262,9 @@ def replay(
     geometry: BodyGeometry = BodyGeometry(),
     options: ReplayOptions = ReplayOptions(),
     progress: bool = False,
+    *,
+    grip_friction: np.ndarray | None = None,
+    adhesion_mN: np.ndarray | None = None,
 ) -> ReplayResult:
     """Replay joint-angle trajectories on the six-legged body, many scenarios at once.
 
@@ -253,6 +276,9 @@ def replay(
         geometry, options: the body and the engine settings.
         progress: a tqdm bar over the scenarios, advanced after each compiled chunk
             (``options.chunk_size``).
+        grip_friction, adhesion_mN: ``[batch]`` each scenario's friction of a gripping foot
+            and the pull (mN) on a gripping foot that touches the ground; default the
+            geometry's friction and no pull.
 
     Returns:
         A :class:`ReplayResult`; scenarios that diverged have ``ok = False``.
@@ -273,7 +299,8 @@ def replay(
         raise ValueError("angles_deg contains NaN or inf")
     q = np.deg2rad(np.stack([a[..., 0], a[..., 1] - geometry.ctr_horizontal_deg, a[..., 2]], axis=-1))
     q = q.reshape(a.shape[0], a.shape[1], 18)
-    return replay_hinges(q, g, ReplayBody.of_geometry(geometry, options.timestep_s), options, progress)
+    body = ReplayBody.of_geometry(geometry, options.timestep_s)
+    return replay_hinges(q, g, body, options, progress, grip_friction=grip_friction, adhesion_mN=adhesion_mN)
 
 
 def replay_hinges(
@@ -282,12 +309,16 @@ def replay_hinges(
     body: ReplayBody,
     options: ReplayOptions = ReplayOptions(),
     progress: bool = False,
+    *,
+    grip_friction: np.ndarray | None = None,
+    adhesion_mN: np.ndarray | None = None,
 ) -> ReplayResult:
     """:func:`replay` on any :class:`ReplayBody`: ``hinges_rad`` ``[batch, frame, hinge]`` in
-    ``body.hinges`` order, ``grip`` ``[batch, frame, 6]``.
+    ``body.hinges`` order, ``grip`` ``[batch, frame, 6]``; ``grip_friction`` and ``adhesion_mN``
+    (``[batch]``, default the body's) set each scenario's grip.
 
     Raises:
-        ValueError: wrong shapes or non-finite input (before anything is compiled).
+        ValueError: wrong shapes, non-finite or negative input (before anything is compiled).
     """
     import jax
     import jax.numpy as jnp
@@ -309,8 +340,18 @@ def replay_hinges(
             "the replay runs in float64 (MJX's contact solver is unstable in float32 with the near-zero "
             "friction of sliding feet): call jax.config.update('jax_enable_x64', True) first"
         )
-    run = _compiled(body, options)
     batch = q.shape[0]
+    feet = []
+    for name, v, default in (
+        ("grip_friction", grip_friction, body.grip_friction),
+        ("adhesion_mN", adhesion_mN, body.adhesion_mN),
+    ):
+        v = np.full(batch, default, float) if v is None else np.asarray(v, float)
+        if v.shape != (batch,) or not np.all(np.isfinite(v)) or np.any(v < 0):
+            raise ValueError(f"{name} must be {batch} finite values >= 0 (one per scenario), got {v}")
+        feet.append(v)
+    friction, adhesion = feet[0], feet[1] * 1000.0  # mN in the model's g·mm/s²
+    run = _compiled(body, options)
     chunk = options.resolved_chunk(batch, jax.default_backend())
     parts = []
     bar = None
@@ -320,7 +361,7 @@ def replay_hinges(
         bar = tqdm(total=batch, desc=f"replay ({chunk} per call)", unit="scenario")
     for start in range(0, batch, chunk):
         idx = np.minimum(np.arange(start, start + chunk), batch - 1)  # pad with the last scenario
-        out = run(jnp.asarray(q[idx]), jnp.asarray(g[idx]))
+        out = run(jnp.asarray(q[idx]), jnp.asarray(g[idx]), jnp.asarray(friction[idx]), jnp.asarray(adhesion[idx]))
         parts.append([np.asarray(v)[: min(chunk, batch - start)] for v in out])
         if bar is not None:
             bar.update(min(chunk, batch - start))
