@@ -1,0 +1,203 @@
+"""Feet that grip (issue 36): the recorded flat trials 00_32 and 00_22 replayed on the animal's
+body over a grid of adhesion force, grip friction and tarsus, one batch per tarsus and trial,
+against T11's replay clauses for one set of settings on both trials.
+
+    python studies/grip_sweep.py [--data-root ROOT] [--out studies/results/grip_sweep]
+        [--tarsus none rigid:-60 compliant:-60] [--adhesion-mn 0 2 5 10 20] [--friction 0.8 1.5 3]
+
+Each gripping foot (stance in the gait file) that touches the ground is pulled onto it by
+``adhesion_mN`` (:mod:`stickjax.mjx.replay`; MJX supports no ``adhesion`` actuator) and has
+friction ``grip_friction``; a foot in swing slides. Both values and the tarsus are
+``reconstructed``: the grid is the evidence for the choice. The body and its posture are
+measured on 00_32, as in ``studies/animal_replay.py``.
+
+Per setting and trial: the heading change and mean speed against the recorded ones, the median
+slip per stance over all feet, the fraction of frames whose stance flag agrees with contact,
+and ``ok``. A setting meets T11's replay half (issue 36) when, on both trials, it is ``ok``, its
+heading change is within 10° and its speed within 15 % of the recording, its median slip per
+stance is at most 1 mm and stance and contact agree on at least 90 % of frames. The chosen
+setting is the one that meets most clauses on both trials, then has the smallest worse heading
+error: chosen on these two trials, before any other is replayed.
+
+Writes ``grip_sweep.json`` and ``grip_sweep.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+from stickjax.app.records import git_state, versions, write_json  # noqa: E402
+from stickjax.io.recordings import DATASET, data_root  # noqa: E402
+from stickjax.mjx.animal_body import LEGS, load_animal_body, read_kinematics  # noqa: E402
+from stickjax.mjx.animal_mjcf import AnimalModelOptions  # noqa: E402
+from stickjax.mjx.animal_replay import posture_of, replay_on_animal, replay_report, trial_hinges_rad  # noqa: E402
+from stickjax.mjx.body import LEGS as BODY_LEGS  # noqa: E402
+from stickjax.mjx.recorded_walking import load_six_legs  # noqa: E402
+
+BODY_TRIAL = "Animal12_110415_00_32"
+TRIALS = ("Animal12_110415_00_32", "Animal12_110415_00_22")
+CLAUSES = (
+    "ok",
+    "heading_within_10_deg",
+    "speed_within_15_percent",
+    "median_slip_at_most_1_mm",
+    "agreement_at_least_90",
+)
+
+
+def tarsus_options(text: str) -> AnimalModelOptions:
+    """``none``, ``rigid:ANGLE`` or ``compliant:ANGLE[:STIFFNESS]`` (deg, nN·mm per rad)."""
+    kind, *rest = text.split(":")
+    kw: dict = {"tarsus": kind}
+    if rest:
+        kw["tarsus_angle_deg"] = float(rest[0])
+    if len(rest) > 1:
+        kw["tarsus_stiffness_nmm_per_rad"] = float(rest[1])
+    return AnimalModelOptions(**kw)
+
+
+def scenario_row(report: dict) -> dict:
+    """One replay's T11 numbers and clauses (module docstring)."""
+    slips = [s["median_mm_per_stance"] for s in report["slip"].values() if s["median_mm_per_stance"] is not None]
+    agreement = float(np.mean(list(report["stance_contact_agreement"].values())))
+    row = {
+        "heading_change_error_deg": report["heading_change_error_deg"],
+        "speed_ratio": report["speed_ratio"],
+        "median_slip_mm_per_stance": float(np.median(slips)) if slips else None,
+        "stance_contact_agreement": agreement,
+        "tracking_error_deg": report["tracking_error_deg"],
+        "ok": report["ok"],
+    }
+    row["clauses"] = {
+        "ok": bool(report["ok"]),
+        "heading_within_10_deg": bool(report["heading_change_within_10_deg"]),
+        "speed_within_15_percent": bool(report["speed_within_15_percent"]),
+        "median_slip_at_most_1_mm": row["median_slip_mm_per_stance"] is not None
+        and row["median_slip_mm_per_stance"] <= 1.0,
+        "agreement_at_least_90": agreement >= 0.9,
+    }
+    return row
+
+
+def choose(settings: list[dict]) -> dict:
+    """The setting that meets most clauses on both trials, then the smallest worse heading error."""
+
+    def key(s):
+        met = sum(all(s["trials"][t]["clauses"][c] for t in s["trials"]) for c in CLAUSES)
+        worst = max(abs(r["heading_change_error_deg"]) for r in s["trials"].values())
+        return (-met, worst)
+
+    return min(settings, key=key)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
+    ap.add_argument("--data-root", default=None)
+    ap.add_argument("--out", type=Path, default=Path("studies/results/grip_sweep"))
+    ap.add_argument("--tarsus", nargs="+", default=["none", "rigid:-60", "compliant:-60"])
+    ap.add_argument("--adhesion-mn", nargs="+", type=float, default=[0.0, 2.0, 5.0, 10.0, 20.0])
+    ap.add_argument("--friction", nargs="+", type=float, default=[0.8, 1.5, 3.0])
+    ap.add_argument("--trials", nargs="+", default=list(TRIALS))
+    a = ap.parse_args(argv)
+    variants = {v: tarsus_options(v) for v in a.tarsus}  # bad tarsus text fails before anything runs
+    grid = list(itertools.product(a.adhesion_mn, a.friction))
+    if any(x < 0 for x in a.adhesion_mn + a.friction):
+        raise SystemExit("adhesion and friction must be >= 0")
+    commit = git_state()
+    root = data_root(a.data_root)
+    mat = root / DATASET / "mat" / f"{BODY_TRIAL}.mat"
+    body, kin = load_animal_body(mat), read_kinematics(mat)
+    trials = {name: load_six_legs(name, root) for name in a.trials}
+    for trial in trials.values():
+        trial_hinges_rad(trial, body)  # bad columns fail before the engine compiles
+    first = trials.get(BODY_TRIAL) or load_six_legs(BODY_TRIAL, root)
+    posture = posture_of(kin, first.stance[:, [BODY_LEGS.index(leg) for leg in LEGS]].astype(bool), 0.4)
+    settings: list[dict] = []
+    walls = {}
+    for variant, options in variants.items():
+        rows = [
+            {"tarsus": variant, "adhesion_mN": ad, "grip_friction": fr, "trials": {}} for ad, fr in grid
+        ]  # fmt: skip
+        for name, trial in trials.items():
+            t0 = time.perf_counter()
+            result = replay_on_animal(
+                trial, body, posture, options,
+                grip_friction=np.array([fr for _, fr in grid]), adhesion_mN=np.array([ad for ad, _ in grid]),
+            )  # fmt: skip
+            walls[f"{variant} {name}"] = time.perf_counter() - t0
+            for i, row in enumerate(rows):
+                row["trials"][name] = scenario_row(replay_report(result.scenario(i), trial))
+            print(f"{variant} {name}: {len(grid)} settings in {walls[f'{variant} {name}']:.0f} s", flush=True)
+        for row in rows:
+            row["met_on_every_trial"] = {c: all(r["clauses"][c] for r in row["trials"].values()) for c in CLAUSES}
+            row["t11_replay_met"] = all(row["met_on_every_trial"].values())
+        settings.extend(rows)
+    chosen = choose(settings)
+    record = {
+        "study": "grip sweep (issue 36): adhesion, grip friction and tarsus on the recorded flat trials",
+        "body": f"measured on {BODY_TRIAL}.mat; posture pitch {np.rad2deg(posture.pitch_rad):.2f}°, height "
+        f"{posture.height_mm:.2f} mm",
+        "provenance": {"adhesion_mN": "reconstructed", "grip_friction": "reconstructed", "tarsus": "reconstructed"},
+        "body_weight_mN": body_weight_mn(variants[a.tarsus[0]]),
+        "clauses": list(CLAUSES),
+        "grid": {"tarsus": a.tarsus, "adhesion_mN": a.adhesion_mn, "grip_friction": a.friction},
+        "settings": settings,
+        "n_settings_meeting_t11_replay": sum(s["t11_replay_met"] for s in settings),
+        "chosen": chosen,
+        "replay_wall_s_cpu": walls,
+        "versions": versions(),
+        **commit,
+    }
+    a.out.mkdir(parents=True, exist_ok=True)
+    figure(record, a.out / "grip_sweep.png")
+    write_json(a.out / "grip_sweep.json", record)
+    c = chosen
+    print(
+        f"chosen: tarsus {c['tarsus']}, adhesion {c['adhesion_mN']} mN, friction {c['grip_friction']}; "
+        f"met on both trials: {[k for k, v in c['met_on_every_trial'].items() if v]}; "
+        f"{record['n_settings_meeting_t11_replay']} of {len(settings)} settings meet every clause"
+    )
+    return 0
+
+
+def body_weight_mn(options: AnimalModelOptions) -> float:
+    """The body's weight (mN): thorax and six legs' coxa, femur and tibia (the feet's 0.5 mg aside)."""
+    per_leg = options.coxa_mass_g + options.femur_mass_g + options.tibia_mass_g
+    return (options.thorax_mass_g + 6 * per_leg) * 9.81
+
+
+def figure(record: dict, path: Path) -> None:
+    """Per tarsus: the worse heading error of the two trials over (adhesion, friction), with the
+    settings that meet every clause marked."""
+    from matplotlib.figure import Figure
+
+    g = record["grid"]
+    fig = Figure(figsize=(4.2 * len(g["tarsus"]), 3.8), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(1, len(g["tarsus"])))
+    for ax, variant in zip(axes, g["tarsus"]):
+        rows = [s for s in record["settings"] if s["tarsus"] == variant]
+        z = np.full((len(g["grip_friction"]), len(g["adhesion_mN"])), np.nan)
+        for s in rows:
+            i, j = g["grip_friction"].index(s["grip_friction"]), g["adhesion_mN"].index(s["adhesion_mN"])
+            z[i, j] = max(abs(r["heading_change_error_deg"]) for r in s["trials"].values())
+            clauses = sum(s["met_on_every_trial"].values())
+            ax.text(j, i, f"{z[i, j]:.0f}°\n{clauses}/{len(CLAUSES)}", ha="center", va="center", fontsize=7)
+        im = ax.imshow(z, origin="lower", cmap="viridis_r", vmin=0, vmax=30, aspect="auto")
+        ax.set_xticks(range(len(g["adhesion_mN"])), [f"{v:g}" for v in g["adhesion_mN"]])
+        ax.set_yticks(range(len(g["grip_friction"])), [f"{v:g}" for v in g["grip_friction"]])
+        ax.set(title=f"tarsus {variant}", xlabel="adhesion per gripping foot (mN)", ylabel="grip friction")
+    fig.colorbar(im, ax=list(axes), label="worse |heading change error| of 00_32, 00_22 (°); clauses met on both")
+    fig.savefig(path, dpi=120)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
