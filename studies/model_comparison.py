@@ -7,7 +7,9 @@ For each variant the study
 
 * runs leave-one-trial-out cross-validation (``stickjax fit CONFIG --cv``, the T10 protocol: the
   held-out trial-leg gets only its drive level refitted, to its period, and its per-leg values
-  from the other trials of its leg), and counts the folds that meet T10 and T10b;
+  from the other trials of its leg), and counts the folds that meet T10 and T10b. A variant
+  with per-leg values is judged against the null of the same information, the pooled summary
+  of the other trials of the same leg; the all-legs null's count stands beside it;
 * reads the in-sample fit on every trial-leg of ``[data] fit`` (run here, or an earlier record
   named by ``--in-sample VARIANT=FOLDER``), and gives its penalised loss, the number of fitted
   values k, AIC = 2k + 2·loss and BIC = k ln n + 2·loss, with n the number of weighted residuals
@@ -124,6 +126,29 @@ def held_out(rows: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def same_leg_nulls(folder: Path, job) -> list[dict[str, Any]]:
+    """Per fold of the CV in ``folder``: the null made of the other trial-legs of the held-out
+    one's own leg (issue 33's held-out rule for a variant with per-leg values: its null uses the
+    same information), its errors, and T10's clauses against it. Read from the recordings and
+    the folds' records; nothing is fitted."""
+    from stickjax.fit.heldout import null_errors, pooled_null, t10_verdict
+    from stickjax.fit.measurement import leg_of
+    from stickjax.io.recordings import load_trial
+
+    settings = job.options.likelihood
+    trials = {f"{n}:{leg}": load_trial(n, leg, root=job.data_root) for n, leg in job.fit}
+    out = []
+    for i in range(len(job.fit)):
+        record = json.loads((folder / f"fold_{i}" / "fit.json").read_text())
+        (m,) = [m for m in record["metrics"].values() if m["role"] == "held out"]
+        held = m["trial"]
+        same = [t for label, t in trials.items() if label != held and leg_of(label) == leg_of(held)]
+        errors = null_errors(pooled_null(same, settings), trials[held], settings)
+        verdict = t10_verdict({**m, **errors}, m["train_waveform_rmse_deg"])
+        out.append({"held_out": held, "null_trials": [t.label for t in same], **errors, "t10_clauses": verdict})
+    return out
+
+
 def _job(config: Path, variant: Variant, sets: list[str]):
     from stickjax.io.job_files import load_fit_job
 
@@ -150,11 +175,26 @@ def run_variant(
     return {"in_sample_wall_s": t1 - t0, "cv_wall_s": time.perf_counter() - t1}
 
 
-def entry(name: str, out: Path, sets: list[str], in_sample_folder: Path | None) -> dict[str, Any]:
-    """A variant's entry of ``comparison.json``, read from its folders."""
+def entry(
+    name: str, out: Path, sets: list[str], in_sample_folder: Path | None, same_leg: list[dict[str, Any]] | None = None
+) -> dict[str, Any]:
+    """A variant's entry of ``comparison.json``, read from its folders; ``same_leg``
+    (:func:`same_leg_nulls`) adds T10 against the same-leg null, which is the variant's own
+    rule where it has per-leg values."""
     fit_folder = in_sample_folder if in_sample_folder is not None else out / name / "fit"
     record = json.loads((fit_folder / "fit.json").read_text())
     cv = json.loads((out / name / "cv" / "cv.json").read_text())
+    per_leg = bool(record.get("per_leg"))
+    nulls: dict[str, Any] = {"t10_null": "all legs"}
+    if same_leg is not None:
+        all_legs = sum(bool(r["t10_met"]) for r in cv["rows"])
+        own = sum(bool(r["t10_clauses"]["all"]) for r in same_leg)
+        nulls = {
+            "t10_null": "same leg" if per_leg else "all legs",
+            "t10_folds_met_all_legs_null": all_legs,
+            "t10_folds_met_same_leg_null": own,
+            "same_leg_null": same_leg,
+        }
     rel = lambda p: str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else p.name  # noqa: E731
     return {
         "name": name,
@@ -167,6 +207,8 @@ def entry(name: str, out: Path, sets: list[str], in_sample_folder: Path | None) 
         "cv_record_commit": cv.get("git_commit"),
         **in_sample(record),
         **held_out(cv["rows"]),
+        **nulls,
+        **({"t10_folds_met": nulls["t10_folds_met_same_leg_null"]} if per_leg and same_leg is not None else {}),
     }
 
 
@@ -242,7 +284,11 @@ def main(argv: list[str] | None = None) -> int:
         "config": str(a.config.relative_to(ROOT)) if a.config.is_relative_to(ROOT) else a.config.name,
         "cv_sets": a.sets,
         "bic_n": "the number of weighted residuals of the in-sample fit (n_bins + 4 per trial-leg)",
-        "variants": [entry(n, a.out, a.sets, folders[n]) | {"wall_s": walls.get(n)} for n in names],
+        "variants": [
+            entry(n, a.out, a.sets, folders[n], same_leg_nulls(a.out / n / "cv", _job(a.config, VARIANTS[n], a.sets)))
+            | {"wall_s": walls.get(n)}
+            for n in names
+        ],
         **commit,
     }
     a.out.mkdir(parents=True, exist_ok=True)
@@ -251,7 +297,7 @@ def main(argv: list[str] | None = None) -> int:
     for v in rec["variants"]:
         print(
             f"{v['name']}: k {v['n_fitted']}, loss {v['in_sample_loss']:.1f}, AIC {v['aic']:.1f}, BIC {v['bic']:.1f}, "
-            f"T10 {v['t10_folds_met']}/{v['n_folds']}, T10b {v['t10b_folds_met']}"
+            f"T10 {v['t10_folds_met']}/{v['n_folds']} ({v['t10_null']} null), T10b {v['t10b_folds_met']}"
         )
     return 0
 

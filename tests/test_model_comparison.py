@@ -67,5 +67,12 @@ def test_a_variants_entry_counts_its_fitted_values_and_folds(mc, tmp_path):
     assert e["t10b_folds_met"] is None  # an FE fit has no gait phases
     assert e["cv_sets"] == ["fit.steps=3"] and e["in_sample_fitted_with_cv_sets"]
     assert e["per_leg"]["measurement.offset_deg"]["LM"] == -5.0
+    # a variant with per-leg values is judged against its same-leg null; the all-legs one beside it
+    same_leg = [{"held_out": f, "t10_clauses": {"all": f == "U:LM"}} for f in ("T:LM", "T:RM", "U:LM")]
+    e = mc.entry("b_measurement", tmp_path, [], None, same_leg)
+    assert (e["t10_null"], e["t10_folds_met"], e["t10_folds_met_all_legs_null"]) == ("same leg", 1, 1)
+    same_leg[0]["t10_clauses"]["all"] = True
+    e = mc.entry("b_measurement", tmp_path, [], None, same_leg)
+    assert (e["t10_folds_met"], e["t10_folds_met_same_leg_null"], e["t10_folds_met_all_legs_null"]) == (2, 2, 1)
     rows = [{"t10_met": True, "t10b_met": True}, {"t10_met": False, "t10b_met": False}]
     assert mc.held_out(rows)["t10b_folds_met"] == 1
