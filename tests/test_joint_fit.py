@@ -255,6 +255,13 @@ def test_fit_record_holds_the_t10_protocol(fitted):
     offsets = rec["per_leg"]["measurement.offset_deg"]
     assert set(offsets) == {"LM", "RM"} and all(-30.0 < v < 30.0 for v in offsets.values())
     assert held["measurement"] == {"offset_deg": pytest.approx(offsets["RM"], rel=1e-12), "gain": 1.0}
+    # with per-leg values the null is the same leg's other trials; the all-legs null beside it
+    assert held["null_trials"] == ["Animal12_110415_00_32:RM"]
+    beside = held["all_legs_null"]
+    assert beside["trials"] == rec["fit_trials"] and set(beside["t10_met"]) == set(held["t10_met"])
+    assert beside["null_waveform_rmse_deg"] != held["null_waveform_rmse_deg"]
+    assert set(rec["heldout_protocol"]["null_per_leg"]) == {"LM", "RM"}
+    assert rec["heldout_protocol"]["null_per_leg"]["RM"]["trials"] == ["Animal12_110415_00_32:RM"]
 
 
 @pytest.mark.slow  # about 35 s on 2 cores; the T10 protocol's record is checked by the tests above
@@ -266,6 +273,7 @@ def test_evaluate_refit_drive_reproduces_the_fit_jobs_prediction(fitted, model_r
     stored = json.loads((fitted[0] / "fit.json").read_text())["metrics"]["held out: Animal12_110415_00_22:RM"]
     for k in ("fti_range_error_deg", "waveform_rmse_deg", "null_waveform_rmse_deg", "flexing_fraction_error"):
         assert m[k] == pytest.approx(stored[k], rel=1e-6), k
+    assert m["null_trials"] == stored["null_trials"] == ["Animal12_110415_00_32:RM"]  # the leg's own null
     # A fitted trial-leg is not a held-out one; a joint fit needs --refit drive.
     assert (
         main(args[:-1] + ["Animal12_110415_00_32", "--leg", "LM", "--refit", "drive", "--out", str(tmp_path / "x")])

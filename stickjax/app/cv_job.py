@@ -53,6 +53,8 @@ def _row(label: str, m: dict[str, Any]) -> dict[str, Any]:
         "period_error_frac": m.get("period_error_frac"),
         "t10_met": m["t10_met"]["all"],
         "t10_clauses": m["t10_met"],
+        "null_trials": m.get("null_trials"),
+        "t10_met_all_legs_null": (m.get("all_legs_null") or {}).get("t10_met", {}).get("all"),
         **{k: m.get(k) for k in T10B_COLUMNS[:-1]},
         "t10b_met": None if m.get("t10b_met") is None else m["t10b_met"]["all"],
         "t10b_clauses": m.get("t10b_met"),

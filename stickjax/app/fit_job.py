@@ -21,6 +21,7 @@ import numpy as np
 from stickjax.app.records import git_state, versions, write_json
 from stickjax.fit.heldout import (
     evaluation_runs,
+    leg_nulls,
     model_stance,
     null_errors,
     plain,
@@ -115,10 +116,12 @@ def predict_heldout(
     train_waveform_rmse_deg: float,
     null: dict[str, Any],
     measurement: tuple[float, float] | None = None,
+    all_legs_null: dict[str, Any] | None = None,
 ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """T10 on one held-out trial-leg: refit its drive level **to its period only**, everything
     else frozen; then its errors (on the recording's scale where the fit has a measurement
-    model: its leg's ``(offset_deg, gain)``), the null's, the split-half ceiling and the verdict."""
+    model: its leg's ``(offset_deg, gain)``), the null's, the split-half ceiling and the verdict.
+    A fit with per-leg values passes its leg's null and, reported beside it, ``all_legs_null``."""
     data = trial_likelihood_data(trial, options.likelihood)
     level, refit = refit_drive(subject, level_constraint, data, options)
     s = set_values(subject, {LEVEL: level})
@@ -132,6 +135,11 @@ def predict_heldout(
     metrics["drive_ns"] = np.asarray(s.drive.drives_ns()).tolist()  # type: ignore[union-attr]
     metrics["t10_met"] = t10_verdict(metrics, train_waveform_rmse_deg)
     metrics["t10b_met"] = t10b_verdict(metrics)
+    metrics["null_trials"] = null["trials"]
+    if all_legs_null is not None:
+        beside = null_errors(all_legs_null, trial, options.likelihood)
+        verdict = t10_verdict({**metrics, **beside}, train_waveform_rmse_deg)
+        metrics["all_legs_null"] = {**beside, "trials": all_legs_null["trials"], "t10_met": verdict}
     arrays["null_cycle_deg"] = np.asarray(null["cycle_deg"])
     return plain(metrics), arrays
 
@@ -272,10 +280,12 @@ def run_fit(
     rmse = [m["waveform_rmse_deg"] for _, m, _, _ in evaluations if m["waveform_rmse_deg"] is not None]
     train_rmse = float(np.mean(rmse)) if rmse else float("nan")
     null = pooled_null(fit_trials, lk)
+    by_leg = leg_nulls(fit_trials, lk) if job.spec.per_leg else None  # a per-leg fit: its leg's null
     for trial in held_out:
         on_leg = leg_measurement(result.per_leg, trial.label)
+        own, beside = (null, None) if by_leg is None else (by_leg[leg_of(trial.label)], null)
         metrics, arrays = predict_heldout(
-            result.subject, job.level_constraint, trial, job.options, train_rmse, null, measurement=on_leg
+            result.subject, job.level_constraint, trial, job.options, train_rmse, own, on_leg, beside
         )
         evaluations.append(("held out", {"role": "held out", **metrics}, arrays, trial))
     drive = result.subject.drive
@@ -306,6 +316,7 @@ def run_fit(
             "level_grid": job.options.level_grid,
             "train_waveform_rmse_deg": train_rmse,
             "null": null,
+            "null_per_leg": by_leg,
         },
         "metrics": {f"{m['role']}: {m['trial']}": m for _, m, _, _ in evaluations},
         "config": {"path": Path(job.path).name, **job.resolved},

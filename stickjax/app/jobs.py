@@ -193,7 +193,7 @@ def run_evaluate(
     if joint:
         from stickjax.app.fit_job import predict_heldout
         from stickjax.app.heldout_record import heldout_subject
-        from stickjax.fit.measurement import leg_measurement
+        from stickjax.fit.measurement import leg_measurement, leg_of
         from stickjax.io.params import load_params
 
         assert record is not None
@@ -208,7 +208,9 @@ def run_evaluate(
             on_leg = leg_measurement(record.get("per_leg") or {}, recorded.label)
         except ValueError as err:
             raise ConfigError(f"{path}: {err}") from None
-        metrics, _ = predict_heldout(subject, constraint, recorded, options, train_rmse, null, on_leg)
+        by_leg = record["heldout_protocol"].get("null_per_leg")  # a per-leg fit: the leg's null, all legs' beside
+        own, beside = (null, None) if not by_leg else (by_leg[leg_of(recorded.label)], null)
+        metrics, _ = predict_heldout(subject, constraint, recorded, options, train_rmse, own, on_leg, beside)
         desc = {"params_file": str(params_file), "refit": "drive", "fit_trials": record.get("fit_trials", [])}
         return EvaluateRecord({"params": str(params), **desc, **metrics, "versions": versions()})
     model, commands, desc = model_from_params(params, g_app5, g_app6)

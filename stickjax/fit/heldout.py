@@ -219,6 +219,16 @@ def pooled_null(trials: Sequence[RecordedTrial], settings: LikelihoodSettings) -
     }
 
 
+def leg_nulls(trials: Sequence[RecordedTrial], settings: LikelihoodSettings) -> dict[str, dict[str, Any]]:
+    """Each leg's null: :func:`pooled_null` of that leg's trial-legs alone. A fit with per-leg
+    values (the measurement model) gives its held-out trial-leg its leg's values, so its null
+    gets the same information (issue 33's held-out rule)."""
+    from stickjax.fit.measurement import leg_of
+
+    legs = sorted({leg_of(t.label) for t in trials})
+    return {leg: pooled_null([t for t in trials if leg_of(t.label) == leg], settings) for leg in legs}
+
+
 def null_errors(null: dict[str, Any], trial: RecordedTrial, settings: LikelihoodSettings) -> dict[str, Any]:
     """The T10 errors of the null prediction on a recorded trial-leg."""
     steps = _steps(trial, settings)
@@ -323,6 +333,7 @@ __all__ = [
     "model_stance",
     "phase_errors",
     "t10b_verdict",
+    "leg_nulls",
     "mean_cycle",
     "null_errors",
     "plain",
