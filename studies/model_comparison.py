@@ -275,10 +275,14 @@ def main(argv: list[str] | None = None) -> int:
         _job(a.config, VARIANTS[n], a.sets)
     commit = git_state(ROOT)  # the code that runs: a long study must not name a commit made meanwhile
     walls: dict[str, Any] = {}
-    if not a.rebuild:
-        for n in names:
-            print(f"model comparison: variant {n}", flush=True)
-            walls[n] = run_variant(n, a.config, a.sets, a.out, a.workers, folders[n])
+    for n in names:
+        if a.rebuild:  # the CV record remade from its folds (it names the folds' commit)
+            from stickjax.app.cv_job import rebuild
+
+            rebuild(_job(a.config, VARIANTS[n], a.sets), a.out / n / "cv")
+            continue
+        print(f"model comparison: variant {n}", flush=True)
+        walls[n] = run_variant(n, a.config, a.sets, a.out, a.workers, folders[n])
     rec = {
         "study": "model comparison on held-out trial-legs (issue 33)",
         "config": str(a.config.relative_to(ROOT)) if a.config.is_relative_to(ROOT) else a.config.name,

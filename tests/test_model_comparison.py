@@ -76,3 +76,17 @@ def test_a_variants_entry_counts_its_fitted_values_and_folds(mc, tmp_path):
     assert (e["t10_folds_met"], e["t10_folds_met_same_leg_null"], e["t10_folds_met_all_legs_null"]) == (2, 2, 1)
     rows = [{"t10_met": True, "t10b_met": True}, {"t10_met": False, "t10b_met": False}]
     assert mc.held_out(rows)["t10b_folds_met"] == 1
+
+
+def test_a_cv_record_names_the_commit_its_folds_were_made_at(tmp_path):
+    """A long CV must not name a commit made while it ran: ``cv.json`` takes its folds' commit
+    (each fold's record names the commit checked out when its fit started), ``mixed`` where they
+    differ, dirty where any fold was."""
+    from stickjax.app.cv_job import folds_commit
+
+    for i, (commit, dirty) in enumerate((("abc", False), ("abc", False))):
+        (tmp_path / f"fold_{i}").mkdir()
+        (tmp_path / f"fold_{i}" / "fit.json").write_text(json.dumps({"git_commit": commit, "git_dirty": dirty}))
+    assert folds_commit(tmp_path, 2) == {"git_commit": "abc", "git_dirty": False, "fold_commits": ["abc", "abc"]}
+    (tmp_path / "fold_1" / "fit.json").write_text(json.dumps({"git_commit": "def", "git_dirty": True}))
+    assert folds_commit(tmp_path, 2) == {"git_commit": "mixed", "git_dirty": True, "fold_commits": ["abc", "def"]}

@@ -87,7 +87,22 @@ class CVRecord:
             from stickjax.app.fit_plots import cv_figure
 
             record["figures"] = [cv_figure(folder / "cv.png", self.rows)]
-        write_json(folder / "cv.json", record)
+        write_json(folder / "cv.json", record | folds_commit(folder, len(self.rows)))
+
+
+def folds_commit(folder: Path, n: int) -> dict[str, Any]:
+    """The commit that made the CV: its folds' (each fold's record names the commit checked out
+    when its fit started, so a long CV does not name one made while it ran), with every fold's
+    beside it; ``"mixed"`` where they differ."""
+    import json
+
+    states = [json.loads((folder / f"fold_{i}" / "fit.json").read_text()) for i in range(n)]
+    commits = [s.get("git_commit") for s in states]
+    return {
+        "git_commit": commits[0] if len(set(commits)) == 1 else "mixed",
+        "git_dirty": any(bool(s.get("git_dirty")) for s in states),
+        "fold_commits": commits,
+    }
 
 
 def _f(x: Any, digits: int = 2) -> str:
@@ -190,4 +205,4 @@ def run_cv(
     return CVRecord(job, rows)
 
 
-__all__ = ["COLUMNS", "CVRecord", "T10B_COLUMNS", "markdown_table", "rebuild", "run_cv"]
+__all__ = ["COLUMNS", "CVRecord", "T10B_COLUMNS", "folds_commit", "markdown_table", "rebuild", "run_cv"]
