@@ -90,3 +90,36 @@ def test_a_cv_record_names_the_commit_its_folds_were_made_at(tmp_path):
     assert folds_commit(tmp_path, 2) == {"git_commit": "abc", "git_dirty": False, "fold_commits": ["abc", "abc"]}
     (tmp_path / "fold_1" / "fit.json").write_text(json.dumps({"git_commit": "def", "git_dirty": True}))
     assert folds_commit(tmp_path, 2) == {"git_commit": "mixed", "git_dirty": True, "fold_commits": ["abc", "def"]}
+
+
+def test_every_fold_of_a_cv_names_the_commit_checked_out_when_the_cv_started(tmp_path, monkeypatch):
+    """A worker imports the code when it starts; a fold that starts later must not name a commit
+    made meanwhile (issue 33's comparison: two folds named one whose held-out code they did not run)."""
+    import dataclasses
+
+    import stickjax.app.cv_job as cv_job
+
+    states = iter([{"git_commit": "at-start", "git_dirty": False}])
+    monkeypatch.setattr(cv_job, "git_state", lambda: next(states, {"git_commit": "later", "git_dirty": True}))
+    seen = []
+
+    class Fold:
+        record = {"metrics": {"h": {"role": "held out", "trial": "T:LM"}}}
+
+        def write(self, folder, figures=True):
+            pass
+
+    def fake_fit(job, **kwargs):
+        seen.append(kwargs["commit"]["git_commit"])
+        return Fold()
+
+    monkeypatch.setattr(cv_job, "run_fit", fake_fit)
+    monkeypatch.setattr(cv_job, "_row", lambda label, m: {"held_out": label})
+
+    @dataclasses.dataclass
+    class Job:
+        fit: list
+        evaluate: list = dataclasses.field(default_factory=list)
+
+    rows = cv_job.run_cv(Job([("T", "LM"), ("T", "RM"), ("U", "LM")]), tmp_path, progress=False, log=lambda s: None)
+    assert seen == ["at-start"] * 3 and len(rows.rows) == 3

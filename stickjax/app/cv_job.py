@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from stickjax.app.fit_job import run_fit
-from stickjax.app.records import versions, write_json
+from stickjax.app.records import git_state, versions, write_json
 from stickjax.io.job_files import FitJob
 
 COLUMNS = (
@@ -156,16 +156,19 @@ def rebuild(job: FitJob, folder: Path, figures: bool = True) -> CVRecord:
     return cv
 
 
-def _fold(job: FitJob, i: int, folder: Path, data, progress: bool, figures: bool) -> dict[str, Any]:
-    """Fit fold ``i`` (trial-leg ``i`` held out), write it to ``folder/fold_i``, return its row."""
+def _fold(job: FitJob, i: int, folder: Path, data, progress: bool, figures: bool, commit) -> dict[str, Any]:
+    """Fit fold ``i`` (trial-leg ``i`` held out), write it to ``folder/fold_i``, return its row.
+    The fold names ``commit``, the CV's: a worker process imports the code when it starts, so a
+    fold started later must not name a commit made meanwhile."""
     from stickjax.app.cli_common import enable_x64
 
     enable_x64()
     held = job.fit[i]
     rest = [e for e in job.fit if e != held]
     fold = run_fit(
-        dataclasses.replace(job, fit=rest, evaluate=[held]), data=data, progress=progress, log=lambda s: None
-    )
+        dataclasses.replace(job, fit=rest, evaluate=[held]), data=data, progress=progress, log=lambda s: None,
+        commit=commit,
+    )  # fmt: skip
     sub = folder / f"fold_{i}"
     sub.mkdir(parents=True, exist_ok=True)
     fold.write(sub, figures=figures)
@@ -189,18 +192,19 @@ def run_cv(
     if len(job.fit) < 2:
         raise ValueError(f"cross-validation needs at least 2 trial-legs in data.fit, got {len(job.fit)}")
     n = len(job.fit)
+    commit = git_state()  # the code every fold runs, imported now
     if workers <= 1:
         rows = []
         for i, (name, leg) in enumerate(job.fit):
             log(f"stickjax: fold {i + 1}/{n}: holding out {name}:{leg}")
-            rows.append(_fold(job, i, folder, data, progress, figures))
+            rows.append(_fold(job, i, folder, data, progress, figures, commit))
         return CVRecord(job, rows)
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
     log(f"stickjax: {n} folds in {workers} processes")
     with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = [pool.submit(_fold, job, i, folder, data, False, figures) for i in range(n)]
+        futures = [pool.submit(_fold, job, i, folder, data, False, figures, commit) for i in range(n)]
         rows = [f.result() for f in futures]
     return CVRecord(job, rows)
 

@@ -194,6 +194,7 @@ def run_fit(
     start_from: str | Path | None = None,
     progress: bool = True,
     log: Callable[[str], None] = print,
+    commit: dict[str, Any] | None = None,
 ) -> FitRecord:
     """Run a joint fit job, then evaluate every fitted and held-out trial-leg.
 
@@ -202,9 +203,10 @@ def run_fit(
     everywhere); otherwise :class:`~stickjax.io.errors.DataError` is raised. ``checkpoint`` and
     ``resume`` are those of :func:`stickjax.fit`. ``start_from`` names an earlier ``fit.json``
     whose shared values start this fit (those this job shares), and, when it fitted the same
-    trial-legs, its drive levels too; the priors stay centred on the parameter file.
+    trial-legs, its drive levels too; the priors stay centred on the parameter file. ``commit``
+    (default: the checkout now) is the git state the record names.
     """
-    commit = git_state()  # the code that runs: a long fit must not name a commit made meanwhile
+    commit = commit or git_state()  # the code that runs: a long fit must not name a commit made meanwhile
     root = data if data is not None else job.data_root
     start, start_record = start_values(start_from, job) if start_from is not None else (None, {})
     model, provenance = job.load_model()
