@@ -287,3 +287,50 @@ def test_a_trial_without_a_gait_file_is_refused_by_name(data_root):
 
     with pytest.raises(DataError, match=r"Animal12_110415_08_28_gait\.csv: file not found"):
         load_six_legs("Animal12_110415_08_28", data_root)
+
+
+def test_a_recorded_replay_job_on_the_animals_body_is_checked_before_it_runs(tmp_path):
+    """``[animal]`` (the animal's body and its grip) needs the trial whose .mat file measures the
+    body, is for recorded replays only, and its values are checked; the shipped job loads."""
+    from pathlib import Path
+
+    from stickjax.io.errors import ConfigError
+    from stickjax.io.job_files import load_replay_job
+
+    root = Path(__file__).resolve().parents[1]
+    job = load_replay_job(root / "configs" / "replay_animal.toml", ["trial=Animal12_110415_00_22"])
+    assert job.trial == "Animal12_110415_00_22" and job.animal_body_trial == TRIAL
+    assert job.animal.adhesion_mN >= 0 and job.animal.tarsus in ("none", "rigid", "compliant")
+    base = 'job = "recorded"\ntrial = "Animal12_110415_00_32"\n'
+    engine = "[engine]\ntimestep_s = 0.001\nsubsteps = 5\n"
+    body = f'animal_body_trial = "{TRIAL}"\n'
+    for text, message in (
+        (base + engine + "[animal]\nadhesion_mN = 5.0\n", "animal_body_trial"),
+        (base + body + engine, "animal_body_trial"),
+        (base + body + engine + '[animal]\ntarsus = "claw"\n', "tarsus"),
+        (base + body + engine + "[animal]\nadhesion = 5.0\n", "adhesion"),
+    ):
+        path = tmp_path / "job.toml"
+        path.write_text(text)
+        with pytest.raises(ConfigError, match=message):
+            load_replay_job(path)
+
+
+def test_the_animal_replay_job_replays_a_trial_with_its_grip(mat_path, data_root, tmp_path):
+    """``stickjax replay configs/replay_animal.toml`` on 00_32: the animal's body with the job's
+    grip, T11's replay numbers (slip, stance-contact agreement) in summary.json."""
+    pytest.importorskip("mujoco")
+    import json
+
+    from stickjax.app.cli import main
+
+    out = tmp_path / "animal"
+    from pathlib import Path
+
+    cfg = str(Path(__file__).resolve().parents[1] / "configs" / "replay_animal.toml")
+    assert main(["replay", cfg, "--data", str(data_root), "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    m = summary["metrics"]
+    assert m["trial"] == TRIAL and set(m["slip"]) == set(LEGS) and np.isfinite(m["speed_ratio"])
+    assert summary["config"]["animal"]["adhesion_mN"] >= 0
+    assert (out / "paths.png").is_file()

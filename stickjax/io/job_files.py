@@ -343,6 +343,8 @@ class ReplayJob:
     geometry: Any  # stickjax.mjx.body.BodyGeometry
     options: Any  # stickjax.mjx.replay.ReplayOptions
     resolved: dict[str, Any]
+    animal: Any = None  # stickjax.mjx.animal_mjcf.AnimalModelOptions: replay on the animal's body
+    animal_body_trial: str | None = None  # the trial whose .mat file measures that body
 
 
 def _tuples(value: Any) -> Any:
@@ -367,9 +369,13 @@ def load_replay_job(path: str | Path, overrides: list[str] | None = None) -> Rep
     options = problems.attempt("engine", lambda: ReplayOptions(**f.engine.model_dump()))
     body = {k: _tuples(v) for k, v in f.body.model_dump().items()}
     geometry = problems.attempt("body", lambda: BodyGeometry(**body))
-    walking = None
+    walking = animal = None
     if f.walking is not None:
         walking = problems.attempt("walking", lambda: CurveWalking(**f.walking.model_dump()))
+    if f.animal is not None:
+        from stickjax.mjx.animal_mjcf import AnimalModelOptions
+
+        animal = problems.attempt("animal", lambda: AnimalModelOptions(**f.animal.model_dump()))
     problems.raise_any()
     return ReplayJob(
         name=f.name or path.stem,
@@ -382,6 +388,8 @@ def load_replay_job(path: str | Path, overrides: list[str] | None = None) -> Rep
         geometry=geometry,
         options=options,
         resolved={k: v for k, v in data.items()},
+        animal=animal,
+        animal_body_trial=f.animal_body_trial,
     )
 
 

@@ -33,6 +33,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationEr
 
 from stickjax.fit.sweep import SweepOptions
 from stickjax.io.errors import ConfigError
+from stickjax.mjx.animal_mjcf import AnimalModelOptions
 from stickjax.mjx.body import BodyGeometry
 from stickjax.mjx.curve_walking import CurveWalking
 from stickjax.mjx.replay import ReplayOptions
@@ -108,6 +109,7 @@ SolverTable = table_from(
 )
 EngineTable = table_from("EngineTable", ReplayOptions)
 BodyTable = table_from("BodyTable", BodyGeometry)
+AnimalTable = table_from("AnimalTable", AnimalModelOptions)
 WalkingTable = table_from("WalkingTable", CurveWalking)
 SweepTable = table_from("SweepTable", SweepOptions, skip=("run",))
 
@@ -230,6 +232,10 @@ class ReplayFile(BaseModel):
     body: BodyTable = BodyTable()  # type: ignore[valid-type]
     trial: str | None = None
     data: ReplayData = ReplayData()
+    # a recorded replay on the recorded animal's body (measured on this trial's .mat file), with
+    # its reconstructed parts and grip; without it, the reconstructed body of [body]
+    animal_body_trial: str | None = None
+    animal: AnimalTable | None = None  # type: ignore[valid-type]
 
     @model_validator(mode="after")
     def _keys_of_the_kind(self) -> ReplayFile:
@@ -241,6 +247,10 @@ class ReplayFile(BaseModel):
             raise ValueError(
                 "a recorded replay needs 'trial' (e.g. Animal12_110415_00_32) and takes no params or walking"
             )
+        if (self.animal is None) != (self.animal_body_trial is None):
+            raise ValueError("the animal's body needs both 'animal_body_trial' (its .mat file) and an [animal] table")
+        if self.animal is not None and self.job != "recorded":
+            raise ValueError("[animal] is for recorded replays")
         return self
 
 
