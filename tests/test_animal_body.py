@@ -332,5 +332,8 @@ def test_the_animal_replay_job_replays_a_trial_with_its_grip(mat_path, data_root
     summary = json.loads((out / "summary.json").read_text())
     m = summary["metrics"]
     assert m["trial"] == TRIAL and set(m["slip"]) == set(LEGS) and np.isfinite(m["speed_ratio"])
+    # calibrated to (the job's grip was chosen on this trial and 00_22 by studies/grip_sweep.py):
+    # T11's replay clauses hold with it (heading -0.7°, speed ratio 1.06 when chosen)
+    assert m["ok"] and m["heading_change_within_10_deg"] and m["speed_within_15_percent"], m
     assert summary["config"]["animal"]["adhesion_mN"] >= 0
     assert (out / "paths.png").is_file()
