@@ -221,6 +221,12 @@ def test_adhesion_pulls_only_gripping_feet_that_touch_the_ground():
     one = pulled.scenario(1)
     assert one.x_mm.shape == (1, SHARED_SHAPE[0]) and one.t_s.shape == (SHARED_SHAPE[0],)
     np.testing.assert_array_equal(one.height_mm[0], pulled.height_mm[1])
+    # the grip is an input: another default friction reuses the compiled replay
+    from stickjax.mjx.replay import compiled_replay
+
+    before = compiled_replay.cache_info().misses
+    replay(angles, grip, BodyGeometry(grip_friction=GEOM.grip_friction + 0.5))
+    assert compiled_replay.cache_info().misses == before
     with pytest.raises(ValueError, match="adhesion_mN"):
         replay(angles, grip, adhesion_mN=np.array([0.0, -1.0]))
     with pytest.raises(ValueError, match="grip_friction"):

@@ -179,8 +179,9 @@ def hinge_qpos_addresses(model, hinges: tuple[str, ...] = HINGE_NAMES) -> np.nda
 
 
 @functools.lru_cache(maxsize=8)
-def _compiled(spec: ReplayBody, options: ReplayOptions):
-    """MuJoCo model, its MJX copy, the hinge/foot indices and the jitted batched replay."""
+def compiled_replay(spec: ReplayBody, options: ReplayOptions):
+    """The jitted batched replay of ``spec`` with ``options`` (cached: one compile per body and
+    engine settings; :func:`replay_hinges` passes the grip as an input)."""
     import jax
     import jax.numpy as jnp
 
@@ -351,7 +352,9 @@ def replay_hinges(
             raise ValueError(f"{name} must be {batch} finite values >= 0 (one per scenario), got {v}")
         feet.append(v)
     friction, adhesion = feet[0], feet[1] * 1000.0  # mN in the model's g·mm/s²
-    run = _compiled(body, options)
+    # the grip is an input of the compiled replay, not part of it: bodies that differ only in
+    # their default grip share one compile
+    run = compiled_replay(dataclasses.replace(body, grip_friction=0.0, adhesion_mN=0.0), options)
     chunk = options.resolved_chunk(batch, jax.default_backend())
     parts = []
     bar = None
@@ -384,4 +387,13 @@ def replay_hinges(
     )
 
 
-__all__ = ["INSTALL_HINT", "ReplayBody", "ReplayOptions", "ReplayResult", "replay", "replay_hinges", "import_mujoco"]
+__all__ = [
+    "INSTALL_HINT",
+    "ReplayBody",
+    "compiled_replay",
+    "ReplayOptions",
+    "ReplayResult",
+    "replay",
+    "replay_hinges",
+    "import_mujoco",
+]
