@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import json
 import time
 from pathlib import Path
 
@@ -107,7 +108,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--adhesion-mn", nargs="+", type=float, default=[0.0, 2.0, 5.0, 10.0, 20.0])
     ap.add_argument("--friction", nargs="+", type=float, default=[0.8, 1.5, 3.0])
     ap.add_argument("--trials", nargs="+", default=list(TRIALS))
+    ap.add_argument("--figure-only", action="store_true", help="redraw grip_sweep.png from grip_sweep.json")
     a = ap.parse_args(argv)
+    if a.figure_only:
+        figure(json.loads((a.out / "grip_sweep.json").read_text()), a.out / "grip_sweep.png")
+        return 0
     variants = {v: tarsus_options(v) for v in a.tarsus}  # bad tarsus text fails before anything runs
     grid = list(itertools.product(a.adhesion_mn, a.friction))
     if any(x < 0 for x in a.adhesion_mn + a.friction):
@@ -176,8 +181,9 @@ def body_weight_mn(options: AnimalModelOptions) -> float:
 
 
 def figure(record: dict, path: Path) -> None:
-    """Per tarsus: the worse heading error of the two trials over (adhesion, friction), with the
-    settings that meet every clause marked."""
+    """Per tarsus: the worse heading error of the two trials over (adhesion, friction), and how
+    many clauses each setting meets on both (``python studies/grip_sweep.py --figure-only``
+    redraws it from the record)."""
     from matplotlib.figure import Figure
 
     g = record["grid"]
@@ -188,14 +194,16 @@ def figure(record: dict, path: Path) -> None:
         z = np.full((len(g["grip_friction"]), len(g["adhesion_mN"])), np.nan)
         for s in rows:
             i, j = g["grip_friction"].index(s["grip_friction"]), g["adhesion_mN"].index(s["adhesion_mN"])
-            z[i, j] = max(abs(r["heading_change_error_deg"]) for r in s["trials"].values())
+            errors = [abs(r["heading_change_error_deg"]) for r in s["trials"].values()]
+            z[i, j] = np.nan if not np.all(np.isfinite(errors)) else max(errors)  # NaN: a run diverged
             clauses = sum(s["met_on_every_trial"].values())
             ax.text(j, i, f"{z[i, j]:.0f}°\n{clauses}/{len(CLAUSES)}", ha="center", va="center", fontsize=7)
         im = ax.imshow(z, origin="lower", cmap="viridis_r", vmin=0, vmax=30, aspect="auto")
         ax.set_xticks(range(len(g["adhesion_mN"])), [f"{v:g}" for v in g["adhesion_mN"]])
         ax.set_yticks(range(len(g["grip_friction"])), [f"{v:g}" for v in g["grip_friction"]])
         ax.set(title=f"tarsus {variant}", xlabel="adhesion per gripping foot (mN)", ylabel="grip friction")
-    fig.colorbar(im, ax=list(axes), label="worse |heading change error| of 00_32, 00_22 (°); clauses met on both")
+    fig.colorbar(im, ax=list(axes), label="worse |heading error| (°)")
+    fig.suptitle("Each cell: the worse heading change error of 00_32 and 00_22; the clauses met on both", fontsize=9)
     fig.savefig(path, dpi=120)
 
 
