@@ -123,3 +123,21 @@ def test_every_fold_of_a_cv_names_the_commit_checked_out_when_the_cv_started(tmp
 
     rows = cv_job.run_cv(Job([("T", "LM"), ("T", "RM"), ("U", "LM")]), tmp_path, progress=False, log=lambda s: None)
     assert seen == ["at-start"] * 3 and len(rows.rows) == 3
+
+
+def test_the_committed_comparison_is_what_its_folds_and_the_recordings_give(mc, data_root):
+    """``studies/results/model_comparison/comparison.json``: each variant's same-leg null is made
+    of the other trial of the held-out one's leg, and its T10 counts follow from the folds."""
+    path = os.path.join(ROOT, "studies", "results", "model_comparison", "comparison.json")
+    rec = json.loads(open(path).read())
+    for v in rec["variants"]:
+        folder = mc.OUT / v["name"] / "cv"
+        job = mc._job(mc.CONFIG, mc.VARIANTS[v["name"]], rec["cv_sets"])
+        again = mc.same_leg_nulls(folder, job)
+        for row, fold in zip(again, v["same_leg_null"]):
+            leg = row["held_out"].rsplit(":", 1)[1]
+            others = [f"{n}:{g}" for n, g in job.fit if g == leg and f"{n}:{g}" != row["held_out"]]
+            assert row["null_trials"] == fold["null_trials"] == others
+            assert row["t10_clauses"] == fold["t10_clauses"]
+            assert row["null_waveform_rmse_deg"] == pytest.approx(fold["null_waveform_rmse_deg"], rel=1e-9)
+        assert v["t10_folds_met_same_leg_null"] == sum(r["t10_clauses"]["all"] for r in again)
