@@ -27,10 +27,10 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 from stickjax.app.records import versions, write_json  # noqa: E402
-from stickjax.io.recordings import DATASET, data_root  # noqa: E402
-from stickjax.mjx.animal_body import LEGS, load_animal_body, read_kinematics, tarsus_in_body_mm  # noqa: E402
+from stickjax.io.recordings import data_root  # noqa: E402
+from stickjax.mjx.animal_body import LEGS, tarsus_in_body_mm  # noqa: E402
 from stickjax.mjx.animal_mjcf import AnimalModelOptions  # noqa: E402
-from stickjax.mjx.animal_replay import posture_of, replay_on_animal, replay_report, trial_hinges_rad  # noqa: E402
+from stickjax.mjx.animal_replay import measured_body, replay_on_animal, replay_report, trial_hinges_rad  # noqa: E402
 from stickjax.mjx.body import LEGS as BODY_LEGS  # noqa: E402
 from stickjax.mjx.odometry import stance_odometry  # noqa: E402
 from stickjax.mjx.recorded_walking import FRAME_DT_S, load_six_legs  # noqa: E402
@@ -72,14 +72,11 @@ def main() -> None:
         kind, _, angle = v.partition(":")
         variants[v] = AnimalModelOptions(tarsus=kind, **({"tarsus_angle_deg": float(angle)} if angle else {}))
     root = data_root(args.data_root)
-    mat = root / DATASET / "mat" / f"{BODY_TRIAL}.mat"
-    body, kin = load_animal_body(mat), read_kinematics(mat)
-    first = load_six_legs(BODY_TRIAL, root)
-    posture = posture_of(kin, first.stance[:, [BODY_LEGS.index(leg) for leg in LEGS]].astype(bool), 0.4)
+    body, posture = measured_body(root, BODY_TRIAL)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rows, paths = [], {}
-    trials = {name: first if name == BODY_TRIAL else load_six_legs(name, root) for name in TRIALS}
+    trials = {name: load_six_legs(name, root) for name in TRIALS}
     for trial in trials.values():
         trial_hinges_rad(trial, body)  # bad columns fail before the engine compiles
     for variant, options in variants.items():

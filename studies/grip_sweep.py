@@ -37,11 +37,9 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 from stickjax.app.records import git_state, versions, write_json  # noqa: E402
-from stickjax.io.recordings import DATASET, data_root  # noqa: E402
-from stickjax.mjx.animal_body import LEGS, load_animal_body, read_kinematics  # noqa: E402
+from stickjax.io.recordings import data_root  # noqa: E402
 from stickjax.mjx.animal_mjcf import AnimalModelOptions  # noqa: E402
-from stickjax.mjx.animal_replay import posture_of, replay_on_animal, replay_report, trial_hinges_rad  # noqa: E402
-from stickjax.mjx.body import LEGS as BODY_LEGS  # noqa: E402
+from stickjax.mjx.animal_replay import measured_body, replay_on_animal, replay_report, trial_hinges_rad  # noqa: E402
 from stickjax.mjx.recorded_walking import load_six_legs  # noqa: E402
 
 BODY_TRIAL = "Animal12_110415_00_32"
@@ -119,13 +117,10 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit("adhesion and friction must be >= 0")
     commit = git_state()
     root = data_root(a.data_root)
-    mat = root / DATASET / "mat" / f"{BODY_TRIAL}.mat"
-    body, kin = load_animal_body(mat), read_kinematics(mat)
+    body, posture = measured_body(root, BODY_TRIAL)
     trials = {name: load_six_legs(name, root) for name in a.trials}
     for trial in trials.values():
         trial_hinges_rad(trial, body)  # bad columns fail before the engine compiles
-    first = trials.get(BODY_TRIAL) or load_six_legs(BODY_TRIAL, root)
-    posture = posture_of(kin, first.stance[:, [BODY_LEGS.index(leg) for leg in LEGS]].astype(bool), 0.4)
     settings: list[dict] = []
     walls = {}
     for variant, options in variants.items():

@@ -131,7 +131,7 @@ def same_leg_nulls(folder: Path, job) -> list[dict[str, Any]]:
     one's own leg (issue 33's held-out rule for a variant with per-leg values: its null uses the
     same information), its errors, and T10's clauses against it. Read from the recordings and
     the folds' records; nothing is fitted."""
-    from stickjax.fit.heldout import null_errors, pooled_null, t10_verdict
+    from stickjax.fit.heldout import leg_nulls, null_errors, t10_verdict
     from stickjax.fit.measurement import leg_of
     from stickjax.io.recordings import load_trial
 
@@ -142,10 +142,10 @@ def same_leg_nulls(folder: Path, job) -> list[dict[str, Any]]:
         record = json.loads((folder / f"fold_{i}" / "fit.json").read_text())
         (m,) = [m for m in record["metrics"].values() if m["role"] == "held out"]
         held = m["trial"]
-        same = [t for label, t in trials.items() if label != held and leg_of(label) == leg_of(held)]
-        errors = null_errors(pooled_null(same, settings), trials[held], settings)
+        null = leg_nulls([t for label, t in trials.items() if label != held], settings)[leg_of(held)]
+        errors = null_errors(null, trials[held], settings)
         verdict = t10_verdict({**m, **errors}, m["train_waveform_rmse_deg"])
-        out.append({"held_out": held, "null_trials": [t.label for t in same], **errors, "t10_clauses": verdict})
+        out.append({"held_out": held, "null_trials": null["trials"], **errors, "t10_clauses": verdict})
     return out
 
 

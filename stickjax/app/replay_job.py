@@ -110,22 +110,18 @@ def run_replay(
 def _replay_on_the_animal(job: ReplayJob, data, log):
     """A recorded trial on the animal's body measured on ``job.animal_body_trial``'s .mat file,
     with ``job.animal``'s tarsus and grip; returns the result, the trial and its T11 report."""
-    from stickjax.io.recordings import DATASET, data_root
-    from stickjax.mjx.animal_body import LEGS, load_animal_body, read_kinematics
-    from stickjax.mjx.animal_replay import posture_of, replay_on_animal, replay_report
-    from stickjax.mjx.body import LEGS as BODY_LEGS
+    from stickjax.io.recordings import data_root
+    from stickjax.mjx.animal_replay import measured_body, replay_on_animal, replay_report
     from stickjax.mjx.recorded_walking import load_six_legs
 
     assert job.trial is not None and job.animal_body_trial is not None
     root = data_root(data or job.data_root)
-    mat = root / DATASET / "mat" / f"{job.animal_body_trial}.mat"
-    body, kin = load_animal_body(mat), read_kinematics(mat)
-    measured_on = load_six_legs(job.animal_body_trial, root)
-    stance = measured_on.stance[:, [BODY_LEGS.index(leg) for leg in LEGS]].astype(bool)
-    posture = posture_of(kin, stance, job.animal.foot_radius_mm)
+    body, posture = measured_body(root, job.animal_body_trial, job.animal.foot_radius_mm)
     trial = load_six_legs(job.trial, root)
     if log:
-        log(f"stickjax: {job.name}: replaying {trial.name} ({trial.t_s[-1]:.1f} s) on the body of {mat.name}")
+        log(
+            f"stickjax: {job.name}: replaying {trial.name} ({trial.t_s[-1]:.1f} s) on the body of {job.animal_body_trial}"
+        )
     result = replay_on_animal(trial, body, posture, job.animal)
     return result, trial, replay_report(result, trial)
 

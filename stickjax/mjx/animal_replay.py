@@ -48,6 +48,20 @@ def posture_of(kin: RecordedKinematics, stance: np.ndarray, foot_radius_mm: floa
     return Posture(pitch, float(np.median(kin.body_position_mm[:, 2])) - ground)
 
 
+def measured_body(root, trial_name: str, foot_radius_mm: float = 0.4) -> tuple[AnimalBody, Posture]:
+    """The animal's body measured on ``trial_name``'s .mat file under the data root ``root``, and
+    its posture on that trial (the gait file's stance feet give the ground)."""
+    from stickjax.io.recordings import DATASET, data_root
+    from stickjax.mjx.animal_body import load_animal_body, read_kinematics
+    from stickjax.mjx.recorded_walking import load_six_legs
+
+    root = data_root(root)
+    mat = root / DATASET / "mat" / f"{trial_name}.mat"
+    body, kin = load_animal_body(mat), read_kinematics(mat)
+    stance = load_six_legs(trial_name, root).stance[:, [BODY_LEGS.index(leg) for leg in LEGS]].astype(bool)
+    return body, posture_of(kin, stance, foot_radius_mm)
+
+
 def trial_hinges_rad(trial: SixLegTrial, body: AnimalBody) -> np.ndarray:
     """``[frame, 30]`` hinge angles of a recorded trial (hinge order of
     :func:`~stickjax.mjx.animal_mjcf.hinge_names`)."""
@@ -195,6 +209,7 @@ __all__ = [
     "animal_curve_walking",
     "curve_walking_body",
     "curve_walking_hinges",
+    "measured_body",
     "Posture",
     "posture_of",
     "replay_body",
