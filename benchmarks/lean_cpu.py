@@ -5,6 +5,9 @@ every 1 ms, float64) and 9 s of the FE system. Rows:
 
 * ``simulate(backend="diffrax")`` (Tsit5, PID, rtol = atol = 1e-6);
 * ``simulate(backend="lean")`` (the same method and controller, :mod:`stickjax.solve.lean`);
+* ``simulate(backend="numba")`` (the lean loop compiled by numba over the field written out
+  from the model's jaxpr, :mod:`stickjax.solve.numba_loop`); its compile is the first call's
+  extra time in a process whose numba cache was emptied first;
 * CVODE (scikit-sundae, BDF and Adams at 1e-6) on the numba reference right-hand side of
   ``reference_rhs.py`` (leg only);
 * the gradient of a γ loss through diffrax (reverse mode), the number to beat for the fit.
@@ -36,7 +39,8 @@ from solvers import _version, machine_info, write_json  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 T_END_MS = 9000.0
 TOL = 1e-6
-GOAL_S = 0.3  # issue: 9 s of the leg in at most 0.3 s on this CPU
+GOAL_S = 0.3  # issue 34: 9 s of the leg in at most 0.3 s on this CPU
+GOAL_RATIO_ADAMS = 7.0  # and at least 7x faster than CVODE Adams in the same run
 
 
 def timed(fn, repeats: int) -> tuple[float, float, object]:
@@ -80,7 +84,12 @@ def main(argv=None) -> int:
         rows.append(row)
         print(f"{system:4s} {tool:22s} {run_s:7.3f} s (compile {compile_s:5.1f} s)  err {err}  {extra}", flush=True)
 
-    for backend in ("diffrax", "lean"):
+    import shutil
+
+    from stickjax.solve import numba_loop
+
+    shutil.rmtree(numba_loop.CACHE_DIR, ignore_errors=True)  # the numba row's compile from scratch
+    for backend in ("diffrax", "lean", "numba"):
         run_s, first, tr = timed(
             lambda b=backend: sj.simulate(leg, leg_cmd, t1_ms=T_END_MS, rtol=TOL, atol=TOL, backend=b), args.repeats
         )
@@ -88,7 +97,7 @@ def main(argv=None) -> int:
         steps = {"steps": int(tr.num_steps), "rejected": int(tr.num_rejected_steps)}
         record("leg", f"stickjax {backend}", run_s, first - run_s, err, steps)
     fe_ref = sj.simulate(fe, fe_cmd, t1_ms=T_END_MS, solver=SOLVERS["dopri8"](), rtol=1e-11, atol=1e-11)
-    for backend in ("diffrax", "lean"):
+    for backend in ("diffrax", "lean", "numba"):
         run_s, first, tr = timed(
             lambda b=backend: sj.simulate(fe, fe_cmd, t1_ms=T_END_MS, rtol=TOL, atol=TOL, backend=b), args.repeats
         )
@@ -134,10 +143,18 @@ def main(argv=None) -> int:
         "leg_speedup_lean_vs_diffrax": by[("leg", "stickjax diffrax")] / by[("leg", "stickjax lean")],
         "fe_speedup_lean_vs_diffrax": by[("fe", "stickjax diffrax")] / by[("fe", "stickjax lean")],
         "leg_lean_vs_cvode_bdf": by[("leg", "cvode BDF")] / by[("leg", "stickjax lean")],
+        "leg_numba_s": by[("leg", "stickjax numba")],
+        "leg_speedup_numba_vs_lean": by[("leg", "stickjax lean")] / by[("leg", "stickjax numba")],
+        "fe_speedup_numba_vs_lean": by[("fe", "stickjax lean")] / by[("fe", "stickjax numba")],
+        "leg_numba_vs_cvode_adams": by[("leg", "cvode Adams")] / by[("leg", "stickjax numba")],
+        "leg_numba_vs_cvode_bdf": by[("leg", "cvode BDF")] / by[("leg", "stickjax numba")],
         "fe_grad_over_lean_forward": by[("fe", "stickjax diffrax grad")] / by[("fe", "stickjax lean")],
         "fe_grad_over_diffrax_forward": by[("fe", "stickjax diffrax grad")] / by[("fe", "stickjax diffrax")],
         "goal_s": GOAL_S,
         "goal_met": by[("leg", "stickjax lean")] <= GOAL_S,
+        "goal_met_numba": by[("leg", "stickjax numba")] <= GOAL_S,
+        "goal_ratio_vs_cvode_adams": GOAL_RATIO_ADAMS,
+        "goal_ratio_met_numba": by[("leg", "cvode Adams")] / by[("leg", "stickjax numba")] >= GOAL_RATIO_ADAMS,
     }
     out = {
         "benchmark": "lean_cpu_9s",

@@ -153,5 +153,6 @@ def test_job_files_choose_the_backend(tmp_path):
     from stickjax.io.schema import SimulationTable, SolverTable, run_settings
 
     assert run_settings(SimulationTable(), SolverTable(backend="diffrax")).backend == "diffrax"
+    assert run_settings(SimulationTable(), SolverTable(backend="numba")).backend == "numba"
     with pytest.raises(ValueError):
-        SolverTable(backend="numba")
+        SolverTable(backend="cuda")

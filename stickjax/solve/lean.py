@@ -102,6 +102,20 @@ def _interpolant_polynomials() -> np.ndarray:
     return np.linalg.solve(np.vander(thetas, 5, increasing=True), values).T
 
 
+def tsit5_arrays() -> dict[str, np.ndarray]:
+    """The loop's numbers as float64 arrays, for a loop compiled outside XLA
+    (:mod:`stickjax.solve.numba_loop`): ``a`` (row i: stage i + 2's coefficients on k_1..k_7),
+    ``c`` (its times), ``b_error``, ``dense`` (``C[j, m]`` of :func:`_interpolant_polynomials`)
+    and ``control`` (safety factor, factor bounds, error order)."""
+    return {
+        "a": np.asarray(_A_ROWS[1:], np.float64),
+        "c": np.asarray(_C_ROWS[1:], np.float64),
+        "b_error": np.asarray(_B_ERROR, np.float64),
+        "dense": np.asarray(_interpolant_polynomials(), np.float64),
+        "control": np.asarray([_SAFETY, _FACTOR_MIN, _FACTOR_MAX, _ERROR_ORDER]),
+    }
+
+
 def _dense_weights(theta: Array) -> tuple[Array, ...]:
     """The seven weights ``b_j(θ)`` of the Tsit5 dense output (the state at ``t0 + θh`` is
     ``y0 + h Σ_j b_j k_j``), formed leaf-wise like the stages: a small ``dot`` per saved time
@@ -345,4 +359,5 @@ __all__ = [
     "STEP_UNDERFLOW",
     "Stepper",
     "StepState",
+    "tsit5_arrays",
 ]

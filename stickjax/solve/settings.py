@@ -10,6 +10,7 @@ once, here. :func:`stickjax.simulate` takes the same defaults.
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 from typing import Annotated, Any, Literal
 
 import diffrax as dfx
@@ -42,8 +43,8 @@ SOLVERS: dict[str, type[dfx.AbstractSolver]] = {
 
 #: Integrators (``simulate(backend=...)``, ``[solver] backend``): ``"auto"`` picks the lean loop
 #: on the CPU for the default method, diffrax elsewhere (:func:`stickjax.solve.simulate.resolve_backend`).
-Backend = Literal["auto", "diffrax", "lean"]
-BACKENDS: tuple[str, ...] = ("auto", "diffrax", "lean")
+Backend = Literal["auto", "diffrax", "lean", "numba"]
+BACKENDS: tuple[str, ...] = ("auto", "diffrax", "lean", "numba")
 
 DEFAULT_RTOL = 1e-6
 DEFAULT_ATOL = 1e-6
@@ -165,10 +166,12 @@ def resolve_backend(
         )
         if bad
     ]
-    if backend == "lean":
+    if backend in ("lean", "numba"):
         if reasons:
-            raise ValueError("backend='lean' cannot run with " + "; ".join(reasons) + "; use backend='diffrax'")
-        return "lean"
+            raise ValueError(f"backend={backend!r} cannot run with " + "; ".join(reasons) + "; use backend='diffrax'")
+        if backend == "numba" and importlib.util.find_spec("numba") is None:
+            raise ValueError("backend='numba' needs numba: pip install 'stickjax[cpu]' (or numba>=0.68)")
+        return backend
     return "lean" if not reasons and jax.default_backend() == "cpu" else "diffrax"
 
 

@@ -295,6 +295,10 @@ def simulate(
         raise ValueError(f"rtol and atol must be > 0, got rtol={rtol}, atol={atol}")
     float_ = jnp.result_type(float)
     jumps = jump_times(commands, float(t0_ms), float(t1_ms))
+    if chosen == "numba":
+        from stickjax.solve.numba_loop import simulate_numba
+
+        return simulate_numba(model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rtol, atol, max_steps, float_)
     if chosen == "lean":
         return _simulate_lean(
             model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rtol, atol, max_steps, progress, float_

@@ -1,0 +1,271 @@
+"""The lean loop compiled by numba: 9 s of the leg on one CPU core without XLA's loop overhead.
+
+``simulate(..., backend="numba")`` runs here. The vector field is the model's own, written out
+from its jaxpr by :mod:`stickjax.solve.jaxpr_source` and compiled by numba once per model
+*structure* (the parameter values travel in a vector, so new values never recompile). The
+step is :class:`stickjax.solve.lean.Stepper`'s, statement for statement: diffrax's Tsit5
+tableau and dense interpolant (read from diffrax, as ``lean`` reads them), its PID (I)
+controller with the same safety factor and bounds, the same clipping at switch times (a step
+ends at ``nextafter(jump, -inf)``, the next starts at ``nextafter(jump, +inf)`` with a fresh
+field evaluation), and the same result codes. The two agree to the tolerance's own error, not
+bit for bit (``tests/test_numba_backend.py``).
+
+Forward runs only, outside ``jit``/``vmap``/``grad`` (numba runs on concrete NumPy arrays):
+gradients and batches take the jax backends. numba is an optional dependency
+(``pip install 'stickjax[cpu]'``); it is imported on first use.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import importlib.util
+import inspect
+import os
+import sys
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from stickjax.solve import lean
+from stickjax.solve.jaxpr_source import FieldLayout, field_source
+from stickjax.solve.lean import STEP_BUDGET, STEP_UNDERFLOW, SUCCESS
+
+#: the generated fields' modules, one file per model structure (numba caches its machine code
+#: beside them, so a new process does not compile the same field again)
+CACHE_DIR = Path(os.environ.get("STICKJAX_NUMBA_CACHE", os.path.join(tempfile.gettempdir(), "stickjax-numba")))
+
+
+def available() -> bool:
+    """Whether numba is installed."""
+    return importlib.util.find_spec("numba") is not None
+
+
+def field(t: float, y: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:
+    """Stands for the generated field in :func:`tsit5_loop`'s source (never called)."""
+    raise NotImplementedError("tsit5_loop runs inside a generated module, beside its field")
+
+
+def tsit5_loop(y0, p, t0, t1, save_ts, jumps, dt0, rtol, atol, max_steps, a, c, b_error, dense, control):
+    safety, factor_min, factor_max, order = control[0], control[1], control[2], control[3]
+    n = y0.shape[0]
+    saved = np.full((save_ts.shape[0], n), np.inf)
+    ks = np.zeros((7, n))
+    y = y0.copy()
+    y_i = np.empty(n)
+    f0 = np.zeros(n)
+    # the dense output of the last step: (t_a, dt_a, y_a, ks_a)
+    t_a, dt_a = t0, 0.0
+    y_a = y0.copy()
+    ks_a = np.zeros((7, n))
+    t, h = t0, dt0
+    n_steps, n_rej, code = 0, 0, SUCCESS
+    stale = True
+    for s_index in range(save_ts.shape[0] + 1):
+        s = save_ts[s_index] if s_index < save_ts.shape[0] else t1
+        while t < s and code == SUCCESS and n_steps < max_steps:
+            jump = np.inf
+            for j in range(jumps.shape[0]):
+                if jumps[j] > t and jumps[j] < jump:
+                    jump = jumps[j]
+            t_try = min(t + h, t1)
+            at_jump = t_try >= jump and jump < t1
+            t_end = np.nextafter(jump, -np.inf) if at_jump else t_try
+            dt = t_end - t
+            if stale:
+                field(t, y, p, ks[0])
+            else:
+                ks[0, :] = f0
+            for i in range(6):
+                for m in range(n):
+                    acc = 0.0
+                    for j in range(i + 1):
+                        acc += a[i, j] * ks[j, m]
+                    y_i[m] = y[m] + dt * acc
+                field(t + c[i] * dt, y_i, p, ks[i + 1])
+            # y_i is now y1 (the last stage's input); the error estimate and its norm
+            y1_nan = False
+            for m in range(n):
+                if np.isnan(y_i[m]):
+                    y1_nan = True
+            total = 0.0
+            for m in range(n):
+                err = 0.0
+                for j in range(7):
+                    err += b_error[j] * ks[j, m]
+                err = dt * err
+                scale_y = y[m] if y1_nan else y_i[m]
+                ratio = err / (atol + rtol * max(abs(y[m]), abs(scale_y)))
+                total += ratio * ratio
+            norm = np.sqrt(total / n)
+            if not np.isfinite(norm):
+                norm = np.inf
+            keep = norm < 1.0
+            raw = np.inf if norm == 0.0 else safety * norm ** (-1.0 / order)
+            lo = 1.0 if keep else factor_min
+            hi = factor_max if keep else safety
+            h_next = dt * min(max(raw, lo), hi)
+            t_a, dt_a = t, dt
+            y_a[:] = y
+            ks_a[:, :] = ks
+            if keep:
+                t = np.nextafter(jump, np.inf) if at_jump else t_end
+                y[:] = y_i
+                f0[:] = ks[6]
+            else:
+                f0[:] = ks[0]
+                if t + h_next <= t:
+                    code = STEP_UNDERFLOW
+            stale = keep and at_jump
+            h = h_next
+            n_steps += 1
+            n_rej += 0 if keep else 1
+        if s_index < save_ts.shape[0] and t >= s and code == SUCCESS:
+            theta = 1.0 if dt_a <= 0 else min(max((s - t_a) / dt_a, 0.0), 1.0)
+            for m in range(n):
+                acc = 0.0
+                for j in range(7):
+                    b = dense[j, 4]
+                    for q in range(3, -1, -1):
+                        b = b * theta + dense[j, q]
+                    acc += b * ks_a[j, m]
+                saved[s_index, m] = y_a[m] + dt_a * acc
+    if code == SUCCESS and t < t1:
+        code = STEP_BUDGET
+    return saved, n_steps, n_rej, code
+
+
+_HEADER = f"""import math
+
+import numba
+import numpy as np
+
+SUCCESS, STEP_BUDGET, STEP_UNDERFLOW = {SUCCESS}, {STEP_BUDGET}, {STEP_UNDERFLOW}
+_jit = numba.njit(cache=True, error_model="numpy", fastmath=False)
+
+
+"""
+_FOOTER = """
+
+field = _jit(field)
+tsit5_loop = _jit(tsit5_loop)
+"""
+
+
+@functools.lru_cache(maxsize=16)
+def _compiled_module(source: str) -> Any:
+    """The module of a generated field and of :func:`tsit5_loop` beside it, from a file named by
+    its source's hash: numba's on-disk cache keeps both machine codes across processes. The
+    loop is written into the module (not passed the field) because numba caches a function
+    only with the globals of its own module."""
+    digest = hashlib.sha256(source.encode()).hexdigest()[:16]
+    CACHE_DIR.mkdir(parents=True, exist_ok=True)
+    path = CACHE_DIR / f"field_{digest}.py"
+    if not path.exists():
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(_HEADER + source + "\n\n" + inspect.getsource(tsit5_loop) + _FOOTER)
+        tmp.replace(path)  # atomic: a concurrent process sees the whole file or none
+    spec = importlib.util.spec_from_file_location(f"stickjax_numba_field_{digest}", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+@functools.lru_cache(maxsize=16)
+def _field_for(structure: Any) -> tuple[Callable[..., Any], FieldLayout]:
+    make_field, t, y, leaves = structure.args()
+    source, layout = field_source(make_field, t, y, leaves)
+    return _compiled_module(source), layout
+
+
+class FieldStructure:
+    """What the generated code depends on: the pytree structure, shapes and dtypes of the
+    field's inputs (and the static parts of the model), never their values. Hashable, so
+    that one structure is generated and compiled once per process."""
+
+    def __init__(self, make_field: Callable[..., Any], y0: np.ndarray, leaves: list[Any], key: Any) -> None:
+        self._make_field, self._y0, self._leaves, self.key = make_field, y0, leaves, key
+
+    def args(self) -> tuple[Callable[..., Any], Any, np.ndarray, list[Any]]:
+        return self._make_field, np.float64(0.0), self._y0, self._leaves
+
+    def __hash__(self) -> int:
+        return hash(self.key)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, FieldStructure) and self.key == other.key
+
+
+def numba_solve(
+    structure: FieldStructure,
+    leaves: list[Any],
+    y0: np.ndarray,
+    t0_ms: float,
+    t1_ms: float,
+    save_ts_ms: np.ndarray,
+    jumps_ms: np.ndarray,
+    dt0_ms: float,
+    rtol: float,
+    atol: float,
+    max_steps: int,
+) -> tuple[np.ndarray, int, int, int]:
+    """``(saved states (n_save, n), steps tried, steps rejected, result code)`` of one run."""
+    module, layout = _field_for(structure)
+    tab = lean.tsit5_arrays()
+    return module.tsit5_loop(
+        np.asarray(y0, np.float64), layout.pack(leaves), float(t0_ms), float(t1_ms),
+        np.asarray(save_ts_ms, np.float64), np.asarray(jumps_ms, np.float64).reshape(-1), float(dt0_ms),
+        float(rtol), float(atol), int(max_steps), tab["a"], tab["c"], tab["b_error"], tab["dense"], tab["control"],
+    )  # fmt: skip
+
+
+def simulate_numba(model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rtol, atol, max_steps, float_):
+    """:func:`stickjax.simulate` through the numba loop (arguments already checked)."""
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+    from jax.flatten_util import ravel_pytree
+
+    from stickjax.solve.trajectory import Trajectory
+
+    dynamic, static = eqx.partition((model, commands), eqx.is_array)
+    leaves, treedef = jax.tree.flatten(dynamic)
+    if any(isinstance(x, jax.core.Tracer) for x in [*leaves, *jax.tree.leaves(y0)]):
+        raise ValueError(
+            "backend='numba' runs on concrete values: call simulate outside jit, vmap and grad, "
+            "or use backend='lean' or 'diffrax' there"
+        )
+    leaves = [np.asarray(x) for x in leaves]
+    flat0, unravel = ravel_pytree(y0)
+    flat0 = np.asarray(flat0, np.float64)
+
+    def make_field(t, y, *xs):
+        m, c = eqx.combine(jax.tree.unflatten(treedef, xs), static)
+        return ravel_pytree(m(t, unravel(y), c))[0]
+
+    try:
+        key: Any = (treedef, jax.tree.structure(y0), flat0.shape, static, tuple((x.shape, x.dtype.str) for x in leaves))
+        hash(key)
+    except TypeError:  # a static part that cannot be hashed: generated again for each call
+        key = object()
+    structure = FieldStructure(make_field, flat0, leaves, key)
+    saved, n_steps, n_rej, code = numba_solve(
+        structure, leaves, flat0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rtol, atol, max_steps
+    )
+    ys = jax.vmap(unravel)(jnp.asarray(saved, float_))
+    return Trajectory(
+        ts_ms=jnp.asarray(save_ts, float_),
+        ys=ys,
+        num_steps=jnp.asarray(n_steps),
+        num_rejected_steps=jnp.asarray(n_rej),
+        result_code=jnp.asarray(code),
+        solver="tsit5",
+    )
+
+
+__all__ = ["CACHE_DIR", "FieldStructure", "available", "numba_solve", "simulate_numba"]

@@ -1,0 +1,117 @@
+"""The numba backend (stickjax.solve.numba_loop): the lean loop compiled outside XLA, over a vector
+field written out from the model's own jaxpr (stickjax.solve.jaxpr_source).
+
+It must compute what the model computes (the generated field equals the jax field), agree
+with the lean loop to the tolerance's own error, keep new parameter values from generating or
+compiling anything again, report the step budget as the other backends do, and refuse to run
+where it cannot (under a trace, or with a method it does not have)."""
+
+import diffrax as dfx
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import FORWARD, commands
+
+import stickjax as sj
+
+pytest.importorskip("numba", reason="the numba backend needs numba (the dev extra installs it)")
+
+from stickjax.solve import numba_loop  # noqa: E402
+from stickjax.solve.jaxpr_source import UnsupportedPrimitive, field_source  # noqa: E402
+
+T1 = 400.0
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _own_cache(tmp_path_factory):
+    """Generated modules in this run's own folder, so a stale cache cannot make a test pass."""
+    old = numba_loop.CACHE_DIR
+    numba_loop.CACHE_DIR = tmp_path_factory.mktemp("numba")
+    yield
+    numba_loop.CACHE_DIR = old
+
+
+def _run_source(source, *args):
+    """The generated field compiled by numba (as the backend compiles it), run once."""
+    out = np.empty(args[1].shape)
+    numba_loop._compiled_module(source).field(*args, out)
+    return out
+
+
+def test_the_generated_field_is_the_models_field(fe_model):
+    """The FE system's field written out and compiled by numba equals jax's at a state off the
+    trajectory (every primitive of the model's jaxpr exercised at once)."""
+    from jax.flatten_util import ravel_pytree
+
+    cmd = commands(*FORWARD)
+    y0 = fe_model.initial_state()
+    flat0, unravel = ravel_pytree(y0)
+    dynamic, static = eqx.partition((fe_model, cmd), eqx.is_array)
+    leaves, treedef = jax.tree.flatten(dynamic)
+
+    def field(t, y, *xs):
+        m, c = eqx.combine(jax.tree.unflatten(treedef, xs), static)
+        return ravel_pytree(m(t, unravel(y), c))[0]
+
+    rng = np.random.default_rng(0)
+    y = np.asarray(flat0) * (1 + 0.1 * rng.standard_normal(flat0.shape)) + 0.01 * rng.standard_normal(flat0.shape)
+    source, layout = field_source(field, np.float64(0.0), np.asarray(flat0), [np.asarray(x) for x in leaves])
+    for t in (3.0, 250.0):
+        got = _run_source(source, t, y, layout.pack(leaves))
+        want = np.asarray(field(t, jnp.asarray(y), *leaves))
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+
+
+def test_max_and_min_propagate_nan_and_division_by_zero_is_infinite():
+    """XLA's semantics where a smooth, NaN-safe field relies on them."""
+
+    def f(t, y, a):
+        return jnp.stack(
+            [jnp.maximum(y[0], a), jnp.minimum(y[1], a), y[1] / (y[1] - y[1]), jnp.where(y[0] > t, 1.0, 2.0)]
+        )
+
+    y = np.asarray([np.nan, 1.0, 0.0, 0.0])
+    source, layout = field_source(f, np.float64(0.0), y, [np.float64(0.5)])
+    got = _run_source(source, 0.0, y, layout.pack([0.5]))
+    assert np.isnan(got[0]) and got[1] == 0.5 and np.isinf(got[2]) and got[3] == 2.0
+
+
+def test_an_unknown_primitive_is_named():
+    with pytest.raises(UnsupportedPrimitive, match="cumsum"):
+        field_source(lambda t, y: jnp.cumsum(y), np.float64(0.0), np.zeros(3), [])
+
+
+def test_numba_agrees_with_lean_and_new_values_compile_nothing(fe_model):
+    """The same method and controller: step counts within 1 %, states within the tolerance's
+    error. A second parameter value is a new vector for the same machine code."""
+    a = sj.simulate(fe_model, commands(*FORWARD), t1_ms=T1, backend="lean")
+    b = sj.simulate(fe_model, commands(*FORWARD), t1_ms=T1, backend="numba")
+    assert bool(a.ok) and bool(b.ok)
+    np.testing.assert_array_equal(np.asarray(a.ts_ms), np.asarray(b.ts_ms))
+    assert abs(int(b.num_steps) - int(a.num_steps)) <= 0.01 * int(a.num_steps)
+    for x, y in [(a.fti_deg, b.fti_deg), (a.c5_v_mv, b.c5_v_mv), (a.flexor_activation, b.flexor_activation)]:
+        assert float(np.max(np.abs(np.asarray(x) - np.asarray(y)))) < 1e-3 * float(np.ptp(np.asarray(x)))
+    generated = numba_loop._field_for.cache_info().misses
+    stiffer = eqx.tree_at(
+        lambda m: m.springs.k_extensor_extension, fe_model, 1.5 * fe_model.springs.k_extensor_extension
+    )
+    c = sj.simulate(stiffer, commands(*FORWARD), t1_ms=T1, backend="numba")
+    d = sj.simulate(stiffer, commands(*FORWARD), t1_ms=T1, backend="lean")
+    assert numba_loop._field_for.cache_info().misses == generated
+    assert float(np.max(np.abs(np.asarray(c.fti_deg) - np.asarray(b.fti_deg)))) > 0.1  # the new value was used
+    assert float(np.max(np.abs(np.asarray(c.fti_deg) - np.asarray(d.fti_deg)))) < 1e-3 * float(
+        np.ptp(np.asarray(d.fti_deg))
+    )
+
+
+def test_the_step_budget_and_bad_requests_are_reported(fe_model):
+    short = sj.simulate(fe_model, commands(*FORWARD), t1_ms=T1, backend="numba", max_steps=50)
+    lean = sj.simulate(fe_model, commands(*FORWARD), t1_ms=T1, backend="lean", max_steps=50)
+    assert int(short.result_code) == int(lean.result_code) == int(dfx.RESULTS.max_steps_reached._value)
+    assert not bool(short.ok) and np.isinf(np.asarray(short.fti_deg)[-1])
+    with pytest.raises(ValueError, match="concrete values"):
+        jax.jit(lambda m: sj.simulate(m, commands(*FORWARD), t1_ms=T1, backend="numba").fti_deg)(fe_model)
+    with pytest.raises(ValueError, match="Tsitouras"):
+        sj.simulate(fe_model, commands(*FORWARD), t1_ms=T1, backend="numba", solver=dfx.Kvaerno5())
