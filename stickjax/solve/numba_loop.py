@@ -50,89 +50,84 @@ def field(t: float, y: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:
 
 
 def tsit5_loop(y0, p, t0, t1, save_ts, jumps, dt0, rtol, atol, max_steps, a, c, b_error, dense, control):
+    """:class:`stickjax.solve.lean.Stepper` and :func:`stickjax.solve.lean.lean_loop`, statement
+    for statement, over flat float64 arrays; the saved times a kept step passes are filled from
+    its dense output as it ends (as the lean loop reads its last step's), so no step is copied."""
     safety, factor_min, factor_max, order = control[0], control[1], control[2], control[3]
-    n = y0.shape[0]
-    saved = np.full((save_ts.shape[0], n), np.inf)
-    ks = np.zeros((7, n))
+    n, n_save = y0.shape[0], save_ts.shape[0]
+    saved = np.full((n_save, n), np.inf)
+    ks = np.zeros((7, n))  # ks[0]: the field at (t, y), reused as the next step's first stage
     y = y0.copy()
     y_i = np.empty(n)
-    f0 = np.zeros(n)
-    # the dense output of the last step: (t_a, dt_a, y_a, ks_a)
-    t_a, dt_a = t0, 0.0
-    y_a = y0.copy()
-    ks_a = np.zeros((7, n))
     t, h = t0, dt0
     n_steps, n_rej, code = 0, 0, SUCCESS
     stale = True
-    for s_index in range(save_ts.shape[0] + 1):
-        s = save_ts[s_index] if s_index < save_ts.shape[0] else t1
-        while t < s and code == SUCCESS and n_steps < max_steps:
-            jump = np.inf
-            for j in range(jumps.shape[0]):
-                if jumps[j] > t and jumps[j] < jump:
-                    jump = jumps[j]
-            t_try = min(t + h, t1)
-            at_jump = t_try >= jump and jump < t1
-            t_end = np.nextafter(jump, -np.inf) if at_jump else t_try
-            dt = t_end - t
-            if stale:
-                field(t, y, p, ks[0])
-            else:
-                ks[0, :] = f0
-            for i in range(6):
-                for m in range(n):
-                    acc = 0.0
-                    for j in range(i + 1):
-                        acc += a[i, j] * ks[j, m]
-                    y_i[m] = y[m] + dt * acc
-                field(t + c[i] * dt, y_i, p, ks[i + 1])
-            # y_i is now y1 (the last stage's input); the error estimate and its norm
-            y1_nan = False
-            for m in range(n):
-                if np.isnan(y_i[m]):
-                    y1_nan = True
-            total = 0.0
-            for m in range(n):
-                err = 0.0
-                for j in range(7):
-                    err += b_error[j] * ks[j, m]
-                err = dt * err
-                scale_y = y[m] if y1_nan else y_i[m]
-                ratio = err / (atol + rtol * max(abs(y[m]), abs(scale_y)))
-                total += ratio * ratio
-            norm = np.sqrt(total / n)
-            if not np.isfinite(norm):
-                norm = np.inf
-            keep = norm < 1.0
-            raw = np.inf if norm == 0.0 else safety * norm ** (-1.0 / order)
-            lo = 1.0 if keep else factor_min
-            hi = factor_max if keep else safety
-            h_next = dt * min(max(raw, lo), hi)
-            t_a, dt_a = t, dt
-            y_a[:] = y
-            ks_a[:, :] = ks
-            if keep:
-                t = np.nextafter(jump, np.inf) if at_jump else t_end
-                y[:] = y_i
-                f0[:] = ks[6]
-            else:
-                f0[:] = ks[0]
-                if t + h_next <= t:
-                    code = STEP_UNDERFLOW
-            stale = keep and at_jump
-            h = h_next
-            n_steps += 1
-            n_rej += 0 if keep else 1
-        if s_index < save_ts.shape[0] and t >= s and code == SUCCESS:
-            theta = 1.0 if dt_a <= 0 else min(max((s - t_a) / dt_a, 0.0), 1.0)
+    i_save = 0
+    while i_save < n_save and save_ts[i_save] <= t:  # saved times at the start: y0 itself
+        saved[i_save, :] = y0
+        i_save += 1
+    while t < t1 and code == SUCCESS and n_steps < max_steps:
+        jump = np.inf
+        for j in range(jumps.shape[0]):
+            if jumps[j] > t and jumps[j] < jump:
+                jump = jumps[j]
+        t_try = min(t + h, t1)
+        at_jump = t_try >= jump and jump < t1
+        t_end = np.nextafter(jump, -np.inf) if at_jump else t_try
+        dt = t_end - t
+        if stale:
+            field(t, y, p, ks[0])
+        for i in range(6):
             for m in range(n):
                 acc = 0.0
-                for j in range(7):
-                    b = dense[j, 4]
-                    for q in range(3, -1, -1):
-                        b = b * theta + dense[j, q]
-                    acc += b * ks_a[j, m]
-                saved[s_index, m] = y_a[m] + dt_a * acc
+                for j in range(i + 1):
+                    acc += a[i, j] * ks[j, m]
+                y_i[m] = y[m] + dt * acc
+            field(t + c[i] * dt, y_i, p, ks[i + 1])
+        # y_i is now y1 (the last stage's input); the error estimate and its norm
+        y1_nan = False
+        for m in range(n):
+            if np.isnan(y_i[m]):
+                y1_nan = True
+        total = 0.0
+        for m in range(n):
+            err = 0.0
+            for j in range(7):
+                err += b_error[j] * ks[j, m]
+            err = dt * err
+            scale_y = y[m] if y1_nan else y_i[m]
+            ratio = err / (atol + rtol * max(abs(y[m]), abs(scale_y)))
+            total += ratio * ratio
+        norm = np.sqrt(total / n)
+        if not np.isfinite(norm):
+            norm = np.inf
+        keep = norm < 1.0
+        raw = np.inf if norm == 0.0 else safety * norm ** (-1.0 / order)
+        lo = 1.0 if keep else factor_min
+        hi = factor_max if keep else safety
+        h_next = dt * min(max(raw, lo), hi)
+        if keep:
+            t_new = np.nextafter(jump, np.inf) if at_jump else t_end
+            while i_save < n_save and save_ts[i_save] <= t_new:
+                theta = 1.0 if dt <= 0 else min(max((save_ts[i_save] - t) / dt, 0.0), 1.0)
+                for m in range(n):
+                    acc = 0.0
+                    for j in range(7):
+                        b = dense[j, 4]
+                        for q in range(3, -1, -1):
+                            b = b * theta + dense[j, q]
+                        acc += b * ks[j, m]
+                    saved[i_save, m] = y[m] + dt * acc
+                i_save += 1
+            t = t_new
+            y[:] = y_i
+            ks[0, :] = ks[6]
+        elif t + h_next <= t:
+            code = STEP_UNDERFLOW
+        stale = keep and at_jump
+        h = h_next
+        n_steps += 1
+        n_rej += 0 if keep else 1
     if code == SUCCESS and t < t1:
         code = STEP_BUDGET
     return saved, n_steps, n_rej, code
