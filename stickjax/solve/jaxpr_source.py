@@ -110,9 +110,14 @@ class _Writer:
     def __init__(self) -> None:
         self.lines: list[str] = []
         self._names = itertools.count()
+        self._bound: dict[str, str] = {}
 
     def bind(self, expr: str) -> str:
-        name = f"v{next(self._names)}"
+        """A name for ``expr``; an expression already bound keeps its name (the jaxpr repeats
+        some, and numba does not merge calls such as ``np.exp`` by itself)."""
+        if expr in self._bound:
+            return self._bound[expr]
+        name = self._bound[expr] = f"v{next(self._names)}"
         self.lines.append(f"    {name} = {expr}")
         return name
 
@@ -208,6 +213,9 @@ def _eqn(w: _Writer, eqn: Any, args: list[np.ndarray]) -> list[np.ndarray]:
         template = "1.0" if y == 0 else (f"({body})" if y > 0 else f"(1.0 / ({body}))")
         return [_elementwise(w, template, args, shape)]
     if name == "convert_element_type":
+        source = np.dtype(eqn.invars[0].aval.dtype)
+        if source == dtype or (np.issubdtype(source, np.floating) and np.issubdtype(dtype, np.floating)):
+            return [args[0]]  # float to float: the generated code computes in float64 throughout
         return [_elementwise(w, _cast("{0}", dtype), args, shape)]
     if name == "select_n":
         pred, *cases = args
