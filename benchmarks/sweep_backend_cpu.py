@@ -1,4 +1,6 @@
-"""A vmapped sweep on the CPU through the lean loop and through diffrax, side by side in one run.
+"""A sweep on the CPU through the lean loop and diffrax under vmap, and through the numba
+backend (``SweepOptions(backend="numba")``: the samples one after the other, on a thread per
+core), side by side in one run.
 
 Workload: random FE parameter sets (``stickjax.fit.random_params``, seed 0, interior sets 200..)
 of 3 s, and leg sets of 2 s, one chunk each, the stiff fallback off; time = the second of two
@@ -36,7 +38,11 @@ def main() -> int:
     ap.add_argument("--fe-n", type=int, default=32)
     ap.add_argument("--leg-n", type=int, default=16)
     ap.add_argument("--out", default=str(ROOT / "benchmarks/results/sweep_backend_cpu.json"))
+    ap.add_argument("--backends", default="lean,diffrax,numba", help="comma-separated rows to run")
     a = ap.parse_args()
+    # row name: (the run's backend, the sweep's backend)
+    paths = {"lean": ("lean", "vmap"), "diffrax": ("diffrax", "vmap"), "numba": ("auto", "numba")}
+    chosen = a.backends.split(",")
     c = sj.Schedule.constant
     fe, _ = sj.load_params(ROOT / "configs/params/fe.toml")
     leg, _ = sj.load_params(ROOT / "configs/params/leg.toml", "leg")
@@ -48,9 +54,10 @@ def main() -> int:
     for name, (model, commands, n, t_end, budget) in systems.items():
         samples, _ = random_samples(model, 1000, seed=0, corner_fraction=0.1)
         sub = {k: v[200 : 200 + n] for k, v in samples.items()}
-        for backend in ("lean", "diffrax"):
-            run = sj.RunSettings(t_end_ms=t_end, transient_ms=t_end / 3, max_steps=budget, backend=backend)
-            options = S.SweepOptions(run=run, chunk_size=n, stiff_fallback=False)
+        for backend in chosen:
+            run_backend, sweep_backend = paths[backend]
+            run = sj.RunSettings(t_end_ms=t_end, transient_ms=t_end / 3, max_steps=budget, backend=run_backend)
+            options = S.SweepOptions(run=run, chunk_size=n, stiff_fallback=False, backend=sweep_backend)
             walls = []
             for _ in range(2):
                 t0 = time.perf_counter()
@@ -62,14 +69,15 @@ def main() -> int:
             }  # fmt: skip
             rows.append(row)
             print(row, flush=True)
-    ratio = {
-        s: next(r["warm_s"] for r in rows if r["system"] == s and r["backend"] == "lean")
-        / next(r["warm_s"] for r in rows if r["system"] == s and r["backend"] == "diffrax")
-        for s in systems
+    warm = {(r["system"], r["backend"]): r["warm_s"] for r in rows}
+    ratios = {
+        f"{b}_over_diffrax_warm": {s: warm[(s, b)] / warm[(s, "diffrax")] for s in systems}
+        for b in chosen
+        if b != "diffrax" and "diffrax" in chosen
     }
-    write_json(a.out, {"benchmark": "sweep_backend_cpu", "machine": machine_info(), "rows": rows,
-                       "lean_over_diffrax_warm": ratio}, announce=True)  # fmt: skip
-    print(ratio)
+    write_json(a.out, {"benchmark": "sweep_backend_cpu", "machine": machine_info(), "rows": rows, **ratios},
+               announce=True)  # fmt: skip
+    print(ratios)
     return 0
 
 

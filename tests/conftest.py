@@ -126,3 +126,27 @@ if _PROFILE:
         os.makedirs(_PROFILE, exist_ok=True)
         with open(os.path.join(_PROFILE, f"{worker}.json"), "w") as f:
             json.dump(_rows, f, indent=1)
+
+
+# ------------------------------------------------------------------------------------------
+# The heaviest files first (worker-seconds on the 2-core machine, STICKJAX_TEST_PROFILE, 2026-12-18):
+# pytest-xdist's `--dist loadfile` hands out files in collection order, so a heavy file
+# collected last leaves one worker running it alone at the end. Longest first evens the
+# workers out; the order inside each file is kept.
+_HEAVY_FIRST = (
+    "test_joint_fit.py",  # 162 s
+    "test_replay.py",  # 107 s
+    "test_cluster.py",  # 70 s
+    "test_stiff_fallback.py",  # 68 s
+    "test_faults.py",  # 64 s
+    "test_fit.py",  # 58 s
+    "test_least_squares.py",  # 47 s
+    "test_kernel.py",  # 46 s
+    "test_targets_leg.py",  # 44 s
+    "test_cmaes.py",  # 36 s
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(_HEAVY_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))

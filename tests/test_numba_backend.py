@@ -115,3 +115,30 @@ def test_the_step_budget_and_bad_requests_are_reported(fe_model):
         jax.jit(lambda m: sj.simulate(m, commands(*FORWARD), t1_ms=T1, backend="numba").fti_deg)(fe_model)
     with pytest.raises(ValueError, match="Tsitouras"):
         sj.simulate(fe_model, commands(*FORWARD), t1_ms=T1, backend="numba", solver=dfx.Kvaerno5())
+
+
+def test_a_numba_sweep_gives_the_vmap_sweeps_metrics_and_marks_the_budget(fe_model):
+    """The same samples through ``SweepOptions(backend="numba")`` and ``"vmap"``: the same
+    oscillating flags and failures, periods and γ ranges to the tolerance's error; a step budget
+    too small for one stiff sample (6 500 steps where it needs more; the others take about
+    5 550) fails it in both."""
+    from stickjax.fit import sweep as S
+
+    samples = {  # the last one stiff (test_sweep.py's diverging sample): about 25 % more steps
+        "commands.g_app5_ns": [0.15, 0.21, 0.27, 0.19],
+        "springs.k_extensor_extension": [2700.0, 2700.0, 2700.0, 2700.0 * 3e3],
+        "springs.k_flexor_flexion": [197.47, 197.47, 197.47, 197.47 * 3e3],
+    }
+    run = sj.RunSettings(t_end_ms=2500.0, transient_ms=1000.0, max_steps=6_500, rtol=1e-5, atol=1e-5)
+    got = {}
+    for backend in ("vmap", "numba"):
+        opts = S.SweepOptions(run=run, chunk_size=4, backend=backend, stiff_fallback=False)
+        got[backend] = S.sweep(fe_model, commands(*FORWARD), samples, options=opts, progress=False)
+    a, b = got["vmap"].metrics, got["numba"].metrics
+    assert got["numba"].backend == "numba"
+    np.testing.assert_array_equal(a["oscillating"], b["oscillating"])
+    np.testing.assert_array_equal(a["failure"], b["failure"])
+    assert a["oscillating"].any() and (a["failure"] != 0).any()  # both cases are exercised
+    np.testing.assert_allclose(b["period_ms"], a["period_ms"], rtol=1e-3, equal_nan=True)
+    np.testing.assert_allclose(b["fti_min_deg"], a["fti_min_deg"], atol=0.05, equal_nan=True)
+    np.testing.assert_allclose(b["fti_max_deg"], a["fti_max_deg"], atol=0.05, equal_nan=True)

@@ -48,6 +48,7 @@ from stickjax.fit.sweep_samples import (
     failure_code,
     kernel_chunk,
     metric_names,
+    numba_chunk,
     one_sample,
     resolve_sweep_backend,
 )
@@ -148,7 +149,8 @@ def sweep(
     n = lengths.pop()
 
     devs = list(devices) if devices is not None else jax.local_devices()
-    kernel = resolve_sweep_backend(options, len(devs)) == "kernel"
+    backend = resolve_sweep_backend(options, len(devs))
+    kernel = backend == "kernel"
     names = metric_names(model)
     n_dev = len(devs)
     # Whole vector widths per device: a lane's arithmetic then never depends on where it sits in
@@ -194,7 +196,9 @@ def sweep(
             res = {k: np.zeros(chunk, _dtype(k)) for k in names}
         else:
             idx = np.minimum(np.arange(mine * chunk, (mine + 1) * chunk), n - 1)  # pad: repeat the last sample
-            if kernel:
+            if backend == "numba":
+                out = numba_chunk({k: np.asarray(v[idx], float) for k, v in cols.items()}, subject, options)
+            elif kernel:
                 batch = {k: jax.device_put(jnp.asarray(v[idx], float), devs[0]) for k, v in cols.items()}
                 out = kernel_chunk(batch, subject, options)
             else:
@@ -224,7 +228,7 @@ def sweep(
         compile_time_s=first_chunk_s,
         n_processes=n_proc,
         resumed_chunks=n_chunks - len(todo),
-        backend="kernel" if kernel else "vmap",
+        backend=backend,
     )
     if options.stiff_fallback:
         result = _stiff_fallback(result, model, commands, options, devs, progress)

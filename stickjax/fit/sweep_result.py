@@ -29,7 +29,7 @@ class SweepResult:
             chunk store instead of being run.
         wall_time_s: time of the whole sweep including compilation; ``compile_time_s`` is the
             first chunk's extra time (the first chunk traces and compiles).
-        backend: how the chunks ran, ``"vmap"`` or ``"kernel"`` (:class:`SweepOptions`).
+        backend: how the chunks ran, ``"vmap"``, ``"kernel"`` or ``"numba"`` (:class:`SweepOptions`).
         fallback: the stiff fallback's ``solver``, how many samples it ``tried`` and
             ``finished``, and its ``wall_time_s`` (included in ``wall_time_s``); how many
             failed samples it did not try because their vector field is not finite at the

@@ -139,7 +139,7 @@ import numba
 import numpy as np
 
 SUCCESS, STEP_BUDGET, STEP_UNDERFLOW = {SUCCESS}, {STEP_BUDGET}, {STEP_UNDERFLOW}
-_jit = numba.njit(cache=True, error_model="numpy", fastmath=False)
+_jit = numba.njit(cache=True, error_model="numpy", fastmath=False, nogil=True)
 
 
 """
