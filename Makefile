@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.stickjax-installed
 
-.PHONY: demo test docs records-check test-slow lint bench bench-fit bench-fit-lm bench-cmaes bench-replay calibrate calibrate-leg t7-phase t9b t8-variants loss-jumps fit cv fit-shape stairs-vs-flat random-params remaining-failures step-budget compare sensitivity replay-recorded clean
+.PHONY: demo test docs records-check test-slow lint bench bench-fit bench-fit-lm bench-cmaes bench-replay calibrate calibrate-leg t7-phase t9b t8-variants loss-jumps fit cv fit-shape stairs-vs-flat random-params random-params-numba remaining-failures step-budget compare sensitivity replay-recorded clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -101,6 +101,11 @@ t8-variants: $(STAMP)
 random-params: $(STAMP)
 	$(PY) studies/random_parameters.py
 	$(PY) studies/random_parameters.py --system leg --n 200 --t-end-ms 2000 --max-steps 40000 --chunk 40
+
+# The same campaign with the explicit passes through the numba backend (*_numba.json).
+random-params-numba: $(STAMP)
+	$(PY) studies/random_parameters.py --backend numba
+	$(PY) studies/random_parameters.py --backend numba --system leg --n 200 --t-end-ms 2000 --max-steps 40000 --chunk 40
 
 # The sets that random-params leaves failed, rerun with each solver at 10x its budget: fast or stiff.
 remaining-failures: $(STAMP)

@@ -68,6 +68,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--no-stiff-fallback", action="store_true", help="the explicit solver alone (as before the fallback)"
     )
+    ap.add_argument(
+        "--backend", choices=["auto", "vmap", "numba"], default="auto",
+        help="the sweep's backend (SweepOptions.backend); numba writes *_numba.json by default",
+    )  # fmt: skip
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args(argv)
     c = sj.Schedule.constant
@@ -80,14 +84,16 @@ def main(argv: list[str] | None = None) -> int:
         model, _ = sj.load_params(ROOT / "configs" / "params" / "leg.toml", system="leg")
         commands = LegCommands(c(0.3), c(0.0), c(0.0), c(0.2095), c(0.1))  # forward walking
     name = "random_parameters" if a.system == "fe" else "random_parameters_leg"
-    a.out = a.out or ROOT / "studies" / "results" / f"{name}.json"
+    suffix = "_numba" if a.backend == "numba" else ""
+    a.out = a.out or ROOT / "studies" / "results" / f"{name}{suffix}.json"
     corner_fraction = 0.1
     samples, coords = random_samples(model, a.n, seed=a.seed, corner_fraction=corner_fraction)
     run = sj.RunSettings(t_end_ms=a.t_end_ms, transient_ms=min(1000.0, a.t_end_ms / 2), max_steps=a.max_steps)
     t0 = time.perf_counter()
     options = S.SweepOptions(
-        chunk_size=a.chunk, run=run, stiff_fallback=not a.no_stiff_fallback, stiff_max_steps=a.stiff_max_steps
-    )
+        chunk_size=a.chunk, run=run, stiff_fallback=not a.no_stiff_fallback, stiff_max_steps=a.stiff_max_steps,
+        backend=a.backend,
+    )  # fmt: skip
     res = S.sweep(model, commands, samples, options=options, progress=True)
     wall = time.perf_counter() - t0
     ok = res.metrics["ok"]
@@ -98,6 +104,7 @@ def main(argv: list[str] | None = None) -> int:
         "seed": a.seed,
         "n_corner": int(round(corner_fraction * a.n)),
         "run": {"t_end_ms": run.t_end_ms, "transient_ms": run.transient_ms, "max_steps": run.max_steps},
+        "backend": res.backend,
         "crashed": False,
         "n_failed": res.n_failed,
         "failures_by_reason": res.failure_counts(),

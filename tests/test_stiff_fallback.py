@@ -111,6 +111,9 @@ def test_the_sweep_table_of_a_job_file_switches_the_fallback():
     assert load_sweep_job(cfg).options.stiff_fallback is True
     on = load_sweep_job(cfg).options
     assert on.long_retry_options().run.max_steps == on.long_retry_factor * on.run.max_steps
+    assert on.long_retry_options().backend == "vmap"
+    fast = load_sweep_job(cfg, ['sweep.backend="numba"']).options  # the long pass stays on numba,
+    assert fast.long_retry_options().backend == "numba" and fast.stiff_options().backend == "vmap"  # Kvaerno5 not
     off = load_sweep_job(cfg, ["sweep.stiff_fallback=false", "sweep.stiff_max_steps=2000"]).options
     assert off.stiff_fallback is False and off.stiff_options().run.max_steps == 2000
     short = load_sweep_job(cfg, ["sweep.long_retry=false"]).options

@@ -100,11 +100,13 @@ class SweepOptions:
 
     def long_retry_options(self) -> SweepOptions:
         """The options of the last pass: the explicit solver at ``long_retry_factor`` times its
-        step budget, through vmap, with no fallback of its own."""
+        step budget, through vmap (through numba where the sweep ran there), with no fallback
+        of its own."""
         if not self.long_retry:
             raise ValueError("long_retry is off: the sweep has no long explicit pass")
         run = dataclasses.replace(self.run, max_steps=self.long_retry_factor * self.run.max_steps)
-        return dataclasses.replace(self, run=run, backend="vmap", stiff_fallback=False)
+        backend = "numba" if self.backend == "numba" else "vmap"  # the same explicit method either way
+        return dataclasses.replace(self, run=run, backend=backend, stiff_fallback=False)
 
 
 #: The failures a stiff solver is tried on (indices into :data:`FAILURES`): the step budget, and
