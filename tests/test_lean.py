@@ -156,3 +156,13 @@ def test_job_files_choose_the_backend(tmp_path):
     assert run_settings(SimulationTable(), SolverTable(backend="numba")).backend == "numba"
     with pytest.raises(ValueError):
         SolverTable(backend="cuda")
+
+
+def test_the_numba_backend_without_numba_names_the_install_line(monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "numba" else real(name, *a))
+    with pytest.raises(ValueError, match=r"pip install 'stickjax\[cpu\]'"):
+        resolve_backend("numba")
+    assert resolve_backend("lean") == "lean"
