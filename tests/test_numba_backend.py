@@ -111,8 +111,6 @@ def test_the_step_budget_and_bad_requests_are_reported(fe_model):
     lean = sj.simulate(fe_model, commands(*FORWARD), t1_ms=T1, backend="lean", max_steps=50)
     assert int(short.result_code) == int(lean.result_code) == int(dfx.RESULTS.max_steps_reached._value)
     assert not bool(short.ok) and np.isinf(np.asarray(short.fti_deg)[-1])
-    with pytest.raises(ValueError, match="concrete values"):
-        jax.jit(lambda m: sj.simulate(m, commands(*FORWARD), t1_ms=T1, backend="numba").fti_deg)(fe_model)
     with pytest.raises(ValueError, match="Tsitouras"):
         sj.simulate(fe_model, commands(*FORWARD), t1_ms=T1, backend="numba", solver=dfx.Kvaerno5())
 
@@ -142,3 +140,33 @@ def test_a_numba_sweep_gives_the_vmap_sweeps_metrics_and_marks_the_budget(fe_mod
     np.testing.assert_allclose(b["period_ms"], a["period_ms"], rtol=1e-3, equal_nan=True)
     np.testing.assert_allclose(b["fti_min_deg"], a["fti_min_deg"], atol=0.05, equal_nan=True)
     np.testing.assert_allclose(b["fti_max_deg"], a["fti_max_deg"], atol=0.05, equal_nan=True)
+
+
+def test_under_jit_and_vmap_it_runs_on_the_host_and_has_no_derivative(fe_model):
+    """A ``pure_callback``: the same numbers as the eager run, a batch (nested ``vmap`` too) is
+    each element's run, and ``jax.grad`` is refused rather than silently wrong."""
+    cmd = commands(*FORWARD)
+
+    def gamma(k):
+        m = eqx.tree_at(lambda m: m.springs.k_extensor_extension, fe_model, k)
+        return sj.simulate(m, cmd, t1_ms=200.0, backend="numba").fti_deg
+
+    ks = jnp.asarray([2700.0, 3300.0])
+    eager = np.stack([np.asarray(gamma(k)) for k in ks])
+    np.testing.assert_array_equal(np.asarray(jax.jit(gamma)(ks[1])), eager[1])
+    np.testing.assert_array_equal(np.asarray(jax.vmap(gamma)(ks)), eager)
+    nested = jax.vmap(jax.vmap(gamma))(jnp.stack([ks, ks]))
+    np.testing.assert_array_equal(np.asarray(nested[1]), eager)
+    with pytest.raises(ValueError, match="JVP"):
+        jax.grad(lambda k: jnp.sum(gamma(k)))(ks[0])
+
+
+def test_a_gradient_fit_on_the_numba_backend_is_refused_before_any_run(fe_model):
+    from stickjax.fit.drive import DriveLine
+    from stickjax.fit.joint import JointOptions, JointSpec, joint_fit
+    from stickjax.fit.param_paths import Subject
+
+    subject = Subject(fe_model, commands(*FORWARD), DriveLine(FORWARD, angle_deg=0.0))
+    options = JointOptions(method="adam", run=sj.RunSettings(backend="numba"))
+    with pytest.raises(ValueError, match="no derivatives"):
+        joint_fit(subject, [], JointSpec(shared={}), options)

@@ -315,6 +315,11 @@ def joint_fit(
             f"{checkpoint}: a checkpoint of an Adam fit; method = {options.method!r} keeps none: remove the "
             "file, or resume with --set fit.method=adam"
         )
+    if options.method == "adam" and options.run.backend == "numba":
+        raise ValueError(
+            "fit method 'adam' differentiates the runs, and backend 'numba' has no derivatives: use method 'lm' "
+            "with lm_jacobian 'central' (forward runs only), method 'cmaes', or another backend"
+        )
     if options.method == "cmaes" and not options.start_spread > 0:
         raise ValueError("fit method 'cmaes' takes its step size from start_spread, which must be > 0")
     loss, args, static = joint_loss_function(subject, data, spec, options)

@@ -40,8 +40,12 @@ Z90 = 1.6448536269514722  # the standard normal's 95th percentile: a two-sided 9
 
 
 def forward_mode(options: Any) -> Any:
-    """``options`` (with a ``run``) whose solves are differentiated in forward mode."""
-    return dataclasses.replace(options, run=dataclasses.replace(options.run, adjoint=dfx.ForwardMode()))
+    """``options`` (with a ``run``) whose solves are differentiated in forward mode: through
+    diffrax, whatever forward-only backend (``"lean"``, ``"numba"``) the runs had."""
+    backend = "diffrax" if options.run.backend in ("lean", "numba") else options.run.backend
+    return dataclasses.replace(
+        options, run=dataclasses.replace(options.run, adjoint=dfx.ForwardMode(), backend=backend)
+    )
 
 
 def labels(

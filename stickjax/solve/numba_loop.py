@@ -10,8 +10,9 @@ ends at ``nextafter(jump, -inf)``, the next starts at ``nextafter(jump, +inf)`` 
 field evaluation), and the same result codes. The two agree to the tolerance's own error, not
 bit for bit (``tests/test_numba_backend.py``).
 
-Forward runs only, outside ``jit``/``vmap``/``grad`` (numba runs on concrete NumPy arrays):
-gradients and batches take the jax backends. numba is an optional dependency
+Forward runs only: on concrete values it runs at once, and under ``jit``/``vmap`` as a
+``jax.pure_callback`` on the host (a batch on one thread per core), which has no derivative:
+``jax.grad`` and forward-mode Jacobians take the jax backends. numba is an optional dependency
 (``pip install 'stickjax[cpu]'``); it is imported on first use.
 """
 
@@ -25,6 +26,7 @@ import os
 import sys
 import tempfile
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -219,8 +221,39 @@ def numba_solve(
     )  # fmt: skip
 
 
+def _batched_host(run_one: Callable[..., tuple], base_ndims: list[int]) -> Callable[..., tuple]:
+    """A host function over arguments that ``vmap`` may have batched (``pure_callback``'s
+    ``vmap_method="expand_dims"``: every argument then carries the same number of leading batch
+    axes, of size 1 where it is not batched): :func:`run_one` for every batch element, on a
+    thread per CPU core, the results stacked."""
+
+    def host(*args: np.ndarray) -> tuple:
+        extra = [a.ndim - nd for a, nd in zip(args, base_ndims)]
+        n_batch = extra[0]
+        if n_batch == 0:
+            return run_one(*args)
+        batch = np.broadcast_shapes(*[a.shape[:n_batch] for a in args])
+        index = list(np.ndindex(batch))
+
+        def one(idx: tuple) -> tuple:
+            pick = tuple(tuple(i if d > 1 else 0 for i, d in zip(idx, a.shape[:n_batch])) for a in args)
+            return run_one(*[a[p] for a, p in zip(args, pick)])
+
+        run_one(*[a[(0,) * n_batch] for a in args])  # generate and compile once, before the threads
+        with ThreadPoolExecutor(max_workers=max(1, min(len(index), os.cpu_count() or 1))) as pool:
+            outs = list(pool.map(one, index))
+        return tuple(np.stack([o[k] for o in outs]).reshape(*batch, *outs[0][k].shape) for k in range(len(outs[0])))
+
+    return host
+
+
 def simulate_numba(model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rtol, atol, max_steps, float_):
-    """:func:`stickjax.simulate` through the numba loop (arguments already checked)."""
+    """:func:`stickjax.simulate` through the numba loop (arguments already checked).
+
+    On concrete values it runs at once. Under ``jit`` or ``vmap`` it runs as a
+    ``jax.pure_callback`` on the host (a batch on a thread per core): a forward value without
+    a derivative, so ``jax.grad`` through it is refused by JAX, while secant Jacobians
+    (``lm_jacobian = "central"``) and screens work."""
     import equinox as eqx
     import jax
     import jax.numpy as jnp
@@ -230,32 +263,44 @@ def simulate_numba(model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rt
 
     dynamic, static = eqx.partition((model, commands), eqx.is_array)
     leaves, treedef = jax.tree.flatten(dynamic)
-    if any(isinstance(x, jax.core.Tracer) for x in [*leaves, *jax.tree.leaves(y0)]):
-        raise ValueError(
-            "backend='numba' runs on concrete values: call simulate outside jit, vmap and grad, "
-            "or use backend='lean' or 'diffrax' there"
-        )
-    leaves = [np.asarray(x) for x in leaves]
     flat0, unravel = ravel_pytree(y0)
-    flat0 = np.asarray(flat0, np.float64)
+    jumps = jnp.asarray(jumps).reshape(-1) if isinstance(jumps, jax.core.Tracer) else np.asarray(jumps).reshape(-1)
+    traced = any(isinstance(x, jax.core.Tracer) for x in [*leaves, flat0, jumps])
+    shapes = [np.zeros(x.shape, x.dtype) for x in leaves]  # what the generated code depends on
 
     def make_field(t, y, *xs):
         m, c = eqx.combine(jax.tree.unflatten(treedef, xs), static)
         return ravel_pytree(m(t, unravel(y), c))[0]
 
     try:
-        key: Any = (treedef, jax.tree.structure(y0), flat0.shape, static, tuple((x.shape, x.dtype.str) for x in leaves))
+        key: Any = (treedef, jax.tree.structure(y0), flat0.shape, static, tuple((x.shape, x.dtype.str) for x in shapes))
         hash(key)
     except TypeError:  # a static part that cannot be hashed: generated again for each call
         key = object()
-    structure = FieldStructure(make_field, flat0, leaves, key)
-    saved, n_steps, n_rej, code = numba_solve(
-        structure, leaves, flat0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rtol, atol, max_steps
-    )
-    ys = jax.vmap(unravel)(jnp.asarray(saved, float_))
+    structure = FieldStructure(make_field, np.zeros(flat0.shape), shapes, key)
+
+    def run_one(jumps_h, y0_h, *leaves_h):
+        saved, n_steps, n_rej, code = numba_solve(
+            structure, list(leaves_h), np.asarray(y0_h, np.float64), t0_ms, t1_ms, save_ts, jumps_h, dt0_ms,
+            rtol, atol, max_steps,
+        )  # fmt: skip
+        ints = jax.dtypes.canonicalize_dtype(np.int64)
+        return saved.astype(float_), np.asarray(n_steps, ints), np.asarray(n_rej, ints), np.asarray(code, ints)
+
+    args = [jumps, flat0, *leaves]
+    if traced:
+        ints = jax.dtypes.canonicalize_dtype(np.int64)
+        shape = (
+            jax.ShapeDtypeStruct((len(save_ts), flat0.shape[0]), float_),
+            *(jax.ShapeDtypeStruct((), ints) for _ in range(3)),
+        )
+        host = _batched_host(run_one, [np.ndim(x) for x in args])
+        saved, n_steps, n_rej, code = jax.pure_callback(host, shape, *args, vmap_method="expand_dims")
+    else:
+        saved, n_steps, n_rej, code = run_one(*[np.asarray(x) for x in args])
     return Trajectory(
         ts_ms=jnp.asarray(save_ts, float_),
-        ys=ys,
+        ys=jax.vmap(unravel)(jnp.asarray(saved, float_)),
         num_steps=jnp.asarray(n_steps),
         num_rejected_steps=jnp.asarray(n_rej),
         result_code=jnp.asarray(code),
