@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.stickjax-installed
 
-.PHONY: demo test docs records-check test-slow lint bench bench-fit bench-fit-lm bench-cmaes bench-replay calibrate calibrate-leg t7-phase t9b t8-variants loss-jumps fit cv fit-shape stairs-vs-flat random-params random-params-numba remaining-failures step-budget compare sensitivity replay-recorded clean
+.PHONY: demo test docs records-check test-slow lint bench bench-fit bench-fit-lm bench-cmaes bench-replay calibrate calibrate-leg t7-phase t9b t8-variants loss-jumps fit fit-numba cv fit-shape stairs-vs-flat random-params random-params-numba remaining-failures step-budget compare sensitivity replay-recorded clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -132,6 +132,11 @@ calibrate-leg: $(STAMP)
 # ../shared/data or STICKJAX_DATA. Its record is studies/results/fit_fti (tests/test_t10.py).
 fit: $(STAMP)
 	$(VENV)/bin/stickjax fit configs/fit_fti.toml --out studies/results/fit_fti --overwrite
+
+# The same job with its forward runs on the numba backend (screen and central-difference LM;
+# the Laplace step through diffrax): about 3x faster on the CPU. Record: studies/results/fit_fti_numba.
+fit-numba: $(STAMP)
+	$(VENV)/bin/stickjax fit configs/fit_fti.toml --out studies/results/fit_fti_numba --overwrite --set 'solver.backend="numba"'
 
 # Leave-one-trial-out cross-validation of that fit (T10; four fits, about 30 min on 2 CPU
 # cores, or one fit's time with --workers 4 on 4+ cores). Record: studies/results/cv_fti.
