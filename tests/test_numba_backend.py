@@ -170,3 +170,25 @@ def test_a_gradient_fit_on_the_numba_backend_is_refused_before_any_run(fe_model)
     options = JointOptions(method="adam", run=sj.RunSettings(backend="numba"))
     with pytest.raises(ValueError, match="no derivatives"):
         joint_fit(subject, [], JointSpec(shared={}), options)
+
+
+def test_logical_and_integer_operations_are_xlas():
+    """``and``/``or``/``not``/``xor`` are logical on booleans and bitwise on integers, as in XLA."""
+
+    def g(t, y):
+        a, i = y > 0.5, y.astype(jnp.int32)
+        return jnp.stack(
+            [
+                jnp.where(a[0] & ~a[1], 1.0, 0.0),
+                jnp.where(a[0] | a[1], 1.0, 0.0),
+                (i[2] & 6).astype(float),
+                (~i[3]).astype(float),
+                (i[2] ^ i[3]).astype(float),
+            ]
+        )
+
+    y = np.asarray([1.0, 0.0, 7.0, 5.0, 0.0])
+    source, layout = field_source(g, np.float64(0.0), y, [])
+    got = _run_source(source, 0.0, y, layout.pack([]))
+    np.testing.assert_array_equal(got, np.asarray(g(0.0, jnp.asarray(y))))
+    np.testing.assert_array_equal(got, [1.0, 1.0, 6.0, -6.0, 2.0])

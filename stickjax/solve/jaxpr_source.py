@@ -55,7 +55,6 @@ _UNARY = {
     "logistic": "(1.0 / (1.0 + np.exp(-{0})))",
     "square": "({0} * {0})",
     "is_finite": "np.isfinite({0})",
-    "not": "(not {0})",
     "copy": "{0}",
     "copy_p": "{0}",
     "real": "{0}",
@@ -78,8 +77,9 @@ _BINARY = {
     "le": "({0} <= {1})",
     "gt": "({0} > {1})",
     "ge": "({0} >= {1})",
-    "and": "({0} and {1})",
-    "or": "({0} or {1})",
+    "and": "({0} & {1})",  # bitwise on integers, as in XLA; logical on booleans
+    "or": "({0} | {1})",
+    "xor": "({0} ^ {1})",
 }
 _INLINE = ("pjit", "jit", "closed_call", "core_call", "custom_jvp_call", "custom_vjp_call", "remat", "checkpoint")
 
@@ -205,6 +205,8 @@ def _eqn(w: _Writer, eqn: Any, args: list[np.ndarray]) -> list[np.ndarray]:
     shape, dtype = tuple(out_aval.shape), np.dtype(out_aval.dtype)
     if name in _UNARY:
         return [_elementwise(w, _UNARY[name], args, shape)]
+    if name == "not":
+        return [_elementwise(w, "(not {0})" if dtype == np.bool_ else "(~{0})", args, shape)]
     if name in _BINARY:
         return [_elementwise(w, _BINARY[name], args, shape)]
     if name == "integer_pow":
