@@ -174,7 +174,9 @@ def _compiled_module(source: str) -> Any:
 
 
 @functools.lru_cache(maxsize=16)
-def _field_for(structure: Any) -> tuple[Callable[..., Any], FieldLayout]:
+def _field_for(structure: Any) -> tuple[Any, FieldLayout]:
+    """The generated module (its ``field`` and ``tsit5_loop``) and the parameter layout of a
+    structure: generated, written and compiled on the first call, cached after."""
     make_field, t, y, leaves = structure.args()
     source, layout = field_source(make_field, t, y, leaves)
     return _compiled_module(source), layout
