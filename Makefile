@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.stickjax-installed
 
-.PHONY: demo test docs records-check test-slow lint bench bench-fit bench-fit-lm bench-cmaes bench-replay calibrate calibrate-leg t7-phase t9b t8-variants loss-jumps fit fit-numba cv fit-shape stairs-vs-flat random-params random-params-numba remaining-failures step-budget compare sensitivity replay-recorded clean
+.PHONY: demo test docs records-check test-slow lint bench bench-fit bench-fit-lm bench-cmaes bench-replay calibrate calibrate-leg t7-phase t9b t8-variants loss-jumps fit fit-numba cv cv-numba fit-shape stairs-vs-flat random-params random-params-numba remaining-failures step-budget compare sensitivity replay-recorded clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -142,6 +142,10 @@ fit-numba: $(STAMP)
 # cores, or one fit's time with --workers 4 on 4+ cores). Record: studies/results/cv_fti.
 cv: $(STAMP)
 	$(VENV)/bin/stickjax fit configs/fit_fti.toml --cv --workers $${WORKERS:-1} --out studies/results/cv_fti --overwrite
+
+# The same cross-validation with the forward runs on the numba backend (about 26 min on 2 cores).
+cv-numba: $(STAMP)
+	$(VENV)/bin/stickjax fit configs/fit_fti.toml --cv --out studies/results/cv_fti_numba --overwrite --set 'solver.backend="numba"'
 
 # Issue 33: the model variants (studies/model_comparison.py VARIANTS) cross-validated on the four
 # flat trial-legs and fitted in sample; the committed table used a cheaper fit per fold (its
