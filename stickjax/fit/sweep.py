@@ -48,7 +48,6 @@ from stickjax.fit.sweep_samples import (
     failure_code,
     kernel_chunk,
     metric_names,
-    numba_chunk,
     one_sample,
     resolve_sweep_backend,
 )
@@ -160,7 +159,10 @@ def sweep(
     chunk = int(math.ceil(options.chunk_size / unit) * unit)
     chunk = min(chunk, int(math.ceil(n / unit) * unit))
     mesh = jax.sharding.Mesh(np.asarray(devs), ("batch",))
-    static = _ChunkStatic(options, mesh)
+    # the numba backend is the vmap path with every run on the numba loop (a host callback that
+    # runs the chunk's samples on a thread per core)
+    numba_run = dataclasses.replace(options.run, backend="numba")
+    static = _ChunkStatic(dataclasses.replace(options, run=numba_run) if backend == "numba" else options, mesh)
     sharding = jax.sharding.NamedSharding(mesh, P("batch"))
     n_chunks = math.ceil(n / chunk)
     n_proc, me = processes.count(), processes.index()
@@ -196,9 +198,7 @@ def sweep(
             res = {k: np.zeros(chunk, _dtype(k)) for k in names}
         else:
             idx = np.minimum(np.arange(mine * chunk, (mine + 1) * chunk), n - 1)  # pad: repeat the last sample
-            if backend == "numba":
-                out = numba_chunk({k: np.asarray(v[idx], float) for k, v in cols.items()}, subject, options)
-            elif kernel:
+            if kernel:
                 batch = {k: jax.device_put(jnp.asarray(v[idx], float), devs[0]) for k, v in cols.items()}
                 out = kernel_chunk(batch, subject, options)
             else:

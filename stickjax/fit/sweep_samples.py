@@ -9,7 +9,7 @@ Both backends reduce a sample the same way (:func:`_sample_metrics`): ``vmap`` o
 from __future__ import annotations
 
 import dataclasses
-from typing import Annotated, Any, Literal, NamedTuple
+from typing import Annotated, Any, Literal
 
 import diffrax as dfx
 import equinox as eqx
@@ -60,9 +60,9 @@ class SweepOptions:
     * ``"vmap"``: :func:`stickjax.simulate` under ``vmap``, sharded over the devices;
     * ``"kernel"``: one Pallas kernel per chunk in which every lane integrates its own sample
       (:mod:`stickjax.solve.kernel`; on one device, through interpret mode off the GPU);
-    * ``"numba"``: one sample after the other, each through ``simulate(backend="numba")`` (the
-      lean loop compiled by numba, :mod:`stickjax.solve.numba_loop`), on threads, one per CPU
-      core; the metrics reduced by the same function as the other paths. CPU only;
+    * ``"numba"``: the ``vmap`` path with every run through ``simulate(backend="numba")`` (the
+      lean loop compiled by numba, :mod:`stickjax.solve.numba_loop`), which runs a chunk's
+      samples on the host, one thread per CPU core. CPU only;
     * ``"auto"``: ``vmap`` for now. The kernel becomes the default on a single GPU once it has
       passed its GPU checks (``benchmarks/kernel_gpu.py``); until then it is asked for by name.
 
@@ -249,45 +249,6 @@ def kernel_chunk(batch: dict[str, jax.Array], subject: Subject, options: SweepOp
     return _kernel_metrics(jnp.asarray(ts), observed, res, samples.model, options)
 
 
-class _Runs(NamedTuple):
-    """What :func:`_kernel_metrics` reads of a chunk's runs (the kernel's ``LaneResult`` fields)."""
-
-    finite: jax.Array
-    final: jax.Array
-    num_steps: jax.Array
-    result_code: jax.Array
-
-
-def numba_chunk(batch: dict[str, np.ndarray], subject: Subject, options: SweepOptions) -> dict[str, jax.Array]:
-    """One chunk through the numba loop: each sample its own forward run (one compiled field for
-    all of them: only the parameter vector changes), on one thread per CPU core (the loop runs
-    without the GIL), then the same metrics as the kernel's path."""
-    import os
-    from concurrent.futures import ThreadPoolExecutor
-
-    run = dataclasses.replace(options.run, backend="numba")
-    n = len(next(iter(batch.values())))
-
-    def one(i: int):
-        sample = set_values(subject, {k: v[i] for k, v in batch.items()})
-        traj = sample.run(run)
-        finite = all(bool(np.all(np.isfinite(np.asarray(x)))) for x in jax.tree.leaves(traj.ys))
-        return sample.model, _observed(traj.ys), traj.num_steps, traj.result_code, finite
-
-    one(0)  # the first run generates and compiles the field, once, before the threads start
-    with ThreadPoolExecutor(max_workers=max(1, min(n, os.cpu_count() or 1))) as pool:
-        done = list(pool.map(one, range(n)))
-    models = jax.tree.map(lambda *x: jnp.stack(x), *[d[0] for d in done])
-    observed = tuple(jnp.stack(x) for x in zip(*[d[1] for d in done]))
-    runs = _Runs(
-        finite=jnp.asarray([d[4] for d in done]),
-        final=jnp.zeros((1, n)),  # finiteness is read from every saved state above
-        num_steps=jnp.stack([d[2] for d in done]),
-        result_code=jnp.stack([d[3] for d in done]),
-    )
-    return _kernel_metrics(jnp.asarray(run.save_ts_ms()), observed, runs, models, options)
-
-
 @eqx.filter_jit
 def _kernel_metrics(ts, observed, res, models, options: SweepOptions):
     # as Trajectory.finite on the vmap path: every state finite wherever it was saved (the kernel
@@ -312,7 +273,6 @@ __all__ = [
     "SweepOptions",
     "failure_code",
     "metric_names",
-    "numba_chunk",
     "resolve_sweep_backend",
     "kernel_chunk",
     "one_sample",
