@@ -257,8 +257,8 @@ def simulate(
         backend: ``"diffrax"`` (``diffrax.diffeqsolve``), ``"lean"`` (the same method in one
             bare loop, :mod:`stickjax.solve.lean`; reverse-mode gradients through it are
             diffrax's), ``"numba"`` (the lean loop compiled by numba over the field written out
-            from the model's jaxpr, :mod:`stickjax.solve.numba_loop`: forward runs on concrete
-            values only, about 3× the lean loop on the CPU) or ``"auto"``
+            from the model's jaxpr, :mod:`stickjax.solve.numba_loop`: forward runs only, a host
+            callback under ``jit``/``vmap``, about 3× the lean loop on the CPU) or ``"auto"``
             (:func:`resolve_backend`: lean on the CPU for the default solver and controller,
             diffrax otherwise). The two agree to the tolerance's own
             error, not to rounding. Under ``vmap`` pass ``"diffrax"``: the lean loop was
