@@ -41,11 +41,6 @@ from stickjax.solve.lean import STEP_BUDGET, STEP_UNDERFLOW, SUCCESS
 CACHE_DIR = Path(os.environ.get("STICKJAX_NUMBA_CACHE", os.path.join(tempfile.gettempdir(), "stickjax-numba")))
 
 
-def available() -> bool:
-    """Whether numba is installed."""
-    return importlib.util.find_spec("numba") is not None
-
-
 def field(t: float, y: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:
     """Stands for the generated field in :func:`tsit5_loop`'s source (never called)."""
     raise NotImplementedError("tsit5_loop runs inside a generated module, beside its field")
@@ -310,4 +305,4 @@ def simulate_numba(model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rt
     )
 
 
-__all__ = ["CACHE_DIR", "FieldStructure", "available", "numba_solve", "simulate_numba"]
+__all__ = ["CACHE_DIR", "FieldStructure", "numba_solve", "simulate_numba"]
