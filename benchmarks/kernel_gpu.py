@@ -9,7 +9,11 @@ Phases (``--phases``, comma-separated, run in this order):
   tolerance 1e-8 (the tolerance's own error); the metric differences and the failure flags.
 * ``speed``: the leg, ``--leg-n`` x 9 s, and the FE system, ``--fe-n`` x 9 s, by both backends
   (each timed on a second, warm call; the first call's extra time is its compile time); the
-  kernel at each of ``--blocks`` lanes per program; one lane alone (latency).
+  kernel at each of ``--blocks`` lanes per program; one lane alone (latency). With ``--cuda``,
+  the numba CUDA kernel (``backend="cuda"``) at each of ``--threads`` threads per block too,
+  and the leg at ``--leg-big-n`` through it alone (chunks of ``--chunk``).
+* ``--check-backends``: which runs the check phase compares (``kernel`` or ``cuda`` against
+  ``vmap`` and ``vmap_tol1e-8``).
 * ``cvode``: CVODE Adams (numba right-hand side) in a process pool over all the host's cores,
   ``--cvode-n`` leg runs of 9 s (``benchmarks/ensemble.py``'s worker).
 
@@ -69,6 +73,8 @@ def _random_samples(name: str, n: int, seed: int = 0) -> dict[str, np.ndarray]:
 
 
 def _sweep(name, samples, backend, t_end_ms, transient_ms, chunk, tol=1e-6, block=None):
+    if backend == "cuda" and block is None:
+        block = 32
     from stickjax.fit.sweep import SweepOptions, sweep
     from stickjax.solve.settings import RunSettings
 
@@ -106,7 +112,8 @@ def _check(out, rows, args):
     for name in ("fe", "leg"):
         samples = _random_samples(name, args.check_n)
         runs = {}
-        for label, backend, tol in (("kernel", "kernel", 1e-6), ("vmap", "vmap", 1e-6), ("vmap_tol1e-8", "vmap", 1e-8)):
+        lanes = args.check_backends.split(",")[0]
+        for label, backend, tol in ((lanes, lanes, 1e-6), ("vmap", "vmap", 1e-6), ("vmap_tol1e-8", "vmap", 1e-8)):
             res, wall = _sweep(name, samples, backend, args.check_t_ms, 2000.0, args.check_n, tol=tol)
             runs[label] = res
             print(f"check {name} {label}: {wall:.1f} s, failed {res.n_failed}", flush=True)
@@ -114,9 +121,10 @@ def _check(out, rows, args):
             "phase": "check",
             "system": name,
             "t_end_ms": args.check_t_ms,
-            "kernel_vs_vmap": _compare(runs["kernel"], runs["vmap"]),
+            "lanes_backend": lanes,
+            "kernel_vs_vmap": _compare(runs[lanes], runs["vmap"]),
             "tolerance_error_vmap_vs_tol1e-8": _compare(runs["vmap"], runs["vmap_tol1e-8"]),
-            "kernel_vs_tol1e-8": _compare(runs["kernel"], runs["vmap_tol1e-8"]),
+            "kernel_vs_tol1e-8": _compare(runs[lanes], runs["vmap_tol1e-8"]),
         }
         rows.append(row)
         print(json.dumps(row), flush=True)
@@ -130,12 +138,19 @@ def _speed(out, rows, args):
         g5 = np.linspace(0.19, 0.23, n)
         samples = {"commands.g_app5_ns": g5}
         configs = [("vmap", None)] + [("kernel", b) for b in args.blocks]
+        if args.cuda:
+            configs = [("cuda", b) for b in args.threads] + configs[: 1 + args.pallas]
         if args.kernel_first:  # its compile time is the unknown: measured first on a short lease
             configs = configs[1:] + configs[:1]
         if name == "fe" and not args.fe_vmap:
             configs = [c for c in configs if c[0] != "vmap"]
         for backend, block in configs:
-            first = _sweep(name, samples, backend, 9000.0, 2000.0, n, block=block)[1]
+            try:
+                first = _sweep(name, samples, backend, 9000.0, 2000.0, n, block=block)[1]
+            except Exception as err:  # recorded, and the other rows still run
+                rows.append({"phase": "speed", "system": name, "backend": backend, "block": block, "error": repr(err)})
+                print(json.dumps(rows[-1]), flush=True)
+                continue
             res, wall = _sweep(name, samples, backend, 9000.0, 2000.0, n, block=block)
             row = {
                 "phase": "speed",
@@ -152,7 +167,17 @@ def _speed(out, rows, args):
             rows.append(row)
             print(json.dumps(row), flush=True)
             write_json(args.out, out)
-        if name == "leg":
+        if name == "leg" and args.cuda and args.leg_big_n:
+            big = {"commands.g_app5_ns": np.linspace(0.19, 0.23, args.leg_big_n)}
+            res, wall = _sweep(name, big, "cuda", 9000.0, 2000.0, args.chunk, block=args.threads[0])
+            rows.append({
+                "phase": "speed", "system": name, "backend": "cuda", "block": args.threads[0], "n": args.leg_big_n,
+                "chunk": args.chunk, "wall_s": wall, "sims_per_s": args.leg_big_n / wall, "n_failed": res.n_failed,
+                "median_steps": float(np.median(res.metrics["num_steps"])),
+            })  # fmt: skip
+            print(json.dumps(rows[-1]), flush=True)
+            write_json(args.out, out)
+        if name == "leg" and args.pallas:
             one = {"commands.g_app5_ns": g5[:1]}
             _sweep(name, one, "kernel", 9000.0, 2000.0, 1)
             res, wall = _sweep(name, one, "kernel", 9000.0, 2000.0, 1)
@@ -161,13 +186,19 @@ def _speed(out, rows, args):
     legs = {
         r["backend"]: r for r in rows if r.get("phase") == "speed" and r["system"] == "leg" and r["backend"] == "vmap"
     }
-    kern = [r for r in rows if r.get("phase") == "speed" and r["system"] == "leg" and r["backend"] == "kernel"]
+    lane_backend = "cuda" if args.cuda else "kernel"
+    kern = [
+        r for r in rows
+        if r.get("phase") == "speed" and r["system"] == "leg" and r["backend"] == lane_backend
+        and r.get("n") == args.leg_n and "wall_s" in r
+    ]  # fmt: skip
     if legs and kern:
         best = min(kern, key=lambda r: r["wall_s"])
         out["leg_10000x9s_wall_s"] = best["wall_s"]
         out["leg_n"] = args.leg_n
         out["best_block"] = best["block"]
         out["speedup_vs_diffrax"] = legs["vmap"]["wall_s"] / best["wall_s"]
+        out["lanes_backend"] = lane_backend
     write_json(args.out, out)
 
 
@@ -212,9 +243,16 @@ def main(argv=None) -> int:
     ap.add_argument("--blocks", default="32,64")
     ap.add_argument("--kernel-first", action="store_true", help="time the kernel before vmap (speed phase)")
     ap.add_argument("--cvode-n", type=int, default=64)
+    ap.add_argument("--cuda", action="store_true", help="time the numba CUDA kernel (backend='cuda') as well")
+    ap.add_argument("--threads", default="32,64", help="threads per block of the CUDA kernel")
+    ap.add_argument("--pallas", type=int, default=1, help="with --cuda: 0 leaves the Pallas kernel out")
+    ap.add_argument("--leg-big-n", type=int, default=0, help="with --cuda: the leg at this N through it alone")
+    ap.add_argument("--chunk", type=int, default=25000, help="chunk size of the --leg-big-n sweep")
+    ap.add_argument("--check-backends", default="kernel", help="kernel or cuda: what the check phase compares")
     ap.add_argument("--out", default=str(ROOT / "benchmarks/results/kernel_gpu.json"))
     args = ap.parse_args(argv)
     args.blocks = [int(b) for b in args.blocks.split(",") if b]
+    args.threads = [int(b) for b in args.threads.split(",") if b]
     machine = machine_info()
     try:
         smi = subprocess.run(["nvidia-smi", "-L"], capture_output=True, text=True, timeout=30).stdout.strip()
@@ -223,6 +261,17 @@ def main(argv=None) -> int:
         pass
     rows: list[dict] = []
     out = {"benchmark": "kernel_vs_vmap_sweep", "tol": 1e-6, "machine": machine, "rows": rows}
+    if args.cuda:  # a short smoke run first: a kernel that does not build costs seconds, not the lease
+        t0 = time.perf_counter()
+        try:
+            res, _ = _sweep("leg", {"commands.g_app5_ns": np.linspace(0.19, 0.23, 64)}, "cuda", 500.0, 100.0, 64)
+            rows.append({"phase": "smoke", "backend": "cuda", "n": 64, "wall_s": time.perf_counter() - t0,
+                         "n_failed": res.n_failed})  # fmt: skip
+        except Exception as err:
+            rows.append({"phase": "smoke", "backend": "cuda", "error": repr(err)})
+            write_json(args.out, out, announce=True)
+            raise
+        print(json.dumps(rows[-1]), flush=True)
     for phase in args.phases.split(","):
         {"check": _check, "speed": _speed, "cvode": _cvode}[phase](out, rows, args)
     write_json(args.out, out, announce=True)

@@ -149,7 +149,7 @@ def sweep(
 
     devs = list(devices) if devices is not None else jax.local_devices()
     backend = resolve_sweep_backend(options, len(devs))
-    kernel = backend == "kernel"
+    kernel = backend in ("kernel", "cuda")
     names = metric_names(model)
     n_dev = len(devs)
     # Whole vector widths per device: a lane's arithmetic then never depends on where it sits in

@@ -48,7 +48,7 @@ def failure_code(result_code: jax.Array, finite: jax.Array) -> jax.Array:
     return jnp.where(success, jnp.where(finite, 0, 2), jnp.where(budget, 1, 3)).astype(jnp.int32)
 
 
-SweepBackend = Literal["auto", "vmap", "kernel", "numba"]
+SweepBackend = Literal["auto", "vmap", "kernel", "numba", "cuda"]
 
 
 @dataclass(frozen=True, config=STRICT)
@@ -63,6 +63,9 @@ class SweepOptions:
     * ``"numba"``: the ``vmap`` path with every run through ``simulate(backend="numba")`` (the
       lean loop compiled by numba, :mod:`stickjax.solve.numba_loop`), which runs a chunk's
       samples on the host, one thread per CPU core. CPU only;
+    * ``"cuda"``: one numba CUDA kernel per chunk, one GPU thread per sample, with the
+      model's field generated from its jaxpr (:mod:`stickjax.solve.cuda_lanes`; needs
+      ``numba-cuda``, and runs in numba's CUDA simulator off the GPU);
     * ``"auto"``: ``vmap`` for now. The kernel becomes the default on a single GPU once it has
       passed its GPU checks (``benchmarks/kernel_gpu.py``); until then it is asked for by name.
 
@@ -87,7 +90,8 @@ class SweepOptions:
     long_retry: bool = True
     long_retry_factor: Annotated[int, Field(ge=2)] = 10
     #: lanes per program instance of the ``"kernel"`` backend (``None``: 32 on a GPU, 8 in
-    #: interpret mode; :func:`stickjax.solve.kernel.solve_lanes`)
+    #: interpret mode; :func:`stickjax.solve.kernel.solve_lanes`), threads per block of the
+    #: ``"cuda"`` backend (``None``: :data:`stickjax.solve.cuda_lanes.DEFAULT_THREADS`)
     kernel_block: Annotated[int, Field(ge=1)] | None = None
 
     def stiff_options(self) -> SweepOptions:
@@ -115,11 +119,13 @@ STIFF_RETRIED = (1, 3)
 
 
 def resolve_sweep_backend(options: SweepOptions, n_devices: int) -> str:
-    """``"vmap"``, ``"kernel"`` or ``"numba"`` for these options on ``n_devices`` local devices.
+    """``"vmap"``, ``"kernel"``, ``"numba"`` or ``"cuda"`` for these options on ``n_devices``
+    local devices.
 
     Raises:
-        ValueError: ``"kernel"`` asked for with several devices, or with another solver than
-            Tsitouras 5(4) (the only method the kernel has).
+        ValueError: ``"kernel"`` or ``"cuda"`` asked for with several devices, or with another
+            solver than Tsitouras 5(4) (the only method the kernels have); ``"cuda"`` without
+            numba's CUDA target.
     """
     from stickjax.solve.integrators import UnrolledTsit5
 
@@ -133,17 +139,23 @@ def resolve_sweep_backend(options: SweepOptions, n_devices: int) -> str:
             )
         resolve_backend("numba")  # raises, with the install line, where numba is missing
         return "numba"
-    if options.backend == "kernel":
+    if options.backend in ("kernel", "cuda"):
+        name = options.backend
         if not tsit5:
             raise ValueError(
-                f"sweep backend 'kernel' runs Tsitouras 5(4) only, not solver {options.run.solver!r}; use 'vmap'"
+                f"sweep backend {name!r} runs Tsitouras 5(4) only, not solver {options.run.solver!r}; use 'vmap'"
             )
         if n_devices != 1:
             raise ValueError(
-                f"sweep backend 'kernel' runs on one device per process, got {n_devices}; pass devices=[one] "
+                f"sweep backend {name!r} runs on one device per process, got {n_devices}; pass devices=[one] "
                 "or start one process per GPU (stickjax.app.cluster)"
             )
-        return "kernel"
+        if name == "cuda":
+            try:
+                from numba import cuda  # noqa: F401
+            except ImportError as err:
+                raise ValueError("sweep backend 'cuda' needs numba's CUDA target: pip install numba-cuda") from err
+        return name
     return "vmap"
 
 
@@ -229,12 +241,23 @@ def one_sample(values: dict[str, jax.Array], subject: Subject, options: SweepOpt
 
 
 def kernel_chunk(batch: dict[str, jax.Array], subject: Subject, options: SweepOptions) -> dict[str, jax.Array]:
-    """One chunk through the per-lane kernel: every sample a lane; the metrics reduced from
-    what the kernel saved (the FTi angle and velocity, the leg's α and β) by the same
-    :func:`_sample_metrics` as on the ``vmap`` path."""
+    """One chunk through a per-lane kernel (the Pallas one, or with ``backend="cuda"`` numba's):
+    every sample a lane; the metrics reduced from what the kernel saved (the FTi angle and
+    velocity, the leg's α and β) by the same :func:`_sample_metrics` as on the ``vmap`` path."""
+    run = options.run
+    if options.backend == "cuda":
+        from stickjax.solve.cuda_lanes import solve_cuda
+
+        samples = eqx.filter_vmap(lambda v: set_values(subject, v))(batch)
+        commands = eqx.filter_vmap(lambda s: s.effective_commands())(samples)
+        ts = run.save_ts_ms()
+        observed, res = solve_cuda(
+            samples.model, commands, t1_ms=run.t_end_ms, save_ts_ms=ts, observe=_observed, rtol=run.rtol,
+            atol=run.atol, max_steps=run.max_steps, threads=options.kernel_block,
+        )  # fmt: skip
+        return _kernel_metrics(jnp.asarray(ts), observed, res, samples.model, options)
     from stickjax.solve.kernel import solve_lanes
 
-    run = options.run
     samples = eqx.filter_vmap(lambda v: set_values(subject, v))(batch)
     commands = eqx.filter_vmap(lambda s: s.effective_commands())(samples)
     ts = run.save_ts_ms()

@@ -16,6 +16,11 @@ it; the caller then runs the jax path instead.
 Floating-point semantics follow XLA's where the field relies on them: ``max``/``min`` propagate
 NaN (``np.maximum``), division by zero gives ``inf`` (numba's ``error_model="numpy"``), and the
 elementary functions are numpy's.
+
+Two dialects: ``"numpy"`` (numba on the CPU) and ``"math"`` (numba's CUDA target,
+:mod:`stickjax.solve.cuda_lanes`), which calls only the ``math`` module and writes ``max``/``min``
+as NaN-propagating conditional expressions, so that the field can be pasted into a kernel body
+with no device-function call.
 """
 
 from __future__ import annotations
@@ -81,6 +86,34 @@ _BINARY = {
     "or": "({0} | {1})",
     "xor": "({0} ^ {1})",
 }
+#: the ``"math"`` dialect's templates where they differ from numpy's (the rest of numpy's
+#: elementary functions have no counterpart there and raise UnsupportedPrimitive)
+_MATH = {
+    "exp": "math.exp({0})",
+    "log": "math.log({0})",
+    "log1p": "math.log1p({0})",
+    "expm1": "math.expm1({0})",
+    "sqrt": "math.sqrt({0})",
+    "rsqrt": "(1.0 / math.sqrt({0}))",
+    "tanh": "math.tanh({0})",
+    "sinh": "math.sinh({0})",
+    "cosh": "math.cosh({0})",
+    "sin": "math.sin({0})",
+    "cos": "math.cos({0})",
+    "tan": "math.tan({0})",
+    "asin": "math.asin({0})",
+    "acos": "math.acos({0})",
+    "atan": "math.atan({0})",
+    "abs": "abs({0})",
+    "sign": "(1.0 if {0} > 0 else (-1.0 if {0} < 0 else {0}))",
+    "logistic": "(1.0 / (1.0 + math.exp(-{0})))",
+    "is_finite": "math.isfinite({0})",
+    "rem": "math.fmod({0}, {1})",
+    "max": "({0} if ({0} != {0} or {0} > {1}) else {1})",  # NaN in either gives NaN, as in XLA
+    "min": "({0} if ({0} != {0} or {0} < {1}) else {1})",
+    "atan2": "math.atan2({0}, {1})",
+}
+_DIALECTS = ("numpy", "math")
 _INLINE = ("pjit", "jit", "closed_call", "core_call", "custom_jvp_call", "custom_vjp_call", "remat", "checkpoint")
 
 
@@ -107,7 +140,8 @@ class FieldLayout:
 class _Writer:
     """The lines of the generated function, and fresh scalar names for them."""
 
-    def __init__(self) -> None:
+    def __init__(self, dialect: str = "numpy") -> None:
+        self.dialect = dialect
         self.lines: list[str] = []
         self._names = itertools.count()
         self._bound: dict[str, str] = {}
@@ -121,6 +155,24 @@ class _Writer:
         self.lines.append(f"    {name} = {expr}")
         return name
 
+    def template(self, primitive: str, numpy_template: str) -> str:
+        """The template of ``primitive`` in this writer's dialect."""
+        if self.dialect == "numpy":
+            return numpy_template
+        if primitive in _MATH:
+            return _MATH[primitive]
+        if "np." in numpy_template:
+            raise UnsupportedPrimitive(f"{primitive!r} has no template in the {self.dialect!r} dialect")
+        return numpy_template
+
+    def literal(self, value: Any) -> str:
+        text = _literal(value)
+        return text if self.dialect == "numpy" else text.replace("np.", "math.")
+
+    def cast(self, expr: str, dtype: np.dtype, source_float: bool = False) -> str:
+        text = _cast(expr, dtype, source_float)
+        return text if self.dialect == "numpy" else text.replace("np.int64(", "int(").replace("np.float64(", "float(")
+
 
 def _literal(value: Any) -> str:
     value = np.asarray(value).item()
@@ -131,11 +183,11 @@ def _literal(value: Any) -> str:
     return repr(value)
 
 
-def _constant(value: Any) -> np.ndarray:
+def _constant(w: _Writer, value: Any) -> np.ndarray:
     arr = np.asarray(value)
     out = np.empty(arr.shape, object)
     for idx in np.ndindex(arr.shape):
-        out[idx] = _literal(arr[idx])
+        out[idx] = w.literal(arr[idx])
     return out
 
 
@@ -183,7 +235,7 @@ def _dynamic_slice(w: _Writer, x: np.ndarray, starts: list[np.ndarray], sizes: S
     for axis, (start, size) in enumerate(zip(starts, sizes)):
         top = x.shape[axis] - size
         expr = str(start.item())
-        clamped.append(0 if top == 0 else w.bind(f"min(max(np.int64({expr}), 0), {top})"))
+        clamped.append(0 if top == 0 else w.bind(f"min(max({w.cast(expr, np.dtype(np.int64))}, 0), {top})"))
     out = np.empty(tuple(sizes), object)
     for idx in np.ndindex(out.shape):
         choices = [()]
@@ -204,11 +256,11 @@ def _eqn(w: _Writer, eqn: Any, args: list[np.ndarray]) -> list[np.ndarray]:
     out_aval = eqn.outvars[0].aval
     shape, dtype = tuple(out_aval.shape), np.dtype(out_aval.dtype)
     if name in _UNARY:
-        return [_elementwise(w, _UNARY[name], args, shape)]
+        return [_elementwise(w, w.template(name, _UNARY[name]), args, shape)]
     if name == "not":
         return [_elementwise(w, "(not {0})" if dtype == np.bool_ else "(~{0})", args, shape)]
     if name in _BINARY:
-        return [_elementwise(w, _BINARY[name], args, shape)]
+        return [_elementwise(w, w.template(name, _BINARY[name]), args, shape)]
     if name == "integer_pow":
         y = int(params["y"])
         body = "*".join(["{0}"] * abs(y)) if 0 < abs(y) <= 4 else f"{{0}} ** {abs(y)}"
@@ -218,7 +270,7 @@ def _eqn(w: _Writer, eqn: Any, args: list[np.ndarray]) -> list[np.ndarray]:
         source = np.dtype(eqn.invars[0].aval.dtype)
         if source == dtype or (np.issubdtype(source, np.floating) and np.issubdtype(dtype, np.floating)):
             return [args[0]]  # float to float: the generated code computes in float64 throughout
-        return [_elementwise(w, _cast("{0}", dtype), args, shape)]
+        return [_elementwise(w, w.cast("{0}", dtype), args, shape)]
     if name == "select_n":
         pred, *cases = args
         if len(cases) == 2:
@@ -230,7 +282,8 @@ def _eqn(w: _Writer, eqn: Any, args: list[np.ndarray]) -> list[np.ndarray]:
         return [_elementwise(w, template, [pred, *cases], shape)]
     if name == "clamp":
         lo, x, hi = args
-        return [_elementwise(w, "np.minimum(np.maximum({1}, {0}), {2})", [lo, x, hi], shape)]
+        above = _elementwise(w, w.template("max", _BINARY["max"]), [x, lo], shape)
+        return [_elementwise(w, w.template("min", _BINARY["min"]), [above, hi], shape)]
     if name == "slice":
         strides = params["strides"] or (1,) * len(shape)
         index = tuple(slice(s, e, k) for s, e, k in zip(params["start_indices"], params["limit_indices"], strides))
@@ -253,11 +306,11 @@ def _eqn(w: _Writer, eqn: Any, args: list[np.ndarray]) -> list[np.ndarray]:
         cuts = np.cumsum(params["sizes"])[:-1]
         return list(np.split(args[0], cuts, axis=params["axis"]))
     if name == "iota":
-        return [_constant(jax.lax.broadcasted_iota(dtype, shape, params["dimension"]))]
+        return [_constant(w, jax.lax.broadcasted_iota(dtype, shape, params["dimension"]))]
     if name == "dynamic_slice":
         return [_dynamic_slice(w, args[0], args[1:], params["slice_sizes"])]
     if name in ("reduce_sum", "reduce_max", "reduce_min"):
-        template = {"reduce_sum": "({0} + {1})", "reduce_max": "np.maximum({0}, {1})"}.get(name, "np.minimum({0}, {1})")
+        template = "({0} + {1})" if name == "reduce_sum" else w.template(name[7:], _BINARY[name[7:]])
         return [_reduce(w, args[0], params["axes"], template)]
     if name in _INLINE:
         inner = params.get("jaxpr") or params.get("call_jaxpr") or params.get("fun_jaxpr")
@@ -270,12 +323,12 @@ def _body(w: _Writer, closed: Any, args: list[np.ndarray]) -> list[np.ndarray]:
     consts = closed.consts if hasattr(closed, "consts") else []
     env: dict[Any, np.ndarray] = {}
     for var, value in zip(jaxpr.constvars, consts):
-        env[var] = _constant(value)
+        env[var] = _constant(w, value)
     for var, value in zip(jaxpr.invars, args, strict=True):
         env[var] = value
 
     def read(atom: Any) -> np.ndarray:
-        return _constant(atom.val) if isinstance(atom, jax.extend.core.Literal) else env[atom]
+        return _constant(w, atom.val) if isinstance(atom, jax.extend.core.Literal) else env[atom]
 
     for eqn in jaxpr.eqns:
         outs = _eqn(w, eqn, [read(a) for a in eqn.invars])
@@ -284,14 +337,28 @@ def _body(w: _Writer, closed: Any, args: list[np.ndarray]) -> list[np.ndarray]:
     return [read(v) for v in jaxpr.outvars]
 
 
-def field_source(
-    field: Callable[..., Any], t: Any, y: Any, leaves: Sequence[Any], name: str = "field"
-) -> tuple[str, FieldLayout]:
-    """The Python source of ``def name(t, y, p, out)`` computing ``field(t, y, *leaves)``.
+def field_body(
+    field: Callable[..., Any],
+    t: Any,
+    y: Any,
+    leaves: Sequence[Any],
+    *,
+    t_name: str = "t",
+    y_item: str = "y[{}]",
+    p_item: str = "p[{}]",
+    out_item: str = "out[{}]",
+    dialect: str = "numpy",
+) -> tuple[list[str], FieldLayout]:
+    """The statements (indented by 4 spaces) that compute ``field(t, y, *leaves)`` and write
+    element ``i`` of the derivative to ``out_item.format(i)``, reading the time from ``t_name``,
+    state element ``i`` from ``y_item.format(i)`` and parameter ``k`` from ``p_item.format(k)``.
 
     ``y`` is the flat state and the field must return a flat vector of its size; ``leaves``
-    fix the inputs' shapes and dtypes (their values are read from ``p`` at run time, so new
-    values need no new code)."""
+    fix the inputs' shapes and dtypes (their values are read from the parameter vector at run
+    time, so new values need no new code). ``dialect``: ``"numpy"`` or ``"math"`` (module
+    docstring)."""
+    if dialect not in _DIALECTS:
+        raise ValueError(f"unknown dialect {dialect!r}; expected one of {_DIALECTS}")
     closed = jax.make_jaxpr(field)(t, y, *leaves)
     slots, offset = [], 0
     for leaf in leaves:
@@ -299,16 +366,24 @@ def field_source(
         slots.append((offset, tuple(arr.shape), str(arr.dtype)))
         offset += int(arr.size)
     layout = FieldLayout(tuple(slots), offset)
-    w = _Writer()
-    inputs = [np.asarray("t", object).reshape(()), np.asarray([f"y[{i}]" for i in range(np.size(y))], object)]
+    w = _Writer(dialect)
+    inputs = [np.asarray(t_name, object).reshape(()), np.asarray([y_item.format(i) for i in range(np.size(y))], object)]
     for start, shape, dtype in slots:
         size = int(np.prod(shape, dtype=int))
-        exprs = [_cast(f"p[{start + i}]", np.dtype(dtype), source_float=True) for i in range(size)]
+        exprs = [w.cast(p_item.format(start + i), np.dtype(dtype), source_float=True) for i in range(size)]
         inputs.append(np.asarray(exprs, object).reshape(shape))
     (out,) = _body(w, closed, inputs)
-    lines = [f"def {name}(t, y, p, out):", *w.lines]
-    lines += [f"    out[{i}] = {expr}" for i, expr in enumerate(np.asarray(out).ravel())]
-    return "\n".join(lines) + "\n", layout
+    lines = w.lines + [f"    {out_item.format(i)} = {expr}" for i, expr in enumerate(np.asarray(out).ravel())]
+    return lines, layout
 
 
-__all__ = ["FieldLayout", "UnsupportedPrimitive", "field_source"]
+def field_source(
+    field: Callable[..., Any], t: Any, y: Any, leaves: Sequence[Any], name: str = "field"
+) -> tuple[str, FieldLayout]:
+    """The Python source of ``def name(t, y, p, out)`` computing ``field(t, y, *leaves)``
+    (:func:`field_body`'s statements, numpy dialect)."""
+    lines, layout = field_body(field, t, y, leaves)
+    return "\n".join([f"def {name}(t, y, p, out):", *lines]) + "\n", layout
+
+
+__all__ = ["FieldLayout", "UnsupportedPrimitive", "field_body", "field_source"]

@@ -256,11 +256,7 @@ def solve_lanes(
         ``(observed, result)``: the observed pytree with leaves of shape ``(n, n_save)``, and
         the :class:`LaneResult`.
     """
-    float_ = jnp.result_type(float)
-    leaves = jax.tree.leaves(eqx.filter((model, commands), eqx.is_array))
-    n = int(leaves[0].shape[0])
-    if any(x.shape[:1] != (n,) for x in leaves):
-        raise ValueError("solve_lanes needs a leading batch axis of the same length on every array leaf")
+    lanes_in = lane_inputs(model, commands, observe, t0_ms, t1_ms, y0)
     if interpret is None:
         interpret = jax.default_backend() != "gpu"
         if interpret:
@@ -272,11 +268,68 @@ def solve_lanes(
                 stacklevel=2,
             )
     block = block or (8 if interpret else DEFAULT_BLOCK)
+    n, field, observed, structure = lanes_in.n, lanes_in.field, lanes_in.observed, lanes_in.structure
+    ys0, params, jumps = lanes_in.y0, lanes_in.params, lanes_in.jumps
+    pad = (-n) % block
+    widen = lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]).T if pad else a.T  # noqa: E731
+    save_ts = np.asarray(save_ts_ms, float)
+    host = np.asarray(params)
+    differ = np.any(host != host[:1], axis=0)  # NaN differs from itself: a NaN column varies too
+    if varying is not None:
+        differ[np.asarray(list(varying), int)] = True
+    varying = tuple(int(i) for i in np.nonzero(differ)[0])
+    run = KernelRun(
+        n_state=int(ys0.shape[1]), n_params=int(params.shape[1]), varying=varying, n_jumps=int(jumps.shape[1]),
+        observed=observed, save_ts_ms=tuple(float(s) for s in save_ts), t0_ms=float(t0_ms), t1_ms=float(t1_ms),
+        dt0_ms=float(dt0_ms), rtol=float(rtol), atol=float(atol), max_steps=int(max_steps),
+        block=int(block), num_warps=int(num_warps or max(block // 32, 1)), interpret=bool(interpret),
+    )  # fmt: skip
+    result = _solve_compiled(run, field, widen(ys0), widen(params), widen(jumps), structure)
+    result = jax.tree.map(lambda a: a[..., :n], result)
+    return lanes_in.observed_tree(result.observed), result
+
+
+@dataclasses.dataclass(frozen=True)
+class LaneInputs:
+    """A batch of runs flattened for a per-lane solver: ``field(t, y, p) -> dy`` over flat
+    vectors, the batch's flat initial states ``y0`` ``(n, n_state)``, parameters ``params``
+    ``(n, n_params)`` and switch times ``jumps`` ``(n, n_jumps)``, the flat indices of the
+    ``observed`` states, and ``structure`` (:func:`_structure_key`)."""
+
+    n: int
+    field: Callable
+    y0: Array
+    params: Array
+    jumps: Array
+    observed: tuple[int, ...]
+    picked: Any  # observe() of a state whose entries are their own flat indices
+    structure: Any
+
+    def observed_tree(self, rows: Array) -> Any:
+        """The observed pytree, each leaf ``(n, *leaf shape, n_save)``, from ``rows``
+        ``(n_observed, n_save, n)``."""
+        leaves = jax.tree.leaves(self.picked)
+        cuts = np.cumsum([0, *[int(np.size(leaf)) for leaf in leaves]])
+        out = [
+            jnp.moveaxis(rows[a:b], -1, 0).reshape((self.n, *np.shape(leaf), rows.shape[1]))
+            for a, b, leaf in zip(cuts[:-1], cuts[1:], leaves)
+        ]
+        return jax.tree.unflatten(jax.tree.structure(self.picked), out)
+
+
+def lane_inputs(model: Any, commands: Any, observe: Callable, t0_ms: float, t1_ms: float, y0: Any) -> LaneInputs:
+    """:class:`LaneInputs` of a batched ``(model, commands)`` (every array leaf with a leading
+    batch axis of one length; ``y0`` batched like the model, default its ``initial_state``)."""
+    float_ = jnp.result_type(float)
+    leaves = jax.tree.leaves(eqx.filter((model, commands), eqx.is_array))
+    n = int(leaves[0].shape[0])
+    if any(x.shape[:1] != (n,) for x in leaves):
+        raise ValueError("solve_lanes needs a leading batch axis of the same length on every array leaf")
     if y0 is None:
         y0 = jax.vmap(lambda m: m.initial_state())(model)
     one = jax.tree.map(lambda x: x[0] if eqx.is_array(x) else x, (model, commands, y0))
     dyn, static = eqx.partition(one[:2], eqx.is_array)
-    p_one, unravel_p = ravel_pytree(dyn)
+    _, unravel_p = ravel_pytree(dyn)
     y_one, unravel_y = ravel_pytree(one[2])
 
     def field(t, y, p):
@@ -287,34 +340,16 @@ def solve_lanes(
     picked = observe(unravel_y(jnp.arange(y_one.size, dtype=float_)))
     observed = tuple(int(i) for leaf in jax.tree.leaves(picked) for i in np.ravel(np.asarray(leaf)))
     flat = lambda tree: jax.vmap(lambda x: ravel_pytree(x)[0])(tree)  # noqa: E731
-    params = flat(eqx.filter((model, commands), eqx.is_array)).astype(float_)
-    ys0 = flat(y0).astype(float_)
-    jumps = jax.vmap(lambda c: jump_times(c, float(t0_ms), float(t1_ms)))(commands).astype(float_)
-    pad = (-n) % block
-    widen = lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]).T if pad else a.T  # noqa: E731
-    save_ts = np.asarray(save_ts_ms, float)
-    host = np.asarray(params)
-    differ = np.any(host != host[:1], axis=0)  # NaN differs from itself: a NaN column varies too
-    if varying is not None:
-        differ[np.asarray(list(varying), int)] = True
-    varying = tuple(int(i) for i in np.nonzero(differ)[0])
-    run = KernelRun(
-        n_state=int(y_one.size), n_params=int(p_one.size), varying=varying, n_jumps=int(jumps.shape[1]), observed=observed,
-        save_ts_ms=tuple(float(s) for s in save_ts), t0_ms=float(t0_ms), t1_ms=float(t1_ms),
-        dt0_ms=float(dt0_ms), rtol=float(rtol), atol=float(atol), max_steps=int(max_steps),
-        block=int(block), num_warps=int(num_warps or max(block // 32, 1)), interpret=bool(interpret),
-    )  # fmt: skip
-    structure = _structure_key(static, dyn, one[2])
-    result = _solve_compiled(run, field, widen(ys0), widen(params), widen(jumps), structure)
-    result = jax.tree.map(lambda a: a[..., :n], result)
-    # the observed leaves, each (n, n_save), in observe's structure
-    sizes = [int(np.size(leaf)) for leaf in jax.tree.leaves(picked)]
-    rows = np.cumsum([0, *sizes])
-    obs_leaves = [
-        jnp.moveaxis(result.observed[a:b], -1, 0).reshape((n, *np.shape(leaf), len(save_ts)))
-        for a, b, leaf in zip(rows[:-1], rows[1:], jax.tree.leaves(picked))
-    ]
-    return jax.tree.unflatten(jax.tree.structure(picked), obs_leaves), result
+    return LaneInputs(
+        n=n,
+        field=field,
+        y0=flat(y0).astype(float_),
+        params=flat(eqx.filter((model, commands), eqx.is_array)).astype(float_),
+        jumps=jax.vmap(lambda c: jump_times(c, float(t0_ms), float(t1_ms)))(commands).astype(float_),
+        observed=observed,
+        picked=picked,
+        structure=_structure_key(static, dyn, one[2]),
+    )
 
 
 #: Compiled kernels kept (least recently used dropped first): one per run settings and field
@@ -356,4 +391,4 @@ def _solve_compiled(
     return fn(y0, params, jumps)
 
 
-__all__ = ["DEFAULT_BLOCK", "LaneResult", "solve_lanes"]
+__all__ = ["DEFAULT_BLOCK", "LaneInputs", "LaneResult", "lane_inputs", "solve_lanes"]

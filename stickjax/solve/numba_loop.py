@@ -147,25 +147,31 @@ tsit5_loop = _jit(tsit5_loop)
 """
 
 
-@functools.lru_cache(maxsize=16)
-def _compiled_module(source: str) -> Any:
-    """The module of a generated field and of :func:`tsit5_loop` beside it, from a file named by
-    its source's hash: numba's on-disk cache keeps both machine codes across processes. The
-    loop is written into the module (not passed the field) because numba caches a function
-    only with the globals of its own module."""
+def write_module(source: str, prefix: str) -> Any:
+    """The module of generated ``source``, imported from a file under :data:`CACHE_DIR` named by
+    its source's hash: numba's on-disk cache (``cache=True``) keeps its machine code beside it
+    across processes, which it does only for functions of a module with a file."""
     digest = hashlib.sha256(source.encode()).hexdigest()[:16]
     CACHE_DIR.mkdir(parents=True, exist_ok=True)
-    path = CACHE_DIR / f"field_{digest}.py"
+    path = CACHE_DIR / f"{prefix}_{digest}.py"
     if not path.exists():
         tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text(_HEADER + source + "\n\n" + inspect.getsource(tsit5_loop) + _FOOTER)
+        tmp.write_text(source)
         tmp.replace(path)  # atomic: a concurrent process sees the whole file or none
-    spec = importlib.util.spec_from_file_location(f"stickjax_numba_field_{digest}", path)
+    spec = importlib.util.spec_from_file_location(f"{prefix}_{digest}", path)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module
     spec.loader.exec_module(module)
     return module
+
+
+@functools.lru_cache(maxsize=16)
+def _compiled_module(source: str) -> Any:
+    """The module of a generated field and of :func:`tsit5_loop` beside it. The loop is written
+    into the module (not passed the field) because numba caches a function only with the
+    globals of its own module."""
+    return write_module(_HEADER + source + "\n\n" + inspect.getsource(tsit5_loop) + _FOOTER, "stickjax_numba_field")
 
 
 @functools.lru_cache(maxsize=16)
@@ -305,4 +311,4 @@ def simulate_numba(model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rt
     )
 
 
-__all__ = ["CACHE_DIR", "FieldStructure", "numba_solve", "simulate_numba"]
+__all__ = ["CACHE_DIR", "FieldStructure", "numba_solve", "simulate_numba", "write_module"]
