@@ -151,10 +151,12 @@ def resolve_sweep_backend(options: SweepOptions, n_devices: int) -> str:
                 "or start one process per GPU (stickjax.app.cluster)"
             )
         if name == "cuda":
+            from stickjax.solve.cuda_lanes import import_numba_cuda
+
             try:
-                from numba import cuda  # noqa: F401
+                import_numba_cuda()
             except ImportError as err:
-                raise ValueError("sweep backend 'cuda' needs numba's CUDA target: pip install numba-cuda") from err
+                raise ValueError(f"sweep backend 'cuda': {err}") from err
         return name
     return "vmap"
 

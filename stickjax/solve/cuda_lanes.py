@@ -167,6 +167,19 @@ tsit5_lanes = cuda.jit(cache=True)(tsit5_lanes)
 """
 
 
+def import_numba_cuda() -> Any:
+    """``numba.cuda``. numba-cuda 0.30 registers an overload of ``np.row_stack``, which numpy 2.5
+    removed; where it is missing, it is given numpy's own ``vstack`` (its documented equal)
+    before numba-cuda loads its array registry."""
+    if not hasattr(np, "row_stack"):
+        np.row_stack = np.vstack  # type: ignore[attr-defined]  # noqa: NPY201
+    try:
+        from numba import cuda
+    except ImportError as err:
+        raise ImportError("the cuda backend needs numba's CUDA target: pip install numba-cuda") from err
+    return cuda
+
+
 def _floats(values: np.ndarray) -> str:
     return f"np.array({np.asarray(values, np.float64).tolist()!r})"
 
@@ -266,10 +279,7 @@ def solve_cuda(
     Raises:
         ImportError: numba's CUDA target is not installed.
     """
-    try:
-        from numba import cuda
-    except ImportError as err:  # pragma: no cover - numba is a dependency of the cpu extra
-        raise ImportError("the cuda backend needs numba's CUDA target: pip install numba-cuda") from err
+    cuda = import_numba_cuda()
     t_start = time.perf_counter()
     lanes = lane_inputs(model, commands, observe, t0_ms, t1_ms, y0)
     module = _module(lanes)
@@ -308,4 +318,4 @@ def solve_cuda(
     return lanes.observed_tree(observed), result
 
 
-__all__ = ["DEFAULT_THREADS", "kernel_source", "solve_cuda"]
+__all__ = ["DEFAULT_THREADS", "import_numba_cuda", "kernel_source", "solve_cuda"]
