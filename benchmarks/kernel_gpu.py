@@ -202,6 +202,50 @@ def _speed(out, rows, args):
     write_json(args.out, out)
 
 
+def _cuda_scaling(out, rows, args):
+    """The numba CUDA kernel alone (``solve_cuda``, no sweep metrics) on the leg at each of
+    ``--scaling-n`` runs of 9 s, after a short warm-up that compiles it: where its time goes
+    (flattening against the kernel) and how throughput grows with the batch."""
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    from stickjax.fit.param_paths import Subject, set_values
+    from stickjax.fit.sweep_samples import _observed
+    from stickjax.solve.cuda_lanes import kernel_resources, solve_cuda
+
+    for name, sizes in (("fe", args.scaling_fe_n), ("leg", args.scaling_n)):
+        if not sizes:
+            continue
+        model, commands, _ = _system(name)
+        subject = Subject(model, commands)
+
+        def batch(n, subject=subject):
+            g5 = jnp.asarray(np.linspace(0.19, 0.23, n))
+            s = eqx.filter_vmap(lambda v: set_values(subject, {"commands.g_app5_ns": v}))(g5)
+            return s.model, eqx.filter_vmap(lambda x: x.effective_commands())(s)
+
+        t0 = time.perf_counter()
+        solve_cuda(*batch(64), t1_ms=200.0, save_ts_ms=np.arange(0.0, 200.5, 1.0), observe=_observed)
+        rows.append({"phase": "cuda_scaling", "system": name, "warm_up_s": time.perf_counter() - t0,
+                     "resources": kernel_resources()})  # fmt: skip
+        print(json.dumps(rows[-1]), flush=True)
+        for n in sizes:
+            timings: dict = {}
+            m, c = batch(n)
+            t0 = time.perf_counter()
+            _, res = solve_cuda(m, c, t1_ms=args.scaling_t_ms, save_ts_ms=np.arange(0.0, args.scaling_t_ms + 0.5, 1.0), observe=_observed,
+                                timings=timings)  # fmt: skip
+            wall = time.perf_counter() - t0
+            rows.append({
+                "phase": "cuda_scaling", "system": name, "n": n, "wall_s": wall, **timings, "sims_per_s": n / wall,
+                "n_failed": int(np.sum(np.asarray(res.result_code) != 0)),
+                "median_steps": float(np.median(np.asarray(res.num_steps))),
+            })  # fmt: skip
+            print(json.dumps(rows[-1]), flush=True)
+            write_json(args.out, out)
+            del res
+
+
 def _cvode(out, rows, args):
     from multiprocessing import get_context
 
@@ -248,11 +292,16 @@ def main(argv=None) -> int:
     ap.add_argument("--pallas", type=int, default=1, help="with --cuda: 0 leaves the Pallas kernel out")
     ap.add_argument("--leg-big-n", type=int, default=0, help="with --cuda: the leg at this N through it alone")
     ap.add_argument("--chunk", type=int, default=25000, help="chunk size of the --leg-big-n sweep")
+    ap.add_argument("--scaling-n", default="1000,10000,100000", help="cuda_scaling phase: leg batch sizes")
+    ap.add_argument("--scaling-t-ms", type=float, default=9000.0, help="cuda_scaling phase: run length")
+    ap.add_argument("--scaling-fe-n", default="100000", help="cuda_scaling phase: FE batch sizes")
     ap.add_argument("--check-backends", default="kernel", help="kernel or cuda: what the check phase compares")
     ap.add_argument("--out", default=str(ROOT / "benchmarks/results/kernel_gpu.json"))
     args = ap.parse_args(argv)
     args.blocks = [int(b) for b in args.blocks.split(",") if b]
     args.threads = [int(b) for b in args.threads.split(",") if b]
+    args.scaling_n = [int(b) for b in args.scaling_n.split(",") if b]
+    args.scaling_fe_n = [int(b) for b in args.scaling_fe_n.split(",") if b]
     machine = machine_info()
     try:
         smi = subprocess.run(["nvidia-smi", "-L"], capture_output=True, text=True, timeout=30).stdout.strip()
@@ -273,7 +322,7 @@ def main(argv=None) -> int:
             raise
         print(json.dumps(rows[-1]), flush=True)
     for phase in args.phases.split(","):
-        {"check": _check, "speed": _speed, "cvode": _cvode}[phase](out, rows, args)
+        {"check": _check, "speed": _speed, "cvode": _cvode, "cuda_scaling": _cuda_scaling}[phase](out, rows, args)
     write_json(args.out, out, announce=True)
     return 0
 

@@ -253,6 +253,18 @@ def _device_array(cuda: Any, x: Any) -> Any:
     return cuda.to_device(np.ascontiguousarray(np.asarray(x)))
 
 
+def kernel_resources() -> list[dict[str, int]]:
+    """Registers and local memory per thread of every compiled CUDA kernel of this process."""
+    out = []
+    for module in [m for m in list(_compiled) if hasattr(m, "tsit5_lanes")]:
+        for kernel in module.tsit5_lanes.overloads.values():
+            out.append({"registers": int(kernel.regs_per_thread), "local_bytes": int(kernel.local_mem_per_thread)})
+    return out
+
+
+_compiled: list[Any] = []
+
+
 def solve_cuda(
     model: Any,
     commands: Any,
@@ -283,6 +295,8 @@ def solve_cuda(
     t_start = time.perf_counter()
     lanes = lane_inputs(model, commands, observe, t0_ms, t1_ms, y0)
     module = _module(lanes)
+    if module not in _compiled:
+        _compiled.append(module)
     n, n_state = lanes.n, int(lanes.y0.shape[1])
     save_ts = np.asarray(save_ts_ms, np.float64)
     # a JAX GPU buffer is handed to numba without a copy; float32 models and the simulator copy
@@ -318,4 +332,4 @@ def solve_cuda(
     return lanes.observed_tree(observed), result
 
 
-__all__ = ["DEFAULT_THREADS", "import_numba_cuda", "kernel_source", "solve_cuda"]
+__all__ = ["DEFAULT_THREADS", "import_numba_cuda", "kernel_resources", "kernel_source", "solve_cuda"]
