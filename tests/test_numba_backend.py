@@ -192,3 +192,16 @@ def test_logical_and_integer_operations_are_xlas():
     got = _run_source(source, 0.0, y, layout.pack([]))
     np.testing.assert_array_equal(got, np.asarray(g(0.0, jnp.asarray(y))))
     np.testing.assert_array_equal(got, [1.0, 1.0, 6.0, -6.0, 2.0])
+
+
+def test_a_switching_drive_runs_on_numba_as_on_lean(fe_model):
+    """A schedule with switch times (the leg's stance/swing switch, a drive step) is written out
+    too: before, its ``searchsorted`` lowered to a ``scan`` that the numba backend refused."""
+    step = sj.FECommands(sj.Schedule([0.2095, 0.23], [150.0]), sj.Schedule.constant(0.1))
+    a = sj.simulate(fe_model, step, t1_ms=T1, backend="lean")
+    b = sj.simulate(fe_model, step, t1_ms=T1, backend="numba")
+    assert bool(a.ok) and bool(b.ok)
+    assert abs(int(b.num_steps) - int(a.num_steps)) <= 0.01 * int(a.num_steps)
+    assert float(np.max(np.abs(np.asarray(a.fti_deg) - np.asarray(b.fti_deg)))) < 1e-3 * float(np.ptp(a.fti_deg))
+    constant = sj.simulate(fe_model, commands(*FORWARD), t1_ms=T1, backend="numba")
+    assert float(np.max(np.abs(np.asarray(constant.fti_deg) - np.asarray(b.fti_deg)))) > 0.1  # the step was used

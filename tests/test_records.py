@@ -19,6 +19,14 @@ def test_a_written_record_names_its_commit_and_whether_the_tree_was_dirty(tmp_pa
     assert git_state(tmp_path) == {"git_commit": None, "git_dirty": None}  # not a checkout
 
 
+def test_a_commit_given_by_the_environment_is_recorded_as_such(tmp_path, monkeypatch):
+    # a copy of a committed tree with stale git metadata (the GPU machine's) names its commit
+    monkeypatch.setenv("STICKJAX_GIT_COMMIT", "abc1234")
+    assert git_state(tmp_path) == {"git_commit": "abc1234", "git_dirty": False, "git_source": "STICKJAX_GIT_COMMIT"}
+    write_json(tmp_path / "r.json", {"x": 1})
+    assert json.loads((tmp_path / "r.json").read_text())["git_commit"] == "abc1234"
+
+
 def test_versions_name_stickjax_and_the_fitter():
     v = versions()
     assert v["stickjax"] != "unknown" and "optimistix" in v

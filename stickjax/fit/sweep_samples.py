@@ -125,7 +125,7 @@ def resolve_sweep_backend(options: SweepOptions, n_devices: int) -> str:
     Raises:
         ValueError: ``"kernel"`` or ``"cuda"`` asked for with several devices, or with another
             solver than Tsitouras 5(4) (the only method the kernels have); ``"cuda"`` without
-            numba's CUDA target.
+            numba's CUDA target or without a GPU.
     """
     from stickjax.solve.integrators import UnrolledTsit5
 
@@ -154,9 +154,14 @@ def resolve_sweep_backend(options: SweepOptions, n_devices: int) -> str:
             from stickjax.solve.cuda_lanes import import_numba_cuda
 
             try:
-                import_numba_cuda()
+                cuda = import_numba_cuda()
             except ImportError as err:
                 raise ValueError(f"sweep backend 'cuda': {err}") from err
+            if not cuda.is_available():
+                raise ValueError(
+                    "sweep backend 'cuda' needs a CUDA GPU (or, for tests, numba's CUDA simulator: "
+                    "NUMBA_ENABLE_CUDASIM=1); on a CPU use 'numba' or 'vmap'"
+                )
         return name
     return "vmap"
 

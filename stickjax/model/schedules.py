@@ -45,8 +45,14 @@ class Schedule(eqx.Module):
         return cls(jnp.reshape(jnp.asarray(value, dtype=float), (1,)))
 
     def __call__(self, t_ms: ArrayLike) -> Array:
-        """The command value at time ``t_ms`` (right-continuous at the switch times)."""
-        index = jnp.searchsorted(self.times_ms, t_ms, side="right")
+        """The command value at time ``t_ms`` (right-continuous at the switch times).
+
+        The index is the count of switch times at or before ``t_ms`` (``searchsorted`` with
+        ``side="right"`` for strictly increasing times), written with comparisons and a sum:
+        a schedule has few switch times, and ``searchsorted``'s default lowers to a ``scan``,
+        which the numba and cuda backends cannot write out."""
+        t = jnp.asarray(t_ms)
+        index = jnp.sum(self.times_ms <= t[..., None], axis=-1)
         return self.values[index]
 
     def jump_times_ms(self) -> Array:

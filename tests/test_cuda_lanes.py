@@ -1,0 +1,139 @@
+"""The cuda sweep backend (stickjax.solve.cuda_lanes): one numba CUDA kernel, one thread per run,
+with the model's field generated from its jaxpr in the "math" dialect.
+
+Off the GPU the kernel runs in numba's CUDA simulator, which must be switched on before numba's
+CUDA target is first imported: those tests run in a fresh interpreter."""
+
+import json
+import math
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from conftest import ROOT  # noqa: E402
+
+from stickjax.solve.jaxpr_source import UnsupportedPrimitive, field_body  # noqa: E402
+
+pytest.importorskip("numba")
+
+
+def _run(dialect, f, y, p):
+    """field_body's statements of ``f`` in ``dialect``, run as plain Python."""
+    lines, _ = field_body(f, np.float64(0.0), y, [p], dialect=dialect)
+    src = "def g(t, y, p, out):\n" + "\n".join(lines) + "\n"
+    scope = {"np": np, "math": math}
+    exec(src, scope)  # noqa: S102 - the generated code under test
+    out = np.zeros(y.size)
+    scope["g"](0.0, y, p, out)
+    return out, src
+
+
+def test_the_math_dialect_calls_no_numpy_and_keeps_xla_nan_semantics():
+    def f(t, y, p):
+        clipped = jnp.clip(y * p[0], -1.0, 1.0)
+        return jnp.stack(
+            [jnp.maximum(y[0], y[1]), jnp.minimum(y[1], y[2]), jnp.exp(-y[2]) + jnp.tanh(y[0]), clipped[1]]
+            + [jnp.max(y), jnp.where(y[0] > 0, jnp.sqrt(jnp.abs(y[1])), jnp.sign(y[2]))]
+        )
+
+    for y in (np.array([0.5, -2.0, 3.0, 0.0, 0.0, 0.0]), np.array([np.nan, 1.0, -1.0, 0.0, 0.0, 0.0])):
+        want = np.asarray(jax.jit(f)(0.0, jnp.asarray(y), jnp.asarray([0.7])))
+        math_out, src = _run("math", f, y, np.array([0.7]))
+        numpy_out, _ = _run("numpy", f, y, np.array([0.7]))
+        assert "np." not in src
+        # NaN exactly where XLA gives NaN; the elementary functions within an ulp of XLA's
+        np.testing.assert_array_equal(np.isnan(math_out), np.isnan(want))
+        np.testing.assert_allclose(math_out, want, rtol=1e-15, atol=0)
+        np.testing.assert_allclose(numpy_out, math_out, rtol=1e-15, atol=0)
+
+
+def test_the_math_dialect_refuses_what_the_math_module_lacks():
+    with pytest.raises(UnsupportedPrimitive, match="cbrt"):
+        field_body(lambda t, y, p: jnp.cbrt(y), np.float64(0.0), np.ones(2), [np.ones(1)], dialect="math")
+    with pytest.raises(ValueError, match="dialect"):
+        field_body(lambda t, y, p: y, np.float64(0.0), np.ones(2), [np.ones(1)], dialect="c")
+
+
+_SIMULATED = textwrap.dedent(
+    """
+    import json, jax
+    jax.config.update("jax_enable_x64", True)
+    import equinox as eqx, jax.numpy as jnp, numpy as np
+    import stickjax as sj
+    from stickjax.model.fe import FECommands
+    from stickjax.fit.sweep_samples import _observed
+    from stickjax.solve.cuda_lanes import solve_cuda
+    from stickjax.solve.lean import STEP_BUDGET
+
+    model, _ = sj.load_params("configs/params/fe.toml")
+    g5 = np.array([0.19, 0.23])
+    def commands(g):  # a switch of the drive at 101.3 ms: a step ends just before it
+        return FECommands(sj.Schedule(jnp.stack([g, 0.2095]), jnp.asarray([101.3])), sj.Schedule.constant(0.1))
+    models, cmds = eqx.filter_vmap(lambda g: (model, commands(g)))(jnp.asarray(g5))
+    ts = np.arange(0.0, 240.5, 1.0)
+    out = {"cuda": [], "numba": [], "short": []}
+    obs, res = solve_cuda(models, cmds, t1_ms=240.0, save_ts_ms=ts, observe=_observed)
+    out["cuda"] = [np.asarray(obs[0]).tolist(), np.asarray(res.num_steps).tolist(),
+                   np.asarray(res.result_code).tolist(), np.asarray(res.finite).tolist()]
+    for g in g5:
+        tr = sj.simulate(model, commands(jnp.asarray(g)), t1_ms=240.0, save_dt_ms=1.0, backend="numba")
+        out["numba"].append([np.asarray(tr.ys.gamma_rad).tolist(), int(tr.num_steps)])
+    obs, res = solve_cuda(models, cmds, t1_ms=240.0, save_ts_ms=ts, observe=_observed, max_steps=40)
+    out["short"] = [np.isinf(np.asarray(obs[0])).sum(1).tolist(), np.asarray(res.result_code).tolist(), STEP_BUDGET]
+    print(json.dumps(out))
+    """
+)
+
+
+@pytest.fixture(scope="module")
+def simulated():
+    env = {**os.environ, "NUMBA_ENABLE_CUDASIM": "1", "JAX_PLATFORMS": "cpu"}
+    done = subprocess.run(
+        [sys.executable, "-c", _SIMULATED], cwd=ROOT, env=env, capture_output=True, text=True, timeout=600
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def test_the_cuda_kernel_is_the_numba_loop_thread_for_thread(simulated):
+    gammas, steps, codes, finite = simulated["cuda"]
+    assert codes == [0, 0] and finite == [True, True]
+    for lane, (gamma, n_steps) in enumerate(simulated["numba"]):
+        assert steps[lane] == n_steps  # the same step sequence, across the switch time too
+        np.testing.assert_array_equal(gammas[lane], gamma)
+
+
+def test_a_thread_out_of_steps_says_so_and_saves_inf_where_it_never_got(simulated):
+    n_inf, codes, step_budget = simulated["short"]
+    assert codes == [step_budget, step_budget]
+    assert all(0 < k < 241 for k in n_inf)
+
+
+def test_the_cuda_sweep_backend_is_refused_where_it_cannot_run():
+    import stickjax as sj
+    from stickjax.fit.sweep import SweepOptions, resolve_sweep_backend
+    from stickjax.solve.settings import RunSettings
+
+    run = RunSettings(t_end_ms=100.0, transient_ms=10.0)
+    with pytest.raises(ValueError, match="one device"):
+        resolve_sweep_backend(SweepOptions(run=run, backend="cuda"), 2)
+    stiff = RunSettings(t_end_ms=100.0, transient_ms=10.0, solver="kvaerno5")
+    with pytest.raises(ValueError, match="Tsitouras"):
+        resolve_sweep_backend(SweepOptions(run=stiff, backend="cuda"), 1)
+    from stickjax.solve.cuda_lanes import import_numba_cuda
+
+    if not import_numba_cuda().is_available():  # this CPU: refused before any run, with what to use
+        from stickjax.model.fe import FECommands
+
+        model = sj.load_params(f"{ROOT}/configs/params/fe.toml")[0]
+        commands = FECommands(sj.Schedule.constant(0.2), sj.Schedule.constant(0.1))
+        with pytest.raises(ValueError, match="needs a CUDA GPU"):
+            sj.sweep(model, commands, {"commands.g_app5_ns": [0.2]}, options=SweepOptions(run=run, backend="cuda"))
