@@ -136,7 +136,7 @@ def test_a_sweep_job_names_its_backend(tmp_path):
     cfg = Path(ROOT) / "configs" / "sweep_gapp.toml"
     assert load_sweep_job(cfg, ["sweep.backend=kernel"]).options.backend == "kernel"
     with pytest.raises(Exception, match="backend"):
-        load_sweep_job(cfg, ["sweep.backend=cuda"])
+        load_sweep_job(cfg, ["sweep.backend=opencl"])
 
 
 def _lowered_for_cuda(models, cmds, monkeypatch) -> str:

@@ -33,6 +33,8 @@ from typing import Any
 import jax
 import numpy as np
 
+from stickjax.solve.lanes import REDUCERS, reduction_identity
+
 _UNARY = {
     "neg": "(-{0})",
     "exp": "np.exp({0})",
@@ -216,16 +218,6 @@ def _broadcast_in_dim(x: np.ndarray, shape: Sequence[int], dims: Sequence[int]) 
     return np.broadcast_to(x.reshape(expanded), tuple(shape))
 
 
-def _identity(reduction: str, dtype: np.dtype) -> Any:
-    """What ``reduction`` gives over no elements, in ``dtype``."""
-    if reduction == "reduce_sum":
-        return np.zeros((), dtype)
-    if np.issubdtype(dtype, np.floating):
-        return np.asarray(-np.inf if reduction == "reduce_max" else np.inf, dtype)
-    info = np.iinfo(dtype)
-    return np.asarray(info.min if reduction == "reduce_max" else info.max, dtype)
-
-
 def _reduce(w: _Writer, x: np.ndarray, axes: Sequence[int], template: str, identity: str) -> np.ndarray:
     moved = np.moveaxis(x, list(axes), list(range(len(axes))))
     flat = moved.reshape((-1, *moved.shape[len(axes) :]))
@@ -324,7 +316,7 @@ def _eqn(w: _Writer, eqn: Any, args: list[np.ndarray]) -> list[np.ndarray]:
         return [_dynamic_slice(w, args[0], args[1:], params["slice_sizes"])]
     if name in ("reduce_sum", "reduce_max", "reduce_min"):
         template = "({0} + {1})" if name == "reduce_sum" else w.template(name[7:], _BINARY[name[7:]])
-        return [_reduce(w, args[0], params["axes"], template, w.literal(_identity(name, dtype)))]
+        return [_reduce(w, args[0], params["axes"], template, w.literal(reduction_identity(REDUCERS[name], dtype)))]
     if name in _INLINE:
         inner = params.get("jaxpr") or params.get("call_jaxpr") or params.get("fun_jaxpr")
         return _body(w, inner, args)

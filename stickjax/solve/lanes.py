@@ -38,7 +38,8 @@ _ELEMENTWISE = frozenset(
     sign sin sinh sqrt square sub tan tanh xor stop_gradient""".split()
 )
 _TOTAL_ORDER = {"lt_to": lax.lt_p, "le_to": lax.le_p, "eq_to": lax.eq_p}
-_REDUCERS = {"reduce_sum": lax.add, "reduce_max": lax.max, "reduce_min": lax.min, "reduce_prod": lax.mul,
+#: the reductions the replay knows, by primitive name
+REDUCERS = {"reduce_sum": lax.add, "reduce_max": lax.max, "reduce_min": lax.min, "reduce_prod": lax.mul,
              "reduce_and": lax.bitwise_and, "reduce_or": lax.bitwise_or}  # fmt: skip
 
 
@@ -53,6 +54,22 @@ def _constant(value: Any) -> np.ndarray:
     """A concrete array as an object array of 0-d NumPy values (uniform over the lanes)."""
     a = np.asarray(value)
     return _objects(a.shape, [a.dtype.type(x) for x in a.reshape(-1)])
+
+
+def reduction_identity(op: Callable, dtype: Any) -> np.ndarray:
+    """What the reduction by ``op`` (of :data:`REDUCERS`) gives over no elements, in ``dtype``."""
+    dtype = np.dtype(dtype)
+    if op in (lax.add, lax.bitwise_or):
+        return np.zeros((), dtype)
+    if op is lax.mul:
+        return np.ones((), dtype)
+    if op is lax.bitwise_and:
+        return np.asarray(True if dtype == np.bool_ else -1, dtype)
+    low = op is lax.max
+    if np.issubdtype(dtype, np.floating):
+        return np.asarray(-np.inf if low else np.inf, dtype)
+    info = np.iinfo(dtype)
+    return np.asarray(info.min if low else info.max, dtype)
 
 
 class _Replay:
@@ -201,7 +218,11 @@ class _Replay:
         moved = np.transpose(x, keep + list(axes)).reshape([x.shape[d] for d in keep] + [-1])
         out = np.empty(moved.shape[:-1], dtype=object)
         for pos in np.ndindex(*out.shape):
-            out[pos] = functools.reduce(lambda a, b: self._bind_fn(op, a, b), list(moved[pos]))
+            items = list(moved[pos])
+            if not items:  # over nothing (a schedule without switch times): the identity
+                out[pos] = jnp.asarray(reduction_identity(op, avals[0].dtype))
+                continue
+            out[pos] = functools.reduce(lambda a, b: self._bind_fn(op, a, b), items)
         return out
 
     def _bind_fn(self, fn: Callable, a: Any, b: Any) -> Any:
@@ -261,7 +282,7 @@ def r_size(aval: Any) -> int:
     return int(np.prod(aval.shape, dtype=int))
 
 
-for _name, _op in _REDUCERS.items():
+for _name, _op in REDUCERS.items():
     setattr(_Replay, f"_{_name}", lambda self, ins, p, avals, _op=_op: self._reduce(ins, p, avals, _op))
 
 
@@ -286,4 +307,4 @@ def lane_field(
     return on_lanes
 
 
-__all__ = ["lane_field"]
+__all__ = ["REDUCERS", "lane_field", "reduction_identity"]
