@@ -45,6 +45,19 @@ def _version(package: str) -> str:
         return "not installed"
 
 
+def _stickjax() -> dict:
+    """The stickjax that ran: its version, marked where it ran from a source tree (as on the
+    device machine, which imports the sent tree through PYTHONPATH), and numba-cuda's."""
+    from stickjax.app.records import versions
+
+    out = {"stickjax": versions()["stickjax"]}
+    try:
+        out["numba-cuda"] = version("numba-cuda")
+    except PackageNotFoundError:
+        pass
+    return out
+
+
 def machine_info() -> dict:
     return {
         "platform": platform.platform(),
@@ -54,7 +67,7 @@ def machine_info() -> dict:
         "devices": [str(d) for d in jax.devices()],
         "device_kind": jax.devices()[0].device_kind,
         "python": sys.version.split()[0],
-        "versions": {p: _version(p) for p in ("jax", "jaxlib", "diffrax", "equinox", "stickjax")},
+        "versions": {**{p: _version(p) for p in ("jax", "jaxlib", "diffrax", "equinox", "numba")}, **_stickjax()},
     }
 
 
