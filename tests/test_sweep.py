@@ -111,3 +111,15 @@ def test_sharded_over_four_forced_cpu_devices_equals_one(fe_model):
     assert one.n_devices == 1
     for k in ("period_ms", "fti_min_deg", "fti_max_deg", "flexion_time_fraction"):
         np.testing.assert_allclose(np.asarray(four[k], float), one.metrics[k], rtol=1e-6, equal_nan=True)
+
+
+def test_an_unset_chunk_size_is_small_on_vmap_and_large_on_the_gpu_kernels(fe_model):
+    # one GPU thread per run is latency-bound: a chunk of 64 would leave the card idle
+    options = S.SweepOptions()
+    assert options.chunk_size is None
+    assert (options.chunk_for("vmap"), options.chunk_for("numba")) == (64, 64)
+    assert options.chunk_for("cuda") == options.chunk_for("kernel") == 16384
+    assert S.SweepOptions(chunk_size=24).chunk_for("cuda") == 24
+    run = sj.RunSettings(t_end_ms=200.0, transient_ms=50.0)
+    res = S.sweep(fe_model, commands(*FORWARD), {"commands.g_app5_ns": [0.2, 0.21]}, options=S.SweepOptions(run=run))
+    assert res.chunk_size == 8  # 64, cut to the samples' whole vectors of 8

@@ -156,7 +156,7 @@ def sweep(
     # the batch (XLA's CPU code treats a partial vector differently and rounds differently), so
     # the result does not depend on the chunk size.
     unit = n_dev * LANES
-    chunk = int(math.ceil(options.chunk_size / unit) * unit)
+    chunk = int(math.ceil(options.chunk_for(backend) / unit) * unit)
     chunk = min(chunk, int(math.ceil(n / unit) * unit))
     mesh = jax.sharding.Mesh(np.asarray(devs), ("batch",))
     # the numba backend is the vmap path with every run on the numba loop (a host callback that

@@ -51,6 +51,12 @@ def failure_code(result_code: jax.Array, finite: jax.Array) -> jax.Array:
 SweepBackend = Literal["auto", "vmap", "kernel", "numba", "cuda"]
 
 
+#: chunk sizes when ``SweepOptions.chunk_size`` is ``None``. One thread per run of the leg is
+#: bound by its step's latency: 1 000 runs take 0.45 of the time of 10 000 on an H200
+#: (``benchmarks/results/kernel_gpu_h200_cuda_scaling.json``), so the GPU kernels take large chunks.
+DEFAULT_CHUNK = {"vmap": 64, "numba": 64, "kernel": 16384, "cuda": 16384}
+
+
 @dataclass(frozen=True, config=STRICT)
 class SweepOptions:
     """Settings of :func:`sweep`: the run of every sample (``run``), how many samples one
@@ -81,7 +87,9 @@ class SweepOptions:
     """
 
     run: RunSettings = RunSettings()
-    chunk_size: Annotated[int, Field(ge=1)] = 64
+    #: samples per chunk (``None``: :data:`DEFAULT_CHUNK` for the backend: a per-run GPU kernel
+    #: needs thousands of runs in a chunk to occupy the card, vmap compiles per chunk size)
+    chunk_size: Annotated[int, Field(ge=1)] | None = None
     min_amplitude_deg: Annotated[float, Field(gt=0)] = 5.0
     backend: SweepBackend = "auto"
     stiff_fallback: bool = True
@@ -93,6 +101,10 @@ class SweepOptions:
     #: interpret mode; :func:`stickjax.solve.kernel.solve_lanes`), threads per block of the
     #: ``"cuda"`` backend (``None``: :data:`stickjax.solve.cuda_lanes.DEFAULT_THREADS`)
     kernel_block: Annotated[int, Field(ge=1)] | None = None
+
+    def chunk_for(self, backend: str) -> int:
+        """The chunk size on ``backend`` (a resolved one: :func:`resolve_sweep_backend`)."""
+        return int(self.chunk_size) if self.chunk_size is not None else DEFAULT_CHUNK[backend]
 
     def stiff_options(self) -> SweepOptions:
         """The options of the fallback's sweep: the stiff solver and its budget, through vmap,
@@ -295,6 +307,7 @@ def _kernel_metrics(ts, observed, res, models, options: SweepOptions):
 
 
 __all__ = [
+    "DEFAULT_CHUNK",
     "FAILURES",
     "STIFF_RETRIED",
     "LEG_METRICS",
