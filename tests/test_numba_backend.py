@@ -205,3 +205,23 @@ def test_a_switching_drive_runs_on_numba_as_on_lean(fe_model):
     assert float(np.max(np.abs(np.asarray(a.fti_deg) - np.asarray(b.fti_deg)))) < 1e-3 * float(np.ptp(a.fti_deg))
     constant = sj.simulate(fe_model, commands(*FORWARD), t1_ms=T1, backend="numba")
     assert float(np.max(np.abs(np.asarray(constant.fti_deg) - np.asarray(b.fti_deg)))) > 0.1  # the step was used
+
+
+def test_auto_runs_a_concrete_run_on_numba_and_a_traced_one_on_lean(fe_model, monkeypatch):
+    """``backend="auto"`` takes the fastest path that computes the same method: the numba loop
+    for a concrete forward run, the lean loop where anything is traced (a derivative here)."""
+    calls = []
+    real = numba_loop.simulate_numba
+    monkeypatch.setattr(numba_loop, "simulate_numba", lambda *args: calls.append(1) or real(*args))
+    a = sj.simulate(fe_model, commands(*FORWARD), t1_ms=T1)
+    b = sj.simulate(fe_model, commands(*FORWARD), t1_ms=T1, backend="numba")
+    assert calls == [1, 1]
+    np.testing.assert_array_equal(np.asarray(a.fti_deg), np.asarray(b.fti_deg))
+    with_progress = sj.simulate(fe_model, commands(*FORWARD), t1_ms=T1, progress=True)  # the lean loop's bar
+    assert calls == [1, 1] and bool(with_progress.ok)
+
+    def last_angle(g5):
+        return sj.simulate(fe_model, commands(g5, FORWARD[1]), t1_ms=50.0).fti_deg[-1]
+
+    slope = jax.grad(last_angle)(jnp.asarray(FORWARD[0]))
+    assert np.isfinite(float(slope)) and calls == [1, 1]

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from stickjax.solve import lean
-from stickjax.solve.jaxpr_source import FieldLayout, field_source
+from stickjax.solve.jaxpr_source import FieldLayout, UnsupportedPrimitive, field_source
 from stickjax.solve.lean import STEP_BUDGET, STEP_UNDERFLOW, SUCCESS
 
 #: the generated fields' modules, one file per model structure (numba caches its machine code
@@ -311,4 +311,21 @@ def simulate_numba(model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rt
     )
 
 
-__all__ = ["CACHE_DIR", "FieldStructure", "numba_solve", "simulate_numba", "write_module"]
+def simulate_auto(model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rtol, atol, max_steps, float_):
+    """``backend="auto"``'s numba run, or ``None`` where the lean loop is to run instead: numba
+    is not installed, the run is not in float64, anything is traced (under ``jit``, ``vmap`` or
+    a derivative the lean loop is the differentiable, traceable one), or the field holds a
+    primitive that cannot be written out."""
+    import jax
+
+    if float_ != np.float64 or importlib.util.find_spec("numba") is None:
+        return None
+    if any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves((model, commands, y0, jumps))):
+        return None
+    try:
+        return simulate_numba(model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rtol, atol, max_steps, float_)
+    except UnsupportedPrimitive:
+        return None
+
+
+__all__ = ["CACHE_DIR", "FieldStructure", "numba_solve", "simulate_auto", "simulate_numba", "write_module"]

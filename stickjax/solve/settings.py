@@ -41,8 +41,9 @@ SOLVERS: dict[str, type[dfx.AbstractSolver]] = {
     "kvaerno5": dfx.Kvaerno5,
 }
 
-#: Integrators (``simulate(backend=...)``, ``[solver] backend``): ``"auto"`` picks the lean loop
-#: on the CPU for the default method, diffrax elsewhere (:func:`stickjax.solve.simulate.resolve_backend`).
+#: Integrators (``simulate(backend=...)``, ``[solver] backend``): ``"auto"`` picks, on the CPU for
+#: the default method, the numba loop for a concrete run (numba installed) and the lean loop for a
+#: traced one; diffrax elsewhere (:func:`stickjax.solve.simulate.resolve_backend`).
 Backend = Literal["auto", "diffrax", "lean", "numba"]
 BACKENDS: tuple[str, ...] = ("auto", "diffrax", "lean", "numba")
 
@@ -78,8 +79,9 @@ class RunSettings:
         adjoint: how the solve is differentiated (a diffrax adjoint; ``None`` = reverse mode
             by recursive checkpointing). ``diffrax.ForwardMode()`` for forward-mode Jacobians
             and Hessians (:mod:`stickjax.fit.uncertainty`).
-        backend: the integrator (:data:`Backend`): ``"auto"`` (lean on the CPU for the default
-            Tsit5, diffrax otherwise), ``"diffrax"`` or ``"lean"``.
+        backend: the integrator (:data:`Backend`): ``"auto"`` (on the CPU for the default
+            Tsit5: numba for a concrete run where it is installed, lean under a trace; diffrax
+            otherwise), ``"diffrax"``, ``"lean"`` or ``"numba"``.
     """
 
     t_end_ms: PositiveMs = 5000.0
@@ -149,7 +151,9 @@ def resolve_backend(
     ``"auto"`` is the lean loop on the CPU where it computes what diffrax would (Tsitouras 5(4)
     with the default PID controller and no special adjoint), else diffrax; the lean loop was
     measured faster on the CPU (``benchmarks/lean_cpu.py``), and on GPUs the vmapped diffrax
-    solve stays the default. ``"lean"`` asked for with another solver, controller or adjoint
+    solve stays the default. :func:`stickjax.simulate` then runs a concrete (untraced) float64
+    ``"lean"`` run on the numba loop where numba is installed (3.4× faster, the same method;
+    :func:`stickjax.solve.numba_loop.simulate_auto`). ``"lean"`` asked for with another solver, controller or adjoint
     is an error rather than a silent change of method.
     """
     if backend not in BACKENDS:

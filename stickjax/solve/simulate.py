@@ -259,8 +259,9 @@ def simulate(
             diffrax's), ``"numba"`` (the lean loop compiled by numba over the field written out
             from the model's jaxpr, :mod:`stickjax.solve.numba_loop`: forward runs only, a host
             callback under ``jit``/``vmap``, about 3× the lean loop on the CPU) or ``"auto"``
-            (:func:`resolve_backend`: lean on the CPU for the default solver and controller,
-            diffrax otherwise). The two agree to the tolerance's own
+            (:func:`resolve_backend`: on the CPU for the default solver and controller, numba
+            for a concrete float64 run where numba is installed and no progress bar is asked
+            for, else lean; diffrax otherwise). They agree to the tolerance's own
             error, not to rounding. Under ``vmap`` pass ``"diffrax"``: the lean loop was
             measured 4-7× slower there (``benchmarks/sweep_backend_cpu.py``).
 
@@ -298,10 +299,13 @@ def simulate(
         raise ValueError(f"rtol and atol must be > 0, got rtol={rtol}, atol={atol}")
     float_ = jnp.result_type(float)
     jumps = jump_times(commands, float(t0_ms), float(t1_ms))
-    if chosen == "numba":
-        from stickjax.solve.numba_loop import simulate_numba
+    if chosen == "numba" or (chosen == "lean" and backend == "auto" and not progress):
+        from stickjax.solve import numba_loop  # auto: numba for a concrete forward run, where it can
 
-        return simulate_numba(model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rtol, atol, max_steps, float_)
+        run = numba_loop.simulate_numba if chosen == "numba" else numba_loop.simulate_auto
+        out = run(model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rtol, atol, max_steps, float_)
+        if out is not None:
+            return out
     if chosen == "lean":
         return _simulate_lean(
             model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rtol, atol, max_steps, progress, float_
