@@ -1,5 +1,6 @@
 """Strict config loading and the CLI: every bad input names the problem, nothing is half-written."""
 
+import importlib.util
 import json
 import re
 import shutil
@@ -190,7 +191,11 @@ def test_cli_simulate_writes_summary_trajectory_and_figure(tmp_path, capsys):
     for key in ("step_period_ms", "fti_flexion_fraction", "fti_min_deg", "fti_max_deg"):
         assert summary["metrics"][key] is not None
     assert summary["solver"]["name"] == "tsit5" and summary["solver"]["num_steps"] > 100
-    assert summary["solver"]["backend"] == ("lean" if jax.default_backend() == "cpu" else "diffrax")
+    # what ran: backend "auto" takes the numba loop on the CPU where numba is installed
+    has_numba = importlib.util.find_spec("numba") is not None
+    assert summary["solver"]["backend"] == (
+        ("numba" if has_numba else "lean") if jax.default_backend() == "cpu" else "diffrax"
+    )
     data = np.load(out / "trajectory.npz")
     assert data["fti_deg"].shape == data["t_ms"].shape == (2501,)
     assert (out / "figure.png").stat().st_size > 10_000

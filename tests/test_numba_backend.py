@@ -217,11 +217,17 @@ def test_auto_runs_a_concrete_run_on_numba_and_a_traced_one_on_lean(fe_model, mo
     b = sj.simulate(fe_model, commands(*FORWARD), t1_ms=T1, backend="numba")
     assert calls == [1, 1]
     np.testing.assert_array_equal(np.asarray(a.fti_deg), np.asarray(b.fti_deg))
-    with_progress = sj.simulate(fe_model, commands(*FORWARD), t1_ms=T1, progress=True)  # the lean loop's bar
-    assert calls == [1, 1] and bool(with_progress.ok)
+    short_with_bar = sj.simulate(fe_model, commands(*FORWARD), t1_ms=T1, progress=True)  # too short for a bar
+    assert calls == [1, 1, 1] and short_with_bar.backend == "numba"
+    monkeypatch.setattr(numba_loop, "QUIET_SPAN_MS", 100.0)  # a "long" run with a bar: the lean loop shows it
+    with_progress = sj.simulate(fe_model, commands(*FORWARD), t1_ms=T1, progress=True)
+    assert calls == [1, 1, 1] and bool(with_progress.ok)
+    # the trajectory says which integrator ran it, and so does a simulate job's summary
+    diffrax_run = sj.simulate(fe_model, commands(*FORWARD), t1_ms=50.0, backend="diffrax")
+    assert (a.backend, b.backend, with_progress.backend, diffrax_run.backend) == ("numba", "numba", "lean", "diffrax")
 
     def last_angle(g5):
         return sj.simulate(fe_model, commands(g5, FORWARD[1]), t1_ms=50.0).fti_deg[-1]
 
     slope = jax.grad(last_angle)(jnp.asarray(FORWARD[0]))
-    assert np.isfinite(float(slope)) and calls == [1, 1]
+    assert np.isfinite(float(slope)) and calls == [1, 1, 1]

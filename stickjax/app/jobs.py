@@ -103,7 +103,7 @@ def run_simulate(scenario: Scenario, *, progress: bool = False) -> SimulateRecor
         "metrics": metrics,
         "solver": {
             "name": scenario.resolved["solver"]["name"],
-            "backend": resolve_backend(run.backend, solver=run.make_solver(), adjoint=run.adjoint),
+            "backend": traj.backend or resolve_backend(run.backend, solver=run.make_solver(), adjoint=run.adjoint),
             "rtol": run.rtol,
             "atol": run.atol,
             "num_steps": int(traj.num_steps),

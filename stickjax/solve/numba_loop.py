@@ -308,17 +308,28 @@ def simulate_numba(model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rt
         num_rejected_steps=jnp.asarray(n_rej),
         result_code=jnp.asarray(code),
         solver="tsit5",
+        backend="numba",
     )
 
 
-def simulate_auto(model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rtol, atol, max_steps, float_):
+#: the longest run (simulated ms) that ``backend="auto"`` gives the numba loop when a progress
+#: bar is asked for (numba's loop shows none): about 2 s of the leg on one core
+QUIET_SPAN_MS = 60_000.0
+
+
+def simulate_auto(
+    model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rtol, atol, max_steps, float_, progress=False
+):
     """``backend="auto"``'s numba run, or ``None`` where the lean loop is to run instead: numba
     is not installed, the run is not in float64, anything is traced (under ``jit``, ``vmap`` or
-    a derivative the lean loop is the differentiable, traceable one), or the field holds a
-    primitive that cannot be written out."""
+    a derivative the lean loop is the differentiable, traceable one), a progress bar is asked
+    for on a run longer than :data:`QUIET_SPAN_MS`, or the field holds a primitive that cannot
+    be written out."""
     import jax
 
     if float_ != np.float64 or importlib.util.find_spec("numba") is None:
+        return None
+    if progress and float(t1_ms) - float(t0_ms) > QUIET_SPAN_MS:
         return None
     if any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves((model, commands, y0, jumps))):
         return None

@@ -260,8 +260,8 @@ def simulate(
             from the model's jaxpr, :mod:`stickjax.solve.numba_loop`: forward runs only, a host
             callback under ``jit``/``vmap``, about 3× the lean loop on the CPU) or ``"auto"``
             (:func:`resolve_backend`: on the CPU for the default solver and controller, numba
-            for a concrete float64 run where numba is installed and no progress bar is asked
-            for, else lean; diffrax otherwise). They agree to the tolerance's own
+            for a concrete float64 run where numba is installed, else lean; diffrax otherwise;
+            :func:`stickjax.solve.numba_loop.simulate_auto`). They agree to the tolerance's own
             error, not to rounding. Under ``vmap`` pass ``"diffrax"``: the lean loop was
             measured 4-7× slower there (``benchmarks/sweep_backend_cpu.py``).
 
@@ -299,11 +299,11 @@ def simulate(
         raise ValueError(f"rtol and atol must be > 0, got rtol={rtol}, atol={atol}")
     float_ = jnp.result_type(float)
     jumps = jump_times(commands, float(t0_ms), float(t1_ms))
-    if chosen == "numba" or (chosen == "lean" and backend == "auto" and not progress):
+    if chosen == "numba" or (chosen == "lean" and backend == "auto"):
         from stickjax.solve import numba_loop  # auto: numba for a concrete forward run, where it can
 
-        run = numba_loop.simulate_numba if chosen == "numba" else numba_loop.simulate_auto
-        out = run(model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rtol, atol, max_steps, float_)
+        args = (model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rtol, atol, max_steps, float_)
+        out = numba_loop.simulate_numba(*args) if chosen == "numba" else numba_loop.simulate_auto(*args, progress)
         if out is not None:
             return out
     if chosen == "lean":
@@ -338,6 +338,7 @@ def simulate(
         num_rejected_steps=sol.stats["num_rejected_steps"],
         result_code=jnp.asarray(sol.result._value),
         solver=solver_name(solver),
+        backend="diffrax",
     )
 
 
@@ -383,6 +384,7 @@ def _simulate_lean(model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rt
         num_rejected_steps=stats.num_rejected_steps,
         result_code=stats.result_code,
         solver="tsit5",
+        backend="lean",
     )
 
 

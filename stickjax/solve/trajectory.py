@@ -24,6 +24,8 @@ class Trajectory(eqx.Module):
         result_code: diffrax result code (0 = success).
         solver: the solver that made it, as named in summaries (e.g. ``"tsit5"``; with
             ``simulate(solver="auto")``, ``"kvaerno5"`` where the explicit run gave up).
+        backend: the integrator that ran it: ``"diffrax"``, ``"lean"`` or ``"numba"`` (what
+            ``backend="auto"`` chose).
     """
 
     ts_ms: Array
@@ -32,6 +34,7 @@ class Trajectory(eqx.Module):
     num_rejected_steps: Array
     result_code: Array
     solver: str = eqx.field(static=True, default="")
+    backend: str = eqx.field(static=True, default="")
 
     @property
     def finite(self) -> Array:
