@@ -24,7 +24,7 @@ which numba's CUDA target compiles (NVVM, then the driver's PTX JIT).
 The generated module is written under ``STICKJAX_NUMBA_CACHE`` (one file per field and
 observed set, named by the hash of its source) and compiled with ``cache=True``. Off the GPU
 the same kernel runs in numba's CUDA simulator (``NUMBA_ENABLE_CUDASIM=1``, slow; for tests).
-numba's CUDA target is an optional dependency (``pip install numba-cuda``).
+numba's CUDA target is an optional dependency (``pip install 'stickjax[cuda]'``, numba-cuda).
 """
 
 from __future__ import annotations
@@ -176,7 +176,7 @@ def import_numba_cuda() -> Any:
     try:
         from numba import cuda
     except ImportError as err:
-        raise ImportError("the cuda backend needs numba's CUDA target: pip install numba-cuda") from err
+        raise ImportError("the cuda backend needs numba's CUDA target: pip install 'stickjax[cuda]'") from err
     return cuda
 
 
