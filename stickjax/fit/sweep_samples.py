@@ -264,30 +264,26 @@ def kernel_chunk(batch: dict[str, jax.Array], subject: Subject, options: SweepOp
     every sample a lane; the metrics reduced from what the kernel saved (the FTi angle and
     velocity, the leg's α and β) by the same :func:`_sample_metrics` as on the ``vmap`` path."""
     run = options.run
-    if options.backend == "cuda":
-        from stickjax.solve.cuda_lanes import solve_cuda
-
-        samples = eqx.filter_vmap(lambda v: set_values(subject, v))(batch)
-        commands = eqx.filter_vmap(lambda s: s.effective_commands())(samples)
-        ts = run.save_ts_ms()
-        observed, res = solve_cuda(
-            samples.model, commands, t1_ms=run.t_end_ms, save_ts_ms=ts, observe=_observed, rtol=run.rtol,
-            atol=run.atol, max_steps=run.max_steps, threads=options.kernel_block,
-        )  # fmt: skip
-        return _kernel_metrics(jnp.asarray(ts), observed, res, samples.model, options)
-    from stickjax.solve.kernel import solve_lanes
-
     samples = eqx.filter_vmap(lambda v: set_values(subject, v))(batch)
     commands = eqx.filter_vmap(lambda s: s.effective_commands())(samples)
     ts = run.save_ts_ms()
-    # the parameters a sample sets, as flat indices: set them to NaN and see where NaN appears
-    marked = set_values(subject, {k: jnp.full(v.shape[1:], jnp.nan) for k, v in batch.items()})
-    flat, _ = ravel_pytree(eqx.filter((marked.model, marked.effective_commands()), eqx.is_array))
-    observed, res = solve_lanes(
-        samples.model, commands, t1_ms=run.t_end_ms, save_ts_ms=ts, observe=_observed,
-        rtol=run.rtol, atol=run.atol, max_steps=run.max_steps, varying=np.nonzero(np.isnan(np.asarray(flat)))[0],
-        block=options.kernel_block,
-    )  # fmt: skip
+    common = dict(t1_ms=run.t_end_ms, save_ts_ms=ts, observe=_observed, rtol=run.rtol, atol=run.atol)
+    if options.backend == "cuda":
+        from stickjax.solve.cuda_lanes import solve_cuda
+
+        observed, res = solve_cuda(
+            samples.model, commands, **common, max_steps=run.max_steps, threads=options.kernel_block
+        )
+    else:
+        from stickjax.solve.kernel import solve_lanes
+
+        # the parameters a sample sets, as flat indices: set them to NaN and see where NaN appears
+        marked = set_values(subject, {k: jnp.full(v.shape[1:], jnp.nan) for k, v in batch.items()})
+        flat, _ = ravel_pytree(eqx.filter((marked.model, marked.effective_commands()), eqx.is_array))
+        observed, res = solve_lanes(
+            samples.model, commands, **common, max_steps=run.max_steps,
+            varying=np.nonzero(np.isnan(np.asarray(flat)))[0], block=options.kernel_block,
+        )  # fmt: skip
     return _kernel_metrics(jnp.asarray(ts), observed, res, samples.model, options)
 
 

@@ -29,8 +29,8 @@ numba's CUDA target is an optional dependency (``pip install 'stickjax[cuda]'``,
 
 from __future__ import annotations
 
-import functools
 import time
+from collections import OrderedDict
 from collections.abc import Callable
 from typing import Any
 
@@ -218,31 +218,22 @@ else:
     return header + _KERNEL.format(field=body)
 
 
-@functools.lru_cache(maxsize=16)
-def _module_for(structure: Any, observed: tuple[int, ...], source_of: Callable[[], str]) -> Any:
-    return write_module(source_of(), "stickjax_cuda_lanes")
+#: generated kernel modules by field structure and observed states, the last 16 kept
+_MODULES: OrderedDict[Any, Any] = OrderedDict()
 
 
 def _module(lanes: LaneInputs) -> Any:
-    if lanes.structure is None:  # unhashable static parts: generated again
-        return write_module(kernel_source(lanes), "stickjax_cuda_lanes")
-    return _module_for(lanes.structure, lanes.observed, _SourceOf(lanes))
-
-
-class _SourceOf:
-    """``kernel_source(lanes)`` as a call that the module cache does not key on."""
-
-    def __init__(self, lanes: LaneInputs) -> None:
-        self.lanes = lanes
-
-    def __call__(self) -> str:
-        return kernel_source(self.lanes)
-
-    def __hash__(self) -> int:
-        return 0
-
-    def __eq__(self, other: object) -> bool:
-        return isinstance(other, _SourceOf)
+    """The kernel module of ``lanes`` (generated on its structure's first call; a structure
+    with unhashable static parts is generated again each time)."""
+    key = None if lanes.structure is None else (lanes.structure, lanes.observed)
+    module = _MODULES.get(key) if key is not None else None
+    if module is None:
+        module = write_module(kernel_source(lanes), "stickjax_cuda_lanes")
+        if key is not None:
+            _MODULES[key] = module
+            while len(_MODULES) > 16:
+                _MODULES.popitem(last=False)
+    return module
 
 
 def _device_array(cuda: Any, x: Any) -> Any:
@@ -254,15 +245,12 @@ def _device_array(cuda: Any, x: Any) -> Any:
 
 
 def kernel_resources() -> list[dict[str, int]]:
-    """Registers and local memory per thread of every compiled CUDA kernel of this process."""
-    out = []
-    for module in [m for m in list(_compiled) if hasattr(m, "tsit5_lanes")]:
-        for kernel in module.tsit5_lanes.overloads.values():
-            out.append({"registers": int(kernel.regs_per_thread), "local_bytes": int(kernel.local_mem_per_thread)})
-    return out
-
-
-_compiled: list[Any] = []
+    """Registers and local memory per thread of every CUDA kernel compiled in this process."""
+    return [
+        {"registers": int(kernel.regs_per_thread), "local_bytes": int(kernel.local_mem_per_thread)}
+        for module in _MODULES.values()
+        for kernel in module.tsit5_lanes.overloads.values()
+    ]
 
 
 def solve_cuda(
@@ -295,8 +283,6 @@ def solve_cuda(
     t_start = time.perf_counter()
     lanes = lane_inputs(model, commands, observe, t0_ms, t1_ms, y0)
     module = _module(lanes)
-    if module not in _compiled:
-        _compiled.append(module)
     n, n_state = lanes.n, int(lanes.y0.shape[1])
     save_ts = np.asarray(save_ts_ms, np.float64)
     # a JAX GPU buffer is handed to numba without a copy; float32 models and the simulator copy

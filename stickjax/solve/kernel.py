@@ -324,7 +324,9 @@ def lane_inputs(model: Any, commands: Any, observe: Callable, t0_ms: float, t1_m
     leaves = jax.tree.leaves(eqx.filter((model, commands), eqx.is_array))
     n = int(leaves[0].shape[0])
     if any(x.shape[:1] != (n,) for x in leaves):
-        raise ValueError("solve_lanes needs a leading batch axis of the same length on every array leaf")
+        raise ValueError(
+            "a per-lane solve (solve_lanes, solve_cuda) needs a leading batch axis of the same length on every array leaf"
+        )
     if y0 is None:
         y0 = jax.vmap(lambda m: m.initial_state())(model)
     one = jax.tree.map(lambda x: x[0] if eqx.is_array(x) else x, (model, commands, y0))
