@@ -211,7 +211,7 @@ def _cuda_scaling(out, rows, args):
 
     from stickjax.fit.param_paths import Subject, set_values
     from stickjax.fit.sweep_samples import _observed
-    from stickjax.solve.cuda_lanes import kernel_resources, solve_cuda
+    from stickjax.solve.cuda_lanes import import_numba_cuda, kernel_resources, solve_cuda
 
     for name, sizes in (("fe", args.scaling_fe_n), ("leg", args.scaling_n)):
         if not sizes:
@@ -229,21 +229,27 @@ def _cuda_scaling(out, rows, args):
         rows.append({"phase": "cuda_scaling", "system": name, "warm_up_s": time.perf_counter() - t0,
                      "resources": kernel_resources()})  # fmt: skip
         print(json.dumps(rows[-1]), flush=True)
+        device = getattr(import_numba_cuda(), "get_current_device", None)  # None in the simulator
+        sms = device().MULTIPROCESSOR_COUNT if device else 1
         for n in sizes:
-            timings: dict = {}
             m, c = batch(n)
-            t0 = time.perf_counter()
-            _, res = solve_cuda(m, c, t1_ms=args.scaling_t_ms, save_ts_ms=np.arange(0.0, args.scaling_t_ms + 0.5, 1.0), observe=_observed,
-                                timings=timings)  # fmt: skip
-            wall = time.perf_counter() - t0
-            rows.append({
-                "phase": "cuda_scaling", "system": name, "n": n, "wall_s": wall, **timings, "sims_per_s": n / wall,
-                "n_failed": int(np.sum(np.asarray(res.result_code) != 0)),
-                "median_steps": float(np.median(np.asarray(res.num_steps))),
-            })  # fmt: skip
-            print(json.dumps(rows[-1]), flush=True)
-            write_json(args.out, out)
-            del res
+            for threads in args.scaling_threads:
+                for per_sm in args.scaling_blocks_per_sm:  # 0: one thread per run
+                    timings: dict = {}
+                    blocks = per_sm * sms if per_sm else None
+                    t0 = time.perf_counter()
+                    _, res = solve_cuda(m, c, t1_ms=args.scaling_t_ms, save_ts_ms=np.arange(0.0, args.scaling_t_ms + 0.5, 1.0),
+                                        observe=_observed, threads=threads, blocks=blocks, timings=timings)  # fmt: skip
+                    wall = time.perf_counter() - t0
+                    rows.append({
+                        "phase": "cuda_scaling", "system": name, "n": n, "threads": threads, "blocks": blocks,
+                        "multiprocessors": sms, "wall_s": wall, **timings, "sims_per_s": n / wall,
+                        "n_failed": int(np.sum(np.asarray(res.result_code) != 0)),
+                        "median_steps": float(np.median(np.asarray(res.num_steps))),
+                    })  # fmt: skip
+                    print(json.dumps(rows[-1]), flush=True)
+                    write_json(args.out, out)
+                    del res
 
 
 def _cvode(out, rows, args):
@@ -295,6 +301,9 @@ def main(argv=None) -> int:
     ap.add_argument("--scaling-n", default="1000,10000,100000", help="cuda_scaling phase: leg batch sizes")
     ap.add_argument("--scaling-t-ms", type=float, default=9000.0, help="cuda_scaling phase: run length")
     ap.add_argument("--scaling-fe-n", default="100000", help="cuda_scaling phase: FE batch sizes")
+    ap.add_argument("--scaling-threads", default="32", help="cuda_scaling phase: threads per block")
+    ap.add_argument("--scaling-blocks-per-sm", default="0",
+                    help="cuda_scaling phase: blocks per multiprocessor (grid-stride); 0 = one thread per run")  # fmt: skip
     ap.add_argument("--check-backends", default="kernel", help="kernel or cuda: what the check phase compares")
     ap.add_argument("--out", default=str(ROOT / "benchmarks/results/kernel_gpu.json"))
     args = ap.parse_args(argv)
@@ -302,6 +311,8 @@ def main(argv=None) -> int:
     args.threads = [int(b) for b in args.threads.split(",") if b]
     args.scaling_n = [int(b) for b in args.scaling_n.split(",") if b]
     args.scaling_fe_n = [int(b) for b in args.scaling_fe_n.split(",") if b]
+    args.scaling_threads = [int(b) for b in args.scaling_threads.split(",") if b]
+    args.scaling_blocks_per_sm = [int(b) for b in args.scaling_blocks_per_sm.split(",") if b]
     machine = machine_info()
     try:
         smi = subprocess.run(["nvidia-smi", "-L"], capture_output=True, text=True, timeout=30).stdout.strip()

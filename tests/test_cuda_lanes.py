@@ -88,6 +88,13 @@ _SIMULATED = textwrap.dedent(
         out["numba"].append([np.asarray(tr.ys.gamma_rad).tolist(), int(tr.num_steps)])
     obs, res = solve_cuda(models, cmds, t1_ms=240.0, save_ts_ms=ts, observe=_observed, max_steps=40)
     out["short"] = [np.isinf(np.asarray(obs[0])).sum(1).tolist(), np.asarray(res.result_code).tolist(), STEP_BUDGET]
+    # one block of one thread: that thread runs both, one after the other (grid-stride)
+    obs, res = solve_cuda(models, cmds, t1_ms=240.0, save_ts_ms=ts, observe=_observed, threads=1, blocks=1)
+    out["stride"] = [np.asarray(obs[0]).tolist(), np.asarray(res.num_steps).tolist()]
+    try:
+        solve_cuda(models, cmds, t1_ms=240.0, save_ts_ms=ts, observe=_observed, blocks=0)
+    except ValueError as err:
+        out["blocks_0"] = str(err)
     print(json.dumps(out))
     """
 )
@@ -109,6 +116,14 @@ def test_the_cuda_kernel_is_the_numba_loop_thread_for_thread(simulated):
     for lane, (gamma, n_steps) in enumerate(simulated["numba"]):
         assert steps[lane] == n_steps  # the same step sequence, across the switch time too
         np.testing.assert_array_equal(gammas[lane], gamma)
+
+
+def test_fewer_threads_than_runs_run_them_one_after_another_with_the_same_results(simulated):
+    gammas, steps, _, _ = simulated["cuda"]
+    stride_gammas, stride_steps = simulated["stride"]
+    assert stride_steps == steps
+    np.testing.assert_array_equal(stride_gammas, gammas)  # a thread's arrays start afresh for each run
+    assert "blocks must be at least 1" in simulated["blocks_0"]
 
 
 def test_a_thread_out_of_steps_says_so_and_saves_inf_where_it_never_got(simulated):

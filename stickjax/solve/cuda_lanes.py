@@ -51,116 +51,114 @@ DEFAULT_THREADS = 32
 _KERNEL = """
 def tsit5_lanes(y0s, params, jumps, save_ts, t0, t1, dt0, rtol, atol, max_steps,
                 saved, final, steps_out, rej_out, code_out, finite_out):
-    lane = cuda.grid(1)
-    if lane >= y0s.shape[1]:
-        return
     y = cuda.local.array(S, float64)
     y_i = cuda.local.array(S, float64)
     ks = cuda.local.array((7, S), float64)  # ks[0]: the field at (t, y), reused as the next step's first stage
-    finite = True
-    for m in range(S):
-        y[m] = y0s[m, lane]
-        finite = finite and math.isfinite(y[m])
-    n_save = save_ts.shape[0]
-    t = t0
-    h = dt0
-    n_steps = 0
-    n_rej = 0
-    code = SUCCESS
-    stale = True
-    i_save = 0
-    while i_save < n_save and save_ts[i_save] <= t:  # saved times at the start: y0 itself
-        for o in range(N_OBS):
-            saved[o, i_save, lane] = y[OBS[o]]
-        i_save += 1
-    while t < t1 and code == SUCCESS and n_steps < max_steps:
-        jump = math.inf
-        for j in range(jumps.shape[0]):
-            x = jumps[j, lane]
-            if x > t and x < jump:
-                jump = x
-        t_try = t + h if t + h < t1 else t1
-        at_jump = t_try >= jump and jump < t1
-        t_end = nextafter(jump, -math.inf) if at_jump else t_try
-        dt = t_end - t
-        for s in range(-1 if stale else 0, 6):  # stage -1: a fresh first stage
-            if s < 0:
-                t_s = t
-                for m in range(S):
-                    y_i[m] = y[m]
-            else:
-                t_s = t + C[s] * dt
-                for m in range(S):
-                    acc = 0.0
-                    for j in range(s + 1):
-                        acc += A[s, j] * ks[j, m]
-                    y_i[m] = y[m] + dt * acc
-            row = s + 1
+    for lane in range(cuda.grid(1), y0s.shape[1], cuda.gridsize(1)):  # runs grid-stride: a thread may run several
+        finite = True
+        for m in range(S):
+            y[m] = y0s[m, lane]
+            finite = finite and math.isfinite(y[m])
+        n_save = save_ts.shape[0]
+        t = t0
+        h = dt0
+        n_steps = 0
+        n_rej = 0
+        code = SUCCESS
+        stale = True
+        i_save = 0
+        while i_save < n_save and save_ts[i_save] <= t:  # saved times at the start: y0 itself
+            for o in range(N_OBS):
+                saved[o, i_save, lane] = y[OBS[o]]
+            i_save += 1
+        while t < t1 and code == SUCCESS and n_steps < max_steps:
+            jump = math.inf
+            for j in range(jumps.shape[0]):
+                x = jumps[j, lane]
+                if x > t and x < jump:
+                    jump = x
+            t_try = t + h if t + h < t1 else t1
+            at_jump = t_try >= jump and jump < t1
+            t_end = nextafter(jump, -math.inf) if at_jump else t_try
+            dt = t_end - t
+            for s in range(-1 if stale else 0, 6):  # stage -1: a fresh first stage
+                if s < 0:
+                    t_s = t
+                    for m in range(S):
+                        y_i[m] = y[m]
+                else:
+                    t_s = t + C[s] * dt
+                    for m in range(S):
+                        acc = 0.0
+                        for j in range(s + 1):
+                            acc += A[s, j] * ks[j, m]
+                        y_i[m] = y[m] + dt * acc
+                row = s + 1
 {field}
-        # y_i is now y1 (the last stage's input); the error estimate and its norm
-        y1_nan = False
-        for m in range(S):
-            if math.isnan(y_i[m]):
-                y1_nan = True
-        total = 0.0
-        for m in range(S):
-            err = 0.0
-            for j in range(7):
-                err += B_ERROR[j] * ks[j, m]
-            err = dt * err
-            scale_y = y[m] if y1_nan else y_i[m]
-            size = abs(y[m]) if abs(y[m]) > abs(scale_y) else abs(scale_y)
-            ratio = err / (atol + rtol * size)
-            total += ratio * ratio
-        norm = math.sqrt(total / S)
-        if not math.isfinite(norm):
-            norm = math.inf
-        keep = norm < 1.0
-        raw = math.inf if norm == 0.0 else SAFETY * norm ** (-1.0 / ORDER)
-        lo = 1.0 if keep else FACTOR_MIN
-        hi = FACTOR_MAX if keep else SAFETY
-        factor = raw if raw > lo else lo
-        h_next = dt * (factor if factor < hi else hi)
-        if keep:
-            t_new = nextafter(jump, math.inf) if at_jump else t_end
-            if i_save < n_save and save_ts[i_save] <= t_new:
-                for m in range(S):
-                    finite = finite and math.isfinite(y_i[m])
-            while i_save < n_save and save_ts[i_save] <= t_new:
-                theta = 1.0 if dt <= 0 else (save_ts[i_save] - t) / dt
-                theta = 0.0 if theta < 0.0 else (1.0 if theta > 1.0 else theta)
-                for o in range(N_OBS):
-                    m = OBS[o]
-                    acc = 0.0
-                    for j in range(7):
-                        b = DENSE[j, 4]
-                        for q in range(3, -1, -1):
-                            b = b * theta + DENSE[j, q]
-                        acc += b * ks[j, m]
-                    saved[o, i_save, lane] = y[m] + dt * acc
-                i_save += 1
-            t = t_new
+            # y_i is now y1 (the last stage's input); the error estimate and its norm
+            y1_nan = False
             for m in range(S):
-                y[m] = y_i[m]
-                ks[0, m] = ks[6, m]
-        elif t + h_next <= t:
-            code = STEP_UNDERFLOW
-        stale = keep and at_jump
-        h = h_next
-        n_steps += 1
-        n_rej += 0 if keep else 1
-    if code == SUCCESS and t < t1:
-        code = STEP_BUDGET
-    while i_save < n_save:  # never got there
-        for o in range(N_OBS):
-            saved[o, i_save, lane] = math.inf
-        i_save += 1
-    for m in range(S):
-        final[m, lane] = y[m]
-    steps_out[lane] = n_steps
-    rej_out[lane] = n_rej
-    code_out[lane] = code
-    finite_out[lane] = 1 if finite else 0
+                if math.isnan(y_i[m]):
+                    y1_nan = True
+            total = 0.0
+            for m in range(S):
+                err = 0.0
+                for j in range(7):
+                    err += B_ERROR[j] * ks[j, m]
+                err = dt * err
+                scale_y = y[m] if y1_nan else y_i[m]
+                size = abs(y[m]) if abs(y[m]) > abs(scale_y) else abs(scale_y)
+                ratio = err / (atol + rtol * size)
+                total += ratio * ratio
+            norm = math.sqrt(total / S)
+            if not math.isfinite(norm):
+                norm = math.inf
+            keep = norm < 1.0
+            raw = math.inf if norm == 0.0 else SAFETY * norm ** (-1.0 / ORDER)
+            lo = 1.0 if keep else FACTOR_MIN
+            hi = FACTOR_MAX if keep else SAFETY
+            factor = raw if raw > lo else lo
+            h_next = dt * (factor if factor < hi else hi)
+            if keep:
+                t_new = nextafter(jump, math.inf) if at_jump else t_end
+                if i_save < n_save and save_ts[i_save] <= t_new:
+                    for m in range(S):
+                        finite = finite and math.isfinite(y_i[m])
+                while i_save < n_save and save_ts[i_save] <= t_new:
+                    theta = 1.0 if dt <= 0 else (save_ts[i_save] - t) / dt
+                    theta = 0.0 if theta < 0.0 else (1.0 if theta > 1.0 else theta)
+                    for o in range(N_OBS):
+                        m = OBS[o]
+                        acc = 0.0
+                        for j in range(7):
+                            b = DENSE[j, 4]
+                            for q in range(3, -1, -1):
+                                b = b * theta + DENSE[j, q]
+                            acc += b * ks[j, m]
+                        saved[o, i_save, lane] = y[m] + dt * acc
+                    i_save += 1
+                t = t_new
+                for m in range(S):
+                    y[m] = y_i[m]
+                    ks[0, m] = ks[6, m]
+            elif t + h_next <= t:
+                code = STEP_UNDERFLOW
+            stale = keep and at_jump
+            h = h_next
+            n_steps += 1
+            n_rej += 0 if keep else 1
+        if code == SUCCESS and t < t1:
+            code = STEP_BUDGET
+        while i_save < n_save:  # never got there
+            for o in range(N_OBS):
+                saved[o, i_save, lane] = math.inf
+            i_save += 1
+        for m in range(S):
+            final[m, lane] = y[m]
+        steps_out[lane] = n_steps
+        rej_out[lane] = n_rej
+        code_out[lane] = code
+        finite_out[lane] = 1 if finite else 0
 
 
 tsit5_lanes = cuda.jit(cache=True)(tsit5_lanes)
@@ -214,7 +212,7 @@ else:
 
     nextafter = libdevice.nextafter
 """
-    body = "\n".join(" " * 8 + line for line in lines)  # inside the stage loop
+    body = "\n".join(" " * 12 + line for line in lines)  # inside the stage loop
     return header + _KERNEL.format(field=body)
 
 
@@ -267,13 +265,16 @@ def solve_cuda(
     dt0_ms: float = 0.01,
     max_steps: int = 500_000,
     threads: int | None = None,
+    blocks: int | None = None,
     timings: dict[str, float] | None = None,
 ) -> tuple[Any, LaneResult]:
     """Integrate a batch of runs, one per GPU thread, in one numba CUDA kernel.
 
     Arguments and result as :func:`stickjax.solve.kernel.solve_lanes` (``model`` and
     ``commands`` batched on every array leaf). ``threads``: threads per block (default
-    :data:`DEFAULT_THREADS`). ``timings``, where given, receives ``"prepare_s"`` (flattening
+    :data:`DEFAULT_THREADS`). ``blocks``: how many blocks to launch (default: enough for one
+    thread per run); fewer run the batch grid-stride, each thread one run after another, so
+    that fewer runs share a multiprocessor's L1 cache at once. ``timings``, where given, receives ``"prepare_s"`` (flattening
     and, on the first call of a field, generating and compiling it) and ``"kernel_s"``.
 
     Raises:
@@ -301,7 +302,10 @@ def solve_cuda(
     d_out = [_device_array(cuda, a) for a in outputs]
     t_kernel = time.perf_counter()
     per_block = int(threads or DEFAULT_THREADS)
-    module.tsit5_lanes[(n + per_block - 1) // per_block, per_block](
+    needed = (n + per_block - 1) // per_block
+    if blocks is not None and blocks < 1:
+        raise ValueError(f"blocks must be at least 1, got {blocks}")
+    module.tsit5_lanes[needed if blocks is None else min(int(blocks), needed), per_block](
         *d_in, float(t0_ms), float(t1_ms), float(dt0_ms), float(rtol), float(atol), int(max_steps), *d_out
     )
     cuda.synchronize()
