@@ -208,6 +208,7 @@ def fitted(model_root, tmp_path_factory):
             "fit.screen_points=6",
             "fit.uncertainty=true",
             'fit.per_leg=["measurement.offset_deg"]',  # a measurement model: one γ offset per leg
+            'fit.pooled=["springs.k_extensor_extension"]',  # and the legs' own extensor springs, pooled
         ]
     )
     printed = io.StringIO()
@@ -262,6 +263,10 @@ def test_fit_record_holds_the_t10_protocol(fitted):
     assert beside["null_waveform_rmse_deg"] != held["null_waveform_rmse_deg"]
     assert set(rec["heldout_protocol"]["null_per_leg"]) == {"LM", "RM"}
     assert rec["heldout_protocol"]["null_per_leg"]["RM"]["trials"] == ["Animal12_110415_00_32:RM"]
+    # pooled mechanics: each fitted leg has its own spring, and the held-out RM ran with RM's
+    springs = rec["pooling"]["values"]["springs.k_extensor_extension"]
+    assert set(springs) == {"LM", "RM"} and rec["pooling"]["sigma"] > 0
+    assert held["pooled"] == {"springs.k_extensor_extension": pytest.approx(springs["RM"], rel=1e-12)}
 
 
 @pytest.mark.slow  # about 35 s on 2 cores; the T10 protocol's record is checked by the tests above
@@ -274,6 +279,7 @@ def test_evaluate_refit_drive_reproduces_the_fit_jobs_prediction(fitted, model_r
     for k in ("fti_range_error_deg", "waveform_rmse_deg", "null_waveform_rmse_deg", "flexing_fraction_error"):
         assert m[k] == pytest.approx(stored[k], rel=1e-6), k
     assert m["null_trials"] == stored["null_trials"] == ["Animal12_110415_00_32:RM"]  # the leg's own null
+    assert m["pooled"] == stored["pooled"]  # RM's own pooled spring, read from the record
     # A fitted trial-leg is not a held-out one; a joint fit needs --refit drive.
     assert (
         main(args[:-1] + ["Animal12_110415_00_32", "--leg", "LM", "--refit", "drive", "--out", str(tmp_path / "x")])
@@ -296,6 +302,9 @@ def test_a_short_trial_and_an_unknown_leg_name_the_entry(model_root, tmp_path, c
     # a measurement model per leg cannot see a held-out leg it never fitted: refused before the fit
     one_leg = ['data.fit=["Animal12_110415_00_32:LM"]', 'data.evaluate=["Animal12_110415_00_22:RM"]']
     sets = _sets([*one_leg, 'fit.per_leg=["measurement.offset_deg"]'])
+    assert main(["fit", str(FIT_CFG), "--data", str(model_root), "--out", str(out)] + sets) == 2
+    assert "no trial-leg of its leg is fitted" in capsys.readouterr().err and not out.exists()
+    sets = _sets([*one_leg, 'fit.pooled=["springs.k_extensor_extension"]', *FEW_SHARED])  # pooled mechanics too
     assert main(["fit", str(FIT_CFG), "--data", str(model_root), "--out", str(out)] + sets) == 2
     assert "no trial-leg of its leg is fitted" in capsys.readouterr().err and not out.exists()
     sets = _sets([*one_leg, 'fit.per_leg=["springs.k_flexor_flexion"]'])

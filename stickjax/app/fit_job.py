@@ -18,7 +18,9 @@ from typing import Any
 import jax
 import numpy as np
 
+from stickjax.app.fit_laplace import fit_uncertainty
 from stickjax.app.records import git_state, versions, write_json
+from stickjax.fit import pooling
 from stickjax.fit.heldout import (
     evaluation_runs,
     leg_nulls,
@@ -230,10 +232,13 @@ def run_fit(
     legs = legs_of(trial_data)[0]
     for t in held_out:
         trial_likelihood_data(t, job.options.likelihood)
-        if job.spec.per_leg and leg_of(t.label) not in legs:
-            raise DataError(f"{t.label}: held out, but no trial-leg of its leg is fitted (fit.per_leg is per leg)")
+        if (job.spec.per_leg or job.spec.pooled) and leg_of(t.label) not in legs:
+            raise DataError(
+                f"{t.label}: held out, but no trial-leg of its leg is fitted (fit.per_leg and fit.pooled are per leg)"
+            )
     labels = [d.label for d in trial_data]
     n_free = len(job.spec.shared) + len(job.spec.per_trial) * len(labels) + len(job.spec.per_leg) * len(legs)
+    n_free += len(job.spec.pooled) * len(legs) + 1 if job.spec.pooled else 0  # each leg's η, and σ
     log(f"stickjax: joint fit of {n_free} values to {len(labels)} trial-legs ({job.options.n_starts} starts)")
     # The same trial-legs as the earlier fit: their drive levels start where it ended, too.
     same = start_record.get("fit_trials") == labels and LEVEL in start_record.get("per_trial", {})
@@ -273,7 +278,7 @@ def run_fit(
     # them as one batch there. On the CPU one run each, as the committed records were made
     # (the batch agrees to the solver's tolerance, not bit for bit).
     gaits: list[Any] = [None] * len(subjects)
-    if jax.default_backend() != "cpu":
+    if jax.default_backend() != "cpu" and not result.pooling:  # one model for all: not with per-leg mechanics
         gaits = evaluation_runs(result.subject.model, [s.effective_commands() for s in subjects], fit_trials, lk, run)
     for s, trial, gait in zip(subjects, fit_trials, gaits):
         on_leg = leg_measurement(result.per_leg, trial.label)
@@ -282,13 +287,22 @@ def run_fit(
     rmse = [m["waveform_rmse_deg"] for _, m, _, _ in evaluations if m["waveform_rmse_deg"] is not None]
     train_rmse = float(np.mean(rmse)) if rmse else float("nan")
     null = pooled_null(fit_trials, lk)
-    by_leg = leg_nulls(fit_trials, lk) if job.spec.per_leg else None  # a per-leg fit: its leg's null
+    by_leg = leg_nulls(fit_trials, lk) if job.spec.per_leg or job.spec.pooled else None  # per leg: its leg's null
     for trial in held_out:
         on_leg = leg_measurement(result.per_leg, trial.label)
         own, beside = (null, None) if by_leg is None else (by_leg[leg_of(trial.label)], null)
         metrics, arrays = predict_heldout(
-            result.subject, job.level_constraint, trial, job.options, train_rmse, own, on_leg, beside
+            result.leg_subject(leg_of(trial.label)),
+            job.level_constraint,
+            trial,
+            job.options,
+            train_rmse,
+            own,
+            on_leg,
+            beside,
         )
+        if result.pooling:  # the leg's pooled mechanics it ran with
+            metrics["pooled"] = pooling.leg_values(result.pooling, leg_of(trial.label))
         evaluations.append(("held out", {"role": "held out", **metrics}, arrays, trial))
     drive = result.subject.drive
     record = {
@@ -335,34 +349,6 @@ def run_fit(
         }
     record |= {"versions": versions(), **commit}
     return FitRecord(job, record, result, evaluations, provenance)
-
-
-def fit_uncertainty(
-    job: FitJob, result: JointResult, trial_data, log: Callable[[str], None] | None = None
-) -> dict[str, Any]:
-    """The Laplace record (:func:`stickjax.fit.uncertainty.laplace`) at the best start of a
-    joint fit, with the spread across starts beside each value."""
-    import jax.numpy as jnp
-
-    from stickjax.fit.joint import joint_loss_function, joint_residual_function
-    from stickjax.fit.uncertainty import forward_mode, laplace
-
-    options = forward_mode(job.options)
-    model, _ = job.load_model()
-    start = job.subject(model)  # the priors are centred on the parameter file's values
-    loss, _, _ = joint_loss_function(start, trial_data, job.spec, options)
-    residuals = joint_residual_function(start, trial_data, job.spec, options)
-    constraints = {**job.spec.shared, **job.spec.per_trial, **job.spec.per_leg}
-    free = {p: c.to_free(jnp.asarray(result.shared[p])) for p, c in job.spec.shared.items()}
-    free |= {p: c.to_free(jnp.asarray(result.per_trial[p])) for p, c in job.spec.per_trial.items()}
-    free |= {p: c.to_free(jnp.asarray(list(result.per_leg[p].values()))) for p, c in job.spec.per_leg.items()}
-    legs = {p: list(result.per_leg[p]) for p in job.spec.per_leg}  # a per-leg value's entries: its legs
-    record = laplace(loss, residuals, free, constraints, result.trials, job.spec.priors, log=log, entries=legs)
-    ok = [i for i in range(result.best_loss.size) if i not in result.failed]
-    for p, v in result.shared_per_start.items():
-        if p in record["values"] and ok:
-            record["values"][p]["spread_across_starts"] = [float(np.min(v[ok])), float(np.max(v[ok]))]
-    return record
 
 
 def _shown(path: str | Path | None) -> str:

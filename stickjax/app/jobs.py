@@ -194,6 +194,8 @@ def run_evaluate(
         from stickjax.app.fit_job import predict_heldout
         from stickjax.app.heldout_record import heldout_subject
         from stickjax.fit.measurement import leg_measurement, leg_of
+        from stickjax.fit.param_paths import set_values
+        from stickjax.fit.pooling import leg_values
         from stickjax.io.params import load_params
 
         assert record is not None
@@ -208,9 +210,15 @@ def run_evaluate(
             on_leg = leg_measurement(record.get("per_leg") or {}, recorded.label)
         except ValueError as err:
             raise ConfigError(f"{path}: {err}") from None
+        try:  # the fit's pooled mechanics (per leg), if it has them
+            pooled = leg_values(record.get("pooling") or {}, leg_of(recorded.label))
+        except ValueError as err:
+            raise ConfigError(f"{path}: {err}") from None
+        subject = set_values(subject, pooled) if pooled else subject
         by_leg = record["heldout_protocol"].get("null_per_leg")  # a per-leg fit: the leg's null, all legs' beside
         own, beside = (null, None) if not by_leg else (by_leg[leg_of(recorded.label)], null)
         metrics, _ = predict_heldout(subject, constraint, recorded, options, train_rmse, own, on_leg, beside)
+        metrics |= {"pooled": pooled} if pooled else {}
         desc = {"params_file": str(params_file), "refit": "drive", "fit_trials": record.get("fit_trials", [])}
         return EvaluateRecord({"params": str(params), **desc, **metrics, "versions": versions()})
     model, commands, desc = model_from_params(params, g_app5, g_app6)

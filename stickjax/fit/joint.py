@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from stickjax.fit import pooling
 from stickjax.fit.constraints import Constraint, Positive
 from stickjax.fit.descent import descend
 from stickjax.fit.drive_levels import LEVEL, level_grid, levels_for_periods, pick_level, refit_drive
@@ -53,6 +54,7 @@ class _Static:
     options: JointOptions
     n_cycles: int
     per_leg: tuple[tuple[str, Constraint], ...] = ()
+    pooled: tuple[tuple[str, ...], float] = ((), pooling.DEFAULT_SD)  # paths, the prior's scale of σ
 
 
 def _values(free: dict[str, jax.Array], pairs) -> dict[str, jax.Array]:
@@ -65,11 +67,11 @@ def _per_trial_runs(free: dict[str, jax.Array], args, static: _Static, measure):
     ``phases``: the recorded gait phases, ``None`` without gait-phase terms); also the trained
     values in the constrained space (the priors' arguments). With a measurement model (per-leg
     offset and gain, :mod:`stickjax.fit.measurement`) each trial-leg's targets are compared on
-    its leg's scale."""
+    its leg's scale; with pooled mechanics each trial-leg runs with its leg's values."""
     subject, targets, noise, n_used, _, phases, leg_index = args
     o = static.options
     shared = _values(free, static.shared)
-    per = _values(free, static.per_trial)
+    per = _values(free, static.per_trial) | pooling.per_trial_values(free, static.pooled[0], shared, leg_index)
     legs = _values(free, static.per_leg)
     offset, gain = per_trial_measurement(legs, leg_index)
     base = set_values(subject, shared)
@@ -106,7 +108,7 @@ def _joint_loss(free: dict[str, jax.Array], args, static: _Static):
     prior = sum(
         (0.5 * jnp.sum(jnp.square((jnp.log(both[p]) - centres[p]) / sd)) for p, sd in static.priors),
         jnp.zeros(()),
-    )
+    ) + sum((0.5 * jnp.sum(jnp.square(r)) for r in pooling.prior_residuals(free, *static.pooled)), jnp.zeros(()))
     data = sum(jnp.sum(v) for v in terms.values())
     total = jnp.where(jnp.all(ok), data + prior, jnp.nan)
     return total, {"terms": terms, "prior": prior}
@@ -123,6 +125,7 @@ def _joint_residuals(free: dict[str, jax.Array], args, static: _Static) -> jax.A
 
     data, both = _per_trial_runs(free, args, static, measure)
     prior = [jnp.reshape((jnp.log(both[p]) - centres[p]) / sd, -1) for p, sd in static.priors]
+    prior += pooling.prior_residuals(free, *static.pooled)
     return jnp.concatenate([data.reshape(-1), *prior])
 
 
@@ -153,6 +156,7 @@ def _static(spec: JointSpec, options: JointOptions, data: Sequence[TrialData]) -
         step_options,
         max(cycles_in_window([d.targets], options) for d in data),
         tuple(spec.per_leg.items()),
+        (tuple(spec.pooled), spec.pooling_sd),
     )
 
 
@@ -175,10 +179,11 @@ def _starts(
         v = levels0 if p == LEVEL else np.broadcast_to(values[p], (n_trials, *np.shape(values[p])))
         c.check(p, np.asarray(v))
         base[p] = np.asarray(c.to_free(jnp.asarray(v)))
-    if spec.per_leg and not n_legs:
+    if (spec.per_leg or spec.pooled) and not n_legs:
         raise ValueError("per-leg values need the number of legs (n_legs)")
     for p, c in spec.per_leg.items():
         base[p] = np.asarray(c.to_free(jnp.full((n_legs,), NEUTRAL[p])))
+    base |= pooling.starts(spec.pooled, spec.pooling_sd, n_legs)
     rng = np.random.default_rng(options.seed)
     starts = [
         {p: z + (options.start_spread * rng.standard_normal(z.shape) if i else 0.0) for p, z in base.items()}
@@ -193,10 +198,12 @@ def _screened_starts(begin, spec, options, data, levels0, args, progress, log):
     static = _static(spec, options, data)
     if options.screen_points:
         first = _starts(begin, spec, dataclasses.replace(options, n_starts=1), levels0, len(legs_of(data)[0]))
-        constraints = {**spec.shared, **spec.per_trial, **spec.per_leg}
+        constraints = {**spec.shared, **spec.per_trial, **spec.per_leg, **pooling.constraints(spec.pooled)}
+        widths, centres = pooling.screen_priors(spec.pooled)  # each η in its prior's 95 % box
         candidates = screen_candidates(
-            first, constraints, spec.priors, args[4], options.screen_points, options.screen_factor, options.seed
-        )
+            first, constraints, {**spec.priors, **widths}, {**args[4], **centres}, options.screen_points,
+            options.screen_factor, options.seed,
+        )  # fmt: skip
         if log:
             log(f"screen: {options.screen_points} Latin-hypercube starts and the default start, by their loss")
         # one batch on an accelerator (its loops are latency-bound); chunks on the CPU, for the bar

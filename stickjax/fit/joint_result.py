@@ -10,9 +10,10 @@ from typing import Any
 import jax
 import numpy as np
 
+from stickjax.fit import pooling
 from stickjax.fit.descent import Descent
 from stickjax.fit.likelihood import TrialData
-from stickjax.fit.measurement import legs_of
+from stickjax.fit.measurement import leg_of, legs_of
 from stickjax.fit.param_paths import Subject, get_values, set_values
 from stickjax.model.numerics import finite_or_none
 
@@ -25,7 +26,8 @@ class JointResult:
         subject: the start subject with the best start's *shared* values.
         trials: trial-leg labels; ``conditions`` their recorded covariate.
         shared: path → best value; ``per_trial``: path → best value per trial-leg;
-        ``per_leg``: path → leg → best value (the measurement model, :mod:`stickjax.fit.measurement`).
+        ``per_leg``: path → leg → best value (the measurement model, :mod:`stickjax.fit.measurement`);
+        ``pooling``: the pooled mechanics, each leg's values (:func:`stickjax.fit.pooling.record`).
         shared_per_start, per_trial_per_start: every start's best values.
         best_start, best_loss, loss_history, failed, converged, steps_run: as :class:`~stickjax.FitResult`.
         stopped: why the descent ended; backtracks: per start, the non-finite steps it retried
@@ -60,10 +62,16 @@ class JointResult:
     #: the least-squares fitter's record (exit flags, convergence, the screen); None for Adam
     solver: dict[str, Any] | None = None
     per_leg: dict[str, dict[str, float]] = dataclasses.field(default_factory=dict)
+    pooling: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+    def leg_subject(self, leg: str) -> Subject:
+        """The fitted subject of ``leg``: the shared values, and the leg's own pooled ones."""
+        return set_values(self.subject, pooling.leg_values(self.pooling, leg)) if self.pooling else self.subject
 
     def trial_subject(self, i: int) -> Subject:
-        """The fitted subject of trial-leg ``i`` (shared values plus its own)."""
-        return set_values(self.subject, {p: v[i] for p, v in self.per_trial.items()})
+        """The fitted subject of trial-leg ``i`` (shared values, its leg's pooled ones and its own)."""
+        base = self.leg_subject(leg_of(self.trials[i])) if self.pooling else self.subject
+        return set_values(base, {p: v[i] for p, v in self.per_trial.items()})
 
     def to_json(self) -> dict[str, Any]:
         ok = [i for i in range(self.best_loss.size) if i not in self.failed]
@@ -77,6 +85,7 @@ class JointResult:
             "shared": self.shared,
             "per_trial": self.per_trial,
             "per_leg": self.per_leg,
+            "pooling": self.pooling,
             "provenance": self.provenance,
             "best_start": self.best_start,
             "best_loss": [finite_or_none(x) for x in self.best_loss],
@@ -121,7 +130,7 @@ def joint_result(
     best_loss, b = descent.best()
     shared_all = {p: np.asarray(c.from_free(best_free[p])) for p, c in spec.shared.items()}
     per_all = {p: np.asarray(c.from_free(best_free[p])) for p, c in spec.per_trial.items()}
-    legs = legs_of(data)[0] if spec.per_leg else ()
+    legs = legs_of(data)[0] if spec.per_leg or spec.pooled else ()
     per_leg = {p: dict(zip(legs, np.asarray(c.from_free(best_free[p][b])).tolist())) for p, c in spec.per_leg.items()}
     fitted = set_values(subject, {p: v[b] for p, v in shared_all.items()})
     _, aux = jax.jit(loss)(jax.tree.map(lambda x: x[b], best_free))
@@ -158,6 +167,13 @@ def joint_result(
         provenance={p: note for p in [*spec.shared, *spec.per_trial, *spec.per_leg]},
         wall_time_s=wall,
         per_leg=per_leg,
+        pooling=pooling.record(
+            jax.tree.map(lambda x: x[b], best_free),
+            spec.pooled,
+            spec.pooling_sd,
+            {p: v[b] for p, v in shared_all.items()},
+            legs,
+        ),
     )
 
 

@@ -21,6 +21,7 @@ from stickjax.fit.drive_levels import LEVEL
 from stickjax.fit.fit import DescentOptions
 from stickjax.fit.likelihood import LikelihoodSettings, TrialData
 from stickjax.fit.measurement import check_per_leg
+from stickjax.fit.pooling import DEFAULT_SD, check_pooled
 from stickjax.solve.settings import STRICT
 
 if TYPE_CHECKING:
@@ -63,16 +64,21 @@ class JointSpec:
     ``priors`` (path → standard deviation of ``ln x``, log-normal around the start value), and
     ``per_leg`` values, one per leg (LM, RM) shared by every trial-leg of that leg: the
     measurement model's offset and gain (:data:`stickjax.fit.measurement.MEASUREMENT`, issue
-    33's variant b; started at no offset and a gain of 1)."""
+    33's variant b; started at no offset and a gain of 1). ``pooled``: shared paths whose value
+    each leg scales by its own factor, partially pooled with a half-normal prior of scale
+    ``pooling_sd`` on the legs' spread (:mod:`stickjax.fit.pooling`, variant c)."""
 
     shared: Mapping[str, Constraint]
     per_trial: Mapping[str, Constraint] = dataclasses.field(default_factory=lambda: {LEVEL: Bounded(-0.15, 0.15)})
     priors: Mapping[str, float] = dataclasses.field(default_factory=dict)
     per_leg: Mapping[str, Constraint] = dataclasses.field(default_factory=dict)
+    pooled: tuple[str, ...] = ()
+    pooling_sd: float = DEFAULT_SD
 
     def check(self) -> None:
         """Raise ``ValueError`` naming the entry for an inconsistent spec."""
         check_per_leg(self.per_leg)
+        check_pooled(self.pooled, self.pooling_sd, self.shared, self.per_trial)
         on_legs = sorted(set(self.priors) & set(self.per_leg))
         if on_legs:
             raise ValueError(f"priors on the per-leg values {', '.join(on_legs)} are not supported")
@@ -103,6 +109,7 @@ def joint_fingerprint(
             repr(sorted(spec.per_trial.items())),
             sorted(spec.priors.items()),
             repr(sorted(spec.per_leg.items())),
+            *([[list(spec.pooled), spec.pooling_sd]] if spec.pooled else []),  # older fits' names unchanged
         ],
         "options": repr(dataclasses.replace(options, steps=1, checkpoint_every=1, max_wall_s=0.0)),
         "trials": [d.label for d in data],

@@ -91,6 +91,10 @@ class FitTable(_FitOptionsTable):  # type: ignore[valid-type, misc]
     #: one value per leg (LM, RM): the measurement model's "measurement.offset_deg" and
     #: "measurement.gain" (stickjax.fit.measurement; issue 33's variant b)
     per_leg: list[str] = []
+    #: shared paths each leg scales by its own factor exp(σ η), partially pooled: η ~ N(0, 1),
+    #: σ half-normal of scale pooling_sd (stickjax.fit.pooling; issue 33's variant c)
+    pooled: list[str] = []
+    pooling_sd: Positive = 0.25
     priors: dict[str, Positive] = {}
     bounds: dict[str, Bounds] = {}
 
@@ -107,6 +111,9 @@ class FitTable(_FitOptionsTable):  # type: ignore[valid-type, misc]
         for key in ("shared", "per_trial"):
             if _twice(getattr(self, key)):
                 problems.append(f"fit.{key} names {', '.join(_twice(getattr(self, key)))} twice")
+        stray_pooled = sorted(set(self.pooled) - set(self.shared))
+        if stray_pooled:
+            problems.append(f"fit.pooled names {', '.join(stray_pooled)}, which are not in fit.shared")
         both = sorted(set(self.shared) & set(self.per_trial))
         if both:
             problems.append(f"{', '.join(both)}: both shared and per trial; choose one")

@@ -255,10 +255,12 @@ def load_fit_job(path: str | Path, sets: list[str] | None = None) -> FitJob:
         per_trial={p: constraint(p) for p in f.fit.per_trial},
         priors=dict(f.fit.priors),
         per_leg={p: constraint(p) for p in f.fit.per_leg},
+        pooled=tuple(f.fit.pooled),
+        pooling_sd=f.fit.pooling_sd,
     )
     problems.attempt("fit", spec.check)
     run = problems.attempt("simulation", lambda: run_settings(f.simulation, f.solver))
-    fit_keys = f.fit.model_dump(exclude={"shared", "per_trial", "per_leg", "priors", "bounds"})
+    fit_keys = f.fit.model_dump(exclude={"shared", "per_trial", "per_leg", "pooled", "pooling_sd", "priors", "bounds"})
     likelihood = problems.attempt("likelihood", lambda: LikelihoodSettings(**f.likelihood.model_dump()))
     options = None
     if run is not None and likelihood is not None:
