@@ -59,6 +59,12 @@ _BOUNDS_WIDE_OFFSET = (
     'fit.bounds={"drive.angle_deg" = [-135.0, 45.0], "drive.offset_ns" = [-0.1, 0.1], '
     '"measurement.offset_deg" = [-60.0, 60.0]}'
 )
+# the published mechanics the FE fit shares (the springs and the viscosity): variant c gives each
+# leg its own, partially pooled (stickjax.fit.pooling)
+_POOLED = (
+    'fit.pooled=["springs.k_extensor_extension", "springs.k_flexor_extension", "springs.k_extensor_flexion", '
+    '"springs.k_flexor_flexion", "joint.viscosity_b_v_g_per_s"]'
+)
 VARIANTS: dict[str, Variant] = {
     "a_published": Variant("the published structure: the recorded angle is the model's γ"),
     "b_measurement": Variant(
@@ -71,14 +77,23 @@ VARIANTS: dict[str, Variant] = {
         "can slow the CPG to the recorded periods",
         (_MEASUREMENT, _BOUNDS_WIDE_OFFSET, "drive.level_bounds_ns=[-0.16, 0.16]"),
     ),
+    "c_pooled": Variant(
+        "each leg's springs and viscosity: the shared value × exp(σ η_leg), η ~ N(0, 1), σ half-normal "
+        "(scale 0.25): two legs of one animal need not be built alike",
+        (_POOLED,),
+    ),
+    "bc_measurement_pooled": Variant("b and c together", (_MEASUREMENT, _BOUNDS_WIDE_OFFSET, _POOLED)),
 }
 
 
 def n_fitted(record: dict[str, Any]) -> int:
-    """The number of values a fit record fitted: shared, per trial-leg and per leg."""
+    """The number of values a fit record fitted: shared, per trial-leg, per leg, and the pooled
+    mechanics' spread and legs' deviations."""
     k = len(record["shared"])
     k += sum(len(v) for v in record["per_trial"].values())
     k += sum(len(v) for v in (record.get("per_leg") or {}).values())
+    pooled = record.get("pooling") or {}
+    k += 1 + sum(len(v) for v in pooled["eta"].values()) if pooled else 0  # σ and each leg's η
     return k
 
 

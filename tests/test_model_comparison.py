@@ -33,6 +33,12 @@ def test_every_variant_is_a_valid_fit_job_and_differs_from_the_published_one(mc)
     wide = jobs["bd_measurement_wide_drive"].spec.per_trial["drive.level_ns"]
     assert (wide.lower, wide.upper) == (-0.16, 0.16)
     assert all(j.options.n_starts == 2 for j in jobs.values())
+    mechanics = [p for p in jobs["a_published"].spec.priors]  # the springs and b_v, published
+    assert set(jobs["c_pooled"].spec.pooled) == set(mechanics) and jobs["c_pooled"].spec.per_leg == {}
+    both = jobs["bc_measurement_pooled"].spec
+    assert set(both.pooled) == set(mechanics) and set(both.per_leg) == {OFFSET, GAIN}
+    rec = {"shared": {"a": 1.0}, "per_trial": {"l": [0.0, 0.1]}, "pooling": {"eta": {"a": {"LM": 0.1, "RM": -0.1}}}}
+    assert mc.n_fitted(rec) == 1 + 2 + 1 + 2  # shared, levels, σ, two legs' η
 
 
 def _records(tmp_path, name):
