@@ -21,7 +21,9 @@ record keeps them, so a table made with them says so.
 Run: ``python studies/model_comparison.py --variants a_published,b_measurement`` (``make
 compare``). Writes ``studies/results/model_comparison/comparison.json`` and ``comparison.png``,
 with each variant's CV (and in-sample fit, if run here) in its own folder. ``--rebuild`` remakes
-the record from those folders without fitting.
+the record from those folders without fitting; ``--keep a_published,b_measurement`` keeps
+those variants' entries of the committed record beside the ones run now (each entry keeps its own
+``cv_sets`` and its records' commits).
 """
 
 from __future__ import annotations
@@ -199,7 +201,7 @@ def entry(
     fit_folder = in_sample_folder if in_sample_folder is not None else out / name / "fit"
     record = json.loads((fit_folder / "fit.json").read_text())
     cv = json.loads((out / name / "cv" / "cv.json").read_text())
-    per_leg = bool(record.get("per_leg"))
+    per_leg = bool(record.get("per_leg") or record.get("pooling"))  # per-leg values: the same-leg null
     nulls: dict[str, Any] = {"t10_null": "all legs"}
     if same_leg is not None:
         all_legs = sum(bool(r["t10_met"]) for r in cv["rows"])
@@ -275,6 +277,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=1, help="CV folds run in this many processes")
     ap.add_argument("--out", type=Path, default=OUT)
     ap.add_argument("--rebuild", action="store_true", help="remake the record from the folders; fit nothing")
+    ap.add_argument("--keep", default="", help="variants whose entries of the committed record stay (comma-separated)")
     a = ap.parse_args(argv)
     from stickjax.app.cli_common import enable_x64
     from stickjax.app.records import git_state, write_json
@@ -290,6 +293,17 @@ def main(argv: list[str] | None = None) -> int:
         _job(a.config, VARIANTS[n], a.sets)
     commit = git_state(ROOT)  # the code that runs: a long study must not name a commit made meanwhile
     walls: dict[str, Any] = {}
+    kept_names = [n for n in a.keep.split(",") if n and n not in names]
+    kept = []
+    if kept_names:  # earlier entries, each with its own cv_sets and records' commits
+        old = json.loads((a.out / "comparison.json").read_text())
+        kept = [v for v in old["variants"] if v["name"] in kept_names]
+        missing = sorted(set(kept_names) - {v["name"] for v in kept})
+        if missing:
+            raise SystemExit(f"--keep: {', '.join(missing)} not in {a.out / 'comparison.json'}")
+        for v in kept:
+            v.setdefault("cv_sets", old["cv_sets"])
+            v.setdefault("entry_commit", old.get("git_commit"))
     for n in names:
         if a.rebuild:  # the CV record remade from its folds (it names the folds' commit)
             from stickjax.app.cv_job import rebuild
@@ -301,9 +315,10 @@ def main(argv: list[str] | None = None) -> int:
     rec = {
         "study": "model comparison on held-out trial-legs (issue 33)",
         "config": str(a.config.relative_to(ROOT)) if a.config.is_relative_to(ROOT) else a.config.name,
-        "cv_sets": a.sets,
+        "cv_sets": a.sets if not kept else "per variant (each entry's cv_sets)",
         "bic_n": "the number of weighted residuals of the in-sample fit (n_bins + 4 per trial-leg)",
-        "variants": [
+        "variants": kept
+        + [
             entry(n, a.out, a.sets, folders[n], same_leg_nulls(a.out / n / "cv", _job(a.config, VARIANTS[n], a.sets)))
             | {"wall_s": walls.get(n)}
             for n in names

@@ -138,7 +138,7 @@ def test_the_committed_comparison_is_what_its_folds_and_the_recordings_give(mc, 
     rec = json.loads(open(path).read())
     for v in rec["variants"]:
         folder = mc.OUT / v["name"] / "cv"
-        job = mc._job(mc.CONFIG, mc.VARIANTS[v["name"]], rec["cv_sets"])
+        job = mc._job(mc.CONFIG, mc.VARIANTS[v["name"]], v["cv_sets"])
         again = mc.same_leg_nulls(folder, job)
         for row, fold in zip(again, v["same_leg_null"]):
             leg = row["held_out"].rsplit(":", 1)[1]
