@@ -105,3 +105,24 @@ def test_a_pooled_fit_recovers_each_legs_spring_from_data_made_by_variant_c(fe_m
     assert rec["pooling"]["sigma"] > 0 and set(rec["pooling"]["eta"][K]) == {"LM", "RM"}
     history = [row[0] for row in rec["loss_history"] if row[0] is not None]
     assert history[-1] < 0.1 * history[0], history
+
+
+def test_the_laplace_step_names_the_legs_deviations_and_their_coordinate():
+    """The Laplace record of a fit with pooled values (a quadratic loss, no runs): each leg's η
+    by name, trained as itself, and σ as ln σ; the intervals follow from the curvature."""
+    from stickjax.fit.uncertainty import laplace
+
+    constraints = {K: Positive(), **pooling.constraints((K,))}
+    free = {K: jnp.log(2700.0), pooling.SIGMA: jnp.log(0.25), pooling.eta_key(K): jnp.asarray([0.3, -0.3])}
+
+    def residuals(z):  # each free value's own unit-curvature residual about the point above
+        return jnp.concatenate([jnp.reshape(z[k] - free[k], -1) for k in sorted(z)])
+
+    rec = laplace(
+        lambda z: (0.5 * jnp.sum(residuals(z) ** 2), {}), residuals, free, constraints, ["T:LM", "T:RM"],
+        entries={pooling.eta_key(K): ["LM", "RM"]},
+    )  # fmt: skip
+    eta_lm = rec["values"][f"{pooling.eta_key(K)}[LM]"]
+    assert eta_lm["coordinate"] == "x" and eta_lm["value"] == pytest.approx(0.3)
+    assert eta_lm["interval_90"] == pytest.approx([0.3 - 1.6449, 0.3 + 1.6449], abs=1e-3)  # unit curvature
+    assert rec["values"][pooling.SIGMA]["coordinate"] == "ln x"

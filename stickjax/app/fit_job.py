@@ -260,10 +260,10 @@ def run_fit(
         log("stickjax: Laplace approximation at the optimum (Hessian and Gauss–Newton, forward mode)")
         try:
             uncertainty = fit_uncertainty(job, result, trial_data, log=log)
-        except RuntimeError as err:  # a flat direction or a non-finite Hessian: the fit itself stands
+        except Exception as err:  # a flat direction, a non-finite Hessian, or a bug: the fit itself stands
             log(f"stickjax: no Laplace intervals: {err}; the fit's record is written without them")
             uncertainty = {
-                "failed": str(err),
+                "failed": str(err) if isinstance(err, RuntimeError) else f"{type(err).__name__}: {err}",
                 "flat_direction": getattr(err, "direction", None),
                 "flat_eigenvalue": getattr(err, "eigenvalue", None),
             }

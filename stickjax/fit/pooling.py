@@ -41,8 +41,10 @@ DEFAULT_SD = 0.25
 
 
 def eta_key(path: str) -> str:
-    """The free key of the legs' standardised deviations of pooled ``path``."""
-    return f"pooling.eta[{path}]"
+    """The free key of the legs' standardised deviations of pooled ``path``
+    (``springs.k_extensor_extension`` → ``pooling.eta_springs_k_extensor_extension``: no
+    brackets, which name a value's entries in the Laplace record)."""
+    return "pooling.eta_" + path.replace(".", "_")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -164,7 +164,7 @@ def laplace(
             "se": abs(slope) * float(se_z[i]),
             "interval_90": [min(lo, hi), max(lo, hi)],
             "se_free": float(se_z[i]),
-            "coordinate": "ln x" if type(c).__name__ == "Positive" else "logit of the place in its bounds",
+            "coordinate": _COORDINATES.get(type(c).__name__, "x"),
         }
 
     # Identifiability: the Hessian's eigen-directions (Gauss–Newton's where H is indefinite).
@@ -234,7 +234,11 @@ def _short(name: str, constraint: Any) -> str:
     ``logit level_ns[…]``."""
     path, bracket, rest = name.partition("[")
     tail = path.split(".")[-1] + bracket + rest
-    return ("ln " if type(constraint).__name__ == "Positive" else "logit ") + tail
+    return {"Positive": "ln ", "Bounded": "logit "}.get(type(constraint).__name__, "") + tail
+
+
+#: the free coordinate of each constraint type (an unbounded value is trained as itself)
+_COORDINATES = {"Positive": "ln x", "Bounded": "logit of the place in its bounds"}
 
 
 def strongest_pairs(record: Mapping[str, Any], n: int = 3) -> list[tuple[str, str, float]]:
