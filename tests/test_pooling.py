@@ -81,15 +81,16 @@ def two_legs(fe_model):
 
 
 def test_a_pooled_fit_recovers_each_legs_spring_from_data_made_by_variant_c(fe_model, two_legs):
-    """Levenberg–Marquardt on the shared spring, the legs' deviations, their spread and the two
-    drive levels, from the calibrated value for both legs: each leg's spring comes out at the
-    value it was made with, and each trial-leg runs with its own leg's value."""
+    """Levenberg–Marquardt on the shared spring (under the published value's prior), the legs'
+    deviations, their spread and the two drive levels, from the calibrated value for both legs:
+    each leg's spring comes out at the value it was made with, and each trial-leg runs with its
+    own leg's value."""
     data, made = two_legs
     options = JointOptions(
         run=RunSettings(t_end_ms=5000.0, transient_ms=1500.0, rtol=1e-5, atol=1e-5),
         likelihood=LikelihoodSettings(n_boot=100), method="lm", n_starts=1, steps=8, screen_points=0,
     )  # fmt: skip
-    spec = JointSpec(shared={K: Positive()}, per_trial=LEVEL, pooled=(K,))
+    spec = JointSpec(shared={K: Positive()}, per_trial=LEVEL, pooled=(K,), priors={K: 0.25})
     subject = Subject(fe_model, commands(*FORWARD), DriveLine(FORWARD, angle_deg=0.0))
     result = joint_fit(subject, [data["LM"], data["RM"]], spec, options, levels0=[0.0, 0.0], progress=False)
     values = result.pooling["values"][K]
@@ -103,6 +104,12 @@ def test_a_pooled_fit_recovers_each_legs_spring_from_data_made_by_variant_c(fe_m
         assert float(get_values(result.leg_subject(leg), [K])[K]) == pytest.approx(values[leg], rel=1e-9)
     rec = result.to_json()
     assert rec["pooling"]["sigma"] > 0 and set(rec["pooling"]["eta"][K]) == {"LM", "RM"}
+    # the published value's prior acts on the shared (population) value, once; the legs'
+    # deviations and their spread have their own priors
+    eta, sigma = np.asarray(list(rec["pooling"]["eta"][K].values())), rec["pooling"]["sigma"]
+    shift = (np.log(rec["shared"][K]) - np.log(made["LM"])) / 0.25
+    expected = 0.5 * shift**2 + 0.5 * np.sum(eta**2) + 0.5 * (sigma / pooling.DEFAULT_SD) ** 2
+    assert rec["prior_nll"] == pytest.approx(expected, rel=1e-9)
     history = [row[0] for row in rec["loss_history"] if row[0] is not None]
     assert history[-1] < 0.1 * history[0], history
 

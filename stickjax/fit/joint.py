@@ -71,7 +71,8 @@ def _per_trial_runs(free: dict[str, jax.Array], args, static: _Static, measure):
     subject, targets, noise, n_used, _, phases, leg_index = args
     o = static.options
     shared = _values(free, static.shared)
-    per = _values(free, static.per_trial) | pooling.per_trial_values(free, static.pooled[0], shared, leg_index)
+    per = _values(free, static.per_trial)
+    runs = per | pooling.per_trial_values(free, static.pooled[0], shared, leg_index)  # not the priors': shared
     legs = _values(free, static.per_leg)
     offset, gain = per_trial_measurement(legs, leg_index)
     base = set_values(subject, shared)
@@ -83,7 +84,7 @@ def _per_trial_runs(free: dict[str, jax.Array], args, static: _Static, measure):
             target, sigma = targets_on_model_scale(target, sigma, off, g)
         return measure(traj, target, sigma, n, stance_margin_deg(trial.model, traj), ph)
 
-    return jax.vmap(one)(per, targets, noise, n_used, phases, offset, gain), {**shared, **per, **legs}
+    return jax.vmap(one)(runs, targets, noise, n_used, phases, offset, gain), {**shared, **per, **legs}
 
 
 def _nll_kwargs(static: _Static) -> dict[str, Any]:
