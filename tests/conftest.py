@@ -144,6 +144,7 @@ _HEAVY_FIRST = (
     "test_kernel.py",  # 46 s
     "test_targets_leg.py",  # 44 s
     "test_cmaes.py",  # 36 s
+    "test_pooling.py",  # 55 s on 2026-12-22 (a pooled LM fit): collected last, it ran last alone
 )
 
 
