@@ -1,7 +1,7 @@
 """Reversible constraints: how a fit trains a value in free (unconstrained) coordinates.
 
 :class:`Positive` trains ``log x``; :class:`Bounded` trains ``logit`` of the value's position in
-its interval. ``from_free(to_free(x)) == x``; ``check`` raises a ``ValueError`` naming the path.
+its interval; :class:`Unbounded` trains the value itself. ``from_free(to_free(x)) == x``; ``check`` raises a ``ValueError`` naming the path.
 """
 
 from __future__ import annotations
@@ -51,6 +51,21 @@ class Bounded:
             raise ValueError(f"'{path}' must lie in ({self.lower}, {self.upper}), got {x.tolist()}")
 
 
-Constraint = Positive | Bounded
+@dataclasses.dataclass(frozen=True)
+class Unbounded:
+    """A real value trained as itself (the standardised deviations η)."""
 
-__all__ = ["Bounded", "Constraint", "Positive"]
+    def to_free(self, x):
+        return jnp.asarray(x)
+
+    def from_free(self, z):
+        return z
+
+    def check(self, path: str, x: np.ndarray) -> None:
+        if not np.all(np.isfinite(x)):
+            raise ValueError(f"'{path}' must be finite, got {np.asarray(x).tolist()}")
+
+
+Constraint = Positive | Bounded | Unbounded
+
+__all__ = ["Bounded", "Constraint", "Positive", "Unbounded"]

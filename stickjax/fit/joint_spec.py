@@ -78,7 +78,7 @@ class JointSpec:
     def check(self) -> None:
         """Raise ``ValueError`` naming the entry for an inconsistent spec."""
         check_per_leg(self.per_leg)
-        check_pooled(self.pooled, self.pooling_sd, self.shared, self.per_trial)
+        check_pooled(self.pooled, self.pooling_sd, self.shared)
         on_legs = sorted(set(self.priors) & set(self.per_leg))
         if on_legs:
             raise ValueError(f"priors on the per-leg values {', '.join(on_legs)} are not supported")

@@ -25,14 +25,13 @@ Free-coordinate keys: :data:`SIGMA` (``log σ``) and :func:`eta_key` of each poo
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Mapping, Sequence
 from typing import Any
 
 import jax.numpy as jnp
 import numpy as np
 
-from stickjax.fit.constraints import Positive
+from stickjax.fit.constraints import Positive, Unbounded
 
 #: the free key of the pooling scale σ (trained as log σ)
 SIGMA = "pooling.sigma"
@@ -47,22 +46,7 @@ def eta_key(path: str) -> str:
     return "pooling.eta_" + path.replace(".", "_")
 
 
-@dataclasses.dataclass(frozen=True)
-class Unbounded:
-    """A real value trained as itself (the standardised deviations η)."""
-
-    def to_free(self, x):
-        return jnp.asarray(x)
-
-    def from_free(self, z):
-        return z
-
-    def check(self, path: str, x: np.ndarray) -> None:
-        if not np.all(np.isfinite(x)):
-            raise ValueError(f"'{path}' must be finite, got {np.asarray(x).tolist()}")
-
-
-def check_pooled(pooled: Sequence[str], sd: float, shared: Mapping[str, Any], per_trial: Mapping[str, Any]) -> None:
+def check_pooled(pooled: Sequence[str], sd: float, shared: Mapping[str, Any]) -> None:
     """Raise ``ValueError`` for a pooled path that is not shared, or a scale that is not > 0."""
     stray = sorted(set(pooled) - set(shared))
     if stray:
@@ -150,7 +134,6 @@ def leg_values(entry: Mapping[str, Any], leg: str) -> dict[str, float]:
 __all__ = [
     "DEFAULT_SD",
     "SIGMA",
-    "Unbounded",
     "check_pooled",
     "constraints",
     "eta_key",
