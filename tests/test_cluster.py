@@ -21,7 +21,7 @@ import pytest
 from conftest import ROOT, SMALL_FIT
 
 from stickjax.app.cli import main
-from stickjax.app.cluster import ClusterSettings, child_argv, settings_from
+from stickjax.app.cluster import ClusterSettings, child_argv, child_env, settings_from
 from stickjax.app.outputs import chunks_path
 from stickjax.fit import processes
 from stickjax.fit.sweep_store import ChunkStore
@@ -89,6 +89,12 @@ def test_cluster_settings_from_flags_and_the_environment():
         settings_from(_args(distributed=True), {"JAX_NUM_PROCESSES": "two"})
     assert child_argv(["sweep", "c.toml", "--local-processes", "2", "--out", "o"]) == ["sweep", "c.toml", "--out", "o"]
     assert child_argv(["fit", "--local-processes=3", "c.toml"]) == ["fit", "c.toml"]
+
+
+def test_a_local_clusters_processes_keep_the_xla_flags_but_a_forced_device_count():
+    env = child_env({"XLA_FLAGS": "--xla_force_host_platform_device_count=4 --xla_cpu_use_fusion_emitters=false"})
+    assert env["XLA_FLAGS"] == "--xla_cpu_use_fusion_emitters=false" and env["PYTHONUNBUFFERED"] == "1"
+    assert "XLA_FLAGS" not in child_env({"XLA_FLAGS": "--xla_force_host_platform_device_count=2"})
 
 
 def test_a_chunk_store_of_another_sweep_is_refused_and_a_torn_chunk_runs_again(tmp_path):

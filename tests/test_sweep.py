@@ -97,7 +97,8 @@ print(json.dumps({"n_devices": res.n_devices, "jax_devices": jax.local_device_co
 
 
 def test_sharded_over_four_forced_cpu_devices_equals_one(fe_model):
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4", "JAX_PLATFORMS": "cpu"}
+    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=4"  # the suite's flags too
+    env = {**os.environ, "XLA_FLAGS": flags.strip(), "JAX_PLATFORMS": "cpu"}
     params = os.path.join(ROOT, "configs", "params", "fe.toml")
     proc = subprocess.run(
         [sys.executable, "-c", FORCED, params, json.dumps(AXES)], env=env, capture_output=True, text=True, timeout=600

@@ -27,7 +27,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 ENV = ("JAX_COORDINATOR_ADDRESS", "JAX_NUM_PROCESSES", "JAX_PROCESS_ID")
 
@@ -117,6 +117,16 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def child_env(environ: Mapping[str, str]) -> dict[str, str]:
+    """The environment of a local cluster's processes: ``environ`` unbuffered, with one CPU
+    device per process (a forced host device count is dropped; other XLA flags are kept)."""
+    env = {**environ, "PYTHONUNBUFFERED": "1"}
+    flags = [f for f in env.pop("XLA_FLAGS", "").split() if not f.startswith("--xla_force_host_platform_device_count")]
+    if flags:
+        env["XLA_FLAGS"] = " ".join(flags)
+    return env
+
+
 def launch_local(argv: Sequence[str], n: int, log: Callable[[str], None]) -> int:
     """Run ``stickjax ARGV`` as ``n`` processes on 127.0.0.1 and wait for them.
 
@@ -129,8 +139,7 @@ def launch_local(argv: Sequence[str], n: int, log: Callable[[str], None]) -> int
         log("stickjax: error: --local-processes must be ≥ 1")
         return 2
     port = free_port()
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    env.pop("XLA_FLAGS", None)  # one CPU device per process
+    env = child_env(os.environ)
     children = []
     for i in range(n):
         cmd = [sys.executable, "-m", "stickjax.app.cli", *argv]
