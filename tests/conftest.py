@@ -2,16 +2,6 @@
 
 import os
 
-# XLA's CPU back end compiles loop fusions with its older emitters: the suite is compile-bound
-# (46 % of its worker-seconds were XLA compiles, 2026-12-21), and with the newer fusion emitters
-# off the same programs compile in about 0.6 of the time (`benchmarks/xla_cpu_flags.py`). Set
-# here, before JAX starts, and inherited by every process a test starts. The results do not
-# depend on it: the suite passes either way.
-# XLA_FLAGS that name the flag already (either value) are left as they are.
-TEST_XLA_FLAGS = "--xla_cpu_use_fusion_emitters=false"
-if TEST_XLA_FLAGS.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {TEST_XLA_FLAGS}".strip()
-
 # One compilation cache on disk for every pytest-xdist worker, every process a test starts and
 # every later run: the tests compile many of the same programs (the FE system's and the leg's
 # solves, often from closures made anew), and whoever needs one again reads it instead of
