@@ -110,6 +110,39 @@ def figure(line: dict, plane: dict, levels: np.ndarray, taus: list[float], fitte
     plt.close(fig)
 
 
+def loss_scan(rec: dict, levels: np.ndarray) -> dict:
+    """The job's own likelihood terms (``configs/fit_fti.toml``, the recorded data) of each
+    trial-leg at the fit's shared values, with every trial-leg's drive level set to each of
+    ``levels`` in turn: what the loss says at the level that matches a recorded period."""
+    import jax.numpy as jnp
+
+    from stickjax.fit.joint import joint_loss_function
+    from stickjax.fit.likelihood import trial_likelihood_data
+    from stickjax.io.job_files import load_fit_job
+    from stickjax.io.recordings import load_trial
+
+    job = load_fit_job(ROOT / "configs/fit_fti.toml", [])
+    trials = [load_trial(name, leg, root=job.data_root) for name, leg in job.fit]
+    labels = [f"{name}:{leg}" for name, leg in job.fit]
+    data = [trial_likelihood_data(t, job.options.likelihood) for t in trials]
+    model, _ = job.load_model()
+    loss_fn, _, _ = joint_loss_function(job.subject(model), data, job.spec, job.options)
+    free = {p: jnp.asarray(c.to_free(jnp.asarray(rec["shared"][p]))) for p, c in job.spec.shared.items()}
+    level = job.spec.per_trial["drive.level_ns"]
+    inside = levels[np.abs(levels) < 0.08 - 1e-9]  # the constraint's open interval
+
+    def at(v):
+        _, aux = loss_fn({**free, "drive.level_ns": jnp.full(len(labels), level.to_free(v))})
+        return aux["terms"]
+
+    terms = jax.jit(jax.vmap(at))(jnp.asarray(inside))
+    return {
+        "levels_ns": inside.tolist(),
+        "fitted_level_ns": dict(zip(labels, rec["per_trial"]["drive.level_ns"])),
+        "terms": {k: {lab: np.asarray(v)[:, i].tolist() for i, lab in enumerate(labels)} for k, v in terms.items()},
+    }
+
+
 def _fitted_index(factors: str) -> int:
     """Which of ``--tau-factors`` is the fitted τ_h,max itself (1.0), else the first."""
     f = _floats(factors)
@@ -118,11 +151,13 @@ def _fitted_index(factors: str) -> int:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
-    ap.add_argument("--levels", default=",".join(f"{x:.3f}" for x in np.linspace(-0.25, 0.25, 41)))
+    coarse, fine = np.linspace(-0.25, 0.25, 41), np.linspace(-0.08, 0.08, 81)  # fine inside the fit's bounds
+    ap.add_argument("--levels", default=",".join(f"{x:.4f}" for x in np.union1d(coarse.round(4), fine.round(4))))
     ap.add_argument("--tau-factors", default="0.7,1.0,1.4,1.8", help="τ_h,max as multiples of the fitted one")
     ap.add_argument("--g5", default=",".join(f"{x:.3f}" for x in np.linspace(0.05, 0.45, 21)))
     ap.add_argument("--g6", default=",".join(f"{x:.3f}" for x in np.linspace(0.0, 0.3, 16)))
     ap.add_argument("--backend", default="numba", help="sweep backend (numba, vmap)")
+    ap.add_argument("--no-loss-scan", dest="loss_scan", action="store_false", help="skip the likelihood's level scan")
     ap.add_argument("--out", default=str(ROOT / "studies/results/period_reach.json"))
     args = ap.parse_args(argv)
     rec = json.loads((FIT / "fit.json").read_text())
@@ -161,8 +196,8 @@ def main(argv=None) -> int:
     plane = run_sweep(
         model, {"commands.g_app5_ns": np.asarray(_floats(args.g5)), "commands.g_app6_ns": np.asarray(_floats(args.g6)),
                 "cpg.tau_h_max_ms": np.asarray([fitted_tau])}, run, args.backend)  # fmt: skip
+    scan = loss_scan(rec, levels) if args.loss_scan else None
     wall = time.perf_counter() - t0
-
     per_tau = {}
     for tau in taus:
         sel = np.isclose(line["cpg.tau_h_max_ms"], tau)
@@ -193,6 +228,7 @@ def main(argv=None) -> int:
             **reach(plane["period_ms"], plane["oscillating"]),
         },
         "n_failed_line": int(np.sum(~line["ok"])),
+        "loss_scan": scan,
         "wall_time_s": wall,
         "backend": args.backend,
         "versions": versions(),
