@@ -73,38 +73,82 @@ def reach(periods: np.ndarray, oscillating: np.ndarray) -> dict:
     return got
 
 
-def figure(line: dict, plane: dict, levels: np.ndarray, taus: list[float], fitted_tau: float, path: Path) -> None:
+def summary(line: dict, scan: dict | None, rec: dict, fitted_tau: float) -> dict:
+    """Per trial-leg, at the fit's shared values (the fitted τ_h,max): the levels inside the
+    fit's bounds whose period is within 5 % of the recording's, and (with the loss scan) the
+    trial-leg's NLL at its fitted level, at the best of those levels and at the best scanned
+    level."""
+    sel = np.isclose(line["cpg.tau_h_max_ms"], fitted_tau) & (np.abs(line["level_ns"]) < 0.08 - 1e-9)
+    lv, p = line["level_ns"][sel], np.where(line["oscillating"][sel], line["period_ms"][sel], np.nan)
+    out = {}
+    for k, v in RECORDED_MS.items():
+        hit = np.abs(p / v - 1.0) <= MATCH
+        row: dict = {"recorded_period_ms": v, "matched_levels_ns": lv[hit].tolist()}
+        row["fitted_level_ns"] = rec["per_trial"]["drive.level_ns"][list(RECORDED_MS).index(k)]
+        row["nll_at_fitted_level"] = float(sum(rec["nll_terms_per_trial"][k].values()))
+        if scan is not None:
+            levels = np.asarray(scan["levels_ns"])
+            nll = sum(np.asarray(t[k]) for t in scan["terms"].values())
+            row["nll_min_scanned"] = float(np.nanmin(nll))
+            row["level_of_nll_min_ns"] = float(levels[np.nanargmin(nll)])
+            at = np.isin(levels.round(6), lv[hit].round(6))
+            row["nll_min_at_matched_period"] = float(np.nanmin(nll[at])) if at.any() else None
+            if at.any():
+                best = levels[at][np.nanargmin(nll[at])]
+                row["level_of_nll_min_at_matched_period_ns"] = float(best)
+                row["terms_at_that_level"] = {
+                    t: float(np.asarray(vals[k])[levels == best][0]) for t, vals in scan["terms"].items()
+                }
+            row["terms_at_fitted_level"] = rec["nll_terms_per_trial"][k]
+        out[k] = row
+    return out
+
+
+def figure(
+    line: dict, plane: dict, scan: dict | None, rows: dict, taus: list[float], fitted_tau: float, path: Path
+) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.2))
+    fig, (a, b, c) = plt.subplots(1, 3, figsize=(16, 4.4))
     for tau in taus:
         sel = np.isclose(line["cpg.tau_h_max_ms"], tau)
         p = np.where(line["oscillating"][sel], line["period_ms"][sel], np.nan)
-        a.plot(
-            line["level_ns"][sel],
-            p,
-            "o-",
-            ms=3,
-            label=f"τ_h,max {tau:.0f} ms" + (" (fitted)" if np.isclose(tau, fitted_tau) else ""),
-        )
-    for k, v in RECORDED_MS.items():
-        a.axhline(v, color="k", lw=0.8, ls="--")
-        a.text(levels[0], v, k.split("_", 2)[-1], fontsize=7, va="bottom")
-    a.axvspan(-0.08, 0.08, color="0.9", zorder=0, label="the fit's level bounds")
-    a.set(xlabel="drive level along the fitted line (nS)", ylabel="γ period (ms)", title="along the fitted drive line")
+        label = f"τ_h,max {tau:.0f} ms" + (" (fitted)" if np.isclose(tau, fitted_tau) else "")
+        a.plot(line["level_ns"][sel], p, "o-", ms=2.5, label=label)
+    for v in sorted(set(RECORDED_MS.values())):
+        a.axhline(v, color="k", lw=0.7, ls="--")
+    a.text(0.01, 0.02, "dashed: the recorded periods (825, 850, 1395, 1430 ms)", transform=a.transAxes, fontsize=7)
+    osc = line["level_ns"][line["oscillating"]]
+    a.set_xlim(osc.min() - 0.01, osc.max() + 0.01) if osc.size else None
+    a.axvline(-0.08, color="0.5", lw=0.8)
+    a.axvline(0.08, color="0.5", lw=0.8)
+    a.set(xlabel="drive level along the fitted line (nS; grey: the fit's bounds)", ylabel="γ period (ms)")
+    a.set_title("periods along the fitted drive line (no oscillation outside)", fontsize=10)
     a.legend(fontsize=7)
     g5, g6 = np.unique(plane["commands.g_app5_ns"]), np.unique(plane["commands.g_app6_ns"])
     p = np.where(plane["oscillating"], plane["period_ms"], np.nan).reshape(g5.size, g6.size)
     m = b.pcolormesh(g5, g6, p.T, shading="nearest", cmap="viridis")
     fig.colorbar(m, ax=b, label="γ period (ms); white: no oscillation")
-    cs = b.contour(g5, g6, p.T, levels=sorted(set(RECORDED_MS.values())), colors="w", linewidths=0.8)
-    b.clabel(cs, fmt="%.0f", fontsize=7)
     b.plot(line["g5_line"], line["g6_line"], "r-", lw=1, label="the fitted line, ±0.08 nS")
-    b.set(xlabel="g_app5 (nS)", ylabel="g_app6 (nS)", title=f"the drive plane, τ_h,max {fitted_tau:.0f} ms")
+    b.set(xlabel="g_app5 (nS)", ylabel="g_app6 (nS)")
+    b.set_title(f"the drive plane, τ_h,max {fitted_tau:.0f} ms (fitted)", fontsize=10)
     b.legend(fontsize=7, loc="upper right")
+    if scan is not None:
+        levels = np.asarray(scan["levels_ns"])
+        for k, row in rows.items():
+            nll = sum(np.asarray(t[k]) for t in scan["terms"].values())
+            (ln,) = c.semilogy(levels, nll, lw=1, label=k.split("_", 2)[-1])
+            hit = np.isin(levels.round(6), np.round(row["matched_levels_ns"], 6))
+            c.semilogy(levels[hit], nll[hit], "o", ms=3, color=ln.get_color())
+            c.semilogy(
+                [row["fitted_level_ns"]], [row["nll_at_fitted_level"]], "*", ms=11, color=ln.get_color(), mec="k"
+            )
+        c.set(xlabel="drive level (nS), every trial-leg at the fit's shared values", ylabel="the trial-leg's NLL")
+        c.set_title("the likelihood (dots: period within 5 %; star: the fit)", fontsize=10)
+        c.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -228,6 +272,7 @@ def main(argv=None) -> int:
             **reach(plane["period_ms"], plane["oscillating"]),
         },
         "n_failed_line": int(np.sum(~line["ok"])),
+        "trial_legs": summary(line, scan, rec, taus[_fitted_index(args.tau_factors)]),
         "loss_scan": scan,
         "wall_time_s": wall,
         "backend": args.backend,
@@ -237,8 +282,8 @@ def main(argv=None) -> int:
     dest = Path(args.out)
     dest.parent.mkdir(parents=True, exist_ok=True)
     write_json(dest, out)
-    figure(line, plane, levels, taus, taus[_fitted_index(args.tau_factors)], dest.with_suffix(".png"))
-    print(json.dumps({k: out[k] for k in ("line", "plane")}, default=str)[:3000])
+    figure(line, plane, scan, out["trial_legs"], taus, taus[_fitted_index(args.tau_factors)], dest.with_suffix(".png"))
+    print(json.dumps(out["trial_legs"], indent=1))
     return 0
 
 
