@@ -138,11 +138,26 @@ def check_remaining(path: Path) -> list[str]:
     return problems
 
 
+def check_period_reach(path: Path) -> list[str]:
+    """The period-reach study (``studies/period_reach.py``): each trial-leg's summary (the
+    levels that match its recorded period, the NLL there and at the fit) from the record's own
+    scans and the fit record it names."""
+    record = json.loads(path.read_text())
+    again = _study("period_reach").trial_legs_of_record(record)
+    name = _name(path)
+    return [
+        f"{name}: trial_legs[{k!r}] differs from what its scans give"
+        for k in record["trial_legs"]
+        if not _same(record["trial_legs"][k], again.get(k))
+    ]
+
+
 CHECKS = {
     "cv.json": check_cv,
     "coverage.json": check_coverage,
     "random_parameters_remaining.json": check_remaining,
     "random_parameters_leg_remaining.json": check_remaining,
+    "period_reach.json": check_period_reach,
 }
 
 
