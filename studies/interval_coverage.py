@@ -56,13 +56,14 @@ def truth_factors(k: int, priors: dict[str, float]) -> dict[str, float]:
     return {p: float(np.exp(sd * rng.standard_normal())) for p, sd in sorted(priors.items())}
 
 
-def one(k: int, durations: list[float], out: Path) -> dict:
+def one(k: int, durations: list[float], out: Path, job_sets: list[str] | None = None) -> dict:
     from stickjax.io.job_files import load_fit_job
 
     priors = load_fit_job(CFG).spec.priors
     factors = truth_factors(k, priors)
     table = "{ " + ", ".join(f'"{p}" = {v!r}' for p, v in factors.items()) + " }"
     sets = [f"synthetic.truth_factors={table}", f"synthetic.seed={k}", f"synthetic.durations_ms={durations!r}"]
+    sets += job_sets or []  # e.g. solver.backend="numba": the same job on a faster path
     cmd = [sys.executable, "-m", "stickjax.app.cli", "fit", str(CFG), "--data", str(out / "no-data")]
     cmd += ["--synthetic-if-missing", "--no-figure", "--no-progress", "--out", str(out / f"fit_{k}")]
     cmd += [x for s in sets for x in ("--set", s)]
@@ -97,7 +98,15 @@ def one(k: int, durations: list[float], out: Path) -> dict:
     }
 
 
-def run_part(first: int, n: int, workers: int, durations: list[float], part: Path) -> None:
+def git_state() -> dict:
+    from stickjax.app.records import git_state as state
+
+    return state()
+
+
+def run_part(
+    first: int, n: int, workers: int, durations: list[float], part: Path, job_sets: list[str] | None = None
+) -> None:
     """Fit data sets ``first … first + n − 1``; the part file is rewritten (atomically) as each
     finishes, so a run stopped early keeps the finished ones."""
     part.parent.mkdir(parents=True, exist_ok=True)
@@ -105,12 +114,14 @@ def run_part(first: int, n: int, workers: int, durations: list[float], part: Pat
         "first": first,
         "n": n,
         "durations_ms": durations,
+        "job_sets": job_sets or [],
+        **git_state(),  # the commit the part started at (each fit job records its own too)
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
         "datasets": [],
     }
     with tempfile.TemporaryDirectory() as tmp:
         with concurrent.futures.ThreadPoolExecutor(workers) as pool:
-            futures = [pool.submit(one, k, durations, Path(tmp)) for k in range(first, first + n)]
+            futures = [pool.submit(one, k, durations, Path(tmp), job_sets) for k in range(first, first + n)]
             for f in concurrent.futures.as_completed(futures):
                 record["datasets"].append(f.result())
                 record["datasets"].sort(key=lambda d: d["dataset"])
@@ -149,6 +160,8 @@ def combine(parts: list[Path], out: Path) -> None:
         "design": (__doc__ or "").split("\n\n")[1],
         "datasets": datasets,
         "versions": versions(),
+        "parts_git_commits": sorted({str(json.loads(p.read_text()).get("git_commit")) for p in parts}),
+        **git_state(),
     }
     out.write_text(json.dumps(record, indent=1))
     print(
@@ -166,6 +179,7 @@ def main() -> None:
     ap.add_argument("--durations-ms", type=float, nargs="*", default=None)
     ap.add_argument("--part", type=Path, default=ROOT / "studies" / "results" / "coverage_parts" / "part.json")
     ap.add_argument("--combine", type=Path, nargs="*", default=None)
+    ap.add_argument("--job-set", action="append", default=[], help="a --set passed on to every fit job")
     ap.add_argument("--out", type=Path, default=ROOT / "studies" / "results" / "coverage.json")
     a = ap.parse_args()
     if a.combine is not None:
@@ -174,7 +188,7 @@ def main() -> None:
     durations = a.durations_ms or recorded_durations_ms()
     if not durations:
         sys.exit("give --durations-ms (the recorded trials' lengths): the data are not here")
-    run_part(a.first, a.n, a.workers, list(durations), a.part)
+    run_part(a.first, a.n, a.workers, list(durations), a.part, a.job_set)
 
 
 if __name__ == "__main__":
