@@ -88,7 +88,7 @@ def summary(line: dict, scan: dict | None, rec: dict, fitted_tau: float) -> dict
         row["nll_at_fitted_level"] = float(sum(rec["nll_terms_per_trial"][k].values()))
         if scan is not None:
             levels = np.asarray(scan["levels_ns"])
-            nll = sum(np.asarray(t[k]) for t in scan["terms"].values())
+            nll = np.sum([np.asarray(t[k]) for t in scan["terms"].values()], axis=0)
             row["nll_min_scanned"] = float(np.nanmin(nll))
             row["level_of_nll_min_ns"] = float(levels[np.nanargmin(nll)])
             at = np.isin(levels.round(6), lv[hit].round(6))
@@ -156,7 +156,7 @@ def figure(
     if scan is not None:
         levels = np.asarray(scan["levels_ns"])
         for k, row in rows.items():
-            nll = sum(np.asarray(t[k]) for t in scan["terms"].values())
+            nll = np.sum([np.asarray(t[k]) for t in scan["terms"].values()], axis=0)
             (ln,) = c.semilogy(levels, nll, lw=1, label=k.split("_", 2)[-1])
             hit = np.isin(levels.round(6), np.round(row["matched_levels_ns"], 6))
             c.semilogy(levels[hit], nll[hit], "o", ms=3, color=ln.get_color())

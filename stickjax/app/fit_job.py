@@ -11,13 +11,14 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import jax
 import numpy as np
 
+from stickjax.analysis.trial_leg import TrialLegSummary
 from stickjax.app.fit_laplace import fit_uncertainty
 from stickjax.app.records import git_state, versions, write_json
 from stickjax.fit import pooling
@@ -29,6 +30,7 @@ from stickjax.fit.heldout import (
     plain,
     pooled_null,
     split_half_ceiling,
+    summary_of,
     t10_verdict,
     t10b_verdict,
     trial_metrics,
@@ -106,14 +108,14 @@ def _load(entries: list[tuple[str, str]], root) -> list[RecordedTrial]:
     return out
 
 
-def _likelihood_data(trials: list[RecordedTrial], options: JointOptions):
+def _likelihood_data(trials: Sequence[RecordedTrial | TrialLegSummary], options: JointOptions):
     return [trial_likelihood_data(t, options.likelihood) for t in trials]
 
 
 def predict_heldout(
     subject: Subject,
     level_constraint,
-    trial: RecordedTrial,
+    trial: RecordedTrial | TrialLegSummary,
     options: JointOptions,
     train_waveform_rmse_deg: float,
     null: dict[str, Any],
@@ -123,7 +125,9 @@ def predict_heldout(
     """T10 on one held-out trial-leg: refit its drive level **to its period only**, everything
     else frozen; then its errors (on the recording's scale where the fit has a measurement
     model: its leg's ``(offset_deg, gain)``), the null's, the split-half ceiling and the verdict.
-    A fit with per-leg values passes its leg's null and, reported beside it, ``all_legs_null``."""
+    A fit with per-leg values passes its leg's null and, reported beside it, ``all_legs_null``.
+    The recording is segmented once (:func:`stickjax.fit.heldout.summary_of`)."""
+    trial = summary_of(trial, options.likelihood)
     data = trial_likelihood_data(trial, options.likelihood)
     level, refit = refit_drive(subject, level_constraint, data, options)
     s = set_values(subject, {LEVEL: level})
@@ -228,9 +232,12 @@ def run_fit(
             f"recorded data not found: {data_root(root) / DATASET / 'csv'} does not exist "
             "(set STICKJAX_DATA, pass --data, or use --synthetic-if-missing)"
         )
-    trial_data = _likelihood_data(fit_trials, job.options)  # raises before any fitting
+    # each recording segmented and summarised once, for the likelihood, the metrics and the nulls
+    fit_legs = [summary_of(t, job.options.likelihood) for t in fit_trials]
+    held_legs = [summary_of(t, job.options.likelihood) for t in held_out]
+    trial_data = _likelihood_data(fit_legs, job.options)  # raises before any fitting
     legs = legs_of(trial_data)[0]
-    for t in held_out:
+    for t in held_legs:
         trial_likelihood_data(t, job.options.likelihood)
         if (job.spec.per_leg or job.spec.pooled) and leg_of(t.label) not in legs:
             raise DataError(
@@ -279,22 +286,22 @@ def run_fit(
     # (the batch agrees to the solver's tolerance, not bit for bit).
     gaits: list[Any] = [None] * len(subjects)
     if jax.default_backend() != "cpu" and not result.pooling:  # one model for all: not with per-leg mechanics
-        gaits = evaluation_runs(result.subject.model, [s.effective_commands() for s in subjects], fit_trials, lk, run)
-    for s, trial, gait in zip(subjects, fit_trials, gaits):
+        gaits = evaluation_runs(result.subject.model, [s.effective_commands() for s in subjects], fit_legs, lk, run)
+    for s, trial, leg, gait in zip(subjects, fit_trials, fit_legs, gaits):
         on_leg = leg_measurement(result.per_leg, trial.label)
-        metrics, arrays = trial_metrics(s.model, s.effective_commands(), trial, lk, run, gait=gait, measurement=on_leg)
+        metrics, arrays = trial_metrics(s.model, s.effective_commands(), leg, lk, run, gait=gait, measurement=on_leg)
         evaluations.append(("fit", plain({"role": "fit", **metrics}), arrays, trial))
     rmse = [m["waveform_rmse_deg"] for _, m, _, _ in evaluations if m["waveform_rmse_deg"] is not None]
     train_rmse = float(np.mean(rmse)) if rmse else float("nan")
-    null = pooled_null(fit_trials, lk)
-    by_leg = leg_nulls(fit_trials, lk) if job.spec.per_leg or job.spec.pooled else None  # per leg: its leg's null
-    for trial in held_out:
+    null = pooled_null(fit_legs, lk)
+    by_leg = leg_nulls(fit_legs, lk) if job.spec.per_leg or job.spec.pooled else None  # per leg: its leg's null
+    for trial, held_leg in zip(held_out, held_legs):
         on_leg = leg_measurement(result.per_leg, trial.label)
         own, beside = (null, None) if by_leg is None else (by_leg[leg_of(trial.label)], null)
         metrics, arrays = predict_heldout(
             result.leg_subject(leg_of(trial.label)),
             job.level_constraint,
-            trial,
+            held_leg,
             job.options,
             train_rmse,
             own,

@@ -21,17 +21,9 @@ from typing import Any
 import numpy as np
 
 from stickjax.analysis.evaluation import T10_FLEXION, T10_RANGE_DEG, compare
-from stickjax.analysis.steps import (
-    Steps,
-    concat_steps,
-    gait_phases,
-    phase_difference,
-    segment_steps,
-    summarize_steps,
-    trial_steps,
-)
-from stickjax.fit.likelihood import LikelihoodSettings, step_cycles
-from stickjax.fit.losses import rise_aligned_cycle
+from stickjax.analysis.steps import Steps, concat_steps, gait_phases, phase_difference, segment_steps, summarize_steps
+from stickjax.analysis.trial_leg import TrialLegSummary, as_summary, rise_aligned_cycle, step_cycles
+from stickjax.fit.likelihood import LikelihoodSettings
 from stickjax.fit.measurement import on_recording_angle
 from stickjax.io.recordings import RecordedTrial
 from stickjax.model.numerics import finite_or_none
@@ -66,22 +58,28 @@ def waveform_rmse_deg(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(np.asarray(a) - np.asarray(b)))))
 
 
-def _steps(trial: RecordedTrial, settings: LikelihoodSettings) -> Steps:
-    return trial_steps(trial, threshold_deg=settings.step_threshold_deg)
+#: A recorded trial-leg, or its summary made once (:mod:`stickjax.analysis.trial_leg`).
+TrialLeg = RecordedTrial | TrialLegSummary
+
+
+def summary_of(trial: TrialLeg, settings: LikelihoodSettings) -> TrialLegSummary:
+    """The trial-leg's summary at the likelihood's segmentation settings (made here from a
+    recording; a summary made already is used as it is)."""
+    return as_summary(trial, settings.step_threshold_deg, settings.n_bins)
 
 
 def _t_end_ms(period_ms: float, run: RunSettings) -> float:
     return run.transient_ms + max(7000.0, 8 * period_ms)
 
 
-def evaluation_t_end_ms(trial: RecordedTrial, settings: LikelihoodSettings, run: RunSettings) -> float:
+def evaluation_t_end_ms(trial: TrialLeg, settings: LikelihoodSettings, run: RunSettings) -> float:
     """How long a trial-leg's evaluation run is: the transient plus eight recorded periods (at
     least 7 s)."""
-    return _t_end_ms(summarize_steps(_steps(trial, settings)).period_ms, run)
+    return _t_end_ms(summary_of(trial, settings).summary.period_ms, run)
 
 
 def evaluation_runs(
-    model, commands: Sequence[Any], trials: Sequence[RecordedTrial], settings: LikelihoodSettings, run: RunSettings
+    model, commands: Sequence[Any], trials: Sequence[TrialLeg], settings: LikelihoodSettings, run: RunSettings
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """The evaluation runs of many trial-legs as one ``vmap`` over their commands (one run at a
     time is slow on a GPU): per trial-leg ``(t_ms, γ_deg, stance)`` from the transient to its
@@ -134,7 +132,7 @@ def _model_run(model, commands, t_end_ms: float, run: RunSettings) -> tuple[np.n
 def trial_metrics(
     model,
     commands,
-    trial: RecordedTrial,
+    trial: TrialLeg,
     settings: LikelihoodSettings,
     run: RunSettings,
     *,
@@ -151,25 +149,24 @@ def trial_metrics(
     ``flexion_onset_phase_error`` and ``extension_onset_phase_error`` (cycles, on the circle)
     and ``duty_factor_error``.
     """
-    rec_steps = _steps(trial, settings)
-    rec = summarize_steps(rec_steps)
+    leg = summary_of(trial, settings)
+    rec = leg.summary
     if gait is None:
         gait = _model_run(model, commands, _t_end_ms(rec.period_ms, run), run)
     t, g = gait[0], on_recording_angle(gait[1], measurement)
     stance = gait[2] if len(gait) > 2 else None
     mod_steps = segment_steps(t, g, stance, threshold_deg=settings.step_threshold_deg)
     mod = summarize_steps(mod_steps)
-    metrics = {"trial": trial.label, "synthetic": trial.synthetic, **compare(mod, rec)}
-    if stance is not None and trial.stance is not None:
-        metrics.update(phase_errors(gait_phases(mod_steps), gait_phases(rec_steps)))
-    rec_cycle = mean_cycle(trial.t_ms, trial.gamma_deg, rec_steps, settings.n_bins)
+    metrics = {"trial": leg.label, "synthetic": leg.trial.synthetic, **compare(mod, rec)}
+    if stance is not None and leg.gait_phases is not None:
+        metrics.update(phase_errors(gait_phases(mod_steps), leg.gait_phases))
+    rec_cycle = leg.mean_cycle_deg
     arrays: dict[str, np.ndarray] = {"model_t_ms": t, "model_gamma_deg": g, "recorded_cycle_deg": rec_cycle}
     if stance is not None:
         arrays["model_stance"] = np.asarray(stance, np.int8)
-    band = np.stack(
-        [rise_aligned_cycle(c) for c in step_cycles(trial.t_ms, trial.gamma_deg, rec_steps, settings.n_bins)]
+    arrays["recorded_cycle_lo_deg"], arrays["recorded_cycle_hi_deg"] = np.percentile(
+        leg.aligned_cycles_deg, [10, 90], axis=0
     )
-    arrays["recorded_cycle_lo_deg"], arrays["recorded_cycle_hi_deg"] = np.percentile(band, [10, 90], axis=0)
     if len(mod_steps) >= 1:
         arrays["model_cycle_deg"] = mean_cycle(t, g, mod_steps, settings.n_bins)
         metrics["waveform_rmse_deg"] = waveform_rmse_deg(arrays["model_cycle_deg"], rec_cycle)
@@ -195,16 +192,16 @@ def phase_errors(model: dict[str, float], recorded: dict[str, float], prefix: st
     return out
 
 
-def pooled_null(trials: Sequence[RecordedTrial], settings: LikelihoodSettings) -> dict[str, Any]:
+def pooled_null(trials: Sequence[TrialLeg], settings: LikelihoodSettings) -> dict[str, Any]:
     """The null prediction: medians over all steps of the training trial-legs, and the mean of
     all their rise-aligned step cycles; with stance flags on every one, their pooled gait
     phases (T10b's null)."""
-    all_steps = [(_steps(tr, settings), tr) for tr in trials]
-    cat = lambda name: np.concatenate([getattr(s, name) for s, _ in all_steps])  # noqa: E731
-    cycles = np.concatenate([step_cycles(tr.t_ms, tr.gamma_deg, s, settings.n_bins) for s, tr in all_steps])
+    legs = [summary_of(tr, settings) for tr in trials]
+    cat = lambda name: np.concatenate([getattr(leg.steps, name) for leg in legs])  # noqa: E731
+    cycles = np.concatenate([leg.cycles_deg for leg in legs])
     period = cat("end_ms") - cat("start_ms")
     return {
-        "trials": [tr.label for tr in trials],
+        "trials": [leg.label for leg in legs],
         "n_steps": int(period.size),
         "period_ms": float(np.median(period)),
         "flexing_fraction": float(np.nanmedian(cat("flexing_fraction"))),
@@ -212,14 +209,14 @@ def pooled_null(trials: Sequence[RecordedTrial], settings: LikelihoodSettings) -
         "fti_max_deg": float(np.median(cat("max_deg"))),
         "cycle_deg": rise_aligned_cycle(cycles.mean(axis=0)).tolist(),
         **(
-            {"gait_phases": gait_phases(concat_steps([s for s, _ in all_steps]))}
-            if all(tr.stance is not None for tr in trials)
+            {"gait_phases": gait_phases(concat_steps([leg.steps for leg in legs]))}
+            if all(leg.trial.stance is not None for leg in legs)
             else {}
         ),
     }
 
 
-def leg_nulls(trials: Sequence[RecordedTrial], settings: LikelihoodSettings) -> dict[str, dict[str, Any]]:
+def leg_nulls(trials: Sequence[TrialLeg], settings: LikelihoodSettings) -> dict[str, dict[str, Any]]:
     """Each leg's null: :func:`pooled_null` of that leg's trial-legs alone. A fit with per-leg
     values (the measurement model) gives its held-out trial-leg its leg's values, so its null
     gets the same information (issue 33's held-out rule)."""
@@ -229,12 +226,12 @@ def leg_nulls(trials: Sequence[RecordedTrial], settings: LikelihoodSettings) -> 
     return {leg: pooled_null([t for t in trials if leg_of(t.label) == leg], settings) for leg in legs}
 
 
-def null_errors(null: dict[str, Any], trial: RecordedTrial, settings: LikelihoodSettings) -> dict[str, Any]:
+def null_errors(null: dict[str, Any], trial: TrialLeg, settings: LikelihoodSettings) -> dict[str, Any]:
     """The T10 errors of the null prediction on a recorded trial-leg."""
-    steps = _steps(trial, settings)
-    rec = summarize_steps(steps)
+    leg = summary_of(trial, settings)
+    rec = leg.summary
     lo, hi = null["fti_min_deg"] - rec.fti_min_deg, null["fti_max_deg"] - rec.fti_max_deg
-    cycle = mean_cycle(trial.t_ms, trial.gamma_deg, steps, settings.n_bins)
+    cycle = leg.mean_cycle_deg
     return {
         "null_fti_range_error_deg": max(abs(lo), abs(hi)),
         "null_fti_min_error_deg": lo,
@@ -243,22 +240,23 @@ def null_errors(null: dict[str, Any], trial: RecordedTrial, settings: Likelihood
         "null_waveform_rmse_deg": waveform_rmse_deg(np.asarray(null["cycle_deg"]), cycle),
         "null_period_error_frac": abs(null["period_ms"] - rec.period_ms) / rec.period_ms,
         **(
-            phase_errors(null["gait_phases"], gait_phases(steps), prefix="null_")
-            if "gait_phases" in null and trial.stance is not None
+            phase_errors(null["gait_phases"], leg.gait_phases, prefix="null_")
+            if "gait_phases" in null and leg.gait_phases is not None
             else {}
         ),
     }
 
 
-def split_half_ceiling(trial: RecordedTrial, settings: LikelihoodSettings) -> dict[str, Any]:
+def split_half_ceiling(trial: TrialLeg, settings: LikelihoodSettings) -> dict[str, Any]:
     """The recording against itself: the summary and mean cycle of its even steps against
     those of its odd steps (the best any prediction can be expected to do)."""
-    steps = _steps(trial, settings)
+    leg = summary_of(trial, settings)
+    steps = leg.steps
     idx = np.arange(len(steps))
     halves = []
     for sel in (idx % 2 == 0, idx % 2 == 1):
         lo, hi, flex = (float(np.nanmedian(x[sel])) for x in (steps.min_deg, steps.max_deg, steps.flexing_fraction))
-        halves.append((lo, hi, flex, mean_cycle_of(trial, steps, sel, settings.n_bins)))
+        halves.append((lo, hi, flex, leg.mean_cycle_of(sel)))
     (a_lo, a_hi, a_f, a_c), (b_lo, b_hi, b_f, b_c) = halves
     return {
         "n_steps": [int(np.sum(idx % 2 == 0)), int(np.sum(idx % 2 == 1))],
@@ -266,12 +264,6 @@ def split_half_ceiling(trial: RecordedTrial, settings: LikelihoodSettings) -> di
         "flexing_fraction_error": abs(a_f - b_f),
         "waveform_rmse_deg": waveform_rmse_deg(a_c, b_c),
     }
-
-
-def mean_cycle_of(trial: RecordedTrial, steps: Steps, select: np.ndarray, n_bins: int) -> np.ndarray:
-    """Rise-aligned mean cycle of the selected steps of a recording."""
-    cycles = step_cycles(trial.t_ms, trial.gamma_deg, steps, n_bins)[select]
-    return rise_aligned_cycle(cycles.mean(axis=0))
 
 
 def t10_verdict(metrics: dict[str, Any], train_waveform_rmse_deg: float) -> dict[str, bool]:
@@ -339,6 +331,7 @@ __all__ = [
     "plain",
     "pooled_null",
     "split_half_ceiling",
+    "summary_of",
     "t10_verdict",
     "trial_metrics",
     "waveform_rmse_deg",

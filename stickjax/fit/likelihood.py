@@ -32,7 +32,7 @@ from jaxtyping import Array
 from pydantic import Field
 from pydantic.dataclasses import dataclass
 
-from stickjax.analysis.steps import Steps, trial_steps
+from stickjax.analysis.trial_leg import TrialLegSummary, as_summary, step_cycles
 from stickjax.fit.gait_phase_loss import (
     PhaseTargets,
     phase_residuals,
@@ -40,7 +40,7 @@ from stickjax.fit.gait_phase_loss import (
     recorded_phase_data,
     smooth_gait_phases,
 )
-from stickjax.fit.losses import GaitTargets, fit_gait_metrics, model_cycle_deg, rise_aligned_cycle
+from stickjax.fit.losses import GaitTargets, fit_gait_metrics, model_cycle_deg
 from stickjax.io.errors import DataError
 from stickjax.io.recordings import RecordedTrial
 from stickjax.solve.settings import STRICT
@@ -130,51 +130,29 @@ def condition_of(name: str) -> str:
     return "unknown"
 
 
-def step_cycles(t_ms: np.ndarray, gamma_deg: np.ndarray, steps: Steps, n_bins: int) -> np.ndarray:
-    """γ of each step resampled on ``n_bins`` phases (phase 0 = flexion onset), ``(n_steps, n_bins)``."""
-    phase = np.arange(n_bins) / n_bins
-    return np.stack([np.interp(a + phase * (b - a), t_ms, gamma_deg) for a, b in zip(steps.start_ms, steps.end_ms)])
-
-
-def _statistics(steps: Steps, cycles: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The four medians and the rise-aligned mean cycle of the steps ``idx``."""
-    scalars = np.asarray(
-        [
-            np.median(steps.period_ms[idx]),
-            np.nanmedian(steps.flexing_fraction[idx]),
-            np.median(steps.min_deg[idx]),
-            np.median(steps.max_deg[idx]),
-        ]
-    )
-    return scalars, rise_aligned_cycle(cycles[idx].mean(axis=0))
-
-
-def trial_likelihood_data(trial: RecordedTrial, settings: LikelihoodSettings | None = None) -> TrialData:
-    """Targets of one trial-leg and their bootstrap scales.
+def trial_likelihood_data(
+    trial: RecordedTrial | TrialLegSummary, settings: LikelihoodSettings | None = None
+) -> TrialData:
+    """Targets of one trial-leg and their bootstrap scales, from its
+    :class:`~stickjax.analysis.trial_leg.TrialLegSummary` (made here from a recording).
 
     Raises:
         DataError: the trial has fewer than :data:`MIN_STEPS` complete steps, or, with
             ``gait_phase``, too few steps with a touchdown (no stance flags).
     """
     s = settings or LikelihoodSettings()
-    steps = trial_steps(trial, threshold_deg=s.step_threshold_deg)
+    leg = as_summary(trial, s.step_threshold_deg, s.n_bins)
+    steps = leg.steps
     if len(steps) < MIN_STEPS:
         raise DataError(
-            f"{trial.label}: {len(steps)} complete steps found (threshold {s.step_threshold_deg:g}°), "
+            f"{leg.label}: {len(steps)} complete steps found (threshold {s.step_threshold_deg:g}°), "
             f"a fit needs at least {MIN_STEPS}: the trial is too short for the step segmentation"
         )
-    cycles = step_cycles(trial.t_ms, trial.gamma_deg, steps, s.n_bins)
     n = len(steps)
-    scalars, cycle = _statistics(steps, cycles, np.arange(n))
-    rng = np.random.default_rng(s.seed)
-    draws = [_statistics(steps, cycles, rng.integers(0, n, n)) for _ in range(s.n_boot)]
-    sc = np.std([d[0] for d in draws], axis=0, ddof=1)
-    cy = np.stack([d[1] for d in draws])
-    cycle_sd = cy.std(axis=0, ddof=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        corr = np.nan_to_num(np.corrcoef(cy, rowvar=False))
-    n_eff = s.n_bins**2 / float(np.sum(corr**2))
-    period_floor = trial.dt_ms / np.sqrt(12.0)  # a period is known to one frame
+    scalars, cycle = leg.statistics(np.arange(n))
+    boot = leg.bootstrap(s.n_boot, s.seed)
+    sc, cycle_sd, n_eff = boot.scalars_sd, boot.cycle_sd_deg, boot.waveform_n_eff
+    period_floor = leg.trial.dt_ms / np.sqrt(12.0)  # a period is known to one frame
     floors = np.asarray(
         [period_floor, SCALE_FLOOR["flexing_fraction"], SCALE_FLOOR["fti_min_deg"], SCALE_FLOOR["fti_max_deg"]]
     )
@@ -186,13 +164,13 @@ def trial_likelihood_data(trial: RecordedTrial, settings: LikelihoodSettings | N
     cycle_sd = np.maximum(np.nan_to_num(cycle_sd), SCALE_FLOOR["cycle_deg"])
     f = lambda x: jnp.asarray(x, dtype=float)  # noqa: E731
     return TrialData(
-        label=trial.label,
+        label=leg.label,
         targets=GaitTargets(f(scalars[0]), f(scalars[1]), f(scalars[2]), f(scalars[3]), f(cycle)),
         noise=TargetNoise(f(sc[0]), f(sc[1]), f(sc[2]), f(sc[3]), f(cycle_sd), f(n_eff)),
         n_steps=n,
-        condition=condition_of(trial.name),
+        condition=condition_of(leg.trial.name),
         floored=tuple(floored),
-        phases=recorded_phase_data(trial.label, steps, s.n_boot, s.seed) if s.gait_phase else None,
+        phases=recorded_phase_data(leg.label, steps, s.n_boot, s.seed) if s.gait_phase else None,
     )
 
 

@@ -7,7 +7,6 @@ import dataclasses
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jaxtyping import Array
 
 from stickjax.analysis.observables import (
@@ -19,6 +18,7 @@ from stickjax.analysis.observables import (
     smooth_range_deg,
     upward_midpoint_crossings,
 )
+from stickjax.analysis.trial_leg import rise_aligned_cycle  # noqa: F401  (its home; fit.losses.rise_aligned_cycle stays)
 from stickjax.solve.trajectory import Trajectory
 
 
@@ -92,22 +92,6 @@ def model_cycle_deg(
         return jnp.mean(cycles, axis=0)
     w = (jnp.arange(n_cycles) < n_used).astype(cycles.dtype)
     return jnp.sum(w[:, None] * cycles, axis=0) / jnp.sum(w)
-
-
-def rise_aligned_cycle(cycle_deg: np.ndarray) -> np.ndarray:
-    """Re-phase a periodic mean cycle so that phase 0 is its upward midpoint crossing (linear
-    interpolation on the circle); raises ``ValueError`` if it has no crossing."""
-    x = np.asarray(cycle_deg, float)
-    n = x.size
-    mid = 0.5 * (x.min() + x.max())
-    nxt = np.roll(x, -1)
-    idx = np.nonzero((x < mid) & (nxt >= mid))[0]
-    if idx.size == 0:
-        raise ValueError("the cycle has no upward midpoint crossing")
-    i = idx[0]
-    phase0 = (i + (mid - x[i]) / (nxt[i] - x[i])) / n
-    grid = np.arange(n + 1) / n
-    return np.interp((phase0 + np.arange(n) / n) % 1.0, grid, np.append(x, x[0]))
 
 
 def waveform_error(cycle_deg: Array, target_deg: Array) -> Array:
