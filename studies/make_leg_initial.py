@@ -24,7 +24,7 @@ import jax.numpy as jnp  # noqa: E402
 import stickjax as sj  # noqa: E402
 from stickjax.io.params import params_to_toml  # noqa: E402
 from stickjax.model.joints import effective_femur_inertia_g_mm2  # noqa: E402
-from stickjax.model.leg import Leg, LegDrives, SensoryCoupling, SwitchNetwork  # noqa: E402
+from stickjax.model.leg import DEFAULTS, Leg, LegDrives, SensoryCoupling, SwitchNetwork  # noqa: E402
 from stickjax.model.neurons import Interneuron  # noqa: E402
 from stickjax.model.synapses import GradedSynapse  # noqa: E402
 
@@ -117,6 +117,7 @@ def main() -> int:
         prov[f"coupling.{field}"] = START
     prov["coupling.beta_threshold_fe_deg"] = "published: Knops et al. 2013 section 2.2 (beta_thrFE)"
     prov["coupling.gate_width_deg"] = "reconstructed: smooth stand-in for the paper's threshold (MODEL.md: 1-2 deg)"
+    prov["coupling.fe_pathway_in_swing"] = DEFAULTS[("SensoryCoupling", "fe_pathway_in_swing")][1]  # 0: the stance
     prov["coupling.alpha_gain"] = (
         START + " (sign: alpha grows with retraction, the slot convention of stickjax.model.leg)"
     )

@@ -73,6 +73,14 @@ def _check_value(name: str, value: np.ndarray, where: str) -> None:
         raise ConfigError(f"{where}: '{name}' must be > 0, got {value.tolist()}")
 
 
+def _defaults(cls: type[eqx.Module]) -> dict[str, tuple[float, str]]:
+    """The fields of ``cls`` a parameter file may leave out, with value and provenance
+    (:data:`stickjax.model.leg.DEFAULTS`)."""
+    from stickjax.model.leg import DEFAULTS
+
+    return {f: v for (c, f), v in DEFAULTS.items() if c == cls.__name__}
+
+
 def _build_module(cls: type[eqx.Module], table: Any, where: str, provenance: dict[str, str], prefix: str):
     if not isinstance(table, dict):
         raise ConfigError(f"{where}: '{prefix or cls.__name__}' must be a table")
@@ -81,12 +89,17 @@ def _build_module(cls: type[eqx.Module], table: Any, where: str, provenance: dic
     unknown = sorted(set(table) - set(fields))
     if unknown:
         raise ConfigError(f"{where}: unknown key '{prefix}{unknown[0]}' (expected one of {fields})")
-    missing = [f for f in fields if f not in table]
+    defaults = _defaults(cls)
+    missing = [f for f in fields if f not in table and f not in defaults]
     if missing:
         raise ConfigError(f"{where}: missing key '{prefix}{missing[0]}'")
     kwargs = {}
     for name in fields:
         key = f"{prefix}{name}"
+        if name not in table:  # a field newer than the file: its documented default
+            value, provenance[key] = defaults[name]
+            kwargs[name] = jnp.asarray(value, float)
+            continue
         entry = table[name]
         if _is_module_type(hints[name]):
             kwargs[name] = _build_module(hints[name], entry, where, provenance, key + ".")

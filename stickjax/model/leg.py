@@ -27,7 +27,7 @@ Structure (topology published, parameters reconstructed):
   The anatomical angles are affine maps of θ: α = α_gain·θ + α_offset (grows with
   retraction), β = β_gain·θ + β_offset (levation; small β = leg down), γ = θ_FE.
 * Coupling: β < β_thrFE (50°, published) excites IN12 of FE (extension → flexion at stance
-  onset); β < β_thrPR (calibrated) excites IN4 of PR (protraction → retraction); γ > γ_thrFE
+  onset; ``fe_pathway_in_swing = 1`` moves it to the swing, issue 33's variant e); β < β_thrPR (calibrated) excites IN4 of PR (protraction → retraction); γ > γ_thrFE
   (90°) inhibits IN12 (fCO, inside :class:`FESystem`); INCS of LD gets the tonic
   campaniform-sensilla drive g_appCS.
 * Switching: SF and SB, two mutually inhibiting non-spiking neurons driven by g_sf, g_sb and
@@ -83,7 +83,15 @@ class SwitchNetwork(eqx.Module):
 
 
 class SensoryCoupling(eqx.Module):
-    """Inter-joint sensory pathways and the angle maps (all in degrees and nS)."""
+    """Inter-joint sensory pathways and the angle maps (all in degrees and nS).
+
+    ``fe_pathway_in_swing`` (0–1) sets which phase of the leg the LD → FE pathway (β → IN12)
+    signals: 0 = stance (β below β_thrFE), the published structure, in which the FTi switches
+    from extension to flexion at touchdown (the treadmill pattern); 1 = swing (β above it), so
+    the FTi flexes in swing and extends in stance, the pattern of freely walking middle legs
+    (issue 33's variant e, reconstructed); values between mix the two gates. Parameter files
+    without it get 0 (:data:`DEFAULTS`).
+    """
 
     beta_to_fe_ns: Array
     beta_threshold_fe_deg: Array  # β_thrFE
@@ -95,6 +103,17 @@ class SensoryCoupling(eqx.Module):
     alpha_offset_deg: Array
     beta_gain: Array
     beta_offset_deg: Array
+    fe_pathway_in_swing: Array = eqx.field(default_factory=lambda: jnp.asarray(0.0))
+
+
+#: Values of fields that parameter files may leave out (files written before the field
+#: existed), with their provenance: ``(class, field) → (value, provenance)``.
+DEFAULTS = {
+    ("SensoryCoupling", "fe_pathway_in_swing"): (
+        0.0,
+        "published: Knops et al. 2013 Fig. 1 (beta below beta_thrFE, the stance, excites IN12 of FE)",
+    ),
+}
 
 
 class LegDrives(eqx.Module):
@@ -203,7 +222,8 @@ class Leg(eqx.Module):
         )
         d_ld = self.ld.derivatives(y.ld, self.drives.g_app_ld_ns, c.cs_drive_ns)
         g_fe = jnp.stack([args.g_app5_ns(t_ms), args.g_app6_ns(t_ms)])
-        d_fe = self.fe.derivatives(y.fe, g_fe, c.beta_to_fe_ns * below_fe)
+        w = c.fe_pathway_in_swing  # 0: the stance gate (published), 1: the swing gate
+        d_fe = self.fe.derivatives(y.fe, g_fe, c.beta_to_fe_ns * ((1.0 - w) * below_fe + w * (1.0 - below_fe)))
         drive = jnp.stack([args.g_sf_ns(t_ms), args.g_sb_ns(t_ms)])
         d_switch = self.switching.derivative(y.switch_v_mv, drive, args.g_freeze_ns(t_ms))
         return LegState(pr=d_pr, ld=d_ld, fe=d_fe, switch_v_mv=d_switch)
@@ -219,6 +239,7 @@ class Leg(eqx.Module):
 
 
 __all__ = [
+    "DEFAULTS",
     "FORWARD_FE_NS",
     "SIDEWARD_FE_NS",
     "Leg",
