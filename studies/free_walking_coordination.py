@@ -48,6 +48,7 @@ def model_run(model, w: float) -> dict:
     m = eqx.tree_at(lambda x: x.coupling.fe_pathway_in_swing, model, np.asarray(w, float))
     tr = sj.simulate(m, LegCommands.forward(), t1_ms=T_END_MS, save_dt_ms=1.0)
     t, g, stance = np.asarray(tr.ts_ms), np.asarray(tr.fti_deg), model_stance(m, tr.ys)
+    assert stance is not None  # the leg has stance
     keep = t >= TRANSIENT_MS
     steps = segment_steps(t[keep], g[keep], stance[keep], threshold_deg=15.0)
     s = summarize_steps(steps)
