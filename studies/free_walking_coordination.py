@@ -112,11 +112,37 @@ def figure(rows: list[dict], recorded: dict, traces: dict, path: Path) -> None:
     plt.close(fig)
 
 
+PARAMS_OUT = ROOT / "configs/params/leg_free_walking.toml"
+
+
+def write_params(path: Path = PARAMS_OUT) -> None:
+    """The calibrated leg with the pathway in swing (variant e), as a parameter file for fit jobs
+    (which take no ``params.*`` overrides): ``--set 'params="params/leg_free_walking.toml"'``."""
+    from stickjax.io.params import params_to_toml
+
+    model, prov = sj.load_params(ROOT / "configs/params/leg.toml", "leg")
+    model = eqx.tree_at(lambda x: x.coupling.fe_pathway_in_swing, model, np.asarray(1.0))
+    prov["coupling.fe_pathway_in_swing"] = (
+        "reconstructed: issue 33 variant e, the free-walking coordination (studies/free_walking_coordination.py)"
+    )
+    header = (
+        "The three-joint leg of configs/params/leg.toml with the LD -> FE pathway gated by swing\n"
+        "(coupling.fe_pathway_in_swing = 1, issue 33's variant e). Written by\n"
+        "`python studies/free_walking_coordination.py --write-params`; do not edit by hand."
+    )
+    path.write_text(params_to_toml(model, prov, header))
+    print(f"wrote {path}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--weights", default="0,1", help="values of coupling.fe_pathway_in_swing")
     ap.add_argument("--out", default=str(ROOT / "studies/results/free_walking_coordination.json"))
+    ap.add_argument("--write-params", action="store_true", help=f"write {PARAMS_OUT.name} (variant e) and stop")
     args = ap.parse_args(argv)
+    if args.write_params:
+        write_params()
+        return 0
     t0 = time.perf_counter()
     model, _ = sj.load_params(ROOT / "configs/params/leg.toml", "leg")
     rows = [model_run(model, float(w)) for w in args.weights.split(",")]

@@ -62,3 +62,22 @@ def test_a_parameter_file_without_the_switch_loads_the_published_pathway(tmp_pat
     assert float(switched.coupling.fe_pathway_in_swing) == 1.0
     assert prov["coupling.fe_pathway_in_swing"] == "override: --set"
     assert np.asarray(switched.coupling.beta_to_fe_ns) == np.asarray(model.coupling.beta_to_fe_ns)
+
+
+def test_the_variant_e_parameter_file_is_what_its_script_writes(tmp_path):
+    """configs/params/leg_free_walking.toml (for fit jobs, which take no params.* overrides) is
+    leg.toml with the switch at 1, as `studies/free_walking_coordination.py --write-params`
+    writes it."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("fwc", f"{ROOT}/studies/free_walking_coordination.py")
+    assert spec is not None and spec.loader is not None
+    fwc = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(fwc)
+    fwc.write_params(tmp_path / "leg_free_walking.toml")
+    committed = open(f"{ROOT}/configs/params/leg_free_walking.toml").read()
+    assert (tmp_path / "leg_free_walking.toml").read_text() == committed
+    model, prov = sj.load_params(f"{ROOT}/configs/params/leg_free_walking.toml", "leg")
+    assert float(model.coupling.fe_pathway_in_swing) == 1.0 and prov["coupling.fe_pathway_in_swing"].startswith(
+        "reconstructed:"
+    )
