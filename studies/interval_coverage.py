@@ -123,12 +123,12 @@ def run_part(
         with concurrent.futures.ThreadPoolExecutor(workers) as pool:
             futures = [pool.submit(one, k, durations, Path(tmp), job_sets) for k in range(first, first + n)]
             for f in concurrent.futures.as_completed(futures):
-                record["datasets"].append(f.result())
+                d = f.result()
+                record["datasets"].append(d)
                 record["datasets"].sort(key=lambda d: d["dataset"])
                 staged = part.with_name(part.name + ".tmp")
                 staged.write_text(json.dumps(record, indent=1))
                 os.replace(staged, part)
-                d = record["datasets"][-1]
                 print(
                     f"data set {d['dataset']}: {'ok' if d['ok'] else 'FAILED'} in {d['wall_time_s']:.0f} s", flush=True
                 )
