@@ -91,6 +91,14 @@ _SIMULATED = textwrap.dedent(
     # one block of one thread: that thread runs both, one after the other (grid-stride)
     obs, res = solve_cuda(models, cmds, t1_ms=240.0, save_ts_ms=ts, observe=_observed, threads=1, blocks=1)
     out["stride"] = [np.asarray(obs[0]).tolist(), np.asarray(res.num_steps).tolist()]
+    obs, res = solve_cuda(models, cmds, t1_ms=240.0, save_ts_ms=ts, observe=_observed, max_registers=64)
+    out["capped"] = [np.asarray(obs[0]).tolist(), np.asarray(res.num_steps).tolist()]
+    from stickjax.solve.cuda_lanes import _MODULES
+    out["capped_sources"] = ["max_registers=64" in open(m.__file__).read() for m in _MODULES.values()]
+    try:
+        solve_cuda(models, cmds, t1_ms=240.0, save_ts_ms=ts, observe=_observed, max_registers=8)
+    except ValueError as err:
+        out["registers_8"] = str(err)
     try:
         solve_cuda(models, cmds, t1_ms=240.0, save_ts_ms=ts, observe=_observed, blocks=0)
     except ValueError as err:
@@ -124,6 +132,15 @@ def test_fewer_threads_than_runs_run_them_one_after_another_with_the_same_result
     assert stride_steps == steps
     np.testing.assert_array_equal(stride_gammas, gammas)  # a thread's arrays start afresh for each run
     assert "blocks must be at least 1" in simulated["blocks_0"]
+
+
+def test_a_register_cap_is_a_kernel_of_its_own_with_the_same_results(simulated):
+    gammas, steps, _, _ = simulated["cuda"]
+    capped_gammas, capped_steps = simulated["capped"]
+    assert capped_steps == steps
+    np.testing.assert_array_equal(capped_gammas, gammas)
+    assert sorted(simulated["capped_sources"]) == [False, True]  # the uncapped module and the capped one
+    assert "max_registers must be within 16-255" in simulated["registers_8"]
 
 
 def test_a_thread_out_of_steps_says_so_and_saves_inf_where_it_never_got(simulated):

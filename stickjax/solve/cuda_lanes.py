@@ -161,7 +161,7 @@ def tsit5_lanes(y0s, params, jumps, save_ts, t0, t1, dt0, rtol, atol, max_steps,
         finite_out[lane] = 1 if finite else 0
 
 
-tsit5_lanes = cuda.jit(cache=True)(tsit5_lanes)
+tsit5_lanes = cuda.jit(cache=True, **JIT_OPTIONS)(tsit5_lanes)
 """
 
 
@@ -182,8 +182,10 @@ def _floats(values: np.ndarray) -> str:
     return f"np.array({np.asarray(values, np.float64).tolist()!r})"
 
 
-def kernel_source(lanes: LaneInputs) -> str:
-    """The Python source of the CUDA kernel module of ``lanes``' field and observed states."""
+def kernel_source(lanes: LaneInputs, max_registers: int | None = None) -> str:
+    """The Python source of the CUDA kernel module of ``lanes``' field and observed states;
+    ``max_registers`` caps the registers a thread may use (numba's ``cuda.jit`` option: fewer
+    registers let more warps share a multiprocessor, at the price of spills to local memory)."""
     n_state, n_params = int(lanes.y0.shape[1]), int(lanes.params.shape[1])
     lines, _ = field_body(
         lanes.field, np.float64(0.0), np.zeros(n_state), [np.zeros(n_params)],
@@ -213,6 +215,8 @@ else:
     nextafter = libdevice.nextafter
 """
     body = "\n".join(" " * 12 + line for line in lines)  # inside the stage loop
+    options = "" if max_registers is None else f"max_registers={int(max_registers)}"
+    header += f"JIT_OPTIONS = {{}} if config.ENABLE_CUDASIM else dict({options})  # the simulator takes none\n"
     return header + _KERNEL.format(field=body)
 
 
@@ -220,13 +224,13 @@ else:
 _MODULES: OrderedDict[Any, Any] = OrderedDict()
 
 
-def _module(lanes: LaneInputs) -> Any:
+def _module(lanes: LaneInputs, max_registers: int | None = None) -> Any:
     """The kernel module of ``lanes`` (generated on its structure's first call; a structure
     with unhashable static parts is generated again each time)."""
-    key = None if lanes.structure is None else (lanes.structure, lanes.observed)
+    key = None if lanes.structure is None else (lanes.structure, lanes.observed, max_registers)
     module = _MODULES.get(key) if key is not None else None
     if module is None:
-        module = write_module(kernel_source(lanes), "stickjax_cuda_lanes")
+        module = write_module(kernel_source(lanes, max_registers), "stickjax_cuda_lanes")
         if key is not None:
             _MODULES[key] = module
             while len(_MODULES) > 16:
@@ -266,6 +270,7 @@ def solve_cuda(
     max_steps: int = 500_000,
     threads: int | None = None,
     blocks: int | None = None,
+    max_registers: int | None = None,
     timings: dict[str, float] | None = None,
 ) -> tuple[Any, LaneResult]:
     """Integrate a batch of runs, one per GPU thread, in one numba CUDA kernel.
@@ -274,7 +279,9 @@ def solve_cuda(
     ``commands`` batched on every array leaf). ``threads``: threads per block (default
     :data:`DEFAULT_THREADS`). ``blocks``: how many blocks to launch (default: enough for one
     thread per run); fewer run the batch grid-stride, each thread one run after another, so
-    that fewer runs share a multiprocessor's L1 cache at once. ``timings``, where given, receives ``"prepare_s"`` (flattening
+    that fewer runs share a multiprocessor's L1 cache at once. ``max_registers``: a cap on the
+    registers of a thread (:func:`kernel_source`; default: the compiler's choice, 255 for the
+    leg), compiled as a kernel of its own. ``timings``, where given, receives ``"prepare_s"`` (flattening
     and, on the first call of a field, generating and compiling it) and ``"kernel_s"``.
 
     Raises:
@@ -283,7 +290,9 @@ def solve_cuda(
     cuda = import_numba_cuda()
     t_start = time.perf_counter()
     lanes = lane_inputs(model, commands, observe, t0_ms, t1_ms, y0)
-    module = _module(lanes)
+    if max_registers is not None and not 16 <= max_registers <= 255:
+        raise ValueError(f"max_registers must be within 16-255, got {max_registers}")
+    module = _module(lanes, max_registers)
     n, n_state = lanes.n, int(lanes.y0.shape[1])
     save_ts = np.asarray(save_ts_ms, np.float64)
     # a JAX GPU buffer is handed to numba without a copy; float32 models and the simulator copy
