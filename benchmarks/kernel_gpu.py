@@ -72,15 +72,17 @@ def _random_samples(name: str, n: int, seed: int = 0) -> dict[str, np.ndarray]:
     }
 
 
-def _sweep(name, samples, backend, t_end_ms, transient_ms, chunk, tol=1e-6, block=None):
+def _sweep(name, samples, backend, t_end_ms, transient_ms, chunk, tol=1e-6, block=None, max_steps=None,
+           fallback=True):  # fmt: skip
     if backend == "cuda" and block is None:
         block = 32
     from stickjax.fit.sweep import SweepOptions, sweep
     from stickjax.solve.settings import RunSettings
 
     model, commands, _ = _system(name)
-    run = RunSettings(t_end_ms=t_end_ms, transient_ms=transient_ms, rtol=tol, atol=tol, backend="diffrax")
-    options = SweepOptions(run=run, chunk_size=chunk, backend=backend, kernel_block=block)
+    steps = {} if max_steps is None else {"max_steps": int(max_steps)}
+    run = RunSettings(t_end_ms=t_end_ms, transient_ms=transient_ms, rtol=tol, atol=tol, backend="diffrax", **steps)
+    options = SweepOptions(run=run, chunk_size=chunk, backend=backend, kernel_block=block, stiff_fallback=fallback)
     t0 = time.perf_counter()
     res = sweep(model, commands, samples, options=options, progress=False)
     return res, time.perf_counter() - t0
@@ -114,13 +116,16 @@ def _check(out, rows, args):
         runs = {}
         lanes = args.check_backends.split(",")[0]
         for label, backend, tol in ((lanes, lanes, 1e-6), ("vmap", "vmap", 1e-6), ("vmap_tol1e-8", "vmap", 1e-8)):
-            res, wall = _sweep(name, samples, backend, args.check_t_ms, 2000.0, args.check_n, tol=tol)
+            res, wall = _sweep(name, samples, backend, args.check_t_ms, min(2000.0, args.check_t_ms / 2), args.check_n,
+                               tol=tol, max_steps=args.check_max_steps, fallback=args.check_fallback)  # fmt: skip
             runs[label] = res
             print(f"check {name} {label}: {wall:.1f} s, failed {res.n_failed}", flush=True)
         row = {
             "phase": "check",
             "system": name,
             "t_end_ms": args.check_t_ms,
+            "max_steps": args.check_max_steps,
+            "stiff_fallback": args.check_fallback,
             "lanes_backend": lanes,
             "kernel_vs_vmap": _compare(runs[lanes], runs["vmap"]),
             "tolerance_error_vmap_vs_tol1e-8": _compare(runs["vmap"], runs["vmap_tol1e-8"]),
@@ -306,6 +311,9 @@ def main(argv=None) -> int:
     ap.add_argument("--phases", default="check,speed,cvode")
     ap.add_argument("--check-n", type=int, default=1000)
     ap.add_argument("--check-t-ms", type=float, default=5000.0)
+    ap.add_argument("--check-max-steps", type=int, default=100_000, help="check phase: the step budget of every run")
+    ap.add_argument("--check-fallback", action="store_true",
+                    help="check phase: let the sweeps rerun their failures with the stiff solver (default: compare the explicit solvers' own failure flags)")  # fmt: skip
     ap.add_argument("--leg-n", type=int, default=10000)
     ap.add_argument("--fe-n", type=int, default=100000)
     ap.add_argument("--fe-vmap", action="store_true", help="also time the FE sweep through vmap")
