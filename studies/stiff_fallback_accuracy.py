@@ -6,7 +6,11 @@ tolerance, against Tsit5 at rtol = atol = 1e-9 (the reference). The tolerance's 
 explicit run's distance from the reference; the record gives, per set and metric, the
 distance between the two solvers beside it, and how many sets have the two within it.
 
-Run: ``python studies/stiff_fallback_accuracy.py`` (about 10 minutes on 2 cores). Writes
+With ``--stiff-factors`` (say ``0.1 0.01``), Kvaerno5 is run again on the same sets at the
+tolerance times each factor (``SweepOptions.stiff_tolerance_factor``), and the record's
+``tighter`` holds the same comparison for each, with its wall time.
+
+Run: ``python studies/stiff_fallback_accuracy.py`` (about 15 minutes on 2 cores). Writes
 ``studies/results/stiff_fallback_accuracy.json``.
 """
 
@@ -34,12 +38,35 @@ GIT_AT_START = git_state()
 METRICS = ("period_ms", "fti_min_deg", "fti_max_deg")
 
 
+def _tighter(tight, explicit, ref, samples) -> dict:
+    """Kvaerno5 at a tighter tolerance on the chosen sets (``samples``, the draw's indices, in
+    the order of ``tight`` and ``ref``): how many sets have it within the explicit run's own error
+    of the explicit result, per metric, and its largest errors."""
+    out: dict = {"n_ok": int(np.sum(tight.metrics["ok"] & tight.metrics["oscillating"]))}
+    for m in METRICS:
+        e = np.asarray(explicit.metrics[m])[samples]
+        s_, r = np.asarray(tight.metrics[m]), np.asarray(ref.metrics[m])
+        out[m] = {
+            "sets_within_the_tolerance_error": int(np.sum(np.abs(s_ - e) <= np.abs(e - r))),
+            "max_stiff_error": float(np.nanmax(np.abs(s_ - r))),  # nan-safe: n_ok says how many finished
+            "median_ratio_stiff_to_explicit_error": float(
+                np.median(np.abs(s_ - r) / np.maximum(np.abs(e - r), 1e-300))
+            ),
+        }
+    steps = np.asarray(tight.metrics["num_steps"])
+    out["median_steps"] = float(np.median(steps))
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n")[0])
     ap.add_argument("--sets", type=int, default=20)
     ap.add_argument("--draw", type=int, default=600, help="random sets drawn to find --sets that qualify")
     ap.add_argument("--t-end-ms", type=float, default=2000.0)
     ap.add_argument("--tol", type=float, default=1e-6)
+    ap.add_argument(
+        "--stiff-factors", type=float, nargs="*", default=[], help="tighter Kvaerno5 runs: tolerance factors"
+    )
     ap.add_argument("--out", type=Path, default=ROOT / "studies" / "results" / "stiff_fallback_accuracy.json")
     a = ap.parse_args(argv)
     model, _ = sj.load_params(ROOT / "configs" / "params" / "fe.toml")
@@ -60,6 +87,12 @@ def main(argv: list[str] | None = None) -> int:
     both = np.nonzero(stiff.metrics["ok"] & stiff.metrics["oscillating"])[0][: a.sets]
     cols = {k: v[both] for k, v in cols.items()}
     ref = swept(cols, dataclasses.replace(run, rtol=1e-9, atol=1e-9, max_steps=1_000_000))
+    tighter = {}
+    for factor in a.stiff_factors:
+        t_f = time.perf_counter()
+        tight = swept(cols, dataclasses.replace(run, solver="kvaerno5", rtol=a.tol * factor, atol=a.tol * factor))
+        tighter[f"{factor:g}"] = _tighter(tight, explicit, ref, keep[both])
+        tighter[f"{factor:g}"]["wall_time_s"] = time.perf_counter() - t_f
     rows, within = [], {m: 0 for m in METRICS}
     for j, i in enumerate(both):
         row = {"sample": int(keep[i])}
@@ -92,6 +125,7 @@ def main(argv: list[str] | None = None) -> int:
         "max_stiff_minus_explicit": {m: float(max(r[m]["stiff_minus_explicit"] for r in rows)) for m in METRICS},
         "max_explicit_error": {m: float(max(r[m]["explicit_error"] for r in rows)) for m in METRICS},
         "rows": rows,
+        "tighter": tighter,
         "wall_time_s": time.perf_counter() - t0,
         "versions": versions(),
         **GIT_AT_START,

@@ -60,7 +60,8 @@ def test_the_explicit_solver_gives_up_on_the_stiff_set_and_kvaerno5_finishes_it(
     assert RUN.max_steps < fb.metrics["num_steps"][3] <= 10 * RUN.max_steps
     # the NaN set fails too, but its vector field is NaN at the start: no stiff problem, not tried
     assert fb.fallback == {
-        "solver": "kvaerno5", "tried": 2, "finished": 1, "wall_time_s": fb.fallback["wall_time_s"],
+        "solver": "kvaerno5", "rtol": RUN.rtol, "atol": RUN.atol, "tried": 2, "finished": 1,
+        "wall_time_s": fb.fallback["wall_time_s"],
         "not_tried_non_finite_start": 1,
         "long_retry": {
             "solver": "tsit5", "max_steps": 10 * RUN.max_steps, "tried": 1, "finished": 1,
@@ -116,6 +117,11 @@ def test_the_sweep_table_of_a_job_file_switches_the_fallback():
     assert fast.long_retry_options().backend == "numba" and fast.stiff_options().backend == "vmap"  # Kvaerno5 not
     off = load_sweep_job(cfg, ["sweep.stiff_fallback=false", "sweep.stiff_max_steps=2000"]).options
     assert off.stiff_fallback is False and off.stiff_options().run.max_steps == 2000
+    assert (off.stiff_options().run.rtol, off.stiff_options().run.atol) == (on.run.rtol, on.run.atol)
+    tight = load_sweep_job(cfg, ["sweep.stiff_tolerance_factor=0.01"]).options.stiff_options().run
+    assert tight.rtol == pytest.approx(0.01 * on.run.rtol) and tight.atol == pytest.approx(0.01 * on.run.atol)
+    with pytest.raises(Exception, match="stiff_tolerance_factor"):
+        load_sweep_job(cfg, ["sweep.stiff_tolerance_factor=2"])
     short = load_sweep_job(cfg, ["sweep.long_retry=false"]).options
     with pytest.raises(ValueError, match="no long explicit pass"):
         short.long_retry_options()

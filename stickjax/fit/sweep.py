@@ -245,9 +245,10 @@ def _stiff_fallback(
     # a sample whose vector field is not finite at its start (a NaN parameter, say) is no stiff
     # problem: Kvaerno5 would only spend its whole budget on it
     retry = failed & _finite_start(model, commands, result.samples, failed)
+    stiff = options.stiff_options()
     result.fallback = {
-        "solver": options.stiff_solver, "tried": int(retry.sum()), "finished": 0, "wall_time_s": 0.0,
-        "not_tried_non_finite_start": int(np.sum(failed & ~retry)),
+        "solver": options.stiff_solver, "rtol": stiff.run.rtol, "atol": stiff.run.atol, "tried": int(retry.sum()),
+        "finished": 0, "wall_time_s": 0.0, "not_tried_non_finite_start": int(np.sum(failed & ~retry)),
     }  # fmt: skip
     if options.long_retry:
         long = options.long_retry_options()
@@ -256,7 +257,7 @@ def _stiff_fallback(
             "wall_time_s": 0.0,
         }  # fmt: skip
     # on the first local device only: the implicit solvers do not run inside shard_map (_run_chunk)
-    finished, wall = _rerun(result, retry, model, commands, options.stiff_options(), devices[:1], progress)
+    finished, wall = _rerun(result, retry, model, commands, stiff, devices[:1], progress)
     result.fallback.update(finished=finished, wall_time_s=wall)
     if options.long_retry:
         retry = retry & np.isin(result.metrics["failure"], STIFF_RETRIED)

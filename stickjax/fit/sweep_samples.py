@@ -77,8 +77,11 @@ class SweepOptions:
 
     ``stiff_fallback``: the samples that the explicit solver gives up on (its step budget ran
     out, or its step size collapsed: failures 1 and 3 of :data:`FAILURES`) are run again, and
-    only those, with the implicit ``stiff_solver`` (diffrax ESDIRK, the same tolerances, its own
-    budget ``stiff_max_steps``; ``None``: the explicit run's), through ``vmap``. The samples that
+    only those, with the implicit ``stiff_solver`` (diffrax ESDIRK, the same tolerances times
+    ``stiff_tolerance_factor``, default 1; its own budget ``stiff_max_steps``; ``None``: the
+    explicit run's), through ``vmap``. Kvaerno5 at the explicit run's tolerance is several
+    hundred times less accurate than Tsit5 there (``studies/results/stiff_fallback_accuracy.json``);
+    a factor below 1 tightens it. The samples that
     the stiff solver does not finish either are run once more with the explicit solver at
     ``long_retry_factor`` times its budget (``long_retry = False``: no such pass): most of them spike fast
     rather than being stiff, so an explicit method needs more steps, and an implicit one cannot
@@ -95,6 +98,8 @@ class SweepOptions:
     stiff_fallback: bool = True
     stiff_solver: Literal["kvaerno3", "kvaerno5"] = "kvaerno5"
     stiff_max_steps: Annotated[int, Field(ge=1)] | None = None
+    #: the stiff solver's rtol and atol over the explicit run's (1: the same tolerances)
+    stiff_tolerance_factor: Annotated[float, Field(gt=0, le=1)] = 1.0
     long_retry: bool = True
     long_retry_factor: Annotated[int, Field(ge=2)] = 10
     #: lanes per program instance of the ``"kernel"`` backend (``None``: 32 on a GPU, 8 in
@@ -110,8 +115,9 @@ class SweepOptions:
         """The options of the fallback's sweep: the stiff solver and its budget, through vmap,
         with no fallback of its own."""
         run = dataclasses.replace(
-            self.run, solver=self.stiff_solver, max_steps=self.stiff_max_steps or self.run.max_steps
-        )
+            self.run, solver=self.stiff_solver, max_steps=self.stiff_max_steps or self.run.max_steps,
+            rtol=self.run.rtol * self.stiff_tolerance_factor, atol=self.run.atol * self.stiff_tolerance_factor,
+        )  # fmt: skip
         return dataclasses.replace(self, run=run, backend="vmap", stiff_fallback=False)
 
     def long_retry_options(self) -> SweepOptions:
