@@ -42,10 +42,10 @@ from jax.flatten_util import ravel_pytree  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import fit_sweep  # noqa: E402
 
-from stickjax.app.fit_job import _load, data_available, synthetic_reference  # noqa: E402
+from stickjax.app.fit_job import data_available, load_trial_legs, synthetic_reference  # noqa: E402
 from stickjax.app.records import git_state  # noqa: E402
 from stickjax.fit.descent import descend  # noqa: E402
-from stickjax.fit.joint import LEVEL, _joint_loss, _starts, joint_loss_function, levels_for_periods  # noqa: E402
+from stickjax.fit.joint import LEVEL, joint_loss_function, joint_start_loss, joint_starts, levels_for_periods  # noqa: E402
 from stickjax.fit.likelihood import trial_likelihood_data  # noqa: E402
 from stickjax.io.job_files import load_fit_job  # noqa: E402
 
@@ -56,7 +56,7 @@ def setup(synthetic: bool):
     job = load_fit_job(ROOT / "configs" / "fit_fti.toml")
     model, _ = job.load_model()
     if data_available(job.data_root) and not synthetic:
-        trials, source = _load(job.fit, job.data_root), "recorded"
+        trials, source = load_trial_legs(job.fit, job.data_root), "recorded"
     else:
         trials, _, _ = synthetic_reference(job, model)
         source = "synthetic"
@@ -71,7 +71,7 @@ def setup(synthetic: bool):
 
 def gradient_arm(job, subject, args, static, levels, budget_s: float, learning_rate: float | None = None):
     t0 = time.perf_counter()
-    free0 = _starts(subject, job.spec, job.options, levels)
+    free0 = joint_starts(subject, job.spec, job.options, levels)
     curve = []
     best = [np.inf]
 
@@ -84,7 +84,7 @@ def gradient_arm(job, subject, args, static, levels, budget_s: float, learning_r
     o = job.options
     lr = learning_rate or o.learning_rate
     d = descend(
-        _joint_loss,
+        joint_start_loss,
         free0,
         args,
         static,
@@ -109,16 +109,16 @@ def lm_arm(job, subject, data, args, levels, max_steps: int):
     """The least-squares fitter (``[fit] method = "lm"``) from the same start as the other arms
     (the job's start, levels from the period search; one start, no screen), its best loss so far
     against wall time (compilation included) from its per-step times."""
-    from stickjax.fit.joint import _joint_residuals, least_squares_static
+    from stickjax.fit.joint import joint_start_residuals, least_squares_static
     from stickjax.fit.least_squares import least_squares
 
     t0 = time.perf_counter()
     one = dataclasses.replace(job.options, n_starts=1)
-    free0 = _starts(subject, job.spec, one, levels)
+    free0 = joint_starts(subject, job.spec, one, levels)
     o = job.options
     static = least_squares_static(job.spec, o, data)  # the job's Jacobian
     d = least_squares(
-        _joint_residuals, free0, args, static, max_steps=max_steps, rtol=o.lm_rtol, atol=o.lm_atol,
+        joint_start_residuals, free0, args, static, max_steps=max_steps, rtol=o.lm_rtol, atol=o.lm_atol,
         jacobian=o.lm_jacobian, fd_step=o.lm_fd_step,
     )  # fmt: skip
     curve, best = [], np.inf
@@ -142,9 +142,9 @@ def cmaes_arm(job, subject, args, static, levels, budget_s: float, popsize: int,
 
     t0 = time.perf_counter()
     one = dataclasses.replace(job.options, n_starts=1)
-    z0 = {p: v[0] for p, v in _starts(subject, job.spec, one, levels).items()}
+    z0 = {p: v[0] for p, v in joint_starts(subject, job.spec, one, levels).items()}
     flat0, unravel = ravel_pytree(z0)
-    batch = jax.jit(jax.vmap(lambda v: _joint_loss(unravel(v), args, static)[0]))
+    batch = jax.jit(jax.vmap(lambda v: joint_start_loss(unravel(v), args, static)[0]))
     param = ng.p.Array(init=np.asarray(flat0)).set_mutation(sigma=job.options.start_spread)
     param.random_state.seed(seed)
     opt = ng.optimizers.ParametrizedCMA(popsize=popsize)(parametrization=param, budget=10**9)
@@ -220,7 +220,9 @@ def main(argv=None) -> int:
             ravel_pytree(
                 {
                     p: v[0]
-                    for p, v in _starts(subject, job.spec, dataclasses.replace(job.options, n_starts=1), levels).items()
+                    for p, v in joint_starts(
+                        subject, job.spec, dataclasses.replace(job.options, n_starts=1), levels
+                    ).items()
                 }
             )[0].size
         ),

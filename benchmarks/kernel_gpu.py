@@ -215,7 +215,7 @@ def _cuda_scaling(out, rows, args):
     import jax.numpy as jnp
 
     from stickjax.fit.param_paths import Subject, set_values
-    from stickjax.fit.sweep_samples import _observed
+    from stickjax.fit.sweep_samples import observed_states
     from stickjax.solve.cuda_lanes import import_numba_cuda, kernel_resources, solve_cuda
 
     for name, sizes in (("fe", args.scaling_fe_n), ("leg", args.scaling_n)):
@@ -230,7 +230,7 @@ def _cuda_scaling(out, rows, args):
             return s.model, eqx.filter_vmap(lambda x: x.effective_commands())(s)
 
         t0 = time.perf_counter()
-        solve_cuda(*batch(64), t1_ms=200.0, save_ts_ms=np.arange(0.0, 200.5, 1.0), observe=_observed)
+        solve_cuda(*batch(64), t1_ms=200.0, save_ts_ms=np.arange(0.0, 200.5, 1.0), observe=observed_states)
         rows.append({"phase": "cuda_scaling", "system": name, "warm_up_s": time.perf_counter() - t0,
                      "resources": kernel_resources()})  # fmt: skip
         print(json.dumps(rows[-1]), flush=True)
@@ -240,7 +240,7 @@ def _cuda_scaling(out, rows, args):
             cap = cap or None
             if cap is not None:  # its own kernel: compiled here, outside the timings
                 t0 = time.perf_counter()
-                solve_cuda(*batch(64), t1_ms=200.0, save_ts_ms=np.arange(0.0, 200.5, 1.0), observe=_observed,
+                solve_cuda(*batch(64), t1_ms=200.0, save_ts_ms=np.arange(0.0, 200.5, 1.0), observe=observed_states,
                            max_registers=cap)  # fmt: skip
                 rows.append({"phase": "cuda_scaling", "system": name, "max_registers": cap,
                              "warm_up_s": time.perf_counter() - t0, "resources": kernel_resources()})  # fmt: skip
@@ -250,7 +250,7 @@ def _cuda_scaling(out, rows, args):
 
 def _scaling_runs(out, rows, args, name, batch, sizes, sms, cap):
     """The timed runs of the cuda_scaling phase for one register cap ``cap`` (None: none)."""
-    from stickjax.fit.sweep_samples import _observed
+    from stickjax.fit.sweep_samples import observed_states
     from stickjax.solve.cuda_lanes import solve_cuda
 
     for n in sizes:
@@ -261,7 +261,7 @@ def _scaling_runs(out, rows, args, name, batch, sizes, sms, cap):
                 blocks = per_sm * sms if per_sm else None
                 t0 = time.perf_counter()
                 _, res = solve_cuda(m, c, t1_ms=args.scaling_t_ms, save_ts_ms=np.arange(0.0, args.scaling_t_ms + 0.5, 1.0),
-                                    observe=_observed, threads=threads, blocks=blocks, max_registers=cap,
+                                    observe=observed_states, threads=threads, blocks=blocks, max_registers=cap,
                                     timings=timings)  # fmt: skip
                 wall = time.perf_counter() - t0
                 rows.append({

@@ -36,7 +36,7 @@ def main(argv=None) -> int:
     import jax.numpy as jnp
 
     import stickjax as sj
-    from stickjax.fit.sweep_samples import _observed
+    from stickjax.fit.sweep_samples import observed_states
     from stickjax.model.fe import FECommands
     from stickjax.model.leg import LegCommands
     from stickjax.solve.kernel import solve_lanes
@@ -53,7 +53,7 @@ def main(argv=None) -> int:
     ts = np.arange(0.0, args.t_ms + 0.5, 1.0)
     for i in range(2):
         t0 = time.perf_counter()
-        obs, res = solve_lanes(models, cmds, t1_ms=args.t_ms, save_ts_ms=ts, observe=_observed, block=args.block)
+        obs, res = solve_lanes(models, cmds, t1_ms=args.t_ms, save_ts_ms=ts, observe=observed_states, block=args.block)
         jax.block_until_ready(obs)
         print(f"launch {i}: {time.perf_counter() - t0:.3f} s, median steps {float(np.median(res.num_steps)):.0f}")
     return 0

@@ -44,7 +44,7 @@ def _problem():
     jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
 
-    from stickjax.app.fit_job import _likelihood_data, _load, data_available
+    from stickjax.app.fit_job import data_available, likelihood_data, load_trial_legs
     from stickjax.fit.joint import LEVEL, joint_loss_function
     from stickjax.io.job_files import load_fit_job
 
@@ -53,7 +53,7 @@ def _problem():
         raise SystemExit("profile_likelihood: the recorded data are needed (set STICKJAX_DATA)")
     record = json.loads(RECORD.read_text())
     model, _ = job.load_model()
-    data = _likelihood_data(_load(job.fit, job.data_root), job.options)
+    data = likelihood_data(load_trial_legs(job.fit, job.data_root), job.options)
     loss, _, _ = joint_loss_function(job.subject(model), data, job.spec, job.options)
     free_hat = {p: c.to_free(jnp.asarray(record["shared"][p])) for p, c in job.spec.shared.items()}
     free_hat[LEVEL] = job.spec.per_trial[LEVEL].to_free(jnp.asarray(record["per_trial"][LEVEL]))

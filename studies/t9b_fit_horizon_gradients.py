@@ -32,7 +32,7 @@ from jax.flatten_util import ravel_pytree  # noqa: E402
 
 from stickjax.app.fit_job import synthetic_reference  # noqa: E402
 from stickjax.app.records import git_state, versions, write_json  # noqa: E402
-from stickjax.fit.joint import _starts, joint_loss_function  # noqa: E402
+from stickjax.fit.joint import joint_loss_function, joint_starts  # noqa: E402
 from stickjax.fit.likelihood import trial_likelihood_data  # noqa: E402
 from stickjax.io.job_files import load_fit_job  # noqa: E402
 
@@ -54,7 +54,7 @@ def fit_loss(tol: float | None = None):
     subject = job.subject(model)
     loss, _, _ = joint_loss_function(subject, data, job.spec, options)
     one = dataclasses.replace(options, n_starts=1)
-    z0 = {p: v[0] for p, v in _starts(subject, job.spec, one, np.asarray(truth["levels_ns"])).items()}
+    z0 = {p: v[0] for p, v in joint_starts(subject, job.spec, one, np.asarray(truth["levels_ns"])).items()}
     flat0, unravel = ravel_pytree(z0)
     value = jax.jit(lambda v: loss(unravel(v))[0])
     grad = jax.jit(jax.grad(lambda v: loss(unravel(v))[0]))

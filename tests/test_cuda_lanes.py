@@ -69,7 +69,7 @@ _SIMULATED = textwrap.dedent(
     import equinox as eqx, jax.numpy as jnp, numpy as np
     import stickjax as sj
     from stickjax.model.fe import FECommands
-    from stickjax.fit.sweep_samples import _observed
+    from stickjax.fit.sweep_samples import observed_states
     from stickjax.solve.cuda_lanes import solve_cuda
     from stickjax.solve.lean import STEP_BUDGET
 
@@ -80,27 +80,27 @@ _SIMULATED = textwrap.dedent(
     models, cmds = eqx.filter_vmap(lambda g: (model, commands(g)))(jnp.asarray(g5))
     ts = np.arange(0.0, 240.5, 1.0)
     out = {"cuda": [], "numba": [], "short": []}
-    obs, res = solve_cuda(models, cmds, t1_ms=240.0, save_ts_ms=ts, observe=_observed)
+    obs, res = solve_cuda(models, cmds, t1_ms=240.0, save_ts_ms=ts, observe=observed_states)
     out["cuda"] = [np.asarray(obs[0]).tolist(), np.asarray(res.num_steps).tolist(),
                    np.asarray(res.result_code).tolist(), np.asarray(res.finite).tolist()]
     for g in g5:
         tr = sj.simulate(model, commands(jnp.asarray(g)), t1_ms=240.0, save_dt_ms=1.0, backend="numba")
         out["numba"].append([np.asarray(tr.ys.gamma_rad).tolist(), int(tr.num_steps)])
-    obs, res = solve_cuda(models, cmds, t1_ms=240.0, save_ts_ms=ts, observe=_observed, max_steps=40)
+    obs, res = solve_cuda(models, cmds, t1_ms=240.0, save_ts_ms=ts, observe=observed_states, max_steps=40)
     out["short"] = [np.isinf(np.asarray(obs[0])).sum(1).tolist(), np.asarray(res.result_code).tolist(), STEP_BUDGET]
     # one block of one thread: that thread runs both, one after the other (grid-stride)
-    obs, res = solve_cuda(models, cmds, t1_ms=240.0, save_ts_ms=ts, observe=_observed, threads=1, blocks=1)
+    obs, res = solve_cuda(models, cmds, t1_ms=240.0, save_ts_ms=ts, observe=observed_states, threads=1, blocks=1)
     out["stride"] = [np.asarray(obs[0]).tolist(), np.asarray(res.num_steps).tolist()]
-    obs, res = solve_cuda(models, cmds, t1_ms=240.0, save_ts_ms=ts, observe=_observed, max_registers=64)
+    obs, res = solve_cuda(models, cmds, t1_ms=240.0, save_ts_ms=ts, observe=observed_states, max_registers=64)
     out["capped"] = [np.asarray(obs[0]).tolist(), np.asarray(res.num_steps).tolist()]
     from stickjax.solve.cuda_lanes import _MODULES
     out["capped_sources"] = ["max_registers=64" in open(m.__file__).read() for m in _MODULES.values()]
     try:
-        solve_cuda(models, cmds, t1_ms=240.0, save_ts_ms=ts, observe=_observed, max_registers=8)
+        solve_cuda(models, cmds, t1_ms=240.0, save_ts_ms=ts, observe=observed_states, max_registers=8)
     except ValueError as err:
         out["registers_8"] = str(err)
     try:
-        solve_cuda(models, cmds, t1_ms=240.0, save_ts_ms=ts, observe=_observed, blocks=0)
+        solve_cuda(models, cmds, t1_ms=240.0, save_ts_ms=ts, observe=observed_states, blocks=0)
     except ValueError as err:
         out["blocks_0"] = str(err)
     print(json.dumps(out))

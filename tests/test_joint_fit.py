@@ -18,10 +18,10 @@ from stickjax.fit.drive import DriveLine, level_of
 from stickjax.fit.joint import (
     JointOptions,
     JointSpec,
-    _joint_loss,
-    _starts,
     joint_loss_function,
     joint_residual_function,
+    joint_start_loss,
+    joint_starts,
     pick_level,
 )
 from stickjax.fit.likelihood import LikelihoodSettings, trial_likelihood_data
@@ -109,10 +109,10 @@ def test_joint_loss_is_the_sum_over_trials_plus_the_priors(fe_model, model_trial
         priors={"springs.k_flexor_flexion": 0.25},
     )
     levels = np.asarray([0.0, 0.02])
-    z = {p: v[0] for p, v in _starts(subject, spec, options, levels).items()}
+    z = {p: v[0] for p, v in joint_starts(subject, spec, options, levels).items()}
     z["springs.k_flexor_flexion"] = z["springs.k_flexor_flexion"] + 0.1  # ln x moves by 0.1
     loss, args, static = joint_loss_function(subject, data, spec, options)
-    step = jax.jit(_joint_loss, static_argnums=2)  # one compile per shape, as the fit has
+    step = jax.jit(joint_start_loss, static_argnums=2)  # one compile per shape, as the fit has
     total, aux = step(z, args, static)
     assert float(aux["prior"]) == pytest.approx(0.5 * (0.1 / 0.25) ** 2, rel=1e-9)
     alone = []

@@ -107,6 +107,33 @@ def test_modules_stay_small():
     assert not big, f"modules over 400 lines: {big}"
 
 
+def _private_imports(path: Path) -> list[tuple[int, str]]:
+    """``(line, name)`` of each ``from stickjax... import _name`` in ``path``: a private name
+    used outside its module."""
+    return [
+        (node.lineno, a.name)
+        for node in ast.walk(ast.parse(path.read_text()))
+        if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("stickjax")
+        for a in node.names
+        if a.name.startswith("_") and not a.name.startswith("__")
+    ]
+
+
+def test_no_module_imports_another_modules_private_names(tmp_path):
+    """The library, the studies and the benchmarks use each other's public names only (tests may
+    reach inside the module they test)."""
+    found = [
+        f"{p.relative_to(ROOT)}:{line}: {name}"
+        for d in ("stickjax", "studies", "benchmarks")
+        for p in sorted((Path(ROOT) / d).rglob("*.py"))
+        for line, name in _private_imports(p)
+    ]
+    assert not found, found
+    planted = tmp_path / "x.py"
+    planted.write_text("from stickjax.fit.joint import _Static, joint_fit\n")
+    assert _private_imports(planted) == [(1, "_Static")]
+
+
 def test_public_names_stay():
     import stickjax as sj
 

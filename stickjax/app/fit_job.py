@@ -98,7 +98,9 @@ def synthetic_reference(job: FitJob, model) -> tuple[list[RecordedTrial], list[R
     return trials[:n_fit], trials[n_fit:], truth_record
 
 
-def _load(entries: list[tuple[str, str]], root) -> list[RecordedTrial]:
+def load_trial_legs(entries: list[tuple[str, str]], root) -> list[RecordedTrial]:
+    """The recorded trial-legs ``(trial, leg)`` under the data root ``root``; a file that cannot
+    be read names its entry (:class:`DataError`)."""
     out = []
     for name, leg in entries:
         try:
@@ -108,7 +110,8 @@ def _load(entries: list[tuple[str, str]], root) -> list[RecordedTrial]:
     return out
 
 
-def _likelihood_data(trials: Sequence[RecordedTrial | TrialLegSummary], options: JointOptions):
+def likelihood_data(trials: Sequence[RecordedTrial | TrialLegSummary], options: JointOptions):
+    """Each trial-leg's likelihood inputs (target, scales, phases) under ``options.likelihood``."""
     return [trial_likelihood_data(t, options.likelihood) for t in trials]
 
 
@@ -218,7 +221,7 @@ def run_fit(
     model, provenance = job.load_model()
     truth = None
     if data_available(root):
-        fit_trials, held_out = _load(job.fit, root), _load(job.evaluate, root)
+        fit_trials, held_out = load_trial_legs(job.fit, root), load_trial_legs(job.evaluate, root)
         source = f"recorded: {DATASET}"
     elif synthetic_if_missing:
         log(
@@ -235,7 +238,7 @@ def run_fit(
     # each recording segmented and summarised once, for the likelihood, the metrics and the nulls
     fit_legs = [summary_of(t, job.options.likelihood) for t in fit_trials]
     held_legs = [summary_of(t, job.options.likelihood) for t in held_out]
-    trial_data = _likelihood_data(fit_legs, job.options)  # raises before any fitting
+    trial_data = likelihood_data(fit_legs, job.options)  # raises before any fitting
     legs = legs_of(trial_data)[0]
     for t in held_legs:
         trial_likelihood_data(t, job.options.likelihood)
@@ -387,6 +390,8 @@ __all__ = [
     "FitRecord",
     "data_available",
     "fit_uncertainty",
+    "likelihood_data",
+    "load_trial_legs",
     "predict_heldout",
     "run_fit",
     "synthetic_reference",

@@ -14,9 +14,8 @@ parameter that has one (``x₀`` = the start value, e.g. the published spring co
 trial-legs run as one batch: the trial-legs are ``vmap``-ed inside each start's loss, the starts
 by :func:`~stickjax.fit.descent.descend`.
 
-Before the descent each trial-leg's drive level is started from a grid of forward runs that
-matches its period (:func:`levels_for_periods`); :func:`refit_drive` does the same, followed by
-a one-parameter descent, for a held-out trial-leg.
+Each trial-leg's drive level starts where a grid of forward runs matches its period
+(:func:`levels_for_periods`); :func:`refit_drive` does so, then descends, for a held-out one.
 """
 
 from __future__ import annotations
@@ -97,7 +96,7 @@ def _nll_kwargs(static: _Static) -> dict[str, Any]:
     }
 
 
-def _joint_loss(free: dict[str, jax.Array], args, static: _Static):
+def joint_start_loss(free: dict[str, jax.Array], args, static: _Static):
     """Loss of one start: the summed NLL over trial-legs plus the priors; aux = per-trial terms."""
     centres = args[4]
 
@@ -115,8 +114,8 @@ def _joint_loss(free: dict[str, jax.Array], args, static: _Static):
     return total, {"terms": terms, "prior": prior}
 
 
-def _joint_residuals(free: dict[str, jax.Array], args, static: _Static) -> jax.Array:
-    """The weighted residuals of :func:`_joint_loss` (every trial-leg's, then the priors'):
+def joint_start_residuals(free: dict[str, jax.Array], args, static: _Static) -> jax.Array:
+    """The weighted residuals of :func:`joint_start_loss` (every trial-leg's, then the priors'):
     ``½ Σ r²`` is the loss."""
     centres = args[4]
 
@@ -165,7 +164,7 @@ def _static(spec: JointSpec, options: JointOptions, data: Sequence[TrialData]) -
 # The fit.
 
 
-def _starts(
+def joint_starts(
     subject: Subject, spec: JointSpec, options: JointOptions, levels0: np.ndarray, n_legs: int = 0
 ) -> dict[str, jax.Array]:
     """Free-coordinate starts: start 0 is the model (levels from the period search; the
@@ -198,7 +197,7 @@ def _screened_starts(begin, spec, options, data, levels0, args, progress, log):
     screen record)``."""
     static = _static(spec, options, data)
     if options.screen_points:
-        first = _starts(begin, spec, dataclasses.replace(options, n_starts=1), levels0, len(legs_of(data)[0]))
+        first = joint_starts(begin, spec, dataclasses.replace(options, n_starts=1), levels0, len(legs_of(data)[0]))
         constraints = {**spec.shared, **spec.per_trial, **spec.per_leg, **pooling.constraints(spec.pooled)}
         widths, centres = pooling.screen_priors(spec.pooled)  # each η in its prior's 95 % box
         candidates = screen_candidates(
@@ -210,10 +209,10 @@ def _screened_starts(begin, spec, options, data, levels0, args, progress, log):
         # one batch on an accelerator (its loops are latency-bound); chunks on the CPU, for the bar
         chunk = 32 if jax.default_backend() == "cpu" else options.screen_points + 1
         free0, picked, screened = screen_starts(
-            _joint_loss, candidates, args, static, options.n_starts, chunk=chunk, progress=progress
+            joint_start_loss, candidates, args, static, options.n_starts, chunk=chunk, progress=progress
         )
     else:
-        free0 = _starts(begin, spec, options, levels0, len(legs_of(data)[0]))
+        free0 = joint_starts(begin, spec, options, levels0, len(legs_of(data)[0]))
         picked, screened = np.arange(options.n_starts), np.asarray([])
     return free0, {"picked": picked, "losses": screened}
 
@@ -230,7 +229,7 @@ def _least_squares_descent(begin, spec, options, data, levels0, args, progress, 
     :mod:`stickjax.fit.least_squares`)."""
     free0, screen = _screened_starts(begin, spec, options, data, levels0, args, progress, log)
     descent = least_squares(
-        _joint_residuals,
+        joint_start_residuals,
         free0,
         args,
         least_squares_static(spec, options, data),
@@ -251,7 +250,7 @@ def _cmaes_descent(begin, spec, options, data, levels0, args, progress, log):
 
     free0, screen = _screened_starts(begin, spec, options, data, levels0, args, progress, log)
     descent = cmaes(
-        _joint_loss, free0, args, _static(spec, options, data), generations=options.steps,
+        joint_start_loss, free0, args, _static(spec, options, data), generations=options.steps,
         sigma=options.start_spread, popsize=options.cmaes_popsize, patience=options.patience,
         min_delta=options.min_delta, seed=options.seed, progress=progress, log=log,
     )  # fmt: skip
@@ -279,13 +278,13 @@ def joint_loss_function(subject: Subject, data: Sequence[TrialData], spec: Joint
     centres = {p: jnp.log(jnp.asarray(get_values(subject, [p])[p])) for p in spec.priors}
     static = _static(spec, options, data)
     args = (subject, targets, noise, n_used, centres, phases, jnp.asarray(legs_of(data)[1]))
-    return (lambda free: _joint_loss(free, args, static)), args, static
+    return (lambda free: joint_start_loss(free, args, static)), args, static
 
 
 def joint_residual_function(subject: Subject, data: Sequence[TrialData], spec: JointSpec, options: JointOptions):
     """``residuals(free) -> r`` with ``½ Σ r²`` = the loss of :func:`joint_loss_function`."""
     _, args, static = joint_loss_function(subject, data, spec, options)
-    return lambda free: _joint_residuals(free, args, static)
+    return lambda free: joint_start_residuals(free, args, static)
 
 
 def joint_fit(
@@ -363,9 +362,9 @@ def joint_fit(
         if options.method == "cmaes":
             result.solver["evaluations"] = descent.state["evaluations"]
         return result
-    free0 = _starts(begin, spec, options, lv, len(legs_of(data)[0]))
+    free0 = joint_starts(begin, spec, options, lv, len(legs_of(data)[0]))
     descent = descend(
-        _joint_loss,
+        joint_start_loss,
         free0,
         args,
         static,
@@ -389,6 +388,9 @@ __all__ = [
     "Positive",
     "check_trials",
     "joint_fit",
+    "joint_start_loss",
+    "joint_start_residuals",
+    "joint_starts",
     "joint_loss_function",
     "joint_residual_function",
     "level_grid",

@@ -233,7 +233,7 @@ def _fe(y: Any) -> Any:
     return y.fe if hasattr(y, "fe") else y
 
 
-def _observed(y: Any) -> tuple:
+def observed_states(y: Any) -> tuple:
     """What a sweep reads of a state: the FTi angle and velocity, and the leg's PR and LD
     joint angles θ (rad), which its coupling maps to α and β."""
     legs = (y.pr.gamma_rad, y.ld.gamma_rad) if hasattr(y, "pr") else ()
@@ -258,7 +258,7 @@ def one_sample(values: dict[str, jax.Array], subject: Subject, options: SweepOpt
     sample = set_values(subject, values)
     run = options.run if options.run.backend != "auto" else dataclasses.replace(options.run, backend="diffrax")
     traj = sample.run(run)
-    gamma, omega, *thetas = _observed(traj.ys)
+    gamma, omega, *thetas = observed_states(traj.ys)
     return _sample_metrics(
         traj.ts_ms, gamma, omega, _angles_deg(sample.model, tuple(thetas)), traj.num_steps, traj.result_code,
         traj.finite, options,
@@ -273,7 +273,7 @@ def kernel_chunk(batch: dict[str, jax.Array], subject: Subject, options: SweepOp
     samples = eqx.filter_vmap(lambda v: set_values(subject, v))(batch)
     commands = eqx.filter_vmap(lambda s: s.effective_commands())(samples)
     ts = run.save_ts_ms()
-    common = dict(t1_ms=run.t_end_ms, save_ts_ms=ts, observe=_observed, rtol=run.rtol, atol=run.atol)
+    common = dict(t1_ms=run.t_end_ms, save_ts_ms=ts, observe=observed_states, rtol=run.rtol, atol=run.atol)
     if options.backend == "cuda":
         from stickjax.solve.cuda_lanes import solve_cuda
 
@@ -318,6 +318,7 @@ __all__ = [
     "SweepOptions",
     "failure_code",
     "metric_names",
+    "observed_states",
     "resolve_sweep_backend",
     "kernel_chunk",
     "one_sample",
