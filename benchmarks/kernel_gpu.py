@@ -104,6 +104,10 @@ def _compare(a, b) -> dict:
         "period_median_rel": float(np.median(np.abs(a.metrics["period_ms"][osc] / b.metrics["period_ms"][osc] - 1)))
         if osc.any()
         else None,
+        "period_rel_above_1e-4": int(
+            np.sum(np.abs(a.metrics["period_ms"][osc] / b.metrics["period_ms"][osc] - 1) > 1e-4)
+        ),
+        "n_oscillating_both": int(osc.sum()),
         "flexion_time_fraction_max_abs": ab("flexion_time_fraction", osc),
         "fti_min_deg_max_abs": ab("fti_min_deg", both),
         "fti_max_deg_max_abs": ab("fti_max_deg", both),
