@@ -40,21 +40,24 @@ METRICS = ("period_ms", "fti_min_deg", "fti_max_deg")
 
 def _tighter(tight, explicit, ref, samples) -> dict:
     """Kvaerno5 at a tighter tolerance on the chosen sets (``samples``, the draw's indices, in
-    the order of ``tight`` and ``ref``): how many sets have it within the explicit run's own error
-    of the explicit result, per metric, and its largest errors."""
-    out: dict = {"n_ok": int(np.sum(tight.metrics["ok"] & tight.metrics["oscillating"]))}
+    the order of ``tight`` and ``ref``), per metric: how many sets have it within the explicit
+    run's own error of the explicit result (the issue's reading), how many have it at least as
+    close to the reference as the explicit run is (``as_accurate``), its errors set by set (None
+    where it did not finish) and their largest; NaN-safe where a set did not finish."""
+    done = np.asarray(tight.metrics["ok"] & tight.metrics["oscillating"])
+    out: dict = {"n_ok": int(done.sum())}
     for m in METRICS:
         e = np.asarray(explicit.metrics[m])[samples]
         s_, r = np.asarray(tight.metrics[m]), np.asarray(ref.metrics[m])
+        err = np.where(done, np.abs(s_ - r), np.nan)
         out[m] = {
-            "sets_within_the_tolerance_error": int(np.sum(np.abs(s_ - e) <= np.abs(e - r))),
-            "max_stiff_error": float(np.nanmax(np.abs(s_ - r))),  # nan-safe: n_ok says how many finished
-            "median_ratio_stiff_to_explicit_error": float(
-                np.median(np.abs(s_ - r) / np.maximum(np.abs(e - r), 1e-300))
-            ),
+            "sets_within_the_tolerance_error": int(np.sum(done & (np.abs(s_ - e) <= np.abs(e - r)))),
+            "sets_as_accurate_as_explicit": int(np.sum(done & (err <= np.abs(e - r)))),
+            "max_stiff_error": float(np.nanmax(err)),
+            "median_ratio_stiff_to_explicit_error": float(np.nanmedian(err / np.maximum(np.abs(e - r), 1e-300))),
+            "stiff_error": [None if np.isnan(x) else float(x) for x in err],
         }
-    steps = np.asarray(tight.metrics["num_steps"])
-    out["median_steps"] = float(np.median(steps))
+    out["median_steps"] = float(np.median(np.asarray(tight.metrics["num_steps"])))
     return out
 
 
@@ -93,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
         tight = swept(cols, dataclasses.replace(run, solver="kvaerno5", rtol=a.tol * factor, atol=a.tol * factor))
         tighter[f"{factor:g}"] = _tighter(tight, explicit, ref, keep[both])
         tighter[f"{factor:g}"]["wall_time_s"] = time.perf_counter() - t_f
-    rows, within = [], {m: 0 for m in METRICS}
+    rows, within, as_accurate = [], {m: 0 for m in METRICS}, {m: 0 for m in METRICS}
     for j, i in enumerate(both):
         row = {"sample": int(keep[i])}
         for m in METRICS:
@@ -105,6 +108,7 @@ def main(argv: list[str] | None = None) -> int:
                 "stiff_minus_explicit": abs(s - e),
             }
             within[m] += int(abs(s - e) <= abs(e - r))
+            as_accurate[m] += int(abs(s - r) <= abs(e - r))
         rows.append(row)
     record = {
         "what": (
@@ -118,6 +122,9 @@ def main(argv: list[str] | None = None) -> int:
         "n_stiff_also": int(np.sum(stiff.metrics["ok"] & stiff.metrics["oscillating"])),
         "n_sets": int(both.size),
         "sets_with_solvers_within_the_tolerance_error": within,
+        # another reading: the fallback at least as close to the reference as the explicit run
+        "sets_with_stiff_as_accurate_as_explicit": as_accurate,
+        "stiff_median_steps": float(np.median(np.asarray(stiff.metrics["num_steps"])[both])),
         "median_ratio_stiff_to_explicit_error": {
             m: float(np.median([r[m]["stiff_error"] / max(r[m]["explicit_error"], 1e-300) for r in rows]))
             for m in METRICS
