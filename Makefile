@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.stickjax-installed
 
-.PHONY: demo test docs records-check test-slow lint bench bench-fit bench-fit-lm bench-cmaes bench-replay calibrate calibrate-leg t7-phase t9b t8-variants loss-jumps fit fit-numba cv cv-numba fit-shape stairs-vs-flat random-params random-params-numba remaining-failures remaining-failures-numba step-budget compare sensitivity replay-recorded clean
+.PHONY: demo test docs records-check test-slow lint bench bench-fit bench-fit-lm bench-cmaes bench-replay calibrate calibrate-leg t7-phase t9b t8-variants loss-jumps fit fit-numba cv cv-numba fit-shape stairs-vs-flat random-params random-params-numba remaining-failures remaining-failures-numba failure-stiffness step-budget compare sensitivity replay-recorded clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -114,6 +114,10 @@ remaining-failures: $(STAMP)
 
 remaining-failures-numba: $(STAMP)
 	$(PY) studies/remaining_failures_numba.py --system leg
+
+# How stiff the leg's remaining failures are where they get stuck (after remaining-failures-numba).
+failure-stiffness: $(STAMP)
+	$(PY) studies/failure_stiffness.py
 
 # Where the sets random-params leaves failed spend their steps (Tsit5 at the campaign's budget).
 step-budget: $(STAMP)

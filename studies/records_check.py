@@ -7,7 +7,7 @@ Every JSON record under ``studies/results/`` and ``benchmarks/results/`` is list
   older than the code it describes, and a rerun may give other numbers;
 * where it is cheap, its summary numbers re-derived from its inputs, without running anything:
   a cross-validation's table (``cv.json``) from its folds' fit records, and the coverage study's
-  per-parameter and pooled coverage (``coverage.json``) from its data sets, and the
+  per-parameter and pooled coverage (``coverage.json``, ``coverage_lm.json``) from its data sets, and the
   remaining-failures study's classes (``random_parameters*_remaining.json``) from its sets
   (which must hold every remaining failure of its campaign).
 
@@ -155,6 +155,7 @@ def check_period_reach(path: Path) -> list[str]:
 CHECKS = {
     "cv.json": check_cv,
     "coverage.json": check_coverage,
+    "coverage_lm.json": check_coverage,
     "random_parameters_remaining.json": check_remaining,
     "random_parameters_leg_remaining.json": check_remaining,
     "period_reach.json": check_period_reach,
