@@ -11,7 +11,8 @@ Run: ``python benchmarks/replay.py --out benchmarks/results/replay_cpu.json`` (p
 ``--animal-body BODY.json`` times the recorded animal's body instead
 (:class:`stickjax.mjx.animal_body.AnimalBody`, 30 hinges, saved by ``AnimalBody.to_json``; the
 measured numbers travel without the recording): the same middle-leg pattern through the
-recorded conventions, the other legs at their recorded median angles.
+recorded conventions, the other legs at their recorded median angles. ``--tarsus rigid
+--adhesion-mN 5`` times the grip chosen by ``studies/grip_sweep.py`` (``configs/replay_animal.toml``).
 """
 
 from __future__ import annotations
@@ -81,6 +82,9 @@ def main(argv=None) -> int:
     p.add_argument("--cone", choices=("elliptic", "pyramidal"), default="elliptic", help="MuJoCo friction cone")
     p.add_argument("--animal-body", default=None, help="an AnimalBody.to_json file: time the animal's body")
     p.add_argument("--tarsus", default="none", help="the animal body's tarsus: none, rigid or compliant")
+    p.add_argument("--tarsus-angle-deg", type=float, default=-60.0, help="the animal body's tarsus angle")
+    p.add_argument("--adhesion-mN", type=float, default=0.0, help="the animal body's adhesion per gripping foot")
+    p.add_argument("--grip-friction", type=float, default=1.5, help="the animal body's gripping-foot friction")
     args = p.parse_args(argv)
     from stickjax.mjx.body import BodyGeometry
     from stickjax.mjx.replay import ReplayOptions, replay
@@ -107,8 +111,16 @@ def main(argv=None) -> int:
 
         animal = AnimalBody.from_json(json.loads(Path(args.animal_body).read_text()))
         # the posture measured on 00_32 (studies/animal_replay.py): pitch -0.0955 rad, height 9.3 mm
-        spec = replay_body(animal, Posture(-0.0955, 9.3), AnimalModelOptions(tarsus=args.tarsus))
+        grip_options = AnimalModelOptions(
+            tarsus=args.tarsus, tarsus_angle_deg=args.tarsus_angle_deg, adhesion_mN=args.adhesion_mN,
+            grip_friction=args.grip_friction,
+        )  # fmt: skip
+        spec = replay_body(animal, Posture(-0.0955, 9.3), grip_options)
         record["body"] = f"animal ({animal.source}, tarsus {args.tarsus}), 30 hinges"
+        record["grip"] = {
+            "tarsus_angle_deg": args.tarsus_angle_deg, "adhesion_mN": args.adhesion_mN,
+            "grip_friction": args.grip_friction,
+        }  # fmt: skip
         run_batch = lambda a, g: replay_hinges(a, g, spec, options)  # noqa: E731
         make = lambda b: animal_scenario(b, animal)  # noqa: E731
     else:
