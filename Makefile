@@ -123,7 +123,8 @@ failure-stiffness: $(STAMP)
 step-budget: $(STAMP)
 	$(PY) studies/step_budget.py
 
-# Replay of a recorded six-leg trial (needs ../shared/data or STICKJAX_DATA).
+# Replay of a recorded six-leg trial on the animal's body, with the chosen grip (needs ../shared/data
+# or STICKJAX_DATA).
 replay-recorded: $(STAMP)
 	$(VENV)/bin/stickjax replay configs/replay_recorded.toml --out results/replay_recorded
 

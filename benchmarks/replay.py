@@ -12,7 +12,7 @@ Run: ``python benchmarks/replay.py --out benchmarks/results/replay_cpu.json`` (p
 (:class:`stickjax.mjx.animal_body.AnimalBody`, 30 hinges, saved by ``AnimalBody.to_json``; the
 measured numbers travel without the recording): the same middle-leg pattern through the
 recorded conventions, the other legs at their recorded median angles. ``--tarsus rigid
---adhesion-mN 5`` times the grip chosen by ``studies/grip_sweep.py`` (``configs/replay_animal.toml``).
+--adhesion-mN 5`` times the grip chosen by ``studies/grip_sweep.py`` (``configs/replay_recorded.toml``).
 """
 
 from __future__ import annotations

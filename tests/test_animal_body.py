@@ -193,7 +193,7 @@ def test_the_animal_replays_00_32_at_the_recorded_speed(animal, data_root):
     body, kin = animal
     trial = load_six_legs(TRIAL, data_root)
     report = replay_report(replay_on_animal(trial, body, posture_of(kin, trial.stance.astype(bool), 0.4)), trial)
-    assert report["speed_within_15_percent"] and abs(report["speed_ratio"] - 1.0) < 0.15
+    assert report["ok"] and report["speed_within_15_percent"] and abs(report["speed_ratio"] - 1.0) < 0.15
     assert set(report["slip"]) == set(LEGS) and all(0.5 < v < 1.0 for v in report["stance_contact_agreement"].values())
     assert np.isfinite(report["sim_heading_change_deg"])
 
@@ -298,7 +298,7 @@ def test_a_recorded_replay_job_on_the_animals_body_is_checked_before_it_runs(tmp
     from stickjax.io.job_files import load_replay_job
 
     root = Path(__file__).resolve().parents[1]
-    job = load_replay_job(root / "configs" / "replay_animal.toml", ["trial=Animal12_110415_00_22"])
+    job = load_replay_job(root / "configs" / "replay_recorded.toml", ["trial=Animal12_110415_00_22"])
     assert job.trial == "Animal12_110415_00_22" and job.animal_body_trial == TRIAL
     assert job.animal.adhesion_mN >= 0 and job.animal.tarsus in ("none", "rigid", "compliant")
     base = 'job = "recorded"\ntrial = "Animal12_110415_00_32"\n'
@@ -317,7 +317,7 @@ def test_a_recorded_replay_job_on_the_animals_body_is_checked_before_it_runs(tmp
 
 
 def test_the_animal_replay_job_replays_a_trial_with_its_grip(mat_path, data_root, tmp_path):
-    """``stickjax replay configs/replay_animal.toml`` on 00_32: the animal's body with the job's
+    """``stickjax replay configs/replay_recorded.toml`` on 00_32: the animal's body with the job's
     grip, T11's replay numbers (slip, stance-contact agreement) in summary.json."""
     pytest.importorskip("mujoco")
     import json
@@ -327,7 +327,7 @@ def test_the_animal_replay_job_replays_a_trial_with_its_grip(mat_path, data_root
     out = tmp_path / "animal"
     from pathlib import Path
 
-    cfg = str(Path(__file__).resolve().parents[1] / "configs" / "replay_animal.toml")
+    cfg = str(Path(__file__).resolve().parents[1] / "configs" / "replay_recorded.toml")
     assert main(["replay", cfg, "--data", str(data_root), "--out", str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
     m = summary["metrics"]
@@ -337,3 +337,28 @@ def test_the_animal_replay_job_replays_a_trial_with_its_grip(mat_path, data_root
     assert m["ok"] and m["heading_change_within_10_deg"] and m["speed_within_15_percent"], m
     assert summary["config"]["animal"]["adhesion_mN"] >= 0
     assert (out / "paths.png").is_file()
+
+
+@pytest.mark.parametrize("ok", [True, False])
+def test_a_replay_that_is_not_ok_meets_no_t11_clause(ok):
+    """Issue 36: a replay whose hinges strayed (``ok`` False) is never counted as meeting the
+    heading or the speed clause, even where its numbers would; the numbers are still reported."""
+    from stickjax.mjx.animal_replay import replay_report
+    from stickjax.mjx.recorded_walking import SixLegTrial
+    from stickjax.mjx.replay import ReplayResult
+
+    n, dt = 201, 0.005
+    t = np.arange(n) * dt
+    x = 40.0 * t  # straight on at the recorded 40 mm/s: both clauses hold by their numbers
+    trial = SixLegTrial(
+        name="fake", t_s=t, angles_deg=np.zeros((n, 6, 3)), stance=np.ones((n, 6)), speed_mm_s=np.full(n, 40.0),
+        heading_deg=np.zeros(n), raw={},
+    )  # fmt: skip
+    result = ReplayResult(
+        t_s=t, x_mm=x[None], y_mm=np.zeros((1, n)), height_mm=np.full((1, n), 9.0), heading_deg=np.zeros((1, n)),
+        contact=np.ones((1, n, 6), bool), tracking_error_deg=np.array([2.0 if ok else 20.0]), ok=np.array([ok]),
+    )  # fmt: skip
+    report = replay_report(result, trial)
+    assert report["speed_ratio"] == pytest.approx(1.0, rel=1e-9) and report["heading_change_error_deg"] == 0.0
+    assert report["ok"] is ok
+    assert report["heading_change_within_10_deg"] is ok and report["speed_within_15_percent"] is ok

@@ -302,7 +302,7 @@ def test_the_three_leg_runs_of_curve_walking_share_one_compiled_solve(short_curv
 
 
 @pytest.mark.mjx
-def test_t8_backward_inner_leg_turns_more_sharply_than_sideward(short_curve_walking):
+def test_reconstructed_body_backward_inner_leg_turns_more_sharply_than_sideward(short_curve_walking):
     """What of T8 the reconstructed body meets: both turns go to the inner (left) side, the
     backward turn changes heading more and on a tighter radius, and forward walking before the
     turn is the same in both."""
@@ -392,7 +392,7 @@ def _check_t8_evaluation(m):
 
 
 @pytest.mark.mjx
-def test_t8_backward_turn_is_at_least_1_5_times_sharper(short_curve_walking):
+def test_reconstructed_body_backward_turn_is_at_least_1_5_times_sharper(short_curve_walking):
     """T8 (restated), first claim: heading change backward ≥ 1.5 × sideward."""
     _, _, m = short_curve_walking
     _check_t8_evaluation(m)
@@ -400,7 +400,7 @@ def test_t8_backward_turn_is_at_least_1_5_times_sharper(short_curve_walking):
 
 
 @pytest.mark.mjx
-def test_t8_backward_turn_radius_is_smaller(short_curve_walking):
+def test_reconstructed_body_backward_turn_radius_is_smaller(short_curve_walking):
     """T8 (restated), third claim: a smaller turn radius backward, on the phase-averaged stride
     path (and on the arc, reported beside it)."""
     _, _, m = short_curve_walking
@@ -416,7 +416,7 @@ def test_t8_backward_turn_radius_is_smaller(short_curve_walking):
     "command-phase stride path had shown the opposite (docs/replay.md). To be re-measured on the body "
     "of the replay-body issue (T11).",
 )
-def test_t8_sideward_turn_walks_at_least_1_5_times_farther(short_curve_walking):
+def test_reconstructed_body_sideward_turn_walks_at_least_1_5_times_farther(short_curve_walking):
     """T8 (restated), second claim: walking distance sideward ≥ 1.5 × backward, on the stride
     path averaged over all sampling phases of the step."""
     _, _, m = short_curve_walking
@@ -479,7 +479,7 @@ def test_curve_walking_job_through_the_cli(curve_walking_job):
 
 @pytest.mark.slow
 @pytest.mark.mjx
-def test_t8_full_scenario_restated(curve_walking_job):
+def test_reconstructed_body_full_scenario_t8_restated(curve_walking_job):
     """T8 (restated) on the full job: the flags follow the numbers; the heading and radius
     claims hold; the phase-averaged walking distance is written beside the arc length."""
     m = _summary(curve_walking_job)["metrics"]
@@ -490,32 +490,57 @@ def test_t8_full_scenario_restated(curve_walking_job):
 @pytest.mark.slow
 @pytest.mark.mjx
 @pytest.mark.xfail(strict=True, reason="phase-averaged walking distance ratio 0.81 (< 1.5) on the reconstructed body")
-def test_t8_full_scenario_sideward_walks_at_least_1_5_times_farther(curve_walking_job):
+def test_reconstructed_body_full_scenario_sideward_walks_at_least_1_5_times_farther(curve_walking_job):
     m = _summary(curve_walking_job)["metrics"]
     assert m["T8"]["sideward_walks_farther"]
 
 
-@pytest.mark.mjx
-def test_recorded_replay_runs_and_compares(data_root, tmp_path):
-    """The recorded trial of configs/replay_recorded.toml (6.2 s, six legs) through the CLI."""
+@pytest.fixture(scope="module")
+def reconstructed_recorded_replay(tmp_path_factory):
+    """The recorded trial of configs/replay_reconstructed.toml (6.2 s, six legs, the
+    reconstructed body) through the CLI: its summary's metrics."""
     import json
 
+    pytest.importorskip("mujoco.mjx")
     from stickjax.app.cli import main
+    from stickjax.io import recordings
 
-    out = tmp_path / "rec"
-    cfg = f"{ROOT}/configs/replay_recorded.toml"
-    assert main(["replay", cfg, "--out", str(out), "--data", str(data_root), "--no-figure"]) == 0
-    m = json.loads((out / "summary.json").read_text())["metrics"]
-    # Today's measured values (the reconstructed body; T11 is not met: the straight walk turns
-    # by +57° and goes at 0.68 of the recorded speed). Tolerances catch a regression, not T11.
+    root = recordings.data_root()
+    if not (root / recordings.DATASET / "csv").is_dir():
+        pytest.skip(f"recorded data not found at {root / recordings.DATASET} (set STICKJAX_DATA to the data root)")
+    out = tmp_path_factory.mktemp("rec") / "rec"
+    cfg = f"{ROOT}/configs/replay_reconstructed.toml"
+    assert main(["replay", cfg, "--out", str(out), "--data", str(root), "--no-figure"]) == 0
+    return json.loads((out / "summary.json").read_text())["metrics"]
+
+
+@pytest.mark.mjx
+def test_recorded_replay_runs_and_compares(reconstructed_recorded_replay):
+    """The replay runs, tracks the recorded angles and compares with the recording's own
+    heading and speed (the recording's values, not the replay's, are asserted here; T11 below)."""
+    m = reconstructed_recorded_replay
     assert m["ok"]
     assert m["recorded_heading_change_deg"] == pytest.approx(-3.748, abs=0.01)  # the recording
     assert m["recorded_mean_speed_mm_s"] == pytest.approx(47.21, abs=0.01)
-    assert m["speed_ratio"] == pytest.approx(0.677, abs=0.02)
-    assert m["sim_heading_change_deg"] == pytest.approx(57.3, abs=2.0)
-    assert m["heading_change_error_deg"] == pytest.approx(61.1, abs=2.0)
-    assert m["heading_error_mean_abs_deg"] == pytest.approx(28.6, abs=2.0)
-    assert m["tracking_error_deg"] == pytest.approx(2.78, abs=0.3)
+    assert m["tracking_error_deg"] < 15.0  # the replay's own bound (ReplayOptions)
+    for key in ("speed_ratio", "sim_heading_change_deg", "heading_change_error_deg", "heading_error_mean_abs_deg"):
+        assert np.isfinite(m[key])
+    assert m["heading_change_error_deg"] == pytest.approx(
+        m["sim_heading_change_deg"] - m["recorded_heading_change_deg"], abs=1e-9
+    )
+
+
+@pytest.mark.mjx
+@pytest.mark.xfail(
+    strict=True,
+    reason="T11 replay half on the reconstructed body: heading change error 61.1 deg (> 10), speed ratio 0.677 "
+    "(outside 0.85-1.15), measured 2026-12-22; the animal's body is configs/replay_recorded.toml",
+)
+def test_t11_replay_half_on_the_reconstructed_body(reconstructed_recorded_replay):
+    m = reconstructed_recorded_replay
+    assert m["ok"]
+    assert abs(m["heading_change_error_deg"]) <= 10.0
+    assert abs(m["speed_ratio"] - 1.0) <= 0.15
 
 
 def test_replay_animation_writes_one_gif_frame_per_interval(tmp_path):

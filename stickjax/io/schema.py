@@ -221,7 +221,7 @@ class ReplayData(BaseModel):
 
 class ReplayFile(BaseModel):
     """``configs/curve_walking.toml`` (``job = "curve_walking"``) and
-    ``configs/replay_recorded.toml`` (``job = "recorded"``)."""
+    ``configs/replay_recorded.toml`` and ``configs/replay_reconstructed.toml`` (``job = "recorded"``)."""
 
     model_config = TABLE
     job: Literal["curve_walking", "recorded"]

@@ -124,11 +124,14 @@ def _bouts(flags: np.ndarray) -> list[tuple[int, int]]:
 
 
 def replay_report(result: ReplayResult, trial: SixLegTrial) -> dict:
-    """T11's replay numbers (module docstring) of a one-scenario result."""
+    """T11's replay numbers (module docstring) of a one-scenario result. A replay that is not
+    ``ok`` (diverged, or a hinge strayed from its recorded angle) meets no clause: its heading
+    and speed are kept for reading, but both verdicts are False."""
     out = compare_with_recording(result, trial)
     rec_change = out["recorded_heading_change_deg"]
-    out["heading_change_within_10_deg"] = bool(abs(out["sim_heading_change_deg"] - rec_change) <= 10.0)
-    out["speed_within_15_percent"] = bool(abs(out["speed_ratio"] - 1.0) <= 0.15)
+    ok = bool(out["ok"])
+    out["heading_change_within_10_deg"] = ok and bool(abs(out["sim_heading_change_deg"] - rec_change) <= 10.0)
+    out["speed_within_15_percent"] = ok and bool(abs(out["speed_ratio"] - 1.0) <= 0.15)
     feet = result.feet_mm
     if feet is not None:
         slip, agree = {}, {}
