@@ -3,7 +3,7 @@ of ``configs/curve_walking.toml`` (3 forward, 6 turning, 2 forward steps) with b
 driven by the calibrated leg, on the body measured from 00_32 with the paper's 12 mm middle-leg
 femur and tibia (:func:`stickjax.mjx.animal_replay.animal_curve_walking`).
 
-    python studies/animal_curve_walking.py [--data-root ROOT] [--tarsus none rigid:-60 compliant:-60]
+    python studies/animal_curve_walking.py [--data-root ROOT] [--tarsus none rigid:-60 compliant:-60 configs/replay_recorded.toml]
 
 Writes ``studies/results/animal_curve_walking/curve_walking.json`` and ``paths.png``: per foot
 variant, T8's criteria (heading ratio, phase-averaged stride path ratio, radii), the arc
@@ -27,8 +27,7 @@ import stickjax as sj  # noqa: E402
 from stickjax.app.records import versions, write_json  # noqa: E402
 from stickjax.io.recordings import DATASET, data_root  # noqa: E402
 from stickjax.mjx.animal_body import LEGS, load_animal_body, read_kinematics  # noqa: E402
-from stickjax.mjx.animal_mjcf import AnimalModelOptions  # noqa: E402
-from stickjax.mjx.animal_replay import animal_curve_walking, posture_of  # noqa: E402
+from stickjax.mjx.animal_replay import animal_curve_walking, foot_variant, posture_of  # noqa: E402
 from stickjax.mjx.curve_walking import TURNS, CurveWalking  # noqa: E402
 from stickjax.mjx.recorded_walking import load_six_legs  # noqa: E402
 
@@ -40,7 +39,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
     ap.add_argument("--data-root", default=None)
     ap.add_argument("--out", default="studies/results/animal_curve_walking")
-    ap.add_argument("--tarsus", nargs="+", default=["none", "rigid:-60", "compliant:-60"])
+    ap.add_argument(
+        "--tarsus",
+        nargs="+",
+        default=["none", "rigid:-60", "compliant:-60", "configs/replay_recorded.toml"],
+        help="foot variants (stickjax.mjx.animal_replay.foot_variant); a .toml: that job's [animal] grip",
+    )
     args = ap.parse_args()
     root = data_root(args.data_root)
     mat = root / DATASET / "mat" / f"{BODY_TRIAL}.mat"
@@ -55,8 +59,7 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     rows, results = {}, {}
     for variant in args.tarsus:
-        kind, _, angle = variant.partition(":")
-        options = AnimalModelOptions(tarsus=kind, **({"tarsus_angle_deg": float(angle)} if angle else {}))
+        options = foot_variant(variant)
         result, legs, metrics = animal_curve_walking(model, body, posture, setup, options)
         period_s = legs["period_ms"] / 1000.0
         per_step = {turn: metrics[turn]["heading_change_deg"] / (setup.turn_steps + 1) for turn in TURNS}

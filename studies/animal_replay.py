@@ -4,10 +4,12 @@ ideal-grip stance odometry of the same kinematics (:mod:`stickjax.mjx.odometry`)
 that no contact model can beat.
 
     python studies/animal_replay.py [--data-root ROOT] [--out studies/results/animal_replay]
-        [--tarsus none rigid:-60 compliant:-60]
+        [--tarsus none rigid:-60 compliant:-60 configs/replay_recorded.toml]
 
 Each ``--tarsus`` variant (``none``, or ``rigid``/``compliant`` with the tarsus angle in deg,
-:class:`~stickjax.mjx.animal_mjcf.AnimalModelOptions`) replays both trials.
+:class:`~stickjax.mjx.animal_mjcf.AnimalModelOptions`, no adhesion; or a replay job file,
+whose ``[animal]`` table is the grip: ``configs/replay_recorded.toml`` holds the one chosen by
+``studies/grip_sweep.py``; :func:`stickjax.mjx.animal_replay.foot_variant`) replays both trials.
 
 The body and its posture are measured on 00_32 (the only trial with a .mat file) and used for
 both trials (one animal, one session). Writes ``replay.json`` and ``body_paths.png``.
@@ -29,8 +31,13 @@ import numpy as np  # noqa: E402
 from stickjax.app.records import versions, write_json  # noqa: E402
 from stickjax.io.recordings import data_root  # noqa: E402
 from stickjax.mjx.animal_body import LEGS, tarsus_in_body_mm  # noqa: E402
-from stickjax.mjx.animal_mjcf import AnimalModelOptions  # noqa: E402
-from stickjax.mjx.animal_replay import measured_body, replay_on_animal, replay_report, trial_hinges_rad  # noqa: E402
+from stickjax.mjx.animal_replay import (  # noqa: E402
+    foot_variant,
+    measured_body,
+    replay_on_animal,
+    replay_report,
+    trial_hinges_rad,
+)
 from stickjax.mjx.body import LEGS as BODY_LEGS  # noqa: E402
 from stickjax.mjx.odometry import stance_odometry  # noqa: E402
 from stickjax.mjx.recorded_walking import FRAME_DT_S, load_six_legs  # noqa: E402
@@ -65,12 +72,16 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
     ap.add_argument("--data-root", default=None)
     ap.add_argument("--out", default="studies/results/animal_replay")
-    ap.add_argument("--tarsus", nargs="+", default=["none", "rigid:-60", "compliant:-60"])
+    ap.add_argument(
+        "--tarsus",
+        nargs="+",
+        default=["none", "rigid:-60", "compliant:-60", "configs/replay_recorded.toml"],
+        help="foot variants (stickjax.mjx.animal_replay.foot_variant); a .toml: that job's [animal] grip",
+    )
     args = ap.parse_args()
     variants = {}
     for v in args.tarsus:
-        kind, _, angle = v.partition(":")
-        variants[v] = AnimalModelOptions(tarsus=kind, **({"tarsus_angle_deg": float(angle)} if angle else {}))
+        variants[v] = foot_variant(v)
     root = data_root(args.data_root)
     body, posture = measured_body(root, BODY_TRIAL)
     out = Path(args.out)

@@ -362,3 +362,23 @@ def test_a_replay_that_is_not_ok_meets_no_t11_clause(ok):
     assert report["speed_ratio"] == pytest.approx(1.0, rel=1e-9) and report["heading_change_error_deg"] == 0.0
     assert report["ok"] is ok
     assert report["heading_change_within_10_deg"] is ok and report["speed_within_15_percent"] is ok
+
+
+def test_a_foot_variant_is_a_tarsus_or_the_grip_of_a_replay_job():
+    """The studies' ``--tarsus`` names: a tarsus and its angle, or a replay job's [animal] table
+    (the chosen grip of configs/replay_recorded.toml); anything else is refused by name."""
+    from pathlib import Path
+
+    from stickjax.mjx.animal_replay import foot_variant
+
+    assert foot_variant("none").tarsus == "none" and foot_variant("none").adhesion_mN == 0.0
+    rigid = foot_variant("rigid:-45")
+    assert (rigid.tarsus, rigid.tarsus_angle_deg) == ("rigid", -45.0)
+    chosen = foot_variant(str(Path(__file__).resolve().parents[1] / "configs" / "replay_recorded.toml"))
+    assert (chosen.tarsus, chosen.tarsus_angle_deg, chosen.adhesion_mN, chosen.grip_friction) == ("rigid", -60.0, 5.0, 1.5)
+    with pytest.raises(ValueError, match="unknown foot variant 'claw'"):
+        foot_variant("claw")
+    with pytest.raises(ValueError, match="rigid:steep"):
+        foot_variant("rigid:steep")
+    with pytest.raises(ValueError, match="no \\[animal\\] table"):
+        foot_variant(str(Path(__file__).resolve().parents[1] / "configs" / "replay_reconstructed.toml"))
