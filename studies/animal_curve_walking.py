@@ -25,9 +25,10 @@ jax.config.update("jax_enable_x64", True)
 
 import stickjax as sj  # noqa: E402
 from stickjax.app.records import versions, write_json  # noqa: E402
+from stickjax.app.replay_job import foot_variant  # noqa: E402
 from stickjax.io.recordings import DATASET, data_root  # noqa: E402
 from stickjax.mjx.animal_body import LEGS, load_animal_body, read_kinematics  # noqa: E402
-from stickjax.mjx.animal_replay import animal_curve_walking, foot_variant, posture_of  # noqa: E402
+from stickjax.mjx.animal_replay import animal_curve_walking, posture_of  # noqa: E402
 from stickjax.mjx.curve_walking import TURNS, CurveWalking  # noqa: E402
 from stickjax.mjx.recorded_walking import load_six_legs  # noqa: E402
 
@@ -43,7 +44,7 @@ def main() -> None:
         "--tarsus",
         nargs="+",
         default=["none", "rigid:-60", "compliant:-60", "configs/replay_recorded.toml"],
-        help="foot variants (stickjax.mjx.animal_replay.foot_variant); a .toml: that job's [animal] grip",
+        help="foot variants (stickjax.app.replay_job.foot_variant); a .toml: that job's [animal] grip",
     )
     args = ap.parse_args()
     root = data_root(args.data_root)

@@ -9,7 +9,7 @@ that no contact model can beat.
 Each ``--tarsus`` variant (``none``, or ``rigid``/``compliant`` with the tarsus angle in deg,
 :class:`~stickjax.mjx.animal_mjcf.AnimalModelOptions`, no adhesion; or a replay job file,
 whose ``[animal]`` table is the grip: ``configs/replay_recorded.toml`` holds the one chosen by
-``studies/grip_sweep.py``; :func:`stickjax.mjx.animal_replay.foot_variant`) replays both trials.
+``studies/grip_sweep.py``; :func:`stickjax.app.replay_job.foot_variant`) replays both trials.
 
 The body and its posture are measured on 00_32 (the only trial with a .mat file) and used for
 both trials (one animal, one session). Writes ``replay.json`` and ``body_paths.png``.
@@ -29,10 +29,10 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 from stickjax.app.records import versions, write_json  # noqa: E402
+from stickjax.app.replay_job import foot_variant  # noqa: E402
 from stickjax.io.recordings import data_root  # noqa: E402
 from stickjax.mjx.animal_body import LEGS, tarsus_in_body_mm  # noqa: E402
 from stickjax.mjx.animal_replay import (  # noqa: E402
-    foot_variant,
     measured_body,
     replay_on_animal,
     replay_report,
@@ -76,7 +76,7 @@ def main() -> None:
         "--tarsus",
         nargs="+",
         default=["none", "rigid:-60", "compliant:-60", "configs/replay_recorded.toml"],
-        help="foot variants (stickjax.mjx.animal_replay.foot_variant); a .toml: that job's [animal] grip",
+        help="foot variants (stickjax.app.replay_job.foot_variant); a .toml: that job's [animal] grip",
     )
     args = ap.parse_args()
     variants = {}

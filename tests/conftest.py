@@ -129,22 +129,41 @@ if _PROFILE:
 
 
 # ------------------------------------------------------------------------------------------
-# The heaviest files first (worker-seconds on the 2-core machine, STICKJAX_TEST_PROFILE, 2026-12-18):
-# pytest-xdist's `--dist loadfile` hands out files in collection order, so a heavy file
-# collected last leaves one worker running it alone at the end. Longest first evens the
-# workers out; the order inside each file is kept.
+# The heaviest files first: pytest-xdist's `--dist loadfile` hands out files in collection
+# order, so a heavy file collected last leaves one worker running it alone at the end. Longest
+# first evens the workers out; the order inside each file is kept; a file not listed (each
+# under 20 s) follows in collection order. The seconds are worker-seconds of one profiled run
+# (STICKJAX_TEST_PROFILE, tests/profile_summary.py) on the 2-core machine beside two fit jobs
+# (so about 2.5x a quiet run), 2026-12-22, without the tests that need the recorded data (CI
+# has none).
 _HEAVY_FIRST = (
-    "test_joint_fit.py",  # 162 s
-    "test_replay.py",  # 107 s
-    "test_cluster.py",  # 70 s
-    "test_stiff_fallback.py",  # 68 s
-    "test_faults.py",  # 64 s
-    "test_fit.py",  # 58 s
-    "test_least_squares.py",  # 47 s
-    "test_kernel.py",  # 46 s
-    "test_targets_leg.py",  # 44 s
-    "test_cmaes.py",  # 36 s
-    "test_pooling.py",  # 55 s on 2026-12-22 (a pooled LM fit): collected last, it ran last alone
+    "test_joint_fit.py",  # 355 s
+    "test_replay.py",  # 294 s
+    "test_stiff_fallback.py",  # 181 s
+    "test_faults.py",  # 146 s
+    "test_cluster.py",  # 132 s
+    "test_targets_leg.py",  # 131 s
+    "test_kernel.py",  # 105 s
+    "test_numba_backend.py",  # 101 s
+    "test_least_squares.py",  # 99 s
+    "test_cmaes.py",  # 92 s
+    "test_pooling.py",  # 87 s
+    "test_fit.py",  # 85 s
+    "test_t9b.py",  # 76 s
+    "test_simulate.py",  # 69 s
+    "test_sweep.py",  # 68 s
+    "test_sensitivity.py",  # 65 s
+    "test_measurement.py",  # 60 s
+    "test_gradients.py",  # 60 s
+    "test_tutorials.py",  # 54 s
+    "test_readme.py",  # 54 s
+    "test_lean.py",  # 53 s
+    "test_gait_phase_loss.py",  # 51 s
+    "test_cuda_lanes.py",  # 47 s
+    "test_observables.py",  # 46 s
+    "test_reference_rhs.py",  # 39 s
+    "test_integrators.py",  # 28 s
+    "test_jobs_cli.py",  # 23 s
 )
 
 

@@ -369,7 +369,7 @@ def test_a_foot_variant_is_a_tarsus_or_the_grip_of_a_replay_job():
     (the chosen grip of configs/replay_recorded.toml); anything else is refused by name."""
     from pathlib import Path
 
-    from stickjax.mjx.animal_replay import foot_variant
+    from stickjax.app.replay_job import foot_variant
 
     assert foot_variant("none").tarsus == "none" and foot_variant("none").adhesion_mN == 0.0
     rigid = foot_variant("rigid:-45")

@@ -146,3 +146,16 @@ def test_public_names_stay():
     missing = [n for n in names if not hasattr(sj, n)]
     assert not missing
     assert callable(sj.fit) and callable(sj.sweep)
+
+
+def test_the_heavy_first_order_of_the_suite_names_test_files_that_exist():
+    """tests/conftest.py hands the heaviest files to pytest-xdist first; a renamed or removed
+    file left in that list would silently fall back to collection order."""
+    import re
+
+    here = Path(__file__).resolve().parent
+    block = (here / "conftest.py").read_text().split("_HEAVY_FIRST = (", 1)[1].split(")", 1)[0]
+    names = re.findall(r'"(test_\w+\.py)"', block)
+    assert len(names) >= 10
+    assert [n for n in names if not (here / n).is_file()] == []
+    assert len(set(names)) == len(names)

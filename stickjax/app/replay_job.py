@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from stickjax.app.records import versions, write_json
-from stickjax.io.job_files import ReplayJob
+from stickjax.io.job_files import ReplayJob, load_replay_job
 
 
 @dataclasses.dataclass
@@ -126,4 +126,30 @@ def _replay_on_the_animal(job: ReplayJob, data, log):
     return result, trial, replay_report(result, trial)
 
 
-__all__ = ["ReplayRecord", "run_replay"]
+def foot_variant(spec: str) -> Any:
+    """The body options a study names on its command line: ``"none"``, ``"rigid:-60"`` or
+    ``"compliant:-60"`` (a tarsus and its angle in degrees, the rest as
+    ``AnimalModelOptions``' defaults, no adhesion), or a replay job file (``*.toml``), whose
+    ``[animal]`` table gives every setting (``configs/replay_recorded.toml``: the chosen grip).
+    Returns a :class:`stickjax.mjx.animal_mjcf.AnimalModelOptions`.
+
+    Raises:
+        ValueError: an unknown tarsus, a malformed angle, or a job file without ``[animal]``.
+    """
+    from stickjax.mjx.animal_mjcf import AnimalModelOptions
+
+    if spec.endswith(".toml"):
+        job = load_replay_job(spec)
+        if job.animal is None:
+            raise ValueError(f"{spec}: the replay job has no [animal] table (it replays the reconstructed body)")
+        return job.animal
+    kind, _, angle = spec.partition(":")
+    if kind not in ("none", "rigid", "compliant"):
+        raise ValueError(f"unknown foot variant {spec!r}: none, rigid:ANGLE, compliant:ANGLE or a replay job .toml")
+    try:
+        return AnimalModelOptions(tarsus=kind, **({"tarsus_angle_deg": float(angle)} if angle else {}))
+    except ValueError as err:
+        raise ValueError(f"foot variant {spec!r}: {err}") from err
+
+
+__all__ = ["foot_variant", "ReplayRecord", "run_replay"]

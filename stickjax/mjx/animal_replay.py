@@ -187,31 +187,6 @@ def curve_walking_hinges(legs: dict, body: AnimalBody) -> tuple[np.ndarray, np.n
     return hinges.reshape(len(TURNS), n, 30), grip
 
 
-def foot_variant(spec: str) -> AnimalModelOptions:
-    """The body options a study names on its command line: ``"none"``, ``"rigid:-60"`` or
-    ``"compliant:-60"`` (a tarsus and its angle in degrees, the rest as
-    :class:`AnimalModelOptions`' defaults, no adhesion), or a replay job file (``*.toml``), whose
-    ``[animal]`` table gives every setting (``configs/replay_recorded.toml``: the chosen grip).
-
-    Raises:
-        ValueError: an unknown tarsus, a malformed angle, or a job file without ``[animal]``.
-    """
-    if spec.endswith(".toml"):
-        from stickjax.io.job_files import load_replay_job
-
-        job = load_replay_job(spec)
-        if job.animal is None:
-            raise ValueError(f"{spec}: the replay job has no [animal] table (it replays the reconstructed body)")
-        return job.animal
-    kind, _, angle = spec.partition(":")
-    if kind not in ("none", "rigid", "compliant"):
-        raise ValueError(f"unknown foot variant {spec!r}: none, rigid:ANGLE, compliant:ANGLE or a replay job .toml")
-    try:
-        return AnimalModelOptions(tarsus=kind, **({"tarsus_angle_deg": float(angle)} if angle else {}))
-    except ValueError as err:
-        raise ValueError(f"foot variant {spec!r}: {err}") from err
-
-
 def animal_curve_walking(
     model,
     body: AnimalBody,
@@ -237,7 +212,6 @@ __all__ = [
     "animal_curve_walking",
     "curve_walking_body",
     "curve_walking_hinges",
-    "foot_variant",
     "measured_body",
     "Posture",
     "posture_of",
