@@ -147,9 +147,10 @@ def foot_variant(spec: str) -> Any:
     if kind not in ("none", "rigid", "compliant"):
         raise ValueError(f"unknown foot variant {spec!r}: none, rigid:ANGLE, compliant:ANGLE or a replay job .toml")
     try:
-        return AnimalModelOptions(tarsus=kind, **({"tarsus_angle_deg": float(angle)} if angle else {}))
+        angle_deg = float(angle) if angle else AnimalModelOptions.tarsus_angle_deg
     except ValueError as err:
         raise ValueError(f"foot variant {spec!r}: {err}") from err
+    return AnimalModelOptions(tarsus=kind, tarsus_angle_deg=angle_deg)
 
 
 __all__ = ["foot_variant", "ReplayRecord", "run_replay"]
