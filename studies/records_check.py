@@ -9,7 +9,8 @@ Every JSON record under ``studies/results/`` and ``benchmarks/results/`` is list
   a cross-validation's table (``cv.json``) from its folds' fit records, and the coverage study's
   per-parameter and pooled coverage (``coverage.json``, ``coverage_lm.json``) from its data sets, and the
   remaining-failures study's classes (``random_parameters*_remaining.json``) from its sets
-  (which must hold every remaining failure of its campaign).
+  (which must hold every remaining failure of its campaign), and each MJX replay benchmark's
+  throughput (``"benchmark": "mjx_replay"``) from its batch, workload and run time.
 
 Exits 1 when a re-derived number disagrees with the record; old and untraceable records are
 listed, not failed (they are the team's to rerun).
@@ -152,6 +153,33 @@ def check_period_reach(path: Path) -> list[str]:
     ]
 
 
+def check_replay_throughput(path: Path) -> list[str]:
+    """An MJX replay benchmark (``benchmarks/replay.py``): each row's body steps per second is
+    ``batch × (frames − 1) × steps a frame / run time``, with frames and steps from the
+    record's ``workload``, and its compile time is the first call's time less the run's."""
+    import re
+
+    record = json.loads(path.read_text())
+    found = re.match(r"(\d+) frames x (\d+) steps", record.get("workload", ""))
+    name = _name(path)
+    if found is None:
+        return [f"{name}: its workload does not say how many frames and steps"]
+    frames, substeps = int(found.group(1)), int(found.group(2))
+    out = []
+    for row in record["rows"]:
+        if "run_s_median" not in row:
+            continue
+        rate = row["batch"] * (frames - 1) * substeps / row["run_s_median"]
+        if not _same(row["body_steps_per_s"], rate):
+            out.append(f"{name}: batch {row['batch']}: body_steps_per_s {row['body_steps_per_s']} is not {rate}")
+        if "compile_s" in row and not _same(row["compile_s"], row["first_call_s"] - row["run_s_median"], rel=1e-6):
+            out.append(f"{name}: batch {row['batch']}: compile_s is not the first call less the run")
+    return out
+
+
+#: checks chosen by a record's ``benchmark`` field, for records of any file name
+BENCHMARK_CHECKS = {"mjx_replay": check_replay_throughput}
+
 CHECKS = {
     "cv.json": check_cv,
     "coverage.json": check_coverage,
@@ -183,6 +211,8 @@ def main(argv: list[str] | None = None) -> int:
             elif n:
                 old.append(f"{rel}: {n} library commits since its commit {commit[:10]}")
         check = CHECKS.get(path.name)
+        if check is None and isinstance(record, dict):
+            check = BENCHMARK_CHECKS.get(str(record.get("benchmark")))
         if check is not None:
             found = check(path)
             failures += found

@@ -67,6 +67,21 @@ def test_records_check_catches_a_summary_edited_by_hand(tmp_path):
     assert any("pooled_coverage_90" in p for p in rc.check_coverage(tmp_path / "coverage.json"))
 
 
+def test_every_replay_benchmark_record_has_the_throughput_its_rows_give(tmp_path):
+    """make records-check: body steps per second of every MJX replay benchmark record (the
+    animal body's GPU record among them) from its batch, workload and run time; an edited
+    throughput is caught."""
+    rc = _records_check()
+    paths = [p for p in rc.records() if json.loads(p.read_text()).get("benchmark") == "mjx_replay"]
+    assert any(p.name == "replay_gpu_h100_animal.json" for p in paths) and len(paths) >= 5
+    for path in paths:
+        assert rc.check_replay_throughput(path) == [], path
+    record = json.loads((rc.ROOT / "benchmarks" / "results" / "replay_gpu_h100_animal.json").read_text())
+    record["rows"][-1]["body_steps_per_s"] = 2.0e6
+    (tmp_path / "replay.json").write_text(json.dumps(record))
+    assert len(rc.check_replay_throughput(tmp_path / "replay.json")) == 1
+
+
 def test_the_remaining_failures_record_is_what_its_sets_give(tmp_path):
     """studies/remaining_failures.py: each set's class follows from which solver finished it,
     the counts from the sets; a class or a count edited by hand, or a remaining failure of the
