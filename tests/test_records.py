@@ -2,7 +2,9 @@
 
 import json
 import subprocess
+from pathlib import Path
 
+import pytest
 from conftest import ROOT
 
 from stickjax.app.records import git_state, versions, write_json
@@ -106,3 +108,25 @@ def test_the_remaining_failures_record_is_what_its_sets_give(tmp_path):
     record["sets"] = [r for r in record["sets"] if r["sample"] != first]
     edited.write_text(json.dumps(record))
     assert any(f"remaining failures [{first}]" in p for p in rc.check_remaining(edited))
+
+
+def _coverage_lm():
+    return json.loads((Path(ROOT) / "studies" / "results" / "coverage_lm.json").read_text())
+
+
+def test_t12_is_measured_as_written_with_the_shipped_job():
+    """T12 asks for at least 20 synthetic data sets; the least-squares record has them, all
+    finished, and its coverage is what its data sets give (make records-check)."""
+    rec = _coverage_lm()
+    assert rec["n_datasets"] >= 20 and rec["n_failed"] == 0 and rec["t12_measured"]
+    assert _records_check().check_coverage(Path(ROOT) / "studies" / "results" / "coverage_lm.json") == []
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="T12 not met: pooled coverage 0.392 (94 of 240) over 20 data sets with the shipped least-squares "
+    "job; per parameter 0.25-0.56, none within 0.75-0.98 (studies/results/coverage_lm.json, 2026-12-22)",
+)
+def test_t12_every_parameter_is_covered_75_to_98_percent():
+    rec = _coverage_lm()
+    assert all(0.75 <= c <= 0.98 for c in rec["coverage_90"].values()), rec["coverage_90"]
