@@ -10,7 +10,9 @@ STAMP := $(VENV)/.stickjax-installed
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev,plot,mjx]'
+	# --no-compile: pip would byte-compile every installed package (about 30 s on 2 cores);
+	# Python compiles only the modules it imports, on first import.
+	$(PY) -m pip install --quiet --no-compile -e '.[dev,plot,mjx]'
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -38,7 +40,7 @@ test: $(STAMP)
 # The documentation site (docs/, mkdocs.yml) into site/; installs the docs extra once.
 DOCS_STAMP := $(VENV)/.stickjax-docs-installed
 $(DOCS_STAMP): $(STAMP)
-	$(PY) -m pip install --quiet -e '.[docs]'
+	$(PY) -m pip install --quiet --no-compile -e '.[docs]'
 	touch $(DOCS_STAMP)
 
 docs: $(DOCS_STAMP)

@@ -127,8 +127,9 @@ def test_missing_mujoco_gives_an_install_hint(monkeypatch):
         rp.import_mujoco()
 
 
-# (frames, scenarios) of the replays in the default suite that can share one compiled replay
-# (tests/test_render.py too): each other shape compiles the body's step again (about 25 s).
+# (frames, scenarios) of the short replays in the default suite (tests/test_render.py too). The
+# frames may differ (the replay compiles a window of frames); another number of scenarios, body
+# or engine setting compiles the body's step again (about 20 s on 2 cores).
 SHARED_SHAPE = (40, 2)
 
 
@@ -200,6 +201,21 @@ def test_the_first_frame_is_the_start_pose():
     np.testing.assert_allclose([r.x_mm[0, 0], r.y_mm[0, 0]], [x_mid, 0.0], atol=1e-9)
     np.testing.assert_allclose(r.height_mm[0, 0], GEOM.body_height_mm() + GEOM.foot_radius_mm, atol=1e-3)
     assert np.max(np.abs(np.diff(r.x_mm[0]))) < 0.05 and np.max(np.abs(np.diff(r.y_mm[0]))) < 0.05
+    # A longer replay (two windows and part of a third) compiles nothing new, and its first
+    # frames are the short one's, bit for bit: the window does not change the result.
+    from jax._src import monitoring
+
+    events: list[str] = []
+    listen = lambda event, duration, **_: events.append(event) if "compil" in event else None  # noqa: E731
+    monitoring.register_event_duration_secs_listener(listen)
+    try:
+        longer = replay(*_still(2 * 64 + 9, batch=SHARED_SHAPE[1]))
+    finally:
+        monitoring.unregister_event_duration_listener(listen)
+    assert events == [], events
+    assert longer.x_mm.shape == (SHARED_SHAPE[1], 2 * 64 + 9) and longer.ok.all()
+    np.testing.assert_array_equal(longer.x_mm[:, : SHARED_SHAPE[0]], r.x_mm)
+    np.testing.assert_array_equal(longer.heading_deg[:, : SHARED_SHAPE[0]], r.heading_deg)
 
 
 @pytest.mark.mjx

@@ -74,7 +74,7 @@ def pose_qpos(model, result, angles_deg: np.ndarray, geometry: BodyGeometry, b: 
     """``qpos`` of the MuJoCo body at frame ``f`` of scenario ``b``: the hinges at the
     prescribed ``angles_deg[b, f]``, the thorax rotated by the replay's yaw, pitch and roll and
     translated so that its centre is where the replay recorded it."""
-    from stickjax.mjx.replay import hinge_qpos_addresses, import_mujoco
+    from stickjax.mjx.replay_engine import hinge_qpos_addresses, import_mujoco
 
     mujoco, _ = import_mujoco()
     data = mujoco.MjData(model)
