@@ -120,12 +120,13 @@ def test_a_left_over_chunk_store_needs_resume_and_cv_joins_no_cluster(tmp_path, 
 # --------------------------------------------------------------------------------------------
 # Real two-process clusters.
 
+# the run settings of the killed sweep below too: one process's sweep, run in this test's
+# process, compiles once for both tests
+RUN_SETS = ("simulation.t_end_ms=3000.0", "simulation.transient_ms=500.0", "sweep.chunk_size=8")
 SWEEP_SETS = _sets(
     'grid."commands.g_app5_ns"=[0.15, 0.19, 0.23]',
     'grid."commands.g_app6_ns"=[0.04, 0.08, 0.12, 0.16, 0.2]',
-    "simulation.t_end_ms=1500.0",
-    "simulation.transient_ms=500.0",
-    "sweep.chunk_size=8",
+    *RUN_SETS,
 )
 
 
@@ -134,21 +135,19 @@ def test_a_sweep_on_two_processes_equals_one_process(tmp_path):
     it is in fact bitwise), and only process 0 wrote it."""
     one, two = tmp_path / "one", tmp_path / "two"
     base = ["sweep", str(SWEEP_CFG), "--no-figure", "--no-progress", *SWEEP_SETS]
-    runs = [
-        subprocess.Popen(CLI + base + ["--out", str(one)], cwd=ROOT, stderr=subprocess.PIPE, text=True),
-        subprocess.Popen(
-            CLI + base + ["--out", str(two), "--local-processes", "2"], cwd=ROOT, stderr=subprocess.PIPE, text=True
-        ),
-    ]
-    errs = [p.communicate(timeout=600)[1] for p in runs]
-    assert [p.returncode for p in runs] == [0, 0], errs
+    cluster = subprocess.Popen(
+        CLI + base + ["--out", str(two), "--local-processes", "2"], cwd=ROOT, stderr=subprocess.PIPE, text=True
+    )
+    assert main(base + ["--out", str(one)]) == 0  # one process, while the cluster runs
+    err = cluster.communicate(timeout=600)[1]
+    assert cluster.returncode == 0, err
     h1, a = _csv(one / "sweep.csv")
     h2, b = _csv(two / "sweep.csv")
     assert h1 == h2 and a.shape == b.shape == (15, len(h1))
     np.testing.assert_allclose(b, a, rtol=1e-12, atol=0.0)
     summary = json.loads((two / "sweep.json").read_text())
     assert summary["n_processes"] == 2 and summary["n_devices"] == 2 and summary["n_samples"] == 15
-    assert "process 1 of 2 joined the cluster" in errs[1]
+    assert "process 1 of 2 joined the cluster" in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["one", "two"]  # no store or staging left behind
 
 
@@ -174,16 +173,15 @@ def _process_id(pid: int) -> int | None:
 KILL_SETS = _sets(
     'grid."commands.g_app5_ns"=[0.15, 0.17, 0.19, 0.21, 0.23, 0.25]',
     'grid."commands.g_app6_ns"=[0.04, 0.07, 0.1, 0.13, 0.16, 0.19, 0.21, 0.22]',
-    "simulation.t_end_ms=3000.0",
-    "simulation.transient_ms=500.0",
-    "sweep.chunk_size=8",
+    *RUN_SETS,
 )
 
 
 def test_a_killed_process_stops_the_other_and_the_sweep_resumes_from_its_chunks(tmp_path, capsys):
     """48 samples in six chunks, three rounds of two. ``kill -9`` of process 1 after the first
     round: process 0 exits with a clear error, nothing is written, the finished chunks stay;
-    ``--resume`` runs only the missing chunks and gives one process's table."""
+    ``--resume`` (here in this test's process: the chunks do not depend on how many processes
+    made them) runs only the missing chunks and gives an uninterrupted run's table."""
     out = tmp_path / "killed"
     store = chunks_path(out)
     argv = ["sweep", str(SWEEP_CFG), "--no-figure", "--no-progress", *KILL_SETS, "--out", str(out)]
@@ -203,14 +201,11 @@ def test_a_killed_process_stops_the_other_and_the_sweep_resumes_from_its_chunks(
     finished = sorted(p.name for p in store.glob("chunk_*.npz"))
     assert 2 <= len(finished) < 6
 
-    again = subprocess.run(
-        CLI + argv + ["--local-processes", "2", "--resume"], cwd=ROOT, capture_output=True, text=True
-    )
-    assert again.returncode == 0, again.stderr
+    assert main(argv + ["--resume"]) == 0, capsys.readouterr().err
     summary = json.loads((out / "sweep.json").read_text())
     assert summary["resumed_chunks"] == len(finished) and summary["n_samples"] == 48
     assert not store.exists()
-    # One process, in this test's process, gives the same table.
+    # An uninterrupted run gives the same table.
     ref = tmp_path / "one"
     assert main(["sweep", str(SWEEP_CFG), "--no-figure", "--no-progress", *KILL_SETS, "--out", str(ref)]) == 0
     h1, a = _csv(ref / "sweep.csv")
