@@ -78,29 +78,29 @@ _SIMULATED = textwrap.dedent(
     def commands(g):  # a switch of the drive at 101.3 ms: a step ends just before it
         return FECommands(sj.Schedule(jnp.stack([g, 0.2095]), jnp.asarray([101.3])), sj.Schedule.constant(0.1))
     models, cmds = eqx.filter_vmap(lambda g: (model, commands(g)))(jnp.asarray(g5))
-    ts = np.arange(0.0, 240.5, 1.0)
+    ts = np.arange(0.0, 130.5, 1.0)  # 130 ms: past the switch, short in numba's CUDA simulator
     out = {"cuda": [], "numba": [], "short": []}
-    obs, res = solve_cuda(models, cmds, t1_ms=240.0, save_ts_ms=ts, observe=observed_states)
+    obs, res = solve_cuda(models, cmds, t1_ms=130.0, save_ts_ms=ts, observe=observed_states)
     out["cuda"] = [np.asarray(obs[0]).tolist(), np.asarray(res.num_steps).tolist(),
                    np.asarray(res.result_code).tolist(), np.asarray(res.finite).tolist()]
     for g in g5:
-        tr = sj.simulate(model, commands(jnp.asarray(g)), t1_ms=240.0, save_dt_ms=1.0, backend="numba")
+        tr = sj.simulate(model, commands(jnp.asarray(g)), t1_ms=130.0, save_dt_ms=1.0, backend="numba")
         out["numba"].append([np.asarray(tr.ys.gamma_rad).tolist(), int(tr.num_steps)])
-    obs, res = solve_cuda(models, cmds, t1_ms=240.0, save_ts_ms=ts, observe=observed_states, max_steps=40)
+    obs, res = solve_cuda(models, cmds, t1_ms=130.0, save_ts_ms=ts, observe=observed_states, max_steps=40)
     out["short"] = [np.isinf(np.asarray(obs[0])).sum(1).tolist(), np.asarray(res.result_code).tolist(), STEP_BUDGET]
     # one block of one thread: that thread runs both, one after the other (grid-stride)
-    obs, res = solve_cuda(models, cmds, t1_ms=240.0, save_ts_ms=ts, observe=observed_states, threads=1, blocks=1)
+    obs, res = solve_cuda(models, cmds, t1_ms=130.0, save_ts_ms=ts, observe=observed_states, threads=1, blocks=1)
     out["stride"] = [np.asarray(obs[0]).tolist(), np.asarray(res.num_steps).tolist()]
-    obs, res = solve_cuda(models, cmds, t1_ms=240.0, save_ts_ms=ts, observe=observed_states, max_registers=64)
+    obs, res = solve_cuda(models, cmds, t1_ms=130.0, save_ts_ms=ts, observe=observed_states, max_registers=64)
     out["capped"] = [np.asarray(obs[0]).tolist(), np.asarray(res.num_steps).tolist()]
     from stickjax.solve.cuda_lanes import _MODULES
     out["capped_sources"] = ["max_registers=64" in open(m.__file__).read() for m in _MODULES.values()]
     try:
-        solve_cuda(models, cmds, t1_ms=240.0, save_ts_ms=ts, observe=observed_states, max_registers=8)
+        solve_cuda(models, cmds, t1_ms=130.0, save_ts_ms=ts, observe=observed_states, max_registers=8)
     except ValueError as err:
         out["registers_8"] = str(err)
     try:
-        solve_cuda(models, cmds, t1_ms=240.0, save_ts_ms=ts, observe=observed_states, blocks=0)
+        solve_cuda(models, cmds, t1_ms=130.0, save_ts_ms=ts, observe=observed_states, blocks=0)
     except ValueError as err:
         out["blocks_0"] = str(err)
     print(json.dumps(out))
@@ -146,7 +146,7 @@ def test_a_register_cap_is_a_kernel_of_its_own_with_the_same_results(simulated):
 def test_a_thread_out_of_steps_says_so_and_saves_inf_where_it_never_got(simulated):
     n_inf, codes, step_budget = simulated["short"]
     assert codes == [step_budget, step_budget]
-    assert all(0 < k < 241 for k in n_inf)
+    assert all(0 < k < 131 for k in n_inf)
 
 
 def test_the_cuda_sweep_backend_is_refused_where_it_cannot_run():
