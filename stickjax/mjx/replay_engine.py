@@ -209,8 +209,10 @@ def compiled_replay(spec: ReplayBody, options: ReplayOptions):
             d, out = advance_batch(
                 d, jnp.asarray(a0[:, w]), jnp.asarray(a1[:, w]), jnp.asarray(gs[:, w]), friction, pull_down
             )
-            parts.append([np.asarray(v) for v in out])
-        x, y, z, yaw, pitch, roll, contact, err, feet = (np.concatenate(v, axis=1)[:, :n] for v in zip(*parts))
+            parts.append(out)  # on the device until every window is queued (no wait in between)
+        x, y, z, yaw, pitch, roll, contact, err, feet = (
+            np.concatenate([np.asarray(part) for part in v], axis=1)[:, :n] for v in zip(*parts)
+        )
         first = lambda v0, v: np.concatenate([np.broadcast_to(v0, v[:, :1].shape), v], axis=1)  # noqa: E731
         x, y, z, yaw = first(c0[0], x), first(c0[1], y), first(c0[2], z), first(0.0, yaw)
         pitch, roll, contact = first(0.0, pitch), first(0.0, roll), first(False, contact)
