@@ -85,18 +85,22 @@ def main(argv=None) -> int:
     p.add_argument("--tarsus-angle-deg", type=float, default=-60.0, help="the animal body's tarsus angle")
     p.add_argument("--adhesion-mN", type=float, default=0.0, help="the animal body's adhesion per gripping foot")
     p.add_argument("--grip-friction", type=float, default=1.5, help="the animal body's gripping-foot friction")
+    p.add_argument(
+        "--window-frames", type=int, default=None, help="frames per compiled call (ReplayOptions.window_frames)"
+    )
     args = p.parse_args(argv)
     from stickjax.mjx.body import BodyGeometry
     from stickjax.mjx.replay import ReplayOptions, replay
 
     geometry = BodyGeometry(friction_cone=args.cone)
 
-    options = ReplayOptions()
+    options = ReplayOptions() if args.window_frames is None else ReplayOptions(window_frames=args.window_frames)
     rows = []
     record = {
         "benchmark": "mjx_replay",
         "workload": f"{FRAMES} frames x {options.substeps} steps of {options.timestep_s} s per scenario, float64",
         "friction_cone": args.cone,
+        "window_frames": getattr(options, "window_frames", None),  # None: one scan over all frames (before 03dc6be)
         "machine": machine_info(),
         "versions_mjx": {k: _version(k) for k in ("mujoco", "mujoco-mjx")},
         "rows": rows,

@@ -189,7 +189,8 @@ def compiled_replay(spec: ReplayBody, options: ReplayOptions):
 
         return jax.lax.scan(frame, d, (a0s, a1s, grips))
 
-    start_batch, advance_batch = jax.jit(jax.vmap(start)), jax.jit(jax.vmap(advance))
+    # the engine state of one window is given to the next (donated: no copy of it is kept)
+    start_batch, advance_batch = jax.jit(jax.vmap(start)), jax.jit(jax.vmap(advance), donate_argnums=0)
     c0 = np.asarray(model.body("thorax").pos + model.site_pos[centre])  # the centre at the start
     window = int(options.window_frames)
     max_err_rad = np.deg2rad(options.max_tracking_error_deg)
