@@ -201,8 +201,8 @@ def test_the_first_frame_is_the_start_pose():
     np.testing.assert_allclose([r.x_mm[0, 0], r.y_mm[0, 0]], [x_mid, 0.0], atol=1e-9)
     np.testing.assert_allclose(r.height_mm[0, 0], GEOM.body_height_mm() + GEOM.foot_radius_mm, atol=1e-3)
     assert np.max(np.abs(np.diff(r.x_mm[0]))) < 0.05 and np.max(np.abs(np.diff(r.y_mm[0]))) < 0.05
-    # A longer replay (two windows and part of a third) compiles nothing new, and its first
-    # frames are the short one's, bit for bit: the window does not change the result.
+    # On the CPU a longer replay (two windows and part of a third) compiles nothing new, and
+    # its first frames are the short one's, bit for bit: the window does not change the result.
     from jax._src import monitoring
 
     events: list[str] = []
@@ -250,13 +250,19 @@ def test_adhesion_pulls_only_gripping_feet_that_touch_the_ground():
 
 
 def test_replay_chunk_defaults():
-    from stickjax.mjx.replay import CPU_CHUNK, ReplayOptions
+    from stickjax.mjx.replay import CPU_CHUNK, CPU_WINDOW, ReplayOptions
 
     assert ReplayOptions().resolved_chunk(1000, "cpu") == CPU_CHUNK
     assert ReplayOptions().resolved_chunk(1000, "gpu") == 1000
     assert ReplayOptions(chunk_size=7).resolved_chunk(5, "gpu") == 5
     with pytest.raises(ValueError, match="chunk_size"):
         ReplayOptions(chunk_size=0)
+    # frames per compiled call: a window on the CPU, all frames on an accelerator
+    assert ReplayOptions().resolved_window(400, "cpu") == CPU_WINDOW < 400
+    assert ReplayOptions().resolved_window(400, "gpu") == 400
+    assert ReplayOptions(window_frames=16).resolved_window(400, "gpu") == 16
+    with pytest.raises(ValueError, match="window_frames"):
+        ReplayOptions(window_frames=0)
 
 
 @pytest.mark.mjx

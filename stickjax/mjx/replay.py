@@ -25,6 +25,7 @@ import numpy as np
 from stickjax.mjx.body import BodyGeometry
 from stickjax.mjx.replay_engine import (
     CPU_CHUNK,
+    CPU_WINDOW,
     HINGE_NAMES,
     INSTALL_HINT,
     ReplayBody,
@@ -219,6 +220,7 @@ def replay_hinges(
 
 __all__ = [
     "CPU_CHUNK",
+    "CPU_WINDOW",
     "HINGE_NAMES",
     "INSTALL_HINT",
     "hinge_qpos_addresses",

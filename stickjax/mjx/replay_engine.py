@@ -14,6 +14,7 @@ import numpy as np
 from stickjax.mjx.body import JOINTS, LEGS, BodyGeometry, mjcf
 
 CPU_CHUNK = 32
+CPU_WINDOW = 64
 
 INSTALL_HINT = "the MuJoCo replay needs MuJoCo MJX: pip install 'stickjax[mjx]' (mujoco, mujoco-mjx)"
 
@@ -53,9 +54,11 @@ class ReplayOptions:
     max_tracking_error_deg: float = 15.0  # a hinge that strays farther was not replayed: failed
     chunk_size: int | None = None  # scenarios per compiled call; None: 32 on the CPU, all elsewhere
     record_feet: bool = False  # return every foot's position per frame (ReplayResult.feet_mm; 144 B/frame/scenario)
-    #: input frames per compiled call: replays of any length share one compiled program (per
-    #: body, engine settings and scenarios per call); the last window holds the last pose
-    window_frames: int = 64
+    #: input frames per compiled call (the last window holds the last pose): replays of any
+    #: length then share one compiled program per body, engine settings and scenarios per call.
+    #: None: :data:`CPU_WINDOW` on the CPU, where compiling dominates; all frames elsewhere,
+    #: where each further call cost about 1 % of the run (benchmarks/README.md)
+    window_frames: int | None = None
 
     def __post_init__(self):
         if not self.timestep_s > 0:
@@ -66,8 +69,8 @@ class ReplayOptions:
             raise ValueError(f"max_tracking_error_deg must be > 0, got {self.max_tracking_error_deg}")
         if self.chunk_size is not None and int(self.chunk_size) < 1:
             raise ValueError(f"chunk_size must be >= 1 or None, got {self.chunk_size}")
-        if int(self.window_frames) < 1:
-            raise ValueError(f"window_frames must be >= 1, got {self.window_frames}")
+        if self.window_frames is not None and int(self.window_frames) < 1:
+            raise ValueError(f"window_frames must be >= 1 or None, got {self.window_frames}")
 
     def resolved_chunk(self, batch: int, backend: str) -> int:
         """Scenarios per compiled call. On the CPU the default is :data:`CPU_CHUNK`: with
@@ -76,6 +79,12 @@ class ReplayOptions:
         if self.chunk_size is not None:
             return min(int(self.chunk_size), batch)
         return min(CPU_CHUNK, batch) if backend == "cpu" else batch
+
+    def resolved_window(self, frame_pairs: int, backend: str) -> int:
+        """Frame pairs stepped per compiled call (:attr:`window_frames`)."""
+        if self.window_frames is not None:
+            return int(self.window_frames)
+        return CPU_WINDOW if backend == "cpu" else max(frame_pairs, 1)
 
     @property
     def frame_dt_s(self) -> float:
@@ -124,8 +133,8 @@ def compiled_replay(spec: ReplayBody, options: ReplayOptions):
     """The batched replay of ``spec`` with ``options``: ``run(angles_rad, grip, grip_friction,
     adhesion)`` on ``[scenario, frame, ...]`` inputs gives NumPy ``(x, y, z, yaw, pitch, roll,
     contact, err, ok, feet)``. It steps ``options.window_frames`` frames per compiled call, so
-    one compile (per body, engine settings and number of scenarios) serves every trial length
-    (cached; :func:`replay_hinges` passes the grip as an input)."""
+    that on the CPU one compile (per body, engine settings and number of scenarios) serves every
+    trial length (cached; :func:`replay_hinges` passes the grip as an input)."""
     import jax
     import jax.numpy as jnp
 
@@ -192,12 +201,12 @@ def compiled_replay(spec: ReplayBody, options: ReplayOptions):
     # the engine state of one window is given to the next (donated: no copy of it is kept)
     start_batch, advance_batch = jax.jit(jax.vmap(start)), jax.jit(jax.vmap(advance), donate_argnums=0)
     c0 = np.asarray(model.body("thorax").pos + model.site_pos[centre])  # the centre at the start
-    window = int(options.window_frames)
     max_err_rad = np.deg2rad(options.max_tracking_error_deg)
 
     def run(angles_rad, grip, grip_friction, adhesion):
         a, g = np.asarray(angles_rad), np.asarray(grip)
         n = a.shape[1] - 1  # frame pairs, each stepped from the first pose to the second
+        window = options.resolved_window(n, jax.default_backend())
         hold = -n % window  # the last window: the last pose held
         a0 = np.concatenate([a[:, :-1], np.repeat(a[:, -1:], hold, axis=1)], axis=1)
         a1 = np.concatenate([a[:, 1:], np.repeat(a[:, -1:], hold, axis=1)], axis=1)
