@@ -10,9 +10,10 @@ STAMP := $(VENV)/.stickjax-installed
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	# --no-compile: pip would byte-compile every installed package (about 30 s on 2 cores);
-	# Python compiles only the modules it imports, on first import.
-	$(PY) -m pip install --quiet --no-compile -e '.[dev,plot,mjx]'
+	# pip byte-compiles what it installs (about 30 s here): kept, because where
+	# PYTHONDONTWRITEBYTECODE is set (this machine) nothing imported later would be cached, and
+	# every process would compile jax, scipy, numba ... again (10.1 s an import instead of 4.5 s).
+	$(PY) -m pip install --quiet -e '.[dev,plot,mjx]'
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -40,7 +41,7 @@ test: $(STAMP)
 # The documentation site (docs/, mkdocs.yml) into site/; installs the docs extra once.
 DOCS_STAMP := $(VENV)/.stickjax-docs-installed
 $(DOCS_STAMP): $(STAMP)
-	$(PY) -m pip install --quiet --no-compile -e '.[docs]'
+	$(PY) -m pip install --quiet -e '.[docs]'
 	touch $(DOCS_STAMP)
 
 docs: $(DOCS_STAMP)
