@@ -205,15 +205,17 @@ def test_the_first_frame_is_the_start_pose():
     # its first frames are the short one's, bit for bit: the window does not change the result.
     from jax._src import monitoring
 
+    from stickjax.mjx.replay import CPU_WINDOW
+
     events: list[str] = []
     listen = lambda event, duration, **_: events.append(event) if "compil" in event else None  # noqa: E731
     monitoring.register_event_duration_secs_listener(listen)
     try:
-        longer = replay(*_still(2 * 64 + 9, batch=SHARED_SHAPE[1]))
+        longer = replay(*_still(2 * CPU_WINDOW + 9, batch=SHARED_SHAPE[1]))
     finally:
         monitoring.unregister_event_duration_listener(listen)
     assert events == [], events
-    assert longer.x_mm.shape == (SHARED_SHAPE[1], 2 * 64 + 9) and longer.ok.all()
+    assert longer.x_mm.shape == (SHARED_SHAPE[1], 2 * CPU_WINDOW + 9) and longer.ok.all()
     np.testing.assert_array_equal(longer.x_mm[:, : SHARED_SHAPE[0]], r.x_mm)
     np.testing.assert_array_equal(longer.heading_deg[:, : SHARED_SHAPE[0]], r.heading_deg)
 

@@ -207,10 +207,10 @@ def compiled_replay(spec: ReplayBody, options: ReplayOptions):
         a, g = np.asarray(angles_rad), np.asarray(grip)
         n = a.shape[1] - 1  # frame pairs, each stepped from the first pose to the second
         window = options.resolved_window(n, jax.default_backend())
-        hold = -n % window  # the last window: the last pose held
-        a0 = np.concatenate([a[:, :-1], np.repeat(a[:, -1:], hold, axis=1)], axis=1)
-        a1 = np.concatenate([a[:, 1:], np.repeat(a[:, -1:], hold, axis=1)], axis=1)
-        gs = np.concatenate([g[:, 1:], np.repeat(g[:, -1:], hold, axis=1)], axis=1)
+        hold = -n % window  # frames added to fill the last window: the last pose and grip, held
+        a = np.concatenate([a, np.repeat(a[:, -1:], hold, axis=1)], axis=1)
+        g = np.concatenate([g, np.repeat(g[:, -1:], hold, axis=1)], axis=1)
+        a0, a1, gs = a[:, :-1], a[:, 1:], g[:, 1:]
         friction, pull_down = jnp.asarray(grip_friction), jnp.asarray(adhesion)
         d = start_batch(jnp.asarray(a[:, 0]))
         parts = []
