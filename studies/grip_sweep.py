@@ -4,11 +4,14 @@ against T11's replay clauses for one set of settings on both trials.
 
     python studies/grip_sweep.py [--data-root ROOT] [--out studies/results/grip_sweep]
         [--tarsus none rigid:-60 compliant:-60] [--adhesion-mn 0 2 5 10 20] [--friction 0.8 1.5 3]
+        [--hold-slip-mm 0] [--hold-time-constant-ms 5]
 
 Each gripping foot (stance in the gait file) that touches the ground is pulled onto it by
 ``adhesion_mN`` (:mod:`stickjax.mjx.replay`; MJX supports no ``adhesion`` actuator) and has
-friction ``grip_friction``; a foot in swing slides. Both values and the tarsus are
-``reconstructed``: the grid is the evidence for the choice. The body and its posture are
+friction ``grip_friction``; with a hold (``hold_slip_mm`` above 0) it is also held at its
+touchdown point (a soft connect equality with time constant ``hold_time_constant_ms``) until it
+is pulled farther than ``hold_slip_mm`` from it, when it slips; a foot in swing slides. These values and the tarsus are ``reconstructed``: the grid
+is the evidence for the choice. The body and its posture are
 measured on 00_32, as in ``studies/animal_replay.py``.
 
 Per setting and trial: the heading change and mean speed against the recorded ones, the median
@@ -44,6 +47,7 @@ from stickjax.mjx.recorded_walking import load_six_legs  # noqa: E402
 
 BODY_TRIAL = "Animal12_110415_00_32"
 TRIALS = ("Animal12_110415_00_32", "Animal12_110415_00_22")
+GRIP_KEYS = ("grip_friction", "adhesion_mN", "hold_slip_mm", "hold_time_constant_ms")
 CLAUSES = (
     "ok",
     "heading_within_10_deg",
@@ -105,16 +109,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tarsus", nargs="+", default=["none", "rigid:-60", "compliant:-60"])
     ap.add_argument("--adhesion-mn", nargs="+", type=float, default=[0.0, 2.0, 5.0, 10.0, 20.0])
     ap.add_argument("--friction", nargs="+", type=float, default=[0.8, 1.5, 3.0])
+    ap.add_argument(
+        "--hold-slip-mm", nargs="+", type=float, default=[0.0], help="the hold's slip distance (0: no hold)"
+    )
+    ap.add_argument("--hold-time-constant-ms", nargs="+", type=float, default=[5.0], help="the hold's softness")
     ap.add_argument("--trials", nargs="+", default=list(TRIALS))
+    ap.add_argument("--window-frames", type=int, default=None, help="frames per compiled call (default: the engine's)")
     ap.add_argument("--figure-only", action="store_true", help="redraw grip_sweep.png from grip_sweep.json")
     a = ap.parse_args(argv)
     if a.figure_only:
         figure(json.loads((a.out / "grip_sweep.json").read_text()), a.out / "grip_sweep.png")
         return 0
     variants = {v: tarsus_options(v) for v in a.tarsus}  # bad tarsus text fails before anything runs
-    grid = list(itertools.product(a.adhesion_mn, a.friction))
-    if any(x < 0 for x in a.adhesion_mn + a.friction):
-        raise SystemExit("adhesion and friction must be >= 0")
+    grid = list(itertools.product(a.adhesion_mn, a.friction, a.hold_slip_mm, a.hold_time_constant_ms))
+    if any(x < 0 for x in a.adhesion_mn + a.friction + a.hold_slip_mm + a.hold_time_constant_ms):
+        raise SystemExit("adhesion, friction and the hold must be >= 0")
     commit = git_state()
     root = data_root(a.data_root)
     body, posture = measured_body(root, BODY_TRIAL)
@@ -125,14 +134,14 @@ def main(argv: list[str] | None = None) -> int:
     walls = {}
     for variant, options in variants.items():
         rows = [
-            {"tarsus": variant, "adhesion_mN": ad, "grip_friction": fr, "trials": {}} for ad, fr in grid
+            {"tarsus": variant, "adhesion_mN": ad, "grip_friction": fr, "hold_slip_mm": slip,
+             "hold_time_constant_ms": tc, "trials": {}}
+            for ad, fr, slip, tc in grid
         ]  # fmt: skip
+        columns = {key: np.array([row[key] for row in rows]) for key in GRIP_KEYS}
         for name, trial in trials.items():
             t0 = time.perf_counter()
-            result = replay_on_animal(
-                trial, body, posture, options,
-                grip_friction=np.array([fr for _, fr in grid]), adhesion_mN=np.array([ad for ad, _ in grid]),
-            )  # fmt: skip
+            result = replay_on_animal(trial, body, posture, options, **columns, window_frames=a.window_frames)
             walls[f"{variant} {name}"] = time.perf_counter() - t0
             for i, row in enumerate(rows):
                 row["trials"][name] = scenario_row(replay_report(result.scenario(i), trial))
@@ -146,14 +155,21 @@ def main(argv: list[str] | None = None) -> int:
         "study": "grip sweep (issue 36): adhesion, grip friction and tarsus on the recorded flat trials",
         "body": f"measured on {BODY_TRIAL}.mat; posture pitch {np.rad2deg(posture.pitch_rad):.2f}°, height "
         f"{posture.height_mm:.2f} mm",
-        "provenance": {"adhesion_mN": "reconstructed", "grip_friction": "reconstructed", "tarsus": "reconstructed"},
+        "provenance": {key: "reconstructed" for key in (*GRIP_KEYS, "tarsus")},
         "body_weight_mN": body_weight_mn(variants[a.tarsus[0]]),
         "clauses": list(CLAUSES),
-        "grid": {"tarsus": a.tarsus, "adhesion_mN": a.adhesion_mn, "grip_friction": a.friction},
+        "grid": {
+            "tarsus": a.tarsus,
+            "adhesion_mN": a.adhesion_mn,
+            "grip_friction": a.friction,
+            "hold_slip_mm": a.hold_slip_mm,
+            "hold_time_constant_ms": a.hold_time_constant_ms,
+        },  # fmt: skip
         "settings": settings,
         "n_settings_meeting_t11_replay": sum(s["t11_replay_met"] for s in settings),
         "chosen": chosen,
-        "replay_wall_s_cpu": walls,
+        f"replay_wall_s_{jax.default_backend()}": walls,
+        "device": str(jax.devices()[0].device_kind),
         "versions": versions(),
         **commit,
     }
@@ -162,7 +178,8 @@ def main(argv: list[str] | None = None) -> int:
     write_json(a.out / "grip_sweep.json", record)
     c = chosen
     print(
-        f"chosen: tarsus {c['tarsus']}, adhesion {c['adhesion_mN']} mN, friction {c['grip_friction']}; "
+        f"chosen: tarsus {c['tarsus']}, adhesion {c['adhesion_mN']} mN, friction {c['grip_friction']}, "
+        f"hold: slip {c.get('hold_slip_mm', 0.0)} mm, time constant {c.get('hold_time_constant_ms', 0.0)} ms; "
         f"met on both trials: {[k for k, v in c['met_on_every_trial'].items() if v]}; "
         f"{record['n_settings_meeting_t11_replay']} of {len(settings)} settings meet every clause"
     )

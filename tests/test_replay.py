@@ -251,6 +251,59 @@ def test_adhesion_pulls_only_gripping_feet_that_touch_the_ground():
         replay(angles, grip, grip_friction=np.array([1.0]))
 
 
+@pytest.mark.mjx
+def test_the_hold_keeps_a_gripping_foot_within_its_slip_distance():
+    """Both middle legs swing back 20° while their feet grip (the other feet slide). Without a
+    hold each middle foot slides 0.9 mm; held at its touchdown point it travels no farther than
+    the hold's slip distance (plus the hold's give); without a grip the hold does nothing; the
+    hold's equalities are in the model only where it is used; bad values are refused."""
+    pytest.importorskip("mujoco.mjx")
+    from stickjax.mjx.replay import ReplayOptions, replay
+
+    angles, grip = _still(*SHARED_SHAPE)
+    middle = [LEGS.index("LM"), LEGS.index("RM")]
+    for i in middle:
+        angles[:, :, i, 0] += 20.0 * np.linspace(0.0, 1.0, SHARED_SHAPE[0])[None, :]  # α towards the back
+    stance = grip.copy()
+    stance[:, :, middle] = 1.0
+    options = ReplayOptions(record_feet=True)
+
+    def travel_mm(slip_mm, flags=stance):
+        r = replay(
+            angles, flags, GEOM, options, hold_slip_mm=np.asarray(slip_mm), hold_time_constant_ms=np.full(2, 5.0)
+        )
+        assert r.ok.all()
+        feet = r.feet_mm[:, :, middle, :2]
+        return np.max(np.hypot(*np.moveaxis(feet[:, -1] - feet[:, 1], -1, 0)), axis=1), r
+
+    (free, half), _ = travel_mm([0.0, 0.5])
+    (tenth, half_again), _ = travel_mm([0.1, 0.5])
+    assert free > 0.8, free
+    assert 0.4 < half < 0.6 < free, (free, half)
+    # a slip distance below the hold's give (its stretch under the push) lets the foot slip on
+    assert half < tenth < free, (free, half, tenth)
+    np.testing.assert_allclose(half_again, half, rtol=1e-9)  # scenarios of a batch are independent
+    _, swinging = travel_mm([0.0, 0.5], grip)
+    np.testing.assert_array_equal(swinging.x_mm[0], swinging.x_mm[1])
+    import mujoco
+
+    from stickjax.mjx.replay_engine import _with_holds
+
+    plain = mujoco.MjModel.from_xml_string(_xml(GEOM))
+    held = mujoco.MjModel.from_xml_string(_with_holds(_xml(GEOM), plain))
+    assert held.neq == plain.neq + 6 and not any(held.eq_active0[plain.neq :])
+    with pytest.raises(ValueError, match="hold_slip_mm"):
+        replay(angles, grip, hold_slip_mm=np.array([0.0, -1.0]))
+    with pytest.raises(ValueError, match="two engine steps"):
+        replay(angles, grip, hold_slip_mm=np.array([0.5, 0.5]), hold_time_constant_ms=np.array([5.0, 1.0]))
+
+
+def _xml(geometry):
+    from stickjax.mjx.replay import ReplayBody
+
+    return ReplayBody.of_geometry(geometry, 0.001).xml
+
+
 def test_replay_chunk_defaults():
     from stickjax.mjx.replay import CPU_CHUNK, CPU_WINDOW, ReplayOptions
 

@@ -44,6 +44,11 @@ class AnimalModelOptions:
     # the tarsal pads' attachment: a gripping foot that touches the ground is pulled onto it by
     # this force (mN; reconstructed, 0 = off, as before it existed; stickjax.mjx.replay)
     adhesion_mN: float = 0.0
+    # the pads' hold (reconstructed, 0 = off; stickjax.mjx.replay_engine.ReplayBody): a gripping
+    # foot is held at its touchdown point, softly (time constant, ms), until it is pulled farther
+    # than hold_slip_mm from it; then it slips
+    hold_slip_mm: float = 0.0
+    hold_time_constant_ms: float = 5.0
     # the tarsus (its length measured, the rest reconstructed): "none" puts the foot at the
     # tibia-tarsus joint; "rigid" adds one segment bent by tarsus_angle_deg about the FTi axis
     # (negative: against the tibia's flexion, towards the ground ahead of the foot); "compliant"
@@ -61,6 +66,9 @@ class AnimalModelOptions:
     actuator_kv: float = 200.0
 
     def __post_init__(self):
+        for name in ("adhesion_mN", "hold_slip_mm", "hold_time_constant_ms"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.joint_drive not in ("equality", "position"):
             raise ValueError(f"joint_drive must be 'equality' or 'position', got {self.joint_drive!r}")
         if self.tarsus not in ("none", "rigid", "compliant"):

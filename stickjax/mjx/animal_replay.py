@@ -89,6 +89,8 @@ def replay_body(body: AnimalBody, posture: Posture, options: AnimalModelOptions 
         o.foot_radius_mm,
         actuated=o.joint_drive == "position",
         adhesion_mN=o.adhesion_mN,
+        hold_slip_mm=o.hold_slip_mm,
+        hold_time_constant_ms=o.hold_time_constant_ms,
     )
 
 
@@ -100,20 +102,30 @@ def replay_on_animal(
     *,
     grip_friction: np.ndarray | None = None,
     adhesion_mN: np.ndarray | None = None,
+    hold_slip_mm: np.ndarray | None = None,
+    hold_time_constant_ms: np.ndarray | None = None,
+    window_frames: int | None = None,
 ) -> ReplayResult:
     """Replay ``trial`` on ``body`` (module docstring), 1 ms engine steps, 5 per frame: once
-    with ``options``' grip, or once per entry of ``grip_friction`` and ``adhesion_mN`` (as
-    many of each), all in one batch (:meth:`ReplayResult.scenario` picks one)."""
+    with ``options``' grip, or once per entry of the grip's arrays (``grip_friction``,
+    ``adhesion_mN``, and optionally the hold's two; as many of each), all in one batch
+    (:meth:`ReplayResult.scenario` picks one). ``window_frames`` is
+    :attr:`ReplayOptions.window_frames` (frames per compiled call; a fixed window lets trials
+    of other lengths share one compile on an accelerator too)."""
     run = ReplayOptions(timestep_s=options.timestep_s, substeps=int(round(FRAME_DT_S / options.timestep_s)))
-    run = dataclasses.replace(run, record_feet=True)
+    run = dataclasses.replace(run, record_feet=True, window_frames=window_frames)
     n = 1 if grip_friction is None else len(grip_friction)
     if (adhesion_mN is None) != (grip_friction is None) or (adhesion_mN is not None and len(adhesion_mN) != n):
         raise ValueError("give grip_friction and adhesion_mN together, one value of each per scenario")
+    hold = {"hold_slip_mm": hold_slip_mm, "hold_time_constant_ms": hold_time_constant_ms}
+    if any(v is not None and (grip_friction is None or len(v) != n) for v in hold.values()):
+        raise ValueError("the hold's arrays need grip_friction and adhesion_mN, one value of each per scenario")
     hinges = np.repeat(trial_hinges_rad(trial, body)[None], n, axis=0)
     stance = np.repeat(trial.stance[None].astype(float), n, axis=0)
     return replay_hinges(
-        hinges, stance, replay_body(body, posture, options), run, grip_friction=grip_friction, adhesion_mN=adhesion_mN
-    )
+        hinges, stance, replay_body(body, posture, options), run, grip_friction=grip_friction, adhesion_mN=adhesion_mN,
+        **hold,
+    )  # fmt: skip
 
 
 def _bouts(flags: np.ndarray) -> list[tuple[int, int]]:

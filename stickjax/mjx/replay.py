@@ -98,6 +98,8 @@ def replay(
     *,
     grip_friction: np.ndarray | None = None,
     adhesion_mN: np.ndarray | None = None,
+    hold_slip_mm: np.ndarray | None = None,
+    hold_time_constant_ms: np.ndarray | None = None,
 ) -> ReplayResult:
     """Replay joint-angle trajectories on the six-legged body, many scenarios at once.
 
@@ -112,6 +114,9 @@ def replay(
         grip_friction, adhesion_mN: ``[batch]`` each scenario's friction of a gripping foot
             and the pull (mN) on a gripping foot that touches the ground; default the
             geometry's friction and no pull.
+        hold_slip_mm, hold_time_constant_ms: ``[batch]`` each scenario's hold of a gripping
+            foot at its touchdown point (:class:`ReplayBody`): how far the foot may be pulled
+            before it slips (0: no hold) and how soft the hold is; default none.
 
     Returns:
         A :class:`ReplayResult`; scenarios that diverged have ``ok = False``.
@@ -133,7 +138,8 @@ def replay(
     q = np.deg2rad(np.stack([a[..., 0], a[..., 1] - geometry.ctr_horizontal_deg, a[..., 2]], axis=-1))
     q = q.reshape(a.shape[0], a.shape[1], 18)
     body = ReplayBody.of_geometry(geometry, options.timestep_s)
-    return replay_hinges(q, g, body, options, progress, grip_friction=grip_friction, adhesion_mN=adhesion_mN)
+    hold = {"hold_slip_mm": hold_slip_mm, "hold_time_constant_ms": hold_time_constant_ms}
+    return replay_hinges(q, g, body, options, progress, grip_friction=grip_friction, adhesion_mN=adhesion_mN, **hold)
 
 
 def replay_hinges(
@@ -145,10 +151,13 @@ def replay_hinges(
     *,
     grip_friction: np.ndarray | None = None,
     adhesion_mN: np.ndarray | None = None,
+    hold_slip_mm: np.ndarray | None = None,
+    hold_time_constant_ms: np.ndarray | None = None,
 ) -> ReplayResult:
     """:func:`replay` on any :class:`ReplayBody`: ``hinges_rad`` ``[batch, frame, hinge]`` in
-    ``body.hinges`` order, ``grip`` ``[batch, frame, 6]``; ``grip_friction`` and ``adhesion_mN``
-    (``[batch]``, default the body's) set each scenario's grip.
+    ``body.hinges`` order, ``grip`` ``[batch, frame, 6]``; ``grip_friction``, ``adhesion_mN``,
+    ``hold_slip_mm`` and ``hold_time_constant_ms`` (``[batch]``, default the body's) set each
+    scenario's grip.
 
     Raises:
         ValueError: wrong shapes, non-finite or negative input (before anything is compiled).
@@ -177,15 +186,25 @@ def replay_hinges(
     for name, v, default in (
         ("grip_friction", grip_friction, body.grip_friction),
         ("adhesion_mN", adhesion_mN, body.adhesion_mN),
+        ("hold_slip_mm", hold_slip_mm, body.hold_slip_mm),
+        ("hold_time_constant_ms", hold_time_constant_ms, body.hold_time_constant_ms),
     ):
         v = np.full(batch, default, float) if v is None else np.asarray(v, float)
         if v.shape != (batch,) or not np.all(np.isfinite(v)) or np.any(v < 0):
             raise ValueError(f"{name} must be {batch} finite values >= 0 (one per scenario), got {v}")
         feet.append(v)
-    friction, adhesion = feet[0], feet[1] * 1000.0  # mN in the model's g·mm/s²
+    # mN in the model's g·mm/s², ms in s
+    friction, adhesion, slip, time_constant = feet[0], feet[1] * 1000.0, feet[2], feet[3] / 1000.0
+    if np.any((slip > 0) & (time_constant < 2.0 * options.timestep_s)):
+        raise ValueError(
+            f"hold_time_constant_ms must be at least two engine steps ({2000.0 * options.timestep_s:g} ms) "
+            f"where a foot is held, got {feet[3][slip > 0]}"
+        )
     # the grip is an input of the compiled replay, not part of it: bodies that differ only in
-    # their default grip share one compile
-    run = compiled_replay(dataclasses.replace(body, grip_friction=0.0, adhesion_mN=0.0), options)
+    # their default grip share one compile (one with the feet's holds where any scenario holds)
+    holds = 1.0 if np.any(slip > 0) else 0.0
+    no_grip = {"grip_friction": 0.0, "adhesion_mN": 0.0, "hold_slip_mm": holds, "hold_time_constant_ms": 0.0}
+    run = compiled_replay(dataclasses.replace(body, **no_grip), options)
     chunk = options.resolved_chunk(batch, jax.default_backend())
     parts = []
     bar = None
@@ -195,7 +214,7 @@ def replay_hinges(
         bar = tqdm(total=batch, desc=f"replay ({chunk} per call)", unit="scenario")
     for start in range(0, batch, chunk):
         idx = np.minimum(np.arange(start, start + chunk), batch - 1)  # pad with the last scenario
-        out = run(q[idx], g[idx], friction[idx], adhesion[idx])
+        out = run(q[idx], g[idx], friction[idx], adhesion[idx], slip[idx], time_constant[idx])
         parts.append([v[: min(chunk, batch - start)] for v in out])
         if bar is not None:
             bar.update(min(chunk, batch - start))

@@ -108,6 +108,12 @@ class ReplayBody:
     foot_radius_mm: float
     actuated: bool = False  # hinges driven by position actuators named as the hinges, not equalities
     adhesion_mN: float = 0.0  # pull of a gripping foot onto the ground while it touches it (mN)
+    # the pads' hold: a gripping foot that touches down is held at that point by a connect
+    # equality to the world (soft with the time constant hold_time_constant_ms, MuJoCo's
+    # solref); a foot pulled farther than hold_slip_mm from its hold point slips, and the hold
+    # point is dragged along. 0 = no hold (the model then has no hold equalities)
+    hold_slip_mm: float = 0.0
+    hold_time_constant_ms: float = 5.0
 
     @classmethod
     def of_geometry(cls, geometry: BodyGeometry, timestep_s: float) -> ReplayBody:
@@ -128,11 +134,29 @@ def hinge_qpos_addresses(model, hinges: tuple[str, ...] = HINGE_NAMES) -> np.nda
     return np.asarray([model.jnt_qposadr[model.joint(n).id] for n in hinges])
 
 
+def _with_holds(xml: str, model) -> str:
+    """``xml`` with a connect equality ``<leg>_hold`` per foot, inactive, from the foot site's
+    body to the world (the replay sets its world point and switches it)."""
+    lines = []
+    for leg in LEGS:
+        site = model.site(f"{leg}_foot")
+        x, y, z = site.pos
+        body = model.body(int(site.bodyid[0])).name
+        lines.append(
+            f'    <connect name="{leg}_hold" body1="{body}" body2="world" anchor="{x} {y} {z}" active="false"/>'
+        )
+    if "</equality>" not in xml:
+        raise ValueError("the body's MJCF has no <equality> section for the feet's holds")
+    return xml.replace("</equality>", "\n".join(lines) + "\n  </equality>", 1)
+
+
 @functools.lru_cache(maxsize=8)
 def compiled_replay(spec: ReplayBody, options: ReplayOptions):
     """The batched replay of ``spec`` with ``options``: ``run(angles_rad, grip, grip_friction,
-    adhesion)`` on ``[scenario, frame, ...]`` inputs gives NumPy ``(x, y, z, yaw, pitch, roll,
-    contact, err, ok, feet)``. It steps ``options.window_frames`` frames per compiled call, so
+    adhesion, hold_slip, hold_time_constant)`` on ``[scenario, frame, ...]`` inputs (the force in
+    the model's g·mm/s², the slip in mm, the time constant in s) gives NumPy ``(x, y, z, yaw,
+    pitch, roll, contact, err, ok, feet)``. The hold's equalities are in the model only where
+    ``spec.hold_slip_mm > 0``. It steps ``options.window_frames`` frames per compiled call, so
     that on the CPU one compile (per body, engine settings and number of scenarios) serves every
     trial length (cached; :func:`replay_hinges` passes the grip as an input)."""
     import jax
@@ -140,6 +164,8 @@ def compiled_replay(spec: ReplayBody, options: ReplayOptions):
 
     mujoco, mjx = import_mujoco()
     model = mujoco.MjModel.from_xml_string(spec.xml)
+    if spec.hold_slip_mm > 0:
+        model = mujoco.MjModel.from_xml_string(_with_holds(spec.xml, model))
     model.opt.timestep = options.timestep_s
     qadr = hinge_qpos_addresses(model, spec.hinges)
     if spec.actuated:
@@ -156,54 +182,84 @@ def compiled_replay(spec: ReplayBody, options: ReplayOptions):
     radius = spec.foot_radius_mm
     n_sub = int(options.substeps)
 
-    def pull(d, g, adhesion):
+    holds = spec.hold_slip_mm > 0
+    hold_ids = np.asarray([model.equality(f"{leg}_hold").id for leg in LEGS]) if holds else None
+
+    def pull(d, p, g, adhesion):
         """``xfrc_applied`` with each gripping foot that touches the ground pulled down by
         ``adhesion`` (g·mm/s²), applied at the foot (the torque about the body's centre of mass)."""
-        touching = d.site_xpos[foot_sites, 2] < radius + 0.05
+        touching = p[:, 2] < radius + 0.05
         force = jnp.zeros((6, 3)).at[:, 2].set(-adhesion * g * touching)
-        torque = jnp.cross(d.site_xpos[foot_sites] - d.xipos[foot_bodies], force)
+        torque = jnp.cross(p - d.xipos[foot_bodies], force)
         return d.xfrc_applied.at[foot_bodies].set(jnp.concatenate([force, torque], axis=1))
+
+    def hold_points(hold, p, g, slip):
+        """The feet's holds after a step: a gripping foot that touches the ground is held where
+        it touched down until its grip ends; one farther than ``slip`` from its hold point drags
+        the point along."""
+        anchor, held = hold
+        now = (g > 0.5) & (held | (p[:, 2] < radius + 0.05))
+        anchor = jnp.where((now & ~held)[:, None], p, anchor)
+        stretch = p - anchor
+        length = jnp.sqrt(jnp.sum(stretch**2, axis=1) + 1e-24)
+        anchor = anchor + stretch * (jnp.maximum(length - slip, 0.0) / length)[:, None]
+        return anchor, now
 
     def start(angles0_rad):
         d0 = mjx.make_data(mx)
-        return d0.replace(qpos=d0.qpos.at[qadr].set(angles0_rad))
+        d0 = d0.replace(qpos=d0.qpos.at[qadr].set(angles0_rad))
+        p0 = mjx.forward(mx, d0).site_xpos[foot_sites]
+        return d0, (p0, jnp.zeros(6, bool))
 
-    def advance(d, a0s, a1s, grips, grip_friction, adhesion):
-        """``d`` stepped through the frame pairs ``(a0s[i], a1s[i])`` (one window)."""
+    def advance(state, a0s, a1s, grips, grip_friction, adhesion, slip, time_constant):
+        """``state`` (the engine's data and the feet's holds) stepped through the frame pairs
+        ``(a0s[i], a1s[i])`` (one window)."""
         friction0 = mx.geom_friction
 
-        def frame(d, inputs):
+        def frame(state, inputs):
             a0, a1, g = inputs
             slide = spec.slide_friction
             fr = friction0.at[foot_geoms, 0].set(slide + g * (grip_friction - slide))
             fr = fr.at[foot_geoms, 1].set(g * 0.005).at[foot_geoms, 2].set(g * 1e-4)
             m = mx.replace(geom_friction=fr)
 
-            def sub(d, k):
+            def sub(state, k):
+                d, hold = state
                 target = a0 + (a1 - a0) * (k + 1.0) / n_sub
-                d = d.replace(xfrc_applied=pull(d, g, adhesion))
+                # the feet where the last step began (before the first step: the start pose's)
+                p = jnp.where(d.time > 0.0, d.site_xpos[foot_sites], hold[0])
+                d = d.replace(xfrc_applied=pull(d, p, g, adhesion))
+                m_k = m
+                if holds:
+                    hold = hold_points(hold, p, g, slip)
+                    d = d.replace(eq_active=d.eq_active.at[hold_ids].set(hold[1]))
+                    m_k = m.replace(
+                        eq_data=m.eq_data.at[hold_ids, 3:6].set(hold[0]),
+                        eq_solref=m.eq_solref.at[hold_ids, 0].set(time_constant),
+                    )
                 if spec.actuated:
-                    return mjx.step(m, d.replace(ctrl=d.ctrl.at[act_ids].set(target))), None
-                m_k = m.replace(eq_data=m.eq_data.at[eq_ids, 0].set(target))
-                return mjx.step(m_k, d), None
+                    return (mjx.step(m_k, d.replace(ctrl=d.ctrl.at[act_ids].set(target))), hold), None
+                m_k = m_k.replace(eq_data=m_k.eq_data.at[eq_ids, 0].set(target))
+                return (mjx.step(m_k, d), hold), None
 
-            d, _ = jax.lax.scan(sub, d, jnp.arange(n_sub, dtype=a0s.dtype))
+            state, _ = jax.lax.scan(sub, state, jnp.arange(n_sub, dtype=a0s.dtype))
+            d = state[0]
             q = d.qpos
             yaw = q[body[3]]
             foot_z = d.site_xpos[foot_sites, 2]
             err = jnp.max(jnp.abs(q[qadr] - a1))
             c = d.site_xpos[centre]
             feet = d.site_xpos[foot_sites] if options.record_feet else jnp.zeros((0, 3))
-            return d, (c[0], c[1], c[2], yaw, q[body[4]], q[body[5]], foot_z < radius + 0.05, err, feet)
+            return state, (c[0], c[1], c[2], yaw, q[body[4]], q[body[5]], foot_z < radius + 0.05, err, feet)
 
-        return jax.lax.scan(frame, d, (a0s, a1s, grips))
+        return jax.lax.scan(frame, state, (a0s, a1s, grips))
 
     # the engine state of one window is given to the next (donated: no copy of it is kept)
     start_batch, advance_batch = jax.jit(jax.vmap(start)), jax.jit(jax.vmap(advance), donate_argnums=0)
     c0 = np.asarray(model.body("thorax").pos + model.site_pos[centre])  # the centre at the start
     max_err_rad = np.deg2rad(options.max_tracking_error_deg)
 
-    def run(angles_rad, grip, grip_friction, adhesion):
+    def run(angles_rad, grip, grip_friction, adhesion, hold_slip, hold_time_constant):
         a, g = np.asarray(angles_rad), np.asarray(grip)
         n = a.shape[1] - 1  # frame pairs, each stepped from the first pose to the second
         window = options.resolved_window(n, jax.default_backend())
@@ -211,14 +267,12 @@ def compiled_replay(spec: ReplayBody, options: ReplayOptions):
         a = np.concatenate([a, np.repeat(a[:, -1:], hold, axis=1)], axis=1)
         g = np.concatenate([g, np.repeat(g[:, -1:], hold, axis=1)], axis=1)
         a0, a1, gs = a[:, :-1], a[:, 1:], g[:, 1:]
-        friction, pull_down = jnp.asarray(grip_friction), jnp.asarray(adhesion)
+        feet_in = [jnp.asarray(v) for v in (grip_friction, adhesion, hold_slip, hold_time_constant)]
         d = start_batch(jnp.asarray(a[:, 0]))
         parts = []
         for i in range(0, n + hold, window):
             w = slice(i, i + window)
-            d, out = advance_batch(
-                d, jnp.asarray(a0[:, w]), jnp.asarray(a1[:, w]), jnp.asarray(gs[:, w]), friction, pull_down
-            )
+            d, out = advance_batch(d, jnp.asarray(a0[:, w]), jnp.asarray(a1[:, w]), jnp.asarray(gs[:, w]), *feet_in)
             parts.append(out)  # on the device until every window is queued (no wait in between)
         x, y, z, yaw, pitch, roll, contact, err, feet = (
             np.concatenate([np.asarray(part) for part in v], axis=1)[:, :n] for v in zip(*parts)
