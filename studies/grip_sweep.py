@@ -116,15 +116,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--trials", nargs="+", default=list(TRIALS))
     ap.add_argument("--window-frames", type=int, default=None, help="frames per compiled call (default: the engine's)")
     ap.add_argument("--figure-only", action="store_true", help="redraw grip_sweep.png from grip_sweep.json")
+    ap.add_argument("--merge", nargs="+", type=Path, help="join these sweeps' records (same grid, other trials)")
     a = ap.parse_args(argv)
     if a.figure_only:
         figure(json.loads((a.out / "grip_sweep.json").read_text()), a.out / "grip_sweep.png")
         return 0
+    if a.merge:
+        settings, extra = merge(a.merge)
+        first = json.loads(a.merge[0].read_text())
+        head = {"body": first["body"], "body_weight_mN": first["body_weight_mN"], "grid": extra["grid"]}
+        return finish(a.out, settings, head | {"merged_from": extra["merged_from"]})
     variants = {v: tarsus_options(v) for v in a.tarsus}  # bad tarsus text fails before anything runs
     grid = list(itertools.product(a.adhesion_mn, a.friction, a.hold_slip_mm, a.hold_time_constant_ms))
     if any(x < 0 for x in a.adhesion_mn + a.friction + a.hold_slip_mm + a.hold_time_constant_ms):
         raise SystemExit("adhesion, friction and the hold must be >= 0")
-    commit = git_state()
     root = data_root(a.data_root)
     body, posture = measured_body(root, BODY_TRIAL)
     trials = {name: load_six_legs(name, root) for name in a.trials}
@@ -146,18 +151,11 @@ def main(argv: list[str] | None = None) -> int:
             for i, row in enumerate(rows):
                 row["trials"][name] = scenario_row(replay_report(result.scenario(i), trial))
             print(f"{variant} {name}: {len(grid)} settings in {walls[f'{variant} {name}']:.0f} s", flush=True)
-        for row in rows:
-            row["met_on_every_trial"] = {c: all(r["clauses"][c] for r in row["trials"].values()) for c in CLAUSES}
-            row["t11_replay_met"] = all(row["met_on_every_trial"].values())
         settings.extend(rows)
-    chosen = choose(settings)
-    record = {
-        "study": "grip sweep (issue 36): adhesion, grip friction and tarsus on the recorded flat trials",
+    head = {
         "body": f"measured on {BODY_TRIAL}.mat; posture pitch {np.rad2deg(posture.pitch_rad):.2f}°, height "
         f"{posture.height_mm:.2f} mm",
-        "provenance": {key: "reconstructed" for key in (*GRIP_KEYS, "tarsus")},
         "body_weight_mN": body_weight_mn(variants[a.tarsus[0]]),
-        "clauses": list(CLAUSES),
         "grid": {
             "tarsus": a.tarsus,
             "adhesion_mN": a.adhesion_mn,
@@ -165,17 +163,33 @@ def main(argv: list[str] | None = None) -> int:
             "hold_slip_mm": a.hold_slip_mm,
             "hold_time_constant_ms": a.hold_time_constant_ms,
         },  # fmt: skip
+        f"replay_wall_s_{jax.default_backend()}": walls,
+        "device": str(jax.devices()[0].device_kind),
+    }
+    return finish(a.out, settings, head)
+
+
+def finish(out: Path, settings: list[dict], head: dict) -> int:
+    """The clauses met on every trial, the choice, the record and its figure."""
+    for row in settings:
+        row["met_on_every_trial"] = {c: all(r["clauses"][c] for r in row["trials"].values()) for c in CLAUSES}
+        row["t11_replay_met"] = all(row["met_on_every_trial"].values())
+    chosen = choose(settings)
+    record = {
+        "study": "grip sweep (issue 36): adhesion, grip friction, the feet's hold and the tarsus on the recorded "
+        "flat trials",
+        "provenance": {key: "reconstructed" for key in (*GRIP_KEYS, "tarsus")},
+        "clauses": list(CLAUSES),
+        **head,
         "settings": settings,
         "n_settings_meeting_t11_replay": sum(s["t11_replay_met"] for s in settings),
         "chosen": chosen,
-        f"replay_wall_s_{jax.default_backend()}": walls,
-        "device": str(jax.devices()[0].device_kind),
         "versions": versions(),
-        **commit,
+        **git_state(),
     }
-    a.out.mkdir(parents=True, exist_ok=True)
-    figure(record, a.out / "grip_sweep.png")
-    write_json(a.out / "grip_sweep.json", record)
+    out.mkdir(parents=True, exist_ok=True)
+    figure(record, out / "grip_sweep.png")
+    write_json(out / "grip_sweep.json", record)
     c = chosen
     print(
         f"chosen: tarsus {c['tarsus']}, adhesion {c['adhesion_mN']} mN, friction {c['grip_friction']}, "
@@ -193,30 +207,53 @@ def body_weight_mn(options: AnimalModelOptions) -> float:
 
 
 def figure(record: dict, path: Path) -> None:
-    """Per tarsus: the worse heading error of the two trials over (adhesion, friction), and how
-    many clauses each setting meets on both (``python studies/grip_sweep.py --figure-only``
-    redraws it from the record)."""
+    """Per tarsus: the worse heading error of the two trials for each (adhesion, friction) row
+    and hold column, and how many clauses each setting meets on both (``python
+    studies/grip_sweep.py --figure-only`` redraws it from the record)."""
     from matplotlib.figure import Figure
 
     g = record["grid"]
-    fig = Figure(figsize=(4.2 * len(g["tarsus"]), 3.8), layout="constrained")
+    rows_of = list(itertools.product(g["adhesion_mN"], g["grip_friction"]))
+    holds = list(itertools.product(g.get("hold_slip_mm", [0.0]), g.get("hold_time_constant_ms", [5.0])))
+    fig = Figure(figsize=(max(4.2, 0.55 * len(holds) + 1.6) * len(g["tarsus"]), 0.4 * len(rows_of) + 2.4))
+    fig.set_layout_engine("constrained")
     axes = np.atleast_1d(fig.subplots(1, len(g["tarsus"])))
     for ax, variant in zip(axes, g["tarsus"]):
-        rows = [s for s in record["settings"] if s["tarsus"] == variant]
-        z = np.full((len(g["grip_friction"]), len(g["adhesion_mN"])), np.nan)
-        for s in rows:
-            i, j = g["grip_friction"].index(s["grip_friction"]), g["adhesion_mN"].index(s["adhesion_mN"])
+        z = np.full((len(rows_of), len(holds)), np.nan)
+        for s in (s for s in record["settings"] if s["tarsus"] == variant):
+            i = rows_of.index((s["adhesion_mN"], s["grip_friction"]))
+            j = holds.index((s.get("hold_slip_mm", 0.0), s.get("hold_time_constant_ms", 5.0)))
             errors = [abs(r["heading_change_error_deg"]) for r in s["trials"].values()]
             z[i, j] = np.nan if not np.all(np.isfinite(errors)) else max(errors)  # NaN: a run diverged
             clauses = sum(s["met_on_every_trial"].values())
-            ax.text(j, i, f"{z[i, j]:.0f}°\n{clauses}/{len(CLAUSES)}", ha="center", va="center", fontsize=7)
+            ax.text(j, i, f"{z[i, j]:.0f}°\n{clauses}/{len(CLAUSES)}", ha="center", va="center", fontsize=6)
         im = ax.imshow(z, origin="lower", cmap="viridis_r", vmin=0, vmax=30, aspect="auto")
-        ax.set_xticks(range(len(g["adhesion_mN"])), [f"{v:g}" for v in g["adhesion_mN"]])
-        ax.set_yticks(range(len(g["grip_friction"])), [f"{v:g}" for v in g["grip_friction"]])
-        ax.set(title=f"tarsus {variant}", xlabel="adhesion per gripping foot (mN)", ylabel="grip friction")
+        ax.set_xticks(range(len(holds)), [f"{sl:g} mm\n{tc:g} ms" if sl > 0 else "no\nhold" for sl, tc in holds])
+        ax.set_yticks(range(len(rows_of)), [f"{ad:g} mN, {fr:g}" for ad, fr in rows_of])
+        ax.tick_params(labelsize=6)
+        ax.set(title=f"tarsus {variant}", xlabel="hold: slip distance, time constant", ylabel="adhesion, grip friction")
     fig.colorbar(im, ax=list(axes), label="worse |heading error| (°)")
-    fig.suptitle("Each cell: the worse heading change error of 00_32 and 00_22; the clauses met on both", fontsize=9)
+    fig.suptitle("Each cell: the worse heading change error of the trials; the clauses met on all of them", fontsize=9)
     fig.savefig(path, dpi=120)
+
+
+def merge(paths: list[Path]) -> tuple[list[dict], dict]:
+    """The settings of sweeps over the same grid on other trials (one record each, for example
+    one per call on a GPU), joined per setting; and the records' commits and walls."""
+    records = [json.loads(p.read_text()) for p in paths]
+    grid = records[0]["grid"]
+    if any(r["grid"] != grid for r in records[1:]):
+        raise SystemExit("the records to merge must share one grid")
+    settings = [dict(s, trials=dict(s["trials"])) for s in records[0]["settings"]]
+    for r in records[1:]:
+        for s, other in zip(settings, r["settings"]):
+            if any(s[k] != other[k] for k in ("tarsus", *GRIP_KEYS) if k in s):
+                raise SystemExit("the records to merge list their settings in other orders")
+            s["trials"].update(other["trials"])
+    sources = {str(p): {k: r.get(k) for k in ("git_commit", "git_dirty", "device")} for p, r in zip(paths, records)}
+    for p, r in zip(paths, records):
+        sources[str(p)]["walls_s"] = next((v for k, v in r.items() if k.startswith("replay_wall_s")), None)
+    return settings, {"grid": grid, "merged_from": sources}
 
 
 if __name__ == "__main__":
