@@ -375,12 +375,8 @@ def test_a_foot_variant_is_a_tarsus_or_the_grip_of_a_replay_job():
     rigid = foot_variant("rigid:-45")
     assert (rigid.tarsus, rigid.tarsus_angle_deg) == ("rigid", -45.0)
     chosen = foot_variant(str(Path(__file__).resolve().parents[1] / "configs" / "replay_recorded.toml"))
-    assert (chosen.tarsus, chosen.tarsus_angle_deg, chosen.adhesion_mN, chosen.grip_friction) == (
-        "rigid",
-        -60.0,
-        5.0,
-        1.5,
-    )
+    grip = (chosen.tarsus, chosen.tarsus_angle_deg, chosen.adhesion_mN, chosen.grip_friction)
+    assert grip + (chosen.hold_slip_mm, chosen.hold_time_constant_ms) == ("rigid", -40.0, 5.0, 3.0, 0.5, 20.0)
     with pytest.raises(ValueError, match="unknown foot variant 'claw'"):
         foot_variant("claw")
     with pytest.raises(ValueError, match="rigid:steep"):
