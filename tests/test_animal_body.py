@@ -228,13 +228,17 @@ def test_curve_walking_on_the_animal_uses_the_papers_middle_legs_and_drives_only
     n = 7
     step = np.column_stack([np.linspace(60, 110, n), np.linspace(30, 60, n), np.linspace(40, 90, n)])
     legs = {"t_ms": np.arange(n) * 5.0, "right": step, "left_backward": step[::-1], "left_sideward": step}
+    stance = np.arange(n) < 4  # the model's stance: the middle feet grip in it only
+    legs |= {"stance_right": stance, "stance_left_backward": ~stance, "stance_left_sideward": stance}
     hinges, grip = curve_walking_hinges(legs, cw)
     assert hinges.shape == (2, n, 30) and grip.shape == (2, n, 6)
     q = hinges.reshape(2, n, 6, 5)
     moving = np.ptp(q, axis=1).max(axis=(0, 2))
     assert moving[LEGS.index("LM")] > 0.5 and moving[LEGS.index("RM")] > 0.5
     assert all(moving[LEGS.index(leg)] == 0.0 for leg in ("LF", "LH", "RF", "RH"))
-    assert grip[:, :, [LEGS.index("LM"), LEGS.index("RM")]].min() == 1.0 and grip.sum() == 2 * n * 2
+    np.testing.assert_array_equal(grip[:, :, LEGS.index("RM")], [stance, stance])
+    np.testing.assert_array_equal(grip[:, :, LEGS.index("LM")], [~stance, stance])
+    assert grip.sum() == 3 * stance.sum() + (~stance).sum()  # the other four legs slide throughout
     # ThC = 90° − α: α = 60° is a protraction of 30°, left legs mirrored (hinge = −protraction)
     assert np.rad2deg(q[0, 0, LEGS.index("RM"), 0]) == pytest.approx(30.0)
     assert np.rad2deg(q[0, 0, LEGS.index("LM"), 0]) == pytest.approx(-(90.0 - 110.0))

@@ -177,8 +177,9 @@ def curve_walking_hinges(legs: dict, body: AnimalBody) -> tuple[np.ndarray, np.n
     The middle legs take the model's (α, β, γ) through the recorded conventions (ThC = 90° − α,
     CTr = β − 40°, FTi = 180° − γ, :func:`stickjax.mjx.body.model_to_recorded`), with the
     supination held at the leg's recorded median and CTr split at the median coxa levation;
-    they grip. The other four legs hold their recorded median angles and slide, as in the
-    reconstructed body's scenario.
+    each grips while the model puts it in stance (issue 36: the grip, its adhesion and its hold
+    follow the model's stance, as the gait file's in a recorded replay). The other four legs
+    hold their recorded median angles and slide, as in the reconstructed body's scenario.
     """
     from stickjax.mjx.body import BodyGeometry, model_to_recorded
     from stickjax.mjx.curve_walking import TURNS
@@ -191,11 +192,11 @@ def curve_walking_hinges(legs: dict, body: AnimalBody) -> tuple[np.ndarray, np.n
     for b, turn in enumerate(TURNS):
         for leg, key in (("LM", f"left_{turn}"), ("RM", "right")):
             a = legs[key]
+            grip[b, :, LEGS.index(leg)] = np.asarray(legs[f"stance_{key}"], float)  # the model's stance
             thc, ctr, fti = model_to_recorded(a[:, 0], a[:, 1], a[:, 2], BodyGeometry())
             sup = np.full(n, body.legs[leg].median_angles_deg[1])
             angles = angles_from_csv_columns(body, leg, thc, sup, ctr, fti)
             hinges[b, :, LEGS.index(leg)] = recorded_to_hinges_rad(leg, angles)
-            grip[b, :, LEGS.index(leg)] = 1.0
     return hinges.reshape(len(TURNS), n, 30), grip
 
 

@@ -110,8 +110,9 @@ class ReplayBody:
     adhesion_mN: float = 0.0  # pull of a gripping foot onto the ground while it touches it (mN)
     # the pads' hold: a gripping foot that touches down is held at that point by a connect
     # equality to the world (soft with the time constant hold_time_constant_ms, MuJoCo's
-    # solref); a foot pulled farther than hold_slip_mm from its hold point slips, and the hold
-    # point is dragged along. 0 = no hold (the model then has no hold equalities)
+    # solref); a foot pulled farther than hold_slip_mm along the ground slips, and the hold
+    # point is dragged along; one lifted more than hold_slip_mm lets go. 0 = no hold (the model
+    # then has no hold equalities)
     hold_slip_mm: float = 0.0
     hold_time_constant_ms: float = 5.0
 
@@ -195,14 +196,16 @@ def compiled_replay(spec: ReplayBody, options: ReplayOptions):
 
     def hold_points(hold, p, g, slip):
         """The feet's holds after a step: a gripping foot that touches the ground is held where
-        it touched down until its grip ends; one farther than ``slip`` from its hold point drags
-        the point along."""
+        it touched down until its grip ends or it is lifted more than ``slip`` above that point
+        (the pads let go); one pulled farther than ``slip`` along the ground drags its hold
+        point along."""
         anchor, held = hold
+        held = held & (p[:, 2] - anchor[:, 2] <= slip)
         now = (g > 0.5) & (held | (p[:, 2] < radius + 0.05))
         anchor = jnp.where((now & ~held)[:, None], p, anchor)
-        stretch = p - anchor
-        length = jnp.sqrt(jnp.sum(stretch**2, axis=1) + 1e-24)
-        anchor = anchor + stretch * (jnp.maximum(length - slip, 0.0) / length)[:, None]
+        along = (p - anchor).at[:, 2].set(0.0)
+        length = jnp.sqrt(jnp.sum(along**2, axis=1) + 1e-24)
+        anchor = anchor + along * (jnp.maximum(length - slip, 0.0) / length)[:, None]
         return anchor, now
 
     def start(angles0_rad):
