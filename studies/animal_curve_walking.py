@@ -46,6 +46,11 @@ def main() -> None:
         default=["none", "rigid:-60", "compliant:-60", "configs/replay_recorded.toml"],
         help="foot variants (stickjax.app.replay_job.foot_variant); a .toml: that job's [animal] grip",
     )
+    ap.add_argument(
+        "--grip-by-stance",
+        action="store_true",
+        help="the middle feet grip only in the model's stance (default: always)",
+    )
     args = ap.parse_args()
     root = data_root(args.data_root)
     mat = root / DATASET / "mat" / f"{BODY_TRIAL}.mat"
@@ -61,7 +66,7 @@ def main() -> None:
     rows, results = {}, {}
     for variant in args.tarsus:
         options = foot_variant(variant)
-        result, legs, metrics = animal_curve_walking(model, body, posture, setup, options)
+        result, legs, metrics = animal_curve_walking(model, body, posture, setup, options, args.grip_by_stance)
         period_s = legs["period_ms"] / 1000.0
         per_step = {turn: metrics[turn]["heading_change_deg"] / (setup.turn_steps + 1) for turn in TURNS}
         straight_per_step = {
@@ -95,7 +100,7 @@ def main() -> None:
             "versions": versions(),
             "body": f"measured on {BODY_TRIAL}.mat, middle femur and tibia 12 mm (published); the other legs "
             "hold their recorded median angles and slide",
-            "scenario": {"forward_steps": 3, "turn_steps": 6, "after_steps": 2},
+            "scenario": {"forward_steps": 3, "turn_steps": 6, "after_steps": 2, "grip_by_stance": args.grip_by_stance},
             "legs": list(LEGS),
             "variants": rows,
         },

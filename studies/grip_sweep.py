@@ -117,6 +117,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--window-frames", type=int, default=None, help="frames per compiled call (default: the engine's)")
     ap.add_argument("--figure-only", action="store_true", help="redraw grip_sweep.png from grip_sweep.json")
     ap.add_argument("--merge", nargs="+", type=Path, help="join these sweeps' records (same grid, other trials)")
+    ap.add_argument(
+        "--drop-without-hold",
+        metavar="WHY",
+        help="with --merge: leave out the settings without a hold, and record why (for example a defect they ran with)",
+    )
     a = ap.parse_args(argv)
     if a.figure_only:
         figure(json.loads((a.out / "grip_sweep.json").read_text()), a.out / "grip_sweep.png")
@@ -125,6 +130,11 @@ def main(argv: list[str] | None = None) -> int:
         settings, extra = merge(a.merge)
         first = json.loads(a.merge[0].read_text())
         head = {"body": first["body"], "body_weight_mN": first["body_weight_mN"], "grid": extra["grid"]}
+        if a.drop_without_hold:
+            n = len(settings)
+            settings = [s for s in settings if s.get("hold_slip_mm", 0.0) > 0]
+            head["grid"] = dict(head["grid"], hold_slip_mm=[v for v in head["grid"]["hold_slip_mm"] if v > 0])
+            head["dropped"] = {"settings_without_a_hold": n - len(settings), "why": a.drop_without_hold}
         return finish(a.out, settings, head | {"merged_from": extra["merged_from"]})
     variants = {v: tarsus_options(v) for v in a.tarsus}  # bad tarsus text fails before anything runs
     grid = list(itertools.product(a.adhesion_mn, a.friction, a.hold_slip_mm, a.hold_time_constant_ms))

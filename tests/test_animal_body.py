@@ -230,8 +230,10 @@ def test_curve_walking_on_the_animal_uses_the_papers_middle_legs_and_drives_only
     legs = {"t_ms": np.arange(n) * 5.0, "right": step, "left_backward": step[::-1], "left_sideward": step}
     stance = np.arange(n) < 4  # the model's stance: the middle feet grip in it only
     legs |= {"stance_right": stance, "stance_left_backward": ~stance, "stance_left_sideward": stance}
-    hinges, grip = curve_walking_hinges(legs, cw)
+    hinges, grip = curve_walking_hinges(legs, cw, grip_by_stance=True)
     assert hinges.shape == (2, n, 30) and grip.shape == (2, n, 6)
+    _, always = curve_walking_hinges(legs, cw)  # the default: the middle feet grip throughout
+    assert always[:, :, [LEGS.index("LM"), LEGS.index("RM")]].min() == 1.0 and always.sum() == 2 * n * 2
     q = hinges.reshape(2, n, 6, 5)
     moving = np.ptp(q, axis=1).max(axis=(0, 2))
     assert moving[LEGS.index("LM")] > 0.5 and moving[LEGS.index("RM")] > 0.5

@@ -277,6 +277,8 @@ def test_the_hold_keeps_a_gripping_foot_within_its_slip_distance():
         return np.max(np.hypot(*np.moveaxis(feet[:, -1] - feet[:, 1], -1, 0)), axis=1), r
 
     (free, half), _ = travel_mm([0.0, 0.5])
+    (no_holds, _), _ = travel_mm([0.0, 0.0])  # a model without the hold's equalities
+    assert free == pytest.approx(no_holds, abs=1e-3)  # slip 0 in a batch with holds: no hold
     (tenth, half_again), _ = travel_mm([0.1, 0.5])
     assert free > 0.8, free
     assert 0.4 < half < 0.6 < free, (free, half)

@@ -170,16 +170,17 @@ def curve_walking_body(body: AnimalBody) -> tuple[AnimalBody, dict[str, str]]:
     return dataclasses.replace(body, legs=legs, provenance={**body.provenance, **prov}), prov
 
 
-def curve_walking_hinges(legs: dict, body: AnimalBody) -> tuple[np.ndarray, np.ndarray]:
+def curve_walking_hinges(legs: dict, body: AnimalBody, grip_by_stance: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """``(hinges [2, frame, 30], grip [2, frame, 6])`` for turns A and B of
     :func:`stickjax.mjx.curve_walking.middle_leg_angles` on the animal's body.
 
     The middle legs take the model's (α, β, γ) through the recorded conventions (ThC = 90° − α,
     CTr = β − 40°, FTi = 180° − γ, :func:`stickjax.mjx.body.model_to_recorded`), with the
     supination held at the leg's recorded median and CTr split at the median coxa levation;
-    each grips while the model puts it in stance (issue 36: the grip, its adhesion and its hold
-    follow the model's stance, as the gait file's in a recorded replay). The other four legs
-    hold their recorded median angles and slide, as in the reconstructed body's scenario.
+    they grip throughout, or with ``grip_by_stance`` only while the model puts them in stance
+    (the grip, its adhesion and its hold then follow the model's stance, as the gait file's in
+    a recorded replay; docs/replay.md compares both). The other four legs hold their recorded
+    median angles and slide, as in the reconstructed body's scenario.
     """
     from stickjax.mjx.body import BodyGeometry, model_to_recorded
     from stickjax.mjx.curve_walking import TURNS
@@ -192,7 +193,7 @@ def curve_walking_hinges(legs: dict, body: AnimalBody) -> tuple[np.ndarray, np.n
     for b, turn in enumerate(TURNS):
         for leg, key in (("LM", f"left_{turn}"), ("RM", "right")):
             a = legs[key]
-            grip[b, :, LEGS.index(leg)] = np.asarray(legs[f"stance_{key}"], float)  # the model's stance
+            grip[b, :, LEGS.index(leg)] = np.asarray(legs[f"stance_{key}"], float) if grip_by_stance else 1.0
             thc, ctr, fti = model_to_recorded(a[:, 0], a[:, 1], a[:, 2], BodyGeometry())
             sup = np.full(n, body.legs[leg].median_angles_deg[1])
             angles = angles_from_csv_columns(body, leg, thc, sup, ctr, fti)
@@ -206,9 +207,11 @@ def animal_curve_walking(
     posture: Posture,
     setup=None,
     options: AnimalModelOptions = AnimalModelOptions(),
+    grip_by_stance: bool = False,
 ):
     """Curve walking (:mod:`stickjax.mjx.curve_walking`, T8) on the animal's body with the
-    paper's middle legs (:func:`curve_walking_body`); returns ``(result, legs, metrics)`` with
+    paper's middle legs (:func:`curve_walking_body`; their grip as in
+    :func:`curve_walking_hinges`); returns ``(result, legs, metrics)`` with
     :func:`stickjax.mjx.curve_walking.turn_metrics`."""
     from stickjax.mjx.curve_walking import CurveWalking, middle_leg_angles, turn_metrics
 
@@ -216,7 +219,7 @@ def animal_curve_walking(
     run = ReplayOptions(timestep_s=options.timestep_s, substeps=int(round(FRAME_DT_S / options.timestep_s)))
     legs = middle_leg_angles(model, setup, run.frame_dt_s * 1000.0)
     cw_body, _ = curve_walking_body(body)
-    hinges, grip = curve_walking_hinges(legs, cw_body)
+    hinges, grip = curve_walking_hinges(legs, cw_body, grip_by_stance)
     result = replay_hinges(hinges, grip, replay_body(cw_body, posture, options), run)
     return result, legs, turn_metrics(result, legs)
 

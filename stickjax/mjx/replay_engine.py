@@ -201,7 +201,7 @@ def compiled_replay(spec: ReplayBody, options: ReplayOptions):
         point along."""
         anchor, held = hold
         held = held & (p[:, 2] - anchor[:, 2] <= slip)
-        now = (g > 0.5) & (held | (p[:, 2] < radius + 0.05))
+        now = (slip > 0.0) & (g > 0.5) & (held | (p[:, 2] < radius + 0.05))  # slip 0: no hold
         anchor = jnp.where((now & ~held)[:, None], p, anchor)
         along = (p - anchor).at[:, 2].set(0.0)
         length = jnp.sqrt(jnp.sum(along**2, axis=1) + 1e-24)
