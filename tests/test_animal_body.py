@@ -382,7 +382,7 @@ def test_a_foot_variant_is_a_tarsus_or_the_grip_of_a_replay_job():
     assert (rigid.tarsus, rigid.tarsus_angle_deg) == ("rigid", -45.0)
     chosen = foot_variant(str(Path(__file__).resolve().parents[1] / "configs" / "replay_recorded.toml"))
     grip = (chosen.tarsus, chosen.tarsus_angle_deg, chosen.adhesion_mN, chosen.grip_friction)
-    assert grip + (chosen.hold_slip_mm, chosen.hold_time_constant_ms) == ("rigid", -40.0, 5.0, 3.0, 0.5, 20.0)
+    assert grip + (chosen.hold_slip_mm, chosen.hold_time_constant_ms) == ("rigid", -40.0, 5.0, 1.5, 2.0, 10.0)
     with pytest.raises(ValueError, match="unknown foot variant 'claw'"):
         foot_variant("claw")
     with pytest.raises(ValueError, match="rigid:steep"):
