@@ -117,14 +117,13 @@ def replay_on_animal(
     n = 1 if grip_friction is None else len(grip_friction)
     if (adhesion_mN is None) != (grip_friction is None) or (adhesion_mN is not None and len(adhesion_mN) != n):
         raise ValueError("give grip_friction and adhesion_mN together, one value of each per scenario")
-    hold = {"hold_slip_mm": hold_slip_mm, "hold_time_constant_ms": hold_time_constant_ms}
-    if any(v is not None and (grip_friction is None or len(v) != n) for v in hold.values()):
+    if any(v is not None and (grip_friction is None or len(v) != n) for v in (hold_slip_mm, hold_time_constant_ms)):
         raise ValueError("the hold's arrays need grip_friction and adhesion_mN, one value of each per scenario")
     hinges = np.repeat(trial_hinges_rad(trial, body)[None], n, axis=0)
     stance = np.repeat(trial.stance[None].astype(float), n, axis=0)
     return replay_hinges(
         hinges, stance, replay_body(body, posture, options), run, grip_friction=grip_friction, adhesion_mN=adhesion_mN,
-        **hold,
+        hold_slip_mm=hold_slip_mm, hold_time_constant_ms=hold_time_constant_ms,
     )  # fmt: skip
 
 

@@ -138,8 +138,10 @@ def replay(
     q = np.deg2rad(np.stack([a[..., 0], a[..., 1] - geometry.ctr_horizontal_deg, a[..., 2]], axis=-1))
     q = q.reshape(a.shape[0], a.shape[1], 18)
     body = ReplayBody.of_geometry(geometry, options.timestep_s)
-    hold = {"hold_slip_mm": hold_slip_mm, "hold_time_constant_ms": hold_time_constant_ms}
-    return replay_hinges(q, g, body, options, progress, grip_friction=grip_friction, adhesion_mN=adhesion_mN, **hold)
+    return replay_hinges(
+        q, g, body, options, progress, grip_friction=grip_friction, adhesion_mN=adhesion_mN,
+        hold_slip_mm=hold_slip_mm, hold_time_constant_ms=hold_time_constant_ms,
+    )  # fmt: skip
 
 
 def replay_hinges(
