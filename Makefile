@@ -10,10 +10,13 @@ STAMP := $(VENV)/.stickjax-installed
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	# pip byte-compiles what it installs (about 30 s here): kept, because where
-	# PYTHONDONTWRITEBYTECODE is set (this machine) nothing imported later would be cached, and
-	# every process would compile jax, scipy, numba ... again (10.1 s an import instead of 4.5 s).
-	$(PY) -m pip install --quiet -e '.[dev,plot,mjx]'
+	# Byte-compiled on every core after pip (pip compiles one file at a time: 55.7 s for the
+	# install against 22.2 + 22.7 s this way on the 2-core machine, the same .pyc files). Not left
+	# out: where PYTHONDONTWRITEBYTECODE is set (this machine) nothing imported later would be
+	# cached, and every process would compile jax, scipy, numba ... again (10.1 s an import
+	# instead of 4.5 s). A file compileall cannot compile is reported and does not stop the install.
+	$(PY) -m pip install --quiet --no-compile -e '.[dev,plot,mjx]'
+	$(PY) -m compileall -q -j 0 $(VENV)/lib || echo "stickjax: some installed files were not byte-compiled (above)"
 	touch $(STAMP)
 
 demo: $(STAMP)
