@@ -180,8 +180,30 @@ def check_replay_throughput(path: Path) -> list[str]:
 #: checks chosen by a record's ``benchmark`` field, for records of any file name
 BENCHMARK_CHECKS = {"mjx_replay": check_replay_throughput}
 
+
+def check_grip_sweep(path: Path) -> list[str]:
+    """A grip sweep (``studies/grip_sweep.py``, merged or not): each setting's clauses met on
+    every trial and its T11 verdict from its trials' clauses, the count of settings that meet
+    every clause, and the choice by the study's own rule."""
+    record = json.loads(path.read_text())
+    study = _study("grip_sweep")
+    name = _name(path)
+    problems = []
+    for i, s in enumerate(record["settings"]):
+        met = {c: all(r["clauses"][c] for r in s["trials"].values()) for c in study.CLAUSES}
+        if s["met_on_every_trial"] != met or s["t11_replay_met"] != all(met.values()):
+            problems.append(f"{name}: setting {i} clauses differ from its trials'")
+    n = sum(s["t11_replay_met"] for s in record["settings"])
+    if record["n_settings_meeting_t11_replay"] != n:
+        problems.append(f"{name}: n_settings_meeting_t11_replay = {record['n_settings_meeting_t11_replay']}, not {n}")
+    if study.choose(record["settings"]) != record["chosen"]:
+        problems.append(f"{name}: chosen is not what the study's rule picks from its settings")
+    return problems
+
+
 CHECKS = {
     "cv.json": check_cv,
+    "grip_sweep.json": check_grip_sweep,
     "coverage.json": check_coverage,
     "coverage_lm.json": check_coverage,
     "random_parameters_remaining.json": check_remaining,

@@ -110,6 +110,26 @@ def test_the_remaining_failures_record_is_what_its_sets_give(tmp_path):
     assert any(f"remaining failures [{first}]" in p for p in rc.check_remaining(edited))
 
 
+def test_a_grip_sweep_record_is_what_its_settings_give(tmp_path):
+    """studies/grip_sweep.py (merged or not): a clause, the count or the choice edited by hand
+    is caught."""
+    rc = _records_check()
+    path = rc.ROOT / "studies" / "results" / "grip_sweep_hold_gpu" / "grip_sweep.json"
+    assert rc.check_grip_sweep(path) == []
+    record = json.loads(path.read_text())
+    edited = tmp_path / "grip_sweep.json"
+    flipped = dict(
+        record, chosen=record["settings"][0] if record["chosen"] != record["settings"][0] else record["settings"][1]
+    )
+    edited.write_text(json.dumps(flipped))
+    assert any("chosen is not" in p for p in rc.check_grip_sweep(edited))
+    trial = next(iter(record["settings"][0]["trials"].values()))
+    trial["clauses"]["ok"] = not trial["clauses"]["ok"]
+    edited.write_text(json.dumps(dict(record, n_settings_meeting_t11_replay=-1)))
+    problems = rc.check_grip_sweep(edited)
+    assert any("setting 0 clauses" in p for p in problems) and any("n_settings_meeting" in p for p in problems)
+
+
 def _coverage_lm():
     return json.loads((Path(ROOT) / "studies" / "results" / "coverage_lm.json").read_text())
 
