@@ -85,6 +85,8 @@ def main(argv=None) -> int:
     p.add_argument("--tarsus-angle-deg", type=float, default=-60.0, help="the animal body's tarsus angle")
     p.add_argument("--adhesion-mN", type=float, default=0.0, help="the animal body's adhesion per gripping foot")
     p.add_argument("--grip-friction", type=float, default=1.5, help="the animal body's gripping-foot friction")
+    p.add_argument("--hold-slip-mm", type=float, default=0.0, help="the animal body's hold: slip distance (0: none)")
+    p.add_argument("--hold-time-constant-ms", type=float, default=10.0, help="the animal body's hold: time constant")
     p.add_argument(
         "--window-frames", type=int, default=None, help="frames per compiled call (ReplayOptions.window_frames)"
     )
@@ -117,13 +119,15 @@ def main(argv=None) -> int:
         # the posture measured on 00_32 (studies/animal_replay.py): pitch -0.0955 rad, height 9.3 mm
         grip_options = AnimalModelOptions(
             tarsus=args.tarsus, tarsus_angle_deg=args.tarsus_angle_deg, adhesion_mN=args.adhesion_mN,
-            grip_friction=args.grip_friction,
+            grip_friction=args.grip_friction, hold_slip_mm=args.hold_slip_mm,
+            hold_time_constant_ms=args.hold_time_constant_ms,
         )  # fmt: skip
         spec = replay_body(animal, Posture(-0.0955, 9.3), grip_options)
         record["body"] = f"animal ({animal.source}, tarsus {args.tarsus}), 30 hinges"
         record["grip"] = {
             "tarsus_angle_deg": args.tarsus_angle_deg, "adhesion_mN": args.adhesion_mN,
-            "grip_friction": args.grip_friction,
+            "grip_friction": args.grip_friction, "hold_slip_mm": args.hold_slip_mm,
+            "hold_time_constant_ms": args.hold_time_constant_ms,
         }  # fmt: skip
         run_batch = lambda a, g: replay_hinges(a, g, spec, options)  # noqa: E731
         make = lambda b: animal_scenario(b, animal)  # noqa: E731
