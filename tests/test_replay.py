@@ -276,9 +276,11 @@ def test_the_hold_keeps_a_gripping_foot_within_its_slip_distance():
         feet = r.feet_mm[:, :, middle, :2]
         return np.max(np.hypot(*np.moveaxis(feet[:, -1] - feet[:, 1], -1, 0)), axis=1), r
 
-    (free, half), _ = travel_mm([0.0, 0.5])
-    (no_holds, _), _ = travel_mm([0.0, 0.0])  # a model without the hold's equalities
-    assert free == pytest.approx(no_holds, abs=1e-3)  # slip 0 in a batch with holds: no hold
+    (free, half), r = travel_mm([0.0, 0.5])
+    # slip 0 in a batch with holds: no hold (a model without the hold's equalities, compiled
+    # for the tests beside this one, moves the body the same)
+    plain = replay(angles, stance, GEOM)
+    np.testing.assert_allclose(r.x_mm[0], plain.x_mm[0], atol=1e-3)
     (tenth, half_again), _ = travel_mm([0.1, 0.5])
     assert free > 0.8, free
     assert 0.4 < half < 0.6 < free, (free, half)
