@@ -9,10 +9,11 @@ against T11's replay clauses for one set of settings on both trials.
 Each gripping foot (stance in the gait file) that touches the ground is pulled onto it by
 ``adhesion_mN`` (:mod:`stickjax.mjx.replay`; MJX supports no ``adhesion`` actuator) and has
 friction ``grip_friction``; with a hold (``hold_slip_mm`` above 0) it is also held at its
-touchdown point (a soft connect equality with time constant ``hold_time_constant_ms``) until it
-is pulled farther than ``hold_slip_mm`` from it, when it slips; a foot in swing slides. These values and the tarsus are ``reconstructed``: the grid
-is the evidence for the choice. The body and its posture are
-measured on 00_32, as in ``studies/animal_replay.py``.
+touchdown point (a soft connect equality with time constant ``hold_time_constant_ms``): pulled
+farther than ``hold_slip_mm`` along the ground it slips, lifted more than that it lets go; a
+foot in swing slides. These values and the tarsus are ``reconstructed``: the grid is the
+evidence for the choice. The body and its posture are measured on 00_32, as in
+``studies/animal_replay.py``.
 
 Per setting and trial: the heading change and mean speed against the recorded ones, the median
 slip per stance over all feet, the fraction of frames whose stance flag agrees with contact,

@@ -45,8 +45,8 @@ class AnimalModelOptions:
     # this force (mN; reconstructed, 0 = off, as before it existed; stickjax.mjx.replay)
     adhesion_mN: float = 0.0
     # the pads' hold (reconstructed, 0 = off; stickjax.mjx.replay_engine.ReplayBody): a gripping
-    # foot is held at its touchdown point, softly (time constant, ms), until it is pulled farther
-    # than hold_slip_mm from it; then it slips
+    # foot is held at its touchdown point, softly (time constant, ms); pulled farther than
+    # hold_slip_mm along the ground it slips, lifted more than that it lets go
     hold_slip_mm: float = 0.0
     hold_time_constant_ms: float = 5.0
     # the tarsus (its length measured, the rest reconstructed): "none" puts the foot at the

@@ -204,9 +204,9 @@ def replay_hinges(
         )
     # the grip is an input of the compiled replay, not part of it: bodies that differ only in
     # their default grip share one compile (one with the feet's holds where any scenario holds)
-    holds = 1.0 if np.any(slip > 0) else 0.0
-    no_grip = {"grip_friction": 0.0, "adhesion_mN": 0.0, "hold_slip_mm": holds, "hold_time_constant_ms": 0.0}
-    run = compiled_replay(dataclasses.replace(body, **no_grip), options)
+    with_holds = 1.0 if np.any(slip > 0) else 0.0  # only whether the model needs the holds' equalities
+    compiled = {"grip_friction": 0.0, "adhesion_mN": 0.0, "hold_slip_mm": with_holds, "hold_time_constant_ms": 0.0}
+    run = compiled_replay(dataclasses.replace(body, **compiled), options)
     chunk = options.resolved_chunk(batch, jax.default_backend())
     parts = []
     bar = None
