@@ -105,21 +105,25 @@ if _PROFILE:
         "/jax/compilation_cache/cache_retrieval_time_sec": "cache_read_s",
     }
     _now: dict[str, float] = {}
-    _rows: dict[str, dict[str, float]] = {}
+    _compiles: list[tuple[str, float]] = []  # the test's XLA compiles of at least 1 s: (function, seconds)
+    _rows: dict[str, dict[str, object]] = {}
 
-    def _listen(event: str, duration: float, **_: object) -> None:
+    def _listen(event: str, duration: float, **kwargs: object) -> None:
         key = _EVENTS.get(event)
         if key:
             _now[key] = _now.get(key, 0.0) + duration
+        if key == "compile_s" and duration >= 1.0:
+            _compiles.append((str(kwargs.get("fun_name", "?")), round(duration, 2)))
 
     monitoring.register_event_duration_secs_listener(_listen)
 
     @pytest.hookimpl(hookwrapper=True)
     def pytest_runtest_protocol(item, nextitem):
         _now.clear()
+        _compiles.clear()
         t0 = time.perf_counter()
         yield
-        _rows[item.nodeid] = {"wall_s": time.perf_counter() - t0, **_now}
+        _rows[item.nodeid] = {"wall_s": time.perf_counter() - t0, **_now, "compiles": list(_compiles)}
 
     def pytest_sessionfinish(session):
         worker = os.environ.get("PYTEST_XDIST_WORKER", "main")

@@ -61,7 +61,8 @@ def tsit5_loop(y0, p, t0, t1, save_ts, jumps, dt0, rtol, atol, max_steps, a, c, 
     stale = True
     i_save = 0
     while i_save < n_save and save_ts[i_save] <= t:  # saved times at the start: y0 itself
-        saved[i_save, :] = y0
+        for m in range(n):
+            saved[i_save, m] = y0[m]
         i_save += 1
     while t < t1 and code == SUCCESS and n_steps < max_steps:
         jump = np.inf
@@ -117,8 +118,9 @@ def tsit5_loop(y0, p, t0, t1, save_ts, jumps, dt0, rtol, atol, max_steps, a, c, 
                     saved[i_save, m] = y[m] + dt * acc
                 i_save += 1
             t = t_new
-            y[:] = y_i
-            ks[0, :] = ks[6]
+            for m in range(n):  # element loops: a slice assignment costs numba seconds to compile
+                y[m] = y_i[m]
+                ks[0, m] = ks[6, m]
         elif t + h_next <= t:
             code = STEP_UNDERFLOW
         stale = keep and at_jump
