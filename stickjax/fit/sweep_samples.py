@@ -77,7 +77,8 @@ class SweepOptions:
 
     ``stiff_fallback``: the samples that the explicit solver gives up on (its step budget ran
     out, or its step size collapsed: failures 1 and 3 of :data:`FAILURES`) are run again, and
-    only those, with the implicit ``stiff_solver`` (diffrax ESDIRK, the same tolerances times
+    only those, with the implicit ``stiff_solver`` (diffrax ESDIRK; by default Kvaerno5 with its
+    stages solved by Newton's method, :func:`stickjax.solve.settings.kvaerno5_newton`; the same tolerances times
     ``stiff_tolerance_factor``, default 1; its own budget ``stiff_max_steps``; ``None``: the
     explicit run's), through ``vmap``. Kvaerno5 at the explicit run's tolerance is several
     hundred times less accurate than Tsit5 there (``studies/results/stiff_fallback_accuracy.json``);
@@ -96,7 +97,7 @@ class SweepOptions:
     min_amplitude_deg: Annotated[float, Field(gt=0)] = 5.0
     backend: SweepBackend = "auto"
     stiff_fallback: bool = True
-    stiff_solver: Literal["kvaerno3", "kvaerno5"] = "kvaerno5"
+    stiff_solver: Literal["kvaerno3", "kvaerno5", "kvaerno5_newton"] = "kvaerno5_newton"
     stiff_max_steps: Annotated[int, Field(ge=1)] | None = None
     #: the stiff solver's rtol and atol over the explicit run's (1: the same tolerances)
     stiff_tolerance_factor: Annotated[float, Field(gt=0, le=1)] = 1.0

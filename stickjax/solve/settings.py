@@ -16,6 +16,7 @@ from typing import Annotated, Any, Literal
 import diffrax as dfx
 import jax
 import numpy as np
+import optimistix as optx
 from pydantic import ConfigDict, Field, model_validator
 from pydantic.dataclasses import dataclass
 
@@ -30,15 +31,28 @@ def default_solver() -> dfx.AbstractSolver:
 
 #: Solver names accepted in job files (``[solver] name``); ``"auto"`` is :func:`default_solver`
 #: (``diffrax.Tsit5`` on the CPU, :class:`UnrolledTsit5` on GPUs).
-SolverName = Literal["auto", "tsit5", "tsit5_unrolled", "dopri5", "dopri8", "kvaerno3", "kvaerno5"]
+SolverName = Literal["auto", "tsit5", "tsit5_unrolled", "dopri5", "dopri8", "kvaerno3", "kvaerno5", "kvaerno5_newton"]
 
-SOLVERS: dict[str, type[dfx.AbstractSolver]] = {
+
+def kvaerno5_newton() -> dfx.Kvaerno5:
+    """``diffrax.Kvaerno5`` whose stages are solved by a full Newton method (optimistix
+    ``Newton``, the Jacobian evaluated anew at every iteration) at the step size controller's
+    tolerances, instead of diffrax's default chord method (``VeryChord``: one Jacobian per step).
+    Where a gate's time constant depends steeply on the voltage, the chord iteration fails to
+    converge and the step is rejected, again and again; on the leg's random campaign the
+    Newton stages finish sets that the chord ones cannot (docs/solvers.md, "Stiff samples")."""
+    return dfx.Kvaerno5(root_finder=dfx.with_stepsize_controller_tols(optx.Newton)())
+
+
+#: the solvers of :data:`SolverName`, each made by calling it
+SOLVERS: dict[str, Any] = {
     "tsit5": dfx.Tsit5,
     "tsit5_unrolled": UnrolledTsit5,
     "dopri5": dfx.Dopri5,
     "dopri8": dfx.Dopri8,
     "kvaerno3": dfx.Kvaerno3,
     "kvaerno5": dfx.Kvaerno5,
+    "kvaerno5_newton": kvaerno5_newton,
 }
 
 #: Integrators (``simulate(backend=...)``, ``[solver] backend``): ``"auto"`` picks, on the CPU for
@@ -189,5 +203,6 @@ __all__ = [
     "DEFAULT_RTOL",
     "SOLVERS",
     "RunSettings",
+    "kvaerno5_newton",
     "SolverName",
 ]

@@ -9,6 +9,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optimistix as optx
 from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, ArrayLike
 
@@ -20,6 +21,7 @@ from stickjax.solve.settings import (
     DEFAULT_SAVE_DT_MS,
     Backend,
     default_solver,
+    kvaerno5_newton,
     resolve_backend,
     save_times_ms,
 )
@@ -239,9 +241,9 @@ def simulate(
         solver: a diffrax solver object; default :func:`default_solver` (Tsitouras 5(4), by
             benchmark; its stages unrolled on GPUs). ``"auto"``: the default first and, where
             it gives up (its step budget, or a step size that collapsed), the same run again
-            with the implicit ``diffrax.Kvaerno5`` at the same tolerances and budget; the
-            trajectory's ``solver`` says which one it holds. It decides on the finished run,
-            so it needs concrete values (not under ``jit`` or ``vmap``).
+            with the implicit Kvaerno5, Newton stages (``kvaerno5_newton``), at the same
+            tolerances and budget; the trajectory's ``solver`` says which one it holds. It
+            decides on the finished run: concrete values only (not under ``jit`` or ``vmap``).
         rtol: relative tolerance of the default PID controller (ignored when
             ``stepsize_controller`` is given).
         atol: its absolute tolerance.
@@ -343,7 +345,7 @@ def simulate(
 
 
 def _simulate_auto(model: Any, commands: Any, **kwargs: Any) -> Trajectory:
-    """``simulate(solver="auto")``: the explicit default, and Kvaerno5 where it gave up."""
+    """``simulate(solver="auto")``: the explicit default, and Kvaerno5 (Newton stages) where it gave up."""
     first = simulate(model, commands, solver=None, **kwargs)
     if isinstance(first.result_code, jax.core.Tracer):
         raise ValueError(
@@ -353,7 +355,7 @@ def _simulate_auto(model: Any, commands: Any, **kwargs: Any) -> Trajectory:
     if int(first.result_code) == dfx.RESULTS.successful._value:
         return first
     kwargs["backend"] = "diffrax"
-    return simulate(model, commands, solver=dfx.Kvaerno5(), **kwargs)
+    return simulate(model, commands, solver=kvaerno5_newton(), **kwargs)
 
 
 def _simulate_lean(model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rtol, atol, max_steps, progress, float_):
@@ -389,8 +391,10 @@ def _simulate_lean(model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rt
 
 
 def solver_name(solver: dfx.AbstractSolver) -> str:
-    """Lower-case class name of a diffrax solver, as written in summaries."""
-    return type(solver).__name__.lower()
+    """Lower-case class name of a diffrax solver, as written in summaries (``_newton`` added
+    where its stages are solved by Newton's method: :func:`stickjax.solve.settings.kvaerno5_newton`)."""
+    name = type(solver).__name__.lower()
+    return name + "_newton" if isinstance(getattr(solver, "root_finder", None), optx.Newton) else name
 
 
 __all__ = ["simulate", "default_solver", "default_flat_state", "resolve_backend", "solver_name", "jump_times"]
