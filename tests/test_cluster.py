@@ -35,7 +35,12 @@ def _sets(*pairs: str) -> list[str]:
     return [x for s in pairs for x in ("--set", s)]
 
 
-SOLVER_CODES = {"tsit5": 0.0, "kvaerno3": 1.0, "kvaerno5": 2.0}  # the solver column, as numbers to compare
+SOLVER_CODES = {
+    "tsit5": 0.0,
+    "kvaerno3": 1.0,
+    "kvaerno5": 2.0,
+    "kvaerno5_newton": 3.0,
+}  # the solver column, as numbers to compare
 
 
 def _csv(path: Path) -> tuple[list[str], np.ndarray]:

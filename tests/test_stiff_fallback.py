@@ -1,5 +1,6 @@
-"""The stiff fallback: samples the explicit solver gives up on are run again with Kvaerno5, and
-those Kvaerno5 gives up on too with Tsit5 at ten times its budget."""
+"""The stiff fallback: samples the explicit solver gives up on are run again with Kvaerno5, those
+it gives up on too with Kvaerno5's stages solved by Newton's method, and those that leaves with
+Tsit5 at ten times its budget."""
 
 import diffrax
 import jax
@@ -31,14 +32,17 @@ def two_sets(fe_model):
 #: a fast-spiking random set (index 941 of the campaign, its MNs at 213 Hz): not stiff, so Kvaerno5
 #: cannot finish it in 2000 steps either, but Tsit5 does in about 8400 (studies/remaining_failures.py)
 FAST = 941
+#: a steep-gate random set (index 415 of the campaign): Kvaerno5's chord stages fail on it within
+#: the budget, its Newton stages finish it in about 280 steps
+STEEP = 415
 
 
 @pytest.fixture(scope="module")
 def swept(fe_model, two_sets):
-    """The two sets, a third whose first swept value is NaN and the fast-spiking set, with and
-    without the fallback."""
+    """The two sets, a third whose first swept value is NaN, the fast-spiking set and the
+    steep-gate set, with and without the fallback."""
     samples, _ = random_samples(fe_model, 1000, seed=0, corner_fraction=0.1)
-    four = {k: np.concatenate([v, v[1:], samples[k][FAST : FAST + 1]]) for k, v in two_sets.items()}
+    four = {k: np.concatenate([v, v[1:], samples[k][[FAST, STEEP]]]) for k, v in two_sets.items()}
     four[next(iter(four))][2] = np.nan
     options = S.SweepOptions(run=RUN, chunk_size=8)
     with_fallback = S.sweep(fe_model, commands(*FORWARD), four, options=options, progress=False)
@@ -51,29 +55,36 @@ def swept(fe_model, two_sets):
 
 def test_the_explicit_solver_gives_up_on_the_stiff_set_and_kvaerno5_finishes_it(swept):
     fb, explicit = swept
-    assert list(explicit.metrics["ok"]) == [False, True, False, False]
-    assert [S.FAILURES[int(i)] for i in explicit.metrics["failure"][[0, 3]]] == ["step budget"] * 2
-    assert list(fb.metrics["ok"]) == [True, True, False, True]
-    assert list(fb.metrics["solver"]) == ["kvaerno5", "tsit5", "tsit5", "tsit5"]
-    assert fb.metrics["num_steps"][0] < RUN.max_steps
-    # the fast set: Kvaerno5 gave up on it too, and Tsit5 finished it with more than its budget
+    assert list(explicit.metrics["ok"]) == [False, True, False, False, False]
+    assert [S.FAILURES[int(i)] for i in explicit.metrics["failure"][[0, 3, 4]]] == ["step budget"] * 3
+    assert list(fb.metrics["ok"]) == [True, True, False, True, True]
+    assert list(fb.metrics["solver"]) == ["kvaerno5", "tsit5", "tsit5", "tsit5", "kvaerno5_newton"]
+    assert fb.metrics["num_steps"][0] < RUN.max_steps and fb.metrics["num_steps"][4] < RUN.max_steps
+    # the fast set: Kvaerno5 gave up on it too (both stage solvers), and Tsit5 finished it with
+    # more than its budget; the steep-gate set: the chord stages gave up, Newton's finished it
     assert RUN.max_steps < fb.metrics["num_steps"][3] <= 10 * RUN.max_steps
     # the NaN set fails too, but its vector field is NaN at the start: no stiff problem, not tried
     assert fb.fallback == {
-        "solver": "kvaerno5", "rtol": RUN.rtol, "atol": RUN.atol, "tried": 2, "finished": 1,
+        "solver": "kvaerno5", "rtol": RUN.rtol, "atol": RUN.atol, "tried": 3, "finished": 1,
         "wall_time_s": fb.fallback["wall_time_s"],
         "not_tried_non_finite_start": 1,
+        "newton_retry": {
+            "solver": "kvaerno5_newton", "tried": 2, "finished": 1,
+            "wall_time_s": fb.fallback["newton_retry"]["wall_time_s"],
+        },
         "long_retry": {
             "solver": "tsit5", "max_steps": 10 * RUN.max_steps, "tried": 1, "finished": 1,
             "wall_time_s": fb.fallback["long_retry"]["wall_time_s"],
         },
     }  # fmt: skip
-    assert fb.solver_counts() == {"kvaerno5": 1, "tsit5": 2}  # finished samples per solver
+    assert fb.solver_counts() == {"kvaerno5": 1, "kvaerno5_newton": 1, "tsit5": 2}  # finished samples per solver
     # only the failed sample was run again: the other keeps its explicit result
     assert np.isfinite(fb.metrics["fti_min_deg"][1])
     for k in ("fti_min_deg", "fti_max_deg", "num_steps"):  # no whole cycle in 0.4 s: no period
         assert fb.metrics[k][1] == explicit.metrics[k][1], k
-    assert list(explicit.metrics["solver"]) == ["tsit5"] * 4 and explicit.fallback is None
+    assert list(explicit.metrics["solver"]) == ["tsit5"] * 5 and explicit.fallback is None
+    off = S.SweepOptions(run=RUN, newton_retry=False)
+    assert off.newton_options().run.solver == "kvaerno5_newton" and off.stiff_options().run.solver == "kvaerno5"
 
 
 def test_the_table_names_the_solver_of_each_row(swept, tmp_path):
@@ -81,7 +92,7 @@ def test_the_table_names_the_solver_of_each_row(swept, tmp_path):
     fb.write_csv(tmp_path / "sweep.csv")
     header, *rows = (tmp_path / "sweep.csv").read_text().splitlines()
     col = header.split(",").index("solver")
-    assert [r.split(",")[col] for r in rows] == ["kvaerno5", "tsit5", "tsit5", "tsit5"]
+    assert [r.split(",")[col] for r in rows] == ["kvaerno5", "tsit5", "tsit5", "tsit5", "kvaerno5_newton"]
 
 
 def test_simulate_auto_falls_back_where_the_explicit_run_gives_up(fe_model, two_sets):
@@ -99,6 +110,13 @@ def test_simulate_auto_falls_back_where_the_explicit_run_gives_up(fe_model, two_
     )  # fmt: skip
     assert bool(tight.ok)
     np.testing.assert_allclose(np.asarray(auto.fti_deg), np.asarray(tight.fti_deg), atol=0.05)
+    # the steep-gate set: the chord stages give up too, the Newton stages finish it
+    samples, _ = random_samples(fe_model, 1000, seed=0, corner_fraction=0.1)
+    steep = set_values(subject, {k: jnp.asarray(v[STEEP]) for k, v in samples.items()})
+    chord = sj.simulate(steep.model, steep.effective_commands(), solver=diffrax.Kvaerno5(), backend="diffrax", **kw)
+    assert not bool(chord.ok)
+    newton = sj.simulate(steep.model, steep.effective_commands(), solver="auto", **kw)
+    assert bool(newton.ok) and newton.solver == "kvaerno5_newton"
     calm = sj.simulate(fe_model, commands(*FORWARD), solver="auto", **kw)
     assert bool(calm.ok) and calm.solver == "tsit5"
     with pytest.raises(ValueError, match="concrete values"):

@@ -238,9 +238,10 @@ def sweep(
 def _stiff_fallback(
     result: SweepResult, model: Any, commands: Any, options: SweepOptions, devices: list, progress: bool
 ) -> SweepResult:
-    """Run the samples the explicit solver gave up on again with the stiff one, and those that
-    one gives up on too with the explicit solver at ``long_retry_factor`` times its budget (each
-    a sweep of those samples alone, on the first device), and put their rows in the table."""
+    """Run the samples the explicit solver gave up on again with the stiff one, those it gives up
+    on too with Kvaerno5's Newton stages (``newton_retry``), and those that leaves with the
+    explicit solver at ``long_retry_factor`` times its budget (each a sweep of those samples
+    alone, on the first device), and put their rows in the table."""
     failed = np.isin(result.metrics["failure"], STIFF_RETRIED)
     # a sample whose vector field is not finite at its start (a NaN parameter, say) is no stiff
     # problem: Kvaerno5 would only spend its whole budget on it
@@ -259,6 +260,12 @@ def _stiff_fallback(
     # on the first local device only: the implicit solvers do not run inside shard_map (_run_chunk)
     finished, wall = _rerun(result, retry, model, commands, stiff, devices[:1], progress)
     result.fallback.update(finished=finished, wall_time_s=wall)
+    if options.newton_retry and options.stiff_solver != "kvaerno5_newton":
+        retry = retry & np.isin(result.metrics["failure"], STIFF_RETRIED)
+        finished, wall = _rerun(result, retry, model, commands, options.newton_options(), devices[:1], progress)
+        result.fallback["newton_retry"] = {
+            "solver": "kvaerno5_newton", "tried": int(retry.sum()), "finished": finished, "wall_time_s": wall,
+        }  # fmt: skip
     if options.long_retry:
         retry = retry & np.isin(result.metrics["failure"], STIFF_RETRIED)
         finished, wall = _rerun(result, retry, model, commands, long, devices[:1], progress)

@@ -77,13 +77,14 @@ class SweepOptions:
 
     ``stiff_fallback``: the samples that the explicit solver gives up on (its step budget ran
     out, or its step size collapsed: failures 1 and 3 of :data:`FAILURES`) are run again, and
-    only those, with the implicit ``stiff_solver`` (diffrax ESDIRK; by default Kvaerno5 with its
-    stages solved by Newton's method, :func:`stickjax.solve.settings.kvaerno5_newton`; the same tolerances times
+    only those, with the implicit ``stiff_solver`` (diffrax ESDIRK, the same tolerances times
     ``stiff_tolerance_factor``, default 1; its own budget ``stiff_max_steps``; ``None``: the
     explicit run's), through ``vmap``. Kvaerno5 at the explicit run's tolerance is several
     hundred times less accurate than Tsit5 there (``studies/results/stiff_fallback_accuracy.json``);
-    a factor below 1 tightens it. The samples that
-    the stiff solver does not finish either are run once more with the explicit solver at
+    a factor below 1 tightens it. Those it does not finish are run with Kvaerno5 again, its
+    stages solved by Newton's method instead of diffrax's chord method (``newton_retry``): about
+    six times the cost of a step, so only where the chord stages failed. The samples that
+    neither finishes are run once more with the explicit solver at
     ``long_retry_factor`` times its budget (``long_retry = False``: no such pass): most of them spike fast
     rather than being stiff, so an explicit method needs more steps, and an implicit one cannot
     take longer ones (``studies/remaining_failures.py``). The table's ``solver`` column says
@@ -97,7 +98,10 @@ class SweepOptions:
     min_amplitude_deg: Annotated[float, Field(gt=0)] = 5.0
     backend: SweepBackend = "auto"
     stiff_fallback: bool = True
-    stiff_solver: Literal["kvaerno3", "kvaerno5", "kvaerno5_newton"] = "kvaerno5_newton"
+    stiff_solver: Literal["kvaerno3", "kvaerno5", "kvaerno5_newton"] = "kvaerno5"
+    #: the samples the stiff solver leaves are run once more with Kvaerno5's stages solved by
+    #: Newton's method (:func:`stickjax.solve.settings.kvaerno5_newton`; same tolerances and budget)
+    newton_retry: bool = True
     stiff_max_steps: Annotated[int, Field(ge=1)] | None = None
     #: the stiff solver's rtol and atol over the explicit run's (1: the same tolerances)
     stiff_tolerance_factor: Annotated[float, Field(gt=0, le=1)] = 1.0
@@ -120,6 +124,11 @@ class SweepOptions:
             rtol=self.run.rtol * self.stiff_tolerance_factor, atol=self.run.atol * self.stiff_tolerance_factor,
         )  # fmt: skip
         return dataclasses.replace(self, run=run, backend="vmap", stiff_fallback=False)
+
+    def newton_options(self) -> SweepOptions:
+        """The options of the Newton pass: :meth:`stiff_options` with Kvaerno5's Newton stages."""
+        stiff = self.stiff_options()
+        return dataclasses.replace(stiff, run=dataclasses.replace(stiff.run, solver="kvaerno5_newton"))
 
     def long_retry_options(self) -> SweepOptions:
         """The options of the last pass: the explicit solver at ``long_retry_factor`` times its

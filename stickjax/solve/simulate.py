@@ -241,8 +241,8 @@ def simulate(
         solver: a diffrax solver object; default :func:`default_solver` (Tsitouras 5(4), by
             benchmark; its stages unrolled on GPUs). ``"auto"``: the default first and, where
             it gives up (its step budget, or a step size that collapsed), the same run again
-            with the implicit Kvaerno5, Newton stages (``kvaerno5_newton``), at the same
-            tolerances and budget; the trajectory's ``solver`` says which one it holds. It
+            with the implicit Kvaerno5, then with its Newton stages (``kvaerno5_newton``), at
+            the same tolerances and budget; the trajectory's ``solver`` names the last. It
             decides on the finished run: concrete values only (not under ``jit`` or ``vmap``).
         rtol: relative tolerance of the default PID controller (ignored when
             ``stepsize_controller`` is given).
@@ -345,17 +345,17 @@ def simulate(
 
 
 def _simulate_auto(model: Any, commands: Any, **kwargs: Any) -> Trajectory:
-    """``simulate(solver="auto")``: the explicit default, and Kvaerno5 (Newton stages) where it gave up."""
+    """``simulate(solver="auto")``: the explicit default, then Kvaerno5 (chord, then Newton stages)."""
     first = simulate(model, commands, solver=None, **kwargs)
     if isinstance(first.result_code, jax.core.Tracer):
         raise ValueError(
             "simulate(solver='auto') decides on the finished run and needs concrete values: call it outside "
             "jit and vmap, or name a solver (sweeps fall back by themselves: SweepOptions.stiff_fallback)"
         )
-    if int(first.result_code) == dfx.RESULTS.successful._value:
-        return first
-    kwargs["backend"] = "diffrax"
-    return simulate(model, commands, solver=kvaerno5_newton(), **kwargs)
+    for solver in (dfx.Kvaerno5(), kvaerno5_newton()):  # chord stages, then Newton's (the costlier)
+        if int(first.result_code) != dfx.RESULTS.successful._value:
+            first = simulate(model, commands, solver=solver, **{**kwargs, "backend": "diffrax"})
+    return first
 
 
 def _simulate_lean(model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rtol, atol, max_steps, progress, float_):
@@ -391,8 +391,7 @@ def _simulate_lean(model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rt
 
 
 def solver_name(solver: dfx.AbstractSolver) -> str:
-    """Lower-case class name of a diffrax solver, as written in summaries (``_newton`` added
-    where its stages are solved by Newton's method: :func:`stickjax.solve.settings.kvaerno5_newton`)."""
+    """Lower-case class name of a diffrax solver, as in summaries (``kvaerno5_newton``: Newton stages)."""
     name = type(solver).__name__.lower()
     return name + "_newton" if isinstance(getattr(solver, "root_finder", None), optx.Newton) else name
 
