@@ -110,11 +110,10 @@ def test_simulate_auto_falls_back_where_the_explicit_run_gives_up(fe_model, two_
     )  # fmt: skip
     assert bool(tight.ok)
     np.testing.assert_allclose(np.asarray(auto.fti_deg), np.asarray(tight.fti_deg), atol=0.05)
-    # the steep-gate set: the chord stages give up too, the Newton stages finish it
+    # the steep-gate set: the chord stages give up too (auto tries Newton's only then; the sweep
+    # test above shows the chord stages failing on it), the Newton stages finish it
     samples, _ = random_samples(fe_model, 1000, seed=0, corner_fraction=0.1)
     steep = set_values(subject, {k: jnp.asarray(v[STEEP]) for k, v in samples.items()})
-    chord = sj.simulate(steep.model, steep.effective_commands(), solver=diffrax.Kvaerno5(), backend="diffrax", **kw)
-    assert not bool(chord.ok)
     newton = sj.simulate(steep.model, steep.effective_commands(), solver="auto", **kw)
     assert bool(newton.ok) and newton.solver == "kvaerno5_newton"
     calm = sj.simulate(fe_model, commands(*FORWARD), solver="auto", **kw)
