@@ -82,8 +82,8 @@ class SweepOptions:
     explicit run's), through ``vmap``. Kvaerno5 at the explicit run's tolerance is several
     hundred times less accurate than Tsit5 there (``studies/results/stiff_fallback_accuracy.json``);
     a factor below 1 tightens it. Those it does not finish are run with Kvaerno5 again, its
-    stages solved by Newton's method instead of diffrax's chord method (``newton_retry``): about
-    six times the cost of a step, so only where the chord stages failed. The samples that
+    stages solved by Newton's method instead of diffrax's chord method (``newton_retry``): several
+    times the cost of a step, so only where the chord stages failed. The samples that
     neither finishes are run once more with the explicit solver at
     ``long_retry_factor`` times its budget (``long_retry = False``: no such pass): most of them spike fast
     rather than being stiff, so an explicit method needs more steps, and an implicit one cannot
