@@ -10,6 +10,9 @@ With ``--stiff-factors`` (say ``0.1 0.01``), Kvaerno5 is run again on the same s
 tolerance times each factor (``SweepOptions.stiff_tolerance_factor``), and the record's
 ``tighter`` holds the same comparison for each, with its wall time.
 
+``--stiff-solver kvaerno5_newton`` measures the fallback's second pass, Kvaerno5 with its stages
+solved by Newton's method, instead (into ``stiff_fallback_accuracy_newton.json``).
+
 Run: ``python studies/stiff_fallback_accuracy.py`` (about 15 minutes on 2 cores). Writes
 ``studies/results/stiff_fallback_accuracy.json``.
 """
@@ -70,8 +73,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--stiff-factors", type=float, nargs="*", default=[], help="tighter Kvaerno5 runs: tolerance factors"
     )
-    ap.add_argument("--out", type=Path, default=ROOT / "studies" / "results" / "stiff_fallback_accuracy.json")
+    ap.add_argument(
+        "--stiff-solver", choices=["kvaerno5", "kvaerno5_newton"], default="kvaerno5",
+        help="the fallback's chord stages (kvaerno5) or its Newton stages (kvaerno5_newton)",
+    )  # fmt: skip
+    ap.add_argument("--out", type=Path, default=None, help="default: stiff_fallback_accuracy[_newton].json")
     a = ap.parse_args(argv)
+    suffix = "_newton" if a.stiff_solver == "kvaerno5_newton" else ""
+    a.out = a.out or ROOT / "studies" / "results" / f"stiff_fallback_accuracy{suffix}.json"
     model, _ = sj.load_params(ROOT / "configs" / "params" / "fe.toml")
     commands = sj.FECommands(sj.Schedule.constant(0.2095), sj.Schedule.constant(0.1))
     samples, _ = random_samples(model, a.draw, seed=1, corner_fraction=0.0)
@@ -86,14 +95,14 @@ def main(argv: list[str] | None = None) -> int:
     explicit = swept(samples, run)
     keep = np.nonzero(explicit.metrics["ok"] & explicit.metrics["oscillating"])[0]
     cols = {k: v[keep] for k, v in samples.items()}
-    stiff = swept(cols, dataclasses.replace(run, solver="kvaerno5"))
+    stiff = swept(cols, dataclasses.replace(run, solver=a.stiff_solver))
     both = np.nonzero(stiff.metrics["ok"] & stiff.metrics["oscillating"])[0][: a.sets]
     cols = {k: v[both] for k, v in cols.items()}
     ref = swept(cols, dataclasses.replace(run, rtol=1e-9, atol=1e-9, max_steps=1_000_000))
     tighter = {}
     for factor in a.stiff_factors:
         t_f = time.perf_counter()
-        tight = swept(cols, dataclasses.replace(run, solver="kvaerno5", rtol=a.tol * factor, atol=a.tol * factor))
+        tight = swept(cols, dataclasses.replace(run, solver=a.stiff_solver, rtol=a.tol * factor, atol=a.tol * factor))
         tighter[f"{factor:g}"] = _tighter(tight, explicit, ref, keep[both])
         tighter[f"{factor:g}"]["wall_time_s"] = time.perf_counter() - t_f
     rows, within, as_accurate = [], {m: 0 for m in METRICS}, {m: 0 for m in METRICS}
@@ -115,6 +124,7 @@ def main(argv: list[str] | None = None) -> int:
             "Kvaerno5 (the sweeps' stiff fallback) against Tsit5 at the same tolerance, on random FE sets that "
             "both finish and that oscillate, each against Tsit5 at 1e-9"
         ),
+        "stiff_solver": a.stiff_solver,
         "t_end_ms": a.t_end_ms,
         "tol": a.tol,
         "n_drawn": a.draw,
