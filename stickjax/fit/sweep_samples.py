@@ -80,7 +80,8 @@ class SweepOptions:
     only those, with the implicit ``stiff_solver`` (diffrax ESDIRK, the same tolerances times
     ``stiff_tolerance_factor``, default 1; its own budget ``stiff_max_steps``; ``None``: the
     explicit run's), through ``vmap``. Kvaerno5 at the explicit run's tolerance is several
-    hundred times less accurate than Tsit5 there (``studies/results/stiff_fallback_accuracy.json``);
+    hundred times less accurate than Tsit5 there (``studies/results/stiff_fallback_accuracy.json``;
+    its Newton stages, below, some thousands of times: ``stiff_fallback_accuracy_newton.json``);
     a factor below 1 tightens it. Those it does not finish are run with Kvaerno5 again, its
     stages solved by Newton's method instead of diffrax's chord method (``newton_retry``): several
     times the cost of a step, so only where the chord stages failed. The samples that
