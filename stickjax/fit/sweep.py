@@ -260,11 +260,12 @@ def _stiff_fallback(
     # on the first local device only: the implicit solvers do not run inside shard_map (_run_chunk)
     finished, wall = _rerun(result, retry, model, commands, stiff, devices[:1], progress)
     result.fallback.update(finished=finished, wall_time_s=wall)
-    if options.newton_retry and options.stiff_solver != "kvaerno5_newton":
+    newton = options.newton_options()
+    if options.newton_retry and options.stiff_solver != newton.run.solver:
         retry = retry & np.isin(result.metrics["failure"], STIFF_RETRIED)
-        finished, wall = _rerun(result, retry, model, commands, options.newton_options(), devices[:1], progress)
+        finished, wall = _rerun(result, retry, model, commands, newton, devices[:1], progress)
         result.fallback["newton_retry"] = {
-            "solver": "kvaerno5_newton", "tried": int(retry.sum()), "finished": finished, "wall_time_s": wall,
+            "solver": newton.run.solver, "tried": int(retry.sum()), "finished": finished, "wall_time_s": wall,
         }  # fmt: skip
     if options.long_retry:
         retry = retry & np.isin(result.metrics["failure"], STIFF_RETRIED)
