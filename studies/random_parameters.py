@@ -66,6 +66,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--chunk", type=int, default=100)
     ap.add_argument("--stiff-max-steps", type=int, default=10_000, help="the stiff fallback's own step budget")
     ap.add_argument(
+        "--stiff-solver", choices=["kvaerno5", "cvode_bdf"], default="kvaerno5",
+        help="the stiff fallback's solver (SweepOptions.stiff_solver); cvode_bdf writes *_cvode.json by default",
+    )  # fmt: skip
+    ap.add_argument(
         "--no-stiff-fallback", action="store_true", help="the explicit solver alone (as before the fallback)"
     )
     ap.add_argument(
@@ -84,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         model, _ = sj.load_params(ROOT / "configs" / "params" / "leg.toml", system="leg")
         commands = LegCommands(c(0.3), c(0.0), c(0.0), c(0.2095), c(0.1))  # forward walking
     name = "random_parameters" if a.system == "fe" else "random_parameters_leg"
-    suffix = "_numba" if a.backend == "numba" else ""
+    suffix = ("_numba" if a.backend == "numba" else "") + ("_cvode" if a.stiff_solver == "cvode_bdf" else "")
     a.out = a.out or ROOT / "studies" / "results" / f"{name}{suffix}.json"
     corner_fraction = 0.1
     samples, coords = random_samples(model, a.n, seed=a.seed, corner_fraction=corner_fraction)
@@ -92,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     options = S.SweepOptions(
         chunk_size=a.chunk, run=run, stiff_fallback=not a.no_stiff_fallback, stiff_max_steps=a.stiff_max_steps,
-        backend=a.backend,
+        backend=a.backend, stiff_solver=a.stiff_solver,
     )  # fmt: skip
     res = S.sweep(model, commands, samples, options=options, progress=True)
     wall = time.perf_counter() - t0

@@ -261,7 +261,7 @@ def _stiff_fallback(
     finished, wall = _rerun(result, retry, model, commands, stiff, devices[:1], progress)
     result.fallback.update(finished=finished, wall_time_s=wall)
     newton = options.newton_options()
-    if options.newton_retry and options.stiff_solver != newton.run.solver:
+    if options.newton_retry and options.stiff_solver not in (newton.run.solver, "cvode_bdf"):
         retry = retry & np.isin(result.metrics["failure"], STIFF_RETRIED)
         finished, wall = _rerun(result, retry, model, commands, newton, devices[:1], progress)
         result.fallback["newton_retry"] = {

@@ -99,7 +99,7 @@ class SweepOptions:
     min_amplitude_deg: Annotated[float, Field(gt=0)] = 5.0
     backend: SweepBackend = "auto"
     stiff_fallback: bool = True
-    stiff_solver: Literal["kvaerno3", "kvaerno5", "kvaerno5_newton"] = "kvaerno5"
+    stiff_solver: Literal["kvaerno3", "kvaerno5", "kvaerno5_newton", "cvode_bdf"] = "kvaerno5"
     #: the samples the stiff solver leaves are run once more with Kvaerno5's stages solved by
     #: Newton's method (:func:`stickjax.solve.settings.kvaerno5_newton`; same tolerances and budget)
     newton_retry: bool = True
@@ -124,7 +124,8 @@ class SweepOptions:
             self.run, solver=self.stiff_solver, max_steps=self.stiff_max_steps or self.run.max_steps,
             rtol=self.run.rtol * self.stiff_tolerance_factor, atol=self.run.atol * self.stiff_tolerance_factor,
         )  # fmt: skip
-        return dataclasses.replace(self, run=run, backend="vmap", stiff_fallback=False)
+        backend = "numba" if self.stiff_solver == "cvode_bdf" else "vmap"  # CVODE runs on the numba field
+        return dataclasses.replace(self, run=run, backend=backend, stiff_fallback=False)
 
     def newton_options(self) -> SweepOptions:
         """The options of the Newton pass: :meth:`stiff_options` with Kvaerno5's Newton stages."""
@@ -158,15 +159,19 @@ def resolve_sweep_backend(options: SweepOptions, n_devices: int) -> str:
     """
     from stickjax.solve.integrators import UnrolledTsit5
 
-    tsit5 = type(options.run.make_solver()) in (dfx.Tsit5, UnrolledTsit5)
+    solver = options.run.make_solver()
+    tsit5 = type(solver) in (dfx.Tsit5, UnrolledTsit5)
     if options.backend == "numba":
         from stickjax.solve.settings import resolve_backend
 
-        if not tsit5:
+        if not (tsit5 or options.run.solver == "cvode_bdf"):
             raise ValueError(
-                f"sweep backend 'numba' runs Tsitouras 5(4) only, not solver {options.run.solver!r}; use 'vmap'"
+                f"sweep backend 'numba' runs Tsitouras 5(4) or cvode_bdf only, not solver {options.run.solver!r}; "
+                "use 'vmap'"
             )
-        resolve_backend("numba")  # raises, with the install line, where numba is missing
+        resolve_backend(
+            "numba", solver=None if tsit5 else solver
+        )  # raises, with the install line, where numba (or sksundae) is missing
         return "numba"
     if options.backend in ("kernel", "cuda"):
         name = options.backend

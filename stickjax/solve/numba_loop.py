@@ -226,6 +226,22 @@ def numba_solve(
     )  # fmt: skip
 
 
+def cvode_run(
+    structure: FieldStructure, leaves: list[Any], y0: np.ndarray, t0_ms: float, t1_ms: float, save_ts_ms: np.ndarray,
+    jumps_ms: np.ndarray, dt0_ms: float, rtol: float, atol: float, max_steps: int,
+) -> tuple[np.ndarray, int, int, int]:  # fmt: skip
+    """:func:`numba_solve`'s run through CVODE's BDF method on the same generated field
+    (:func:`stickjax.solve.cvode.cvode_solve`)."""
+    from stickjax.solve.cvode import cvode_solve
+
+    module, layout = _field_for(structure)
+    return cvode_solve(
+        module.field, layout.pack(leaves), np.asarray(y0, np.float64), float(t0_ms), float(t1_ms),
+        np.asarray(save_ts_ms, np.float64), np.asarray(jumps_ms, np.float64).reshape(-1), float(dt0_ms),
+        float(rtol), float(atol), int(max_steps),
+    )  # fmt: skip
+
+
 def _batched_host(run_one: Callable[..., tuple], base_ndims: list[int]) -> Callable[..., tuple]:
     """A host function over arguments that ``vmap`` may have batched (``pure_callback``'s
     ``vmap_method="expand_dims"``: every argument then carries the same number of leading batch
@@ -252,8 +268,12 @@ def _batched_host(run_one: Callable[..., tuple], base_ndims: list[int]) -> Calla
     return host
 
 
-def simulate_numba(model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rtol, atol, max_steps, float_):
-    """:func:`stickjax.simulate` through the numba loop (arguments already checked).
+def simulate_numba(
+    model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rtol, atol, max_steps, float_, solver=None
+):
+    """:func:`stickjax.simulate` through the numba loop (arguments already checked); with
+    ``solver`` a :class:`stickjax.solve.cvode.CvodeBDF`, through CVODE's BDF method on the same
+    numba field (:func:`stickjax.solve.cvode.cvode_solve`) instead.
 
     On concrete values it runs at once. Under ``jit`` or ``vmap`` it runs as a
     ``jax.pure_callback`` on the host (a batch on a thread per core): a forward value without
@@ -284,8 +304,13 @@ def simulate_numba(model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rt
         key = object()
     structure = FieldStructure(make_field, np.zeros(flat0.shape), shapes, key)
 
+    from stickjax.solve.cvode import NAME, CvodeBDF
+
+    cvode = isinstance(solver, CvodeBDF)
+    solve_one = cvode_run if cvode else numba_solve
+
     def run_one(jumps_h, y0_h, *leaves_h):
-        saved, n_steps, n_rej, code = numba_solve(
+        saved, n_steps, n_rej, code = solve_one(
             structure, list(leaves_h), np.asarray(y0_h, np.float64), t0_ms, t1_ms, save_ts, jumps_h, dt0_ms,
             rtol, atol, max_steps,
         )  # fmt: skip
@@ -309,7 +334,7 @@ def simulate_numba(model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rt
         num_steps=jnp.asarray(n_steps),
         num_rejected_steps=jnp.asarray(n_rej),
         result_code=jnp.asarray(code),
-        solver="tsit5",
+        solver=NAME if cvode else "tsit5",
         backend="numba",
     )
 
@@ -341,4 +366,4 @@ def simulate_auto(
         return None
 
 
-__all__ = ["CACHE_DIR", "FieldStructure", "numba_solve", "simulate_auto", "simulate_numba", "write_module"]
+__all__ = ["CACHE_DIR", "FieldStructure", "cvode_run", "numba_solve", "simulate_auto", "simulate_numba", "write_module"]

@@ -20,6 +20,7 @@ import optimistix as optx
 from pydantic import ConfigDict, Field, model_validator
 from pydantic.dataclasses import dataclass
 
+from stickjax.solve.cvode import CvodeBDF
 from stickjax.solve.integrators import UnrolledTsit5
 
 
@@ -31,7 +32,10 @@ def default_solver() -> dfx.AbstractSolver:
 
 #: Solver names accepted in job files (``[solver] name``); ``"auto"`` is :func:`default_solver`
 #: (``diffrax.Tsit5`` on the CPU, :class:`UnrolledTsit5` on GPUs).
-SolverName = Literal["auto", "tsit5", "tsit5_unrolled", "dopri5", "dopri8", "kvaerno3", "kvaerno5", "kvaerno5_newton"]
+#: ``"cvode_bdf"`` is SUNDIALS CVODE's BDF method on the numba field (:mod:`stickjax.solve.cvode`).
+SolverName = Literal[
+    "auto", "tsit5", "tsit5_unrolled", "dopri5", "dopri8", "kvaerno3", "kvaerno5", "kvaerno5_newton", "cvode_bdf"
+]
 
 
 def kvaerno5_newton() -> dfx.Kvaerno5:
@@ -53,6 +57,7 @@ SOLVERS: dict[str, Any] = {
     "kvaerno3": dfx.Kvaerno3,
     "kvaerno5": dfx.Kvaerno5,
     "kvaerno5_newton": kvaerno5_newton,
+    "cvode_bdf": CvodeBDF,
 }
 
 #: Integrators (``simulate(backend=...)``, ``[solver] backend``): ``"auto"`` picks, on the CPU for
@@ -77,6 +82,19 @@ def save_times_ms(t0_ms: float, t1_ms: float, save_dt_ms: float) -> np.ndarray:
     """``t0, t0 + dt, …`` up to and including ``t1`` (within half a spacing)."""
     ts = np.arange(t0_ms, t1_ms + 0.5 * save_dt_ms, save_dt_ms)
     return ts[ts <= t1_ms]
+
+
+def check_times(t0_ms: float, t1_ms: float, save_ts_ms: np.ndarray) -> None:
+    """Raise ValueError unless ``t0_ms < t1_ms`` are finite and the saved times, non-decreasing, lie between."""
+    if not (np.isfinite(t0_ms) and np.isfinite(t1_ms)) or t1_ms <= t0_ms:
+        raise ValueError(f"simulate needs finite t0_ms < t1_ms, got t0_ms={t0_ms}, t1_ms={t1_ms}")
+    if save_ts_ms.ndim != 1 or save_ts_ms.size == 0:
+        raise ValueError("save_ts_ms must be a non-empty 1-D array of times in ms")
+    if save_ts_ms[0] < t0_ms or save_ts_ms[-1] > t1_ms or np.any(np.diff(save_ts_ms) < 0):
+        raise ValueError(
+            f"save_ts_ms must be non-decreasing and lie in [t0_ms, t1_ms] = [{t0_ms}, {t1_ms}], "
+            f"got [{save_ts_ms[0]}, {save_ts_ms[-1]}]"
+        )
 
 
 @dataclass(frozen=True, config=STRICT)
@@ -121,8 +139,8 @@ class RunSettings:
             return self.solver
         return type(self.make_solver()).__name__.lower()
 
-    def make_solver(self) -> dfx.AbstractSolver:
-        """The diffrax solver object."""
+    def make_solver(self) -> dfx.AbstractSolver | CvodeBDF:
+        """The diffrax solver object (for ``"cvode_bdf"``, :class:`stickjax.solve.cvode.CvodeBDF`)."""
         if isinstance(self.solver, dfx.AbstractSolver):
             return self.solver
         if self.solver == "auto":
@@ -168,10 +186,13 @@ def resolve_backend(
     solve stays the default. :func:`stickjax.simulate` then runs a concrete (untraced) float64
     ``"lean"`` run on the numba loop where numba is installed (3.4× faster, the same method;
     :func:`stickjax.solve.numba_loop.simulate_auto`). ``"lean"`` asked for with another solver, controller or adjoint
-    is an error rather than a silent change of method.
+    is an error rather than a silent change of method. Solver ``"cvode_bdf"`` runs on ``"numba"``
+    only (its field is the numba one).
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if isinstance(solver, CvodeBDF):
+        return _cvode_backend(backend, stepsize_controller, adjoint)
     if backend == "diffrax":
         return "diffrax"
     tsit5 = solver is None or type(solver) in (dfx.Tsit5, UnrolledTsit5)
@@ -193,7 +214,20 @@ def resolve_backend(
     return "lean" if not reasons and jax.default_backend() == "cpu" else "diffrax"
 
 
+def _cvode_backend(backend: Backend, stepsize_controller: Any, adjoint: Any) -> str:
+    """``"numba"`` for solver ``"cvode_bdf"``, or the reason it cannot run as asked."""
+    if backend not in ("auto", "numba"):
+        raise ValueError(f"solver 'cvode_bdf' runs on backend 'numba' (or 'auto'), not {backend!r}")
+    if stepsize_controller is not None or adjoint is not None:
+        raise ValueError("solver 'cvode_bdf' has CVODE's own step control and no adjoint: pass neither")
+    for module, dist in (("numba", "numba>=0.68"), ("sksundae", "scikit-sundae>=1.2")):
+        if importlib.util.find_spec(module) is None:
+            raise ValueError(f"solver 'cvode_bdf' needs {module}: pip install 'stickjax[cpu]' (or {dist})")
+    return "numba"
+
+
 __all__ = [
+    "check_times",
     "default_solver",
     "BACKENDS",
     "resolve_backend",

@@ -13,6 +13,7 @@ import optimistix as optx
 from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, ArrayLike
 
+from stickjax.solve.cvode import CvodeBDF
 from stickjax.solve.lean import lean_loop
 from stickjax.solve.settings import (
     DEFAULT_ATOL,
@@ -20,6 +21,7 @@ from stickjax.solve.settings import (
     DEFAULT_RTOL,
     DEFAULT_SAVE_DT_MS,
     Backend,
+    check_times,
     default_solver,
     kvaerno5_newton,
     resolve_backend,
@@ -40,18 +42,6 @@ def default_flat_state() -> bool:
     GPUs): benchmarks/flat_state.py measured the flat array 1.16x faster on the CPU and 4.1x
     slower on an H100 at 10 000 lanes."""
     return jax.default_backend() == "cpu"
-
-
-def _check_times(t0_ms: float, t1_ms: float, save_ts_ms: np.ndarray) -> None:
-    if not (np.isfinite(t0_ms) and np.isfinite(t1_ms)) or t1_ms <= t0_ms:
-        raise ValueError(f"simulate needs finite t0_ms < t1_ms, got t0_ms={t0_ms}, t1_ms={t1_ms}")
-    if save_ts_ms.ndim != 1 or save_ts_ms.size == 0:
-        raise ValueError("save_ts_ms must be a non-empty 1-D array of times in ms")
-    if save_ts_ms[0] < t0_ms or save_ts_ms[-1] > t1_ms or np.any(np.diff(save_ts_ms) < 0):
-        raise ValueError(
-            f"save_ts_ms must be non-decreasing and lie in [t0_ms, t1_ms] = [{t0_ms}, {t1_ms}], "
-            f"got [{save_ts_ms[0]}, {save_ts_ms[-1]}]"
-        )
 
 
 def _strong(tree: Any, dtype: Any) -> Any:
@@ -215,7 +205,7 @@ def simulate(
     y0: Any = None,
     save_dt_ms: float = DEFAULT_SAVE_DT_MS,
     save_ts_ms: ArrayLike | None = None,
-    solver: dfx.AbstractSolver | Literal["auto"] | None = None,
+    solver: dfx.AbstractSolver | CvodeBDF | Literal["auto", "cvode_bdf"] | None = None,
     rtol: float = DEFAULT_RTOL,
     atol: float = DEFAULT_ATOL,
     stepsize_controller: dfx.AbstractStepSizeController | None = None,
@@ -244,6 +234,8 @@ def simulate(
             with the implicit Kvaerno5, then with its Newton stages (``kvaerno5_newton``), at
             the same tolerances and budget; the trajectory's ``solver`` names the last. It
             decides on the finished run: concrete values only (not under ``jit`` or ``vmap``).
+            ``"cvode_bdf"``: SUNDIALS CVODE's BDF method on the numba field (backend ``"numba"``;
+            :mod:`stickjax.solve.cvode`).
         rtol: relative tolerance of the default PID controller (ignored when
             ``stepsize_controller`` is given).
         atol: its absolute tolerance.
@@ -273,9 +265,11 @@ def simulate(
     Raises:
         ValueError: bad times, tolerances or step budget (before anything is traced).
     """
+    if isinstance(solver, str) and solver == "cvode_bdf":
+        solver = CvodeBDF()
     if isinstance(solver, str):
         if solver != "auto":
-            raise TypeError(f"solver must be a diffrax solver object or 'auto', got {solver!r}")
+            raise TypeError(f"solver must be a diffrax solver object, 'auto' or 'cvode_bdf', got {solver!r}")
         return _simulate_auto(
             model, commands, t1_ms=t1_ms, t0_ms=t0_ms, y0=y0, save_dt_ms=save_dt_ms, save_ts_ms=save_ts_ms,
             rtol=rtol, atol=atol, stepsize_controller=stepsize_controller, dt0_ms=dt0_ms, max_steps=max_steps,
@@ -284,7 +278,7 @@ def simulate(
     chosen = resolve_backend(backend, solver=solver, stepsize_controller=stepsize_controller, adjoint=adjoint)
     if solver is None:
         solver = default_solver()
-    if not isinstance(solver, dfx.AbstractSolver):
+    if not isinstance(solver, (dfx.AbstractSolver, CvodeBDF)):
         raise TypeError(f"solver must be a diffrax solver object such as diffrax.Tsit5(), got {solver!r}")
     if y0 is None:
         y0 = model.initial_state()
@@ -294,7 +288,7 @@ def simulate(
         save_ts = save_times_ms(t0_ms, t1_ms, save_dt_ms)
     else:
         save_ts = np.asarray(save_ts_ms, dtype=float)
-    _check_times(float(t0_ms), float(t1_ms), save_ts)
+    check_times(float(t0_ms), float(t1_ms), save_ts)
     if max_steps < 1:
         raise ValueError(f"max_steps must be a positive integer, got {max_steps}")
     if stepsize_controller is None and not (rtol > 0 and atol > 0):
@@ -305,7 +299,9 @@ def simulate(
         from stickjax.solve import numba_loop  # auto: numba for a concrete forward run, where it can
 
         args = (model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rtol, atol, max_steps, float_)
-        out = numba_loop.simulate_numba(*args) if chosen == "numba" else numba_loop.simulate_auto(*args, progress)
+        out = (
+            numba_loop.simulate_numba(*args, solver) if chosen == "numba" else numba_loop.simulate_auto(*args, progress)
+        )
         if out is not None:
             return out
     if chosen == "lean":

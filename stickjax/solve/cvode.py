@@ -1,0 +1,139 @@
+"""One run through SUNDIALS CVODE's BDF method (scikit-sundae), on the model's field compiled by numba.
+
+``simulate(..., backend="numba", solver="cvode_bdf")`` runs here, and a sweep's stiff fallback
+uses it with ``stiff_solver = "cvode_bdf"``. The seed paper integrated with CVODE; its BDF
+method (variable order 1–5, Newton iterations on a dense difference-quotient Jacobian) is the
+stiff method of choice for the fast-spiking, steep-gated corners of the parameter space, where
+diffrax's Kvaerno5 runs under ``vmap`` in lockstep with the slowest sample of its batch.
+
+* **The field** is the one :mod:`stickjax.solve.numba_loop` generates from the model's jaxpr,
+  compiled once per model structure; CVODE calls it from C for every right-hand side.
+* **Switch times** (a schedule's steps) end a segment: CVODE stops at the switch time
+  (``tstop``) and starts afresh there, so no step straddles a discontinuity.
+* **Saved times** are read from CVODE's own interpolant of the step that passes them.
+* **The step budget** ``max_steps`` counts CVODE's internal steps over the whole run (CVODE's
+  own ``max_num_steps`` counts them per output interval), so ``num_steps`` means what it
+  means for the explicit loop. Rejected steps are not counted apart (CVODE does not report
+  them through scikit-sundae): ``num_rejected`` is 0.
+* **Result codes:** the explicit loop's ``SUCCESS`` and ``STEP_BUDGET``; any CVODE failure
+  (error-test or convergence failures, a step below its minimum) is ``STEP_UNDERFLOW``.
+
+Forward runs only, one at a time on the host (CVODE holds the interpreter while it runs, and
+SUNDIALS's messages are kept off the screen: standard output goes to a buffer meanwhile).
+scikit-sundae is an optional dependency (``pip install 'stickjax[cpu]'``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import threading
+
+import numpy as np
+
+from stickjax.solve.lean import STEP_BUDGET, STEP_UNDERFLOW, SUCCESS
+
+#: CVODE's Newton iterations per step and convergence failures per step (its defaults: 3 and 10)
+NONLINEAR_ITERATIONS, CONVERGENCE_FAILURES = 10, 100
+#: fresh starts (from the last accepted step, at order 1) after CVODE gives up on a step, before
+#: the run counts as failed
+MAX_RESTARTS = 20
+
+#: the method's name in :data:`stickjax.solve.settings.SolverName` and in records
+NAME = "cvode_bdf"
+
+
+class CvodeBDF:
+    """The solver ``"cvode_bdf"`` as an object (``RunSettings(solver="cvode_bdf").make_solver()``),
+    for :func:`stickjax.simulate`'s ``solver`` argument: CVODE's BDF method on the numba field.
+    It holds no settings: the tolerances and step budget are ``simulate``'s."""
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, CvodeBDF)
+
+    def __hash__(self) -> int:
+        return hash(NAME)
+
+    def __repr__(self) -> str:
+        return "CvodeBDF()"
+
+
+#: scikit-sundae prints SUNDIALS's error messages (a step it gives up on, before a restart) with
+#: ``print``: runs hold this lock while they send standard output to a buffer
+_QUIET = threading.Lock()
+
+
+def import_cvode():
+    """scikit-sundae's ``CVODE`` class, or an ImportError that names the install line."""
+    try:
+        from sksundae.cvode import CVODE
+    except ImportError as e:  # pragma: no cover - the dev extra has it
+        raise ImportError(
+            "solver 'cvode_bdf' needs scikit-sundae: pip install 'stickjax[cpu]' (or scikit-sundae)"
+        ) from e
+    return CVODE
+
+
+def cvode_solve(
+    field, p: np.ndarray, y0: np.ndarray, t0_ms: float, t1_ms: float, save_ts_ms: np.ndarray,
+    jumps_ms: np.ndarray, dt0_ms: float, rtol: float, atol: float, max_steps: int,
+) -> tuple[np.ndarray, int, int, int]:  # fmt: skip
+    """``(saved states (n_save, n), steps taken, 0, result code)`` of one run of ``field(t, y,
+    p, out)`` (a numba function) from ``y0`` at ``t0_ms`` to ``t1_ms``; the arguments mean what
+    they mean for :func:`stickjax.solve.numba_loop.numba_solve`. ``dt0_ms`` is CVODE's first
+    step."""
+    with _QUIET, contextlib.redirect_stdout(io.StringIO()):
+        return _solve(field, p, y0, t0_ms, t1_ms, save_ts_ms, jumps_ms, dt0_ms, rtol, atol, max_steps)
+
+
+def _solve(field, p, y0, t0_ms, t1_ms, save_ts_ms, jumps_ms, dt0_ms, rtol, atol, max_steps):
+    CVODE = import_cvode()
+    n, n_save = y0.shape[0], save_ts_ms.shape[0]
+    saved = np.full((n_save, n), np.inf)
+    y = np.array(y0, np.float64)
+    i_save = 0
+    while i_save < n_save and save_ts_ms[i_save] <= t0_ms:  # saved times at the start: y0 itself
+        saved[i_save] = y
+        i_save += 1
+
+    def rhs(t: float, y_: np.ndarray, yp: np.ndarray) -> None:
+        field(t, y_, p, yp)
+
+    inner = np.unique(np.asarray(jumps_ms, np.float64).reshape(-1))
+    ends = [*inner[(inner > t0_ms) & (inner < t1_ms)], t1_ms]
+    t, n_steps, code, restarts = float(t0_ms), 0, SUCCESS, 0
+    for end in ends:
+        first = min(dt0_ms, end - t)
+        while t < end and code == SUCCESS:
+            solver = CVODE(
+                rhs, method="BDF", rtol=rtol, atol=atol, first_step=first, max_num_steps=2**31 - 1,
+                max_nonlin_iters=NONLINEAR_ITERATIONS, max_conv_fails=CONVERGENCE_FAILURES,
+            )  # fmt: skip
+            solver.init_step(t, y)
+            failed = False
+            while t < end:
+                if n_steps >= max_steps:
+                    code = STEP_BUDGET
+                    break
+                r = solver.step(end, method="onestep", tstop=end)
+                n_steps += 1
+                if not r.success:
+                    failed = True
+                    break
+                t_new = float(r.t)
+                while i_save < n_save and save_ts_ms[i_save] <= t_new:  # CVODE's interpolant of this step
+                    ts = float(save_ts_ms[i_save])
+                    saved[i_save] = r.y if ts == t_new else solver.step(ts, method="normal", tstop=end).y
+                    i_save += 1
+                t, y = t_new, np.array(r.y, np.float64)
+            if failed:  # a fresh start from the last accepted step: order 1, CVODE's own first step
+                restarts += 1
+                first = 0.0
+                if restarts > MAX_RESTARTS:
+                    code = STEP_UNDERFLOW
+        if code != SUCCESS:
+            break
+    return saved, n_steps, 0, code
+
+
+__all__ = ["NAME", "CvodeBDF", "cvode_solve", "import_cvode"]
