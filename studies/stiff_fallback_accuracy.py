@@ -11,7 +11,8 @@ tolerance times each factor (``SweepOptions.stiff_tolerance_factor``), and the r
 ``tighter`` holds the same comparison for each, with its wall time.
 
 ``--stiff-solver kvaerno5_newton`` measures the fallback's second pass, Kvaerno5 with its stages
-solved by Newton's method, instead (into ``stiff_fallback_accuracy_newton.json``).
+solved by Newton's method, instead (into ``stiff_fallback_accuracy_newton.json``), and
+``--stiff-solver cvode_bdf`` CVODE's BDF method on the numba field (``_cvode.json``).
 
 Run: ``python studies/stiff_fallback_accuracy.py`` (about 15 minutes on 2 cores). Writes
 ``studies/results/stiff_fallback_accuracy.json``.
@@ -74,12 +75,12 @@ def main(argv: list[str] | None = None) -> int:
         "--stiff-factors", type=float, nargs="*", default=[], help="tighter Kvaerno5 runs: tolerance factors"
     )
     ap.add_argument(
-        "--stiff-solver", choices=["kvaerno5", "kvaerno5_newton"], default="kvaerno5",
-        help="the fallback's chord stages (kvaerno5) or its Newton stages (kvaerno5_newton)",
+        "--stiff-solver", choices=["kvaerno5", "kvaerno5_newton", "cvode_bdf"], default="kvaerno5",
+        help="the fallback's chord stages (kvaerno5), its Newton stages (kvaerno5_newton) or CVODE's BDF (cvode_bdf)",
     )  # fmt: skip
-    ap.add_argument("--out", type=Path, default=None, help="default: stiff_fallback_accuracy[_newton].json")
+    ap.add_argument("--out", type=Path, default=None, help="default: stiff_fallback_accuracy[_newton|_cvode].json")
     a = ap.parse_args(argv)
-    suffix = "_newton" if a.stiff_solver == "kvaerno5_newton" else ""
+    suffix = {"kvaerno5_newton": "_newton", "cvode_bdf": "_cvode"}.get(a.stiff_solver, "")
     a.out = a.out or ROOT / "studies" / "results" / f"stiff_fallback_accuracy{suffix}.json"
     model, _ = sj.load_params(ROOT / "configs" / "params" / "fe.toml")
     commands = sj.FECommands(sj.Schedule.constant(0.2095), sj.Schedule.constant(0.1))

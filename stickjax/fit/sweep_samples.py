@@ -72,14 +72,17 @@ class SweepOptions:
     * ``"cuda"``: one numba CUDA kernel per chunk, one GPU thread per sample, with the
       model's field generated from its jaxpr (:mod:`stickjax.solve.cuda_lanes`; needs
       ``numba-cuda``, and runs in numba's CUDA simulator off the GPU);
-    * ``"auto"``: ``vmap`` for now. The kernel becomes the default on a single GPU once it has
+    * ``"auto"``: ``vmap`` for now (``numba`` for solver ``"cvode_bdf"``, whose runs go one at a
+      time through CVODE on the numba field, :mod:`stickjax.solve.cvode`). The kernel becomes the default on a single GPU once it has
       passed its GPU checks (``benchmarks/kernel_gpu.py``); until then it is asked for by name.
 
     ``stiff_fallback``: the samples that the explicit solver gives up on (its step budget ran
     out, or its step size collapsed: failures 1 and 3 of :data:`FAILURES`) are run again, and
     only those, with the implicit ``stiff_solver`` (diffrax ESDIRK, the same tolerances times
     ``stiff_tolerance_factor``, default 1; its own budget ``stiff_max_steps``; ``None``: the
-    explicit run's), through ``vmap``. Kvaerno5 at the explicit run's tolerance is several
+    explicit run's), through ``vmap``; ``"cvode_bdf"`` is SUNDIALS CVODE's BDF method instead,
+    one sample at a time on the host on the numba field (:mod:`stickjax.solve.cvode`; no Newton
+    pass follows it). Kvaerno5 at the explicit run's tolerance is several
     hundred times less accurate than Tsit5 there (``studies/results/stiff_fallback_accuracy.json``;
     its Newton stages, below, some thousands of times: ``stiff_fallback_accuracy_newton.json``);
     a factor below 1 tightens it. Those it does not finish are run with Kvaerno5 again, its
@@ -161,10 +164,13 @@ def resolve_sweep_backend(options: SweepOptions, n_devices: int) -> str:
 
     solver = options.run.make_solver()
     tsit5 = type(solver) in (dfx.Tsit5, UnrolledTsit5)
-    if options.backend == "numba":
+    cvode = options.run.solver == "cvode_bdf"
+    if cvode and options.backend not in ("auto", "numba"):
+        raise ValueError(f"solver 'cvode_bdf' runs on the sweep backend 'numba' (or 'auto'), not {options.backend!r}")
+    if options.backend == "numba" or cvode:
         from stickjax.solve.settings import resolve_backend
 
-        if not (tsit5 or options.run.solver == "cvode_bdf"):
+        if not (tsit5 or cvode):
             raise ValueError(
                 f"sweep backend 'numba' runs Tsitouras 5(4) or cvode_bdf only, not solver {options.run.solver!r}; "
                 "use 'vmap'"

@@ -1,0 +1,98 @@
+"""CVODE's BDF method on the numba field (solver "cvode_bdf", stickjax.solve.cvode): one run, its
+switch times and step budget, its errors, and the sweep's stiff pass through it."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import FORWARD, commands
+
+import stickjax as sj
+from stickjax.fit import sweep as S
+from stickjax.fit.param_paths import Subject, set_values
+from stickjax.fit.random_params import random_samples
+from stickjax.solve import cvode
+from stickjax.solve.lean import STEP_BUDGET
+
+pytest.importorskip("numba", reason="solver cvode_bdf runs on the numba field (pip install 'stickjax[cpu]')")
+pytest.importorskip("sksundae", reason="solver cvode_bdf needs scikit-sundae (pip install 'stickjax[cpu]')")
+
+#: the stiff-fallback tests' short runs (tests/test_stiff_fallback.py): 0.5 s, 2000 steps
+RUN = sj.RunSettings(t_end_ms=500.0, transient_ms=100.0, max_steps=2000)
+#: a corner set of `make random-params` (seed 0) that Tsit5 cannot finish in 2000 steps, and the
+#: steep-gate set on which Kvaerno5's chord stages fail (test_stiff_fallback.py)
+STIFF, STEEP = 1, 415
+
+
+@pytest.fixture(scope="module")
+def tight(fe_model):
+    """The calibrated FE system, 1 s with a step of g_app5 at 400 ms, Tsit5 at 1e-10."""
+    cmds = sj.FECommands(sj.Schedule([0.2095, 0.16], [400.0]), sj.Schedule.constant(FORWARD[1]))
+    ref = sj.simulate(fe_model, cmds, t1_ms=1000.0, rtol=1e-10, atol=1e-10, max_steps=10**6)
+    return cmds, ref
+
+
+def test_cvode_bdf_runs_the_fe_system_across_a_switch_time(fe_model, tight):
+    cmds, ref = tight
+    tr = sj.simulate(fe_model, cmds, t1_ms=1000.0, solver="cvode_bdf")
+    assert bool(tr.ok) and (tr.solver, tr.backend) == ("cvode_bdf", "numba")
+    assert int(tr.num_steps) > 100 and int(tr.num_rejected_steps) == 0
+    np.testing.assert_array_equal(np.asarray(tr.ts_ms), np.asarray(ref.ts_ms))
+    err = np.abs(np.asarray(tr.fti_deg) - np.asarray(ref.fti_deg))
+    assert err.max() < 0.1, err.max()  # BDF at 1e-6: measured 0.045 deg over 3 s
+    # the tighter tolerance is closer: CVODE's own error, not a fixed offset
+    finer = sj.simulate(fe_model, cmds, t1_ms=1000.0, solver="cvode_bdf", rtol=1e-9, atol=1e-9)
+    assert np.abs(np.asarray(finer.fti_deg) - np.asarray(ref.fti_deg)).max() < err.max() / 10
+    # the same object through RunSettings, as job files name it
+    run = sj.RunSettings(t_end_ms=1000.0, transient_ms=100.0, solver="cvode_bdf")
+    assert run.solver_name == "cvode_bdf" and isinstance(run.make_solver(), cvode.CvodeBDF)
+
+
+def test_cvode_bdf_reports_its_step_budget(fe_model, tight):
+    cmds, _ = tight
+    tr = sj.simulate(fe_model, cmds, t1_ms=1000.0, solver="cvode_bdf", max_steps=50)
+    assert int(tr.result_code) == STEP_BUDGET and int(tr.num_steps) == 50 and not bool(tr.ok)
+    assert np.isinf(np.asarray(tr.fti_deg)[-1])  # nothing saved past the last step
+
+
+def test_cvode_bdf_refuses_what_it_cannot_do(fe_model):
+    import diffrax
+
+    cmds = commands(*FORWARD)
+    with pytest.raises(ValueError, match="backend 'numba'"):
+        sj.simulate(fe_model, cmds, t1_ms=10.0, solver="cvode_bdf", backend="diffrax")
+    with pytest.raises(ValueError, match="own step control"):
+        sj.simulate(
+            fe_model, cmds, t1_ms=10.0, solver="cvode_bdf", stepsize_controller=diffrax.PIDController(1e-6, 1e-6)
+        )
+    with pytest.raises(TypeError, match="'cvode_bdf'"):
+        sj.simulate(fe_model, cmds, t1_ms=10.0, solver="bdf")
+
+
+def test_a_restart_finishes_a_run_that_cvode_gives_up_on_and_keeps_the_screen_clear(fe_model, capfd, monkeypatch):
+    """The steep-gate set: CVODE gives up on a step (the error test fails repeatedly) and starts
+    afresh from the last accepted one; without restarts the run fails. SUNDIALS's messages about
+    it stay off the screen."""
+    samples, _ = random_samples(fe_model, 1000, seed=0, corner_fraction=0.1)
+    s = set_values(Subject(fe_model, commands(*FORWARD)), {k: jnp.asarray(v[STEEP]) for k, v in samples.items()})
+    kw = dict(t1_ms=RUN.t_end_ms, solver="cvode_bdf", max_steps=100_000)
+    tr = sj.simulate(s.model, s.effective_commands(), **kw)
+    assert bool(tr.ok)
+    out = capfd.readouterr()
+    assert "Error" not in out.out + out.err
+    monkeypatch.setattr(cvode, "MAX_RESTARTS", 0)
+    assert not bool(sj.simulate(s.model, s.effective_commands(), **kw).ok)
+
+
+def test_the_sweep_stiff_pass_through_cvode(fe_model):
+    samples, _ = random_samples(fe_model, 1000, seed=0, corner_fraction=0.1)
+    base = S.get_values(Subject(fe_model, commands(*FORWARD)), list(samples))
+    sets = {k: np.stack([v[STIFF], np.asarray(base[k]).reshape(v[1].shape), v[STEEP]]) for k, v in samples.items()}
+    options = S.SweepOptions(run=RUN, chunk_size=8, stiff_solver="cvode_bdf", stiff_max_steps=100_000)
+    assert options.stiff_options().backend == "numba"
+    res = S.sweep(fe_model, commands(*FORWARD), sets, options=options, progress=False)
+    assert list(res.metrics["ok"]) == [True, True, True]
+    assert list(res.metrics["solver"]) == ["cvode_bdf", "tsit5", "cvode_bdf"]
+    assert res.fallback is not None and (res.fallback["solver"], res.fallback["tried"]) == ("cvode_bdf", 2)
+    assert "newton_retry" not in res.fallback  # the Newton pass is Kvaerno5's
+    with pytest.raises(ValueError, match="Tsitouras 5"):
+        S.resolve_sweep_backend(S.SweepOptions(run=sj.RunSettings(solver="kvaerno5"), backend="numba"), 1)
