@@ -64,10 +64,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--t-end-ms", type=float, default=3000.0)
     ap.add_argument("--max-steps", type=int, default=50_000)
     ap.add_argument("--chunk", type=int, default=100)
-    ap.add_argument("--stiff-max-steps", type=int, default=10_000, help="the stiff fallback's own step budget")
     ap.add_argument(
-        "--stiff-solver", choices=["kvaerno5", "cvode_bdf"], default="kvaerno5",
-        help="the stiff fallback's solver (SweepOptions.stiff_solver); cvode_bdf writes *_cvode.json by default",
+        "--stiff-max-steps", type=int, default=None,
+        help="the stiff fallback's own step budget (default: SweepOptions' own; records before commit 2dc41c9 used 10000)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--stiff-solver", choices=["auto", "kvaerno5", "cvode_bdf"], default="auto",
+        help="the stiff fallback's solver (SweepOptions.stiff_solver; auto: CVODE's BDF on this CPU)",
     )  # fmt: skip
     ap.add_argument(
         "--no-stiff-fallback", action="store_true", help="the explicit solver alone (as before the fallback)"
@@ -88,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
         model, _ = sj.load_params(ROOT / "configs" / "params" / "leg.toml", system="leg")
         commands = LegCommands(c(0.3), c(0.0), c(0.0), c(0.2095), c(0.1))  # forward walking
     name = "random_parameters" if a.system == "fe" else "random_parameters_leg"
-    suffix = ("_numba" if a.backend == "numba" else "") + ("_cvode" if a.stiff_solver == "cvode_bdf" else "")
+    suffix = "_numba" if a.backend == "numba" else ""
     a.out = a.out or ROOT / "studies" / "results" / f"{name}{suffix}.json"
     corner_fraction = 0.1
     samples, coords = random_samples(model, a.n, seed=a.seed, corner_fraction=corner_fraction)

@@ -69,17 +69,17 @@ def test_cvode_bdf_refuses_what_it_cannot_do(fe_model):
 
 
 def test_a_restart_finishes_a_run_that_cvode_gives_up_on_and_keeps_the_screen_clear(fe_model, capfd, monkeypatch):
-    """The steep-gate set: CVODE gives up on a step (the error test fails repeatedly) and starts
-    afresh from the last accepted one; without restarts the run fails. SUNDIALS's messages about
-    it stay off the screen."""
+    """The stiff corner set: CVODE gives up on its first step (from the run's first step of
+    0.01 ms) and starts afresh, with its own first step; without fresh starts the run fails.
+    SUNDIALS's messages about it stay off the screen."""
     samples, _ = random_samples(fe_model, 1000, seed=0, corner_fraction=0.1)
-    s = set_values(Subject(fe_model, commands(*FORWARD)), {k: jnp.asarray(v[STEEP]) for k, v in samples.items()})
+    s = set_values(Subject(fe_model, commands(*FORWARD)), {k: jnp.asarray(v[STIFF]) for k, v in samples.items()})
     kw = dict(t1_ms=RUN.t_end_ms, solver="cvode_bdf", max_steps=100_000)
     tr = sj.simulate(s.model, s.effective_commands(), **kw)
     assert bool(tr.ok)
     out = capfd.readouterr()
     assert "Error" not in out.out + out.err
-    monkeypatch.setattr(cvode, "MAX_RESTARTS", 0)
+    monkeypatch.setattr(cvode, "MAX_RESTARTS", -1)  # the first step CVODE gives up on ends the run
     assert not bool(sj.simulate(s.model, s.effective_commands(), **kw).ok)
 
 

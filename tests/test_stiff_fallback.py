@@ -44,7 +44,7 @@ def swept(fe_model, two_sets):
     samples, _ = random_samples(fe_model, 1000, seed=0, corner_fraction=0.1)
     four = {k: np.concatenate([v, v[1:], samples[k][[FAST, STEEP]]]) for k, v in two_sets.items()}
     four[next(iter(four))][2] = np.nan
-    options = S.SweepOptions(run=RUN, chunk_size=8)
+    options = S.SweepOptions(run=RUN, chunk_size=8, stiff_solver="kvaerno5")  # CVODE's pass: test_cvode.py
     with_fallback = S.sweep(fe_model, commands(*FORWARD), four, options=options, progress=False)
     explicit_only = S.sweep(
         fe_model, commands(*FORWARD), four, options=S.SweepOptions(run=RUN, chunk_size=8, stiff_fallback=False),
@@ -65,7 +65,7 @@ def test_the_explicit_solver_gives_up_on_the_stiff_set_and_kvaerno5_finishes_it(
     assert RUN.max_steps < fb.metrics["num_steps"][3] <= 10 * RUN.max_steps
     # the NaN set fails too, but its vector field is NaN at the start: no stiff problem, not tried
     assert fb.fallback == {
-        "solver": "kvaerno5", "rtol": RUN.rtol, "atol": RUN.atol, "tried": 3, "finished": 1,
+        "solver": "kvaerno5", "rtol": RUN.rtol, "atol": RUN.atol, "max_steps": RUN.max_steps, "tried": 3, "finished": 1,
         "wall_time_s": fb.fallback["wall_time_s"],
         "not_tried_non_finite_start": 1,
         "newton_retry": {
@@ -83,7 +83,7 @@ def test_the_explicit_solver_gives_up_on_the_stiff_set_and_kvaerno5_finishes_it(
     for k in ("fti_min_deg", "fti_max_deg", "num_steps"):  # no whole cycle in 0.4 s: no period
         assert fb.metrics[k][1] == explicit.metrics[k][1], k
     assert list(explicit.metrics["solver"]) == ["tsit5"] * 5 and explicit.fallback is None
-    off = S.SweepOptions(run=RUN, newton_retry=False)
+    off = S.SweepOptions(run=RUN, newton_retry=False, stiff_solver="kvaerno5")
     assert off.newton_options().run.solver == "kvaerno5_newton" and off.stiff_options().run.solver == "kvaerno5"
 
 
@@ -130,9 +130,19 @@ def test_the_sweep_table_of_a_job_file_switches_the_fallback():
     on = load_sweep_job(cfg).options
     assert on.long_retry_options().run.max_steps == on.long_retry_factor * on.run.max_steps
     assert on.long_retry_options().backend == "vmap"
-    fast = load_sweep_job(cfg, ['sweep.backend="numba"']).options  # the long pass stays on numba,
+    fast = load_sweep_job(cfg, ['sweep.backend="numba"', 'sweep.stiff_solver="kvaerno5"']).options
     assert fast.long_retry_options().backend == "numba" and fast.stiff_options().backend == "vmap"  # Kvaerno5 not
-    off = load_sweep_job(cfg, ["sweep.stiff_fallback=false", "sweep.stiff_max_steps=2000"]).options
+    # "auto" (the file's): CVODE on the numba field where this CPU has numba and scikit-sundae,
+    # with 10x the explicit budget (a CVODE run waits for no other), else Kvaerno5 through vmap
+    auto = on.stiff_options()
+    assert on.stiff_solver == "auto" and auto.run.solver == on.resolved_stiff_solver()
+    if auto.run.solver == "cvode_bdf":
+        assert auto.backend == "numba" and auto.run.max_steps == on.long_retry_factor * on.run.max_steps
+    else:
+        assert auto.run.solver == "kvaerno5" and auto.backend == "vmap" and auto.run.max_steps == on.run.max_steps
+    off = load_sweep_job(
+        cfg, ["sweep.stiff_fallback=false", "sweep.stiff_max_steps=2000", 'sweep.stiff_solver="kvaerno5"']
+    ).options
     assert off.stiff_fallback is False and off.stiff_options().run.max_steps == 2000
     assert (off.stiff_options().run.rtol, off.stiff_options().run.atol) == (on.run.rtol, on.run.atol)
     tight = load_sweep_job(cfg, ["sweep.stiff_tolerance_factor=0.01"]).options.stiff_options().run
@@ -154,8 +164,8 @@ def test_the_kernel_marks_its_failed_lanes_and_the_fallback_reruns_them_through_
     vmap path, and the fallback reruns that lane alone with Kvaerno5 through vmap."""
     with pytest.warns(RuntimeWarning, match="interpret mode"):
         res = S.sweep(
-            fe_model, commands(*FORWARD), two_sets, options=S.SweepOptions(run=RUN, chunk_size=8, backend="kernel"),
-            progress=False,
+            fe_model, commands(*FORWARD), two_sets, progress=False,
+            options=S.SweepOptions(run=RUN, chunk_size=8, backend="kernel", stiff_solver="kvaerno5"),
         )  # fmt: skip
     assert res.backend == "kernel"
     assert res.fallback["tried"] == 1 and res.fallback["finished"] == 1

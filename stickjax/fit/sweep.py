@@ -248,7 +248,8 @@ def _stiff_fallback(
     retry = failed & _finite_start(model, commands, result.samples, failed)
     stiff = options.stiff_options()
     result.fallback = {
-        "solver": options.stiff_solver, "rtol": stiff.run.rtol, "atol": stiff.run.atol, "tried": int(retry.sum()),
+        "solver": stiff.run.solver, "rtol": stiff.run.rtol, "atol": stiff.run.atol, "max_steps": stiff.run.max_steps,
+        "tried": int(retry.sum()),
         "finished": 0, "wall_time_s": 0.0, "not_tried_non_finite_start": int(np.sum(failed & ~retry)),
     }  # fmt: skip
     if options.long_retry:
@@ -261,7 +262,7 @@ def _stiff_fallback(
     finished, wall = _rerun(result, retry, model, commands, stiff, devices[:1], progress)
     result.fallback.update(finished=finished, wall_time_s=wall)
     newton = options.newton_options()
-    if options.newton_retry and options.stiff_solver not in (newton.run.solver, "cvode_bdf"):
+    if options.newton_retry and stiff.run.solver not in (newton.run.solver, "cvode_bdf"):
         retry = retry & np.isin(result.metrics["failure"], STIFF_RETRIED)
         finished, wall = _rerun(result, retry, model, commands, newton, devices[:1], progress)
         result.fallback["newton_retry"] = {

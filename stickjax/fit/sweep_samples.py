@@ -9,6 +9,7 @@ Both backends reduce a sample the same way (:func:`_sample_metrics`): ``vmap`` o
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 from typing import Annotated, Any, Literal
 
 import diffrax as dfx
@@ -102,7 +103,7 @@ class SweepOptions:
     min_amplitude_deg: Annotated[float, Field(gt=0)] = 5.0
     backend: SweepBackend = "auto"
     stiff_fallback: bool = True
-    stiff_solver: Literal["kvaerno3", "kvaerno5", "kvaerno5_newton", "cvode_bdf"] = "kvaerno5"
+    stiff_solver: Literal["auto", "kvaerno3", "kvaerno5", "kvaerno5_newton", "cvode_bdf"] = "auto"
     #: the samples the stiff solver leaves are run once more with Kvaerno5's stages solved by
     #: Newton's method (:func:`stickjax.solve.settings.kvaerno5_newton`; same tolerances and budget)
     newton_retry: bool = True
@@ -120,15 +121,28 @@ class SweepOptions:
         """The chunk size on ``backend`` (a resolved one: :func:`resolve_sweep_backend`)."""
         return int(self.chunk_size) if self.chunk_size is not None else DEFAULT_CHUNK[backend]
 
+    def resolved_stiff_solver(self) -> str:
+        """``stiff_solver`` with ``"auto"`` resolved: ``"cvode_bdf"`` on the CPU where numba and
+        scikit-sundae are installed, else ``"kvaerno5"`` (on an accelerator, Kvaerno5 under ``vmap``
+        runs the failed samples side by side, where CVODE would run them one after another on
+        the host)."""
+        if self.stiff_solver != "auto":
+            return self.stiff_solver
+        have = all(importlib.util.find_spec(m) is not None for m in ("numba", "sksundae"))
+        return "cvode_bdf" if have and jax.default_backend() == "cpu" else "kvaerno5"
+
     def stiff_options(self) -> SweepOptions:
-        """The options of the fallback's sweep: the stiff solver and its budget, through vmap,
-        with no fallback of its own."""
+        """The options of the fallback's sweep: the stiff solver and its budget (``None``: the
+        explicit run's; for CVODE ``long_retry_factor`` times it, since a CVODE run waits for no
+        other), through vmap (CVODE: the numba backend), with no fallback of its own."""
+        solver = self.resolved_stiff_solver()
+        cvode = solver == "cvode_bdf"
+        budget = self.stiff_max_steps or self.run.max_steps * (self.long_retry_factor if cvode else 1)
         run = dataclasses.replace(
-            self.run, solver=self.stiff_solver, max_steps=self.stiff_max_steps or self.run.max_steps,
+            self.run, solver=solver, max_steps=budget,
             rtol=self.run.rtol * self.stiff_tolerance_factor, atol=self.run.atol * self.stiff_tolerance_factor,
         )  # fmt: skip
-        backend = "numba" if self.stiff_solver == "cvode_bdf" else "vmap"  # CVODE runs on the numba field
-        return dataclasses.replace(self, run=run, backend=backend, stiff_fallback=False)
+        return dataclasses.replace(self, run=run, backend="numba" if cvode else "vmap", stiff_fallback=False)
 
     def newton_options(self) -> SweepOptions:
         """The options of the Newton pass: :meth:`stiff_options` with Kvaerno5's Newton stages."""

@@ -35,9 +35,11 @@ from stickjax.solve.lean import STEP_BUDGET, STEP_UNDERFLOW, SUCCESS
 
 #: CVODE's Newton iterations per step and convergence failures per step (its defaults: 3 and 10)
 NONLINEAR_ITERATIONS, CONVERGENCE_FAILURES = 10, 100
-#: fresh starts (from the last accepted step, at order 1) after CVODE gives up on a step, before
-#: the run counts as failed
-MAX_RESTARTS = 20
+#: CVODE gives up on a step (its error test fails repeatedly, or Newton does not converge) and the
+#: run starts afresh from the last accepted step, at order 1 with CVODE's own first step; as long
+#: as each fresh start takes a step, without limit (the step budget bounds them); after this many
+#: fresh starts in a row that take none, the run fails
+MAX_RESTARTS = 10
 
 #: the method's name in :data:`stickjax.solve.settings.SolverName` and in records
 NAME = "cvode_bdf"
@@ -110,7 +112,7 @@ def _solve(field, p, y0, t0_ms, t1_ms, save_ts_ms, jumps_ms, dt0_ms, rtol, atol,
                 max_nonlin_iters=NONLINEAR_ITERATIONS, max_conv_fails=CONVERGENCE_FAILURES,
             )  # fmt: skip
             solver.init_step(t, y)
-            failed = False
+            failed, accepted = False, 0
             while t < end:
                 if n_steps >= max_steps:
                     code = STEP_BUDGET
@@ -126,8 +128,9 @@ def _solve(field, p, y0, t0_ms, t1_ms, save_ts_ms, jumps_ms, dt0_ms, rtol, atol,
                     saved[i_save] = r.y if ts == t_new else solver.step(ts, method="normal", tstop=end).y
                     i_save += 1
                 t, y = t_new, np.array(r.y, np.float64)
+                accepted += 1
             if failed:  # a fresh start from the last accepted step: order 1, CVODE's own first step
-                restarts += 1
+                restarts = 0 if accepted else restarts + 1
                 first = 0.0
                 if restarts > MAX_RESTARTS:
                     code = STEP_UNDERFLOW
