@@ -14,6 +14,7 @@ from stickjax.fit import sweep as S
 from stickjax.fit.param_paths import Subject, set_values
 from stickjax.fit.random_params import random_samples
 from stickjax.io.job_files import load_sweep_job
+from stickjax.solve.settings import default_stiff_solver
 
 # 0.5 s with a budget of 2000 steps: the calibrated system needs about 1600 Tsit5 steps, the random
 # set below (a corner of the sampling ranges, of `make random-params`) more than 16 000 a second.
@@ -98,11 +99,14 @@ def test_the_table_names_the_solver_of_each_row(swept, tmp_path):
 def test_simulate_auto_falls_back_where_the_explicit_run_gives_up(fe_model, two_sets):
     subject = Subject(fe_model, commands(*FORWARD))
     stiff = set_values(subject, {k: jnp.asarray(v[0]) for k, v in two_sets.items()})
-    kw = dict(t1_ms=RUN.t_end_ms, max_steps=RUN.max_steps)
+    # on the diffrax backend "auto" falls back to Kvaerno5 (CVODE's BDF, on auto and numba: below)
+    kw = dict(t1_ms=RUN.t_end_ms, max_steps=RUN.max_steps, backend="diffrax")
     explicit = sj.simulate(stiff.model, stiff.effective_commands(), **kw)
     assert not bool(explicit.ok) and explicit.solver == "tsit5"
     auto = sj.simulate(stiff.model, stiff.effective_commands(), solver="auto", **kw)
     assert bool(auto.ok) and auto.solver == "kvaerno5"
+    cpu = sj.simulate(stiff.model, stiff.effective_commands(), solver="auto", **{**kw, "backend": "auto"})
+    assert bool(cpu.ok) and cpu.solver == default_stiff_solver()  # cvode_bdf where this CPU has it
     # against a tight reference (Kvaerno5 at 1e-9; Tsit5 would need far more steps here)
     tight = sj.simulate(
         stiff.model, stiff.effective_commands(), solver=diffrax.Kvaerno5(), rtol=1e-9, atol=1e-9, backend="diffrax",
@@ -110,6 +114,7 @@ def test_simulate_auto_falls_back_where_the_explicit_run_gives_up(fe_model, two_
     )  # fmt: skip
     assert bool(tight.ok)
     np.testing.assert_allclose(np.asarray(auto.fti_deg), np.asarray(tight.fti_deg), atol=0.05)
+    np.testing.assert_allclose(np.asarray(cpu.fti_deg), np.asarray(tight.fti_deg), atol=0.05)
     # the steep-gate set: the chord stages give up too (auto tries Newton's only then; the sweep
     # test above shows the chord stages failing on it), the Newton stages finish it
     samples, _ = random_samples(fe_model, 1000, seed=0, corner_fraction=0.1)

@@ -9,7 +9,6 @@ Both backends reduce a sample the same way (:func:`_sample_metrics`): ``vmap`` o
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 from typing import Annotated, Any, Literal
 
 import diffrax as dfx
@@ -23,7 +22,7 @@ from pydantic.dataclasses import dataclass
 
 from stickjax.analysis.observables import crossing_period_ms, flexion_time_fraction
 from stickjax.fit.param_paths import Subject, set_values
-from stickjax.solve.settings import STRICT, RunSettings
+from stickjax.solve.settings import STRICT, RunSettings, default_stiff_solver
 
 METRICS = (
     "period_ms",
@@ -122,14 +121,8 @@ class SweepOptions:
         return int(self.chunk_size) if self.chunk_size is not None else DEFAULT_CHUNK[backend]
 
     def resolved_stiff_solver(self) -> str:
-        """``stiff_solver`` with ``"auto"`` resolved: ``"cvode_bdf"`` on the CPU where numba and
-        scikit-sundae are installed, else ``"kvaerno5"`` (on an accelerator, Kvaerno5 under ``vmap``
-        runs the failed samples side by side, where CVODE would run them one after another on
-        the host)."""
-        if self.stiff_solver != "auto":
-            return self.stiff_solver
-        have = all(importlib.util.find_spec(m) is not None for m in ("numba", "sksundae"))
-        return "cvode_bdf" if have and jax.default_backend() == "cpu" else "kvaerno5"
+        """``stiff_solver`` with ``"auto"`` resolved (:func:`stickjax.solve.settings.default_stiff_solver`)."""
+        return default_stiff_solver() if self.stiff_solver == "auto" else self.stiff_solver
 
     def stiff_options(self) -> SweepOptions:
         """The options of the fallback's sweep: the stiff solver and its budget (``None``: the

@@ -48,6 +48,15 @@ def kvaerno5_newton() -> dfx.Kvaerno5:
     return dfx.Kvaerno5(root_finder=dfx.with_stepsize_controller_tols(optx.Newton)())
 
 
+def default_stiff_solver() -> str:
+    """The stiff solver a fallback takes by default (``SweepOptions(stiff_solver="auto")``,
+    ``simulate(solver="auto")``): ``"cvode_bdf"`` on the CPU where numba and scikit-sundae are
+    installed, else ``"kvaerno5"`` (on an accelerator Kvaerno5 runs the failed samples of a
+    sweep side by side under ``vmap``, where CVODE would run them one after another on the host)."""
+    have = all(importlib.util.find_spec(m) is not None for m in ("numba", "sksundae"))
+    return "cvode_bdf" if have and jax.default_backend() == "cpu" else "kvaerno5"
+
+
 #: the solvers of :data:`SolverName`, each made by calling it
 SOLVERS: dict[str, Any] = {
     "tsit5": dfx.Tsit5,
@@ -228,6 +237,7 @@ def _cvode_backend(backend: Backend, stepsize_controller: Any, adjoint: Any) -> 
 
 __all__ = [
     "check_times",
+    "default_stiff_solver",
     "default_solver",
     "BACKENDS",
     "resolve_backend",

@@ -23,6 +23,7 @@ from stickjax.solve.settings import (
     Backend,
     check_times,
     default_solver,
+    default_stiff_solver,
     kvaerno5_newton,
     resolve_backend,
     save_times_ms,
@@ -231,8 +232,9 @@ def simulate(
         solver: a diffrax solver object; default :func:`default_solver` (Tsitouras 5(4), by
             benchmark; its stages unrolled on GPUs). ``"auto"``: the default first and, where
             it gives up (its step budget, or a step size that collapsed), the same run again
-            with the implicit Kvaerno5, then with its Newton stages (``kvaerno5_newton``), at
-            the same tolerances and budget; the trajectory's ``solver`` names the last. It
+            with CVODE's BDF (on the CPU with numba and scikit-sundae, backend auto or numba),
+            else Kvaerno5, then its Newton stages, at the same tolerances and budget; the
+            trajectory's ``solver`` names the last. It
             decides on the finished run: concrete values only (not under ``jit`` or ``vmap``).
             ``"cvode_bdf"``: SUNDIALS CVODE's BDF method on the numba field (backend ``"numba"``;
             :mod:`stickjax.solve.cvode`).
@@ -341,16 +343,18 @@ def simulate(
 
 
 def _simulate_auto(model: Any, commands: Any, **kwargs: Any) -> Trajectory:
-    """``simulate(solver="auto")``: the explicit default, then Kvaerno5 (chord, then Newton stages)."""
+    """``simulate(solver="auto")``: the explicit default, then :func:`default_stiff_solver`'s."""
     first = simulate(model, commands, solver=None, **kwargs)
     if isinstance(first.result_code, jax.core.Tracer):
         raise ValueError(
             "simulate(solver='auto') decides on the finished run and needs concrete values: call it outside "
             "jit and vmap, or name a solver (sweeps fall back by themselves: SweepOptions.stiff_fallback)"
         )
-    for solver in (dfx.Kvaerno5(), kvaerno5_newton()):  # chord stages, then Newton's (the costlier)
+    cvode = default_stiff_solver() == "cvode_bdf" and kwargs.get("backend") in ("auto", "numba")
+    stiff = [(CvodeBDF(), "numba")] if cvode else [(dfx.Kvaerno5(), "diffrax"), (kvaerno5_newton(), "diffrax")]
+    for solver, backend in stiff:  # Kvaerno5: chord stages, then Newton's (the costlier)
         if int(first.result_code) != dfx.RESULTS.successful._value:
-            first = simulate(model, commands, solver=solver, **{**kwargs, "backend": "diffrax"})
+            first = simulate(model, commands, solver=solver, **{**kwargs, "backend": backend})
     return first
 
 
