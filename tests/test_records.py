@@ -21,6 +21,25 @@ def test_a_written_record_names_its_commit_and_whether_the_tree_was_dirty(tmp_pa
     assert git_state(tmp_path) == {"git_commit": None, "git_dirty": None}  # not a checkout
 
 
+def test_a_dirty_tree_names_its_changed_files(tmp_path):
+    def git(*args):
+        return subprocess.run(
+            ["git", "-c", "user.name=t", "-c", "user.email=t@t", *args], cwd=tmp_path, capture_output=True, check=True
+        )
+
+    git("init", "-q")
+    for name in ("code.py", "record.json"):
+        (tmp_path / name).write_text("1\n")
+    git("add", ".")
+    git("commit", "-qm", "c")
+    clean = git_state(tmp_path)
+    assert clean["git_dirty"] is False and "git_dirty_paths" not in clean
+    (tmp_path / "record.json").write_text("2\n")  # a record rewritten by an earlier job, say
+    (tmp_path / "new.txt").write_text("untracked files do not count\n")
+    dirty = git_state(tmp_path)
+    assert dirty["git_dirty"] is True and dirty["git_dirty_paths"] == ["record.json"]
+
+
 def test_a_commit_given_by_the_environment_is_recorded_as_such(tmp_path, monkeypatch):
     # a copy of a committed tree with stale git metadata (the GPU machine's) names its commit
     monkeypatch.setenv("STICKJAX_GIT_COMMIT", "abc1234")
@@ -101,11 +120,17 @@ def test_the_remaining_failures_record_is_what_its_sets_give(tmp_path):
     record["classes"]["neither"] = record["classes"].get("neither", 0) + 1
     edited.write_text(json.dumps(record))
     assert any("classes = " in p for p in rc.check_remaining(edited))
-    # a remaining failure of the campaign that the study never ran is caught
+    # a remaining failure of the campaign that the study never ran is caught (the committed
+    # campaign has none left since the CVODE fallback: one is planted in a copy of it)
     record = json.loads(path.read_text())
     campaign = json.loads((rc.ROOT / record["campaign_record"]).read_text())
-    first = campaign["remaining_failures"][0]["sample"]
+    first = record["sets"][0]["sample"]
+    campaign["remaining_failures"] = [{"sample": first}]
+    (tmp_path / "campaign.json").write_text(json.dumps(campaign))
+    record["campaign_record"] = str(tmp_path / "campaign.json")
     record["sets"] = [r for r in record["sets"] if r["sample"] != first]
+    record["classes"] = {k: sum(r["class"] == k for r in record["sets"]) for k in record["classes"]}
+    record["classes"] = {k: v for k, v in record["classes"].items() if v}
     edited.write_text(json.dumps(record))
     assert any(f"remaining failures [{first}]" in p for p in rc.check_remaining(edited))
 

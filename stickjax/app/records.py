@@ -26,7 +26,8 @@ def versions() -> dict[str, str]:
 def git_state(where: str | Path | None = None) -> dict[str, Any]:
     """The commit of the checkout that holds stickjax (or ``where``), and whether its tree had
     uncommitted changes: ``{"git_commit": sha or None, "git_dirty": bool or None}`` (None
-    outside a git checkout, e.g. an installed wheel).
+    outside a git checkout, e.g. an installed wheel), with ``git_dirty_paths`` (the first 20
+    changed tracked files) where it had.
 
     ``STICKJAX_GIT_COMMIT``, where set, is taken as the commit instead (``git_dirty`` false,
     and ``git_source`` says so): for a copy of a committed tree whose git metadata is not its
@@ -53,7 +54,11 @@ def git_state(where: str | Path | None = None) -> dict[str, Any]:
         ).stdout
     except (OSError, subprocess.SubprocessError):
         return {"git_commit": None, "git_dirty": None}
-    return {"git_commit": sha or None, "git_dirty": bool(status.strip())}
+    changed = [line[3:] for line in status.splitlines() if line.strip()]
+    out: dict[str, Any] = {"git_commit": sha or None, "git_dirty": bool(changed)}
+    if changed:  # which tracked files differ from the commit (a record written earlier, say)
+        out["git_dirty_paths"] = changed[:20]
+    return out
 
 
 def write_json(path: Path, record: dict[str, Any]) -> None:
