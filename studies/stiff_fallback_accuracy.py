@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--t-end-ms", type=float, default=2000.0)
     ap.add_argument("--tol", type=float, default=1e-6)
     ap.add_argument(
-        "--stiff-factors", type=float, nargs="*", default=[], help="tighter Kvaerno5 runs: tolerance factors"
+        "--stiff-factors", type=float, nargs="*", default=[], help="tighter runs of the stiff solver: tolerance factors"
     )
     ap.add_argument(
         "--stiff-solver", choices=["kvaerno5", "kvaerno5_newton", "cvode_bdf"], default="kvaerno5",
@@ -122,8 +122,8 @@ def main(argv: list[str] | None = None) -> int:
         rows.append(row)
     record = {
         "what": (
-            "Kvaerno5 (the sweeps' stiff fallback) against Tsit5 at the same tolerance, on random FE sets that "
-            "both finish and that oscillate, each against Tsit5 at 1e-9"
+            f"{a.stiff_solver} (the sweeps' stiff fallback) against Tsit5 at the same tolerance, on random FE sets "
+            "that both finish and that oscillate, each against Tsit5 at 1e-9"
         ),
         "stiff_solver": a.stiff_solver,
         "t_end_ms": a.t_end_ms,
