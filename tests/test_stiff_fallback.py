@@ -175,3 +175,16 @@ def test_the_kernel_marks_its_failed_lanes_and_the_fallback_reruns_them_through_
     assert res.backend == "kernel"
     assert res.fallback["tried"] == 1 and res.fallback["finished"] == 1
     assert list(res.metrics["solver"]) == ["kvaerno5", "tsit5"] and bool(np.all(res.metrics["ok"]))
+
+
+def test_the_cli_names_each_pass_of_the_fallback(swept):
+    from stickjax.app.cli_batch import fallback_lines
+
+    fb, explicit = swept
+    lines = fallback_lines(fb.fallback)
+    assert len(lines) == 4, lines
+    assert "gave up on 3 samples; kvaerno5 finished 1 of them" in lines[0]
+    assert "kvaerno5_newton finished 1 of the 2 left" in lines[1]
+    assert f"tsit5 with {10 * RUN.max_steps} steps finished 1 of the 1 left" in lines[2]
+    assert lines[3].startswith("stickjax: 1 failed samples have a vector field that is not finite")
+    assert fallback_lines(explicit.fallback) == []

@@ -58,27 +58,37 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     shutil.rmtree(store, ignore_errors=True)
     result = record.result
-    fb = result.fallback
-    if fb and fb["tried"]:
-        say(
-            f"stickjax: the explicit solver gave up on {fb['tried']} samples; {fb['solver']} finished "
-            f"{fb['finished']} of them ({fb['wall_time_s']:.1f} s; the solver column of sweep.csv)"
-        )
-    long = (fb or {}).get("long_retry")
-    if long and long["tried"]:
-        say(
-            f"stickjax: {long['solver']} with {long['max_steps']} steps finished {long['finished']} of the "
-            f"{long['tried']} left ({long['wall_time_s']:.1f} s)"
-        )
-    if fb and fb.get("not_tried_non_finite_start"):
-        say(
-            f"stickjax: {fb['not_tried_non_finite_start']} failed samples have a vector field that is not finite "
-            "at their start (a NaN or out-of-range parameter): not run again"
-        )
+    for line in fallback_lines(result.fallback):
+        say(line)
     if result.n_failed:
         say(f"stickjax: {result.n_failed} of {result.n} samples failed (ok = 0 in sweep.csv; listed in sweep.json)")
     say(f"stickjax: sweep done in {result.wall_time_s:.1f} s → {args.out}/sweep.csv")
     return 0
+
+
+def fallback_lines(fb: dict | None) -> list[str]:
+    """What the CLI says of a sweep's stiff fallback (``SweepResult.fallback``): each pass that
+    was tried, with how many it finished, and the failed samples it did not try."""
+    lines = []
+    if fb and fb["tried"]:
+        lines.append(
+            f"stickjax: the explicit solver gave up on {fb['tried']} samples; {fb['solver']} finished "
+            f"{fb['finished']} of them ({fb['wall_time_s']:.1f} s; the solver column of sweep.csv)"
+        )
+    for key in ("newton_retry", "long_retry"):
+        p = (fb or {}).get(key)
+        if p and p["tried"]:
+            budget = f" with {p['max_steps']} steps" if "max_steps" in p else ""
+            lines.append(
+                f"stickjax: {p['solver']}{budget} finished {p['finished']} of the {p['tried']} left "
+                f"({p['wall_time_s']:.1f} s)"
+            )
+    if fb and fb.get("not_tried_non_finite_start"):
+        lines.append(
+            f"stickjax: {fb['not_tried_non_finite_start']} failed samples have a vector field that is not finite "
+            "at their start (a NaN or out-of-range parameter): not run again"
+        )
+    return lines
 
 
 def cmd_sensitivity(args: argparse.Namespace) -> int:
