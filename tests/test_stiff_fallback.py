@@ -2,7 +2,6 @@
 it gives up on too with Kvaerno5's stages solved by Newton's method, and those that leaves with
 Tsit5 at ten times its budget."""
 
-import diffrax
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -107,10 +106,11 @@ def test_simulate_auto_falls_back_where_the_explicit_run_gives_up(fe_model, two_
     assert bool(auto.ok) and auto.solver == "kvaerno5"
     cpu = sj.simulate(stiff.model, stiff.effective_commands(), solver="auto", **{**kw, "backend": "auto"})
     assert bool(cpu.ok) and cpu.solver == default_stiff_solver()  # cvode_bdf where this CPU has it
-    # against a tight reference (Kvaerno5 at 1e-9; Tsit5 would need far more steps here)
+    # against a tight reference (CVODE's BDF at 1e-9, within 0.0004 ms and 0.00003 deg of Tsit5
+    # at 1e-9 on random sets, stiff_fallback_accuracy_cvode.json; Tsit5 would need far more steps)
     tight = sj.simulate(
-        stiff.model, stiff.effective_commands(), solver=diffrax.Kvaerno5(), rtol=1e-9, atol=1e-9, backend="diffrax",
-        t1_ms=RUN.t_end_ms, max_steps=200_000,
+        stiff.model, stiff.effective_commands(), solver="cvode_bdf", rtol=1e-9, atol=1e-9, t1_ms=RUN.t_end_ms,
+        max_steps=200_000,
     )  # fmt: skip
     assert bool(tight.ok)
     np.testing.assert_allclose(np.asarray(auto.fti_deg), np.asarray(tight.fti_deg), atol=0.05)
