@@ -183,7 +183,7 @@ class RunSettings:
 def resolve_backend(
     backend: Backend,
     *,
-    solver: dfx.AbstractSolver | None = None,
+    solver: dfx.AbstractSolver | CvodeBDF | None = None,
     stepsize_controller: dfx.AbstractStepSizeController | None = None,
     adjoint: dfx.AbstractAdjoint | None = None,
 ) -> str:

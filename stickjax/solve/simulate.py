@@ -306,6 +306,7 @@ def simulate(
         )
         if out is not None:
             return out
+    assert isinstance(solver, dfx.AbstractSolver)  # cvode_bdf ran on numba (resolve_backend) above
     if chosen == "lean":
         return _simulate_lean(
             model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rtol, atol, max_steps, progress, float_
