@@ -94,5 +94,18 @@ def test_the_sweep_stiff_pass_through_cvode(fe_model):
     assert list(res.metrics["solver"]) == ["cvode_bdf", "tsit5", "cvode_bdf"]
     assert res.fallback is not None and (res.fallback["solver"], res.fallback["tried"]) == ("cvode_bdf", 2)
     assert "newton_retry" not in res.fallback  # the Newton pass is Kvaerno5's
+    # the stiff pass ran its two samples on worker processes; each took the steps of the same
+    # run in this process
+    assert cvode._POOL and cvode.pool_size() >= 1
+    subject = Subject(fe_model, commands(*FORWARD))
+    for i in (0, 2):
+        s = set_values(subject, {k: jnp.asarray(v[i]) for k, v in sets.items()})
+        kw = dict(t1_ms=RUN.t_end_ms, save_dt_ms=RUN.save_dt_ms, max_steps=options.stiff_max_steps)
+        one = sj.simulate(s.model, s.effective_commands(), solver="cvode_bdf", **kw)
+        g = np.asarray(one.fti_deg)[np.asarray(one.ts_ms) >= RUN.transient_ms]
+        assert int(res.metrics["num_steps"][i]) == int(one.num_steps)
+        np.testing.assert_allclose(
+            [res.metrics["fti_min_deg"][i], res.metrics["fti_max_deg"][i]], [g.min(), g.max()], rtol=1e-12
+        )
     with pytest.raises(ValueError, match="Tsitouras 5"):
         S.resolve_sweep_backend(S.SweepOptions(run=sj.RunSettings(solver="kvaerno5"), backend="numba"), 1)

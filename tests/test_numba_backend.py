@@ -93,13 +93,13 @@ def test_numba_agrees_with_lean_and_new_values_compile_nothing(fe_model):
     assert abs(int(b.num_steps) - int(a.num_steps)) <= 0.01 * int(a.num_steps)
     for x, y in [(a.fti_deg, b.fti_deg), (a.c5_v_mv, b.c5_v_mv), (a.flexor_activation, b.flexor_activation)]:
         assert float(np.max(np.abs(np.asarray(x) - np.asarray(y)))) < 1e-3 * float(np.ptp(np.asarray(x)))
-    generated = numba_loop._field_for.cache_info().misses
+    generated = numba_loop.field_for.cache_info().misses
     stiffer = eqx.tree_at(
         lambda m: m.springs.k_extensor_extension, fe_model, 1.5 * fe_model.springs.k_extensor_extension
     )
     c = sj.simulate(stiffer, commands(*FORWARD), t1_ms=T1, backend="numba")
     d = sj.simulate(stiffer, commands(*FORWARD), t1_ms=T1, backend="lean")
-    assert numba_loop._field_for.cache_info().misses == generated
+    assert numba_loop.field_for.cache_info().misses == generated
     assert float(np.max(np.abs(np.asarray(c.fti_deg) - np.asarray(b.fti_deg)))) > 0.1  # the new value was used
     assert float(np.max(np.abs(np.asarray(c.fti_deg) - np.asarray(d.fti_deg)))) < 1e-3 * float(
         np.ptp(np.asarray(d.fti_deg))

@@ -18,20 +18,29 @@ diffrax's Kvaerno5 runs under ``vmap`` in lockstep with the slowest sample of it
 * **Result codes:** the explicit loop's ``SUCCESS`` and ``STEP_BUDGET``; any CVODE failure
   (error-test or convergence failures, a step below its minimum) is ``STEP_UNDERFLOW``.
 
-Forward runs only, one at a time on the host (CVODE holds the interpreter while it runs, and
-SUNDIALS's messages are kept off the screen: standard output goes to a buffer meanwhile).
+Forward runs only, on the host. CVODE holds the interpreter while it runs (scikit-sundae does
+not release it, and the right-hand side is a Python callback), so a batch under ``vmap`` runs
+on a pool of processes, one per CPU core (:func:`run_in_pool`), each loading the compiled field
+from numba's cache; a single run stays in this process. SUNDIALS's messages are kept off the
+screen: standard output goes to a buffer meanwhile.
 scikit-sundae is an optional dependency (``pip install 'stickjax[cpu]'``).
 """
 
 from __future__ import annotations
 
+import atexit
 import contextlib
+import functools
 import io
+import os
 import threading
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any
 
 import numpy as np
 
 from stickjax.solve.lean import STEP_BUDGET, STEP_UNDERFLOW, SUCCESS
+from stickjax.solve.numba_loop import Method, field_for
 
 #: CVODE's Newton iterations per step and convergence failures per step (its defaults: 3 and 10)
 NONLINEAR_ITERATIONS, CONVERGENCE_FAILURES = 10, 100
@@ -139,4 +148,87 @@ def _solve(field, p, y0, t0_ms, t1_ms, save_ts_ms, jumps_ms, dt0_ms, rtol, atol,
     return saved, n_steps, 0, code
 
 
-__all__ = ["NAME", "CvodeBDF", "cvode_solve", "import_cvode"]
+def cvode_run(
+    structure: Any, leaves: list[Any], y0: np.ndarray, t0_ms: float, t1_ms: float, save_ts_ms: np.ndarray,
+    jumps_ms: np.ndarray, dt0_ms: float, rtol: float, atol: float, max_steps: int,
+) -> tuple[np.ndarray, int, int, int]:  # fmt: skip
+    """:func:`numba_solve`'s run through CVODE's BDF method on the same generated field
+    (:func:`stickjax.solve.cvode.cvode_solve`)."""
+    module, layout = field_for(structure)
+    return cvode_solve(
+        module.field, layout.pack(leaves), np.asarray(y0, np.float64), float(t0_ms), float(t1_ms),
+        np.asarray(save_ts_ms, np.float64), np.asarray(jumps_ms, np.float64).reshape(-1), float(dt0_ms),
+        float(rtol), float(atol), int(max_steps),
+    )  # fmt: skip
+
+
+def cvode_pooled(structure: Any, leaves: list[Any], *args: Any) -> tuple[np.ndarray, int, int, int]:
+    """:func:`cvode_run` on the pool of worker processes (:func:`stickjax.solve.cvode.run_in_pool`)."""
+    y0, t0_ms, t1_ms, save_ts_ms, jumps_ms, dt0_ms, rtol, atol, max_steps = args
+    module, layout = field_for(structure)
+    return run_in_pool(
+        module.__file__, layout.pack(leaves), np.asarray(y0, np.float64), float(t0_ms), float(t1_ms),
+        np.asarray(save_ts_ms, np.float64), np.asarray(jumps_ms, np.float64).reshape(-1), float(dt0_ms),
+        float(rtol), float(atol), int(max_steps),
+    )  # fmt: skip
+
+
+def prepare_field(structure: Any) -> None:
+    """Generate a structure's field and compile it, into numba's cache, for the argument types
+    CVODE calls it with (its state read-only), so that the worker processes load it from there."""
+    module, layout = field_for(structure)
+    _, _, y, leaves = structure.args()
+    y = np.zeros(np.shape(y))
+    y.flags.writeable = False
+    with np.errstate(all="ignore"):
+        module.field(0.0, y, layout.pack(leaves), np.zeros(y.shape))
+
+
+_POOL: list[ProcessPoolExecutor] = []  # the pool of worker processes, made on first use
+
+
+def pool_size() -> int:
+    """Worker processes of the pool: ``STICKJAX_CVODE_PROCESSES``, else one per CPU core."""
+    return max(1, int(os.environ.get("STICKJAX_CVODE_PROCESSES", "0")) or os.cpu_count() or 1)
+
+
+def _pool() -> ProcessPoolExecutor:
+    if not _POOL:
+        import multiprocessing
+
+        # spawned, not forked: a fork of a process that runs JAX's and XLA's threads is unsafe
+        _POOL.append(ProcessPoolExecutor(pool_size(), mp_context=multiprocessing.get_context("spawn")))
+        atexit.register(_POOL[0].shutdown, cancel_futures=True)
+    return _POOL[0]
+
+
+@functools.lru_cache(maxsize=16)
+def _field_of(module_file: str) -> Any:
+    """A generated field module's ``field``, imported in a worker (compiled code from numba's cache)."""
+    from stickjax.solve.numba_loop import write_module
+
+    path = os.path.abspath(module_file)
+    return write_module(open(path).read(), os.path.basename(path).rsplit("_", 1)[0]).field
+
+
+def _in_worker(module_file: str, *args: Any) -> tuple[np.ndarray, int, int, int]:
+    return cvode_solve(_field_of(module_file), *args)
+
+
+def run_in_pool(module_file: str, *args: Any) -> tuple[np.ndarray, int, int, int]:
+    """:func:`cvode_solve` of the field in ``module_file`` (a module written by
+    :func:`stickjax.solve.numba_loop.write_module`) on the pool of worker processes; blocks
+    until it is done, so that threads of this process can each wait on one run."""
+    return _pool().submit(_in_worker, module_file, *args).result()
+
+
+#: CVODE's BDF as a method of :func:`stickjax.solve.numba_loop.simulate_numba`: one run here,
+#: a batch's runs on the pool of worker processes, the field compiled for CVODE's argument types
+#: before a batch
+METHOD = Method(NAME, cvode_run, cvode_pooled, prepare_field)
+
+__all__ = [
+    "METHOD",
+    "NAME", "CvodeBDF", "cvode_pooled", "cvode_run", "cvode_solve", "import_cvode", "pool_size", "prepare_field",
+    "run_in_pool",
+]  # fmt: skip

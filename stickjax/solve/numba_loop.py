@@ -28,7 +28,7 @@ import tempfile
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -177,7 +177,7 @@ def _compiled_module(source: str) -> Any:
 
 
 @functools.lru_cache(maxsize=16)
-def _field_for(structure: Any) -> tuple[Any, FieldLayout]:
+def field_for(structure: Any) -> tuple[Any, FieldLayout]:
     """The generated module (its ``field`` and ``tsit5_loop``) and the parameter layout of a
     structure: generated, written and compiled on the first call, cached after."""
     make_field, t, y, leaves = structure.args()
@@ -217,7 +217,7 @@ def numba_solve(
     max_steps: int,
 ) -> tuple[np.ndarray, int, int, int]:
     """``(saved states (n_save, n), steps tried, steps rejected, result code)`` of one run."""
-    module, layout = _field_for(structure)
+    module, layout = field_for(structure)
     tab = lean.tsit5_arrays()
     return module.tsit5_loop(
         np.asarray(y0, np.float64), layout.pack(leaves), float(t0_ms), float(t1_ms),
@@ -226,27 +226,31 @@ def numba_solve(
     )  # fmt: skip
 
 
-def cvode_run(
-    structure: FieldStructure, leaves: list[Any], y0: np.ndarray, t0_ms: float, t1_ms: float, save_ts_ms: np.ndarray,
-    jumps_ms: np.ndarray, dt0_ms: float, rtol: float, atol: float, max_steps: int,
-) -> tuple[np.ndarray, int, int, int]:  # fmt: skip
-    """:func:`numba_solve`'s run through CVODE's BDF method on the same generated field
-    (:func:`stickjax.solve.cvode.cvode_solve`)."""
-    from stickjax.solve.cvode import cvode_solve
+class Method(NamedTuple):
+    """How :func:`simulate_numba` runs the generated field: ``run(structure, leaves, y0, t0_ms,
+    t1_ms, save_ts_ms, jumps_ms, dt0_ms, rtol, atol, max_steps)`` for one run, ``run_each`` (the
+    same arguments) for each element of a batch where it differs, and ``warm_up(structure)``
+    before a batch (default: a run of its first element)."""
 
-    module, layout = _field_for(structure)
-    return cvode_solve(
-        module.field, layout.pack(leaves), np.asarray(y0, np.float64), float(t0_ms), float(t1_ms),
-        np.asarray(save_ts_ms, np.float64), np.asarray(jumps_ms, np.float64).reshape(-1), float(dt0_ms),
-        float(rtol), float(atol), int(max_steps),
-    )  # fmt: skip
+    name: str
+    run: Callable[..., tuple]
+    run_each: Callable[..., tuple] | None = None
+    warm_up: Callable[[Any], None] | None = None
 
 
-def _batched_host(run_one: Callable[..., tuple], base_ndims: list[int]) -> Callable[..., tuple]:
+#: the numba loop's own method (Tsitouras 5(4), :func:`tsit5_loop`)
+TSIT5 = Method("tsit5", numba_solve)
+
+
+def _batched_host(
+    run_one: Callable[..., tuple], base_ndims: list[int], each: Callable[..., tuple] | None = None,
+    warm_up: Callable[[], None] | None = None,
+) -> Callable[..., tuple]:  # fmt: skip
     """A host function over arguments that ``vmap`` may have batched (``pure_callback``'s
     ``vmap_method="expand_dims"``: every argument then carries the same number of leading batch
-    axes, of size 1 where it is not batched): :func:`run_one` for every batch element, on a
-    thread per CPU core, the results stacked."""
+    axes, of size 1 where it is not batched): :func:`run_one` (``each``, where given) for every
+    batch element, on a thread per CPU core, the results stacked. Before the threads start,
+    ``warm_up`` (default: a run of the first element) generates and compiles the field once."""
 
     def host(*args: np.ndarray) -> tuple:
         extra = [a.ndim - nd for a, nd in zip(args, base_ndims)]
@@ -258,9 +262,12 @@ def _batched_host(run_one: Callable[..., tuple], base_ndims: list[int]) -> Calla
 
         def one(idx: tuple) -> tuple:
             pick = tuple(tuple(i if d > 1 else 0 for i, d in zip(idx, a.shape[:n_batch])) for a in args)
-            return run_one(*[a[p] for a, p in zip(args, pick)])
+            return (each or run_one)(*[a[p] for a, p in zip(args, pick)])
 
-        run_one(*[a[(0,) * n_batch] for a in args])  # generate and compile once, before the threads
+        if warm_up is None:
+            run_one(*[a[(0,) * n_batch] for a in args])  # generate and compile once, before the threads
+        else:
+            warm_up()
         with ThreadPoolExecutor(max_workers=max(1, min(len(index), os.cpu_count() or 1))) as pool:
             outs = list(pool.map(one, index))
         return tuple(np.stack([o[k] for o in outs]).reshape(*batch, *outs[0][k].shape) for k in range(len(outs[0])))
@@ -269,11 +276,11 @@ def _batched_host(run_one: Callable[..., tuple], base_ndims: list[int]) -> Calla
 
 
 def simulate_numba(
-    model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rtol, atol, max_steps, float_, solver=None
+    model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rtol, atol, max_steps, float_, method=None
 ):
     """:func:`stickjax.simulate` through the numba loop (arguments already checked); with
-    ``solver`` a :class:`stickjax.solve.cvode.CvodeBDF`, through CVODE's BDF method on the same
-    numba field (:func:`stickjax.solve.cvode.cvode_solve`) instead.
+    another ``method`` (a :class:`Method`; default :data:`TSIT5`), through it on the same field
+    (CVODE's BDF: :data:`stickjax.solve.cvode.METHOD`).
 
     On concrete values it runs at once. Under ``jit`` or ``vmap`` it runs as a
     ``jax.pure_callback`` on the host (a batch on a thread per core): a forward value without
@@ -304,18 +311,19 @@ def simulate_numba(
         key = object()
     structure = FieldStructure(make_field, np.zeros(flat0.shape), shapes, key)
 
-    from stickjax.solve.cvode import NAME, CvodeBDF
+    method = method or TSIT5
 
-    cvode = isinstance(solver, CvodeBDF)
-    solve_one = cvode_run if cvode else numba_solve
-
-    def run_one(jumps_h, y0_h, *leaves_h):
+    def run(solve_one, jumps_h, y0_h, *leaves_h):
         saved, n_steps, n_rej, code = solve_one(
             structure, list(leaves_h), np.asarray(y0_h, np.float64), t0_ms, t1_ms, save_ts, jumps_h, dt0_ms,
             rtol, atol, max_steps,
         )  # fmt: skip
         ints = jax.dtypes.canonicalize_dtype(np.int64)
         return saved.astype(float_), np.asarray(n_steps, ints), np.asarray(n_rej, ints), np.asarray(code, ints)
+
+    run_one = functools.partial(run, method.run)
+    each = functools.partial(run, method.run_each) if method.run_each else None
+    warm_up = functools.partial(method.warm_up, structure) if method.warm_up else None
 
     args = [jumps, flat0, *leaves]
     if traced:
@@ -324,7 +332,7 @@ def simulate_numba(
             jax.ShapeDtypeStruct((len(save_ts), flat0.shape[0]), float_),
             *(jax.ShapeDtypeStruct((), ints) for _ in range(3)),
         )
-        host = _batched_host(run_one, [np.ndim(x) for x in args])
+        host = _batched_host(run_one, [np.ndim(x) for x in args], each, warm_up)
         saved, n_steps, n_rej, code = jax.pure_callback(host, shape, *args, vmap_method="expand_dims")
     else:
         saved, n_steps, n_rej, code = run_one(*[np.asarray(x) for x in args])
@@ -334,7 +342,7 @@ def simulate_numba(
         num_steps=jnp.asarray(n_steps),
         num_rejected_steps=jnp.asarray(n_rej),
         result_code=jnp.asarray(code),
-        solver=NAME if cvode else "tsit5",
+        solver=method.name,
         backend="numba",
     )
 
@@ -366,4 +374,14 @@ def simulate_auto(
         return None
 
 
-__all__ = ["CACHE_DIR", "FieldStructure", "cvode_run", "numba_solve", "simulate_auto", "simulate_numba", "write_module"]
+__all__ = [
+    "CACHE_DIR",
+    "TSIT5",
+    "FieldStructure",
+    "Method",
+    "field_for",
+    "numba_solve",
+    "simulate_auto",
+    "simulate_numba",
+    "write_module",
+]

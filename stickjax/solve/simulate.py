@@ -13,7 +13,7 @@ import optimistix as optx
 from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, ArrayLike
 
-from stickjax.solve.cvode import CvodeBDF
+from stickjax.solve import cvode
 from stickjax.solve.lean import lean_loop
 from stickjax.solve.settings import (
     DEFAULT_ATOL,
@@ -206,7 +206,7 @@ def simulate(
     y0: Any = None,
     save_dt_ms: float = DEFAULT_SAVE_DT_MS,
     save_ts_ms: ArrayLike | None = None,
-    solver: dfx.AbstractSolver | CvodeBDF | Literal["auto", "cvode_bdf"] | None = None,
+    solver: dfx.AbstractSolver | cvode.CvodeBDF | Literal["auto", "cvode_bdf"] | None = None,
     rtol: float = DEFAULT_RTOL,
     atol: float = DEFAULT_ATOL,
     stepsize_controller: dfx.AbstractStepSizeController | None = None,
@@ -268,7 +268,7 @@ def simulate(
         ValueError: bad times, tolerances or step budget (before anything is traced).
     """
     if isinstance(solver, str) and solver == "cvode_bdf":
-        solver = CvodeBDF()
+        solver = cvode.CvodeBDF()
     if isinstance(solver, str):
         if solver != "auto":
             raise TypeError(f"solver must be a diffrax solver object, 'auto' or 'cvode_bdf', got {solver!r}")
@@ -280,7 +280,7 @@ def simulate(
     chosen = resolve_backend(backend, solver=solver, stepsize_controller=stepsize_controller, adjoint=adjoint)
     if solver is None:
         solver = default_solver()
-    if not isinstance(solver, (dfx.AbstractSolver, CvodeBDF)):
+    if not isinstance(solver, (dfx.AbstractSolver, cvode.CvodeBDF)):
         raise TypeError(f"solver must be a diffrax solver object such as diffrax.Tsit5(), got {solver!r}")
     if y0 is None:
         y0 = model.initial_state()
@@ -301,9 +301,9 @@ def simulate(
         from stickjax.solve import numba_loop  # auto: numba for a concrete forward run, where it can
 
         args = (model, commands, y0, t0_ms, t1_ms, save_ts, jumps, dt0_ms, rtol, atol, max_steps, float_)
-        out = (
-            numba_loop.simulate_numba(*args, solver) if chosen == "numba" else numba_loop.simulate_auto(*args, progress)
-        )
+        if chosen == "numba":  # CVODE's BDF runs on the numba field too
+            return numba_loop.simulate_numba(*args, cvode.METHOD if isinstance(solver, cvode.CvodeBDF) else None)
+        out = numba_loop.simulate_auto(*args, progress)
         if out is not None:
             return out
     assert isinstance(solver, dfx.AbstractSolver)  # cvode_bdf ran on numba (resolve_backend) above
@@ -351,8 +351,8 @@ def _simulate_auto(model: Any, commands: Any, **kwargs: Any) -> Trajectory:
             "simulate(solver='auto') decides on the finished run and needs concrete values: call it outside "
             "jit and vmap, or name a solver (sweeps fall back by themselves: SweepOptions.stiff_fallback)"
         )
-    cvode = default_stiff_solver() == "cvode_bdf" and kwargs.get("backend") in ("auto", "numba")
-    stiff = [(CvodeBDF(), "numba")] if cvode else [(dfx.Kvaerno5(), "diffrax"), (kvaerno5_newton(), "diffrax")]
+    bdf = default_stiff_solver() == "cvode_bdf" and kwargs.get("backend") in ("auto", "numba")
+    stiff = [(cvode.CvodeBDF(), "numba")] if bdf else [(dfx.Kvaerno5(), "diffrax"), (kvaerno5_newton(), "diffrax")]
     for solver, backend in stiff:  # Kvaerno5: chord stages, then Newton's (the costlier)
         if int(first.result_code) != dfx.RESULTS.successful._value:
             first = simulate(model, commands, solver=solver, **{**kwargs, "backend": backend})
