@@ -52,7 +52,8 @@ def default_stiff_solver() -> str:
     """The stiff solver a fallback takes by default (``SweepOptions(stiff_solver="auto")``,
     ``simulate(solver="auto")``): ``"cvode_bdf"`` on the CPU where numba and scikit-sundae are
     installed, else ``"kvaerno5"`` (on an accelerator Kvaerno5 runs the failed samples of a
-    sweep side by side under ``vmap``, where CVODE would run them one after another on the host)."""
+    sweep side by side under ``vmap`` on the device, where CVODE would run them on the host's
+    cores; which is faster there is not measured yet, so the accelerator keeps the diffrax path)."""
     have = all(importlib.util.find_spec(m) is not None for m in ("numba", "sksundae"))
     return "cvode_bdf" if have and jax.default_backend() == "cpu" else "kvaerno5"
 
