@@ -72,8 +72,8 @@ class SweepOptions:
     * ``"cuda"``: one numba CUDA kernel per chunk, one GPU thread per sample, with the
       model's field generated from its jaxpr (:mod:`stickjax.solve.cuda_lanes`; needs
       ``numba-cuda``, and runs in numba's CUDA simulator off the GPU);
-    * ``"auto"``: ``vmap`` for now (``numba`` for solver ``"cvode_bdf"``, whose runs go one at a
-      time through CVODE on the numba field, :mod:`stickjax.solve.cvode`). The kernel becomes the default on a single GPU once it has
+    * ``"auto"``: ``vmap`` for now (``numba`` for solver ``"cvode_bdf"``, whose runs go through CVODE
+      on the numba field, :mod:`stickjax.solve.cvode`). The kernel becomes the default on a single GPU once it has
       passed its GPU checks (``benchmarks/kernel_gpu.py``); until then it is asked for by name.
 
     ``stiff_fallback``: the samples that the explicit solver gives up on (its step budget ran
@@ -81,7 +81,7 @@ class SweepOptions:
     only those, with the implicit ``stiff_solver`` (diffrax ESDIRK, the same tolerances times
     ``stiff_tolerance_factor``, default 1; its own budget ``stiff_max_steps``; ``None``: the
     explicit run's), through ``vmap``; ``"cvode_bdf"`` is SUNDIALS CVODE's BDF method instead,
-    one sample at a time on the host on the numba field (:mod:`stickjax.solve.cvode`; no Newton
+    on the numba field, its samples on a pool of host processes (:mod:`stickjax.solve.cvode`; no Newton
     pass follows it). Kvaerno5 at the explicit run's tolerance is several
     hundred times less accurate than Tsit5 there (``studies/results/stiff_fallback_accuracy.json``;
     its Newton stages, below, some thousands of times: ``stiff_fallback_accuracy_newton.json``);
