@@ -109,3 +109,52 @@ def test_the_sweep_stiff_pass_through_cvode(fe_model):
         )
     with pytest.raises(ValueError, match="Tsitouras 5"):
         S.resolve_sweep_backend(S.SweepOptions(run=sj.RunSettings(solver="kvaerno5"), backend="numba"), 1)
+
+
+def test_a_script_without_a_main_guard_is_not_run_again_by_the_workers(tmp_path):
+    """The pool's workers are spawned: without ``__main__`` hidden meanwhile, each would run the
+    user's script again (three times here) and the pool would break."""
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+
+    script = tmp_path / "study.py"
+    script.write_text(
+        "import jax\n"
+        "jax.config.update('jax_enable_x64', True)\n"
+        "import jax.numpy as jnp\n"
+        "import stickjax as sj\n"
+        "print('TOP-LEVEL RUN', flush=True)\n"
+        f"model, _ = sj.load_params({ROOT + '/configs/params/fe.toml'!r})\n"
+        "def run(g):\n"
+        "    c = sj.FECommands(sj.Schedule.constant(g), sj.Schedule.constant(0.1))\n"
+        "    return sj.simulate(model, c, t1_ms=200.0, solver='cvode_bdf', backend='numba').num_steps\n"
+        "print('STEPS', jax.jit(jax.vmap(run))(jnp.array([0.2, 0.21, 0.22])).tolist(), flush=True)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, str(script)], cwd=tmp_path, capture_output=True, text=True, timeout=600,
+        env={**__import__("os").environ, "STICKJAX_CVODE_PROCESSES": "2"},
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.count("TOP-LEVEL RUN") == 1, out.stdout
+    assert "STEPS [" in out.stdout
+
+
+def test_a_worker_that_dies_leaves_its_run_to_this_process(tmp_path, monkeypatch):
+    import os
+
+    from stickjax.solve.lean import SUCCESS
+
+    monkeypatch.setattr(cvode, "_POOL", [])  # a pool of this test's own
+    field = tmp_path / "dying_0.py"  # dy/dt = -y here; a worker process that runs it dies
+    field.write_text(
+        f"import os\n\ndef field(t, y, p, out):\n    if os.getpid() != {os.getpid()}:\n        os._exit(3)\n"
+        "    out[0] = -y[0]\n"
+    )
+    args = (np.zeros(0), np.ones(1), 0.0, 1.0, np.array([0.0, 1.0]), np.zeros(0), 0.01, 1e-9, 1e-9, 10_000)
+    with pytest.warns(RuntimeWarning, match="worker process died"):
+        saved, steps, _, code = cvode.run_in_pool(str(field), *args)
+    assert code == SUCCESS and steps > 10
+    np.testing.assert_allclose(saved[:, 0], np.exp([0.0, -1.0]), rtol=1e-6)
+    assert not cvode._POOL  # the broken pool is dropped; the next batch makes a new one

@@ -35,6 +35,7 @@ import io
 import os
 import threading
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 import numpy as np
@@ -202,6 +203,28 @@ def _pool() -> ProcessPoolExecutor:
     return _POOL[0]
 
 
+_SUBMIT = threading.Lock()
+
+
+@contextlib.contextmanager
+def _main_hidden():
+    """``__main__`` without its file and spec while workers are spawned: a spawned worker would
+    otherwise run the user's script again (as ``__mp_main__``), and a research script without an
+    ``if __name__ == "__main__"`` guard would start its sweep anew in every worker. The workers
+    need nothing of it: they run :func:`_in_worker`, a function of this module."""
+    import sys
+
+    main = sys.modules.get("__main__")
+    saved = {k: getattr(main, k) for k in ("__file__", "__spec__") if main is not None and hasattr(main, k)}
+    try:
+        for k in saved:
+            setattr(main, k, None)
+        yield
+    finally:
+        for k, v in saved.items():
+            setattr(main, k, v)
+
+
 @functools.lru_cache(maxsize=16)
 def _field_of(module_file: str) -> Any:
     """A generated field module's ``field``, imported in a worker (compiled code from numba's cache)."""
@@ -219,7 +242,18 @@ def run_in_pool(module_file: str, *args: Any) -> tuple[np.ndarray, int, int, int
     """:func:`cvode_solve` of the field in ``module_file`` (a module written by
     :func:`stickjax.solve.numba_loop.write_module`) on the pool of worker processes; blocks
     until it is done, so that threads of this process can each wait on one run."""
-    return _pool().submit(_in_worker, module_file, *args).result()
+    with _SUBMIT, _main_hidden():  # a submit may spawn a worker
+        future = _pool().submit(_in_worker, module_file, *args)
+    try:
+        return future.result()
+    except BrokenProcessPool:  # a worker died (killed, out of memory): this run here, a new pool next
+        import warnings
+
+        with _SUBMIT:
+            if _POOL and _POOL[0] is not None and getattr(_POOL[0], "_broken", False):
+                _POOL.clear()
+        warnings.warn("a CVODE worker process died; the run is repeated in this process", RuntimeWarning, stacklevel=2)
+        return _in_worker(module_file, *args)
 
 
 #: CVODE's BDF as a method of :func:`stickjax.solve.numba_loop.simulate_numba`: one run here,
