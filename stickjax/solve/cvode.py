@@ -149,29 +149,30 @@ def _solve(field, p, y0, t0_ms, t1_ms, save_ts_ms, jumps_ms, dt0_ms, rtol, atol,
     return saved, n_steps, 0, code
 
 
-def cvode_run(
-    structure: Any, leaves: list[Any], y0: np.ndarray, t0_ms: float, t1_ms: float, save_ts_ms: np.ndarray,
-    jumps_ms: np.ndarray, dt0_ms: float, rtol: float, atol: float, max_steps: int,
-) -> tuple[np.ndarray, int, int, int]:  # fmt: skip
-    """:func:`numba_solve`'s run through CVODE's BDF method on the same generated field
-    (:func:`stickjax.solve.cvode.cvode_solve`)."""
+def _cvode_args(structure: Any, leaves: list[Any], *args: Any) -> tuple[Any, tuple]:
+    """The generated module of ``structure`` and :func:`cvode_solve`'s arguments after the field:
+    the parameter vector, then ``(y0, t0_ms, t1_ms, save_ts_ms, jumps_ms, dt0_ms, rtol, atol,
+    max_steps)`` as flat float64 arrays and Python numbers."""
+    y0, t0_ms, t1_ms, save_ts_ms, jumps_ms, dt0_ms, rtol, atol, max_steps = args
     module, layout = field_for(structure)
-    return cvode_solve(
-        module.field, layout.pack(leaves), np.asarray(y0, np.float64), float(t0_ms), float(t1_ms),
-        np.asarray(save_ts_ms, np.float64), np.asarray(jumps_ms, np.float64).reshape(-1), float(dt0_ms),
-        float(rtol), float(atol), int(max_steps),
+    as_array = lambda x: np.asarray(x, np.float64)  # noqa: E731
+    return module, (
+        layout.pack(leaves), as_array(y0), float(t0_ms), float(t1_ms), as_array(save_ts_ms),
+        as_array(jumps_ms).reshape(-1), float(dt0_ms), float(rtol), float(atol), int(max_steps),
     )  # fmt: skip
+
+
+def cvode_run(structure: Any, leaves: list[Any], *args: Any) -> tuple[np.ndarray, int, int, int]:
+    """:func:`stickjax.solve.numba_loop.numba_solve`'s run (the same arguments) through CVODE's
+    BDF method on the same generated field, in this process."""
+    module, rest = _cvode_args(structure, leaves, *args)
+    return cvode_solve(module.field, *rest)
 
 
 def cvode_pooled(structure: Any, leaves: list[Any], *args: Any) -> tuple[np.ndarray, int, int, int]:
-    """:func:`cvode_run` on the pool of worker processes (:func:`stickjax.solve.cvode.run_in_pool`)."""
-    y0, t0_ms, t1_ms, save_ts_ms, jumps_ms, dt0_ms, rtol, atol, max_steps = args
-    module, layout = field_for(structure)
-    return run_in_pool(
-        module.__file__, layout.pack(leaves), np.asarray(y0, np.float64), float(t0_ms), float(t1_ms),
-        np.asarray(save_ts_ms, np.float64), np.asarray(jumps_ms, np.float64).reshape(-1), float(dt0_ms),
-        float(rtol), float(atol), int(max_steps),
-    )  # fmt: skip
+    """:func:`cvode_run` on the pool of worker processes (:func:`run_in_pool`)."""
+    module, rest = _cvode_args(structure, leaves, *args)
+    return run_in_pool(module.__file__, *rest)
 
 
 def prepare_field(structure: Any) -> None:
