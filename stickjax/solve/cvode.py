@@ -7,7 +7,8 @@ stiff method of choice for the fast-spiking, steep-gated corners of the paramete
 diffrax's Kvaerno5 runs under ``vmap`` in lockstep with the slowest sample of its batch.
 
 * **The field** is the one :mod:`stickjax.solve.numba_loop` generates from the model's jaxpr,
-  compiled once per model structure; CVODE calls it from C for every right-hand side.
+  compiled once per model structure; CVODE calls it, through a Python callback, for every
+  right-hand side.
 * **Switch times** (a schedule's steps) end a segment: CVODE stops at the switch time
   (``tstop``) and starts afresh there, so no step straddles a discontinuity.
 * **Saved times** are read from CVODE's own interpolant of the step that passes them.
@@ -36,12 +37,13 @@ import os
 import threading
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from stickjax.solve.lean import STEP_BUDGET, STEP_UNDERFLOW, SUCCESS
-from stickjax.solve.numba_loop import Method, field_for
+from stickjax.solve.numba_loop import Method, field_for, write_module
 
 #: CVODE's Newton iterations per step and convergence failures per step (its defaults: 3 and 10)
 NONLINEAR_ITERATIONS, CONVERGENCE_FAILURES = 10, 100
@@ -229,10 +231,8 @@ def _main_hidden():
 @functools.lru_cache(maxsize=16)
 def _field_of(module_file: str) -> Any:
     """A generated field module's ``field``, imported in a worker (compiled code from numba's cache)."""
-    from stickjax.solve.numba_loop import write_module
-
-    path = os.path.abspath(module_file)
-    return write_module(open(path).read(), os.path.basename(path).rsplit("_", 1)[0]).field
+    path = Path(module_file).resolve()
+    return write_module(path.read_text(), path.name.rsplit("_", 1)[0]).field
 
 
 def _in_worker(module_file: str, *args: Any) -> tuple[np.ndarray, int, int, int]:
