@@ -158,3 +158,18 @@ def test_a_worker_that_dies_leaves_its_run_to_this_process(tmp_path, monkeypatch
     assert code == SUCCESS and steps > 10
     np.testing.assert_allclose(saved[:, 0], np.exp([0.0, -1.0]), rtol=1e-6)
     assert not cvode._POOL  # the broken pool is dropped; the next batch makes a new one
+
+
+def test_a_switch_time_ends_a_segment():
+    """dy/dt steps from 0 to 1 at t = 0.5: told the switch time, CVODE stops there and starts
+    afresh, and y(1) = 0.5 to rounding; stepping through the step costs it more steps."""
+
+    def field(t, y, p, out):
+        out[0] = 1.0 if t >= 0.5 else 0.0
+
+    args = (np.zeros(0), np.zeros(1), 0.0, 1.0, np.array([0.0, 0.5, 1.0]))
+    told = cvode.cvode_solve(field, *args, np.array([0.5]), 0.01, 1e-9, 1e-9, 100_000)
+    blind = cvode.cvode_solve(field, *args, np.zeros(0), 0.01, 1e-9, 1e-9, 100_000)
+    assert told[3] == blind[3] == 0
+    assert abs(told[0][-1, 0] - 0.5) < 1e-12 and told[0][1, 0] == 0.0
+    assert blind[1] > told[1]

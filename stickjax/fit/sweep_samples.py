@@ -182,9 +182,8 @@ def resolve_sweep_backend(options: SweepOptions, n_devices: int) -> str:
                 f"sweep backend 'numba' runs Tsitouras 5(4) or cvode_bdf only, not solver {options.run.solver!r}; "
                 "use 'vmap'"
             )
-        resolve_backend(
-            "numba", solver=None if tsit5 else solver
-        )  # raises, with the install line, where numba (or sksundae) is missing
+        # raises, with the install line, where numba (or, for cvode_bdf, scikit-sundae) is missing
+        resolve_backend("numba", solver=None if tsit5 else solver)
         return "numba"
     if options.backend in ("kernel", "cuda"):
         name = options.backend

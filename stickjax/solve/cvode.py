@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import dataclasses
 import functools
 import io
 import os
@@ -57,19 +58,11 @@ MAX_RESTARTS = 10
 NAME = "cvode_bdf"
 
 
+@dataclasses.dataclass(frozen=True)
 class CvodeBDF:
     """The solver ``"cvode_bdf"`` as an object (``RunSettings(solver="cvode_bdf").make_solver()``),
     for :func:`stickjax.simulate`'s ``solver`` argument: CVODE's BDF method on the numba field.
     It holds no settings: the tolerances and step budget are ``simulate``'s."""
-
-    def __eq__(self, other: object) -> bool:
-        return isinstance(other, CvodeBDF)
-
-    def __hash__(self) -> int:
-        return hash(NAME)
-
-    def __repr__(self) -> str:
-        return "CvodeBDF()"
 
 
 #: scikit-sundae prints SUNDIALS's error messages (a step it gives up on, before a restart) with
@@ -251,7 +244,7 @@ def run_in_pool(module_file: str, *args: Any) -> tuple[np.ndarray, int, int, int
         import warnings
 
         with _SUBMIT:
-            if _POOL and _POOL[0] is not None and getattr(_POOL[0], "_broken", False):
+            if _POOL and getattr(_POOL[0], "_broken", False):
                 _POOL.clear()
         warnings.warn("a CVODE worker process died; the run is repeated in this process", RuntimeWarning, stacklevel=2)
         return _in_worker(module_file, *args)

@@ -54,8 +54,13 @@ def default_stiff_solver() -> str:
     installed, else ``"kvaerno5"`` (on an accelerator Kvaerno5 runs the failed samples of a
     sweep side by side under ``vmap`` on the device, where CVODE would run them on the host's
     cores; which is faster there is not measured yet, so the accelerator keeps the diffrax path)."""
-    have = all(importlib.util.find_spec(m) is not None for m in ("numba", "sksundae"))
-    return "cvode_bdf" if have and jax.default_backend() == "cpu" else "kvaerno5"
+    return "cvode_bdf" if not _cvode_missing() and jax.default_backend() == "cpu" else "kvaerno5"
+
+
+def _cvode_missing() -> list[tuple[str, str]]:
+    """The modules solver ``"cvode_bdf"`` needs that are not installed: ``(module, pip name)``."""
+    needs = (("numba", "numba>=0.68"), ("sksundae", "scikit-sundae>=1.2"))
+    return [(m, dist) for m, dist in needs if importlib.util.find_spec(m) is None]
 
 
 #: the solvers of :data:`SolverName`, each made by calling it
@@ -230,9 +235,10 @@ def _cvode_backend(backend: Backend, stepsize_controller: Any, adjoint: Any) -> 
         raise ValueError(f"solver 'cvode_bdf' runs on backend 'numba' (or 'auto'), not {backend!r}")
     if stepsize_controller is not None or adjoint is not None:
         raise ValueError("solver 'cvode_bdf' has CVODE's own step control and no adjoint: pass neither")
-    for module, dist in (("numba", "numba>=0.68"), ("sksundae", "scikit-sundae>=1.2")):
-        if importlib.util.find_spec(module) is None:
-            raise ValueError(f"solver 'cvode_bdf' needs {module}: pip install 'stickjax[cpu]' (or {dist})")
+    missing = _cvode_missing()
+    if missing:
+        module, dist = missing[0]
+        raise ValueError(f"solver 'cvode_bdf' needs {module}: pip install 'stickjax[cpu]' (or {dist})")
     return "numba"
 
 

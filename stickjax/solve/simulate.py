@@ -234,8 +234,8 @@ def simulate(
             it gives up (its step budget, or a step size that collapsed), the same run again
             with CVODE's BDF (on the CPU with numba and scikit-sundae, backend auto or numba),
             else Kvaerno5, then its Newton stages, at the same tolerances and budget; the
-            trajectory's ``solver`` names the last. It
-            decides on the finished run: concrete values only (not under ``jit`` or ``vmap``).
+            trajectory's ``solver`` names the last. It decides on the finished run: concrete
+            values only (not under ``jit`` or ``vmap``).
             ``"cvode_bdf"``: SUNDIALS CVODE's BDF method on the numba field (backend ``"numba"``;
             :mod:`stickjax.solve.cvode`).
         rtol: relative tolerance of the default PID controller (ignored when
