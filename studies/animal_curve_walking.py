@@ -4,6 +4,11 @@ driven by the calibrated leg, on the body measured from 00_32 with the paper's 1
 femur and tibia (:func:`stickjax.mjx.animal_replay.animal_curve_walking`).
 
     python studies/animal_curve_walking.py [--data-root ROOT] [--tarsus none rigid:-60 compliant:-60 configs/replay_recorded.toml]
+        [--grip-by-stance] [--others slide|grip|recorded]
+
+``--others`` (:data:`stickjax.mjx.animal_replay.OTHER_LEGS`): the four other legs hold their
+recorded median angles and slide (the default, the reconstructed body's scenario) or grip, or
+step as recorded on 00_32 at the model's pace, gripping in their recorded stance.
 
 Writes ``studies/results/animal_curve_walking/curve_walking.json`` and ``paths.png``: per foot
 variant, T8's criteria (heading ratio, phase-averaged stride path ratio, radii), the arc
@@ -28,12 +33,17 @@ from stickjax.app.records import versions, write_json  # noqa: E402
 from stickjax.app.replay_job import foot_variant  # noqa: E402
 from stickjax.io.recordings import DATASET, data_root  # noqa: E402
 from stickjax.mjx.animal_body import LEGS, load_animal_body, read_kinematics  # noqa: E402
-from stickjax.mjx.animal_replay import animal_curve_walking, posture_of  # noqa: E402
+from stickjax.mjx.animal_replay import OTHER_LEGS, animal_curve_walking, posture_of  # noqa: E402
 from stickjax.mjx.curve_walking import TURNS, CurveWalking  # noqa: E402
 from stickjax.mjx.recorded_walking import load_six_legs  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 BODY_TRIAL = "Animal12_110415_00_32"
+OTHERS_TEXT = {
+    "slide": "hold their recorded median angles and slide",
+    "grip": "hold their recorded median angles and grip",
+    "recorded": f"step as recorded on {BODY_TRIAL}, time-scaled to the model's period, gripping in their recorded stance",
+}
 
 
 def main() -> None:
@@ -51,6 +61,7 @@ def main() -> None:
         action="store_true",
         help="the middle feet grip only in the model's stance (default: always)",
     )
+    ap.add_argument("--others", choices=OTHER_LEGS, default="slide", help="what the four other legs do")
     args = ap.parse_args()
     root = data_root(args.data_root)
     mat = root / DATASET / "mat" / f"{BODY_TRIAL}.mat"
@@ -66,7 +77,9 @@ def main() -> None:
     rows, results = {}, {}
     for variant in args.tarsus:
         options = foot_variant(variant)
-        result, legs, metrics = animal_curve_walking(model, body, posture, setup, options, args.grip_by_stance)
+        result, legs, metrics = animal_curve_walking(
+            model, body, posture, setup, options, args.grip_by_stance, args.others, trial
+        )
         period_s = legs["period_ms"] / 1000.0
         per_step = {turn: metrics[turn]["heading_change_deg"] / (setup.turn_steps + 1) for turn in TURNS}
         straight_per_step = {
@@ -98,9 +111,15 @@ def main() -> None:
             "study": "animal_curve_walking",
             "date": datetime.date.today().isoformat(),
             "versions": versions(),
-            "body": f"measured on {BODY_TRIAL}.mat, middle femur and tibia 12 mm (published); the other legs "
-            "hold their recorded median angles and slide",
-            "scenario": {"forward_steps": 3, "turn_steps": 6, "after_steps": 2, "grip_by_stance": args.grip_by_stance},
+            "body": f"measured on {BODY_TRIAL}.mat, middle femur and tibia 12 mm (published); the other legs: "
+            + OTHERS_TEXT[args.others],
+            "scenario": {
+                "forward_steps": 3,
+                "turn_steps": 6,
+                "after_steps": 2,
+                "grip_by_stance": args.grip_by_stance,
+                "other_legs": args.others,
+            },  # fmt: skip
             "legs": list(LEGS),
             "variants": rows,
         },

@@ -244,6 +244,19 @@ def test_curve_walking_on_the_animal_uses_the_papers_middle_legs_and_drives_only
     # ThC = 90° − α: α = 60° is a protraction of 30°, left legs mirrored (hinge = −protraction)
     assert np.rad2deg(q[0, 0, LEGS.index("RM"), 0]) == pytest.approx(30.0)
     assert np.rad2deg(q[0, 0, LEGS.index("LM"), 0]) == pytest.approx(-(90.0 - 110.0))
+    # the other four legs grip when asked, or take recorded legs and their stance
+    _, gripping = curve_walking_hinges(legs, cw, grip_by_stance=True, others="grip")
+    assert gripping.sum() == grip.sum() + 2 * n * 4
+    rec = (np.full((n, 30), 0.1), np.tile(np.arange(n)[:, None] % 2, (1, 6)).astype(float))
+    q_rec, g_rec = curve_walking_hinges(legs, cw, grip_by_stance=True, others="recorded", recorded=rec)
+    front = LEGS.index("LF")
+    np.testing.assert_array_equal(q_rec.reshape(2, n, 6, 5)[:, :, front], 0.1)
+    np.testing.assert_array_equal(g_rec[:, :, front], [rec[1][:, front]] * 2)
+    np.testing.assert_array_equal(q_rec.reshape(2, n, 6, 5)[:, :, LEGS.index("RM")], q[:, :, LEGS.index("RM")])
+    with pytest.raises(ValueError, match="recorded legs"):
+        curve_walking_hinges(legs, cw, others="recorded")
+    with pytest.raises(ValueError, match="others must be one of"):
+        curve_walking_hinges(legs, cw, others="walk")
 
 
 def test_a_trial_without_supination_columns_is_refused_by_the_animals_body(animal):
@@ -389,3 +402,30 @@ def test_a_foot_variant_is_a_tarsus_or_the_grip_of_a_replay_job():
         foot_variant("rigid:steep")
     with pytest.raises(ValueError, match="no \\[animal\\] table"):
         foot_variant(str(Path(__file__).resolve().parents[1] / "configs" / "replay_reconstructed.toml"))
+
+
+def test_recorded_legs_step_at_the_models_pace_in_phase_and_without_a_seam():
+    """A made-up recording of 6 legs, period 800 ms, the right middle leg's touchdowns at
+    100 + 800 k ms: resampled to a 500 ms period, the stance flags repeat every 500 ms, the right
+    middle leg touches down where asked, and the looped angles never jump at the seam."""
+    from stickjax.mjx.animal_replay import recorded_other_legs, step_period_s
+
+    t_s = np.arange(0.0, 5.0, 0.005)
+    phase = np.mod(t_s * 1000.0 - 100.0, 800.0) / 800.0  # 0 at each touchdown
+    stance = np.tile((phase < 0.6)[:, None], (1, 6)).astype(float)
+    hinges = (
+        np.tile(np.sin(2 * np.pi * phase)[:, None], (1, 30)) + np.linspace(0, 0.5, t_s.size)[:, None]
+    )  # a drift too
+    assert step_period_s(stance, t_s) == pytest.approx(0.8)
+    t_ms = np.arange(0.0, 6000.0, 5.0)
+    h, st = recorded_other_legs(hinges, stance, t_s, 500.0, t_ms, touchdown_ms=250.0)
+    assert h.shape == (t_ms.size, 30) and st.shape == (t_ms.size, 6)
+    rm = 4
+    onsets = t_ms[np.flatnonzero(np.diff(st[:, rm]) > 0) + 1]
+    np.testing.assert_allclose(np.mod(onsets - 250.0 + 5.0, 500.0), 5.0, atol=5.0)  # every 500 ms from 250 ms
+    assert onsets[0] == pytest.approx(250.0, abs=5.0)
+    # six recorded periods are looped (4.8 s from the first touchdown): the drift of 0.5 over
+    # the recording would jump back by about 0.48 at the seam without the blend
+    assert np.max(np.abs(np.diff(h[:, 0]))) < 0.1
+    with pytest.raises(DataError, match="too short"):  # touchdowns at 100 and 900 ms, the first within the blend
+        recorded_other_legs(hinges[:190], stance[:190], t_s[:190], 500.0, t_ms, 250.0, blend_ms=150.0)

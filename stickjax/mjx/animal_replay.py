@@ -169,7 +169,69 @@ def curve_walking_body(body: AnimalBody) -> tuple[AnimalBody, dict[str, str]]:
     return dataclasses.replace(body, legs=legs, provenance={**body.provenance, **prov}), prov
 
 
-def curve_walking_hinges(legs: dict, body: AnimalBody, grip_by_stance: bool = False) -> tuple[np.ndarray, np.ndarray]:
+#: What the four legs other than the middle ones do in curve walking on the animal's body:
+#: hold their recorded median angles and slide (``"slide"``, the reconstructed body's scenario),
+#: hold them and grip (``"grip"``), or step as recorded (``"recorded"``,
+#: :func:`recorded_other_legs`), gripping in their recorded stance.
+OTHER_LEGS = ("slide", "grip", "recorded")
+
+
+def step_period_s(stance: np.ndarray, t_s: np.ndarray) -> float:
+    """A recording's step period (s): the median interval between touchdowns (stance onsets)
+    over all its legs (``stance [frame, leg]``)."""
+    st = np.asarray(stance, bool)
+    t_s = np.asarray(t_s, float)
+    gaps = np.concatenate([np.diff(t_s[np.flatnonzero(~st[:-1, i] & st[1:, i]) + 1]) for i in range(st.shape[1])])
+    if gaps.size == 0:
+        raise DataError("no leg touches down twice in the gait flags, so there is no step period")
+    return float(np.median(gaps))
+
+
+def recorded_other_legs(
+    hinges_rad: np.ndarray,
+    stance: np.ndarray,
+    t_s: np.ndarray,
+    period_ms: float,
+    t_ms: np.ndarray,
+    touchdown_ms: float,
+    blend_ms: float = 50.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Recorded legs stepping at the model's pace: a recording's ``hinges_rad [frame, 30]``
+    (:func:`trial_hinges_rad`) and ``stance [frame, 6]`` at times ``t_s``, resampled at the
+    frame times ``t_ms`` (ms).
+
+    Time is scaled so that the recording's step period (:func:`step_period_s`) becomes
+    ``period_ms``, and the recorded right middle leg's first touchdown (after ``blend_ms``)
+    falls at ``touchdown_ms`` (the model's right middle leg's), so that every leg keeps its
+    recorded phase to the middle legs. The recording is looped over a whole number of step
+    periods, its angles blended linearly into the loop's start over the last ``blend_ms`` of
+    recorded time, so that no hinge jumps at the seam. Stance flags are the nearest recorded
+    frame's.
+    """
+    t_rec_ms = np.asarray(t_s, float) * 1000.0
+    st = np.asarray(stance, bool)
+    period_rec_ms = step_period_s(st, t_s) * 1000.0
+    rm = BODY_LEGS.index("RM")
+    onsets = t_rec_ms[np.flatnonzero(~st[:-1, rm] & st[1:, rm]) + 1]
+    onsets = onsets[onsets >= t_rec_ms[0] + blend_ms]
+    n_loop = int((t_rec_ms[-1] - onsets[0]) // period_rec_ms) if onsets.size else 0
+    if n_loop < 1:
+        raise DataError("the recording is too short to loop one step of the right middle leg")
+    s0, loop = float(onsets[0]), n_loop * period_rec_ms
+    s = s0 + np.mod((np.asarray(t_ms, float) - touchdown_ms) * (period_rec_ms / period_ms), loop)
+    at = lambda x: np.stack([np.interp(x, t_rec_ms, h) for h in np.asarray(hinges_rad).T], axis=1)  # noqa: E731
+    lam = np.clip((s - (s0 + loop - blend_ms)) / blend_ms, 0.0, 1.0)[:, None]
+    nearest = np.clip(np.searchsorted(t_rec_ms, s), 0, t_rec_ms.size - 1)
+    return (1.0 - lam) * at(s) + lam * at(s - loop), st[nearest].astype(float)
+
+
+def curve_walking_hinges(
+    legs: dict,
+    body: AnimalBody,
+    grip_by_stance: bool = False,
+    others: str = "slide",
+    recorded: tuple[np.ndarray, np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """``(hinges [2, frame, 30], grip [2, frame, 6])`` for turns A and B of
     :func:`stickjax.mjx.curve_walking.middle_leg_angles` on the animal's body.
 
@@ -178,9 +240,15 @@ def curve_walking_hinges(legs: dict, body: AnimalBody, grip_by_stance: bool = Fa
     supination held at the leg's recorded median and CTr split at the median coxa levation;
     they grip throughout, or with ``grip_by_stance`` only while the model puts them in stance
     (the grip, its adhesion and its hold then follow the model's stance, as the gait file's in
-    a recorded replay; docs/replay.md compares both). The other four legs hold their recorded
-    median angles and slide, as in the reconstructed body's scenario.
+    a recorded replay; docs/replay.md compares both). The other four legs do what ``others``
+    says (:data:`OTHER_LEGS`): hold their recorded median angles and slide, as in the
+    reconstructed body's scenario, or grip; or take ``recorded`` (:func:`recorded_other_legs`)
+    and grip in its stance.
     """
+    if others not in OTHER_LEGS:
+        raise ValueError(f"others must be one of {OTHER_LEGS}, got {others!r}")
+    if (others == "recorded") != (recorded is not None):
+        raise ValueError("others='recorded' takes the recorded legs (recorded_other_legs), and only it does")
     from stickjax.mjx.body import BodyGeometry, model_to_recorded
     from stickjax.mjx.curve_walking import TURNS
 
@@ -188,7 +256,12 @@ def curve_walking_hinges(legs: dict, body: AnimalBody, grip_by_stance: bool = Fa
     hinges = np.zeros((len(TURNS), n, 6, 5))
     grip = np.zeros((len(TURNS), n, 6))
     for i, leg in enumerate(LEGS):
-        hinges[:, :, i] = recorded_to_hinges_rad(leg, np.asarray(body.legs[leg].median_angles_deg))
+        if recorded is None:
+            hinges[:, :, i] = recorded_to_hinges_rad(leg, np.asarray(body.legs[leg].median_angles_deg))
+            grip[:, :, i] = float(others == "grip")
+        else:
+            hinges[:, :, i] = recorded[0][None, :, 5 * i : 5 * i + 5]
+            grip[:, :, i] = recorded[1][None, :, i]
     for b, turn in enumerate(TURNS):
         for leg, key in (("LM", f"left_{turn}"), ("RM", "right")):
             a = legs[key]
@@ -207,10 +280,13 @@ def animal_curve_walking(
     setup=None,
     options: AnimalModelOptions = AnimalModelOptions(),
     grip_by_stance: bool = False,
+    others: str = "slide",
+    trial: SixLegTrial | None = None,
 ):
     """Curve walking (:mod:`stickjax.mjx.curve_walking`, T8) on the animal's body with the
-    paper's middle legs (:func:`curve_walking_body`; their grip as in
-    :func:`curve_walking_hinges`); returns ``(result, legs, metrics)`` with
+    paper's middle legs (:func:`curve_walking_body`; their grip and the other legs as in
+    :func:`curve_walking_hinges`; ``others="recorded"`` steps them as in ``trial``, at the
+    model's pace: :func:`recorded_other_legs`); returns ``(result, legs, metrics)`` with
     :func:`stickjax.mjx.curve_walking.turn_metrics`."""
     from stickjax.mjx.curve_walking import CurveWalking, middle_leg_angles, turn_metrics
 
@@ -218,7 +294,17 @@ def animal_curve_walking(
     run = ReplayOptions(timestep_s=options.timestep_s, substeps=int(round(FRAME_DT_S / options.timestep_s)))
     legs = middle_leg_angles(model, setup, run.frame_dt_s * 1000.0)
     cw_body, _ = curve_walking_body(body)
-    hinges, grip = curve_walking_hinges(legs, cw_body, grip_by_stance)
+    recorded = None
+    if others == "recorded":
+        if trial is None:
+            raise ValueError("others='recorded' needs the recorded trial")
+        right = np.asarray(legs["stance_right"], bool)
+        onsets = np.flatnonzero(~right[:-1] & right[1:]) + 1
+        touchdown_ms = float(legs["t_ms"][onsets[0]]) if onsets.size else 0.0
+        recorded = recorded_other_legs(
+            trial_hinges_rad(trial, body), trial.stance, trial.t_s, legs["period_ms"], legs["t_ms"], touchdown_ms
+        )
+    hinges, grip = curve_walking_hinges(legs, cw_body, grip_by_stance, others, recorded)
     result = replay_hinges(hinges, grip, replay_body(cw_body, posture, options), run)
     return result, legs, turn_metrics(result, legs)
 
@@ -227,6 +313,9 @@ __all__ = [
     "animal_curve_walking",
     "curve_walking_body",
     "curve_walking_hinges",
+    "OTHER_LEGS",
+    "recorded_other_legs",
+    "step_period_s",
     "measured_body",
     "Posture",
     "posture_of",
