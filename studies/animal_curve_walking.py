@@ -24,6 +24,7 @@ import json
 from pathlib import Path
 
 import jax
+import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
@@ -82,6 +83,12 @@ def main() -> None:
         )
         period_s = legs["period_ms"] / 1000.0
         per_step = {turn: metrics[turn]["heading_change_deg"] / (setup.turn_steps + 1) for turn in TURNS}
+        # the realism check on the scenario's own straight walk: heading change per step before each command
+        before = {}
+        for b, turn in enumerate(TURNS):
+            on_ms = legs["commands_ms"][turn][0]
+            k = int(np.searchsorted(result.t_s * 1000.0, on_ms))
+            before[turn] = float(result.heading_deg[b, k] - result.heading_deg[b, 0]) / (on_ms / legs["period_ms"])
         straight_per_step = {
             r["trial"]: {
                 "replay_deg_per_step": r["sim_heading_change_deg"] / (r["duration_s"] / period_s),
@@ -93,6 +100,7 @@ def main() -> None:
         rows[variant] = {
             **metrics,
             "heading_change_per_step_deg": per_step,
+            "forward_walk_before_the_command_deg_per_step": before,
             "straight_walk_per_step_deg": straight_per_step,
             "period_ms": legs["period_ms"],
         }
@@ -140,7 +148,7 @@ def figure(results, path: Path) -> None:
         ax.set(title=f"tarsus {variant}", xlabel="x (mm)", ylabel="y (mm)")
         ax.set_aspect("equal", adjustable="datalim")
         ax.legend(fontsize=8)
-    fig.suptitle("Curve walking on the animal's body (middle femur/tibia 12 mm)")
+    fig.suptitle("Curve walking on the animal's body (middle femur/tibia 12 mm)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
