@@ -52,8 +52,8 @@ from stickjax.io.job_files import load_fit_job  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def setup(synthetic: bool):
-    job = load_fit_job(ROOT / "configs" / "fit_fti.toml")
+def setup(synthetic: bool, sets: list[str] | None = None):
+    job = load_fit_job(ROOT / "configs" / "fit_fti.toml", sets or [])
     model, _ = job.load_model()
     if data_available(job.data_root) and not synthetic:
         trials, source = load_trial_legs(job.fit, job.data_root), "recorded"
@@ -181,6 +181,10 @@ def main(argv=None) -> int:
     parser.add_argument("--gradient-only", action="store_true", help="run only the gradient arm (print its curve)")
     parser.add_argument("--arms", default="lm,adam,cmaes", help="which arms to run, of lm, adam and cmaes")
     parser.add_argument("--lm-steps", type=int, default=40, help="the least-squares arm's step budget")
+    parser.add_argument(
+        "--set", dest="sets", action="append", default=[],
+        help="a job override for both arms, as in `stickjax fit --set` (say 'solver.backend=\"numba\"')",
+    )  # fmt: skip
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "cmaes_vs_gradient.json"))
     a = parser.parse_args(argv)
     try:
@@ -190,7 +194,7 @@ def main(argv=None) -> int:
         return 2
     commit = git_state(ROOT)  # the code that runs, read before the arms (they take minutes)
     arms = set(a.arms.split(","))
-    job, subject, data, args, static, levels, source = setup(a.synthetic)
+    job, subject, data, args, static, levels, source = setup(a.synthetic, a.sets)
     lm = None
     if "lm" in arms and not a.gradient_only:
         lm = lm_arm(job, subject, data, args, levels, a.lm_steps)
@@ -214,6 +218,8 @@ def main(argv=None) -> int:
         "machine": fit_sweep.machine_info(),
         "nevergrad": nevergrad.__version__,
         "loss": "joint NLL + priors of configs/fit_fti.toml",
+        "job_overrides": a.sets,
+        "solver_backend": job.options.run.backend,
         "data": source,
         "trials": [d.label for d in data],
         "n_free": int(
