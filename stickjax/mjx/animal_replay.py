@@ -16,6 +16,7 @@ foot's slip per stance (mm, horizontal) and how often its stance flag agrees wit
 from __future__ import annotations
 
 import dataclasses
+from typing import Literal, get_args
 
 import numpy as np
 
@@ -173,7 +174,14 @@ def curve_walking_body(body: AnimalBody) -> tuple[AnimalBody, dict[str, str]]:
 #: hold their recorded median angles and slide (``"slide"``, the reconstructed body's scenario),
 #: hold them and grip (``"grip"``), or step as recorded (``"recorded"``,
 #: :func:`recorded_other_legs`), gripping in their recorded stance.
-OTHER_LEGS = ("slide", "grip", "recorded")
+OtherLegs = Literal["slide", "grip", "recorded"]
+OTHER_LEGS: tuple[str, ...] = get_args(OtherLegs)
+
+
+def touchdown_frames(flags: np.ndarray) -> np.ndarray:
+    """The frames where a leg's stance flags (``[frame]``) switch on."""
+    f = np.asarray(flags, bool)
+    return np.flatnonzero(~f[:-1] & f[1:]) + 1
 
 
 def step_period_s(stance: np.ndarray, t_s: np.ndarray) -> float:
@@ -181,7 +189,7 @@ def step_period_s(stance: np.ndarray, t_s: np.ndarray) -> float:
     over all its legs (``stance [frame, leg]``)."""
     st = np.asarray(stance, bool)
     t_s = np.asarray(t_s, float)
-    gaps = np.concatenate([np.diff(t_s[np.flatnonzero(~st[:-1, i] & st[1:, i]) + 1]) for i in range(st.shape[1])])
+    gaps = np.concatenate([np.diff(t_s[touchdown_frames(st[:, i])]) for i in range(st.shape[1])])
     if gaps.size == 0:
         raise DataError("no leg touches down twice in the gait flags, so there is no step period")
     return float(np.median(gaps))
@@ -212,7 +220,7 @@ def recorded_other_legs(
     st = np.asarray(stance, bool)
     period_rec_ms = step_period_s(st, t_s) * 1000.0
     rm = BODY_LEGS.index("RM")
-    onsets = t_rec_ms[np.flatnonzero(~st[:-1, rm] & st[1:, rm]) + 1]
+    onsets = t_rec_ms[touchdown_frames(st[:, rm])]
     onsets = onsets[onsets >= t_rec_ms[0] + blend_ms]
     n_loop = int((t_rec_ms[-1] - onsets[0]) // period_rec_ms) if onsets.size else 0
     if n_loop < 1:
@@ -229,7 +237,7 @@ def curve_walking_hinges(
     legs: dict,
     body: AnimalBody,
     grip_by_stance: bool = False,
-    others: str = "slide",
+    others: OtherLegs = "slide",
     recorded: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """``(hinges [2, frame, 30], grip [2, frame, 6])`` for turns A and B of
@@ -280,7 +288,7 @@ def animal_curve_walking(
     setup=None,
     options: AnimalModelOptions = AnimalModelOptions(),
     grip_by_stance: bool = False,
-    others: str = "slide",
+    others: OtherLegs = "slide",
     trial: SixLegTrial | None = None,
 ):
     """Curve walking (:mod:`stickjax.mjx.curve_walking`, T8) on the animal's body with the
@@ -298,11 +306,10 @@ def animal_curve_walking(
     if others == "recorded":
         if trial is None:
             raise ValueError("others='recorded' needs the recorded trial")
-        right = np.asarray(legs["stance_right"], bool)
-        onsets = np.flatnonzero(~right[:-1] & right[1:]) + 1
+        onsets = touchdown_frames(legs["stance_right"])
         touchdown_ms = float(legs["t_ms"][onsets[0]]) if onsets.size else 0.0
         recorded = recorded_other_legs(
-            trial_hinges_rad(trial, body), trial.stance, trial.t_s, legs["period_ms"], legs["t_ms"], touchdown_ms
+            trial_hinges_rad(trial, cw_body), trial.stance, trial.t_s, legs["period_ms"], legs["t_ms"], touchdown_ms
         )
     hinges, grip = curve_walking_hinges(legs, cw_body, grip_by_stance, others, recorded)
     result = replay_hinges(hinges, grip, replay_body(cw_body, posture, options), run)
@@ -314,8 +321,10 @@ __all__ = [
     "curve_walking_body",
     "curve_walking_hinges",
     "OTHER_LEGS",
+    "OtherLegs",
     "recorded_other_legs",
     "step_period_s",
+    "touchdown_frames",
     "measured_body",
     "Posture",
     "posture_of",
