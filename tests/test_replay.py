@@ -277,6 +277,13 @@ def test_the_hold_keeps_a_gripping_foot_within_its_slip_distance():
         return np.max(np.hypot(*np.moveaxis(feet[:, -1] - feet[:, 1], -1, 0)), axis=1), r
 
     (free, half), r = travel_mm([0.0, 0.5])
+    # each hinge's own stray: the largest is the replay's, and a held middle leg's swing strays
+    # most in one of the middle legs' hinges (hinge order: LEGS, their hinges in turn)
+    by_hinge = r.tracking_error_by_hinge_deg
+    assert by_hinge.shape == (2, angles.shape[2] * angles.shape[3])
+    np.testing.assert_array_equal(by_hinge.max(axis=1), r.tracking_error_deg)
+    per_leg = angles.shape[3]
+    assert int(np.argmax(by_hinge[1])) // per_leg in middle, by_hinge[1].reshape(-1, per_leg).round(2)
     # slip 0 in a batch with holds: no hold (a model without the hold's equalities, compiled
     # for the tests beside this one, moves the body the same)
     plain = replay(angles, stance, GEOM)

@@ -47,6 +47,9 @@ class ReplayResult:
         heading_deg: yaw of the thorax, unwrapped, 0 = the start direction (+x), positive = left.
         contact: ``[batch, frame, 6]`` foot touching the ground (legs in :data:`LEGS` order).
         tracking_error_deg: ``[batch]`` largest |hinge − prescribed| over all hinges and frames.
+        tracking_error_by_hinge_deg: ``[batch, hinge]`` the same for each hinge alone (hinge
+            order of the angles given; ``None`` where the result was built without it), to say
+            which joint a failed replay could not follow.
         ok: ``[batch]`` finite, not diverged (height within bounds) and tracked (error below
             ``ReplayOptions.max_tracking_error_deg``); a failed scenario is kept (NaN-free zeros are
             not substituted) and listed in ``failed``.
@@ -66,6 +69,7 @@ class ReplayResult:
     pitch_deg: np.ndarray | None = None
     roll_deg: np.ndarray | None = None
     feet_mm: np.ndarray | None = None  # [batch, frame, 6, 3] foot sites, world frame
+    tracking_error_by_hinge_deg: np.ndarray | None = None  # [batch, hinge]
 
     def scenario(self, i: int) -> ReplayResult:
         """Scenario ``i`` alone, as a batch of one."""
@@ -222,7 +226,7 @@ def replay_hinges(
             bar.update(min(chunk, batch - start))
     if bar is not None:
         bar.close()
-    x, y, z, yaw, pitch, roll, contact, err, ok, feet = (np.concatenate(v) for v in zip(*parts))  # NumPy from here
+    x, y, z, yaw, pitch, roll, contact, err, ok, feet, err_by_hinge = (np.concatenate(v) for v in zip(*parts))
     yaw = np.unwrap(yaw, axis=1)
     return ReplayResult(
         t_s=np.arange(q.shape[1]) * options.frame_dt_s,
@@ -236,6 +240,7 @@ def replay_hinges(
         pitch_deg=np.rad2deg(pitch),
         roll_deg=np.rad2deg(roll),
         feet_mm=feet if options.record_feet else None,
+        tracking_error_by_hinge_deg=np.rad2deg(err_by_hinge),
     )
 
 

@@ -156,7 +156,8 @@ def compiled_replay(spec: ReplayBody, options: ReplayOptions):
     """The batched replay of ``spec`` with ``options``: ``run(angles_rad, grip, grip_friction,
     adhesion, hold_slip, hold_time_constant)`` on ``[scenario, frame, ...]`` inputs (the force in
     the model's g·mm/s², the slip in mm, the time constant in s) gives NumPy ``(x, y, z, yaw,
-    pitch, roll, contact, err, ok, feet)``. The hold's equalities are in the model only where
+    pitch, roll, contact, err, ok, feet, err_by_hinge)`` (``err``: the largest stray of any hinge;
+    ``err_by_hinge [scenario, hinge]``: each hinge's own, in radians). The hold's equalities are in the model only where
     ``spec.hold_slip_mm > 0``. It steps ``options.window_frames`` frames per compiled call, so
     that on the CPU one compile (per body, engine settings and number of scenarios) serves every
     trial length (cached; :func:`replay_hinges` passes the grip as an input)."""
@@ -250,7 +251,7 @@ def compiled_replay(spec: ReplayBody, options: ReplayOptions):
             q = d.qpos
             yaw = q[body[3]]
             foot_z = d.site_xpos[foot_sites, 2]
-            err = jnp.max(jnp.abs(q[qadr] - a1))
+            err = jnp.abs(q[qadr] - a1)  # each hinge's stray from its target at the frame's end
             c = d.site_xpos[centre]
             feet = d.site_xpos[foot_sites] if options.record_feet else jnp.zeros((0, 3))
             return state, (c[0], c[1], c[2], yaw, q[body[4]], q[body[5]], foot_z < radius + 0.05, err, feet)
@@ -285,9 +286,10 @@ def compiled_replay(spec: ReplayBody, options: ReplayOptions):
         pitch, roll, contact = first(0.0, pitch), first(0.0, roll), first(False, contact)
         feet = np.concatenate([feet[:, :1], feet], axis=1)  # frame 0: the first step's (the start is not stepped)
         finite = np.all(np.isfinite(x) & np.isfinite(y) & np.isfinite(z) & np.isfinite(yaw), axis=1)
-        err = np.max(err, axis=1)
+        err_by_hinge = np.max(err, axis=1)
+        err = np.max(err_by_hinge, axis=1)
         ok = finite & np.all(z < options.max_height_factor * h0, axis=1) & np.all(z > 0.0, axis=1)
         ok = ok & (err < max_err_rad)
-        return x, y, z, yaw, pitch, roll, contact, err, ok, feet
+        return x, y, z, yaw, pitch, roll, contact, err, ok, feet, err_by_hinge
 
     return run
