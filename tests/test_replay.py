@@ -284,6 +284,10 @@ def test_the_hold_keeps_a_gripping_foot_within_its_slip_distance():
     np.testing.assert_array_equal(by_hinge.max(axis=1), r.tracking_error_deg)
     per_leg = angles.shape[3]
     assert int(np.argmax(by_hinge[1])) // per_leg in middle, by_hinge[1].reshape(-1, per_leg).round(2)
+    worst = r.worst_hinges(1, n=2)
+    assert worst[0] == (r.hinge_names[int(np.argmax(by_hinge[1]))], by_hinge[1].max())
+    assert worst[0][0][:2] in ("LM", "RM") and worst[0][1] >= worst[1][1]
+    assert r.scenario(1).hinge_names == r.hinge_names and r.scenario(1).worst_hinges() == r.worst_hinges(1)
     # slip 0 in a batch with holds: no hold (a model without the hold's equalities, compiled
     # for the tests beside this one, moves the body the same)
     plain = replay(angles, stance, GEOM)

@@ -235,6 +235,7 @@ def turn_metrics(result: ReplayResult, legs: dict) -> dict:
             "whole_run_heading_change_deg": whole_change,
             "whole_run_path_length_mm": whole_path,
             "tracking_error_deg": float(result.tracking_error_deg[b]),
+            "worst_hinges_deg": dict(result.worst_hinges(b)),  # which joints strayed most
             "ok": bool(result.ok[b]),
         }
     a, s = out["backward"], out["sideward"]

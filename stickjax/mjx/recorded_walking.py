@@ -112,6 +112,7 @@ def compare_with_recording(result: ReplayResult, trial: SixLegTrial) -> dict:
         "sim_path_length_mm": float(result.path_length_mm()[0]),
         "recorded_path_length_mm": float(np.sum(rec_speed[keep]) * dt),
         "tracking_error_deg": float(result.tracking_error_deg[0]),
+        "worst_hinges_deg": dict(result.worst_hinges(0)),
         "ok": bool(result.ok[0]),
     }
 

@@ -70,11 +70,21 @@ class ReplayResult:
     roll_deg: np.ndarray | None = None
     feet_mm: np.ndarray | None = None  # [batch, frame, 6, 3] foot sites, world frame
     tracking_error_by_hinge_deg: np.ndarray | None = None  # [batch, hinge]
+    hinge_names: tuple[str, ...] | None = None  # the hinges in the order of the angles given
 
     def scenario(self, i: int) -> ReplayResult:
         """Scenario ``i`` alone, as a batch of one."""
-        pick = lambda v: None if v is None or np.ndim(v) == 0 else v[i : i + 1]  # noqa: E731
+        pick = lambda v: v if v is None or isinstance(v, tuple) or np.ndim(v) == 0 else v[i : i + 1]  # noqa: E731
         return dataclasses.replace(self, **{f.name: pick(getattr(self, f.name)) for f in dataclasses.fields(self)[1:]})
+
+    def worst_hinges(self, i: int = 0, n: int = 3) -> list[tuple[str, float]]:
+        """Scenario ``i``'s ``n`` hinges that strayed farthest from their prescribed angles:
+        ``(name, degrees)``, largest first (``[]`` where the result has no per-hinge errors)."""
+        if self.tracking_error_by_hinge_deg is None:
+            return []
+        e = np.asarray(self.tracking_error_by_hinge_deg[i])
+        names = self.hinge_names or tuple(str(k) for k in range(e.size))
+        return [(names[k], float(e[k])) for k in np.argsort(e)[::-1][:n]]
 
     @property
     def failed(self) -> list[int]:
@@ -241,6 +251,7 @@ def replay_hinges(
         roll_deg=np.rad2deg(roll),
         feet_mm=feet if options.record_feet else None,
         tracking_error_by_hinge_deg=np.rad2deg(err_by_hinge),
+        hinge_names=tuple(body.hinges),
     )
 
 
