@@ -664,3 +664,24 @@ def test_replay_animation_writes_one_gif_frame_per_interval(tmp_path):
     assert (tmp_path / "frames.png").stat().st_size > 0
     with pytest.raises(ValueError, match="frame_dt_s"):
         replay_animation(fake, angles, geometry, ["a", "b"], tmp_path / "x.gif", frame_dt_s=0.0)
+
+
+def test_a_replay_that_is_not_ok_names_the_hinge_that_strayed_farthest():
+    from stickjax.app.replay_job import not_ok_message
+    from stickjax.mjx.replay import ReplayResult
+
+    n = 4
+    two = lambda v: np.stack([v, v])  # noqa: E731
+    result = ReplayResult(
+        t_s=np.arange(n) * 0.005, x_mm=two(np.zeros(n)), y_mm=two(np.zeros(n)), height_mm=two(np.ones(n)),
+        heading_deg=two(np.zeros(n)), contact=np.zeros((2, n, 6), bool), tracking_error_deg=np.array([1.0, 51.8]),
+        ok=np.array([True, False]), tracking_error_by_hinge_deg=np.array([[1.0, 0.5, 0.2], [3.0, 51.8, 7.0]]),
+        hinge_names=("LM_pro", "LM_sup", "LM_ctr"),
+    )  # fmt: skip
+    assert result.worst_hinges(1, 2) == [("LM_sup", 51.8), ("LM_ctr", 7.0)]
+    message = not_ok_message(result)
+    assert message is not None and "scenario 1 (worst hinge LM_sup, 51.8°)" in message and "0 (" not in message
+    ok = ReplayResult(**{**result.__dict__, "ok": np.array([True, True])})
+    assert not_ok_message(ok) is None
+    plain = ReplayResult(**{**result.__dict__, "tracking_error_by_hinge_deg": None})  # built without per-hinge errors
+    assert plain.worst_hinges(1) == [] and "scenario 1;" in not_ok_message(plain)

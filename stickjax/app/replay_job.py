@@ -90,8 +90,6 @@ def run_replay(
         summary["metrics"] = metrics
         summary["period_ms"] = legs["period_ms"]
         summary["turn_commands_ms_after_transient"] = legs["commands_ms"]
-        if not result.ok.all() and log:
-            log(f"stickjax: replay diverged for scenario(s) {result.failed} (ok = false in summary.json)")
     elif job.animal is not None:
         result, trial, summary["metrics"] = _replay_on_the_animal(job, data, log)
     else:
@@ -102,9 +100,29 @@ def run_replay(
         if log:
             log(f"stickjax: {job.name}: replaying {trial.name} ({trial.t_s[-1]:.1f} s, six legs)")
         result, summary["metrics"] = replay_recorded(trial, job.geometry)
+    message = not_ok_message(result)
+    if message and log:
+        log(message)
     summary["wall_time_s"] = time.perf_counter() - t0
     summary["versions"] = versions()
     return ReplayRecord(job, summary, result, legs, trial)
+
+
+def not_ok_message(result: Any) -> str | None:
+    """What to tell the user of a replay with scenarios that are not ``ok`` (diverged, or a
+    hinge strayed past the replay's bound): each one with the hinge that strayed farthest
+    (:meth:`stickjax.mjx.replay.ReplayResult.worst_hinges`); ``None`` where all are ``ok``."""
+    if bool(np.all(result.ok)):
+        return None
+    parts = []
+    for i in result.failed:
+        worst = result.worst_hinges(i, 1)
+        parts.append(f"{i} (worst hinge {worst[0][0]}, {worst[0][1]:.1f}°)" if worst else str(i))
+    return (
+        "stickjax: replay not ok (diverged, or a hinge strayed too far) for scenario "
+        + ", ".join(parts)
+        + "; ok = false in summary.json"
+    )
 
 
 def _replay_on_the_animal(job: ReplayJob, data, log):
@@ -153,4 +171,4 @@ def foot_variant(spec: str) -> Any:
     return AnimalModelOptions(tarsus=kind, tarsus_angle_deg=angle_deg)
 
 
-__all__ = ["foot_variant", "ReplayRecord", "run_replay"]
+__all__ = ["foot_variant", "not_ok_message", "ReplayRecord", "run_replay"]
