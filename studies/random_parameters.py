@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     )  # fmt: skip
     ap.add_argument(
         "--stiff-solver", choices=["auto", "kvaerno5", "cvode_bdf"], default="auto",
-        help="the stiff fallback's solver (SweepOptions.stiff_solver; auto: CVODE's BDF on this CPU)",
+        help="the stiff fallback's solver (SweepOptions.stiff_solver; auto: CVODE's BDF where numba and scikit-sundae are installed)",
     )  # fmt: skip
     ap.add_argument(
         "--no-stiff-fallback", action="store_true", help="the explicit solver alone (as before the fallback)"

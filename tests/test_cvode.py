@@ -173,3 +173,17 @@ def test_a_switch_time_ends_a_segment():
     assert told[3] == blind[3] == 0
     assert abs(told[0][-1, 0] - 0.5) < 1e-12 and told[0][1, 0] == 0.0
     assert blind[1] > told[1]
+
+
+def test_the_default_stiff_solver_is_cvode_on_a_gpu_machine_too(monkeypatch):
+    """CVODE on the host's cores finished the fallback on one H200 machine where Kvaerno5 under
+    vmap on the card did not (random_parameters_h200_cvode*.json), so "auto" no longer asks which
+    JAX backend runs; without numba or scikit-sundae it is Kvaerno5."""
+    from stickjax.solve import settings
+
+    for platform in ("cpu", "gpu"):
+        monkeypatch.setattr(settings.jax, "default_backend", lambda p=platform: p)
+        assert settings.default_stiff_solver() == "cvode_bdf"
+        assert S.SweepOptions(run=RUN).resolved_stiff_solver() == "cvode_bdf"
+    monkeypatch.setattr(settings, "_cvode_missing", lambda: [("sksundae", "scikit-sundae>=1.2")])
+    assert settings.default_stiff_solver() == "kvaerno5"

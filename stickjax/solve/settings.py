@@ -50,11 +50,14 @@ def kvaerno5_newton() -> dfx.Kvaerno5:
 
 def default_stiff_solver() -> str:
     """The stiff solver a fallback takes by default (``SweepOptions(stiff_solver="auto")``,
-    ``simulate(solver="auto")``): ``"cvode_bdf"`` on the CPU where numba and scikit-sundae are
-    installed, else ``"kvaerno5"`` (on an accelerator Kvaerno5 runs the failed samples of a
-    sweep side by side under ``vmap`` on the device, where CVODE would run them on the host's
-    cores; which is faster there is not measured yet, so the accelerator keeps the diffrax path)."""
-    return "cvode_bdf" if not _cvode_missing() and jax.default_backend() == "cpu" else "kvaerno5"
+    ``simulate(solver="auto")``): ``"cvode_bdf"`` wherever numba and scikit-sundae are installed,
+    on a GPU machine as well as on the CPU (CVODE runs the failed samples on the host's cores,
+    one process each); else ``"kvaerno5"``.
+
+    Measured on one H200 machine (16 cores; ``random_parameters_h200_cvode*.json``): the
+    campaign's fallback with CVODE finished every set, FE 1 000 in 103 s and the leg 200 in 89 s,
+    while Kvaerno5 under ``vmap`` on the card had not finished either in 270 s."""
+    return "cvode_bdf" if not _cvode_missing() else "kvaerno5"
 
 
 def _cvode_missing() -> list[tuple[str, str]]:
