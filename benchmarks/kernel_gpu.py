@@ -222,7 +222,8 @@ def _cuda_scaling(out, rows, args):
     from stickjax.fit.sweep_samples import observed_states
     from stickjax.solve.cuda_lanes import import_numba_cuda, kernel_resources, solve_cuda
 
-    for name, sizes in (("fe", args.scaling_fe_n), ("leg", args.scaling_n)):
+    sizes_of = {"fe": args.scaling_fe_n, "leg": args.scaling_n}
+    for name, sizes in ((s, sizes_of[s]) for s in args.scaling_systems.split(",") if s):
         if not sizes:
             continue
         model, commands, _ = _system(name)
@@ -240,19 +241,20 @@ def _cuda_scaling(out, rows, args):
         print(json.dumps(rows[-1]), flush=True)
         device = getattr(import_numba_cuda(), "get_current_device", None)  # None in the simulator
         sms = device().MULTIPROCESSOR_COUNT if device else 1
-        for cap in args.scaling_max_registers:  # 0: the compiler's choice
-            cap = cap or None
-            if cap is not None:  # its own kernel: compiled here, outside the timings
-                t0 = time.perf_counter()
-                solve_cuda(*batch(64), t1_ms=200.0, save_ts_ms=np.arange(0.0, 200.5, 1.0), observe=observed_states,
-                           max_registers=cap)  # fmt: skip
-                rows.append({"phase": "cuda_scaling", "system": name, "max_registers": cap,
-                             "warm_up_s": time.perf_counter() - t0, "resources": kernel_resources()})  # fmt: skip
-                print(json.dumps(rows[-1]), flush=True)
-            _scaling_runs(out, rows, args, name, batch, sizes, sms, cap)
+        for warps in args.scaling_warps:  # 1: one thread a run; more: the field split over warps
+            for cap in args.scaling_max_registers:  # 0: the compiler's choice
+                cap = cap or None
+                if cap is not None or warps > 1:  # its own kernel: compiled here, outside the timings
+                    t0 = time.perf_counter()
+                    solve_cuda(*batch(64), t1_ms=200.0, save_ts_ms=np.arange(0.0, 200.5, 1.0),
+                               observe=observed_states, max_registers=cap, warps=warps)  # fmt: skip
+                    rows.append({"phase": "cuda_scaling", "system": name, "max_registers": cap, "warps": warps,
+                                 "warm_up_s": time.perf_counter() - t0, "resources": kernel_resources()})  # fmt: skip
+                    print(json.dumps(rows[-1]), flush=True)
+                _scaling_runs(out, rows, args, name, batch, sizes, sms, cap, warps)
 
 
-def _scaling_runs(out, rows, args, name, batch, sizes, sms, cap):
+def _scaling_runs(out, rows, args, name, batch, sizes, sms, cap, warps=1):
     """The timed runs of the cuda_scaling phase for one register cap ``cap`` (None: none)."""
     from stickjax.fit.sweep_samples import observed_states
     from stickjax.solve.cuda_lanes import solve_cuda
@@ -266,11 +268,11 @@ def _scaling_runs(out, rows, args, name, batch, sizes, sms, cap):
                 t0 = time.perf_counter()
                 _, res = solve_cuda(m, c, t1_ms=args.scaling_t_ms, save_ts_ms=np.arange(0.0, args.scaling_t_ms + 0.5, 1.0),
                                     observe=observed_states, threads=threads, blocks=blocks, max_registers=cap,
-                                    timings=timings)  # fmt: skip
+                                    warps=warps, timings=timings)  # fmt: skip
                 wall = time.perf_counter() - t0
                 rows.append({
                     "phase": "cuda_scaling", "system": name, "n": n, "threads": threads, "blocks": blocks,
-                    "max_registers": cap, "t_ms": args.scaling_t_ms,
+                    "max_registers": cap, "warps": warps, "t_ms": args.scaling_t_ms,
                     "multiprocessors": sms, "wall_s": wall, **timings, "sims_per_s": n / wall,
                     "n_failed": int(np.sum(np.asarray(res.result_code) != 0)),
                     "median_steps": float(np.median(np.asarray(res.num_steps))),
@@ -337,6 +339,12 @@ def main(argv=None) -> int:
                     help="cuda_scaling phase: blocks per multiprocessor (grid-stride); 0 = one thread per run")  # fmt: skip
     ap.add_argument("--scaling-max-registers", default="0",
                     help="cuda_scaling phase: register caps per thread, each its own kernel; 0 = the compiler's choice")  # fmt: skip
+    ap.add_argument(
+        "--scaling-warps",
+        default="1",
+        help="cuda_scaling phase: warps the field is split over (1: one thread a run; cuda_warps)",
+    )
+    ap.add_argument("--scaling-systems", default="fe,leg", help="cuda_scaling phase: the systems, in this order")
     ap.add_argument("--check-backends", default="kernel", help="kernel or cuda: what the check phase compares")
     ap.add_argument("--out", default=str(ROOT / "benchmarks/results/kernel_gpu.json"))
     args = ap.parse_args(argv)
@@ -347,6 +355,7 @@ def main(argv=None) -> int:
     args.scaling_threads = [int(b) for b in args.scaling_threads.split(",") if b]
     args.scaling_blocks_per_sm = [int(b) for b in args.scaling_blocks_per_sm.split(",") if b]
     args.scaling_max_registers = [int(b) for b in args.scaling_max_registers.split(",") if b]
+    args.scaling_warps = [int(b) for b in args.scaling_warps.split(",") if b]
     machine = machine_info()
     try:
         smi = subprocess.run(["nvidia-smi", "-L"], capture_output=True, text=True, timeout=30).stdout.strip()

@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from stickjax.solve import lean
+from stickjax.solve import cuda_warps, lean
 from stickjax.solve.jaxpr_source import field_body
 from stickjax.solve.kernel import LaneInputs, LaneResult, lane_inputs
 from stickjax.solve.lean import STEP_BUDGET, STEP_UNDERFLOW, SUCCESS
@@ -224,13 +224,18 @@ else:
 _MODULES: OrderedDict[Any, Any] = OrderedDict()
 
 
-def _module(lanes: LaneInputs, max_registers: int | None = None) -> Any:
+def _module(lanes: LaneInputs, max_registers: int | None = None, warps: int = 1, runs: int = DEFAULT_THREADS) -> Any:
     """The kernel module of ``lanes`` (generated on its structure's first call; a structure
-    with unhashable static parts is generated again each time)."""
-    key = None if lanes.structure is None else (lanes.structure, lanes.observed, max_registers)
+    with unhashable static parts is generated again each time); ``warps`` above 1: the field
+    split over that many warps (:mod:`stickjax.solve.cuda_warps`), for blocks of ``runs`` runs."""
+    key = None if lanes.structure is None else (lanes.structure, lanes.observed, max_registers, warps, runs)
     module = _MODULES.get(key) if key is not None else None
     if module is None:
-        module = write_module(kernel_source(lanes, max_registers), "stickjax_cuda_lanes")
+        if warps > 1:
+            source = cuda_warps.kernel_source(lanes, warps, runs, max_registers)
+        else:
+            source = kernel_source(lanes, max_registers)
+        module = write_module(source, "stickjax_cuda_lanes")
         if key is not None:
             _MODULES[key] = module
             while len(_MODULES) > 16:
@@ -271,6 +276,7 @@ def solve_cuda(
     threads: int | None = None,
     blocks: int | None = None,
     max_registers: int | None = None,
+    warps: int = 1,
     timings: dict[str, float] | None = None,
 ) -> tuple[Any, LaneResult]:
     """Integrate a batch of runs, one per GPU thread, in one numba CUDA kernel.
@@ -281,7 +287,9 @@ def solve_cuda(
     thread per run); fewer run the batch grid-stride, each thread one run after another, so
     that fewer runs share a multiprocessor's L1 cache at once. ``max_registers``: a cap on the
     registers of a thread (:func:`kernel_source`; default: the compiler's choice, 255 for the
-    leg), compiled as a kernel of its own. ``timings``, where given, receives ``"prepare_s"`` (flattening
+    leg), compiled as a kernel of its own. ``warps``: above 1, the field and the step split over
+    that many warps, each computing its part for the same ``threads`` runs
+    (:mod:`stickjax.solve.cuda_warps`; a block is then ``threads × warps`` threads). ``timings``, where given, receives ``"prepare_s"`` (flattening
     and, on the first call of a field, generating and compiling it) and ``"kernel_s"``.
 
     Raises:
@@ -292,7 +300,10 @@ def solve_cuda(
     lanes = lane_inputs(model, commands, observe, t0_ms, t1_ms, y0)
     if max_registers is not None and not 16 <= max_registers <= 255:
         raise ValueError(f"max_registers must be within 16-255, got {max_registers}")
-    module = _module(lanes, max_registers)
+    if warps < 1:
+        raise ValueError(f"warps must be at least 1, got {warps}")
+    per_block = int(threads or DEFAULT_THREADS)
+    module = _module(lanes, max_registers, int(warps), per_block)
     n, n_state = lanes.n, int(lanes.y0.shape[1])
     save_ts = np.asarray(save_ts_ms, np.float64)
     # a JAX GPU buffer is handed to numba without a copy; float32 models and the simulator copy
@@ -310,11 +321,11 @@ def solve_cuda(
     d_in = [_device_array(cuda, a) for a in inputs]
     d_out = [_device_array(cuda, a) for a in outputs]
     t_kernel = time.perf_counter()
-    per_block = int(threads or DEFAULT_THREADS)
     needed = (n + per_block - 1) // per_block
     if blocks is not None and blocks < 1:
         raise ValueError(f"blocks must be at least 1, got {blocks}")
-    module.tsit5_lanes[needed if blocks is None else min(int(blocks), needed), per_block](
+    shape = per_block if warps == 1 else (per_block, int(warps))
+    module.tsit5_lanes[needed if blocks is None else min(int(blocks), needed), shape](
         *d_in, float(t0_ms), float(t1_ms), float(dt0_ms), float(rtol), float(atol), int(max_steps), *d_out
     )
     cuda.synchronize()

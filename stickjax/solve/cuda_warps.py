@@ -1,0 +1,327 @@
+"""The CUDA kernel with the field split over warps: each warp of a block computes one part of the
+vector field, and of the step, for the same runs.
+
+One thread per run (:mod:`stickjax.solve.cuda_lanes`) is bound by the latency of one thread's
+step: a run of the leg is one long chain of dependent float64 operations, and at 255 registers a
+thread a multiprocessor holds only 8 warps to hide it (``docs/solvers.md``). The field's outputs,
+though, hardly share their work: the statements each output needs (its backward slice in the
+generated code) overlap by about 8 % when the leg's 59 outputs are split into 8 balanced groups.
+
+So here a block is ``runs`` threads wide (``threadIdx.x``: the run) and ``warps`` deep
+(``threadIdx.y``: the part). Warp ``w`` owns a group of states, :func:`partition`'s: it computes
+the field statements its states need and no others, holds its states, their stage vectors and
+its share of the error norm, and writes its observed states at the saved times. The stage input
+of every state is exchanged through shared memory (two buffers, one barrier a stage); the error
+norm is summed from the warps' partial sums, so every warp takes the same decision for its run.
+Each warp runs one branch of the generated ``if w == ...`` chain, so no warp diverges.
+
+The method, the controller and the results are those of :mod:`stickjax.solve.cuda_lanes` (the
+error norm is summed in another order, so steps agree to rounding, not bit for bit). Runs of one
+block step in lock-step through the barriers; a finished run idles until its block's last one
+ends, as lanes of one warp do in the one-thread kernel.
+"""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+
+from stickjax.solve import lean
+from stickjax.solve.jaxpr_source import field_body
+from stickjax.solve.kernel import LaneInputs
+from stickjax.solve.lean import STEP_BUDGET, STEP_UNDERFLOW, SUCCESS
+
+_NAME = re.compile(r"\bv\d+\b")
+#: weights of a generated statement in :func:`partition`: an elementary function costs more
+_HEAVY = re.compile(r"math\.(exp|log|log1p|expm1|tanh|sinh|cosh|sqrt|pow|sin|cos|tan|asin|acos|atan|atan2)\b")
+
+
+def _statements(lines: list[str]) -> tuple[list[tuple[str, str]], dict[int, str]]:
+    """``field_body``'s lines as (name, expression) in order, and each output's expression."""
+    defs, outs = [], {}
+    for line in lines:
+        lhs, rhs = line.strip().split(" = ", 1)
+        if lhs.startswith("OUT"):
+            outs[int(lhs[3:])] = rhs
+        else:
+            defs.append((lhs, rhs))
+    return defs, outs
+
+
+def _slices(defs: list[tuple[str, str]], outs: dict[int, str]) -> dict[int, set[str]]:
+    """The names each output needs, directly or through other names (its backward slice)."""
+    needs: dict[str, set[str]] = {}
+    for name, rhs in defs:  # in order: a name's own needs are complete when it is defined
+        own = set()
+        for dep in _NAME.findall(rhs):
+            own |= needs[dep] | {dep}
+        needs[name] = own
+    slices = {}
+    for i, rhs in outs.items():
+        s: set[str] = set()
+        for dep in _NAME.findall(rhs):
+            s |= needs[dep] | {dep}
+        slices[i] = s
+    return slices
+
+
+def partition(defs: list[tuple[str, str]], outs: dict[int, str], warps: int) -> list[list[int]]:
+    """The states each warp owns: greedily, the costliest output's slice first, each output to the
+    warp whose statements grow least in cost (a statement costs 1, 10 more per elementary
+    function call). Deterministic; every warp owns at least one state."""
+    cost = {name: 1 + 10 * len(_HEAVY.findall(rhs)) for name, rhs in defs}
+    slices = _slices(defs, outs)
+    weight = lambda names: sum(cost[n] for n in names)  # noqa: E731
+    order = sorted(outs, key=lambda i: (-weight(slices[i]), i))
+    groups: list[set[str]] = [set() for _ in range(warps)]
+    owned: list[list[int]] = [[] for _ in range(warps)]
+    for i in order:
+        empty = [g for g in range(warps) if not owned[g]]
+        candidates = empty if len(empty) >= len(order) - sum(map(len, owned)) else range(warps)
+        g = min(candidates, key=lambda g: (weight(groups[g] | slices[i]), g))
+        groups[g] |= slices[i]
+        owned[g].append(i)
+    return [sorted(o) for o in owned]
+
+
+def _branch(defs: list[tuple[str, str]], outs: dict[int, str], owned: list[int]) -> list[str]:
+    """The statements of one warp: the names its states need, in the generated order, then its
+    states' derivatives into its stage vectors."""
+    slices = _slices(defs, outs)
+    need = set().union(*(slices[i] for i in owned)) if owned else set()
+    lines = [f"{name} = {rhs}" for name, rhs in defs if name in need]
+    return lines + [f"ks[row, {q}] = {outs[i]}" for q, i in enumerate(owned)]
+
+
+_KERNEL = """
+def tsit5_lanes(y0s, params, jumps, save_ts, t0, t1, dt0, rtol, atol, max_steps,
+                saved, final, steps_out, rej_out, code_out, finite_out):
+    tx = cuda.threadIdx.x  # the run within the block
+    w = cuda.threadIdx.y  # the warp: its part of the field and the states it owns
+    yi_sh = cuda.shared.array((2, S, RUNS), float64)  # the stage input of every state, two buffers
+    part_sh = cuda.shared.array((3, G, RUNS), float64)  # the warps' error sums (two scales) and NaN flags
+    fin_sh = cuda.shared.array((G, RUNS), int32)
+    y = cuda.local.array(K, float64)  # the owned states
+    y1 = cuda.local.array(K, float64)  # their stage input; after the last stage, the new state
+    ks = cuda.local.array((7, K), float64)
+    n_own = N_OWN[w]
+    n_total = y0s.shape[1]
+    for base in range(cuda.blockIdx.x * RUNS, n_total, cuda.gridDim.x * RUNS):  # the same for the whole block
+        lane = base + tx
+        live = lane < n_total
+        col = lane if live else base  # a thread past the batch reads a run's inputs, writes nothing
+        finite = True
+        for q in range(n_own):
+            y[q] = y0s[OWN[w, q], col]
+            finite = finite and math.isfinite(y[q])
+        n_save = save_ts.shape[0]
+        t = t0
+        h = dt0
+        dt = 0.0
+        t_end = t0
+        jump = math.inf
+        at_jump = False
+        n_steps = 0
+        n_rej = 0
+        code = SUCCESS
+        stale = True
+        i_save = 0
+        while i_save < n_save and save_ts[i_save] <= t:  # saved times at the start: y0 itself
+            if live:
+                for o in range(N_OBS):
+                    if OBS_W[o] == w:
+                        saved[o, i_save, lane] = y[OBS_Q[o]]
+            i_save += 1
+        running = live and t < t1 and n_steps < max_steps
+        while cuda.syncthreads_or(1 if running else 0):
+            if running:
+                jump = math.inf
+                for j in range(jumps.shape[0]):
+                    x = jumps[j, lane]
+                    if x > t and x < jump:
+                        jump = x
+                t_try = t + h if t + h < t1 else t1
+                at_jump = t_try >= jump and jump < t1
+                t_end = nextafter(jump, -math.inf) if at_jump else t_try
+                dt = t_end - t
+            for s in range(-1, 6):  # stage -1: a fresh first stage, where a run needs one
+                buf = (s + 1) % 2
+                go = running and (s >= 0 or stale)
+                t_s = t
+                if go:
+                    if s >= 0:
+                        t_s = t + C[s] * dt
+                    for q in range(n_own):
+                        acc = 0.0
+                        for j in range(s + 1):
+                            acc += A[s, j] * ks[j, q]
+                        v = y[q] + dt * acc
+                        y1[q] = v
+                        yi_sh[buf, OWN[w, q], tx] = v
+                cuda.syncthreads()
+                if go:
+                    row = s + 1
+{branches}
+            if running:  # this warp's share of the error norm, with either scale
+                nan = 0.0
+                sum_new = 0.0
+                sum_old = 0.0
+                for q in range(n_own):
+                    if math.isnan(y1[q]):
+                        nan = 1.0
+                    err = 0.0
+                    for j in range(7):
+                        err += B_ERROR[j] * ks[j, q]
+                    err = dt * err
+                    size = abs(y[q]) if abs(y[q]) > abs(y1[q]) else abs(y1[q])
+                    ratio = err / (atol + rtol * size)
+                    sum_new += ratio * ratio
+                    ratio = err / (atol + rtol * abs(y[q]))
+                    sum_old += ratio * ratio
+                part_sh[0, w, tx] = sum_new
+                part_sh[1, w, tx] = sum_old
+                part_sh[2, w, tx] = nan
+            cuda.syncthreads()
+            if running:
+                y1_nan = False
+                for g in range(G):
+                    y1_nan = y1_nan or part_sh[2, g, tx] > 0.0
+                total = 0.0
+                for g in range(G):
+                    total += part_sh[1 if y1_nan else 0, g, tx]
+                norm = math.sqrt(total / S)
+                if not math.isfinite(norm):
+                    norm = math.inf
+                keep = norm < 1.0
+                raw = math.inf if norm == 0.0 else SAFETY * norm ** (-1.0 / ORDER)
+                lo = 1.0 if keep else FACTOR_MIN
+                hi = FACTOR_MAX if keep else SAFETY
+                factor = raw if raw > lo else lo
+                h_next = dt * (factor if factor < hi else hi)
+                if keep:
+                    t_new = nextafter(jump, math.inf) if at_jump else t_end
+                    if i_save < n_save and save_ts[i_save] <= t_new:
+                        for q in range(n_own):
+                            finite = finite and math.isfinite(y1[q])
+                    while i_save < n_save and save_ts[i_save] <= t_new:
+                        theta = 1.0 if dt <= 0 else (save_ts[i_save] - t) / dt
+                        theta = 0.0 if theta < 0.0 else (1.0 if theta > 1.0 else theta)
+                        for o in range(N_OBS):
+                            if OBS_W[o] == w:
+                                q = OBS_Q[o]
+                                acc = 0.0
+                                for j in range(7):
+                                    b = DENSE[j, 4]
+                                    for r in range(3, -1, -1):
+                                        b = b * theta + DENSE[j, r]
+                                    acc += b * ks[j, q]
+                                saved[o, i_save, lane] = y[q] + dt * acc
+                        i_save += 1
+                    t = t_new
+                    for q in range(n_own):
+                        y[q] = y1[q]
+                        ks[0, q] = ks[6, q]
+                elif t + h_next <= t:
+                    code = STEP_UNDERFLOW
+                stale = keep and at_jump
+                h = h_next
+                n_steps += 1
+                n_rej += 0 if keep else 1
+                running = t < t1 and code == SUCCESS and n_steps < max_steps
+        fin_sh[w, tx] = 1 if finite else 0
+        cuda.syncthreads()
+        if live:
+            if code == SUCCESS and t < t1:
+                code = STEP_BUDGET
+            while i_save < n_save:  # never got there
+                for o in range(N_OBS):
+                    if OBS_W[o] == w:
+                        saved[o, i_save, lane] = math.inf
+                i_save += 1
+            for q in range(n_own):
+                final[OWN[w, q], lane] = y[q]
+            if w == 0:
+                all_finite = 1
+                for g in range(G):
+                    all_finite = all_finite if fin_sh[g, tx] == 1 else 0
+                steps_out[lane] = n_steps
+                rej_out[lane] = n_rej
+                code_out[lane] = code
+                finite_out[lane] = all_finite
+        cuda.syncthreads()  # fin_sh is written again by the next runs of the block
+
+
+tsit5_lanes = cuda.jit(cache=True, **JIT_OPTIONS)(tsit5_lanes)
+"""
+
+
+def _ints(values: np.ndarray) -> str:
+    return f"np.array({np.asarray(values, np.int64).tolist()!r}, np.int64)"
+
+
+def _floats(values: np.ndarray) -> str:
+    return f"np.array({np.asarray(values, np.float64).tolist()!r})"
+
+
+def kernel_source(lanes: LaneInputs, warps: int, runs: int, max_registers: int | None = None) -> str:
+    """The Python source of the kernel module of ``lanes``' field split over ``warps`` warps, for
+    blocks of ``runs`` runs (threads per block: ``runs × warps``)."""
+    n_state, n_params = int(lanes.y0.shape[1]), int(lanes.params.shape[1])
+    if not 1 <= warps <= n_state:
+        raise ValueError(f"warps must be within 1-{n_state} (one state a warp at least), got {warps}")
+    if runs < 1 or runs * warps > 1024:
+        raise ValueError(f"a block holds at most 1024 threads: runs × warps = {runs} × {warps}")
+    lines, _ = field_body(
+        lanes.field, np.float64(0.0), np.zeros(n_state), [np.zeros(n_params)],
+        t_name="t_s", y_item="yi_sh[buf, {}, tx]", p_item="params[{}, col]", out_item="OUT{}", dialect="math",
+    )  # fmt: skip
+    defs, outs = _statements(lines)
+    owned = partition(defs, outs, warps)
+    k = max(len(o) for o in owned)
+    own = np.full((warps, k), 0, np.int64)
+    for g, o in enumerate(owned):
+        own[g, : len(o)] = o
+    where = {i: (g, q) for g, o in enumerate(owned) for q, i in enumerate(o)}
+    obs_w = [where[m][0] for m in lanes.observed]
+    obs_q = [where[m][1] for m in lanes.observed]
+    pad = " " * 20
+    branches = []
+    for g, o in enumerate(owned):
+        branches.append(f"{pad}{'if' if g == 0 else 'elif'} w == {g}:")
+        branches += [f"{pad}    {line}" for line in _branch(defs, outs, o)]
+    tab = lean.tsit5_arrays()
+    safety, factor_min, factor_max, order = (float(x) for x in tab["control"])
+    options = "" if max_registers is None else f"max_registers={int(max_registers)}"
+    header = f"""import math
+
+import numpy as np
+from numba import config, cuda, float64, int32
+
+SUCCESS, STEP_BUDGET, STEP_UNDERFLOW = {SUCCESS}, {STEP_BUDGET}, {STEP_UNDERFLOW}
+S = {n_state}
+G = {warps}
+RUNS = {runs}
+K = {k}
+OWN = {_ints(own)}
+N_OWN = {_ints([len(o) for o in owned])}
+N_OBS = {len(lanes.observed)}
+OBS_W = {_ints(obs_w)}
+OBS_Q = {_ints(obs_q)}
+A = {_floats(tab["a"])}
+C = {_floats(tab["c"])}
+B_ERROR = {_floats(tab["b_error"])}
+DENSE = {_floats(tab["dense"])}
+SAFETY, FACTOR_MIN, FACTOR_MAX, ORDER = {safety!r}, {factor_min!r}, {factor_max!r}, {order!r}
+if config.ENABLE_CUDASIM:
+    nextafter = math.nextafter
+else:
+    from numba.cuda import libdevice
+
+    nextafter = libdevice.nextafter
+JIT_OPTIONS = {{}} if config.ENABLE_CUDASIM else dict({options})  # the simulator takes none
+"""
+    return header + _KERNEL.format(branches="\n".join(branches))
+
+
+__all__ = ["kernel_source", "partition"]
