@@ -103,6 +103,17 @@ _SIMULATED = textwrap.dedent(
         solve_cuda(models, cmds, t1_ms=130.0, save_ts_ms=ts, observe=observed_states, blocks=0)
     except ValueError as err:
         out["blocks_0"] = str(err)
+    # the field split over 2 warps (cuda_warps), 3 runs in blocks of 2: the last block has a thread
+    # past the batch; 15 ms with a switch at 11.3 ms (the simulator runs a barrier slowly)
+    g3 = jnp.asarray([0.19, 0.23, 0.21])
+    short = lambda g: FECommands(sj.Schedule(jnp.stack([g, 0.2095]), jnp.asarray([11.3])), sj.Schedule.constant(0.1))
+    m3, c3 = eqx.filter_vmap(lambda g: (model, short(g)))(g3)
+    ts3 = np.arange(0.0, 15.5, 1.0)
+    for warps in (1, 2):
+        obs, res = solve_cuda(m3, c3, t1_ms=15.0, save_ts_ms=ts3, observe=observed_states, threads=2, warps=warps)
+        out[f"warps_{warps}"] = [[np.asarray(x).tolist() for x in obs], np.asarray(res.final).tolist(),
+                                 np.asarray(res.num_steps).tolist(), np.asarray(res.num_rejected_steps).tolist(),
+                                 np.asarray(res.result_code).tolist(), np.asarray(res.finite).tolist()]
     print(json.dumps(out))
     """
 )
@@ -169,3 +180,69 @@ def test_the_cuda_sweep_backend_is_refused_where_it_cannot_run():
         commands = FECommands(sj.Schedule.constant(0.2), sj.Schedule.constant(0.1))
         with pytest.raises(ValueError, match="needs a CUDA GPU"):
             sj.sweep(model, commands, {"commands.g_app5_ns": [0.2]}, options=SweepOptions(run=run, backend="cuda"))
+
+
+def _field_statements(system):
+    """The generated field's statements and outputs of the calibrated FE system or leg, in the
+    kernel's dialect (stickjax.solve.cuda_warps reads them so)."""
+    import equinox as eqx
+
+    import stickjax as sj
+    from stickjax.model.fe import FECommands
+    from stickjax.model.leg import LegCommands
+    from stickjax.solve import cuda_warps
+    from stickjax.solve.kernel import lane_inputs
+
+    if system == "leg":
+        model, cmds = sj.load_params(f"{ROOT}/configs/params/leg.toml", "leg")[0], LegCommands.forward()
+    else:
+        model = sj.load_params(f"{ROOT}/configs/params/fe.toml")[0]
+        cmds = FECommands(sj.Schedule.constant(0.2095), sj.Schedule.constant(0.1))
+    models, batched = eqx.filter_vmap(lambda _: (model, cmds))(jnp.arange(2.0))
+    lanes = lane_inputs(models, batched, lambda y: y, 0.0, 100.0, None)
+    n_state, n_params = int(lanes.y0.shape[1]), int(lanes.params.shape[1])
+    lines, _ = field_body(
+        lanes.field, np.float64(0.0), np.zeros(n_state), [np.zeros(n_params)], out_item="OUT{}", dialect="math"
+    )
+    return cuda_warps._statements(lines), lanes
+
+
+@pytest.mark.parametrize("system, warps, most, overlap", [("leg", 8, 0.15, 1.10), ("fe", 4, 0.28, 1.06)])
+def test_the_field_splits_over_warps_with_little_overlap(system, warps, most, overlap):
+    """The backward slices of the field's outputs hardly overlap (docs/solvers.md, "The field
+    split over warps"): every state owned by one warp, every warp owning one at least, each
+    warp's statements closed (every name defined before it is read), and the costliest warp a
+    small share of the whole field."""
+    from stickjax.solve import cuda_warps
+
+    (defs, outs), lanes = _field_statements(system)
+    owned = cuda_warps.partition(defs, outs, warps)
+    assert sorted(i for o in owned for i in o) == list(range(len(outs))) and all(owned)
+    cost = {n: 1 + 10 * len(cuda_warps._HEAVY.findall(rhs)) for n, rhs in defs}
+    total, spent = sum(cost.values()), []
+    for o in owned:
+        lines = cuda_warps._branch(defs, outs, o)
+        seen = set()
+        for line in lines:
+            lhs, rhs = line.split(" = ", 1)
+            assert set(cuda_warps._NAME.findall(rhs)) <= seen, line
+            seen.add(lhs)
+        assert [line.split(" = ")[0] for line in lines[-len(o) :]] == [f"ks[row, {q}]" for q in range(len(o))]
+        spent.append(sum(cost[n] for n in seen if n in cost))
+    assert max(spent) <= most * total and sum(spent) <= overlap * total
+    with pytest.raises(ValueError, match="warps must be within"):
+        cuda_warps.kernel_source(lanes, int(lanes.y0.shape[1]) + 1, 32)
+    with pytest.raises(ValueError, match="at most 1024 threads"):
+        cuda_warps.kernel_source(lanes, 2, 513)
+    assert cuda_warps.default_warps(int(lanes.y0.shape[1])) == (8 if system == "leg" else 4)
+
+
+def test_the_field_split_over_warps_steps_as_one_thread_a_run(simulated):
+    """cuda_warps in numba's simulator: the same steps, rejections, codes and finiteness as one
+    thread a run, and the saved and final states within rounding (the error norm is summed in
+    another order); the thread past the batch writes nothing."""
+    one, two = simulated["warps_1"], simulated["warps_2"]
+    assert two[2:] == one[2:] and all(two[5]) and two[4] == [0, 0, 0]
+    for a, b in zip(one[0], two[0]):
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(two[1]), np.asarray(one[1]), rtol=1e-9, atol=1e-12)

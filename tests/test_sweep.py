@@ -124,3 +124,14 @@ def test_an_unset_chunk_size_is_small_on_vmap_and_large_on_the_gpu_kernels(fe_mo
     run = sj.RunSettings(t_end_ms=200.0, transient_ms=50.0)
     res = S.sweep(fe_model, commands(*FORWARD), {"commands.g_app5_ns": [0.2, 0.21]}, options=S.SweepOptions(run=run))
     assert res.chunk_size == 8  # 64, cut to the samples' whole vectors of 8
+
+
+def test_cuda_warps_is_a_sweep_setting_of_job_files_and_is_validated():
+    """[sweep] cuda_warps reaches SweepOptions (None: the field's default, 8 for the leg and 4 for
+    the FE system, stickjax.solve.cuda_warps.default_warps); a count below 1 is refused."""
+    from stickjax.io.job_files import load_sweep_job
+
+    job = load_sweep_job(f"{ROOT}/configs/sweep_gapp.toml", ["sweep.cuda_warps=8"])
+    assert job.options.cuda_warps == 8 and S.SweepOptions().cuda_warps is None
+    with pytest.raises(ValueError, match="cuda_warps"):
+        load_sweep_job(f"{ROOT}/configs/sweep_gapp.toml", ["sweep.cuda_warps=0"])

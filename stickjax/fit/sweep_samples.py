@@ -115,6 +115,10 @@ class SweepOptions:
     #: interpret mode; :func:`stickjax.solve.kernel.solve_lanes`), threads per block of the
     #: ``"cuda"`` backend (``None``: :data:`stickjax.solve.cuda_lanes.DEFAULT_THREADS`)
     kernel_block: Annotated[int, Field(ge=1)] | None = None
+    #: the ``"cuda"`` backend's warps per run: the field and the step split over this many warps
+    #: (:mod:`stickjax.solve.cuda_warps`; 1: one thread a run; ``None``: 8 for the leg, 4 for the
+    #: FE system, :func:`stickjax.solve.cuda_warps.default_warps`)
+    cuda_warps: Annotated[int, Field(ge=1)] | None = None
 
     def chunk_for(self, backend: str) -> int:
         """The chunk size on ``backend`` (a resolved one: :func:`resolve_sweep_backend`)."""
@@ -306,8 +310,9 @@ def kernel_chunk(batch: dict[str, jax.Array], subject: Subject, options: SweepOp
         from stickjax.solve.cuda_lanes import solve_cuda
 
         observed, res = solve_cuda(
-            samples.model, commands, **common, max_steps=run.max_steps, threads=options.kernel_block
-        )
+            samples.model, commands, **common, max_steps=run.max_steps, threads=options.kernel_block,
+            warps=options.cuda_warps,
+        )  # fmt: skip
     else:
         from stickjax.solve.kernel import solve_lanes
 

@@ -228,7 +228,11 @@ def _module(lanes: LaneInputs, max_registers: int | None = None, warps: int = 1,
     """The kernel module of ``lanes`` (generated on its structure's first call; a structure
     with unhashable static parts is generated again each time); ``warps`` above 1: the field
     split over that many warps (:mod:`stickjax.solve.cuda_warps`), for blocks of ``runs`` runs."""
-    key = None if lanes.structure is None else (lanes.structure, lanes.observed, max_registers, warps, runs)
+    key = (
+        None
+        if lanes.structure is None
+        else (lanes.structure, lanes.observed, max_registers, warps, runs if warps > 1 else 0)
+    )
     module = _MODULES.get(key) if key is not None else None
     if module is None:
         if warps > 1:
@@ -276,7 +280,7 @@ def solve_cuda(
     threads: int | None = None,
     blocks: int | None = None,
     max_registers: int | None = None,
-    warps: int = 1,
+    warps: int | None = 1,
     timings: dict[str, float] | None = None,
 ) -> tuple[Any, LaneResult]:
     """Integrate a batch of runs, one per GPU thread, in one numba CUDA kernel.
@@ -289,7 +293,8 @@ def solve_cuda(
     registers of a thread (:func:`kernel_source`; default: the compiler's choice, 255 for the
     leg), compiled as a kernel of its own. ``warps``: above 1, the field and the step split over
     that many warps, each computing its part for the same ``threads`` runs
-    (:mod:`stickjax.solve.cuda_warps`; a block is then ``threads × warps`` threads). ``timings``, where given, receives ``"prepare_s"`` (flattening
+    (:mod:`stickjax.solve.cuda_warps`; a block is then ``threads × warps`` threads); ``None``:
+    :func:`stickjax.solve.cuda_warps.default_warps` of the field's size. ``timings``, where given, receives ``"prepare_s"`` (flattening
     and, on the first call of a field, generating and compiling it) and ``"kernel_s"``.
 
     Raises:
@@ -300,10 +305,11 @@ def solve_cuda(
     lanes = lane_inputs(model, commands, observe, t0_ms, t1_ms, y0)
     if max_registers is not None and not 16 <= max_registers <= 255:
         raise ValueError(f"max_registers must be within 16-255, got {max_registers}")
+    warps = cuda_warps.default_warps(int(lanes.y0.shape[1])) if warps is None else int(warps)
     if warps < 1:
         raise ValueError(f"warps must be at least 1, got {warps}")
     per_block = int(threads or DEFAULT_THREADS)
-    module = _module(lanes, max_registers, int(warps), per_block)
+    module = _module(lanes, max_registers, warps, per_block)
     n, n_state = lanes.n, int(lanes.y0.shape[1])
     save_ts = np.asarray(save_ts_ms, np.float64)
     # a JAX GPU buffer is handed to numba without a copy; float32 models and the simulator copy
@@ -324,7 +330,7 @@ def solve_cuda(
     needed = (n + per_block - 1) // per_block
     if blocks is not None and blocks < 1:
         raise ValueError(f"blocks must be at least 1, got {blocks}")
-    shape = per_block if warps == 1 else (per_block, int(warps))
+    shape = per_block if warps == 1 else (per_block, warps)
     module.tsit5_lanes[needed if blocks is None else min(int(blocks), needed), shape](
         *d_in, float(t0_ms), float(t1_ms), float(dt0_ms), float(rtol), float(atol), int(max_steps), *d_out
     )

@@ -24,6 +24,7 @@ ends, as lanes of one warp do in the one-thread kernel.
 from __future__ import annotations
 
 import re
+from typing import Any
 
 import numpy as np
 
@@ -256,11 +257,20 @@ tsit5_lanes = cuda.jit(cache=True, **JIT_OPTIONS)(tsit5_lanes)
 """
 
 
-def _ints(values: np.ndarray) -> str:
+def default_warps(n_state: int) -> int:
+    """The warps a field of ``n_state`` states is split over by default (``SweepOptions(
+    cuda_warps=None)``): 8 for 40 states or more, 4 below. Measured on one H200
+    (``benchmarks/results/kernel_gpu_h200_cuda_warps*.json``, kernel time, runs of 9 s): the
+    leg's 59 states, 10 000 runs, 42.5 s in one thread a run, 32.1 / 32.8 / **24.5** s over
+    2 / 4 / 8 warps; the FE system's 19, 100 000 runs, 17.1 s, then 17.7 / **14.2** / 25.0 s."""
+    return 8 if n_state >= 40 else 4
+
+
+def _ints(values: Any) -> str:
     return f"np.array({np.asarray(values, np.int64).tolist()!r}, np.int64)"
 
 
-def _floats(values: np.ndarray) -> str:
+def _floats(values: Any) -> str:
     return f"np.array({np.asarray(values, np.float64).tolist()!r})"
 
 
@@ -324,4 +334,4 @@ JIT_OPTIONS = {{}} if config.ENABLE_CUDASIM else dict({options})  # the simulato
     return header + _KERNEL.format(branches="\n".join(branches))
 
 
-__all__ = ["kernel_source", "partition"]
+__all__ = ["default_warps", "kernel_source", "partition"]
