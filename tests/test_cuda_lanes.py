@@ -182,15 +182,14 @@ def test_the_cuda_sweep_backend_is_refused_where_it_cannot_run():
             sj.sweep(model, commands, {"commands.g_app5_ns": [0.2]}, options=SweepOptions(run=run, backend="cuda"))
 
 
-def _field_statements(system):
-    """The generated field's statements and outputs of the calibrated FE system or leg, in the
-    kernel's dialect (stickjax.solve.cuda_warps reads them so)."""
+def _field_lines(system):
+    """The generated field of the calibrated FE system or leg in the kernel's dialect, as
+    stickjax.solve.cuda_warps reads it, and its lane inputs."""
     import equinox as eqx
 
     import stickjax as sj
     from stickjax.model.fe import FECommands
     from stickjax.model.leg import LegCommands
-    from stickjax.solve import cuda_warps
     from stickjax.solve.kernel import lane_inputs
 
     if system == "leg":
@@ -204,7 +203,7 @@ def _field_statements(system):
     lines, _ = field_body(
         lanes.field, np.float64(0.0), np.zeros(n_state), [np.zeros(n_params)], out_item="OUT{}", dialect="math"
     )
-    return cuda_warps._statements(lines), lanes
+    return lines, lanes
 
 
 @pytest.mark.parametrize("system, warps, most, overlap", [("leg", 8, 0.15, 1.10), ("fe", 4, 0.28, 1.06)])
@@ -213,28 +212,29 @@ def test_the_field_splits_over_warps_with_little_overlap(system, warps, most, ov
     split over warps"): every state owned by one warp, every warp owning one at least, each
     warp's statements closed (every name defined before it is read), and the costliest warp a
     small share of the whole field."""
+    import re
+
     from stickjax.solve import cuda_warps
 
-    (defs, outs), lanes = _field_statements(system)
-    owned = cuda_warps.partition(defs, outs, warps)
-    assert sorted(i for o in owned for i in o) == list(range(len(outs))) and all(owned)
-    cost = {n: 1 + 10 * len(cuda_warps._HEAVY.findall(rhs)) for n, rhs in defs}
-    total, spent = sum(cost.values()), []
-    for o in owned:
-        lines = cuda_warps._branch(defs, outs, o)
+    lines, lanes = _field_lines(system)
+    split = cuda_warps.split_field(lines, warps)
+    n_state = int(lanes.y0.shape[1])
+    assert sorted(i for o in split.owned for i in o) == list(range(n_state)) and all(split.owned)
+    for o, branch in zip(split.owned, split.branches):
         seen = set()
-        for line in lines:
+        for line in branch:
             lhs, rhs = line.split(" = ", 1)
-            assert set(cuda_warps._NAME.findall(rhs)) <= seen, line
+            assert set(re.findall(r"\bv\d+\b", rhs)) <= seen, line
             seen.add(lhs)
-        assert [line.split(" = ")[0] for line in lines[-len(o) :]] == [f"ks[row, {q}]" for q in range(len(o))]
-        spent.append(sum(cost[n] for n in seen if n in cost))
-    assert max(spent) <= most * total and sum(spent) <= overlap * total
+        assert [line.split(" = ")[0] for line in branch[-len(o) :]] == [f"ks[row, {q}]" for q in range(len(o))]
+    assert max(split.costs) <= most * split.total_cost and sum(split.costs) <= overlap * split.total_cost
+    one = cuda_warps.split_field(lines, 1)
+    assert one.owned == [list(range(n_state))] and one.costs[0] <= one.total_cost  # statements no output reads: dropped
     with pytest.raises(ValueError, match="warps must be within"):
-        cuda_warps.kernel_source(lanes, int(lanes.y0.shape[1]) + 1, 32)
+        cuda_warps.kernel_source(lanes, n_state + 1, 32)
     with pytest.raises(ValueError, match="at most 1024 threads"):
         cuda_warps.kernel_source(lanes, 2, 513)
-    assert cuda_warps.default_warps(int(lanes.y0.shape[1])) == (8 if system == "leg" else 4)
+    assert cuda_warps.default_warps(n_state) == (8 if system == "leg" else 4)
 
 
 def test_the_field_split_over_warps_steps_as_one_thread_a_run(simulated):

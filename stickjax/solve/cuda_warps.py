@@ -23,6 +23,7 @@ ends, as lanes of one warp do in the one-thread kernel.
 
 from __future__ import annotations
 
+import dataclasses
 import re
 from typing import Any
 
@@ -93,6 +94,35 @@ def _branch(defs: list[tuple[str, str]], outs: dict[int, str], owned: list[int])
     need = set().union(*(slices[i] for i in owned)) if owned else set()
     lines = [f"{name} = {rhs}" for name, rhs in defs if name in need]
     return lines + [f"ks[row, {q}] = {outs[i]}" for q, i in enumerate(owned)]
+
+
+@dataclasses.dataclass(frozen=True)
+class FieldSplit:
+    """A generated field split over warps (:func:`split_field`).
+
+    Attributes:
+        owned: the states (the field's outputs) of each warp, in order.
+        branches: each warp's statements, ``name = expression``, then ``ks[row, q] = ...`` for
+            its ``q``-th state.
+        costs: each warp's statements' cost (1 a statement, 10 more per elementary function).
+        total_cost: the cost of the whole field, every statement once.
+    """
+
+    owned: list[list[int]]
+    branches: list[list[str]]
+    costs: list[int]
+    total_cost: int
+
+
+def split_field(lines: list[str], warps: int) -> FieldSplit:
+    """Split :func:`stickjax.solve.jaxpr_source.field_body`'s ``lines`` (written with
+    ``out_item="OUT{}"``) over ``warps`` warps (:func:`partition`)."""
+    defs, outs = _statements(lines)
+    owned = partition(defs, outs, warps)
+    cost = {name: 1 + 10 * len(_HEAVY.findall(rhs)) for name, rhs in defs}
+    slices = _slices(defs, outs)
+    costs = [sum(cost[n] for n in set().union(*(slices[i] for i in o))) for o in owned]
+    return FieldSplit(owned, [_branch(defs, outs, o) for o in owned], costs, sum(cost.values()))
 
 
 _KERNEL = """
@@ -286,8 +316,8 @@ def kernel_source(lanes: LaneInputs, warps: int, runs: int, max_registers: int |
         lanes.field, np.float64(0.0), np.zeros(n_state), [np.zeros(n_params)],
         t_name="t_s", y_item="yi_sh[buf, {}, tx]", p_item="params[{}, col]", out_item="OUT{}", dialect="math",
     )  # fmt: skip
-    defs, outs = _statements(lines)
-    owned = partition(defs, outs, warps)
+    split = split_field(lines, warps)
+    owned = split.owned
     k = max(len(o) for o in owned)
     own = np.full((warps, k), 0, np.int64)
     for g, o in enumerate(owned):
@@ -297,9 +327,9 @@ def kernel_source(lanes: LaneInputs, warps: int, runs: int, max_registers: int |
     obs_q = [where[m][1] for m in lanes.observed]
     pad = " " * 20
     branches = []
-    for g, o in enumerate(owned):
+    for g, branch in enumerate(split.branches):
         branches.append(f"{pad}{'if' if g == 0 else 'elif'} w == {g}:")
-        branches += [f"{pad}    {line}" for line in _branch(defs, outs, o)]
+        branches += [f"{pad}    {line}" for line in branch]
     tab = lean.tsit5_arrays()
     safety, factor_min, factor_max, order = (float(x) for x in tab["control"])
     options = "" if max_registers is None else f"max_registers={int(max_registers)}"
@@ -334,4 +364,4 @@ JIT_OPTIONS = {{}} if config.ENABLE_CUDASIM else dict({options})  # the simulato
     return header + _KERNEL.format(branches="\n".join(branches))
 
 
-__all__ = ["default_warps", "kernel_source", "partition"]
+__all__ = ["FieldSplit", "default_warps", "kernel_source", "partition", "split_field"]
