@@ -187,3 +187,22 @@ def test_the_default_stiff_solver_is_cvode_on_a_gpu_machine_too(monkeypatch):
         assert S.SweepOptions(run=RUN).resolved_stiff_solver() == "cvode_bdf"
     monkeypatch.setattr(settings, "_cvode_missing", lambda: [("sksundae", "scikit-sundae>=1.2")])
     assert settings.default_stiff_solver() == "kvaerno5"
+
+
+def test_sundials_warnings_stay_off_the_screen_and_nothing_else_is_lost(fe_model, capfd):
+    """CVODE warns through SUNDIALS's logger, which writes to the process's standard output where
+    Python's redirect_stdout does not reach ("t + h = t": a first step below the time's
+    rounding). Those lines are dropped; anything else written to either descriptor meanwhile
+    comes through."""
+    import os
+
+    cmds = commands(*FORWARD)
+    tr = sj.simulate(fe_model, cmds, t0_ms=1e6, t1_ms=1e6 + 20.0, dt0_ms=1e-12, solver="cvode_bdf")
+    assert bool(tr.ok)
+    out = capfd.readouterr()
+    assert "[WARNING]" not in out.out + out.err
+    with cvode.sundials_log_off_screen():
+        os.write(1, b"[WARNING][rank 0][cvode.c:1516][CVode] Internal t = 1 and h = 1e-16 ...\nkept on 1\n")
+        os.write(2, b"kept on 2\n[ERROR][rank 0][cvode.c:1][CVode] planted\n")
+    out = capfd.readouterr()
+    assert (out.out, out.err) == ("kept on 1\n", "kept on 2\n")

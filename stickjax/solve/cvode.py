@@ -23,7 +23,8 @@ Forward runs only, on the host. CVODE holds the interpreter while it runs (sciki
 not release it, and the right-hand side is a Python callback), so a batch under ``vmap`` runs
 on a pool of processes, one per CPU core (:func:`run_in_pool`), each loading the compiled field
 from numba's cache; a single run stays in this process. SUNDIALS's messages are kept off the
-screen: standard output goes to a buffer meanwhile.
+screen: standard output goes to a buffer meanwhile, and SUNDIALS's log lines, which the C library
+writes to the process's standard output, are dropped (everything else written there is passed on).
 scikit-sundae is an optional dependency (``pip install 'stickjax[cpu]'``).
 """
 
@@ -35,6 +36,9 @@ import dataclasses
 import functools
 import io
 import os
+import re
+import sys
+import tempfile
 import threading
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -68,6 +72,45 @@ class CvodeBDF:
 #: scikit-sundae prints SUNDIALS's error messages (a step it gives up on, before a restart) with
 #: ``print``: runs hold this lock while they send standard output to a buffer
 _QUIET = threading.Lock()
+#: SUNDIALS's own log lines, which the C library writes to the process's standard output (CVODE's
+#: warnings, "Internal t = ... and h = ... are such that t + h = t", seen by the dozen in a sweep's
+#: stiff pass; Python's ``redirect_stdout`` does not reach them): kept off the screen while a run
+#: holds :data:`_QUIET`
+SUNDIALS_LOG_LINE = re.compile(rb"^\[(WARNING|ERROR)\]\[rank \d+\]")
+
+
+@contextlib.contextmanager
+def sundials_log_off_screen():
+    """Standard output and standard error at the file-descriptor level (where C writes) go to
+    temporary files meanwhile; afterwards every line of them that is not one of SUNDIALS's log
+    lines (:data:`SUNDIALS_LOG_LINE`) is written back where it was going, so nothing else is lost."""
+    with contextlib.ExitStack() as stack:
+        for fd, stream in ((1, sys.stdout), (2, sys.stderr)):
+            stack.enter_context(_filtered(fd, stream))
+        yield
+
+
+@contextlib.contextmanager
+def _filtered(fd: int, stream: Any):
+    try:
+        stream.flush()
+        saved = os.dup(fd)
+    except (AttributeError, OSError, ValueError):  # no such descriptor to take
+        yield
+        return
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), fd)
+        try:
+            yield
+        finally:
+            with contextlib.suppress(AttributeError, OSError, ValueError):
+                stream.flush()
+            os.dup2(saved, fd)
+            os.close(saved)
+            tmp.seek(0)
+            kept = [line for line in tmp.read().splitlines(keepends=True) if not SUNDIALS_LOG_LINE.match(line)]
+            if kept:
+                os.write(fd, b"".join(kept))
 
 
 def import_cvode():
@@ -89,7 +132,7 @@ def cvode_solve(
     p, out)`` (a numba function) from ``y0`` at ``t0_ms`` to ``t1_ms``; the arguments mean what
     they mean for :func:`stickjax.solve.numba_loop.numba_solve`. ``dt0_ms`` is CVODE's first
     step."""
-    with _QUIET, contextlib.redirect_stdout(io.StringIO()):
+    with _QUIET, contextlib.redirect_stdout(io.StringIO()), sundials_log_off_screen():
         return _solve(field, p, y0, t0_ms, t1_ms, save_ts_ms, jumps_ms, dt0_ms, rtol, atol, max_steps)
 
 
@@ -257,6 +300,7 @@ METHOD = Method(NAME, cvode_run, cvode_pooled, prepare_field)
 
 __all__ = [
     "METHOD",
-    "NAME", "CvodeBDF", "cvode_pooled", "cvode_run", "cvode_solve", "import_cvode", "pool_size", "prepare_field",
+    "NAME", "SUNDIALS_LOG_LINE", "CvodeBDF", "cvode_pooled", "cvode_run", "cvode_solve", "import_cvode", "pool_size",
+    "prepare_field", "sundials_log_off_screen",
     "run_in_pool",
 ]  # fmt: skip
