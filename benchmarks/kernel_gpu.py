@@ -72,6 +72,10 @@ def _random_samples(name: str, n: int, seed: int = 0) -> dict[str, np.ndarray]:
     }
 
 
+#: ``--cuda-warps``: the ``"cuda"`` sweeps' SweepOptions.cuda_warps (0: the sweep's default)
+CUDA_WARPS = 0
+
+
 def _sweep(name, samples, backend, t_end_ms, transient_ms, chunk, tol=1e-6, block=None, max_steps=None,
            fallback=True):  # fmt: skip
     if backend == "cuda" and block is None:
@@ -82,7 +86,10 @@ def _sweep(name, samples, backend, t_end_ms, transient_ms, chunk, tol=1e-6, bloc
     model, commands, _ = _system(name)
     steps = {} if max_steps is None else {"max_steps": int(max_steps)}
     run = RunSettings(t_end_ms=t_end_ms, transient_ms=transient_ms, rtol=tol, atol=tol, backend="diffrax", **steps)
-    options = SweepOptions(run=run, chunk_size=chunk, backend=backend, kernel_block=block, stiff_fallback=fallback)
+    warps = {"cuda_warps": CUDA_WARPS} if backend == "cuda" and CUDA_WARPS else {}
+    options = SweepOptions(
+        run=run, chunk_size=chunk, backend=backend, kernel_block=block, stiff_fallback=fallback, **warps
+    )
     t0 = time.perf_counter()
     res = sweep(model, commands, samples, options=options, progress=False)
     return res, time.perf_counter() - t0
@@ -344,6 +351,12 @@ def main(argv=None) -> int:
         default="1",
         help="cuda_scaling phase: warps the field is split over (1: one thread a run; cuda_warps)",
     )
+    ap.add_argument(
+        "--cuda-warps",
+        type=int,
+        default=0,
+        help="speed and check phases: the cuda sweeps' warps a run (0: SweepOptions' default; 1: one thread a run)",
+    )
     ap.add_argument("--scaling-systems", default="fe,leg", help="cuda_scaling phase: the systems, in this order")
     ap.add_argument("--check-backends", default="kernel", help="kernel or cuda: what the check phase compares")
     ap.add_argument("--out", default=str(ROOT / "benchmarks/results/kernel_gpu.json"))
@@ -356,6 +369,8 @@ def main(argv=None) -> int:
     args.scaling_blocks_per_sm = [int(b) for b in args.scaling_blocks_per_sm.split(",") if b]
     args.scaling_max_registers = [int(b) for b in args.scaling_max_registers.split(",") if b]
     args.scaling_warps = [int(b) for b in args.scaling_warps.split(",") if b]
+    global CUDA_WARPS
+    CUDA_WARPS = args.cuda_warps
     machine = machine_info()
     try:
         smi = subprocess.run(["nvidia-smi", "-L"], capture_output=True, text=True, timeout=30).stdout.strip()
@@ -363,7 +378,13 @@ def main(argv=None) -> int:
     except (OSError, subprocess.SubprocessError):
         pass
     rows: list[dict] = []
-    out = {"benchmark": "kernel_vs_vmap_sweep", "tol": 1e-6, "machine": machine, "rows": rows}
+    out = {
+        "benchmark": "kernel_vs_vmap_sweep",
+        "tol": 1e-6,
+        "cuda_warps": args.cuda_warps,
+        "machine": machine,
+        "rows": rows,
+    }
     if args.cuda:  # a short smoke run first: a kernel that does not build costs seconds, not the lease
         t0 = time.perf_counter()
         try:
