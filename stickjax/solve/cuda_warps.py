@@ -68,11 +68,16 @@ def _slices(defs: list[tuple[str, str]], outs: dict[int, str]) -> dict[int, set[
     return slices
 
 
+def _costs(defs: list[tuple[str, str]]) -> dict[str, int]:
+    """Each statement's cost: 1, and 10 more per elementary function it calls."""
+    return {name: 1 + 10 * len(_HEAVY.findall(rhs)) for name, rhs in defs}
+
+
 def partition(defs: list[tuple[str, str]], outs: dict[int, str], warps: int) -> list[list[int]]:
     """The states each warp owns: greedily, the costliest output's slice first, each output to the
-    warp whose statements grow least in cost (a statement costs 1, 10 more per elementary
-    function call). Deterministic; every warp owns at least one state."""
-    cost = {name: 1 + 10 * len(_HEAVY.findall(rhs)) for name, rhs in defs}
+    warp whose statements grow least in cost (:func:`_costs`). Deterministic; every warp owns at
+    least one state."""
+    cost = _costs(defs)
     slices = _slices(defs, outs)
     weight = lambda names: sum(cost[n] for n in names)  # noqa: E731
     order = sorted(outs, key=lambda i: (-weight(slices[i]), i))
@@ -87,11 +92,12 @@ def partition(defs: list[tuple[str, str]], outs: dict[int, str], warps: int) -> 
     return [sorted(o) for o in owned]
 
 
-def _branch(defs: list[tuple[str, str]], outs: dict[int, str], owned: list[int]) -> list[str]:
+def _branch(
+    defs: list[tuple[str, str]], outs: dict[int, str], slices: dict[int, set[str]], owned: list[int]
+) -> list[str]:
     """The statements of one warp: the names its states need, in the generated order, then its
     states' derivatives into its stage vectors."""
-    slices = _slices(defs, outs)
-    need = set().union(*(slices[i] for i in owned)) if owned else set()
+    need = set().union(*(slices[i] for i in owned))
     lines = [f"{name} = {rhs}" for name, rhs in defs if name in need]
     return lines + [f"ks[row, {q}] = {outs[i]}" for q, i in enumerate(owned)]
 
@@ -119,10 +125,9 @@ def split_field(lines: list[str], warps: int) -> FieldSplit:
     ``out_item="OUT{}"``) over ``warps`` warps (:func:`partition`)."""
     defs, outs = _statements(lines)
     owned = partition(defs, outs, warps)
-    cost = {name: 1 + 10 * len(_HEAVY.findall(rhs)) for name, rhs in defs}
-    slices = _slices(defs, outs)
+    cost, slices = _costs(defs), _slices(defs, outs)
     costs = [sum(cost[n] for n in set().union(*(slices[i] for i in o))) for o in owned]
-    return FieldSplit(owned, [_branch(defs, outs, o) for o in owned], costs, sum(cost.values()))
+    return FieldSplit(owned, [_branch(defs, outs, slices, o) for o in owned], costs, sum(cost.values()))
 
 
 _KERNEL = """
