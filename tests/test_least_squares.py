@@ -2,6 +2,8 @@
 that does not fall off a cliff where a run stops oscillating, and the Laplace step's flat
 direction."""
 
+import re
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -276,3 +278,13 @@ def test_resuming_an_adam_checkpoint_with_least_squares_is_refused(tmp_path, fe_
     subject = Subject(fe_model, commands(*FORWARD), DriveLine(FORWARD, angle_deg=0.0))
     with pytest.raises(ValueError, match="keeps none"):
         joint_fit(subject, [], spec, JointOptions(method="lm"), checkpoint=ckpt, resume=True)
+
+
+def test_the_progress_bar_shows_the_lowest_loss_of_any_start(capsys):
+    """The bar's "best" is the batch's lowest reported loss, not the first start to report a
+    step (a 2-start leg fit showed 490.4 while its record's best was 429.3)."""
+    free0 = {"a": jnp.asarray([1.9, 9.0]), "b": jnp.asarray([2.9, 0.05])}  # the first starts near the truth
+    fit = least_squares(_decay, free0, DATA, max_steps=3, rtol=1e-12, atol=1e-12, progress=True)
+    shown = [float(v) for v in re.findall(r"best=([0-9.e+-]+)", capsys.readouterr().err)]
+    reported = [v for row in fit.history[:-1] for v in row if v is not None]
+    assert shown and shown[-1] == pytest.approx(min(reported), rel=1e-3)
