@@ -1,4 +1,5 @@
-"""A batch of runs as one CUDA kernel compiled by numba: one GPU thread integrates one run.
+"""A batch of runs as one CUDA kernel compiled by numba: one GPU thread integrates one run
+(``warps=1``), or each run's field is split over several warps (:mod:`stickjax.solve.cuda_warps`).
 
 ``SweepOptions(backend="cuda")`` runs here. The Pallas kernel (:mod:`stickjax.solve.kernel`)
 lowers through Triton, whose back end spends minutes on the leg's straight-line code and then
@@ -294,8 +295,9 @@ def solve_cuda(
     leg), compiled as a kernel of its own. ``warps``: above 1, the field and the step split over
     that many warps, each computing its part for the same ``threads`` runs
     (:mod:`stickjax.solve.cuda_warps`; a block is then ``threads × warps`` threads); ``None``:
-    :func:`stickjax.solve.cuda_warps.default_warps` of the field's size. ``timings``, where given, receives ``"prepare_s"`` (flattening
-    and, on the first call of a field, generating and compiling it) and ``"kernel_s"``.
+    :func:`stickjax.solve.cuda_warps.default_warps` of the field's size. ``timings``, where
+    given, receives ``"prepare_s"`` (flattening and, on the first call of a field, generating
+    and compiling it) and ``"kernel_s"``.
 
     Raises:
         ImportError: numba's CUDA target is not installed.
