@@ -114,6 +114,18 @@ _SIMULATED = textwrap.dedent(
         out[f"warps_{warps}"] = [[np.asarray(x).tolist() for x in obs], np.asarray(res.final).tolist(),
                                  np.asarray(res.num_steps).tolist(), np.asarray(res.num_rejected_steps).tolist(),
                                  np.asarray(res.result_code).tolist(), np.asarray(res.finite).tolist()]
+    # the leg over 8 warps (its default), 5 ms, one run a block
+    from stickjax.fit.param_paths import Subject, set_values
+    from stickjax.model.leg import LegCommands
+    leg, _ = sj.load_params("configs/params/leg.toml", "leg")
+    legs = eqx.filter_vmap(lambda v: set_values(Subject(leg, LegCommands.forward()), {"commands.g_app5_ns": v}))(
+        jnp.asarray([0.19, 0.23]))
+    lc = eqx.filter_vmap(lambda x: x.effective_commands())(legs)
+    runs = [solve_cuda(legs.model, lc, t1_ms=5.0, save_ts_ms=np.arange(0.0, 5.5, 1.0), observe=observed_states,
+                       threads=1, warps=w) for w in (1, 8)]
+    out["leg_warps"] = [[np.asarray(r.num_steps).tolist(), np.asarray(r.result_code).tolist()] for _, r in runs]
+    out["leg_warps_diff"] = max(float(np.max(np.abs(np.asarray(a, float) - np.asarray(b, float))))
+                                for a, b in zip(jax.tree.leaves(runs[0]), jax.tree.leaves(runs[1])))
     print(json.dumps(out))
     """
 )
@@ -246,3 +258,8 @@ def test_the_field_split_over_warps_steps_as_one_thread_a_run(simulated):
     for a, b in zip(one[0], two[0]):
         np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(np.asarray(two[1]), np.asarray(one[1]), rtol=1e-9, atol=1e-12)
+    # the leg over 8 warps: the same steps and, where every step is decided alike, the same
+    # states bit for bit (they do not depend on the norm's summation order, only the decisions do)
+    (steps_1, codes_1), (steps_8, codes_8) = simulated["leg_warps"]
+    assert steps_8 == steps_1 and codes_8 == codes_1 == [0, 0] and min(steps_1) > 10
+    assert simulated["leg_warps_diff"] == 0.0
