@@ -176,8 +176,12 @@ def figure(result: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     profiles = result["profiles"]
-    fig, axes = plt.subplots(1, len(profiles), figsize=(4.2 * len(profiles), 3.6), constrained_layout=True)
-    for ax, prof in zip(np.atleast_1d(axes), profiles):
+    cols = min(3, len(profiles))
+    rows_ = -(-len(profiles) // cols)
+    fig, axes = plt.subplots(rows_, cols, figsize=(4.2 * cols, 3.4 * rows_), constrained_layout=True, squeeze=False)
+    for ax in axes.ravel()[len(profiles) :]:
+        ax.set_visible(False)
+    for ax, prof in zip(axes.ravel(), profiles):
         pts = sorted(prof["points"], key=lambda r: r["z"])
         z = np.array([0.0] + [r["z"] for r in pts])
         order = np.argsort(z)
@@ -195,7 +199,7 @@ def figure(result: dict, path: Path) -> None:
         ax.set_xlabel(f"z = Δ({prof['coordinate']}) / SE")
         ax.set_ylabel("loss rise above the optimum")
         ax.set_title(prof["param"], fontsize=9)
-    np.atleast_1d(axes)[0].legend(fontsize=7)
+    axes.ravel()[0].legend(fontsize=7)
     fig.savefig(path, dpi=110)
 
 
