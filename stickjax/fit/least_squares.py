@@ -201,14 +201,11 @@ def least_squares(
             history.append([None] * n)
             step_wall.append(time.perf_counter() - t0)
         history[k][i] = float(loss) if np.isfinite(loss) else None
-        if bar is not None:
-            if k + 1 > bar.n:
-                bar.update(k + 1 - bar.n)
-            # the lowest loss any start has reported so far (a step's row fills one start at a
-            # time: its first report alone is not the batch's best)
+        if bar is not None:  # its best: every start's lowest so far (a row fills one start at a time)
+            bar.update(max(0, k + 1 - bar.n))
             seen = [v for row in history for v in row if v is not None]
-            if seen and (bar.postfix is None or f"best={min(seen):.4g}" not in bar.postfix):
-                bar.set_postfix(best=f"{min(seen):.4g}")
+            if seen:
+                bar.set_postfix(best=f"{min(seen):.4g}", refresh=False)
 
     if jacobian not in JACOBIANS or (jacobian == "central" and not fd_step > 0):
         raise ValueError(f"jacobian must be one of {JACOBIANS} (central: fd_step > 0), got {jacobian!r}, {fd_step}")

@@ -40,6 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from stickjax.solve import cuda_warps, lean
+from stickjax.solve.cuda_step import step_fragments
 from stickjax.solve.jaxpr_source import field_body
 from stickjax.solve.kernel import LaneInputs, LaneResult, lane_inputs
 from stickjax.solve.lean import STEP_BUDGET, STEP_UNDERFLOW, SUCCESS
@@ -111,15 +112,7 @@ def tsit5_lanes(y0s, params, jumps, save_ts, t0, t1, dt0, rtol, atol, max_steps,
                 size = abs(y[m]) if abs(y[m]) > abs(scale_y) else abs(scale_y)
                 ratio = err / (atol + rtol * size)
                 total += ratio * ratio
-            norm = math.sqrt(total / S)
-            if not math.isfinite(norm):
-                norm = math.inf
-            keep = norm < 1.0
-            raw = math.inf if norm == 0.0 else SAFETY * norm ** (-1.0 / ORDER)
-            lo = 1.0 if keep else FACTOR_MIN
-            hi = FACTOR_MAX if keep else SAFETY
-            factor = raw if raw > lo else lo
-            h_next = dt * (factor if factor < hi else hi)
+{step_size}
             if keep:
                 t_new = nextafter(jump, math.inf) if at_jump else t_end
                 if i_save < n_save and save_ts[i_save] <= t_new:
@@ -142,12 +135,7 @@ def tsit5_lanes(y0s, params, jumps, save_ts, t0, t1, dt0, rtol, atol, max_steps,
                 for m in range(S):
                     y[m] = y_i[m]
                     ks[0, m] = ks[6, m]
-            elif t + h_next <= t:
-                code = STEP_UNDERFLOW
-            stale = keep and at_jump
-            h = h_next
-            n_steps += 1
-            n_rej += 0 if keep else 1
+{step_count}
         if code == SUCCESS and t < t1:
             code = STEP_BUDGET
         while i_save < n_save:  # never got there
@@ -218,7 +206,7 @@ else:
     body = "\n".join(" " * 12 + line for line in lines)  # inside the stage loop
     options = "" if max_registers is None else f"max_registers={int(max_registers)}"
     header += f"JIT_OPTIONS = {{}} if config.ENABLE_CUDASIM else dict({options})  # the simulator takes none\n"
-    return header + _KERNEL.format(field=body)
+    return header + _KERNEL.format(field=body, **step_fragments(12))
 
 
 #: generated kernel modules by field structure and observed states, the last 16 kept

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from stickjax.solve import lean
+from stickjax.solve.cuda_step import step_fragments
 from stickjax.solve.jaxpr_source import field_body
 from stickjax.solve.kernel import LaneInputs
 from stickjax.solve.lean import STEP_BUDGET, STEP_UNDERFLOW, SUCCESS
@@ -226,15 +227,7 @@ def tsit5_lanes(y0s, params, jumps, save_ts, t0, t1, dt0, rtol, atol, max_steps,
                 total = 0.0
                 for g in range(G):
                     total += part_sh[1 if y1_nan else 0, g, tx]
-                norm = math.sqrt(total / S)
-                if not math.isfinite(norm):
-                    norm = math.inf
-                keep = norm < 1.0
-                raw = math.inf if norm == 0.0 else SAFETY * norm ** (-1.0 / ORDER)
-                lo = 1.0 if keep else FACTOR_MIN
-                hi = FACTOR_MAX if keep else SAFETY
-                factor = raw if raw > lo else lo
-                h_next = dt * (factor if factor < hi else hi)
+{step_size}
                 if keep:
                     t_new = nextafter(jump, math.inf) if at_jump else t_end
                     if i_save < n_save and save_ts[i_save] <= t_new:
@@ -258,12 +251,7 @@ def tsit5_lanes(y0s, params, jumps, save_ts, t0, t1, dt0, rtol, atol, max_steps,
                     for q in range(n_own):
                         y[q] = y1[q]
                         ks[0, q] = ks[6, q]
-                elif t + h_next <= t:
-                    code = STEP_UNDERFLOW
-                stale = keep and at_jump
-                h = h_next
-                n_steps += 1
-                n_rej += 0 if keep else 1
+{step_count}
                 running = t < t1 and code == SUCCESS and n_steps < max_steps
         fin_sh[w, tx] = 1 if finite else 0
         cuda.syncthreads()
@@ -366,7 +354,7 @@ else:
     nextafter = libdevice.nextafter
 JIT_OPTIONS = {{}} if config.ENABLE_CUDASIM else dict({options})  # the simulator takes none
 """
-    return header + _KERNEL.format(branches="\n".join(branches))
+    return header + _KERNEL.format(branches="\n".join(branches), **step_fragments(16))
 
 
 __all__ = ["FieldSplit", "default_warps", "kernel_source", "partition", "split_field"]
