@@ -55,7 +55,7 @@ def default_stiff_solver() -> str:
     one process each); else ``"kvaerno5"``.
 
     Measured on one H200 machine (16 cores; ``random_parameters_h200_cvode*.json``): the
-    campaign's fallback with CVODE finished every set, FE 1 000 in 103 s and the leg 200 in 89 s,
+    campaign's fallback with CVODE finished every set, FE 1 000 in 103 s and the leg 200 in 82 s,
     while Kvaerno5 under ``vmap`` on the card had not finished either in 270 s."""
     return "cvode_bdf" if not _cvode_missing() else "kvaerno5"
 
