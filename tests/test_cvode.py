@@ -177,7 +177,7 @@ def test_a_switch_time_ends_a_segment():
 
 def test_the_default_stiff_solver_is_cvode_on_a_gpu_machine_too(monkeypatch):
     """CVODE on the host's cores finished the fallback on one H200 machine where Kvaerno5 under
-    vmap on the card did not (random_parameters_h200_cvode*.json), so "auto" no longer asks which
+    vmap on the card did not (studies/results/random_parameters_h200/), so "auto" no longer asks which
     JAX backend runs; without numba or scikit-sundae it is Kvaerno5."""
     from stickjax.solve import settings
 

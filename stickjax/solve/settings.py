@@ -54,7 +54,7 @@ def default_stiff_solver() -> str:
     on a GPU machine as well as on the CPU (CVODE runs the failed samples on the host's cores,
     one process each); else ``"kvaerno5"``.
 
-    Measured on one H200 machine (16 cores; ``random_parameters_h200_cvode*.json``): the
+    Measured on one H200 machine (16 cores; ``studies/results/random_parameters_h200/``): the
     campaign's fallback with CVODE finished every set, FE 1 000 in 103 s and the leg 200 in 82 s,
     while Kvaerno5 under ``vmap`` on the card had not finished either in 270 s."""
     return "cvode_bdf" if not _cvode_missing() else "kvaerno5"
