@@ -5,7 +5,7 @@ One thread per run (:mod:`stickjax.solve.cuda_lanes`) is bound by the latency of
 step: a run of the leg is one long chain of dependent float64 operations, and at 255 registers a
 thread a multiprocessor holds only 8 warps to hide it (``docs/solvers.md``). The field's outputs,
 though, hardly share their work: the statements each output needs (its backward slice in the
-generated code) overlap by about 8 % when the leg's 59 outputs are split into 8 balanced groups.
+generated code) overlap by about 10 % when the leg's 59 outputs are split into 8 balanced groups.
 
 So here a block is ``runs`` threads wide (``threadIdx.x``: the run) and ``warps`` deep
 (``threadIdx.y``: the part). Warp ``w`` owns a group of states, :func:`partition`'s: it computes
@@ -15,8 +15,10 @@ of every state is exchanged through shared memory (two buffers, one barrier a st
 norm is summed from the warps' partial sums, so every warp takes the same decision for its run.
 Each warp runs one branch of the generated ``if w == ...`` chain, so no warp diverges.
 
-The method, the controller and the results are those of :mod:`stickjax.solve.cuda_lanes` (the
-error norm is summed in another order, so steps agree to rounding, not bit for bit). Runs of one
+The method, the controller and the results are those of :mod:`stickjax.solve.cuda_lanes`. The
+error norm is summed in another order, so a step size may differ in its last bits, and the states
+with it (FE, 130 ms: 1e-10 in numba's simulator); where none does, the runs agree bit for bit (the
+leg, 5 ms; ``tests/test_cuda_lanes.py``). Runs of one
 block step in lock-step through the barriers; a finished run idles until its block's last one
 ends, as lanes of one warp do in the one-thread kernel.
 """
