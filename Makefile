@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.stickjax-installed
 
-.PHONY: demo test docs records-check test-slow lint bench bench-fit bench-fit-lm bench-cmaes bench-replay calibrate calibrate-leg t7-phase t9b t8-variants loss-jumps fit fit-numba cv cv-numba fit-shape stairs-vs-flat random-params random-params-numba remaining-failures remaining-failures-numba failure-stiffness step-budget compare sensitivity replay-recorded clean
+.PHONY: demo test docs records-check test-slow lint bench bench-fit bench-fit-lm bench-cmaes bench-replay calibrate calibrate-leg t7-phase t9b t8-variants loss-jumps profile-likelihood fit fit-numba cv cv-numba fit-shape stairs-vs-flat random-params random-params-numba remaining-failures remaining-failures-numba failure-stiffness step-budget compare sensitivity replay-recorded clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -93,6 +93,11 @@ t7-phase: $(STAMP)
 # motoneuron spike counts (studies/results/loss_jumps.json and .png; needs the recorded data).
 loss-jumps: $(STAMP)
 	$(PY) studies/loss_jumps.py
+
+# Profile likelihoods of the default fit, every point re-optimised by its least squares (about
+# 16 minutes on 2 cores; needs the recorded data): studies/results/profile_likelihood.json, .png.
+profile-likelihood: $(STAMP)
+	$(PY) studies/profile_likelihood.py --steps 25
 
 # T9b: fit-loss gradients on the fit horizon against finite differences (about 3 minutes).
 t9b: $(STAMP)
