@@ -72,12 +72,9 @@ def _random_samples(name: str, n: int, seed: int = 0) -> dict[str, np.ndarray]:
     }
 
 
-#: ``--cuda-warps``: the ``"cuda"`` sweeps' SweepOptions.cuda_warps (0: the sweep's default)
-CUDA_WARPS = 0
-
-
 def _sweep(name, samples, backend, t_end_ms, transient_ms, chunk, tol=1e-6, block=None, max_steps=None,
-           fallback=True):  # fmt: skip
+           fallback=True, warps=0):  # fmt: skip
+    """One timed sweep; ``warps``: a ``"cuda"`` sweep's SweepOptions.cuda_warps (0: its default)."""
     if backend == "cuda" and block is None:
         block = 32
     from stickjax.fit.sweep import SweepOptions, sweep
@@ -86,10 +83,10 @@ def _sweep(name, samples, backend, t_end_ms, transient_ms, chunk, tol=1e-6, bloc
     model, commands, _ = _system(name)
     steps = {} if max_steps is None else {"max_steps": int(max_steps)}
     run = RunSettings(t_end_ms=t_end_ms, transient_ms=transient_ms, rtol=tol, atol=tol, backend="diffrax", **steps)
-    warps = {"cuda_warps": CUDA_WARPS} if backend == "cuda" and CUDA_WARPS else {}
     options = SweepOptions(
-        run=run, chunk_size=chunk, backend=backend, kernel_block=block, stiff_fallback=fallback, **warps
-    )
+        run=run, chunk_size=chunk, backend=backend, kernel_block=block, stiff_fallback=fallback,
+        cuda_warps=warps if backend == "cuda" and warps else None,
+    )  # fmt: skip
     t0 = time.perf_counter()
     res = sweep(model, commands, samples, options=options, progress=False)
     return res, time.perf_counter() - t0
@@ -128,7 +125,8 @@ def _check(out, rows, args):
         lanes = args.check_backends.split(",")[0]
         for label, backend, tol in ((lanes, lanes, 1e-6), ("vmap", "vmap", 1e-6), ("vmap_tol1e-8", "vmap", 1e-8)):
             res, wall = _sweep(name, samples, backend, args.check_t_ms, min(2000.0, args.check_t_ms / 2), args.check_n,
-                               tol=tol, max_steps=args.check_max_steps, fallback=args.check_fallback)  # fmt: skip
+                               tol=tol, max_steps=args.check_max_steps, fallback=args.check_fallback,
+                               warps=args.cuda_warps)  # fmt: skip
             runs[label] = res
             print(f"check {name} {label}: {wall:.1f} s, failed {res.n_failed}", flush=True)
         row = {
@@ -162,12 +160,12 @@ def _speed(out, rows, args):
             configs = [c for c in configs if c[0] != "vmap"]
         for backend, block in configs:
             try:
-                first = _sweep(name, samples, backend, 9000.0, 2000.0, n, block=block)[1]
+                first = _sweep(name, samples, backend, 9000.0, 2000.0, n, block=block, warps=args.cuda_warps)[1]
             except Exception as err:  # recorded, and the other rows still run
                 rows.append({"phase": "speed", "system": name, "backend": backend, "block": block, "error": repr(err)})
                 print(json.dumps(rows[-1]), flush=True)
                 continue
-            res, wall = _sweep(name, samples, backend, 9000.0, 2000.0, n, block=block)
+            res, wall = _sweep(name, samples, backend, 9000.0, 2000.0, n, block=block, warps=args.cuda_warps)
             row = {
                 "phase": "speed",
                 "system": name,
@@ -185,7 +183,9 @@ def _speed(out, rows, args):
             write_json(args.out, out)
         if name == "leg" and args.cuda and args.leg_big_n:
             big = {"commands.g_app5_ns": np.linspace(0.19, 0.23, args.leg_big_n)}
-            res, wall = _sweep(name, big, "cuda", 9000.0, 2000.0, args.chunk, block=args.threads[0])
+            res, wall = _sweep(
+                name, big, "cuda", 9000.0, 2000.0, args.chunk, block=args.threads[0], warps=args.cuda_warps
+            )
             rows.append({
                 "phase": "speed", "system": name, "backend": "cuda", "block": args.threads[0], "n": args.leg_big_n,
                 "chunk": args.chunk, "wall_s": wall, "sims_per_s": args.leg_big_n / wall, "n_failed": res.n_failed,
@@ -369,8 +369,6 @@ def main(argv=None) -> int:
     args.scaling_blocks_per_sm = [int(b) for b in args.scaling_blocks_per_sm.split(",") if b]
     args.scaling_max_registers = [int(b) for b in args.scaling_max_registers.split(",") if b]
     args.scaling_warps = [int(b) for b in args.scaling_warps.split(",") if b]
-    global CUDA_WARPS
-    CUDA_WARPS = args.cuda_warps
     machine = machine_info()
     try:
         smi = subprocess.run(["nvidia-smi", "-L"], capture_output=True, text=True, timeout=30).stdout.strip()
@@ -388,7 +386,15 @@ def main(argv=None) -> int:
     if args.cuda:  # a short smoke run first: a kernel that does not build costs seconds, not the lease
         t0 = time.perf_counter()
         try:
-            res, _ = _sweep("leg", {"commands.g_app5_ns": np.linspace(0.19, 0.23, 64)}, "cuda", 500.0, 100.0, 64)
+            res, _ = _sweep(
+                "leg",
+                {"commands.g_app5_ns": np.linspace(0.19, 0.23, 64)},
+                "cuda",
+                500.0,
+                100.0,
+                64,
+                warps=args.cuda_warps,
+            )
             rows.append({"phase": "smoke", "backend": "cuda", "n": 64, "wall_s": time.perf_counter() - t0,
                          "n_failed": res.n_failed})  # fmt: skip
         except Exception as err:

@@ -39,8 +39,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from stickjax.solve import cuda_warps, lean
-from stickjax.solve.cuda_step import step_fragments
+from stickjax.solve import cuda_warps
+from stickjax.solve.cuda_step import method_constants, step_fragments
 from stickjax.solve.jaxpr_source import field_body
 from stickjax.solve.kernel import LaneInputs, LaneResult, lane_inputs
 from stickjax.solve.lean import STEP_BUDGET, STEP_UNDERFLOW, SUCCESS
@@ -74,15 +74,7 @@ def tsit5_lanes(y0s, params, jumps, save_ts, t0, t1, dt0, rtol, atol, max_steps,
                 saved[o, i_save, lane] = y[OBS[o]]
             i_save += 1
         while t < t1 and code == SUCCESS and n_steps < max_steps:
-            jump = math.inf
-            for j in range(jumps.shape[0]):
-                x = jumps[j, lane]
-                if x > t and x < jump:
-                    jump = x
-            t_try = t + h if t + h < t1 else t1
-            at_jump = t_try >= jump and jump < t1
-            t_end = nextafter(jump, -math.inf) if at_jump else t_try
-            dt = t_end - t
+{step_start}
             for s in range(-1 if stale else 0, 6):  # stage -1: a fresh first stage
                 if s < 0:
                     t_s = t
@@ -119,16 +111,10 @@ def tsit5_lanes(y0s, params, jumps, save_ts, t0, t1, dt0, rtol, atol, max_steps,
                     for m in range(S):
                         finite = finite and math.isfinite(y_i[m])
                 while i_save < n_save and save_ts[i_save] <= t_new:
-                    theta = 1.0 if dt <= 0 else (save_ts[i_save] - t) / dt
-                    theta = 0.0 if theta < 0.0 else (1.0 if theta > 1.0 else theta)
+{dense_theta}
                     for o in range(N_OBS):
                         m = OBS[o]
-                        acc = 0.0
-                        for j in range(7):
-                            b = DENSE[j, 4]
-                            for q in range(3, -1, -1):
-                                b = b * theta + DENSE[j, q]
-                            acc += b * ks[j, m]
+{dense_sum}
                         saved[o, i_save, lane] = y[m] + dt * acc
                     i_save += 1
                 t = t_new
@@ -167,10 +153,6 @@ def import_numba_cuda() -> Any:
     return cuda
 
 
-def _floats(values: np.ndarray) -> str:
-    return f"np.array({np.asarray(values, np.float64).tolist()!r})"
-
-
 def kernel_source(lanes: LaneInputs, max_registers: int | None = None) -> str:
     """The Python source of the CUDA kernel module of ``lanes``' field and observed states;
     ``max_registers`` caps the registers a thread may use (numba's ``cuda.jit`` option: fewer
@@ -180,8 +162,6 @@ def kernel_source(lanes: LaneInputs, max_registers: int | None = None) -> str:
         lanes.field, np.float64(0.0), np.zeros(n_state), [np.zeros(n_params)],
         t_name="t_s", y_item="y_i[{}]", p_item="params[{}, lane]", out_item="ks[row, {}]", dialect="math",
     )  # fmt: skip
-    tab = lean.tsit5_arrays()
-    safety, factor_min, factor_max, order = (float(x) for x in tab["control"])
     header = f"""import math
 
 import numpy as np
@@ -191,22 +171,9 @@ SUCCESS, STEP_BUDGET, STEP_UNDERFLOW = {SUCCESS}, {STEP_BUDGET}, {STEP_UNDERFLOW
 S = {n_state}
 N_OBS = {len(lanes.observed)}
 OBS = np.array({list(lanes.observed)!r}, np.int64)
-A = {_floats(tab["a"])}
-C = {_floats(tab["c"])}
-B_ERROR = {_floats(tab["b_error"])}
-DENSE = {_floats(tab["dense"])}
-SAFETY, FACTOR_MIN, FACTOR_MAX, ORDER = {safety!r}, {factor_min!r}, {factor_max!r}, {order!r}
-if config.ENABLE_CUDASIM:
-    nextafter = math.nextafter
-else:
-    from numba.cuda import libdevice
-
-    nextafter = libdevice.nextafter
 """
     body = "\n".join(" " * 12 + line for line in lines)  # inside the stage loop
-    options = "" if max_registers is None else f"max_registers={int(max_registers)}"
-    header += f"JIT_OPTIONS = {{}} if config.ENABLE_CUDASIM else dict({options})  # the simulator takes none\n"
-    return header + _KERNEL.format(field=body, **step_fragments(12))
+    return header + method_constants(max_registers) + _KERNEL.format(field=body, **step_fragments(12, 20, 24, "m"))
 
 
 #: generated kernel modules by field structure and observed states, the last 16 kept

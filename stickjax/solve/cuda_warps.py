@@ -31,8 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from stickjax.solve import lean
-from stickjax.solve.cuda_step import step_fragments
+from stickjax.solve.cuda_step import method_constants, step_fragments
 from stickjax.solve.jaxpr_source import field_body
 from stickjax.solve.kernel import LaneInputs
 from stickjax.solve.lean import STEP_BUDGET, STEP_UNDERFLOW, SUCCESS
@@ -175,15 +174,7 @@ def tsit5_lanes(y0s, params, jumps, save_ts, t0, t1, dt0, rtol, atol, max_steps,
         running = live and t < t1 and n_steps < max_steps
         while cuda.syncthreads_or(1 if running else 0):
             if running:
-                jump = math.inf
-                for j in range(jumps.shape[0]):
-                    x = jumps[j, lane]
-                    if x > t and x < jump:
-                        jump = x
-                t_try = t + h if t + h < t1 else t1
-                at_jump = t_try >= jump and jump < t1
-                t_end = nextafter(jump, -math.inf) if at_jump else t_try
-                dt = t_end - t
+{step_start}
             for s in range(-1, 6):  # stage -1: a fresh first stage, where a run needs one
                 buf = (s + 1) % 2
                 go = running and (s >= 0 or stale)
@@ -236,17 +227,11 @@ def tsit5_lanes(y0s, params, jumps, save_ts, t0, t1, dt0, rtol, atol, max_steps,
                         for q in range(n_own):
                             finite = finite and math.isfinite(y1[q])
                     while i_save < n_save and save_ts[i_save] <= t_new:
-                        theta = 1.0 if dt <= 0 else (save_ts[i_save] - t) / dt
-                        theta = 0.0 if theta < 0.0 else (1.0 if theta > 1.0 else theta)
+{dense_theta}
                         for o in range(N_OBS):
                             if OBS_W[o] == w:
                                 q = OBS_Q[o]
-                                acc = 0.0
-                                for j in range(7):
-                                    b = DENSE[j, 4]
-                                    for r in range(3, -1, -1):
-                                        b = b * theta + DENSE[j, r]
-                                    acc += b * ks[j, q]
+{dense_sum}
                                 saved[o, i_save, lane] = y[q] + dt * acc
                         i_save += 1
                     t = t_new
@@ -295,10 +280,6 @@ def _ints(values: Any) -> str:
     return f"np.array({np.asarray(values, np.int64).tolist()!r}, np.int64)"
 
 
-def _floats(values: Any) -> str:
-    return f"np.array({np.asarray(values, np.float64).tolist()!r})"
-
-
 def kernel_source(lanes: LaneInputs, warps: int, runs: int, max_registers: int | None = None) -> str:
     """The Python source of the kernel module of ``lanes``' field split over ``warps`` warps, for
     blocks of ``runs`` runs (threads per block: ``runs × warps``)."""
@@ -325,9 +306,6 @@ def kernel_source(lanes: LaneInputs, warps: int, runs: int, max_registers: int |
     for g, branch in enumerate(split.branches):
         branches.append(f"{pad}{'if' if g == 0 else 'elif'} w == {g}:")
         branches += [f"{pad}    {line}" for line in branch]
-    tab = lean.tsit5_arrays()
-    safety, factor_min, factor_max, order = (float(x) for x in tab["control"])
-    options = "" if max_registers is None else f"max_registers={int(max_registers)}"
     header = f"""import math
 
 import numpy as np
@@ -343,20 +321,12 @@ N_OWN = {_ints([len(o) for o in owned])}
 N_OBS = {len(lanes.observed)}
 OBS_W = {_ints(obs_w)}
 OBS_Q = {_ints(obs_q)}
-A = {_floats(tab["a"])}
-C = {_floats(tab["c"])}
-B_ERROR = {_floats(tab["b_error"])}
-DENSE = {_floats(tab["dense"])}
-SAFETY, FACTOR_MIN, FACTOR_MAX, ORDER = {safety!r}, {factor_min!r}, {factor_max!r}, {order!r}
-if config.ENABLE_CUDASIM:
-    nextafter = math.nextafter
-else:
-    from numba.cuda import libdevice
-
-    nextafter = libdevice.nextafter
-JIT_OPTIONS = {{}} if config.ENABLE_CUDASIM else dict({options})  # the simulator takes none
 """
-    return header + _KERNEL.format(branches="\n".join(branches), **step_fragments(16))
+    return (
+        header
+        + method_constants(max_registers)
+        + _KERNEL.format(branches="\n".join(branches), **step_fragments(16, 24, 32, "q"))
+    )
 
 
 __all__ = ["FieldSplit", "default_warps", "kernel_source", "partition", "split_field"]
