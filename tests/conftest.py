@@ -20,6 +20,35 @@ if _CACHE:
     os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.5"
     os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
 
+# XLA's older CPU code generator (its fusion emitters off) compiles in about half the time, and
+# the suite spends most of its time compiling: `make test` took 4 min 11 s with it against
+# 5 min 24 s with XLA's defaults, one after the other on 2 cores with cold caches (2026-12-24;
+# XLA's compile time summed over the workers, in two profiled runs: 284 s against 557 s). It
+# rounds some results differently, at 1e-8 relative, so the tests that need the default
+# generator's exact numbers (bit-level agreement across batch sizes, a committed record
+# re-derived) carry ``@pytest.mark.default_codegen`` and run in a process of their own with
+# XLA's defaults. The flag is probed first (an XLA that no longer knows it aborts on it), then set
+# in the environment, so that pytest-xdist's workers and every process a test starts use it too.
+# STICKJAX_TEST_CODEGEN=default keeps XLA's defaults everywhere.
+FAST_CODEGEN = "--xla_cpu_use_fusion_emitters=false"
+
+
+def _use_fast_codegen() -> None:
+    import subprocess
+    import sys
+
+    flags = os.environ.get("XLA_FLAGS", "")
+    if os.environ.get("STICKJAX_TEST_CODEGEN", "fast") != "fast" or FAST_CODEGEN in flags:
+        return
+    wanted = f"{flags} {FAST_CODEGEN}".strip()
+    probe = [sys.executable, "-c", "import jax; jax.devices('cpu')"]
+    env = {**os.environ, "XLA_FLAGS": wanted, "JAX_PLATFORMS": "cpu"}
+    if subprocess.run(probe, env=env, capture_output=True).returncode == 0:
+        os.environ["XLA_FLAGS"] = wanted
+
+
+_use_fast_codegen()
+
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
@@ -169,6 +198,25 @@ _HEAVY_FIRST = (
     "test_integrators.py",  # 28 s
     "test_jobs_cli.py",  # 23 s
 )
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_pyfunc_call(pyfuncitem):
+    """A ``default_codegen`` test, where this process compiles with :data:`FAST_CODEGEN`, runs in
+    a pytest process of its own with XLA's default CPU code generator; its result is this one's."""
+    if pyfuncitem.get_closest_marker("default_codegen") is None or FAST_CODEGEN not in os.environ.get("XLA_FLAGS", ""):
+        return None
+    import subprocess
+    import sys
+
+    flags = os.environ["XLA_FLAGS"].replace(FAST_CODEGEN, "").strip()
+    env = {**os.environ, "XLA_FLAGS": flags, "STICKJAX_TEST_CODEGEN": "default"}
+    env.pop("PYTEST_XDIST_WORKER", None)
+    cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", pyfuncitem.nodeid]
+    run = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
+    if run.returncode != 0:
+        pytest.fail(f"with XLA's default code generator (a process of its own):\n{run.stdout[-6000:]}", pytrace=False)
+    return True
 
 
 def pytest_collection_modifyitems(config, items):

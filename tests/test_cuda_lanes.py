@@ -194,6 +194,33 @@ def test_the_cuda_sweep_backend_is_refused_where_it_cannot_run():
             sj.sweep(model, commands, {"commands.g_app5_ns": [0.2]}, options=SweepOptions(run=run, backend="cuda"))
 
 
+def test_a_block_the_card_cannot_hold_is_refused_with_what_to_use():
+    """The driver's bare launch error (as the H200 gave it for 64 runs × 8 warps of the leg) is
+    a ValueError naming the block's threads; any other launch error passes through as it was."""
+    from stickjax.solve.cuda_lanes import launch
+
+    class Kernel:
+        def __init__(self, message):
+            self.message, self.launched = message, []
+
+        def __getitem__(self, config):
+            def run(*args):
+                self.launched.append((config, args))
+                if self.message:
+                    raise RuntimeError(self.message)
+
+            return run
+
+    ok = Kernel(None)
+    launch(ok, 3, (32, 8), (1.0, 2))
+    assert ok.launched == [((3, (32, 8)), (1.0, 2))]
+    with pytest.raises(ValueError, match="block of 512 threads.*threads=32") as err:
+        launch(Kernel("CUDA_ERROR_LAUNCH_OUT_OF_RESOURCES: too many resources"), 1, (64, 8), ())
+    assert "OUT_OF_RESOURCES" in str(err.value.__cause__)
+    with pytest.raises(RuntimeError, match="ILLEGAL_ADDRESS"):
+        launch(Kernel("CUDA_ERROR_ILLEGAL_ADDRESS"), 1, 32, ())
+
+
 def _field_lines(system):
     """The generated field of the calibrated FE system or leg in the kernel's dialect, as
     stickjax.solve.cuda_warps reads it, and its lane inputs."""

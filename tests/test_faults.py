@@ -292,6 +292,7 @@ def test_start_states_at_the_numerical_edge_give_a_finite_field_and_gradient(sys
 # Determinism.
 
 
+@pytest.mark.default_codegen  # bit-level agreement across batch sizes (XLA's older CPU generator: 1.8e-8)
 def test_a_sweep_does_not_depend_on_its_chunk_size(fe_model):
     from conftest import FORWARD, commands
 

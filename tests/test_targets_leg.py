@@ -167,6 +167,7 @@ def test_t7_alpha0_calibrated_to_its_target_and_alpha_stationary(freeze_runs, ph
     assert np.ptp(a["ctr_deg"][after]) > 30.0 and np.ptp(a["fti_deg"][after]) > 40.0
 
 
+@pytest.mark.default_codegen  # the committed record, made with the default generator (the older one: 2.6e-4° off)
 def test_t7_alpha0_phase_study_is_what_the_code_gives(leg):
     """studies/t7_alpha0_phase.py: at least 12 command times over one PR cycle; one of them,
     on the steep part of the curve, re-simulated here equals the committed record."""

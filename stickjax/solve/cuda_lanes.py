@@ -220,6 +220,23 @@ def kernel_resources() -> list[dict[str, int]]:
     ]
 
 
+def launch(kernel, grid: int, shape, args) -> None:
+    """``kernel[grid, shape](*args)``; a block the card cannot hold (too many threads for the
+    kernel's registers: ``threads × warps`` threads at up to 255 registers each) is a
+    :class:`ValueError` that says so, not the driver's bare launch error."""
+    try:
+        kernel[grid, shape](*args)
+    except Exception as err:
+        if "OUT_OF_RESOURCES" not in str(err):
+            raise
+        threads = int(np.prod(shape))
+        raise ValueError(
+            f"the card cannot hold a block of {threads} threads of this kernel (block shape {shape}: its registers "
+            "a thread times the threads exceed a multiprocessor's register file); use fewer threads a block, "
+            "e.g. threads=32 with the field split over warps"
+        ) from err
+
+
 def solve_cuda(
     model: Any,
     commands: Any,
@@ -288,9 +305,9 @@ def solve_cuda(
     if blocks is not None and blocks < 1:
         raise ValueError(f"blocks must be at least 1, got {blocks}")
     shape = per_block if warps == 1 else (per_block, warps)
-    module.tsit5_lanes[needed if blocks is None else min(int(blocks), needed), shape](
-        *d_in, float(t0_ms), float(t1_ms), float(dt0_ms), float(rtol), float(atol), int(max_steps), *d_out
-    )
+    grid = needed if blocks is None else min(int(blocks), needed)
+    args = (*d_in, float(t0_ms), float(t1_ms), float(dt0_ms), float(rtol), float(atol), int(max_steps), *d_out)
+    launch(module.tsit5_lanes, grid, shape, args)
     cuda.synchronize()
     t_end = time.perf_counter()
     if not on_gpu:  # numba wrote its own copies
@@ -305,4 +322,4 @@ def solve_cuda(
     return lanes.observed_tree(observed), result
 
 
-__all__ = ["DEFAULT_THREADS", "import_numba_cuda", "kernel_resources", "kernel_source", "solve_cuda"]
+__all__ = ["DEFAULT_THREADS", "import_numba_cuda", "kernel_resources", "kernel_source", "launch", "solve_cuda"]
