@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.stickjax-installed
 
-.PHONY: demo test docs records-check test-slow lint bench bench-fit bench-fit-lm bench-cmaes bench-replay calibrate calibrate-leg t7-phase t9b t8-variants loss-jumps profile-likelihood fit fit-numba cv cv-numba fit-shape stairs-vs-flat random-params random-params-numba remaining-failures remaining-failures-numba failure-stiffness step-budget compare sensitivity replay-recorded clean
+.PHONY: demo test docs records-check test-default-codegen test-slow lint bench bench-fit bench-fit-lm bench-cmaes bench-replay calibrate calibrate-leg t7-phase t9b t8-variants loss-jumps profile-likelihood fit fit-numba cv cv-numba fit-shape stairs-vs-flat random-params random-params-numba remaining-failures remaining-failures-numba failure-stiffness step-budget compare sensitivity replay-recorded clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -55,6 +55,11 @@ docs: $(DOCS_STAMP)
 # commit or are older than the library code (studies/records_check.py).
 records-check: $(STAMP)
 	$(PY) studies/records_check.py
+
+# the suite with XLA's default CPU code generator everywhere (make test compiles with the older,
+# faster-compiling one: tests/conftest.py, benchmarks/README.md)
+test-default-codegen: $(STAMP)
+	STICKJAX_TEST_CODEGEN=default $(PY) -m pytest -q -n auto --dist loadfile --durations=15
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow

@@ -29,7 +29,8 @@ if _CACHE:
 # re-derived) carry ``@pytest.mark.default_codegen`` and run in a process of their own with
 # XLA's defaults. The flag is probed first (an XLA that no longer knows it aborts on it), then set
 # in the environment, so that pytest-xdist's workers and every process a test starts use it too.
-# STICKJAX_TEST_CODEGEN=default keeps XLA's defaults everywhere.
+# STICKJAX_TEST_CODEGEN=default keeps XLA's defaults everywhere, and an XLA_FLAGS that sets the
+# emitters itself is left as it is (benchmarks/xla_cpu_flags.py times the suite both ways).
 FAST_CODEGEN = "--xla_cpu_use_fusion_emitters=false"
 
 
@@ -38,8 +39,8 @@ def _use_fast_codegen() -> None:
     import sys
 
     flags = os.environ.get("XLA_FLAGS", "")
-    if os.environ.get("STICKJAX_TEST_CODEGEN", "fast") != "fast" or FAST_CODEGEN in flags:
-        return
+    if os.environ.get("STICKJAX_TEST_CODEGEN", "fast") != "fast" or FAST_CODEGEN.split("=")[0] in flags:
+        return  # XLA's defaults asked for, or XLA_FLAGS already sets the emitters either way
     wanted = f"{flags} {FAST_CODEGEN}".strip()
     probe = [sys.executable, "-c", "import jax; jax.devices('cpu')"]
     env = {**os.environ, "XLA_FLAGS": wanted, "JAX_PLATFORMS": "cpu"}
