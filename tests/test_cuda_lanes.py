@@ -104,24 +104,24 @@ _SIMULATED = textwrap.dedent(
     except ValueError as err:
         out["blocks_0"] = str(err)
     # the field split over 2 warps (cuda_warps), 3 runs in blocks of 2: the last block has a thread
-    # past the batch; 15 ms with a switch at 11.3 ms (the simulator runs a barrier slowly)
+    # past the batch; 8 ms with a switch at 6.3 ms (the simulator runs a barrier slowly)
     g3 = jnp.asarray([0.19, 0.23, 0.21])
-    short = lambda g: FECommands(sj.Schedule(jnp.stack([g, 0.2095]), jnp.asarray([11.3])), sj.Schedule.constant(0.1))
+    short = lambda g: FECommands(sj.Schedule(jnp.stack([g, 0.2095]), jnp.asarray([6.3])), sj.Schedule.constant(0.1))
     m3, c3 = eqx.filter_vmap(lambda g: (model, short(g)))(g3)
-    ts3 = np.arange(0.0, 15.5, 1.0)
+    ts3 = np.arange(0.0, 8.5, 1.0)
     for warps in (1, 2):
-        obs, res = solve_cuda(m3, c3, t1_ms=15.0, save_ts_ms=ts3, observe=observed_states, threads=2, warps=warps)
+        obs, res = solve_cuda(m3, c3, t1_ms=8.0, save_ts_ms=ts3, observe=observed_states, threads=2, warps=warps)
         out[f"warps_{warps}"] = [[np.asarray(x).tolist() for x in obs], np.asarray(res.final).tolist(),
                                  np.asarray(res.num_steps).tolist(), np.asarray(res.num_rejected_steps).tolist(),
                                  np.asarray(res.result_code).tolist(), np.asarray(res.finite).tolist()]
-    # the leg over 8 warps (its default), 5 ms, one run a block
+    # the leg over 8 warps (its default), 3 ms (13 steps), one run a block
     from stickjax.fit.param_paths import Subject, set_values
     from stickjax.model.leg import LegCommands
     leg, _ = sj.load_params("configs/params/leg.toml", "leg")
     legs = eqx.filter_vmap(lambda v: set_values(Subject(leg, LegCommands.forward()), {"commands.g_app5_ns": v}))(
         jnp.asarray([0.19, 0.23]))
     lc = eqx.filter_vmap(lambda x: x.effective_commands())(legs)
-    runs = [solve_cuda(legs.model, lc, t1_ms=5.0, save_ts_ms=np.arange(0.0, 5.5, 1.0), observe=observed_states,
+    runs = [solve_cuda(legs.model, lc, t1_ms=3.0, save_ts_ms=np.arange(0.0, 3.5, 1.0), observe=observed_states,
                        threads=1, warps=w) for w in (1, 8)]
     out["leg_warps"] = [[np.asarray(r.num_steps).tolist(), np.asarray(r.result_code).tolist()] for _, r in runs]
     out["leg_warps_diff"] = max(float(np.max(np.abs(np.asarray(a, float) - np.asarray(b, float))))

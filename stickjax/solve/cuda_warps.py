@@ -18,7 +18,7 @@ Each warp runs one branch of the generated ``if w == ...`` chain, so no warp div
 The method, the controller and the results are those of :mod:`stickjax.solve.cuda_lanes`. The
 error norm is summed in another order, so a step size may differ in its last bits, and the states
 with it (FE, 130 ms: 1e-10 in numba's simulator); where none does, the runs agree bit for bit (the
-leg, 5 ms; ``tests/test_cuda_lanes.py``). Runs of one
+leg, 3 ms; ``tests/test_cuda_lanes.py``). Runs of one
 block step in lock-step through the barriers; a finished run idles until its block's last one
 ends, as lanes of one warp do in the one-thread kernel.
 """
