@@ -122,8 +122,21 @@ def test_solve_lanes_needs_one_batch_axis(fe_model):
         solve_lanes(models, cmds, t1_ms=10.0, save_ts_ms=np.asarray([0.0, 10.0]))
 
 
-def test_the_sweep_backend_is_chosen_and_checked():
-    assert resolve_sweep_backend(SweepOptions(), 1) == "vmap"  # until the kernel passes its GPU checks
+def test_the_sweep_backend_is_chosen_and_checked(monkeypatch):
+    import importlib.util
+
+    # auto on this CPU, float64, numba installed: the numba backend (5-6x vmap here); where runs
+    # are pinned to diffrax, the solver is not Tsitouras 5(4), or several devices share the
+    # sweep: vmap (the kernels are asked for by name until they pass their GPU checks)
+    assert resolve_sweep_backend(SweepOptions(), 1) == "numba"
+    assert resolve_sweep_backend(SweepOptions(run=RunSettings(solver="tsit5_unrolled")), 1) == "numba"
+    assert resolve_sweep_backend(SweepOptions(run=RunSettings(backend="diffrax")), 1) == "vmap"
+    assert resolve_sweep_backend(SweepOptions(run=RunSettings(solver="dopri8")), 1) == "vmap"
+    assert resolve_sweep_backend(SweepOptions(), 4) == "vmap"
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "numba" else find_spec(name, *a))
+    assert resolve_sweep_backend(SweepOptions(), 1) == "vmap"  # without numba
+    monkeypatch.undo()
     assert resolve_sweep_backend(SweepOptions(backend="kernel"), 1) == "kernel"
     assert resolve_sweep_backend(SweepOptions(backend="vmap"), 1) == "vmap"
     with pytest.raises(ValueError, match="one device per process"):

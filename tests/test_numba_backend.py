@@ -129,11 +129,13 @@ def test_a_numba_sweep_gives_the_vmap_sweeps_metrics_and_marks_the_budget(fe_mod
     }
     run = sj.RunSettings(t_end_ms=2500.0, transient_ms=1000.0, max_steps=6_500, rtol=1e-5, atol=1e-5)
     got = {}
-    for backend in ("vmap", "numba"):
+    for backend in ("vmap", "numba", "auto"):
         opts = S.SweepOptions(run=run, chunk_size=4, backend=backend, stiff_fallback=False)
         got[backend] = S.sweep(fe_model, commands(*FORWARD), samples, options=opts, progress=False)
     a, b = got["vmap"].metrics, got["numba"].metrics
-    assert got["numba"].backend == "numba"
+    assert got["numba"].backend == "numba" and got["auto"].backend == "numba"  # auto: numba on this CPU
+    for k in ("period_ms", "failure", "num_steps"):
+        np.testing.assert_array_equal(got["auto"].metrics[k], b[k])
     np.testing.assert_array_equal(a["oscillating"], b["oscillating"])
     np.testing.assert_array_equal(a["failure"], b["failure"])
     assert a["oscillating"].any() and (a["failure"] != 0).any()  # both cases are exercised

@@ -72,9 +72,11 @@ class SweepOptions:
     * ``"cuda"``: one numba CUDA kernel per chunk, one GPU thread per sample, with the
       model's field generated from its jaxpr (:mod:`stickjax.solve.cuda_lanes`; needs
       ``numba-cuda``, and runs in numba's CUDA simulator off the GPU);
-    * ``"auto"``: ``vmap`` for now (``numba`` for solver ``"cvode_bdf"``, whose runs go through CVODE
-      on the numba field, :mod:`stickjax.solve.cvode`). The kernel becomes the default on a single GPU once it has
-      passed its GPU checks (``benchmarks/kernel_gpu.py``); until then it is asked for by name.
+    * ``"auto"``: ``numba`` for a float64 sweep on one CPU device with Tsitouras 5(4), its runs not
+      pinned to diffrax (``run.backend = "diffrax"``), numba installed; ``numba`` for solver
+      ``"cvode_bdf"``, whose runs go through CVODE on the numba field (:mod:`stickjax.solve.cvode`);
+      else ``vmap``. The kernels become the default on a single GPU once they pass their GPU
+      checks (``benchmarks/kernel_gpu.py``); until then they are asked for by name.
 
     ``stiff_fallback``: the samples that the explicit solver gives up on (its step budget ran
     out, or its step size collapsed: failures 1 and 3 of :data:`FAILURES`) are run again, and
@@ -162,6 +164,23 @@ class SweepOptions:
 STIFF_RETRIED = (1, 3)
 
 
+def _numba_is_fastest(options: SweepOptions, tsit5: bool, n_devices: int) -> bool:
+    """Whether ``"auto"`` takes the numba backend: a float64 sweep on one CPU device with
+    Tsitouras 5(4), its runs not pinned to diffrax, numba installed. There it ran 5.9× (FE)
+    and 4.7× (leg) faster than diffrax's ``vmap`` with the same failures
+    (``benchmarks/results/sweep_backend_cpu.json``)."""
+    import importlib.util
+
+    return (
+        tsit5
+        and n_devices == 1
+        and options.run.backend in ("auto", "lean", "numba")
+        and jax.default_backend() == "cpu"
+        and jnp.result_type(float) == jnp.float64
+        and importlib.util.find_spec("numba") is not None
+    )
+
+
 def resolve_sweep_backend(options: SweepOptions, n_devices: int) -> str:
     """``"vmap"``, ``"kernel"``, ``"numba"`` or ``"cuda"`` for these options on ``n_devices``
     local devices.
@@ -178,6 +197,8 @@ def resolve_sweep_backend(options: SweepOptions, n_devices: int) -> str:
     cvode = options.run.solver == "cvode_bdf"
     if cvode and options.backend not in ("auto", "numba"):
         raise ValueError(f"solver 'cvode_bdf' runs on the sweep backend 'numba' (or 'auto'), not {options.backend!r}")
+    if options.backend == "auto" and not cvode and _numba_is_fastest(options, tsit5, n_devices):
+        return "numba"
     if options.backend == "numba" or cvode:
         from stickjax.solve.settings import resolve_backend
 
