@@ -153,7 +153,7 @@ def sequential_baseline(model, cmd, repeats: int) -> dict:
     return {"simulated_ms": 5000.0, "median_s": med, "all_s": all_s, "sims_per_s": 1.0 / med}
 
 
-def sweep_throughput(model, cmd, batches: list[int], repeats: int) -> list[dict]:
+def sweep_throughput(model, cmd, batches: list[int], repeats: int, backend: str = "auto") -> list[dict]:
     out = []
     for b in batches:
         record_start = time.perf_counter()
@@ -161,13 +161,14 @@ def sweep_throughput(model, cmd, batches: list[int], repeats: int) -> list[dict]
         n = max(b, n_dev)
         rng = np.random.default_rng(0)
         samples = {"commands.g_app5_ns": rng.uniform(0.15, 0.28, n), "commands.g_app6_ns": rng.uniform(0.06, 0.14, n)}
-        opts = S.SweepOptions(run=sj.RunSettings(t_end_ms=5000.0), chunk_size=n)
+        opts = S.SweepOptions(run=sj.RunSettings(t_end_ms=5000.0), chunk_size=n, backend=backend)
         first = S.sweep(model, cmd, samples, options=opts, progress=False)
         walls = [S.sweep(model, cmd, samples, options=opts, progress=False).wall_time_s for _ in range(repeats)]
         med = statistics.median(walls)
         out.append(
             {
                 "batch": n,
+                "backend": first.backend,
                 "devices": n_dev,
                 "median_s": med,
                 "all_s": walls,
@@ -188,6 +189,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     p.add_argument("--out", required=True)
     p.add_argument("--batches", type=int, nargs="+", default=[1, 2, 4, 8, 16, 32])
+    p.add_argument("--sweep-backend", default="auto", help="the sweeps' SweepOptions.backend (auto: numba on the CPU)")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--fit-steps", type=int, default=5)
     p.add_argument("--skip", nargs="*", default=[], choices=["gradient", "fit", "sweep"])
@@ -198,13 +200,13 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
 
-    def save():  # after every section, so a run cut short keeps what it measured
-        out.write_text(json.dumps(record, indent=2) + "\n")
+    def save():  # after every section, so a run cut short keeps what it measured (and the commit)
+        solvers.write_json(out, record)
 
     if "sweep" not in args.skip:
         record["sequential_simulate_5s"] = sequential_baseline(model, cmd, args.repeats)
         print(f"plain simulate, 5 s: {record['sequential_simulate_5s']['median_s']:.3f} s", flush=True)
-        record["sweep_throughput"] = sweep_throughput(model, cmd, args.batches, args.repeats)
+        record["sweep_throughput"] = sweep_throughput(model, cmd, args.batches, args.repeats, args.sweep_backend)
         save()
     if "gradient" not in args.skip:
         record["gradient_cost"] = gradient_cost(model, cmd, args.repeats)

@@ -88,8 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         "fit_wall_s": result.wall_time_s,
         "steps_run": result.steps_run,
     }
-    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.out).write_text(json.dumps(record, indent=2))
+    solvers.write_json(Path(a.out), record)  # with the commit the run started at
     print(json.dumps({k: record[k] for k in ("device", "median_step_s", "first_step_s_with_level_search_and_compile")}))
     return 0
 
