@@ -92,7 +92,6 @@ def test_smooth_losses_match_exact_counterparts(fe_model):
     np.testing.assert_allclose(losses.rise_aligned_cycle(raw), target.cycle_deg)
 
 
-@pytest.mark.slow  # 40 s; masking stays in the default suite on toy losses (descent) and in test_sweep
 def test_failed_start_is_masked_and_reported(fe_model):
     """A start that exhausts the step budget is masked; the others carry on."""
     target, _ = model_target(fe_model, {"commands.g_app5_ns": 0.22})

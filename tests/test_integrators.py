@@ -4,7 +4,6 @@ import diffrax as dfx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 from conftest import FORWARD, commands
 
 import stickjax as sj
@@ -53,7 +52,6 @@ def test_unrolled_tsit5_after_jumps_under_vmap():
         np.testing.assert_allclose(ys_b[k], ys_a[k], rtol=0, atol=1e-12)
 
 
-@pytest.mark.slow  # about 35 s on 2 cores; the two tests above cover the integrator itself
 def test_unrolled_tsit5_on_the_fe_system_and_its_gradient(fe_model):
     ts = jnp.arange(0.0, 300.5, 1.0)
 

@@ -97,7 +97,6 @@ def test_kernel_sweep_equals_the_vmap_sweep(fe_model):
     assert np.all(np.abs(k["num_steps"][ok] - a["num_steps"][ok]) <= 0.01 * a["num_steps"][ok])
 
 
-@pytest.mark.slow  # 21 s of interpret-mode compile; the kernel sweep against vmap stays in the default suite
 def test_solve_lanes_saves_the_observed_states_through_a_switch(fe_model):
     """Two lanes with a drive switch mid-run: the saved γ is diffrax's to the tolerance."""
     g5 = jnp.asarray([0.2, 0.22])
@@ -218,7 +217,6 @@ class _Lowered(Exception):
     """Raised once the kernel's lowering is in hand (nothing is run)."""
 
 
-@pytest.mark.slow  # 22 s, the compile of a leg sweep (test_leg checks the metric names; the default suite ran 921 s)
 def test_a_leg_sweep_reports_the_alpha_and_beta_ranges():
     """The leg's sweep adds the α and β ranges after the transient, those of a plain run."""
     leg, _ = sj.load_params(Path(ROOT) / "configs/params/leg.toml", "leg")

@@ -119,7 +119,6 @@ def test_lean_under_vmap_equals_one_run_at_a_time(fe_model):
     np.testing.assert_allclose(batched, looped, rtol=1e-9, atol=1e-9)
 
 
-@pytest.mark.slow  # 27 s; the fits differentiate through diffrax, not the lean loop (the default suite ran 912 s)
 def test_reverse_mode_through_lean_is_diffraxs_gradient(fe_model):
     def loss(k, backend):
         m = eqx.tree_at(lambda m: m.springs.k_extensor_extension, fe_model, k)
