@@ -106,7 +106,11 @@ def test_solve_lanes_saves_the_observed_states_through_a_switch(fe_model):
 
     models, cmds = jax.vmap(build)(g5)
     ts = np.arange(0.0, 600.5, 1.0)
-    (gamma,), res = solve_lanes(models, cmds, t1_ms=600.0, save_ts_ms=ts, observe=lambda y: (y.gamma_rad,))
+    # interpret mode asked for by name: off the GPU that is what runs, and it needs no warning here
+    interpret = jax.default_backend() != "gpu"
+    (gamma,), res = solve_lanes(
+        models, cmds, t1_ms=600.0, save_ts_ms=ts, observe=lambda y: (y.gamma_rad,), interpret=interpret
+    )
     assert gamma.shape == (2, ts.size) and res.final.shape == (19, 2)
     for i in range(2):
         tr = sj.simulate(*build(g5[i]), t1_ms=600.0, save_ts_ms=ts, backend="diffrax")
