@@ -72,8 +72,8 @@ def test_the_explicit_solver_gives_up_on_the_stiff_set_and_kvaerno5_finishes_it(
             "solver": "kvaerno5_newton", "tried": 2, "finished": 1,
             "wall_time_s": fb.fallback["newton_retry"]["wall_time_s"],
         },
-        "long_retry": {
-            "solver": "tsit5", "max_steps": 10 * RUN.max_steps, "tried": 1, "finished": 1,
+        "long_retry": {  # on the backend the sweep ran on: auto is numba on this CPU
+            "solver": "tsit5", "backend": "numba", "max_steps": 10 * RUN.max_steps, "tried": 1, "finished": 1,
             "wall_time_s": fb.fallback["long_retry"]["wall_time_s"],
         },
     }  # fmt: skip

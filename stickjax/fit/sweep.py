@@ -230,8 +230,8 @@ def sweep(
         resumed_chunks=n_chunks - len(todo),
         backend=backend,
     )
-    if options.stiff_fallback:
-        result = _stiff_fallback(result, model, commands, options, devs, progress)
+    if options.stiff_fallback:  # with the backend that ran (auto resolved): the long pass runs there too
+        result = _stiff_fallback(result, model, commands, dataclasses.replace(options, backend=backend), devs, progress)
     return result
 
 
@@ -255,8 +255,8 @@ def _stiff_fallback(
     if options.long_retry:
         long = options.long_retry_options()
         result.fallback["long_retry"] = {
-            "solver": long.run.solver_name, "max_steps": long.run.max_steps, "tried": 0, "finished": 0,
-            "wall_time_s": 0.0,
+            "solver": long.run.solver_name, "backend": long.backend, "max_steps": long.run.max_steps, "tried": 0,
+            "finished": 0, "wall_time_s": 0.0,
         }  # fmt: skip
     # on the first local device only: the implicit solvers do not run inside shard_map (_run_chunk)
     finished, wall = _rerun(result, retry, model, commands, stiff, devices[:1], progress)

@@ -29,13 +29,14 @@ class SweepResult:
             chunk store instead of being run.
         wall_time_s: time of the whole sweep including compilation; ``compile_time_s`` is the
             first chunk's extra time (the first chunk traces and compiles).
-        backend: how the chunks ran, ``"vmap"``, ``"kernel"`` or ``"numba"`` (:class:`SweepOptions`).
+        backend: how the chunks ran, ``"vmap"``, ``"kernel"``, ``"numba"`` or ``"cuda"`` (:class:`SweepOptions`).
         fallback: the stiff fallback's ``solver``, how many samples it ``tried`` and
             ``finished``, and its ``wall_time_s`` (included in ``wall_time_s``); how many
             failed samples it did not try because their vector field is not finite at the
             start (``not_tried_non_finite_start``: a NaN parameter, say); under ``long_retry`` the
             same for the last pass, the explicit solver at ``max_steps`` (a longer budget) on
-            the samples the stiff solver did not finish either; ``None`` when the fallback was
+            the samples the stiff solver did not finish either, on the sweep's own backend
+            (``backend``: ``"numba"`` where the sweep ran there, else ``"vmap"``); ``None`` when the fallback was
             off. ``metrics["solver"]`` names the solver of each row's result.
     """
 
