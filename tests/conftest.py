@@ -213,7 +213,8 @@ def pytest_pyfunc_call(pyfuncitem):
     flags = os.environ["XLA_FLAGS"].replace(FAST_CODEGEN, "").strip()
     env = {**os.environ, "XLA_FLAGS": flags, "STICKJAX_TEST_CODEGEN": "default"}
     env.pop("PYTEST_XDIST_WORKER", None)
-    cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", pyfuncitem.nodeid]
+    # no addopts there: the test was selected here (a slow-marked one under `make test-slow` too)
+    cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-o", "addopts=", pyfuncitem.nodeid]
     run = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
     if run.returncode != 0:
         pytest.fail(f"with XLA's default code generator (a process of its own):\n{run.stdout[-6000:]}", pytrace=False)

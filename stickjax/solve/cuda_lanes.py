@@ -266,7 +266,9 @@ def solve_cuda(
     registers of a thread (:func:`kernel_source`; default: the compiler's choice, 255 for the
     leg), compiled as a kernel of its own. ``warps``: above 1, the field and the step split over
     that many warps, each computing its part for the same ``threads`` runs
-    (:mod:`stickjax.solve.cuda_warps`; a block is then ``threads × warps`` threads); ``None``:
+    (:mod:`stickjax.solve.cuda_warps`; a block is then ``threads × warps`` threads, and
+    ``threads`` should be a multiple of 32: with 16 a hardware warp holds two parts of the field
+    and runs both, 3.6× slower on the leg on an H200); ``None``:
     :func:`stickjax.solve.cuda_warps.default_warps` of the field's size. ``timings``, where
     given, receives ``"prepare_s"`` (flattening and, on the first call of a field, generating
     and compiling it) and ``"kernel_s"``.
