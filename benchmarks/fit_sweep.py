@@ -44,6 +44,7 @@ from stickjax.fit import fit as F  # noqa: E402
 from stickjax.fit import losses  # noqa: E402
 from stickjax.fit import param_paths as paths
 from stickjax.fit import sweep as S  # noqa: E402
+from stickjax.fit.sweep_samples import SweepBackend  # noqa: E402
 from stickjax.io.recordings import synthetic_trial  # noqa: E402
 
 FORWARD = (0.2095, 0.1000)
@@ -153,7 +154,7 @@ def sequential_baseline(model, cmd, repeats: int) -> dict:
     return {"simulated_ms": 5000.0, "median_s": med, "all_s": all_s, "sims_per_s": 1.0 / med}
 
 
-def sweep_throughput(model, cmd, batches: list[int], repeats: int, backend: str = "auto") -> list[dict]:
+def sweep_throughput(model, cmd, batches: list[int], repeats: int, backend: SweepBackend = "auto") -> list[dict]:
     out = []
     for b in batches:
         record_start = time.perf_counter()
