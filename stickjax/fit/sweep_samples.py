@@ -167,7 +167,8 @@ STIFF_RETRIED = (1, 3)
 def _numba_is_fastest(options: SweepOptions, tsit5: bool, n_devices: int) -> bool:
     """Whether ``"auto"`` takes the numba backend: a float64 sweep on one CPU device with
     Tsitouras 5(4), its runs not pinned to diffrax, numba installed. There it ran 5.9× (FE)
-    and 4.7× (leg) faster than diffrax's ``vmap`` with the same failures
+    and 4.7× (leg) faster than diffrax's ``vmap``, failing on the same sets as the lean loop,
+    where the vmapped diffrax solve failed on two and one more
     (``benchmarks/results/sweep_backend_cpu.json``)."""
     import importlib.util
 
