@@ -128,7 +128,7 @@ def test_solve_lanes_needs_one_batch_axis(fe_model):
 def test_the_sweep_backend_is_chosen_and_checked(monkeypatch):
     import importlib.util
 
-    # auto on this CPU, float64, numba installed: the numba backend (5-6x vmap here); where runs
+    # auto on this CPU, float64, numba installed: the numba backend (4.7-5.9x vmap here); where runs
     # are pinned to diffrax, the solver is not Tsitouras 5(4), or several devices share the
     # sweep: vmap (the kernels are asked for by name until they pass their GPU checks)
     assert resolve_sweep_backend(SweepOptions(), 1) == "numba"
