@@ -22,7 +22,7 @@ from pydantic.dataclasses import dataclass
 
 from stickjax.analysis.observables import crossing_period_ms, flexion_time_fraction
 from stickjax.fit.param_paths import Subject, set_values
-from stickjax.solve.settings import STRICT, RunSettings, default_stiff_solver
+from stickjax.solve.settings import STRICT, RunSettings, default_stiff_solver, numba_installed
 
 METRICS = (
     "period_ms",
@@ -170,15 +170,13 @@ def _numba_is_fastest(options: SweepOptions, tsit5: bool, n_devices: int) -> boo
     and 4.7× (leg) faster than diffrax's ``vmap``, failing on the same sets as the lean loop,
     where the vmapped diffrax solve failed on two and one more
     (``benchmarks/results/sweep_backend_cpu.json``)."""
-    import importlib.util
-
     return (
         tsit5
         and n_devices == 1
         and options.run.backend in ("auto", "lean", "numba")
         and jax.default_backend() == "cpu"
         and jnp.result_type(float) == jnp.float64
-        and importlib.util.find_spec("numba") is not None
+        and numba_installed()
     )
 
 

@@ -60,6 +60,11 @@ def default_stiff_solver() -> str:
     return "cvode_bdf" if not _cvode_missing() else "kvaerno5"
 
 
+def numba_installed() -> bool:
+    """Whether numba can be imported (the numba backends' one requirement beyond stickjax's own)."""
+    return importlib.util.find_spec("numba") is not None
+
+
 def _cvode_missing() -> list[tuple[str, str]]:
     """The modules solver ``"cvode_bdf"`` needs that are not installed: ``(module, pip name)``."""
     needs = (("numba", "numba>=0.68"), ("sksundae", "scikit-sundae>=1.2"))
@@ -226,7 +231,7 @@ def resolve_backend(
     if backend in ("lean", "numba"):
         if reasons:
             raise ValueError(f"backend={backend!r} cannot run with " + "; ".join(reasons) + "; use backend='diffrax'")
-        if backend == "numba" and importlib.util.find_spec("numba") is None:
+        if backend == "numba" and not numba_installed():
             raise ValueError("backend='numba' needs numba: pip install 'stickjax[cpu]' (or numba>=0.68)")
         return backend
     return "lean" if not reasons and jax.default_backend() == "cpu" else "diffrax"
@@ -249,6 +254,7 @@ __all__ = [
     "check_times",
     "default_stiff_solver",
     "default_solver",
+    "numba_installed",
     "BACKENDS",
     "resolve_backend",
     "Backend",
