@@ -402,6 +402,7 @@ def test_a_least_squares_fit_records_its_starts_and_survives_a_flat_laplace(fitt
     rec = json.loads((out / "fit.json").read_text())
     lsq = rec["least_squares"]
     assert rec["method"] == "lm" and len(lsq["exit_flags"]) == 2
+    assert lsq["backend"] == "numba"  # central differences run forward only: "auto" took numba on this CPU
     assert set(lsq["exit_flags"]) <= {"converged", "step budget", "non-finite"}
     assert lsq["screen"]["points"] == 6 and len(lsq["screen"]["picked"]) == 2
     assert lsq["steps_per_start"] and all(k <= 2 for k in lsq["steps_per_start"])

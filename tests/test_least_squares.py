@@ -269,6 +269,23 @@ def test_the_least_squares_fit_recovers_a_synthetic_truth_from_30_percent_away(r
         assert abs(start - x) > 3 * se  # the start itself would fail
 
 
+def test_auto_runs_a_forward_only_fit_on_numba_and_a_differentiating_one_on_jax(monkeypatch):
+    import importlib.util
+
+    def backend(**kw):
+        return JointOptions(**kw).resolved().run.backend
+
+    assert backend(method="lm", lm_jacobian="central") == "numba"  # forward runs only
+    assert backend(method="cmaes") == "numba"
+    assert backend(method="lm", lm_jacobian="forward") == "auto"  # forward mode through the solve
+    assert backend(method="adam") == "auto"  # reverse mode
+    assert backend(method="cmaes", run=RunSettings(backend="diffrax")) == "diffrax"  # asked for by name
+    assert backend(method="cmaes", run=RunSettings(solver="dopri8")) == "auto"  # numba has Tsitouras 5(4) only
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "numba" else find_spec(name, *a))
+    assert backend(method="cmaes") == "auto"  # without numba
+
+
 def test_resuming_an_adam_checkpoint_with_least_squares_is_refused(tmp_path, fe_model):
     from stickjax.fit.joint import joint_fit
 

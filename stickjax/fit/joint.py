@@ -327,6 +327,7 @@ def joint_fit(
             "fit method 'adam' differentiates the runs, and backend 'numba' has no derivatives: use method 'lm' "
             "with lm_jacobian 'central' (forward runs only), method 'cmaes', or another backend"
         )
+    options = options.resolved()  # backend "auto": numba for a forward-only fit on the CPU
     if options.method == "cmaes" and not options.start_spread > 0:
         raise ValueError("fit method 'cmaes' takes its step size from start_spread, which must be > 0")
     loss, args, static = joint_loss_function(subject, data, spec, options)
@@ -359,6 +360,7 @@ def joint_fit(
                 "max_generations": options.steps,
             }
         result.solver = solver_record(descent, screen, options.screen_points, tolerances, options.method)
+        result.solver["backend"] = options.run.backend  # the forward runs' integrator, "auto" resolved
         if options.method == "cmaes":
             result.solver["evaluations"] = descent.state["evaluations"]
         return result

@@ -22,7 +22,7 @@ from stickjax.fit.fit import DescentOptions
 from stickjax.fit.likelihood import LikelihoodSettings, TrialData
 from stickjax.fit.measurement import check_per_leg
 from stickjax.fit.pooling import DEFAULT_SD, check_pooled
-from stickjax.solve.settings import STRICT
+from stickjax.solve.settings import STRICT, numba_is_fastest
 
 if TYPE_CHECKING:
     from stickjax.fit.param_paths import Subject
@@ -56,6 +56,22 @@ class JointOptions(DescentOptions):
     # loss's steps where a motoneuron spike count changes, docs/fitting.md)
     lm_jacobian: Literal["forward", "central"] = "forward"
     lm_fd_step: Annotated[float, Field(gt=0)] = 1e-2
+
+    @property
+    def forward_only(self) -> bool:
+        """Whether the fit runs the model forward only (CMA-ES, or LM with central
+        differences), never differentiating a run (the Laplace step is apart)."""
+        return self.method == "cmaes" or (self.method == "lm" and self.lm_jacobian == "central")
+
+    def resolved(self) -> JointOptions:
+        """These options with ``run.backend = "auto"`` made concrete for the fit's own runs:
+        ``"numba"`` where the fit runs forward only and the numba loop is the fastest path
+        (:func:`stickjax.solve.settings.numba_is_fastest`), else unchanged (the lean loop
+        under a trace on the CPU, diffrax on GPUs). The Laplace step differentiates its runs
+        through diffrax whatever this says (:func:`stickjax.fit.uncertainty.forward_mode`)."""
+        if self.run.backend == "auto" and self.forward_only and numba_is_fastest(self.run):
+            return dataclasses.replace(self, run=dataclasses.replace(self.run, backend="numba"))
+        return self
 
 
 @dataclasses.dataclass(frozen=True)

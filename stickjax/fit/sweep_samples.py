@@ -22,7 +22,7 @@ from pydantic.dataclasses import dataclass
 
 from stickjax.analysis.observables import crossing_period_ms, flexion_time_fraction
 from stickjax.fit.param_paths import Subject, set_values
-from stickjax.solve.settings import STRICT, RunSettings, default_stiff_solver, numba_installed
+from stickjax.solve.settings import STRICT, RunSettings, default_stiff_solver, numba_is_fastest
 
 METRICS = (
     "period_ms",
@@ -164,22 +164,6 @@ class SweepOptions:
 STIFF_RETRIED = (1, 3)
 
 
-def _numba_is_fastest(options: SweepOptions, tsit5: bool, n_devices: int) -> bool:
-    """Whether ``"auto"`` takes the numba backend: a float64 sweep on one CPU device with
-    Tsitouras 5(4), its runs not pinned to diffrax, numba installed. There it ran 5.9× (FE)
-    and 4.7× (leg) faster than diffrax's ``vmap``, failing on the same sets as the lean loop,
-    where the vmapped diffrax solve failed on two and one more
-    (``benchmarks/results/sweep_backend_cpu.json``)."""
-    return (
-        tsit5
-        and n_devices == 1
-        and options.run.backend in ("auto", "lean", "numba")
-        and jax.default_backend() == "cpu"
-        and jnp.result_type(float) == jnp.float64
-        and numba_installed()
-    )
-
-
 def resolve_sweep_backend(options: SweepOptions, n_devices: int) -> str:
     """``"vmap"``, ``"kernel"``, ``"numba"`` or ``"cuda"`` for these options on ``n_devices``
     local devices.
@@ -196,7 +180,7 @@ def resolve_sweep_backend(options: SweepOptions, n_devices: int) -> str:
     cvode = options.run.solver == "cvode_bdf"
     if cvode and options.backend not in ("auto", "numba"):
         raise ValueError(f"solver 'cvode_bdf' runs on the sweep backend 'numba' (or 'auto'), not {options.backend!r}")
-    if options.backend == "auto" and not cvode and _numba_is_fastest(options, tsit5, n_devices):
+    if options.backend == "auto" and not cvode and numba_is_fastest(options.run, n_devices):
         return "numba"
     if options.backend == "numba" or cvode:
         from stickjax.solve.settings import resolve_backend

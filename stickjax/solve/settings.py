@@ -65,6 +65,24 @@ def numba_installed() -> bool:
     return importlib.util.find_spec("numba") is not None
 
 
+def numba_is_fastest(run: RunSettings, n_devices: int = 1) -> bool:
+    """Whether ``backend = "auto"`` runs forward-only work (a sweep's chunks, a derivative-free
+    fit's forward runs) through the numba loop: float64 on one CPU device, Tsitouras 5(4), the
+    runs not pinned to diffrax, numba installed. There a sweep ran 5.9× (FE) and 4.7× (leg)
+    faster than diffrax's ``vmap``, failing on the same sets as the lean loop, where the vmapped
+    diffrax solve failed on two and one more (``benchmarks/results/sweep_backend_cpu.json``), and
+    the default FE fit took 491 s against 1 541 s (``studies/results/fit_fti_numba``, commit
+    e806861, and ``fit_fti``, 9f38c05, the same job)."""
+    return (
+        type(run.make_solver()) in (dfx.Tsit5, UnrolledTsit5)
+        and n_devices == 1
+        and run.backend in ("auto", "lean", "numba")
+        and jax.default_backend() == "cpu"
+        and jax.numpy.result_type(float) == np.float64
+        and numba_installed()
+    )
+
+
 def _cvode_missing() -> list[tuple[str, str]]:
     """The modules solver ``"cvode_bdf"`` needs that are not installed: ``(module, pip name)``."""
     needs = (("numba", "numba>=0.68"), ("sksundae", "scikit-sundae>=1.2"))
@@ -135,8 +153,9 @@ class RunSettings:
             by recursive checkpointing). ``diffrax.ForwardMode()`` for forward-mode Jacobians
             and Hessians (:mod:`stickjax.fit.uncertainty`).
         backend: the integrator (:data:`Backend`): ``"auto"`` (on the CPU for the default
-            Tsit5: numba for a concrete run where it is installed, lean under a trace; diffrax
-            otherwise), ``"diffrax"``, ``"lean"`` or ``"numba"``.
+            Tsit5: numba for a concrete run where it is installed, lean under a trace, and numba
+            again for a sweep's chunks and a forward-only fit's runs, :func:`numba_is_fastest`;
+            diffrax otherwise), ``"diffrax"``, ``"lean"`` or ``"numba"``.
     """
 
     t_end_ms: PositiveMs = 5000.0
@@ -255,6 +274,7 @@ __all__ = [
     "default_stiff_solver",
     "default_solver",
     "numba_installed",
+    "numba_is_fastest",
     "BACKENDS",
     "resolve_backend",
     "Backend",
