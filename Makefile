@@ -28,7 +28,8 @@ demo: $(STAMP)
 	# A short joint fit on the four recorded flat trial-legs (or, without the data, on a
 	# labelled synthetic reference); `make fit` runs the full job, `make cv` its cross-validation.
 	$(VENV)/bin/stickjax fit configs/fit_fti.toml --out results/fit_fti --overwrite --synthetic-if-missing \
-		--set fit.n_starts=1 --set fit.steps=8 --set fit.screen_points=32
+		--set fit.n_starts=1 --set fit.steps=8 --set fit.screen_points=32 \
+		--set 'fit.profile=["cpg.tau_h_max_ms"]' --set fit.profile_steps=4
 	$(VENV)/bin/stickjax sweep configs/sweep_gapp.toml --out results/sweep_gapp --overwrite
 	# Curve walking on the six-legged MJX body (Figs. 9-10, T8): turns A and B in one batch.
 	$(VENV)/bin/stickjax replay configs/curve_walking.toml --out results/curve_walking --overwrite

@@ -48,7 +48,7 @@ def machine() -> dict:
 
 
 def one_run(config: Path, sets: list[str], synthetic: bool) -> dict:
-    job = load_fit_job(config, ["fit.method=lm", "fit.uncertainty=false", *sets])
+    job = load_fit_job(config, ["fit.method=lm", "fit.uncertainty=false", "fit.profile=[]", *sets])
     t0 = time.perf_counter()
     record = run_fit(job, synthetic_if_missing=synthetic, progress=True, log=lambda m: print(m, flush=True))
     wall = time.perf_counter() - t0
@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     out = {
         "benchmark": "fit_lm",
         "config": Path(args.config).name,
-        "overrides": ["fit.method=lm", "fit.uncertainty=false", *args.set],
+        "overrides": ["fit.method=lm", "fit.uncertainty=false", "fit.profile=[]", *args.set],
         "machine": machine(),
         "versions": versions(),
         **commit,

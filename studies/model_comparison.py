@@ -169,7 +169,8 @@ def same_leg_nulls(folder: Path, job) -> list[dict[str, Any]]:
 def _job(config: Path, variant: Variant, sets: list[str]):
     from stickjax.io.job_files import load_fit_job
 
-    return load_fit_job(config, [*variant.sets, *sets])
+    # the variants are compared by their held-out predictions and in-sample losses: no profiles
+    return load_fit_job(config, ["fit.profile=[]", *variant.sets, *sets])
 
 
 def run_variant(

@@ -32,11 +32,12 @@ from pathlib import Path
 
 import numpy as np
 
+from stickjax.fit.profile import CHI2_1_90
+
 ROOT = Path(__file__).resolve().parents[1]
 CFG = ROOT / "configs" / "fit_fti.toml"
 RECORD = ROOT / "studies" / "results" / "fit_fti" / "fit.json"
 OUT = ROOT / "studies" / "results" / "profile_likelihood.json"
-CHI2_1_90 = 2.705543454095404  # χ²₁ quantile at 0.90
 #: the five published values the FE fit trains, and the CPG's slow time constant (issue 32, item 6)
 DEFAULT_PARAMS = (
     "springs.k_extensor_extension", "springs.k_flexor_extension", "springs.k_extensor_flexion",
@@ -69,15 +70,6 @@ def _problem(backend: str):
     value = jax.jit(lambda free: loss(free)[0])
     static = least_squares_static(job.spec, job.options, data)
     return value, free_hat, {**job.spec.shared, **job.spec.per_trial}, record, args, static, job.options
-
-
-def _pinned_residuals(free, args, static):
-    """The joint residuals with one value held: ``args = (joint args, its free value)``,
-    ``static = (joint static, its path)``."""
-    from stickjax.fit.joint import joint_start_residuals
-
-    (inner_args, fixed), (inner_static, path) = args, static
-    return joint_start_residuals({**free, path: fixed}, inner_args, inner_static)
 
 
 def _lm(residuals, x0: dict, args, static, options, steps: int) -> dict:
@@ -119,30 +111,13 @@ def refine(steps: int, backend: str) -> dict:
     }
 
 
-def interval_90(optimum: float, points: list[dict]) -> dict:
-    """The profile's 90 % interval in the value's own units, by linear interpolation of the rise
-    between the optimum (rise 0) and the points on each side; ``None`` for an end the points do
-    not reach (``beyond`` names the farthest value sampled there)."""
-    out: dict = {}
-    for side, sign in (("lower", -1), ("upper", 1)):
-        pts = sorted((r for r in points if np.sign(r["z"]) == sign), key=lambda r: abs(r["z"]))
-        prev_v, prev_rise, end = optimum, 0.0, None
-        for r in pts:
-            if r["profile_rise"] >= CHI2_1_90 / 2 > prev_rise:
-                w = (CHI2_1_90 / 2 - prev_rise) / (r["profile_rise"] - prev_rise)
-                end = prev_v + w * (r["value"] - prev_v)
-                break
-            prev_v, prev_rise = r["value"], r["profile_rise"]
-        out[side] = end
-        if end is None and pts:
-            out[f"{side}_beyond"] = pts[-1]["value"]
-    return out
-
-
 def profile(param: str, zs: list[float], steps: int, start: dict, backend: str) -> dict:
     """The profile of one parameter around ``start`` (free coordinates): per z, the loss rise
     with the others re-optimised (and whether they converged) and with the others held."""
     import jax.numpy as jnp
+
+    from stickjax.fit.joint import joint_start_residuals
+    from stickjax.fit.profile import interval_90, pinned_residuals
 
     value, _, constraints, record, args, static, options = _problem(backend)
     x0 = {k: jnp.asarray(v) for k, v in start["free"].items()}
@@ -154,7 +129,7 @@ def profile(param: str, zs: list[float], steps: int, start: dict, backend: str) 
         t0 = time.perf_counter()
         fixed = x0[param] + z * se_free
         held = float(value({**others0, param: fixed}))
-        end = _lm(_pinned_residuals, others0, (args, fixed), (static, param), options, steps)
+        end = _lm(pinned_residuals, others0, (args, fixed), (static, param, joint_start_residuals), options, steps)
         rows.append({
             "z": z, "value": float(constraints[param].from_free(fixed)), "laplace_rise": 0.5 * z * z,
             "profile_rise": end["loss"] - l_min, "conditional_rise": held - l_min, "exit_flag": end["exit_flag"],

@@ -71,6 +71,7 @@ SMALL_FIT = [
     # cheaper than a least-squares step (tests/test_least_squares.py and test_joint_fit.py test lm)
     "fit.method=adam",
     "fit.uncertainty=false",  # the Laplace step has its own tests (test_uncertainty, the synthetic end-to-end fit)
+    "fit.profile=[]",  # so do the profiles (test_profile_likelihood; the least-squares job in test_joint_fit)
     "fit.level_grid=5",
     "likelihood.n_boot=100",
     "solver.rtol=1e-5",

@@ -41,6 +41,7 @@ FEW_SHARED = [
     'fit.priors={"springs.k_extensor_extension" = 0.25}',
     'fit.bounds={"drive.angle_deg" = [-135.0, 45.0]}',
     'synthetic.truth_factors={"springs.k_extensor_extension" = 1.1}',
+    "fit.profile=[]",  # the config's profiles name values these tests do not share
 ]
 
 
@@ -191,6 +192,7 @@ def fitted(model_root, tmp_path_factory):
     import io
 
     import stickjax.app.fit_job as fit_job
+    import stickjax.app.fit_laplace as fit_laplace
     from stickjax.fit.uncertainty import FlatDirectionError
 
     def flat(*args, **kwargs):
@@ -209,11 +211,14 @@ def fitted(model_root, tmp_path_factory):
             "fit.uncertainty=true",
             'fit.per_leg=["measurement.offset_deg"]',  # a measurement model: one γ offset per leg
             'fit.pooled=["springs.k_extensor_extension"]',  # and the legs' own extensor springs, pooled
+            'fit.profile=["drive.angle_deg"]',  # a profile, standing in for the failed Laplace step
+            "fit.profile_z=[-1.0, 1.0]",
+            "fit.profile_steps=1",
         ]
     )
     printed = io.StringIO()
     with pytest.MonkeyPatch.context() as mp, contextlib.redirect_stdout(printed), contextlib.redirect_stderr(printed):
-        mp.setattr(fit_job, "fit_uncertainty", flat)
+        mp.setattr(fit_laplace, "fit_uncertainty", flat)
         # the record names the commit checked out when the job started, not one made meanwhile
         states = iter([{"git_commit": "at-start", "git_dirty": False}])
         mp.setattr(fit_job, "git_state", lambda: next(states, {"git_commit": "later", "git_dirty": True}))
@@ -411,3 +416,8 @@ def test_a_least_squares_fit_records_its_starts_and_survives_a_flat_laplace(fitt
     assert rec["uncertainty"]["flat_direction"] == "+0.71 ln a − 0.71 ln b"
     assert (out / "params.fitted.toml").exists()
     assert "least squares:" in printed and "no Laplace intervals" in printed
+    prof = rec["profile"]["values"]["drive.angle_deg"]  # no Laplace SE: stepped by the default
+    assert prof["step_from"] == "default" and [r["z"] for r in prof["points"]] == [-1.0, 1.0]
+    assert all(r["exit_flag"] in {"converged", "step budget"} and r["steps"] <= 1 for r in prof["points"])
+    assert rec["profile"]["backend"] == "numba" and "profile.png" in rec["figures"]
+    assert set(prof["interval_90"]) >= {"lower", "upper"}

@@ -86,21 +86,17 @@ def test_labels_name_a_per_leg_vector_by_its_legs_not_by_the_trials():
 
 
 def test_the_profile_interval_is_read_where_the_rise_crosses_the_90_percent_threshold():
-    """studies/profile_likelihood.py: between the optimum (rise 0) and the profile points, linear
-    in the rise; an end the points never reach is None, with the farthest value sampled there."""
-    import importlib.util
+    """stickjax.fit.profile (the fit job's profiles and studies/profile_likelihood.py): between
+    the optimum (rise 0) and the profile points, linear in the rise; an end the points never
+    reach is None, with the farthest value sampled there."""
+    from stickjax.fit.profile import CHI2_1_90, interval_90
 
-    from conftest import ROOT
-
-    spec = importlib.util.spec_from_file_location("profile_likelihood", f"{ROOT}/studies/profile_likelihood.py")
-    study = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(study)
-    half = study.CHI2_1_90 / 2  # 1.353
+    half = CHI2_1_90 / 2  # 1.353
     points = [
         {"z": -1.0, "value": 9.0, "profile_rise": 0.5 * half},
         {"z": -2.0, "value": 8.0, "profile_rise": 1.5 * half},  # crosses half-way from 9 to 8
         {"z": 1.0, "value": 11.0, "profile_rise": 0.2},
         {"z": 2.0, "value": 12.0, "profile_rise": 0.9},  # never reaches it
     ]
-    got = study.interval_90(10.0, points)
+    got = interval_90(10.0, points)
     assert got["lower"] == pytest.approx(8.5) and got["upper"] is None and got["upper_beyond"] == 12.0

@@ -165,9 +165,10 @@ def _fold(job: FitJob, i: int, folder: Path, data, progress: bool, figures: bool
     enable_x64()
     held = job.fit[i]
     rest = [e for e in job.fit if e != held]
+    options = dataclasses.replace(job.options, profile=())  # a fold is judged by its prediction: no profiles
     fold = run_fit(
-        dataclasses.replace(job, fit=rest, evaluate=[held]), data=data, progress=progress, log=lambda s: None,
-        commit=commit,
+        dataclasses.replace(job, fit=rest, evaluate=[held], options=options), data=data, progress=progress,
+        log=lambda s: None, commit=commit,
     )  # fmt: skip
     sub = folder / f"fold_{i}"
     sub.mkdir(parents=True, exist_ok=True)

@@ -19,7 +19,7 @@ import jax
 import numpy as np
 
 from stickjax.analysis.trial_leg import TrialLegSummary
-from stickjax.app.fit_laplace import fit_uncertainty
+from stickjax.app.fit_laplace import fit_uncertainty, uncertainty_steps
 from stickjax.app.records import git_state, versions, write_json
 from stickjax.fit import pooling
 from stickjax.fit.heldout import (
@@ -185,6 +185,10 @@ class FitRecord:
                 from stickjax.app.fit_plots import waterfall_figure
 
                 rec["figures"].append(waterfall_figure(folder, starts))
+            if rec.get("profile"):
+                from stickjax.app.fit_plots import profile_figure
+
+                rec["figures"].append(profile_figure(folder / "profile.png", rec["profile"]))
             if rec.get("uncertainty") and "values" in rec["uncertainty"]:
                 from stickjax.app.fit_plots import uncertainty_figures
 
@@ -265,22 +269,7 @@ def run_fit(
         log=None if progress else log,
     )
     provenance = {**provenance, **{p: v for p, v in result.provenance.items() if not p.startswith("drive.")}}
-    uncertainty = None
-    if job.options.uncertainty:
-        log("stickjax: Laplace approximation at the optimum (Hessian and Gauss–Newton, forward mode)")
-        try:
-            uncertainty = fit_uncertainty(job, result, trial_data, log=log)
-        except Exception as err:  # a flat direction, a non-finite Hessian, or a bug: the fit itself stands
-            log(f"stickjax: no Laplace intervals: {err}; the fit's record is written without them")
-            uncertainty = {
-                "failed": str(err) if isinstance(err, RuntimeError) else f"{type(err).__name__}: {err}",
-                "flat_direction": getattr(err, "direction", None),
-                "flat_eigenvalue": getattr(err, "eigenvalue", None),
-            }
-        for p, u in uncertainty.get("values", {}).items():
-            if p in provenance and not p.startswith("drive."):
-                lo, hi = u["interval_90"]
-                provenance[p] += f"; SE {u['se']:.4g}, 90 % interval {lo:.4g}–{hi:.4g} (Laplace)"
+    uncertainty, profile = uncertainty_steps(job, result, trial_data, provenance, log)
     evaluations = []
     lk, run = job.options.likelihood, job.options.run
     subjects = [result.trial_subject(i) for i in range(len(fit_trials))]
@@ -327,6 +316,7 @@ def run_fit(
         "started_from": None if start is None else {"fit_json": _shown(start_from), "shared": start},  # type: ignore[arg-type]
         **result.to_json(),
         "uncertainty": uncertainty,
+        "profile": profile,
         "params_file": "params.fitted.toml",
         "train_waveform_rmse_deg": train_rmse,
         "heldout_protocol": {

@@ -144,6 +144,36 @@ def waterfall_figure(folder: Path, record: dict) -> str:
     return "waterfall.png"
 
 
+def profile_figure(path: Path, record: dict) -> str:
+    """The profile likelihoods of ``record`` (a fit job's ``profile``, :mod:`stickjax.fit.profile`):
+    per value the loss rise against ``z`` (steps from the optimum), the Laplace parabola ``z²/2``
+    dashed, the 90 % threshold red, points that did not converge crossed. Written to ``path``."""
+    values = record["values"]
+    cols = min(3, len(values))
+    rows = -(-len(values) // cols)
+    fig, axes = figure_axes(rows, cols, figsize=(4.2 * cols, 3.4 * rows), constrained_layout=True, squeeze=False)
+    for ax in axes.ravel()[len(values) :]:
+        ax.set_visible(False)
+    for ax, (name, prof) in zip(axes.ravel(), values.items()):
+        pts = sorted((r for r in prof["points"] if r["profile_rise"] is not None), key=lambda r: r["z"])
+        z = np.asarray(sorted([0.0] + [r["z"] for r in pts]))
+        rise = np.interp(z, [r["z"] for r in pts] or [0.0], [r["profile_rise"] for r in pts] or [0.0])
+        rise[z == 0.0] = 0.0
+        zz = np.linspace(min(z.min(), -1.0), max(z.max(), 1.0), 100)
+        ax.plot(zz, 0.5 * zz**2, "k--", lw=1, label="Laplace z²/2")
+        ax.plot(z, rise, "o-", label="profile (others re-optimised)")
+        stopped = [r for r in pts if r["exit_flag"] != "converged"]
+        if stopped:
+            ax.plot([r["z"] for r in stopped], [r["profile_rise"] for r in stopped], "rx", ms=9, label="not converged")
+        ax.axhline(record["threshold_rise_90"], color="tab:red", lw=0.8, label="90 % threshold")
+        ax.set_xlabel(f"z (steps of {prof['step_free']:.3g} in free coordinates, {prof['step_from']})")
+        ax.set_ylabel("loss rise above the optimum")
+        ax.set_title(name, fontsize=9)
+    axes.ravel()[0].legend(fontsize=7)
+    fig.savefig(path, dpi=110)
+    return Path(path).name
+
+
 def _touchdown_cycles(path: Path, evaluations: list) -> str:
     """T10b's figure: the mean γ cycle from touchdown (phase 0) to the next, model and
     recorded, with each one's duty factor (end of stance) and flexion onset marked."""

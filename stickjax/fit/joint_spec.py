@@ -56,6 +56,12 @@ class JointOptions(DescentOptions):
     # loss's steps where a motoneuron spike count changes, docs/fitting.md)
     lm_jacobian: Literal["forward", "central"] = "forward"
     lm_fd_step: Annotated[float, Field(gt=0)] = 1e-2
+    #: the fit job's profile likelihoods (:mod:`stickjax.fit.profile`, by LM whatever the method): these shared
+    #: values, each held at ``profile_z`` Laplace standard errors from the optimum with every
+    #: other value re-optimised by LM (``profile_steps`` steps a point)
+    profile: Annotated[tuple[str, ...], Field(strict=False)] = ()
+    profile_z: Annotated[tuple[float, ...], Field(strict=False, min_length=1)] = (-1.645, 1.645)
+    profile_steps: Annotated[int, Field(ge=1)] = 25
 
     @property
     def forward_only(self) -> bool:
