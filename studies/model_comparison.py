@@ -67,6 +67,14 @@ _POOLED = (
     'fit.pooled=["springs.k_extensor_extension", "springs.k_flexor_extension", "springs.k_extensor_flexion", '
     '"springs.k_flexor_flexion", "joint.viscosity_b_v_g_per_s"]'
 )
+#: the published structure, set explicitly before each variant's own sets: no measurement model,
+#: the config's bounds without the measurement offset's, the drive levels within ±0.08 nS
+#: (``configs/fit_fti.toml``'s default is variant bd since issue 33's comparison)
+PUBLISHED = (
+    "fit.per_leg=[]",
+    'fit.bounds={"drive.angle_deg" = [-135.0, 45.0], "drive.offset_ns" = [-0.1, 0.1]}',
+    "drive.level_bounds_ns=[-0.08, 0.08]",
+)
 VARIANTS: dict[str, Variant] = {
     "a_published": Variant("the published structure: the recorded angle is the model's γ"),
     "b_measurement": Variant(
@@ -169,8 +177,9 @@ def same_leg_nulls(folder: Path, job) -> list[dict[str, Any]]:
 def _job(config: Path, variant: Variant, sets: list[str]):
     from stickjax.io.job_files import load_fit_job
 
-    # the variants are compared by their held-out predictions and in-sample losses: no profiles
-    return load_fit_job(config, ["fit.profile=[]", *variant.sets, *sets])
+    # each variant is the published structure plus its own sets, whatever the config's default
+    # structure; they are compared by their held-out predictions and in-sample losses: no profiles
+    return load_fit_job(config, ["fit.profile=[]", *PUBLISHED, *variant.sets, *sets])
 
 
 def run_variant(
@@ -217,6 +226,7 @@ def entry(
     return {
         "name": name,
         "meaning": VARIANTS[name].meaning,
+        "base_sets": list(PUBLISHED),
         "sets": list(VARIANTS[name].sets),
         "cv_sets": list(sets),
         "in_sample_record": rel(fit_folder),

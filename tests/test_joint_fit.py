@@ -312,7 +312,9 @@ def test_a_short_trial_and_an_unknown_leg_name_the_entry(model_root, tmp_path, c
     sets = _sets([*one_leg, 'fit.pooled=["springs.k_extensor_extension"]', *FEW_SHARED])  # pooled mechanics too
     assert main(["fit", str(FIT_CFG), "--data", str(model_root), "--out", str(out)] + sets) == 2
     assert "no trial-leg of its leg is fitted" in capsys.readouterr().err and not out.exists()
-    sets = _sets([*one_leg, 'fit.per_leg=["springs.k_flexor_flexion"]'])
+    sets = _sets(
+        [*one_leg, 'fit.per_leg=["springs.k_flexor_flexion"]', 'fit.bounds={"drive.angle_deg" = [-135.0, 45.0]}']
+    )
     assert main(["fit", str(FIT_CFG), "--data", str(model_root), "--out", str(out)] + sets) == 2
     assert "only the measurement model" in capsys.readouterr().err and not out.exists()
 

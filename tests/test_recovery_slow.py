@@ -33,7 +33,9 @@ TRUTH_FACTORS = {
 )
 def test_the_fit_job_recovers_its_synthetic_truth_from_10_percent_away(tmp_path):
     factors = ", ".join(f'"{p}" = {f}' for p, f in TRUTH_FACTORS.items())
-    job = load_fit_job(f"{ROOT}/configs/fit_fti.toml", [f"synthetic.truth_factors={{ {factors} }}", "fit.steps=80", "fit.profile=[]"])
+    job = load_fit_job(
+        f"{ROOT}/configs/fit_fti.toml", [f"synthetic.truth_factors={{ {factors} }}", "fit.steps=80", "fit.profile=[]"]
+    )
     assert set(TRUTH_FACTORS) == {p for p in job.spec.shared if not p.startswith("drive.")}
     record = run_fit(job, data=tmp_path / "no-data", synthetic_if_missing=True, progress=False, log=lambda s: None)
     rec = record.record

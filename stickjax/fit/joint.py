@@ -354,11 +354,8 @@ def joint_fit(
             if options.lm_jacobian == "central":
                 tolerances["fd_step"] = options.lm_fd_step
         else:
-            tolerances = {
-                "patience": options.patience,
-                "min_delta": options.min_delta,
-                "max_generations": options.steps,
-            }
+            tolerances = {"patience": options.patience, "min_delta": options.min_delta}
+            tolerances["max_generations"] = options.steps
         result.solver = solver_record(descent, screen, options.screen_points, tolerances, options.method)
         result.solver["backend"] = options.run.backend  # the forward runs' integrator, "auto" resolved
         if options.method == "cmaes":
