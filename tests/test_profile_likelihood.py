@@ -28,9 +28,11 @@ def test_the_profile_of_a_gaussian_problem_is_the_laplace_parabola():
     se_a = float(np.sqrt(np.linalg.inv(A.T @ A)[0, 0]))
     options = JointOptions(method="lm", lm_jacobian="forward", profile_z=(-2.0, -1.0, 1.0, 2.0), profile_steps=20)
     free_hat = {"a": jnp.asarray(x_hat[0]), "b": jnp.asarray(x_hat[1])}
+    seen = []  # the progress bar's hook: each point as it is done
     rec = profile_value("a", free_hat, loss_hat, Unbounded(), jnp.asarray(Y), None, options, step_free=se_a,
-                        residual_fn=_linear)  # fmt: skip
+                        residual_fn=_linear, on_point=seen.append)  # fmt: skip
     assert rec["step_from"] == "laplace" and rec["converged"] == 4 and rec["below_optimum"] == []
+    assert seen == rec["points"]
     for r in rec["points"]:
         assert r["profile_rise"] == pytest.approx(0.5 * r["z"] ** 2, rel=1e-6, abs=1e-9)
         assert r["value"] == pytest.approx(x_hat[0] + r["z"] * se_a)

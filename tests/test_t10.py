@@ -16,6 +16,7 @@ from conftest import ROOT
 from stickjax.app.fit_job import predict_heldout
 from stickjax.app.heldout_record import heldout_subject
 from stickjax.fit.heldout import trial_metrics
+from stickjax.fit.measurement import leg_measurement, leg_of
 from stickjax.io import recordings as d
 from stickjax.io.params import load_params
 
@@ -46,7 +47,10 @@ def test_the_committed_joint_fit_reproduces_its_in_sample_errors():
 
     label = record["fit_trials"][0]
     s = set_values(subject, {"drive.level_ns": record["per_trial"]["drive.level_ns"][0]})
-    m, _ = trial_metrics(s.model, s.effective_commands(), _trial(label), options.likelihood, options.run)
+    on_leg = leg_measurement(record.get("per_leg") or {}, label)  # the fit's measurement model, where it has one
+    m, _ = trial_metrics(
+        s.model, s.effective_commands(), _trial(label), options.likelihood, options.run, measurement=on_leg
+    )
     stored = record["metrics"][f"fit: {label}"]
     for k in ("fti_range_error_deg", "flexing_fraction_error", "waveform_rmse_deg", "period_error_frac"):
         assert m[k] == pytest.approx(stored[k], rel=1e-6, abs=1e-9), k
@@ -61,7 +65,10 @@ def test_a_committed_cv_prediction_is_what_the_code_predicts():
     model, _ = load_params(fold / record["params_file"])
     subject, constraint, options, train, null = heldout_subject(record, model)
     row = cv["rows"][0]
-    m, _ = predict_heldout(subject, constraint, _trial(row["held_out"]), options, train, null)
+    on_leg = leg_measurement(record.get("per_leg") or {}, row["held_out"])  # as `evaluate --refit drive` reads it
+    by_leg = record["heldout_protocol"].get("null_per_leg")
+    own, beside = (null, None) if not by_leg else (by_leg[leg_of(row["held_out"])], null)
+    m, _ = predict_heldout(subject, constraint, _trial(row["held_out"]), options, train, own, on_leg, beside)
     for k in ("waveform_rmse_deg", "null_waveform_rmse_deg", "flexing_fraction_error"):
         assert m[k] == pytest.approx(row[k], rel=1e-6, abs=1e-9), k
     assert m["t10_met"]["all"] == row["t10_met"]

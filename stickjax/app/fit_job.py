@@ -269,7 +269,7 @@ def run_fit(
         log=None if progress else log,
     )
     provenance = {**provenance, **{p: v for p, v in result.provenance.items() if not p.startswith("drive.")}}
-    uncertainty, profile = uncertainty_steps(job, result, trial_data, provenance, log)
+    uncertainty, profile = uncertainty_steps(job, result, trial_data, provenance, log, progress)
     evaluations = []
     lk, run = job.options.likelihood, job.options.run
     subjects = [result.trial_subject(i) for i in range(len(fit_trials))]

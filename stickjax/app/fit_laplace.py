@@ -58,6 +58,7 @@ def fit_profiles(
     trial_data,
     uncertainty: dict[str, Any] | None,
     log: Callable[[str], None] | None = None,
+    progress: bool = False,
 ) -> dict[str, Any]:
     """The profile likelihoods of ``job.options.profile`` at the fit's best start
     (:func:`stickjax.fit.profile.profile_value`), stepped by the Laplace standard errors of
@@ -77,13 +78,28 @@ def fit_profiles(
     laplace = (uncertainty or {}).get("values", {})
     t0 = time.perf_counter()
     values = {}
-    for p in options.profile:
-        values[p] = profile_value(
-            p, free, float(result.best_loss[result.best_start]), constraints[p], args, static, options,
-            step_free=laplace.get(p, {}).get("se_free"), log=log,
-        )  # fmt: skip
-        if p in laplace:
-            laplace[p]["profile_interval_90"] = values[p]["interval_90"]
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(options.profile) * len(options.profile_z), desc="profiles", unit="point")
+    try:
+        for p in options.profile:
+
+            def done(row, p=p):
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix(value=p.rsplit(".", 1)[-1], z=row["z"], rise=row["profile_rise"], refresh=False)
+
+            values[p] = profile_value(
+                p, free, float(result.best_loss[result.best_start]), constraints[p], args, static, options,
+                step_free=laplace.get(p, {}).get("se_free"), log=None if bar is not None else log, on_point=done,
+            )  # fmt: skip
+            if p in laplace:
+                laplace[p]["profile_interval_90"] = values[p]["interval_90"]
+    finally:
+        if bar is not None:
+            bar.close()
     return {
         "threshold_rise_90": THRESHOLD_90,
         "z": list(options.profile_z),
@@ -95,13 +111,18 @@ def fit_profiles(
 
 
 def uncertainty_steps(
-    job: FitJob, result: JointResult, trial_data, provenance: dict[str, str], log: Callable[[str], None]
+    job: FitJob,
+    result: JointResult,
+    trial_data,
+    provenance: dict[str, str],
+    log: Callable[[str], None],
+    progress: bool = False,
 ) -> tuple[dict[str, Any] | None, dict[str, Any] | None]:
     """``(uncertainty, profile)`` of a fit job's record: the Laplace step where
     ``job.options.uncertainty`` asks for it, then the profiles of ``job.options.profile``. A
     failed Laplace step never loses the fit: its record names why (and the flat direction),
     and the profiles, stepped by a default step then, stand in. ``provenance`` gains each
-    fitted value's intervals."""
+    fitted value's intervals. ``progress``: a bar over the profile points (else a line each)."""
     uncertainty = None
     if job.options.uncertainty:
         log("stickjax: Laplace approximation at the optimum (Hessian and Gauss–Newton, forward mode)")
@@ -121,7 +142,7 @@ def uncertainty_steps(
     profile = None
     if job.options.profile:
         log(f"stickjax: profile likelihoods of {', '.join(job.options.profile)} (each point re-optimised by LM)")
-        profile = fit_profiles(job, result, trial_data, uncertainty, log=log)
+        profile = fit_profiles(job, result, trial_data, uncertainty, log=log, progress=progress)
         for p, v in profile["values"].items():
             lo, hi = (v["interval_90"][k] for k in ("lower", "upper"))
             if p in provenance and lo is not None and hi is not None:

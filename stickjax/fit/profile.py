@@ -81,6 +81,7 @@ def profile_value(
     step_free: float | None = None,
     residual_fn: Callable[..., jax.Array] = joint_start_residuals,
     log: Callable[[str], None] | None = None,
+    on_point: Callable[[dict[str, Any]], None] | None = None,
 ) -> dict[str, Any]:
     """The profile of the shared value ``path`` around the optimum ``free_hat`` (one start's
     free coordinates, loss ``loss_hat``): at ``options.profile_z`` steps of ``step_free`` (the
@@ -88,7 +89,8 @@ def profile_value(
     re-optimised by ``options``' least squares with ``options.profile_steps`` steps. ``args``
     and ``static`` are ``residual_fn``'s (for the joint residuals, the default, those of
     :func:`~stickjax.fit.joint.joint_loss_function` and
-    :func:`~stickjax.fit.joint.least_squares_static`)."""
+    :func:`~stickjax.fit.joint.least_squares_static`). ``log`` gets a line per point,
+    ``on_point`` each point's row as it is done (a progress bar's hook)."""
     if path not in free_hat or np.ndim(free_hat[path]) != 0:
         raise ValueError(f"profile: {path} is not a shared scalar value of the fit")
     step = float(step_free) if step_free is not None and np.isfinite(step_free) else DEFAULT_STEP_FREE
@@ -106,6 +108,8 @@ def profile_value(
             "profile_rise": loss - loss_hat if np.isfinite(loss) else None, "exit_flag": end.state["exit_flags"][0],
             "steps": int(end.state["steps_per_start"][0]), "grad_norm_free": end.state["grad_norm_free"][0],
         })  # fmt: skip
+        if on_point:
+            on_point(rows[-1])
         if log:
             rise = rows[-1]["profile_rise"]
             log(f"profile {path} at z = {z:+.3f}: rise {rise if rise is None else round(rise, 3)} "
