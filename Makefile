@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.stickjax-installed
 
-.PHONY: demo test docs records-check test-default-codegen test-slow lint bench bench-fit bench-fit-lm bench-cmaes bench-replay calibrate calibrate-leg t7-phase t9b t8-variants loss-jumps profile-likelihood fit fit-numba cv cv-numba fit-shape stairs-vs-flat random-params random-params-numba remaining-failures remaining-failures-numba failure-stiffness step-budget compare sensitivity replay-recorded clean
+.PHONY: demo test docs records-check test-default-codegen test-slow lint bench bench-fit bench-fit-lm bench-cmaes bench-replay calibrate calibrate-leg t7-phase t9b t8-variants loss-jumps profile-likelihood fit cv fit-shape stairs-vs-flat random-params random-params-numba remaining-failures remaining-failures-numba failure-stiffness step-budget compare sensitivity replay-recorded clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -158,19 +158,10 @@ calibrate-leg: $(STAMP)
 fit: $(STAMP)
 	$(VENV)/bin/stickjax fit configs/fit_fti.toml --out studies/results/fit_fti --overwrite
 
-# The same job with its forward runs on the numba backend (screen and central-difference LM;
-# the Laplace step through diffrax): about 3x faster on the CPU. Record: studies/results/fit_fti_numba.
-fit-numba: $(STAMP)
-	$(VENV)/bin/stickjax fit configs/fit_fti.toml --out studies/results/fit_fti_numba --overwrite --set 'solver.backend="numba"'
-
 # Leave-one-trial-out cross-validation of that fit (T10; four fits, about 30 min on 2 CPU
 # cores, or one fit's time with --workers 4 on 4+ cores). Record: studies/results/cv_fti.
 cv: $(STAMP)
 	$(VENV)/bin/stickjax fit configs/fit_fti.toml --cv --workers $${WORKERS:-1} --out studies/results/cv_fti --overwrite
-
-# The same cross-validation with the forward runs on the numba backend (about 26 min on 2 cores).
-cv-numba: $(STAMP)
-	$(VENV)/bin/stickjax fit configs/fit_fti.toml --cv --out studies/results/cv_fti_numba --overwrite --set 'solver.backend="numba"'
 
 # Issue 33: the model variants (studies/model_comparison.py VARIANTS) cross-validated on the four
 # flat trial-legs and fitted in sample; the committed table used a cheaper fit per fold (its
