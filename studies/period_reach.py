@@ -104,9 +104,10 @@ def summary(line: dict, scan: dict | None, rec: dict, fitted_tau: float) -> dict
     return out
 
 
-def trial_legs_of_record(record: dict) -> dict:
+def trial_legs_of_record(record: dict, fit: dict | None = None) -> dict:
     """:func:`summary` re-derived from a committed record alone (its line scan, its loss scan
-    and the fit record it names): ``make records-check``."""
+    and the fit record it names, or ``fit``: that record as it was when this one was made):
+    ``make records-check``."""
     levels = np.asarray(record["levels_ns"])
     taus = [float(t) for t in record["line"]]
     periods = [[np.nan if p is None else p for p in record["line"][t]["periods_ms"]] for t in record["line"]]
@@ -116,7 +117,7 @@ def trial_legs_of_record(record: dict) -> dict:
         "period_ms": np.concatenate(periods),
     }
     line["oscillating"] = np.isfinite(line["period_ms"])
-    fit = json.loads((ROOT / record["fit_record"]).read_text())
+    fit = fit if fit is not None else json.loads((ROOT / record["fit_record"]).read_text())
     fitted = min(taus, key=lambda t: abs(t - record["fitted_tau_h_max_ms"]))
     return summary(line, record["loss_scan"], fit, fitted)
 

@@ -139,12 +139,35 @@ def check_remaining(path: Path) -> list[str]:
     return problems
 
 
+def named_record(relpath: str, commit: str | None) -> dict[str, Any] | None:
+    """The committed record at ``relpath`` made by ``commit``: the working tree's where it names
+    that commit, else the newest version in the history that does (a record regenerated since
+    still names its inputs); ``None`` where none does."""
+    current = json.loads((ROOT / relpath).read_text()) if (ROOT / relpath).is_file() else None
+    if commit is None or (current is not None and current.get("git_commit") == commit):
+        return current
+    revs = subprocess.run(
+        ["git", "log", "--format=%H", "--", relpath], cwd=ROOT, capture_output=True, text=True, check=False
+    ).stdout.split()
+    for rev in revs:
+        shown = subprocess.run(["git", "show", f"{rev}:{relpath}"], cwd=ROOT, capture_output=True, text=True)
+        if shown.returncode == 0 and json.loads(shown.stdout).get("git_commit") == commit:
+            return json.loads(shown.stdout)
+    return None
+
+
 def check_period_reach(path: Path) -> list[str]:
     """The period-reach study (``studies/period_reach.py``): each trial-leg's summary (the
     levels that match its recorded period, the NLL there and at the fit) from the record's own
-    scans and the fit record it names."""
+    scans and the fit record it names (at the commit it names, from the history where the fit
+    was regenerated since)."""
     record = json.loads(path.read_text())
-    again = _study("period_reach").trial_legs_of_record(record)
+    fit = named_record(record["fit_record"], record.get("fit_record_git_commit"))
+    if fit is None:
+        return [
+            f"{_name(path)}: its fit record {record['fit_record']} at {record.get('fit_record_git_commit')} is not in the history"
+        ]
+    again = _study("period_reach").trial_legs_of_record(record, fit)
     name = _name(path)
     return [
         f"{name}: trial_legs[{k!r}] differs from what its scans give"
