@@ -153,12 +153,13 @@ calibrate: $(STAMP)
 calibrate-leg: $(STAMP)
 	$(PY) studies/calibrate_leg.py
 
-# The joint fit to the four recorded flat trial-legs (about 30 min on 2 CPU cores); needs
+# The joint fit to the four recorded flat trial-legs (about 50 min on 2 CPU cores: 17 min
+# fitting on the numba backend, 2 min Laplace, 29 min profile likelihoods); needs
 # ../shared/data or STICKJAX_DATA. Its record is studies/results/fit_fti (tests/test_t10.py).
 fit: $(STAMP)
 	$(VENV)/bin/stickjax fit configs/fit_fti.toml --out studies/results/fit_fti --overwrite
 
-# Leave-one-trial-out cross-validation of that fit (T10; four fits, about 30 min on 2 CPU
+# Leave-one-trial-out cross-validation of that fit (T10; four fits, about 50 min on 2 CPU
 # cores, or one fit's time with --workers 4 on 4+ cores). Record: studies/results/cv_fti.
 cv: $(STAMP)
 	$(VENV)/bin/stickjax fit configs/fit_fti.toml --cv --workers $${WORKERS:-1} --out studies/results/cv_fti --overwrite
