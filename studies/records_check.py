@@ -141,11 +141,16 @@ def check_remaining(path: Path) -> list[str]:
 
 def named_record(relpath: str, commit: str | None) -> dict[str, Any] | None:
     """The committed record at ``relpath`` made by ``commit``: the working tree's where it names
-    that commit, else the newest version in the history that does (a record regenerated since
-    still names its inputs); ``None`` where none does."""
+    that commit; else a record of the same file name under ``studies/results`` that names it
+    (one kept beside its successor, e.g. ``fit_fti_published/`` beside ``fit_fti/``); else the
+    newest version in the history that does. ``None`` where none does."""
     current = json.loads((ROOT / relpath).read_text()) if (ROOT / relpath).is_file() else None
     if commit is None or (current is not None and current.get("git_commit") == commit):
         return current
+    for other in sorted((ROOT / "studies" / "results").rglob(Path(relpath).name)):
+        rec = json.loads(other.read_text())
+        if rec.get("git_commit") == commit and (current is None or rec.get("job") == current.get("job")):
+            return rec
     revs = subprocess.run(
         ["git", "log", "--format=%H", "--", relpath], cwd=ROOT, capture_output=True, text=True, check=False
     ).stdout.split()

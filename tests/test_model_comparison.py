@@ -117,15 +117,21 @@ def test_every_fold_of_a_cv_names_the_commit_checked_out_when_the_cv_started(tmp
 
     def fake_fit(job, **kwargs):
         seen.append(kwargs["commit"]["git_commit"])
+        assert job.options.profile == ()
         return Fold()
 
     monkeypatch.setattr(cv_job, "run_fit", fake_fit)
     monkeypatch.setattr(cv_job, "_row", lambda label, m: {"held_out": label})
 
     @dataclasses.dataclass
+    class Options:
+        profile: tuple = ("springs.k_flexor_flexion",)  # the folds drop the job's profiles
+
+    @dataclasses.dataclass
     class Job:
         fit: list
         evaluate: list = dataclasses.field(default_factory=list)
+        options: Options = dataclasses.field(default_factory=Options)
 
     rows = cv_job.run_cv(Job([("T", "LM"), ("T", "RM"), ("U", "LM")]), tmp_path, progress=False, log=lambda s: None)
     assert seen == ["at-start"] * 3 and len(rows.rows) == 3

@@ -61,12 +61,15 @@ def cmaes(
     seed: int = 0,
     progress: bool = False,
     log: Callable[[str], None] | None = None,
+    grad_static: Any = None,
 ) -> Descent:
     """CMA-ES from every start of ``free0`` (each leaf has a leading start axis), one after
     the other.
 
     Args:
         loss_fn: ``(free, args, static) -> (loss, aux)`` for one point, a module-level function.
+        grad_static: ``static`` for the gradient norm at the end (default ``static``): the
+            search's runs may be forward-only (the numba backend), the gradient's may not.
         generations: each start's budget of generations.
         sigma: CMA-ES's initial step size in the free coordinates.
         popsize: candidates per generation (``None``: nevergrad's default, 4 + ⌊3 ln d⌋).
@@ -147,7 +150,8 @@ def cmaes(
         if bar is not None:
             bar.close()
     value = jax.vmap(unravel)(jnp.asarray(np.stack(best_flat)))
-    grad = jax.jit(jax.vmap(jax.grad(lambda f: loss_fn(f, args, static)[0])))(value)
+    at = static if grad_static is None else grad_static  # the gradient's runs must be differentiable
+    grad = jax.jit(jax.vmap(jax.grad(lambda f: loss_fn(f, args, at)[0])))(value)
     gnorm = np.sqrt(sum(np.sum(np.asarray(g, float).reshape(n, -1) ** 2, axis=1) for g in jax.tree.leaves(grad)))
     longest = max(max(used), 1)
     history = [

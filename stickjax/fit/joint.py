@@ -249,10 +249,12 @@ def _cmaes_descent(begin, spec, options, data, levels0, args, progress, log):
     from stickjax.fit.cmaes import cmaes
 
     free0, screen = _screened_starts(begin, spec, options, data, levels0, args, progress, log)
+    grad = dataclasses.replace(options, run=dataclasses.replace(options.run, backend="diffrax"))  # numba has no JVP
     descent = cmaes(
         joint_start_loss, free0, args, _static(spec, options, data), generations=options.steps,
         sigma=options.start_spread, popsize=options.cmaes_popsize, patience=options.patience,
         min_delta=options.min_delta, seed=options.seed, progress=progress, log=log,
+        grad_static=_static(spec, grad, data),
     )  # fmt: skip
     return descent, screen
 
@@ -380,20 +382,6 @@ def joint_fit(
 
 
 __all__ = [
-    "LEVEL",
-    "JointOptions",
-    "JointResult",
-    "JointSpec",
-    "Positive",
-    "check_trials",
-    "joint_fit",
-    "joint_start_loss",
-    "joint_start_residuals",
-    "joint_starts",
-    "joint_loss_function",
-    "joint_residual_function",
-    "level_grid",
-    "levels_for_periods",
-    "pick_level",
-    "refit_drive",
-]
+    "LEVEL", "JointOptions", "JointResult", "JointSpec", "Positive", "check_trials", "joint_fit",
+    "joint_start_loss", "joint_start_residuals", "joint_starts", "joint_loss_function",
+    "joint_residual_function", "level_grid", "levels_for_periods", "pick_level", "refit_drive"]  # fmt: skip
