@@ -57,13 +57,16 @@ def truth_factors(k: int, priors: dict[str, float]) -> dict[str, float]:
 
 
 def one(k: int, durations: list[float], out: Path, job_sets: list[str] | None = None) -> dict:
+    from stickjax.fit.measurement import NEUTRAL
     from stickjax.io.job_files import load_fit_job
 
     priors = load_fit_job(CFG).spec.priors
     factors = truth_factors(k, priors)
     table = "{ " + ", ".join(f'"{p}" = {v!r}' for p, v in factors.items()) + " }"
     sets = [f"synthetic.truth_factors={table}", f"synthetic.seed={k}", f"synthetic.durations_ms={durations!r}"]
-    sets += job_sets or []  # e.g. solver.backend="numba": the same job on a faster path
+    # the job's profiles (12 re-optimisations, about as long as the fit) only where asked for:
+    # --job-set 'fit.profile=[...]' after this one
+    sets += ["fit.profile=[]", *(job_sets or [])]  # e.g. solver.backend="numba": the same job on a faster path
     cmd = [sys.executable, "-m", "stickjax.app.cli", "fit", str(CFG), "--data", str(out / "no-data")]
     cmd += ["--synthetic-if-missing", "--no-figure", "--no-progress", "--out", str(out / f"fit_{k}")]
     cmd += [x for s in sets for x in ("--set", s)]
@@ -82,6 +85,8 @@ def one(k: int, durations: list[float], out: Path, job_sets: list[str] | None = 
         if path == "drive.level_ns":
             i = rec["fit_trials"].index(name.split("[", 1)[1][:-1])
             true = truth["levels_ns"][i]
+        elif path in NEUTRAL:  # the synthetic reference is the model's own γ: no offset, a gain of 1
+            true = NEUTRAL[path]
         else:
             true = float(np.asarray(truth[path]).reshape(-1)[0])
         lo, hi = u["interval_90"]
