@@ -346,7 +346,10 @@ def test_start_from_an_earlier_fit_keeps_the_priors_on_the_parameter_file(fitted
 @pytest.mark.slow  # two more fits (about a minute); the held-out protocol itself is tested above
 def test_cross_validation_holds_out_each_trial_leg(model_root, tmp_path):
     out = tmp_path / "cv"
-    sets = _sets(['data.fit=["Animal12_110415_00_32:LM", "Animal12_110415_00_32:RM"]'])
+    # one trial-leg per leg: the published structure (a per-leg measurement model cannot see a
+    # held-out leg it never fitted, and the job refuses that before the fit)
+    published = ["fit.per_leg=[]", 'fit.bounds={"drive.angle_deg" = [-135.0, 45.0], "drive.offset_ns" = [-0.1, 0.1]}']
+    sets = _sets(['data.fit=["Animal12_110415_00_32:LM", "Animal12_110415_00_32:RM"]', *published])
     assert (
         main(["fit", str(FIT_CFG), "--cv", "--data", str(model_root), "--out", str(out), "--no-progress"] + sets) == 0
     )
