@@ -418,7 +418,7 @@ def test_a_fit_killed_after_a_checkpoint_resumes_to_the_uninterrupted_result(tmp
 # Committed records are what the code makes.
 
 
-@pytest.mark.slow  # the whole `make fit` job: about 30 minutes on 2 cores
+@pytest.mark.slow  # the `make fit` job without its profiles: about 20 minutes on 2 cores
 def test_make_fit_reproduces_the_committed_fit_record(tmp_path):
     from stickjax.app.fit_job import data_available
 
@@ -426,7 +426,9 @@ def test_make_fit_reproduces_the_committed_fit_record(tmp_path):
     if not data_available(None):
         pytest.skip("recorded data absent (set STICKJAX_DATA or put ../shared/data beside the repository)")
     out = tmp_path / "fit_fti"
-    assert main(["fit", str(FIT_CFG), "--out", str(out), "--no-progress", "--no-figure"]) == 0
+    # the profiles run after the fit and do not change its values (29 minutes more): left out
+    argv = ["fit", str(FIT_CFG), "--out", str(out), "--no-progress", "--no-figure", "--set", "fit.profile=[]"]
+    assert main(argv) == 0
     a, b = json.loads(committed.read_text()), json.loads((out / "fit.json").read_text())
     for p in a["shared"]:
         assert b["shared"][p] == pytest.approx(a["shared"][p], rel=1e-6), p
