@@ -20,6 +20,7 @@ PARAMS = Path(ROOT) / "configs" / "params" / "fe.toml"
 # A fast fit: 2 starts × 2 steps on short runs.
 QUICK = [
     "fit.method=adam",  # the job's plumbing, not its optimiser (tests/test_least_squares.py)
+    "fit.profile=[]",  # nor its profiles (tests/test_profile_likelihood.py, the LM job of test_joint_fit)
     "fit.steps=2",
     "fit.n_starts=2",
     "fit.level_grid=6",
@@ -147,7 +148,7 @@ def test_fit_synthetic_fallback_end_to_end(tmp_path, capsys):
     # The Laplace step ([fit] uncertainty = true): every trained value has an SE and an interval
     # around it, a correlation matrix and a spectrum; the file's comments carry the intervals.
     unc = rec["uncertainty"]
-    n_values = len(rec["shared"]) + 2
+    n_values = len(rec["shared"]) + 2 + sum(len(v) for v in (rec.get("per_leg") or {}).values())  # levels, legs'
     assert len(unc["names"]) == n_values and np.asarray(unc["correlation"]).shape == (n_values, n_values)
     for p, v in rec["shared"].items():
         lo, hi = unc["values"][p]["interval_90"]

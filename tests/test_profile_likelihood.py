@@ -47,3 +47,17 @@ def test_the_profile_of_a_gaussian_problem_is_the_laplace_parabola():
 def test_a_profile_of_a_value_that_is_not_a_shared_scalar_is_refused():
     with pytest.raises(ValueError, match="not a shared scalar"):
         profile_value("c", {"a": jnp.asarray(1.0)}, 0.0, Unbounded(), None, None, JointOptions(method="lm"))
+
+
+def test_a_job_file_profiles_shared_values_whatever_its_method_and_refuses_others():
+    from conftest import ROOT
+
+    from stickjax.io.errors import ConfigError
+    from stickjax.io.job_files import load_fit_job
+
+    cfg = f"{ROOT}/configs/fit_fti.toml"
+    for method in ("lm", "adam", "cmaes"):  # the profiles re-optimise by LM whatever fitted
+        job = load_fit_job(cfg, [f'fit.method="{method}"', 'fit.profile=["cpg.tau_h_max_ms"]'])
+        assert job.options.profile == ("cpg.tau_h_max_ms",)
+    with pytest.raises(ConfigError, match=r"fit.profile names \['muscles.tau_ms'\], which are not in fit.shared"):
+        load_fit_job(cfg, ['fit.profile=["muscles.tau_ms"]'])

@@ -127,10 +127,6 @@ class FitTable(_FitOptionsTable):  # type: ignore[valid-type, misc]
         stray = sorted(set(self.profile) - set(self.shared))
         if stray:
             problems.append(f"fit.profile names {stray}, which are not in fit.shared")
-        if self.profile and self.method != "lm":
-            problems.append(
-                f"fit.profile re-optimises with least squares: it needs fit.method = 'lm', not {self.method!r}"
-            )
         bad = [p for p, b in self.bounds.items() if not b.lower < b.upper]
         if bad:
             problems.append(f"bounds of {bad} need lower < upper")
