@@ -419,6 +419,7 @@ def test_a_fit_killed_after_a_checkpoint_resumes_to_the_uninterrupted_result(tmp
 
 
 @pytest.mark.slow  # the `make fit` job without its profiles: about 20 minutes on 2 cores
+@pytest.mark.default_codegen  # `make fit`'s arithmetic: under the suite's code generator 3 of 4 starts end elsewhere
 def test_make_fit_reproduces_the_committed_fit_record(tmp_path):
     from stickjax.app.fit_job import data_available
 
