@@ -155,10 +155,8 @@ def profile_figure(path: Path, record: dict) -> str:
     for ax in axes.ravel()[len(values) :]:
         ax.set_visible(False)
     for ax, (name, prof) in zip(axes.ravel(), values.items()):
-        pts = sorted((r for r in prof["points"] if r["profile_rise"] is not None), key=lambda r: r["z"])
-        z = np.asarray(sorted([0.0] + [r["z"] for r in pts]))
-        rise = np.interp(z, [r["z"] for r in pts] or [0.0], [r["profile_rise"] for r in pts] or [0.0])
-        rise[z == 0.0] = 0.0
+        pts = [r for r in prof["points"] if r["profile_rise"] is not None]
+        z, rise = (np.asarray(v) for v in zip(*sorted([(0.0, 0.0)] + [(r["z"], r["profile_rise"]) for r in pts])))
         zz = np.linspace(min(z.min(), -1.0), max(z.max(), 1.0), 100)
         ax.plot(zz, 0.5 * zz**2, "k--", lw=1, label="Laplace z²/2")
         ax.plot(z, rise, "o-", label="profile (others re-optimised)")

@@ -28,13 +28,14 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from scipy.stats import chi2
 
 from stickjax.fit.constraints import Constraint
 from stickjax.fit.joint import JointOptions, joint_start_residuals
 from stickjax.fit.least_squares import least_squares
 
 #: χ²₁'s 0.90 quantile
-CHI2_1_90 = 2.705543454095404
+CHI2_1_90 = float(chi2.ppf(0.90, 1))
 #: the loss rise (a negative log-likelihood's) at the ends of a 90 % profile interval
 THRESHOLD_90 = CHI2_1_90 / 2
 #: the profile's step in free coordinates where no Laplace standard error exists (0.1 = ±10 %
