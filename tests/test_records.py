@@ -175,3 +175,24 @@ def test_t12_is_measured_as_written_with_the_shipped_job():
 def test_t12_every_parameter_is_covered_75_to_98_percent():
     rec = _coverage_lm()
     assert all(0.75 <= c <= 0.98 for c in rec["coverage_90"].values()), rec["coverage_90"]
+
+
+def test_the_all_trials_gpu_timing_is_read_from_the_jobs_time_stamped_log():
+    """benchmarks/fit_all_gpu.py times each Adam step as the gap between the job's step lines
+    (the first from the end of the period search) and takes the best finite loss of each line."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("fit_all_gpu", Path(ROOT) / "benchmarks" / "fit_all_gpu.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    lines = [
+        (2.0, "stickjax: joint fit of 30 values to 22 trial-legs (3 starts)"),
+        (9.5, "start drive levels (period search): 0.04, 0.04"),
+        (109.5, "[1/3] loss per start: 2560 2526 --"),
+        (110.0, "[1/3] start 2: non-finite step (a trial-leg stopped oscillating); back to its best, half the step"),
+        (184.5, "[2/3] loss per start: 2037 -- 1992"),
+        (259.0, "[3/3] loss per start: -- -- --"),
+    ]
+    steps, best = bench.step_times(lines, 9.5)
+    assert steps == [100.0, 75.0, 74.5]
+    assert best == [2526.0, 1992.0, None]
