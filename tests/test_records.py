@@ -67,7 +67,7 @@ def test_the_committed_summaries_are_what_their_inputs_give():
     study's coverage from its data sets."""
     rc = _records_check()
     checked = [p for p in rc.records() if p.name in rc.CHECKS]
-    assert any(p.name == "cv.json" for p in checked) and any(p.name == "coverage.json" for p in checked)
+    assert any(p.name == "cv.json" for p in checked) and any(p.name == "coverage_lm.json" for p in checked)
     for path in checked:
         assert rc.CHECKS[path.name](path) == [], path
 
@@ -82,10 +82,10 @@ def test_records_check_catches_a_summary_edited_by_hand(tmp_path):
     record["rows"][1]["t10_met"] = not record["rows"][1]["t10_met"]
     (cv / "cv.json").write_text(json.dumps(record))
     assert len(rc.check_cv(cv / "cv.json")) == 1
-    cov = json.loads(open(f"{ROOT}/studies/results/coverage.json").read())
+    cov = json.loads(open(f"{ROOT}/studies/results/coverage_lm.json").read())
     cov["pooled_coverage_90"] = 0.9
-    (tmp_path / "coverage.json").write_text(json.dumps(cov))
-    assert any("pooled_coverage_90" in p for p in rc.check_coverage(tmp_path / "coverage.json"))
+    (tmp_path / "coverage_lm.json").write_text(json.dumps(cov))
+    assert any("pooled_coverage_90" in p for p in rc.check_coverage(tmp_path / "coverage_lm.json"))
 
 
 def test_every_replay_benchmark_record_has_the_throughput_its_rows_give(tmp_path):
