@@ -38,6 +38,7 @@ import numpy as np  # noqa: E402
 
 import stickjax as sj  # noqa: E402
 from stickjax.analysis.metrics import fe_metrics  # noqa: E402
+from stickjax.app.records import git_state, write_json  # noqa: E402
 from stickjax.fit import losses  # noqa: E402
 from stickjax.fit.descent import descend  # noqa: E402
 from stickjax.io.params import params_to_toml  # noqa: E402
@@ -167,6 +168,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--lr", type=float, default=0.03, help="Adam learning rate on the unconstrained coordinates")
     parser.add_argument("--dry-run", action="store_true", help="do not write the parameter file")
     args = parser.parse_args(argv)
+    commit = git_state()  # read before the long run: the tree may change meanwhile
     fitted, provenance, record = calibrate(args.steps, args.lr, log=lambda s: print(s, flush=True))
     print(json.dumps({k: record[k] for k in ("best_loss", "final_values", "exact_metrics_9s")}, indent=2))
     if not args.dry_run:
@@ -178,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         OUT_PARAMS.write_text(params_to_toml(fitted, provenance, header))
         OUT_RECORD.parent.mkdir(parents=True, exist_ok=True)
-        OUT_RECORD.write_text(json.dumps(record, indent=2) + "\n")
+        write_json(OUT_RECORD, {**record, **commit})  # the commit the calibration ran at
         print(f"wrote {OUT_PARAMS.relative_to(ROOT)} and {OUT_RECORD.relative_to(ROOT)}")
     return 0
 

@@ -50,6 +50,7 @@ import stickjax as sj  # noqa: E402
 from stickjax.analysis import leg_measures as stepping
 from stickjax.analysis import observables as ob  # noqa: E402
 from stickjax.analysis.leg_measures import leg_arrays, leg_metrics
+from stickjax.app.records import git_state, write_json  # noqa: E402
 from stickjax.fit import losses  # noqa: E402
 from stickjax.fit.descent import descend
 from stickjax.fit.param_paths import Subject, get_values, set_values  # noqa: E402
@@ -308,6 +309,7 @@ def main(argv: list[str] | None = None) -> int:
         model, _ = sj.load_params(START, "leg")
         print(json.dumps(exact_report(model), indent=2))
         return 0
+    commit = git_state()  # read before the long run: the tree may change meanwhile
     fitted, provenance, record = calibrate(args.steps, args.lr, log=lambda s: print(s, flush=True))
     print(json.dumps({k: record[k] for k in ("best_loss", "final_values", "exact")}, indent=2))
     if not args.dry_run:
@@ -319,7 +321,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         OUT_PARAMS.write_text(params_to_toml(fitted, provenance, header))
         OUT_RECORD.parent.mkdir(parents=True, exist_ok=True)
-        OUT_RECORD.write_text(json.dumps(record, indent=2) + "\n")
+        write_json(OUT_RECORD, {**record, **commit})  # the commit the calibration ran at
         print(f"wrote {OUT_PARAMS.relative_to(ROOT)} and {OUT_RECORD.relative_to(ROOT)}")
     return 0
 

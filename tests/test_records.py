@@ -196,3 +196,23 @@ def test_the_all_trials_gpu_timing_is_read_from_the_jobs_time_stamped_log():
     steps, best = bench.step_times(lines, 9.5)
     assert steps == [100.0, 75.0, 74.5]
     assert best == [2526.0, 1992.0, None]
+
+
+@pytest.mark.parametrize("script, report", [("calibrate_fe", "exact_metrics_9s"), ("calibrate_leg", "exact")])
+def test_the_calibration_jobs_write_their_record_with_the_commit(tmp_path, monkeypatch, script, report):
+    """studies/calibrate_*.py name the commit they ran at in the record beside the parameter
+    file they write (the calibration itself is replaced by a stand-in: minutes each)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(script, Path(ROOT) / "studies" / f"{script}.py")
+    job = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(job)
+    stand_in = {"best_loss": 1.5, "final_values": {"x": 2.0}, report: {}}
+    monkeypatch.setattr(job, "calibrate", lambda steps, lr, log: ("model", {"x": "calibrated: stand-in"}, stand_in))
+    monkeypatch.setattr(job, "params_to_toml", lambda model, provenance, header: "# stand-in\n")
+    monkeypatch.setattr(job, "ROOT", tmp_path)
+    monkeypatch.setattr(job, "OUT_PARAMS", tmp_path / "params.toml")
+    monkeypatch.setattr(job, "OUT_RECORD", tmp_path / "results" / f"{script}.json")
+    assert job.main(["--steps", "1"]) == 0
+    record = json.loads((tmp_path / "results" / f"{script}.json").read_text())
+    assert record["best_loss"] == 1.5 and record["git_commit"] == git_state()["git_commit"] is not None
