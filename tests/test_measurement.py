@@ -86,3 +86,30 @@ def test_a_measurement_model_fit_removes_a_planted_offset_on_one_leg(fe_model, t
     assert rec["per_leg"] == {OFFSET: offsets} and OFFSET in rec["provenance"]
     history = [row[0] for row in rec["loss_history"] if row[0] is not None]
     assert history[-1] < 0.1 * history[0], history
+
+
+def test_a_synthetic_stand_in_keeps_the_leg_it_stands_in_for():
+    """The fit job's synthetic reference labels each stand-in with its trial-leg's leg, so a
+    per-leg measurement model fits one offset and gain per leg on synthetic data too (it was
+    ``…_LM:model``: every stand-in on one leg, "model")."""
+    from conftest import ROOT
+
+    from stickjax.app.fit_job import synthetic_reference
+    from stickjax.io.job_files import load_fit_job
+
+    job = load_fit_job(
+        f"{ROOT}/configs/fit_fti.toml",
+        [
+            'data.fit=["Animal12_110415_00_32:RM", "Animal12_110415_00_32:LM"]',
+            "data.evaluate=[]",
+            "simulation.transient_ms=200.0",
+            "synthetic.duration_ms=300.0",
+        ],
+    )
+    model, _ = job.load_model()
+    fitted, held, _ = synthetic_reference(job, model)
+    assert [t.label for t in fitted] == [
+        "synthetic_Animal12_110415_00_32:RM (synthetic)",
+        "synthetic_Animal12_110415_00_32:LM (synthetic)",
+    ]
+    assert [leg_of(t.label) for t in fitted] == ["RM", "LM"] and held == []

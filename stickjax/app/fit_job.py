@@ -88,7 +88,8 @@ def synthetic_reference(job: FitJob, model) -> tuple[list[RecordedTrial], list[R
             synthetic_trial(
                 t[keep],
                 g[keep],
-                name=f"synthetic_{name}_{leg}",
+                name=f"synthetic_{name}",
+                leg=leg,
                 noise_deg=syn["noise_deg"],
                 seed=syn["seed"] + i,
                 stance=None if stance is None else stance[keep],

@@ -249,6 +249,7 @@ def synthetic_trial(
     gamma_deg: np.ndarray,
     *,
     name: str = "synthetic",
+    leg: str = "model",
     noise_deg: float = 0.0,
     seed: int = 0,
     sample_rate_hz: float = SAMPLE_RATE_HZ,
@@ -262,7 +263,9 @@ def synthetic_trial(
     Gaussian measurement noise of ``noise_deg``, then a zero-phase 4th-order Butterworth
     low-pass at ``lowpass_hz`` (the recordings were filtered at 20 Hz; None = unfiltered).
     ``stance``: flags on the samples ``t_ms`` (the leg's stance,
-    :func:`stickjax.fit.heldout.model_stance`), taken at the nearest earlier sample.
+    :func:`stickjax.fit.heldout.model_stance`), taken at the nearest earlier sample. ``leg``
+    is the leg the stand-in is for (its label is ``<name>:<leg> (synthetic)``), so that a fit
+    with per-leg values gives each leg its own.
     """
     t = np.asarray(t_ms, float)
     dt = 1000.0 / sample_rate_hz
@@ -278,7 +281,7 @@ def synthetic_trial(
     flags = None
     if stance is not None:
         flags = np.asarray(stance, bool)[np.clip(np.searchsorted(t, ts + t[0], side="right") - 1, 0, t.size - 1)]
-    return RecordedTrial(name, "model", ts, g, flags, float(sample_rate_hz), ("model-generated",), synthetic=True)
+    return RecordedTrial(name, leg, ts, g, flags, float(sample_rate_hz), ("model-generated",), synthetic=True)
 
 
 def load_trials(
