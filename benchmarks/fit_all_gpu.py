@@ -59,7 +59,7 @@ def step_times(lines: list[tuple[float, str]], t_fit_start: float) -> tuple[list
 
 
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--config", default=str(ROOT / "configs" / "fit_fti_all.toml"))
     ap.add_argument("--steps", type=int, default=4, help="Adam steps (default 4)")
     ap.add_argument("--starts", type=int, default=None, help="starts (default: the job's 256)")
