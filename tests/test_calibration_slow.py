@@ -16,7 +16,8 @@ from conftest import ROOT
         "rerun at commit 6810cc6 (2026-12-24, the 2-core CPU) the job ends elsewhere: cpg.tau_h_max_ms "
         "416.20 against the stored 433.73, cpg.g_nap_ns [0.18662, 0.18655] against [0.18457, 0.19285], "
         "best loss 3.885 against 4.620; the stored calibration (2026-12-12) predates the solver and "
-        "loss changes since, and the parameter files still hold it"
+        "loss changes since, and the parameter files still hold it (rerun at 1ddf4b3, where its record "
+        "was first committed, that commit's script reproduces it bit for bit: the record names 1ddf4b3)"
     ),
 )
 def test_rerunning_calibrate_fe_reproduces_the_stored_parameters():
