@@ -4,9 +4,9 @@ The job fits 22 recorded trial-legs with 256 starts: 5 632 runs of 6.5 s per Ada
 and reverse mode. This script runs the fit job's own entry point
 (:func:`stickjax.app.fit_job.run_fit`) for a few steps, without the Laplace step, profiles or
 figures, and times every line the job logs. A step's time is the gap between two of its
-``[k/steps]`` lines (the first step's includes compilation; it is timed from the end of the drive levels' period search).
-The evaluation of the fitted trial-legs afterwards (one batch on an accelerator) is timed as
-the rest of the call. Writes JSON with the machine, the versions, the git commit and the median
+``[k/steps]`` lines; the first step, timed from the end of the drive levels' period search,
+includes compilation. The evaluation of the fitted trial-legs afterwards (one batch on an
+accelerator) is timed as the rest of the call. Writes JSON with the machine, the versions, the git commit and the median
 step time after compilation::
 
     python benchmarks/fit_all_gpu.py --out benchmarks/results/fit_fti_all_gpu_h100.json
