@@ -1,7 +1,8 @@
 """Do the stair trials share the flat trials' mechanics? A likelihood-ratio comparison of three
 joint fits with the same settings (issue "joint fitting", deliverable 4).
 
-* ``flat``   — ``configs/fit_fti.toml``: the four flat trial-legs alone;
+* ``flat``   — ``configs/fit_fti.toml`` with the published structure (``studies/results/fit_fti_published``,
+  since the default job became variant bd): the four flat trial-legs alone;
 * ``stairs`` — ``configs/fit_fti_stairs.toml``: the 18 stair trial-legs (8, 24, 48 mm) alone;
 * ``all``    — ``configs/fit_fti_all.toml``: all 22, one shared set.
 
@@ -138,7 +139,7 @@ def figure(rec: dict, path: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n")[0])
-    ap.add_argument("--flat", type=Path, default=RESULTS / "fit_fti")
+    ap.add_argument("--flat", type=Path, default=RESULTS / "fit_fti_published")  # the same structure as the two others
     ap.add_argument("--stairs", type=Path, default=RESULTS / "fit_fti_stairs")
     ap.add_argument("--all", type=Path, default=RESULTS / "fit_fti_all")
     ap.add_argument("--out", type=Path, default=RESULTS / "stairs_vs_flat.json")

@@ -370,14 +370,13 @@ def test_the_stairs_vs_flat_record_is_what_its_three_fit_records_give():
 
     results = Path(ROOT) / "studies" / "results"
     sys.path.insert(0, str(Path(ROOT) / "studies"))
-    from records_check import named_record
     from stairs_vs_flat import compare
 
-    # the flat fit it compared is the published structure's, made at 9f38c05; fit_fti has held the
-    # default structure bd since 2026-12-24, and that record is studies/results/fit_fti_published
-    flat = named_record("studies/results/fit_fti/fit.json", "9f38c05cf54c15de23b046083c2824cc623f98e6")
-    assert flat == json.loads((results / "fit_fti_published" / "fit.json").read_text())
-    recs = [flat] + [json.loads((results / n / "fit.json").read_text()) for n in ("fit_fti_stairs", "fit_fti_all")]
+    # the flat fit is the published structure's (fit_fti has held the default structure bd since
+    # 2026-12-24), the structure the stairs-only and all-trials fits share
+    names = ("fit_fti_published", "fit_fti_stairs", "fit_fti_all")
+    recs = [json.loads((results / n / "fit.json").read_text()) for n in names]
+    assert {r["started_from"]["fit_json"] for r in recs[1:]} == {"studies/results/fit_fti_published/fit.json"}
     committed = json.loads((results / "stairs_vs_flat.json").read_text())
     again = compare(*recs)
     for k in ("lr_statistic_data", "lr_statistic_penalised", "df", "p_value_data"):
