@@ -145,10 +145,14 @@ step-budget: $(STAMP)
 replay-recorded: $(STAMP)
 	$(VENV)/bin/stickjax replay configs/replay_recorded.toml --out results/replay_recorded
 
+# The FE system's CPG against T3/T4 (about 5 min on 2 CPU cores); writes configs/params/fe.toml
+# and studies/results/calibrate_fe.json. At today's code both calibrations end elsewhere than the
+# committed ones (made at 1ddf4b3 and d39855d, docs/model.md): rerunning them moves every fit and
+# target record downstream. `--dry-run` writes nothing.
 calibrate: $(STAMP)
 	$(PY) studies/calibrate_fe.py
 
-# The leg's reconstructed coupling against T5-T7 (about 8 min on 2 CPU cores); writes
+# The leg's reconstructed coupling against T5-T7 (about 10 min on 2 CPU cores); writes
 # configs/params/leg.toml and studies/results/calibrate_leg.json.
 calibrate-leg: $(STAMP)
 	$(PY) studies/calibrate_leg.py
