@@ -83,8 +83,8 @@ def main(argv: list[str] | None = None) -> None:
     # the fit starts after the job's own announcement; the period search is the time up to the first step
     announce = next(t for t, m in lines if m.startswith("stickjax: joint fit of"))
     searched = next((t for t, m in lines if m.startswith("start drive levels")), None)
-    steps, best = step_times(lines, announce if searched is None else searched)
-    step_lines = [t for t, m in lines if STEP_LINE.match(m)]
+    fit_start = announce if searched is None else searched
+    steps, best = step_times(lines, fit_start)
     n_trials = len(record.record["fit_trials"])
     starts = job.options.n_starts
     out = {
@@ -105,7 +105,7 @@ def main(argv: list[str] | None = None) -> None:
         "step_1_includes_compilation": True,
         "median_step_s_after_compilation": statistics.median(steps[1:]) if len(steps) > 1 else None,
         "best_loss_per_step": best,
-        "evaluation_and_record_s": total - step_lines[-1] if step_lines else None,
+        "evaluation_and_record_s": total - (fit_start + sum(steps)) if steps else None,  # after the last step
         "total_s": total,
         "failed_starts": len(record.record.get("failed_starts") or []),
         "log": [[round(t, 3), m] for t, m in lines],

@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import FORWARD, commands, model_trial
+from conftest import FORWARD, ROOT, commands, model_trial
 
 from stickjax.fit.constraints import Bounded
 from stickjax.fit.drive import DriveLine
@@ -92,8 +92,6 @@ def test_a_synthetic_stand_in_keeps_the_leg_it_stands_in_for():
     """The fit job's synthetic reference labels each stand-in with its trial-leg's leg, so a
     per-leg measurement model fits one offset and gain per leg on synthetic data too (it was
     ``…_LM:model``: every stand-in on one leg, "model")."""
-    from conftest import ROOT
-
     from stickjax.app.fit_job import synthetic_reference
     from stickjax.io.job_files import load_fit_job
 

@@ -53,13 +53,18 @@ def test_versions_name_stickjax_and_the_fitter():
     assert v["stickjax"] != "unknown" and "optimistix" in v
 
 
-def _records_check():
+def _script(folder: str, name: str):
+    """A study or benchmark script of the repository, imported as a module."""
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location("records_check", f"{ROOT}/studies/records_check.py")
+    spec = importlib.util.spec_from_file_location(name, Path(ROOT) / folder / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
+
+
+def _records_check():
+    return _script("studies", "records_check")
 
 
 def test_the_committed_summaries_are_what_their_inputs_give():
@@ -180,11 +185,7 @@ def test_t12_every_parameter_is_covered_75_to_98_percent():
 def test_the_all_trials_gpu_timing_is_read_from_the_jobs_time_stamped_log():
     """benchmarks/fit_all_gpu.py times each Adam step as the gap between the job's step lines
     (the first from the end of the period search) and takes the best finite loss of each line."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("fit_all_gpu", Path(ROOT) / "benchmarks" / "fit_all_gpu.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = _script("benchmarks", "fit_all_gpu")
     lines = [
         (2.0, "stickjax: joint fit of 30 values to 22 trial-legs (3 starts)"),
         (9.5, "start drive levels (period search): 0.04, 0.04"),
@@ -202,11 +203,7 @@ def test_the_all_trials_gpu_timing_is_read_from_the_jobs_time_stamped_log():
 def test_the_calibration_jobs_write_their_record_with_the_commit(tmp_path, monkeypatch, script, report):
     """studies/calibrate_*.py name the commit they ran at in the record beside the parameter
     file they write (the calibration itself is replaced by a stand-in: minutes each)."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location(script, Path(ROOT) / "studies" / f"{script}.py")
-    job = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(job)
+    job = _script("studies", script)
     stand_in = {"best_loss": 1.5, "final_values": {"x": 2.0}, report: {}}
     monkeypatch.setattr(job, "calibrate", lambda steps, lr, log: ("model", {"x": "calibrated: stand-in"}, stand_in))
     monkeypatch.setattr(job, "params_to_toml", lambda model, provenance, header: "# stand-in\n")
